@@ -1,0 +1,136 @@
+"""``calibration.yaml``: reading, writing, and TUM RGB-D's published intrinsics as fallback."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import Field, field_validator
+
+from semantic.config import StrictModel, load_yaml_model
+from semantic.errors import CalibrationError
+from semantic.geometry import is_rigid
+from semantic.types import Calibration, CameraIntrinsics, ImuNoise, RangefinderSpec
+
+# Published TUM RGB-D colour intrinsics (vision.in.tum.de, "File Formats"); freiburg3 frames
+# are already undistorted.
+TUM_CAMERAS: dict[str, CameraIntrinsics] = {
+    "freiburg1": CameraIntrinsics(
+        640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)
+    ),
+    "freiburg2": CameraIntrinsics(
+        640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)
+    ),
+    "freiburg3": CameraIntrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
+}
+
+_TUM_NAME = re.compile(r"(?:freiburg|fr)([123])", re.IGNORECASE)
+
+
+def _check_rigid(value: list[list[float]]) -> list[list[float]]:
+    if not is_rigid(np.array(value, dtype=float), tol=1e-4):
+        raise ValueError("must be a 4x4 rigid transform (orthonormal rotation, last row 0 0 0 1)")
+    return value
+
+
+class CameraModel(StrictModel):
+    width: int = Field(gt=0, description="image width (px)")
+    height: int = Field(gt=0, description="image height (px)")
+    fx: float = Field(gt=0, description="focal length x (px)")
+    fy: float = Field(gt=0, description="focal length y (px)")
+    cx: float = Field(description="principal point x (px)")
+    cy: float = Field(description="principal point y (px)")
+    distortion: list[float] = Field(
+        default=[0.0] * 5, min_length=5, max_length=5, description="k1 k2 p1 p2 k3 (OpenCV)"
+    )
+    depth_scale: float = Field(default=5000.0, gt=0, description="depth PNG units per metre")
+
+
+class RangefinderModel(StrictModel):
+    T_body_rangefinder: list[list[float]] = Field(description="rangefinder frame in body (4x4)")
+    min_range: float = Field(ge=0, description="shortest valid reading (m)")
+    max_range: float = Field(gt=0, description="longest valid reading (m)")
+
+    _rigid = field_validator("T_body_rangefinder")(_check_rigid)
+
+
+class ImuModel(StrictModel):
+    rate_hz: float = Field(gt=0, description="sample rate (Hz)")
+    gyro_noise_density: float = Field(gt=0, description="gyro white noise (rad/s/sqrt(Hz))")
+    accel_noise_density: float = Field(gt=0, description="accel white noise (m/s^2/sqrt(Hz))")
+    gyro_random_walk: float = Field(gt=0, description="gyro bias random walk (rad/s^2/sqrt(Hz))")
+    accel_random_walk: float = Field(gt=0, description="accel bias random walk (m/s^3/sqrt(Hz))")
+
+
+class CalibrationModel(StrictModel):
+    camera: CameraModel
+    T_body_camera: list[list[float]] = Field(
+        default=np.eye(4).tolist(), description="camera optical frame in body frame (4x4)"
+    )
+    rangefinder: RangefinderModel | None = None
+    imu: ImuModel | None = None
+    gravity: float = Field(default=9.81, gt=0, description="gravity magnitude (m/s^2)")
+
+    _rigid = field_validator("T_body_camera")(_check_rigid)
+
+
+def load_calibration(folder: Path, camera: str | None = None) -> Calibration:
+    """The sequence's calibration: ``calibration.yaml`` if present, else TUM intrinsics by name.
+
+    ``camera`` ('freiburg1'..'freiburg3') forces the TUM intrinsics.
+    """
+    path = folder / "calibration.yaml"
+    if camera is not None:
+        key = _tum_key(camera)
+        if key is None:
+            known = ", ".join(TUM_CAMERAS)
+            raise CalibrationError(folder, f"unknown camera {camera!r} (known: {known})")
+        return Calibration(camera=TUM_CAMERAS[key])
+    if path.is_file():
+        return to_calibration(load_yaml_model(CalibrationModel, path))
+    key = _tum_key(folder.resolve().name)
+    if key is None:
+        raise CalibrationError(
+            path, "not found, and the folder name names no TUM camera (give --camera freiburgN)"
+        )
+    return Calibration(camera=TUM_CAMERAS[key])
+
+
+def _tum_key(name: str) -> str | None:
+    match = _TUM_NAME.search(name)
+    return f"freiburg{match.group(1)}" if match else None
+
+
+def to_calibration(m: CalibrationModel) -> Calibration:
+    c = m.camera
+    camera = CameraIntrinsics(
+        c.width, c.height, c.fx, c.fy, c.cx, c.cy, tuple(c.distortion), c.depth_scale
+    )
+    rangefinder = None
+    if m.rangefinder is not None:
+        r = m.rangefinder
+        rangefinder = RangefinderSpec(np.array(r.T_body_rangefinder), r.min_range, r.max_range)
+    imu = ImuNoise(**m.imu.model_dump()) if m.imu is not None else None
+    return Calibration(camera, np.array(m.T_body_camera), rangefinder, imu, m.gravity)
+
+
+def save_calibration(path: Path, calib: Calibration) -> None:
+    r = calib.rangefinder
+    model = CalibrationModel(
+        camera=CameraModel(**asdict(calib.camera)),
+        T_body_camera=np.asarray(calib.T_body_camera).tolist(),
+        rangefinder=None
+        if r is None
+        else RangefinderModel(
+            T_body_rangefinder=np.asarray(r.T_body_rangefinder).tolist(),
+            min_range=r.min_range,
+            max_range=r.max_range,
+        ),
+        imu=None if calib.imu is None else ImuModel(**asdict(calib.imu)),
+        gravity=calib.gravity,
+    )
+    data = model.model_dump(mode="json", exclude_none=True)
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")

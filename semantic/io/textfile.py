@@ -1,0 +1,91 @@
+"""Space-separated, one-record-a-line text files of the TUM layout, with errors naming file:line."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from semantic.errors import InputError
+
+
+@dataclass(frozen=True)
+class Table:
+    """The data lines of one text file: fields split on white space, with their line numbers."""
+
+    path: Path
+    line_numbers: np.ndarray  # (N,) int, 1-based
+    fields: list[list[str]]
+
+    def __len__(self) -> int:
+        return len(self.fields)
+
+    def floats(self, columns: slice) -> np.ndarray:
+        """(N, k) float64 of the given columns; a non-number, NaN or inf is an error at its line."""
+        text = [f[columns] for f in self.fields]
+        try:
+            values = np.array(text, dtype=np.float64)
+        except ValueError:
+            values = None
+        if values is None:
+            for line, row in zip(self.line_numbers, text, strict=True):
+                try:
+                    [float(x) for x in row]
+                except ValueError as exc:
+                    raise InputError(self.path, f"not a number ({exc})", int(line)) from None
+        bad = ~np.isfinite(values).all(axis=1) if len(text) else np.zeros(0, bool)
+        if bad.any():
+            line = int(self.line_numbers[np.argmax(bad)])
+            raise InputError(self.path, "NaN or infinite value", line)
+        return values.reshape(len(text), -1)
+
+    def column(self, index: int) -> list[str]:
+        return [f[index] for f in self.fields]
+
+    def line_of(self, row: int) -> int:
+        return int(self.line_numbers[row])
+
+
+def read_table(path: Path, n_fields: int) -> Table:
+    """Read a text file whose data lines have exactly ``n_fields`` fields ('#' starts a comment)."""
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"cannot read ({exc})") from None
+    numbers: list[int] = []
+    fields: list[list[str]] = []
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != n_fields:
+            raise InputError(path, f"expected {n_fields} fields, found {len(parts)}", number)
+        numbers.append(number)
+        fields.append(parts)
+    return Table(path, np.array(numbers, dtype=np.int64), fields)
+
+
+def timestamps(table: Table, strictly_increasing: bool = True) -> np.ndarray:
+    """(N,) timestamps of column 0, checked for order (duplicates allowed only if not strict)."""
+    t = table.floats(slice(0, 1))[:, 0]
+    step = np.diff(t)
+    bad = step <= 0 if strictly_increasing else step < 0
+    if bad.any():
+        row = int(np.argmax(bad)) + 1
+        kind = "duplicate" if step[row - 1] == 0 else "non-monotonic"
+        raise InputError(
+            table.path, f"{kind} timestamp {t[row]:.6f} after {t[row - 1]:.6f}", table.line_of(row)
+        )
+    return t
+
+
+def write_table(path: Path, header: str, rows: list[str]) -> None:
+    """Write rows under a '#'-commented header, atomically (a crash leaves the old file or none)."""
+    tmp = path.with_suffix(path.suffix + ".part")
+    lines = [f"# {h}" for h in header.splitlines()] + rows
+    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    tmp.replace(path)

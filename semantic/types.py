@@ -1,0 +1,139 @@
+"""Typed records that flow from the readers through the front-end to the estimator.
+
+Conventions: poses are 4x4 float64 homogeneous matrices ``T_a_b`` mapping points in frame b
+into frame a. The camera frame is the optical frame (x right, y down, z forward); the world
+frame has z up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics with OpenCV's five-parameter distortion [k1, k2, p1, p2, k3]."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    depth_scale: float = 5000.0  # depth PNG units per metre
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def is_distorted(self) -> bool:
+        return any(abs(c) > 0.0 for c in self.distortion)
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU noise parameters (SI units), as in Kalibr's imu.yaml."""
+
+    rate_hz: float
+    gyro_noise_density: float  # rad/s/sqrt(Hz)
+    accel_noise_density: float  # m/s^2/sqrt(Hz)
+    gyro_random_walk: float  # rad/s^2/sqrt(Hz)
+    accel_random_walk: float  # m/s^3/sqrt(Hz)
+
+
+@dataclass(frozen=True)
+class RangefinderSpec:
+    """Downward rangefinder: mounting and valid interval (m); it measures along its +z axis."""
+
+    T_body_rangefinder: np.ndarray  # (4, 4)
+    min_range: float
+    max_range: float
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Everything ``calibration.yaml`` holds; sensors absent from a sequence are None."""
+
+    camera: CameraIntrinsics
+    T_body_camera: np.ndarray = field(default_factory=lambda: np.eye(4))  # (4, 4)
+    rangefinder: RangefinderSpec | None = None
+    imu: ImuNoise | None = None
+    gravity: float = 9.81
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detector box in colour-image pixels (0-based corners, x1 <= x2, y1 <= y2)."""
+
+    class_name: str
+    score: float
+    box: np.ndarray  # (4,) float64: x1, y1, x2, y2
+
+    @property
+    def center(self) -> np.ndarray:
+        """(2,) box centre in pixels."""
+        return np.array([(self.box[0] + self.box[2]) / 2.0, (self.box[1] + self.box[3]) / 2.0])
+
+    @property
+    def short_side(self) -> float:
+        return float(min(self.box[2] - self.box[0], self.box[3] - self.box[1]))
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """IMU samples in the body frame, time-ordered. Empty arrays when none fell in the interval."""
+
+    t: np.ndarray  # (N,) s
+    gyro: np.ndarray  # (N, 3) rad/s
+    accel: np.ndarray  # (N, 3) m/s^2, specific force
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True)
+class AccelSamples:
+    """Accelerometer-only samples in the camera frame (TUM's accelerometer.txt)."""
+
+    t: np.ndarray  # (N,) s
+    accel: np.ndarray  # (N, 3) m/s^2
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True)
+class RangeSamples:
+    """Rangefinder readings along the sensor's +z axis."""
+
+    t: np.ndarray  # (N,) s
+    range: np.ndarray  # (N,) m
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One associated colour/depth pair and the other sensors' data since the previous frame.
+
+    ``imu``, ``accel`` and ``ranges`` hold the samples with previous-frame time < t <= frame time
+    (for the first frame: all samples up to its time). A sensor the sequence lacks is None;
+    ``detections`` is None when the sequence has no detections file.
+    """
+
+    index: int
+    timestamp: float  # s, colour image time
+    color: np.ndarray  # (H, W, 3) uint8, BGR (OpenCV order)
+    depth: np.ndarray  # (H, W) float32 metres, 0 where there is no measurement
+    depth_timestamp: float
+    detections: list[Detection] | None = None
+    imu: ImuSamples | None = None
+    accel: AccelSamples | None = None
+    ranges: RangeSamples | None = None
+    T_world_camera: np.ndarray | None = None  # (4, 4) ground truth at the frame time, if known
