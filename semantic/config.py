@@ -24,12 +24,17 @@ class StrictModel(BaseModel):
 
 def read_yaml(path: Path) -> Any:
     """Parse a YAML file; a missing file or a syntax error names the file (and line)."""
+    path = Path(path)
     if not path.is_file():
         raise ConfigError(path, "-", "file not found")
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(path, "-", f"cannot read ({exc})") from None
+    try:
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "-"
         raise ConfigError(path, where, f"invalid YAML ({getattr(exc, 'problem', exc)})") from None
 
@@ -50,7 +55,8 @@ def validate(model: type[M], data: Any, source: str | Path) -> M:
 
 
 def load_yaml_model(model: type[M], path: Path) -> M:
-    return validate(model, read_yaml(path), path)
+    """Read and validate a YAML file into ``model``; errors name the file and dotted key."""
+    return validate(model, read_yaml(Path(path)), path)
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
@@ -64,10 +70,14 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
             raise ConfigError("--set", key, f"cannot parse value {raw!r}") from None
-        node = data
         parts = key.split(".")
+        if not all(parts):
+            raise ConfigError("--set", item, "empty key part (expected section.key=value)")
+        node = data
         for part in parts[:-1]:
-            child = node.setdefault(part, {})
+            child = node.get(part)
+            if child is None:  # absent, or an empty section ("imu:" with nothing under it)
+                child = node[part] = {}
             if not isinstance(child, dict):
                 raise ConfigError("--set", key, f"{part!r} is a value, not a section")
             node = child
@@ -75,6 +85,30 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     return data
 
 
-def dump_yaml(model: BaseModel) -> str:
-    """The full model as YAML (every field, defaults included), for result folders."""
-    return yaml.safe_dump(model.model_dump(mode="json"), sort_keys=False)
+def dump_yaml(model: BaseModel, indent: int = 0) -> str:
+    """The full model as YAML, every field with its description as a comment."""
+    lines = []
+    pad = " " * indent
+    for name, info in type(model).model_fields.items():
+        key = info.alias or name
+        value = getattr(model, name)
+        comment = f"  # {info.description}" if info.description else ""
+        if isinstance(value, BaseModel):
+            lines.append(f"{pad}{key}:{comment}")
+            lines.append(dump_yaml(value, indent + 2).rstrip("\n"))
+        else:
+            text = yaml.safe_dump(_plain(value), default_flow_style=True, width=10_000)
+            text = text.strip().removesuffix("...").strip()
+            lines.append(f"{pad}{key}: {text}{comment}")
+    return "\n".join(lines) + "\n"
+
+
+def _plain(value: Any) -> Any:
+    """Tuples and models as YAML-safe lists and dicts."""
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json")
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value

@@ -16,6 +16,7 @@ def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a (..., 4, 4) rigid transform, without a general matrix inverse."""
+    T = np.asarray(T, dtype=np.float64)
     R = T[..., :3, :3]
     t = T[..., :3, 3]
     out = np.zeros_like(T)
@@ -46,8 +47,11 @@ def poses_to_tum(T: np.ndarray) -> np.ndarray:
 def interpolate_poses(t_src: np.ndarray, T_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
     """Poses at ``t_query`` (M,) from samples (N,), (N, 4, 4): linear position, slerp rotation.
 
-    Query times must lie within [t_src[0], t_src[-1]].
+    Query times must lie within [t_src[0], t_src[-1]]; ``t_src`` must be strictly increasing.
     """
+    t_src = np.asarray(t_src, dtype=np.float64)
+    T_src = np.asarray(T_src, dtype=np.float64)
+    t_query = np.atleast_1d(np.asarray(t_query, dtype=np.float64))
     rot = Slerp(t_src, Rotation.from_matrix(T_src[:, :3, :3]))(t_query)
     out = np.tile(np.eye(4), (len(t_query), 1, 1))
     out[:, :3, :3] = rot.as_matrix()
@@ -57,9 +61,19 @@ def interpolate_poses(t_src: np.ndarray, T_src: np.ndarray, t_query: np.ndarray)
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """Angle (rad) of (..., 3, 3) rotations, robust near 0 and pi."""
+    """Angle (rad) of (..., 3, 3) rotations, robust near 0 and pi.
+
+    atan2 of the sine (from the skew part) and the cosine (from the trace): arccos of the trace
+    alone loses everything below ~1e-8 rad, where the cosine rounds to 1.
+    """
+    R = np.asarray(R, dtype=np.float64)
     cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.arccos(np.clip(cos, -1.0, 1.0))
+    axis = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
+        axis=-1,
+    )
+    sin = np.linalg.norm(axis, axis=-1) / 2.0
+    return np.arctan2(sin, cos)
 
 
 def skew(v: np.ndarray) -> np.ndarray:

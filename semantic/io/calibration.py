@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 
-from semantic.config import StrictModel, load_yaml_model
+from semantic.config import StrictModel, load_yaml_model, validate
 from semantic.errors import CalibrationError
 from semantic.geometry import is_rigid
 from semantic.types import Calibration, CameraIntrinsics, ImuNoise, RangefinderSpec
@@ -27,10 +27,13 @@ TUM_CAMERAS: dict[str, CameraIntrinsics] = {
     "freiburg3": CameraIntrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
 }
 
-_TUM_NAME = re.compile(r"(?:freiburg|fr)([123])", re.IGNORECASE)
+# "freiburg2", "fr2" as a name part: not inside a word ("xfr1") nor a longer number ("fr10")
+_TUM_NAME = re.compile(r"(?<![a-z])(?:freiburg|fr)([123])(?![0-9])", re.IGNORECASE)
 
 
 def _check_rigid(value: list[list[float]]) -> list[list[float]]:
+    if len(value) != 4 or any(len(row) != 4 for row in value):
+        raise ValueError("must be a 4x4 matrix (4 rows of 4 numbers)")
     if not is_rigid(np.array(value, dtype=float), tol=1e-4):
         raise ValueError("must be a 4x4 rigid transform (orthonormal rotation, last row 0 0 0 1)")
     return value
@@ -56,13 +59,21 @@ class RangefinderModel(StrictModel):
 
     _rigid = field_validator("T_body_rangefinder")(_check_rigid)
 
+    @field_validator("max_range")
+    @classmethod
+    def _above_min(cls, value: float, info: ValidationInfo) -> float:
+        low = info.data.get("min_range")
+        if low is not None and value <= low:
+            raise ValueError(f"must be greater than min_range ({low})")
+        return value
+
 
 class ImuModel(StrictModel):
     rate_hz: float = Field(gt=0, description="sample rate (Hz)")
-    gyro_noise_density: float = Field(gt=0, description="gyro white noise (rad/s/sqrt(Hz))")
-    accel_noise_density: float = Field(gt=0, description="accel white noise (m/s^2/sqrt(Hz))")
-    gyro_random_walk: float = Field(gt=0, description="gyro bias random walk (rad/s^2/sqrt(Hz))")
-    accel_random_walk: float = Field(gt=0, description="accel bias random walk (m/s^3/sqrt(Hz))")
+    gyro_noise_density: float = Field(ge=0, description="gyro white noise (rad/s/sqrt(Hz))")
+    accel_noise_density: float = Field(ge=0, description="accel white noise (m/s^2/sqrt(Hz))")
+    gyro_random_walk: float = Field(ge=0, description="gyro bias random walk (rad/s^2/sqrt(Hz))")
+    accel_random_walk: float = Field(ge=0, description="accel bias random walk (m/s^3/sqrt(Hz))")
 
 
 class CalibrationModel(StrictModel):
@@ -118,19 +129,21 @@ def to_calibration(m: CalibrationModel) -> Calibration:
 
 
 def save_calibration(path: Path, calib: Calibration) -> None:
+    """Write ``calibration.yaml``; a calibration that would not load back is a ConfigError."""
     r = calib.rangefinder
-    model = CalibrationModel(
-        camera=CameraModel(**asdict(calib.camera)),
-        T_body_camera=np.asarray(calib.T_body_camera).tolist(),
-        rangefinder=None
+    data = {
+        "camera": asdict(calib.camera),
+        "T_body_camera": np.asarray(calib.T_body_camera, dtype=float).tolist(),
+        "rangefinder": None
         if r is None
-        else RangefinderModel(
-            T_body_rangefinder=np.asarray(r.T_body_rangefinder).tolist(),
-            min_range=r.min_range,
-            max_range=r.max_range,
-        ),
-        imu=None if calib.imu is None else ImuModel(**asdict(calib.imu)),
-        gravity=calib.gravity,
-    )
-    data = model.model_dump(mode="json", exclude_none=True)
-    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+        else {
+            "T_body_rangefinder": np.asarray(r.T_body_rangefinder, dtype=float).tolist(),
+            "min_range": r.min_range,
+            "max_range": r.max_range,
+        },
+        "imu": None if calib.imu is None else asdict(calib.imu),
+        "gravity": calib.gravity,
+    }
+    model = validate(CalibrationModel, data, path)
+    text = yaml.safe_dump(model.model_dump(mode="json", exclude_none=True), sort_keys=False)
+    path.write_text(text, encoding="utf-8")

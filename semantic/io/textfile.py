@@ -17,6 +17,7 @@ class Table:
     path: Path
     line_numbers: np.ndarray  # (N,) int, 1-based
     fields: list[list[str]]
+    n_fields: int = 0  # fields per line (lets an empty table give (0, k) columns)
 
     def __len__(self) -> int:
         return len(self.fields)
@@ -24,21 +25,25 @@ class Table:
     def floats(self, columns: slice) -> np.ndarray:
         """(N, k) float64 of the given columns; a non-number, NaN or inf is an error at its line."""
         text = [f[columns] for f in self.fields]
+        if not text:
+            width = len(range(*columns.indices(self.n_fields)))
+            return np.zeros((0, width), dtype=np.float64)
         try:
             values = np.array(text, dtype=np.float64)
         except ValueError:
-            values = None
-        if values is None:
+            rows = []
             for line, row in zip(self.line_numbers, text, strict=True):
                 try:
-                    [float(x) for x in row]
+                    rows.append([float(x) for x in row])
                 except ValueError as exc:
                     raise InputError(self.path, f"not a number ({exc})", int(line)) from None
-        bad = ~np.isfinite(values).all(axis=1) if len(text) else np.zeros(0, bool)
+            values = np.array(rows, dtype=np.float64)
+        values = values.reshape(len(text), -1)
+        bad = ~np.isfinite(values).all(axis=1)
         if bad.any():
             line = int(self.line_numbers[np.argmax(bad)])
             raise InputError(self.path, "NaN or infinite value", line)
-        return values.reshape(len(text), -1)
+        return values
 
     def column(self, index: int) -> list[str]:
         return [f[index] for f in self.fields]
@@ -52,12 +57,14 @@ def read_table(path: Path, n_fields: int) -> Table:
     if not path.is_file():
         raise InputError(path, "file not found")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # tolerate a BOM
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(path, f"cannot read ({exc})") from None
     numbers: list[int] = []
     fields: list[list[str]] = []
-    for number, raw in enumerate(text.splitlines(), start=1):
+    # split on "\n" only: str.splitlines() also breaks at \f, \v, \x1c.., which would shift
+    # the line numbers that errors report away from what an editor shows
+    for number, raw in enumerate(text.split("\n"), start=1):
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
@@ -66,7 +73,7 @@ def read_table(path: Path, n_fields: int) -> Table:
             raise InputError(path, f"expected {n_fields} fields, found {len(parts)}", number)
         numbers.append(number)
         fields.append(parts)
-    return Table(path, np.array(numbers, dtype=np.int64), fields)
+    return Table(path, np.array(numbers, dtype=np.int64), fields, n_fields)
 
 
 def timestamps(table: Table, strictly_increasing: bool = True) -> np.ndarray:

@@ -106,6 +106,9 @@ class TumSequence:
 
     def frame(self, index: int, since: float | None = None) -> Frame:
         """Frame ``index``; sensor samples are those after ``since`` (default: previous frame)."""
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"frame {index} of a {len(self)}-frame sequence")
+        index = int(index) % len(self)
         i_rgb, i_depth = self._pairs[index]
         t = float(self._rgb.t[i_rgb])
         if since is None:
@@ -114,16 +117,20 @@ class TumSequence:
         depth = self._load_depth(i_depth)
         if depth.shape != color.shape[:2]:
             raise InputError(
-                self._depth.paths[i_depth],
-                f"depth size {depth.shape[1]}x{depth.shape[0]} differs from colour image "
-                f"{self._rgb.paths[i_rgb]} size {color.shape[1]}x{color.shape[0]}",
+                self._depth.table.path,
+                f"depth image {self._depth.paths[i_depth]} is {depth.shape[1]}x{depth.shape[0]}, "
+                f"its colour image {self._rgb.paths[i_rgb]} "
+                f"({self._rgb.table.path.name}:{self._rgb.table.line_of(i_rgb)}) is "
+                f"{color.shape[1]}x{color.shape[0]}",
+                self._depth.table.line_of(i_depth),
             )
         cam = self.calibration.camera
         if (cam.width, cam.height) != (color.shape[1], color.shape[0]):
             raise InputError(
-                self._rgb.paths[i_rgb],
-                f"image size {color.shape[1]}x{color.shape[0]} differs from the calibration's "
-                f"{cam.width}x{cam.height}",
+                self._rgb.table.path,
+                f"image {self._rgb.paths[i_rgb]} is {color.shape[1]}x{color.shape[0]}, "
+                f"the calibration says {cam.width}x{cam.height}",
+                self._rgb.table.line_of(i_rgb),
             )
         gt = None
         if self._gt_poses is not None and self._gt_valid[index]:
@@ -143,21 +150,30 @@ class TumSequence:
 
     def _load_color(self, i: int) -> np.ndarray:
         path = self._rgb.paths[i]
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        # ANYDEPTH: without it OpenCV silently scales a 16-bit PNG (say, a depth map listed in
+        # rgb.txt by mistake) down to 8 bits, and the check below could never fire
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
         if image is None or image.dtype != np.uint8:
-            raise InputError(path, "unreadable or not an 8-bit colour image")
+            what = "unreadable" if image is None else f"{image.dtype} pixels"
+            raise InputError(
+                self._rgb.table.path,
+                f"image {path}: {what}, need an 8-bit colour PNG or JPEG",
+                self._rgb.table.line_of(i),
+            )
         return image
 
     def _load_depth(self, i: int) -> np.ndarray:
         path = self._depth.paths[i]
+        line = self._depth.table.line_of(i)
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if raw is None:
-            raise InputError(path, "unreadable depth image")
+            raise InputError(self._depth.table.path, f"depth image {path}: unreadable", line)
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(
-                path,
-                f"depth must be a 16-bit single-channel PNG, got {raw.dtype} "
+                self._depth.table.path,
+                f"depth image {path}: must be a 16-bit single-channel PNG, got {raw.dtype} "
                 f"with shape {raw.shape}",
+                line,
             )
         return raw.astype(np.float32) / np.float32(self.calibration.camera.depth_scale)
 

@@ -5,6 +5,7 @@ A run that dies late leaves a valid, shorter sequence (lists only name images al
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import TextIO
@@ -23,40 +24,73 @@ _HEADERS = {
     "groundtruth.txt": "ground truth trajectory (camera optical frame in world)\n"
     "timestamp tx ty tz qx qy qz qw",
     "imu.txt": "imu (body frame)\ntimestamp wx wy wz ax ay az",
+    "accelerometer.txt": "accelerometer (camera frame)\ntimestamp ax ay az",
     "range.txt": "downward rangefinder\ntimestamp range",
     "detections.txt": "detections\ntimestamp class score x1 y1 x2 y2",
 }
 
 
-class SequenceWriter:
-    """Writes one sequence folder; use as a context manager.
+@dataclass(frozen=True)
+class EncodedFrame:
+    """A frame's images as file bytes, so encoding can happen in another process."""
 
-    ``color_format`` is 'png' (lossless) or 'jpg' (quality ``jpeg_quality``).
-    """
+    color: bytes
+    depth: bytes
+
+
+@dataclass(frozen=True)
+class FrameEncoder:
+    """Encodes colour (PNG or JPEG) and depth (16-bit PNG in ``depth_scale`` units per metre)."""
+
+    depth_scale: float = 5000.0
+    color_format: str = "png"
+    jpeg_quality: int = 95
+    png_compression: int = 1
+
+    def __post_init__(self) -> None:
+        if self.color_format not in ("png", "jpg"):
+            raise ValueError(f"color_format must be 'png' or 'jpg', got {self.color_format!r}")
+
+    def encode(self, color: np.ndarray, depth_m: np.ndarray) -> EncodedFrame:
+        """Colour (H, W, 3) uint8 BGR and depth (H, W) metres (0 or NaN = none)."""
+        color = np.asarray(color)
+        depth_m = np.asarray(depth_m, dtype=np.float64)
+        if color.dtype != np.uint8 or color.ndim != 3 or color.shape[2] != 3:
+            raise ValueError(f"colour must be (H, W, 3) uint8, got {color.dtype} {color.shape}")
+        if depth_m.shape != color.shape[:2]:
+            raise ValueError(f"depth {depth_m.shape} and colour {color.shape[:2]} sizes differ")
+        color_params = (
+            [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
+            if self.color_format == "jpg"
+            else [cv2.IMWRITE_PNG_COMPRESSION, self.png_compression]
+        )
+        units = np.round(np.nan_to_num(depth_m, nan=0.0) * self.depth_scale)
+        depth_u16 = np.where((units > 0) & (units <= 65535), units, 0).astype(np.uint16)
+        ok_c, color_bytes = cv2.imencode(f".{self.color_format}", color, color_params)
+        ok_d, depth_bytes = cv2.imencode(
+            ".png", depth_u16, [cv2.IMWRITE_PNG_COMPRESSION, self.png_compression]
+        )
+        if not (ok_c and ok_d):
+            raise ValueError("image encoding failed")
+        return EncodedFrame(color_bytes.tobytes(), depth_bytes.tobytes())
+
+
+class SequenceWriter:
+    """Writes one sequence folder; use as a context manager."""
 
     def __init__(
-        self,
-        folder: Path,
-        calibration: Calibration,
-        color_format: str = "png",
-        jpeg_quality: int = 95,
-        png_compression: int = 1,
+        self, folder: Path, calibration: Calibration, encoder: FrameEncoder | None = None
     ) -> None:
-        if color_format not in ("png", "jpg"):
-            raise ValueError(f"color_format must be 'png' or 'jpg', got {color_format!r}")
         self.folder = Path(folder)
         self.calibration = calibration
-        self._ext = color_format
-        self._color_params = (
-            [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
-            if color_format == "jpg"
-            else [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
-        )
-        self._depth_params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
+        self.encoder = encoder or FrameEncoder(calibration.camera.depth_scale)
+        if self.encoder.depth_scale != calibration.camera.depth_scale:
+            raise ValueError("encoder and calibration disagree on depth_scale")
         (self.folder / "rgb").mkdir(parents=True, exist_ok=True)
         (self.folder / "depth").mkdir(exist_ok=True)
         save_calibration(self.folder / "calibration.yaml", calibration)
         self._files: dict[str, TextIO] = {}
+        self._last_stamp = -np.inf  # previous frame's time as written (whole microseconds)
 
     def _file(self, name: str) -> TextIO:
         f = self._files.get(name)
@@ -75,18 +109,34 @@ class SequenceWriter:
         T_world_camera: np.ndarray | None = None,
     ) -> None:
         """One frame: colour (H, W, 3) uint8 BGR, depth (H, W) metres (0 = none), same time."""
+        self.add_encoded(t, self.encoder.encode(color, depth_m), detections, T_world_camera)
+
+    def add_encoded(
+        self,
+        t: float,
+        images: EncodedFrame,
+        detections: list[Detection] | None = None,
+        T_world_camera: np.ndarray | None = None,
+    ) -> None:
+        """As :meth:`add_frame`, with images already encoded by a matching FrameEncoder.
+
+        Frame times are written to 1 us (the image files are named by them); the ground-truth
+        line carries that same rounded time, so a reader's frame and its pose meet exactly.
+        """
         stamp = f"{t:.6f}"
-        rgb_name = f"rgb/{stamp}.{self._ext}"
+        t_written = float(stamp)
+        if not t_written > self._last_stamp:  # same stamp would overwrite the images
+            raise ValueError(f"frame time {stamp} is not after the previous frame's")
+        for d in detections or []:
+            if not d.class_name or any(c.isspace() for c in d.class_name):
+                raise ValueError(f"class name {d.class_name!r} is empty or has white space")
+        rgb_name = f"rgb/{stamp}.{self.encoder.color_format}"
         depth_name = f"depth/{stamp}.png"
-        scale = self.calibration.camera.depth_scale
-        units = np.round(np.nan_to_num(depth_m, nan=0.0) * scale)
-        depth_u16 = np.where((units > 0) & (units <= 65535), units, 0).astype(np.uint16)
-        for name, image, params in (
-            (rgb_name, color, self._color_params),
-            (depth_name, depth_u16, self._depth_params),
-        ):
-            if not cv2.imwrite(str(self.folder / name), image, params):
-                raise InputError(self.folder / name, "cannot write image")
+        for name, data in ((rgb_name, images.color), (depth_name, images.depth)):
+            try:
+                (self.folder / name).write_bytes(data)
+            except OSError as exc:
+                raise InputError(self.folder / name, f"cannot write image ({exc})") from None
         self._file("rgb.txt").write(f"{stamp} {rgb_name}\n")
         self._file("depth.txt").write(f"{stamp} {depth_name}\n")
         if detections is not None:
@@ -98,7 +148,8 @@ class SequenceWriter:
                 )
         if T_world_camera is not None:
             row = " ".join(f"{v:.9f}" for v in poses_to_tum(T_world_camera)[0])
-            self._file("groundtruth.txt").write(f"{t:.9f} {row}\n")
+            self._file("groundtruth.txt").write(f"{t_written:.9f} {row}\n")
+        self._last_stamp = t_written
         self.flush()
 
     def add_imu(self, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
@@ -106,12 +157,21 @@ class SequenceWriter:
         f = self._file("imu.txt")
         for ti, w, a in zip(t, gyro, accel, strict=True):
             f.write(f"{ti:.6f} {w[0]:.9f} {w[1]:.9f} {w[2]:.9f} {a[0]:.9f} {a[1]:.9f} {a[2]:.9f}\n")
+        f.flush()
+
+    def add_accel(self, t: np.ndarray, accel: np.ndarray) -> None:
+        """Accelerometer-only samples (TUM's accelerometer.txt): t (N,), accel (N, 3) m/s^2."""
+        f = self._file("accelerometer.txt")
+        for ti, a in zip(t, accel, strict=True):
+            f.write(f"{ti:.6f} {a[0]:.9f} {a[1]:.9f} {a[2]:.9f}\n")
+        f.flush()
 
     def add_ranges(self, t: np.ndarray, ranges: np.ndarray) -> None:
         """Rangefinder readings: t (N,), ranges (N,) m."""
         f = self._file("range.txt")
         for ti, r in zip(t, ranges, strict=True):
             f.write(f"{ti:.6f} {r:.6f}\n")
+        f.flush()
 
     def ensure_lists(self, names: tuple[str, ...]) -> None:
         """Create (empty, with header) lists that a sensor may not have filled, e.g. detections."""

@@ -5,12 +5,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 import open3d as o3d
 
 from semantic.sim.textures import make_texture
 from semantic.sim.world import World
 from semantic.types import CameraIntrinsics
+
+numba.config.THREADING_LAYER = "workqueue"  # the TBB that open3d ships is too old for numba
 
 _TEX = 256  # texture side, px
 _MIP_LEVELS = 4  # pre-filtered levels so distant surfaces do not alias
@@ -97,61 +100,96 @@ class Renderer:
         depth = hit["t_hit"].numpy()
         prim = self._primitive_of(hit["geometry_ids"].numpy())
         normals = hit["primitive_normals"].numpy()
-        # The room encloses the camera, so nearly every ray hits: shade all, then blank misses.
-        missed = ~np.isfinite(depth)
-        z = np.where(missed, 0.0, depth).astype(np.float32)
-        points = dirs * z[:, None]
-        points += t.astype(np.float32)
-        texel = self._sample(prim, points, normals, z)
-        shade = np.abs(normals @ _LIGHT.astype(np.float32))
-        shade *= 0.45
-        shade += 0.55
-        colour = texel * shade[:, None]
-        colour[missed] = 0.0
-        albedo = texel.mean(axis=1) * np.float32(1.0 / 255.0)
+        colour = np.empty((len(dirs), 3), np.uint8)
+        albedo = np.empty(len(dirs), np.float32)
+        _shade(
+            prim,
+            depth,
+            normals,
+            dirs,
+            t.astype(np.float32),
+            self._dirs_unit,
+            self._params,
+            self._texels,
+            self._n_textures,
+            np.float32(cam.fx),
+            _LIGHT.astype(np.float32),
+            colour,
+            albedo,
+        )
         shape = (cam.height, cam.width)
         return RenderedView(
-            color=np.clip(colour, 0, 255).astype(np.uint8).reshape(*shape, 3),
+            color=colour.reshape(*shape, 3),
             depth=depth.reshape(shape),
             instance=self._instance[prim].reshape(shape),
             albedo=albedo.reshape(shape),
         )
 
-    def _sample(
-        self, prim: np.ndarray, points: np.ndarray, normals: np.ndarray, depth: np.ndarray
-    ) -> np.ndarray:
-        """(P, 3) float32 texture colour at world ``points`` (P, 3) on primitives ``prim`` (P,).
 
-        Primitives are placed by yaw only, so world-to-local is a rotation about z.
-        """
-        par = self._params[prim]  # one gather: cos, sin, tx, ty, tz, radius, 1/texel, cylinder
-        c, s = par[:, 0], par[:, 1]
-        dx = points[:, 0] - par[:, 2]
-        dy = points[:, 1] - par[:, 3]
+@numba.njit(cache=True, parallel=True, fastmath=True)
+def _shade(
+    prim: np.ndarray,
+    depth: np.ndarray,
+    normals: np.ndarray,
+    dirs: np.ndarray,
+    origin: np.ndarray,
+    dirs_unit: np.ndarray,
+    params: np.ndarray,
+    texels: np.ndarray,
+    n_textures: int,
+    fx: np.float32,
+    light: np.ndarray,
+    colour: np.ndarray,
+    albedo: np.ndarray,
+) -> None:
+    """Texture lookup and Lambert shading per pixel, written into ``colour`` and ``albedo``.
+
+    ``params`` rows: cos, sin (primitives are placed by yaw only), centre x y z, radius,
+    1/texel, is-cylinder. Textures: planar mapping on the face the normal points along,
+    cylinders unroll their side; the mip level follows the pixel footprint in texels.
+    """
+    for i in numba.prange(len(prim)):
+        z = depth[i]
+        if not np.isfinite(z):
+            colour[i, 0] = colour[i, 1] = colour[i, 2] = 0
+            albedo[i] = 0.0
+            continue
+        k = prim[i]
+        c, s = params[k, 0], params[k, 1]
+        dx = origin[0] + dirs[i, 0] * z - params[k, 2]
+        dy = origin[1] + dirs[i, 1] * z - params[k, 3]
+        lz = origin[2] + dirs[i, 2] * z - params[k, 4]
         lx = c * dx + s * dy
         ly = c * dy - s * dx
-        lz = points[:, 2] - par[:, 4]
-        nx = np.abs(c * normals[:, 0] + s * normals[:, 1])
-        ny = np.abs(c * normals[:, 1] - s * normals[:, 0])
-        nz = np.abs(normals[:, 2])
-        along_x = (nx >= ny) & (nx >= nz)
-        along_z = (nz > nx) & (nz >= ny)
-        # Planar mapping on the face the normal points along; cylinders unroll their side.
-        u = np.where(along_x, ly, lx)
-        v = np.where(along_z, ly, lz)
-        side = (par[:, 7] > 0) & ~along_z
-        if side.any():
-            u[side] = np.arctan2(ly[side], lx[side]) * par[side, 5]
-        scale = par[:, 6]
-        face_offset = np.where(along_x, 97, np.where(along_z, 194, 0))
-        iu = (np.floor(u * scale).astype(np.int32) + face_offset) & (_TEX - 1)
-        iv = np.floor(v * scale).astype(np.int32) & (_TEX - 1)
-        # Mip level from the pixel footprint on the surface, in texels.
-        cos = np.abs(np.einsum("pi,pi->p", normals, self._dirs_unit))
-        footprint = depth * scale / (self.camera.fx * np.maximum(cos, 0.2))
-        level = np.clip(np.log2(np.maximum(footprint, 1.0)), 0, _MIP_LEVELS - 1).astype(np.int32)
-        flat = ((level * self._n_textures + prim.astype(np.int32)) * _TEX + iv) * _TEX + iu
-        return self._texels[flat].astype(np.float32)
+        n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
+        nx = abs(c * n0 + s * n1)
+        ny = abs(c * n1 - s * n0)
+        nz = abs(n2)
+        if nx >= ny and nx >= nz:
+            u, v, face = ly, lz, 97
+        elif nz > nx and nz >= ny:
+            u, v, face = lx, ly, 194
+        else:
+            u, v, face = lx, lz, 0
+        if params[k, 7] > 0 and face != 194:
+            u = np.arctan2(ly, lx) * params[k, 5]
+        scale = params[k, 6]
+        iu = (int(np.floor(u * scale)) + face) & (_TEX - 1)
+        iv = int(np.floor(v * scale)) & (_TEX - 1)
+        cos = abs(n0 * dirs_unit[i, 0] + n1 * dirs_unit[i, 1] + n2 * dirs_unit[i, 2])
+        footprint = z * scale / (fx * max(cos, 0.2))
+        level = 0
+        while footprint >= 2.0 and level < _MIP_LEVELS - 1:
+            footprint *= 0.5
+            level += 1
+        row = ((level * n_textures + k) * _TEX + iv) * _TEX + iu
+        shade = 0.55 + 0.45 * abs(n0 * light[0] + n1 * light[1] + n2 * light[2])
+        total = 0.0
+        for ch in range(3):
+            value = texels[row, ch]
+            total += value
+            colour[i, ch] = min(255.0, value * shade)
+        albedo[i] = total / 765.0
 
 
 def _mesh(shape: str, size: np.ndarray, T: np.ndarray) -> o3d.t.geometry.TriangleMesh:

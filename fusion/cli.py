@@ -1,0 +1,133 @@
+"""The ``semfuse`` command line: thin wrappers over library functions, one-line errors."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from fusion.config import Config, load_config
+from semantic import __version__
+from semantic.errors import SemfuseError
+
+app = typer.Typer(
+    help="Semantic indoor localization of drones: simulate, inspect, map, localize.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+ConfigOption = Annotated[
+    Path | None, typer.Option("--config", "-c", help="YAML config file (see configs/).")
+]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a config value: section.key=value (repeatable)."),
+]
+
+
+def _versions() -> str:
+    # Importing the native dependencies here makes a broken install show at once.
+    import importlib
+    from importlib.metadata import version
+
+    names = ("gtsam", "open3d", "onnxruntime", "numpy")
+    for name in names:
+        importlib.import_module(name)
+    return f"semfuse {__version__} (" + ", ".join(f"{n} {version(n)}" for n in names) + ")"
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(_versions())
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_version_callback,
+            is_eager=True,
+            help="Show versions (semfuse and its native dependencies) and exit.",
+        ),
+    ] = False,
+) -> None:
+    """semfuse: localize from object semantics, fused with IMU and rangefinder."""
+
+
+def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn the project's own errors into one line on stderr and exit status 1."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except SemfuseError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+
+def _config(path: Path | None, overrides: list[str] | None) -> Config:
+    return load_config(path, overrides or [])
+
+
+@app.command()
+@one_line_errors
+def simulate(
+    world: Annotated[str, typer.Argument(help="World name in configs/worlds/ or a YAML path.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Sequence folder to write.")],
+    trajectory: Annotated[
+        str, typer.Option(help="Path kind: 'mapping' (slow survey) or 'flight'.")
+    ] = "flight",
+    duration: Annotated[float, typer.Option(help="Length of the run (s).")] = 20.0,
+    seed: Annotated[int, typer.Option(help="Seed of all sensor noise.")] = 0,
+    fps: Annotated[float | None, typer.Option(help="Camera rate (Hz); config default 30.")] = None,
+    kidnap_at: Annotated[
+        float | None, typer.Option(help="Inject a kidnap (pose jump) at this time (s).")
+    ] = None,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Simulate a run through a world and write it in the sequence format."""
+    from semantic.sim.simulate import simulate as run_simulation
+
+    overrides = list(set_ or [])
+    if fps is not None:
+        overrides.append(f"simulation.camera.fps={fps}")
+    if kidnap_at is not None:
+        overrides.append(f"simulation.trajectory.kidnap_at={kidnap_at}")
+    cfg = _config(config, overrides)
+    if trajectory not in ("mapping", "flight"):
+        raise typer.BadParameter("must be 'mapping' or 'flight'", param_hint="--trajectory")
+    summary = run_simulation(world, output, trajectory, duration, seed, cfg.simulation)  # type: ignore[arg-type]
+    typer.echo(
+        f"wrote {summary.frames} frames, {summary.imu_samples} IMU and {summary.range_samples} "
+        f"range samples to {summary.folder} in {summary.elapsed:.1f} s "
+        f"({summary.frames_per_second:.1f} frames/s)"
+    )
+
+
+@app.command()
+@one_line_errors
+def info(
+    path: Annotated[Path, typer.Argument(help="A sequence folder.")],
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Summarise what a sequence holds: frames, rates, time span, sensors, calibration."""
+    from fusion.info import describe_sequence
+
+    cfg = _config(config, set_)
+    typer.echo(describe_sequence(path, cfg.reader).format())
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,49 @@
+"""The complete run configuration: every section, loaded from YAML with ``--set`` overrides."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+
+from semantic.config import StrictModel, apply_overrides, read_yaml, validate
+from semantic.errors import ConfigError
+from semantic.sim.config import SimulationConfig
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+
+
+class ReaderConfig(StrictModel):
+    max_association_dt: float = Field(
+        0.02, gt=0, le=1.0, description="colour/depth pairing tolerance (s)"
+    )
+    groundtruth_max_gap: float = Field(
+        0.1, gt=0, le=10.0, description="longest ground-truth gap interpolated across (s)"
+    )
+    camera: Literal["freiburg1", "freiburg2", "freiburg3"] | None = Field(
+        None, description="force TUM intrinsics instead of calibration.yaml / the folder name"
+    )
+
+
+class Config(StrictModel):
+    reader: ReaderConfig = ReaderConfig()
+    simulation: SimulationConfig = SimulationConfig()
+
+
+def load_config(path: Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Defaults, then the YAML file (if any), then ``section.key=value`` overrides."""
+    data = {}
+    source = "defaults"
+    if path is not None:
+        data = read_yaml(path)
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ConfigError(path, "-", "the top level must be a mapping of sections")
+        source = str(path)
+    if overrides:
+        data = apply_overrides(data, overrides)
+        source += " with --set"
+    return validate(Config, data, source)

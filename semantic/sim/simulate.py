@@ -1,0 +1,248 @@
+"""Runs a simulation and writes it as a sequence folder (the only part of sim/ that does I/O)."""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from semantic.config import dump_yaml
+from semantic.errors import ConfigError
+from semantic.geometry import make_pose
+from semantic.io.writer import EncodedFrame, FrameEncoder, SequenceWriter
+from semantic.sim.config import SimulationConfig
+from semantic.sim.detections import simulate_detections
+from semantic.sim.renderer import Renderer
+from semantic.sim.sensors import (
+    NoiseBank,
+    camera_image,
+    depth_image,
+    imu_measurements,
+    range_measurements,
+)
+from semantic.sim.trajectory import BodyTrajectory, flight_path, kidnap_about, mapping_path
+from semantic.sim.world import World, load_world
+from semantic.types import Calibration, CameraIntrinsics, Detection, ImuNoise, RangefinderSpec
+
+TrajectoryKind = Literal["mapping", "flight"]
+
+# Independent random streams, so changing one sensor's settings leaves the others' noise alone.
+_STREAM_IMU, _STREAM_RANGE, _STREAM_IMAGE, _STREAM_DEPTH, _STREAM_DETECT = range(5)
+
+
+@dataclass(frozen=True)
+class SimulationSummary:
+    folder: Path
+    frames: int
+    duration: float  # s of simulated time
+    elapsed: float  # s of wall time
+    imu_samples: int
+    range_samples: int
+
+    @property
+    def frames_per_second(self) -> float:
+        return self.frames / self.elapsed if self.elapsed > 0 else float("inf")
+
+
+def calibration_for(cfg: SimulationConfig) -> Calibration:
+    """The simulated rig: forward camera pitched down, downward rangefinder, body-frame IMU."""
+    c = cfg.camera
+    camera = CameraIntrinsics(
+        c.width,
+        c.height,
+        c.fx,
+        c.fy,
+        (c.width - 1) / 2.0,
+        (c.height - 1) / 2.0,
+        depth_scale=cfg.depth.depth_scale,
+    )
+    p = np.deg2rad(c.pitch_deg)
+    # Optical axes in the body (x forward, y left, z up): z forward and pitched down.
+    z_cam = np.array([np.cos(p), 0.0, -np.sin(p)])
+    x_cam = np.array([0.0, -1.0, 0.0])
+    R_body_camera = np.stack([x_cam, np.cross(z_cam, x_cam), z_cam], axis=1)
+    rf = cfg.rangefinder
+    R_body_rf = np.diag([1.0, -1.0, -1.0])  # +z of the sensor points down
+    imu = cfg.imu
+    return Calibration(
+        camera=camera,
+        T_body_camera=make_pose(R_body_camera, np.array(c.offset)),
+        rangefinder=RangefinderSpec(
+            make_pose(R_body_rf, np.array(rf.offset)), rf.min_range, rf.max_range
+        ),
+        imu=ImuNoise(
+            imu.rate_hz,
+            imu.gyro_noise_density,
+            imu.accel_noise_density,
+            imu.gyro_random_walk,
+            imu.accel_random_walk,
+        ),
+        gravity=cfg.gravity,
+    )
+
+
+def build_trajectory(
+    world: World, kind: TrajectoryKind, duration: float, cfg: SimulationConfig
+) -> BodyTrajectory:
+    area = world.spec.free_area
+    if kind == "mapping":
+        t, samples = mapping_path(area, duration)
+    elif kind == "flight":
+        tr = cfg.trajectory
+        start = tr.aggressive_at if tr.aggressive_at is not None else 0.4 * duration
+        fits = start + tr.aggressive_duration <= duration
+        t, samples = flight_path(area, duration, start if fits else None, tr.aggressive_duration)
+    else:
+        raise ConfigError("--trajectory", "trajectory", f"unknown kind {kind!r}")
+    kidnap = None
+    if cfg.trajectory.kidnap_at is not None:
+        if not 0 < cfg.trajectory.kidnap_at < duration:
+            raise ConfigError("simulation", "trajectory.kidnap_at", "must lie inside the run")
+        kidnap = kidnap_about(area, cfg.trajectory.kidnap_at, cfg.trajectory.kidnap_yaw_deg)
+    return BodyTrajectory(t, samples, cfg.gravity, kidnap)
+
+
+class _FrameRenderer:
+    """Per-process state: one renderer; per-frame noise comes from (seed, stream, frame)."""
+
+    def __init__(self, world: World, cfg: SimulationConfig, seed: int, n_threads: int) -> None:
+        self.world = world
+        self.cfg = cfg
+        self.seed = seed
+        self.calibration = calibration_for(cfg)
+        self.renderer = Renderer(world, self.calibration.camera, n_threads=n_threads)
+        n_pixels = cfg.camera.width * cfg.camera.height
+        self.noise = NoiseBank(8 * n_pixels, seed)
+        self.encoder = FrameEncoder(
+            cfg.depth.depth_scale, cfg.camera.color_format, cfg.camera.jpeg_quality
+        )
+
+    def __call__(self, job: tuple[int, np.ndarray]) -> tuple[EncodedFrame, list[Detection]]:
+        index, T_world_camera = job
+
+        def rng(stream: int) -> np.random.Generator:
+            return np.random.default_rng([self.seed, stream, index])
+
+        view = self.renderer.render(T_world_camera)
+        color = camera_image(view, self.cfg.camera, rng(_STREAM_IMAGE), self.noise)
+        depth = depth_image(view, self.cfg.depth, rng(_STREAM_DEPTH), self.noise)
+        detections = simulate_detections(
+            view.instance,
+            self.world,
+            T_world_camera,
+            self.calibration.camera,
+            self.cfg.detector,
+            rng(_STREAM_DETECT),
+        )
+        return self.encoder.encode(color, depth), detections
+
+
+_worker: _FrameRenderer | None = None
+
+
+def _init_worker(world_source: str, cfg: SimulationConfig, seed: int) -> None:
+    global _worker
+    _worker = _FrameRenderer(load_world(world_source), cfg, seed, n_threads=1)
+
+
+def _render_in_worker(job: tuple[int, np.ndarray]) -> tuple[EncodedFrame, list[Detection]]:
+    assert _worker is not None
+    return _worker(job)
+
+
+def simulate(
+    world_source: str | Path,
+    folder: Path,
+    kind: TrajectoryKind = "flight",
+    duration: float = 20.0,
+    seed: int = 0,
+    cfg: SimulationConfig | None = None,
+    progress: bool = True,
+) -> SimulationSummary:
+    """Simulate a run of ``duration`` seconds in a world and write it to ``folder``.
+
+    The same arguments give byte-identical files. Frames stream to disk as they are made, so
+    an interrupted run leaves a valid, shorter sequence.
+    """
+    cfg = cfg or SimulationConfig()
+    if duration <= 0:
+        raise ConfigError("--duration", "duration", "must be positive")
+    world = load_world(world_source)
+    folder = Path(folder)
+    if folder.exists() and any(folder.iterdir()):
+        raise ConfigError("-o", str(folder), "output folder exists and is not empty")
+    started = time.perf_counter()
+    traj = build_trajectory(world, kind, duration, cfg)
+    calib = calibration_for(cfg)
+    n_frames = int(np.floor(duration * cfg.camera.fps + 1e-9)) + 1
+    t_frames = np.arange(n_frames) / cfg.camera.fps
+    T_world_camera = traj.pose(t_frames) @ calib.T_body_camera
+    t_imu = np.arange(int(np.floor(duration * cfg.imu.rate_hz + 1e-9)) + 1) / cfg.imu.rate_hz
+    gyro, accel, _, _ = imu_measurements(
+        traj, t_imu, cfg.imu, np.random.default_rng([seed, _STREAM_IMU])
+    )
+    n_range = int(np.floor(duration * cfg.rangefinder.rate_hz + 1e-9)) + 1
+    inline = _FrameRenderer(world, cfg, seed, n_threads=0) if cfg.workers == 1 else None
+    caster = inline.renderer.cast if inline else Renderer(world, calib.camera).cast
+    t_range, ranges = range_measurements(
+        traj,
+        np.arange(n_range) / cfg.rangefinder.rate_hz,
+        calib.rangefinder.T_body_rangefinder,
+        cfg.rangefinder,
+        caster,
+        np.random.default_rng([seed, _STREAM_RANGE]),
+    )
+
+    def stamp(t: np.ndarray) -> np.ndarray:  # whole microseconds, as written
+        return np.round(cfg.start_time + t, 6)
+
+    folder.mkdir(parents=True, exist_ok=True)
+    _write_metadata(folder, world_source, kind, duration, seed, cfg)
+    jobs = list(enumerate(T_world_camera))
+    encoder = FrameEncoder(cfg.depth.depth_scale, cfg.camera.color_format, cfg.camera.jpeg_quality)
+    with SequenceWriter(folder, calib, encoder) as writer:
+        writer.ensure_lists(("rgb.txt", "depth.txt", "detections.txt", "groundtruth.txt"))
+        i_imu = i_range = 0
+        if inline is not None:
+            results = map(inline, jobs)
+            pool = None
+        else:
+            pool = ProcessPoolExecutor(
+                cfg.workers, get_context("spawn"), _init_worker, (str(world_source), cfg, seed)
+            )
+            results = pool.map(_render_in_worker, jobs, chunksize=2)
+        try:
+            bar = tqdm(
+                results, total=n_frames, desc=f"simulate {kind}", unit="frame", disable=not progress
+            )
+            for (index, T), (images, detections) in zip(jobs, bar, strict=True):
+                t = t_frames[index]
+                j_imu = np.searchsorted(t_imu, t, side="right")
+                writer.add_imu(stamp(t_imu[i_imu:j_imu]), gyro[i_imu:j_imu], accel[i_imu:j_imu])
+                j_range = np.searchsorted(t_range, t, side="right")
+                writer.add_ranges(stamp(t_range[i_range:j_range]), ranges[i_range:j_range])
+                i_imu, i_range = j_imu, j_range
+                writer.add_encoded(float(stamp(np.array(t))), images, detections, T)
+        finally:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+    return SimulationSummary(
+        folder, n_frames, duration, time.perf_counter() - started, len(t_imu), len(t_range)
+    )
+
+
+def _write_metadata(
+    folder: Path, world: str | Path, kind: str, duration: float, seed: int, cfg: SimulationConfig
+) -> None:
+    """``simulation.yaml``: what made this sequence, so evaluation can find the world."""
+    meta = {"world": str(world), "trajectory": kind, "duration": duration, "seed": seed}
+    settings = "".join(f"  {line}\n" for line in dump_yaml(cfg).splitlines())
+    text = yaml.safe_dump(meta, sort_keys=False) + "simulation:\n" + settings
+    (folder / "simulation.yaml").write_text(text, encoding="utf-8")
