@@ -109,7 +109,7 @@ def build_trajectory(
     return BodyTrajectory(t, samples, cfg.gravity, kidnap)
 
 
-class _FrameRenderer:
+class FrameSimulator:
     """Per-process state: one renderer; per-frame noise comes from (seed, stream, frame)."""
 
     def __init__(self, world: World, cfg: SimulationConfig, seed: int, n_threads: int) -> None:
@@ -144,12 +144,12 @@ class _FrameRenderer:
         return self.encoder.encode(color, depth), detections
 
 
-_worker: _FrameRenderer | None = None
+_worker: FrameSimulator | None = None
 
 
 def _init_worker(world_source: str, cfg: SimulationConfig, seed: int) -> None:
     global _worker
-    _worker = _FrameRenderer(load_world(world_source), cfg, seed, n_threads=1)
+    _worker = FrameSimulator(load_world(world_source), cfg, seed, n_threads=1)
 
 
 def _render_in_worker(job: tuple[int, np.ndarray]) -> tuple[EncodedFrame, list[Detection]]:
@@ -189,7 +189,7 @@ def simulate(
         traj, t_imu, cfg.imu, np.random.default_rng([seed, _STREAM_IMU])
     )
     n_range = int(np.floor(duration * cfg.rangefinder.rate_hz + 1e-9)) + 1
-    inline = _FrameRenderer(world, cfg, seed, n_threads=0) if cfg.workers == 1 else None
+    inline = FrameSimulator(world, cfg, seed, n_threads=0) if cfg.workers == 1 else None
     caster = inline.renderer.cast if inline else Renderer(world, calib.camera).cast
     t_range, ranges = range_measurements(
         traj,

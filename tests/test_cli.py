@@ -1,0 +1,96 @@
+"""The command line: --version, info and simulate, as a user runs them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from fusion.cli import app
+from fusion.config import DEFAULT_CONFIG, Config, load_config
+
+runner = CliRunner()
+SMALL = [
+    "--set",
+    "simulation.camera.width=160",
+    "--set",
+    "simulation.camera.height=120",
+    "--set",
+    "simulation.camera.fx=131.25",
+    "--set",
+    "simulation.camera.fy=131.25",
+    "--set",
+    "simulation.workers=1",
+]
+
+
+def test_version_imports_the_native_dependencies():
+    out = subprocess.run(
+        [sys.executable, "-m", "fusion.cli", "--version"], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    for name in ("semfuse", "gtsam", "open3d", "onnxruntime"):
+        assert name in out.stdout
+
+
+def test_every_command_has_help():
+    for command in ([], ["simulate"], ["info"]):
+        result = runner.invoke(app, [*command, "--help"])
+        assert result.exit_code == 0 and "Usage" in result.output
+
+
+def test_simulate_then_info(tmp_path: Path):
+    seq = tmp_path / "office_flight"
+    result = runner.invoke(
+        app, ["simulate", "office", "-o", str(seq), "--duration", "1", "--fps", "10", *SMALL]
+    )
+    assert result.exit_code == 0, result.output
+    assert "wrote 11 frames" in result.output
+    result = runner.invoke(app, ["info", str(seq)])
+    assert result.exit_code == 0, result.output
+    for text in (
+        "11 colour/depth pairs at 10.0 Hz",
+        "imu ",
+        "200.0 Hz",
+        "range ",
+        "detections",
+        "160x120",
+        "groundtruth",
+    ):
+        assert text in result.output
+
+
+def test_info_on_real_tum_data(shared_data: Path):
+    result = runner.invoke(app, ["info", str(shared_data / "tum_fr1_desk_9")])
+    assert result.exit_code == 0, result.output
+    assert "9 colour/depth pairs" in result.output and "fx 517.3" in result.output
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["info", "/nonexistent/seq"], "/nonexistent/seq: sequence folder not found"),
+        (["simulate", "atlantis", "-o", "X"], "no world named 'atlantis'"),
+        (
+            ["simulate", "office", "-o", "X", "--set", "simulation.camera.fps=-3"],
+            "simulation.camera.fps: Input should be greater than 0",
+        ),
+        (
+            ["simulate", "office", "-o", "X", "--set", "simulation.camera.fsp=3"],
+            "simulation.camera.fsp: unknown key",
+        ),
+    ],
+)
+def test_errors_are_one_line(args: list[str], message: str, tmp_path: Path):
+    args = [str(tmp_path / a) if a == "X" else a for a in args]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 1
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+
+
+def test_default_config_file_matches_the_models():
+    assert load_config(DEFAULT_CONFIG) == Config()
