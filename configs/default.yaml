@@ -1,4 +1,4 @@
-# semfuse defaults: every field with its unit. Copy and edit, or override with --set.
+# semfuse defaults: every setting with its unit. Copy and edit, or override with --set.
 reader:
   max_association_dt: 0.02  # colour/depth pairing tolerance (s)
   groundtruth_max_gap: 0.1  # longest ground-truth gap interpolated across (s)
@@ -60,3 +60,92 @@ simulation:
   gravity: 9.81  # gravity magnitude (m/s^2)
   start_time: 1000.0  # timestamp of the first sample (s)
   workers: 2  # rendering processes
+frontend:
+  detector:
+    source: auto  # auto: replay detections.txt when the sequence has one, else the model
+    kind: auto  # network output layout; auto picks it from the output shape
+    model_path: null  # ONNX model file
+    names_path: null  # class names file, one per line
+    conf_threshold: 0.35  # box score threshold (-)
+    iou_threshold: 0.45  # NMS overlap threshold (-)
+    max_detections: 100  # boxes kept per frame
+    threads: 2  # onnxruntime intra-op threads
+    class_map: {}  # rename detector classes to map classes
+  lift:
+    method: median  # robust statistic of the disc's depths (-)
+    disc_radius_fraction: 0.3333333333333333  # disc radius / shorter box side (-)
+    trim_fraction: 0.2  # trimmed mean: fraction cut from each end (-)
+    background_mask: false  # keep only the nearest depth mode of the disc, not the wall behind (-)
+    mode_bin: 0.03  # depth histogram bin width, relative to depth (-)
+    mode_density: 0.01  # a bin is part of a mode with this fraction of the disc (-)
+    mode_min_fraction: 0.2  # smallest mode, as a fraction of the disc's valid pixels (-)
+    min_valid_pixels: 20  # objects with fewer valid depth samples are dropped (px)
+    max_samples: 1500  # disc points sampled at most, on a regular grid (px)
+    min_depth: 0.3  # depths below are invalid (m)
+    max_depth: 8.0  # depths above are invalid (m)
+    sigma_base: 0.002  # depth noise std at zero range (m)
+    sigma_quadratic: 0.003  # depth noise growth: std = base + k z^2 (1/m)
+    center_sigma_fraction: 0.05  # std of the box centre per box side (-)
+  descriptors:
+    kind: sift  # keypoint detector and descriptor (-)
+    max_keypoints: 128  # strongest keypoints kept per box (-)
+    ratio: 0.8  # Lowe's ratio test threshold (-)
+    min_box_side: 16.0  # boxes with a shorter side get no descriptors (px)
+    box_shrink: 0.05  # fraction of each box side cut from every edge (-)
+    min_keypoint_size: 0.03  # smallest keypoint diameter / shorter box side (-)
+    image_scale: 1.0  # keypoints are found on the image resized by this (-)
+    contrast_threshold: 0.01  # SIFT: smallest difference-of-Gaussian contrast (-)
+    fast_threshold: 20  # ORB: FAST corner threshold (8-bit intensity)
+    orb_features: 1500  # ORB: keypoints detected per frame at most (-)
+  matching:
+    use_descriptors: true  # rank and gate candidates by descriptors
+    min_similarity: 0.04  # descriptor similarity below which a pair is no candidate
+    max_candidates: 4  # candidate landmarks per object
+    track_radius: 0.6  # with a predicted pose: gate around each object's prediction (m)
+    track_growth: 3.0  # growth of that gate with the prediction's age (m/s)
+    edge_sigmas: 3.0  # edge tolerance in standard deviations
+    edge_floor: 0.08  # smallest edge tolerance (m)
+    height_floor: 0.08  # smallest relative-height tolerance (m)
+    seeds: 8  # seeds the consistent set is grown from
+    exact_clique_max: 28  # exact maximum clique when candidates are at most this many
+  pose:
+    ransac_iterations: 200  # random triplets tried; all when fewer exist (-)
+    inlier_threshold: 0.05  # inlier distance when no point covariances are given (m)
+    chi2_threshold: 11.345  # inlier squared Mahalanobis distance with covariances, chi2 3 dof 0.99 (-)
+    min_inliers: 3  # fewest inliers of an accepted pose (-)
+    collinearity_ratio: 0.05  # 2nd/1st singular value of centred points below which they count as a line (-)
+    sigma_floor: 0.002  # smallest point noise std assumed without covariances (m)
+    seed: 0  # random seed when the caller passes no generator (-)
+  icp:
+    pixel_stride: 5  # depth pixels averaged into one point per n x n block (px)
+    max_depth: 4.0  # farther depth is ignored (m)
+    voxel_size: 0.05  # source and target voxel size (m)
+    max_source_points: 2000  # source points kept after voxelisation, evenly spread (-)
+    max_correspondence_distance: 0.15  # pair distance of the first stage, the capture range (m)
+    fine_correspondence_distance: 0.08  # pair distance of the final stage and the fitness (m)
+    max_iterations: 30  # Gauss-Newton steps over both stages (-)
+    convergence: 0.0003  # a stage ends when no step component exceeds this (rad or m)
+    normal_radius: 0.15  # target plane-fit neighbourhood (m)
+    normal_neighbours: 40  # neighbours per normal (-)
+    smoothing_iterations: 2  # times target points are projected onto their local plane (-)
+    min_fitness: 0.3  # fraction of source points with a pair, to accept (-)
+    max_rmse: 0.03  # point-to-plane rms to accept (m)
+    sigma_floor: 0.005  # smallest residual std used for the covariance (m)
+    degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is unconstrained (-)
+    degenerate_sigma: 10.0  # std reported along unconstrained directions (m; rotation: m at rms range)
+  use_icp: true  # refine semantic poses by ICP against map clouds
+  min_objects: 3  # frames with fewer lifted objects are skipped
+  border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
+  tracking_timeout: 1.0  # a fix this recent gates candidates spatially (s)
+mapping:
+  gate_sigmas: 3.0  # Mahalanobis gate for association (-)
+  max_distance: 0.7  # farthest association distance (m)
+  min_observations: 8  # landmarks seen less often are dropped
+  min_score: 0.3  # detections below are not mapped
+  max_descriptors: 300  # descriptors kept per landmark
+  novelty: 0.5  # a view's descriptors are added if similarity is below
+  position_floor: 0.03  # std added to every landmark position (m)
+  merge_distance: 0.35  # same-class landmarks closer than this are merged (m)
+  merge_similarity: 0.25  # or within max_distance and this descriptor-similar: merged too (-)
+  keyframe_distance: 0.4  # keyframe every this much travel (m)
+  keyframe_angle: 20.0  # or this much rotation (deg)

@@ -118,15 +118,66 @@ def simulate(
 @app.command()
 @one_line_errors
 def info(
-    path: Annotated[Path, typer.Argument(help="A sequence folder.")],
+    path: Annotated[Path, typer.Argument(help="A sequence folder or a semantic map (.npz).")],
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
-    """Summarise what a sequence holds: frames, rates, time span, sensors, calibration."""
+    """Summarise a sequence (frames, rates, time span, sensors, calibration) or a map."""
+    if path.suffix == ".npz":
+        from semantic.semantic_map import SemanticMap
+
+        typer.echo(SemanticMap.load(path).summary())
+        return
     from fusion.info import describe_sequence
 
     cfg = _config(config, set_)
     typer.echo(describe_sequence(path, cfg.reader).format())
+
+
+@app.command("map")
+@one_line_errors
+def map_command(
+    sequence: Annotated[Path, typer.Argument(help="A mapping run (sequence folder).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Map file to write (.npz).")],
+    poses: Annotated[
+        Path | None, typer.Option(help="TUM trajectory of the run; default its ground truth.")
+    ] = None,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Build a semantic map from a mapping run with known poses."""
+    from fusion.pipeline.mapping import map_sequence
+
+    smap = map_sequence(sequence, output, _config(config, set_), poses)
+    typer.echo(f"wrote {output}\n{smap.summary()}")
+
+
+@app.command()
+@one_line_errors
+def run(
+    sequence: Annotated[Path, typer.Argument(help="A sequence folder to localize.")],
+    map_path: Annotated[Path, typer.Option("--map", "-m", help="Semantic map (.npz).")],
+    mode: Annotated[str, typer.Option(help="'semantic' (front-end fixes only).")] = "semantic",
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Folder that receives the result folders.")
+    ] = Path("results"),
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Localize a sequence against a map; writes results/<sequence>_<time>/ and results/latest."""
+    from fusion.pipeline.localize import run_semantic
+
+    if mode != "semantic":
+        raise typer.BadParameter("only 'semantic' is available", param_hint="--mode")
+    summary = run_semantic(sequence, map_path, _config(config, set_), output)
+    line = f"{summary.localized}/{summary.frames} frames localized"
+    sem = summary.metrics.get("semantic", {})
+    if "position_median_m" in sem:
+        line += (
+            f", median error {100 * sem['position_median_m']:.1f} cm / "
+            f"{sem['rotation_median_deg']:.2f} deg, wrong fixes {sem['wrong_fixes']}"
+        )
+    typer.echo(f"{line}\nresults in {summary.folder}")
 
 
 if __name__ == "__main__":

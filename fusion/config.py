@@ -9,6 +9,7 @@ from pydantic import Field
 
 from semantic.config import StrictModel, apply_overrides, read_yaml, validate
 from semantic.errors import ConfigError
+from semantic.frontend_config import FrontendConfig, MappingConfig
 from semantic.sim.config import SimulationConfig
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -30,6 +31,8 @@ class ReaderConfig(StrictModel):
 class Config(StrictModel):
     reader: ReaderConfig = ReaderConfig()
     simulation: SimulationConfig = SimulationConfig()
+    frontend: FrontendConfig = FrontendConfig()
+    mapping: MappingConfig = MappingConfig()
 
 
 def load_config(path: Path | None = None, overrides: list[str] | None = None) -> Config:

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.config import DEFAULT_CONFIG, Config, load_config
+from fusion.defaults import default_config_text
 
 runner = CliRunner()
 SMALL = [
@@ -94,3 +95,5 @@ def test_errors_are_one_line(args: list[str], message: str, tmp_path: Path):
 
 def test_default_config_file_matches_the_models():
     assert load_config(DEFAULT_CONFIG) == Config()
+    # every setting is listed: regenerate with `python -m fusion.defaults`
+    assert DEFAULT_CONFIG.read_text() == default_config_text()

@@ -103,8 +103,9 @@ def _min_jerk(s: np.ndarray) -> np.ndarray:
 def mapping_path(
     area: FreeArea, duration: float, speed: float = 0.3
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Slow survey round the free area at ``speed`` (m/s), camera facing outwards and swinging
-    to oblique views; starts and ends at rest. A 60 s survey of the office makes two loops.
+    """Slow survey round the free area at about ``speed`` (m/s), camera facing outwards and
+    swinging to oblique views, the second loop nearer the centre; starts and ends at rest.
+    A 60 s survey of the office makes about two loops.
 
     Returns design times (N,) and samples (N, 4) of x, y, z, yaw.
     """
@@ -113,10 +114,12 @@ def mapping_path(
     ramp = _min_jerk(t / ease) * _min_jerk((duration - t) / ease)
     rx, ry = area.radii
     theta = np.cumsum(ramp) / _KNOT_RATE * speed / (0.5 * (rx + ry))
+    # The second loop runs closer to the centre, to see nearby objects whole from farther.
+    scale = 1.0 - 0.45 * _min_jerk((theta - 1.5 * np.pi) / np.pi)
     cx, cy = area.center
     z_lo, z_hi = area.height
-    x = cx + rx * np.cos(theta)
-    y = cy + ry * np.sin(theta)
+    x = cx + scale * rx * np.cos(theta)
+    y = cy + scale * ry * np.sin(theta)
     z = (z_lo + z_hi) / 2.0 + (z_hi - z_lo) / 2.0 * 0.6 * np.sin(1.5 * theta)
     yaw = theta + np.deg2rad(35.0) * np.sin(theta / 2.0)
     return t, np.stack([x, y, z, yaw], axis=1)

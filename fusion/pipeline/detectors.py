@@ -1,0 +1,33 @@
+"""Which detector a sequence gets: replayed boxes when it has them, else the configured model."""
+
+from __future__ import annotations
+
+from semantic.detect import Detector, ReplayDetector, create_detector
+from semantic.errors import ConfigError
+from semantic.frontend_config import DetectorConfig
+from semantic.io import SequenceReader
+
+
+def detector_for(sequence: SequenceReader, cfg: DetectorConfig) -> Detector:
+    replay = cfg.source == "replay" or (cfg.source == "auto" and sequence.detections is not None)
+    if replay:
+        if sequence.detections is None:
+            raise ConfigError(
+                "frontend.detector", "source", f"replay needs {sequence.path}/detections.txt"
+            )
+        return ReplayDetector(sequence.detections)
+    if cfg.model_path is None:
+        raise ConfigError(
+            "frontend.detector",
+            "model_path",
+            f"{sequence.path} has no detections.txt: give a model (frontend.detector.model_path)",
+        )
+    return create_detector(
+        cfg.kind,
+        cfg.model_path,
+        cfg.names_path,
+        cfg.conf_threshold,
+        cfg.iou_threshold,
+        cfg.max_detections,
+        cfg.threads,
+    )

@@ -1,0 +1,54 @@
+"""Settings of the whole semantic front-end, one section per stage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+
+from semantic.config import StrictModel
+from semantic.describe import DescriptorConfig
+from semantic.icp import IcpConfig
+from semantic.lift import LiftConfig
+from semantic.mapping import MappingConfig
+from semantic.match import MatchConfig
+from semantic.pose import PoseConfig
+
+
+class DetectorConfig(StrictModel):
+    source: Literal["auto", "replay", "model"] = Field(
+        "auto", description="auto: replay detections.txt when the sequence has one, else the model"
+    )
+    kind: Literal["auto", "yolo", "fastestdet"] = Field(
+        "auto", description="network output layout; auto picks it from the output shape"
+    )
+    model_path: Path | None = Field(None, description="ONNX model file")
+    names_path: Path | None = Field(None, description="class names file, one per line")
+    conf_threshold: float = Field(0.35, ge=0, le=1, description="box score threshold (-)")
+    iou_threshold: float = Field(0.45, ge=0, le=1, description="NMS overlap threshold (-)")
+    max_detections: int = Field(100, ge=1, description="boxes kept per frame")
+    threads: int = Field(2, ge=1, le=64, description="onnxruntime intra-op threads")
+    class_map: dict[str, str] = Field(
+        default_factory=dict, description="rename detector classes to map classes"
+    )
+
+
+class FrontendConfig(StrictModel):
+    detector: DetectorConfig = DetectorConfig()
+    lift: LiftConfig = LiftConfig()
+    descriptors: DescriptorConfig = DescriptorConfig()
+    matching: MatchConfig = MatchConfig()
+    pose: PoseConfig = PoseConfig()
+    icp: IcpConfig = IcpConfig()
+    use_icp: bool = Field(True, description="refine semantic poses by ICP against map clouds")
+    min_objects: int = Field(3, ge=3, description="frames with fewer lifted objects are skipped")
+    border_margin: float = Field(
+        2.0, ge=0, description="boxes this close to the image edge count as truncated (px)"
+    )
+    tracking_timeout: float = Field(
+        1.0, ge=0, description="a fix this recent gates candidates spatially (s)"
+    )
+
+
+__all__ = ["DetectorConfig", "FrontendConfig", "MappingConfig"]

@@ -1,0 +1,459 @@
+"""Point-to-plane ICP of a depth frame against a prepared target cloud, with its covariance.
+
+The target (a keyframe or local map, world frame) is prepared once by :func:`make_target`:
+voxel-downsampled, smoothed onto local planes, normals estimated and a nearest-neighbour
+lookup grid precomputed, so each frame's :func:`refine` is a few vectorised Gauss-Newton
+steps with no tree search. (Open3D's ``registration_icp``, legacy or tensor, rebuilds a
+search tree of the target on every call: 9 ms and more per frame on 2 cores with a
+17k-point target, against about 5 ms here for the whole refine.)
+
+Covariances are 6x6 in GTSAM's Pose3 tangent order [rotation (rad), translation (m)] for
+the right perturbation ``T_world_camera @ Exp(xi)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import open3d as o3d
+from pydantic import Field, model_validator
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from semantic.config import StrictModel
+from semantic.pose import exp_se3
+from semantic.types import CameraIntrinsics
+
+_MAX_GRID_CELLS = 1 << 24  # lookup grid cap (64 MB of int32); coarser cells beyond it
+_MIN_CORRESPONDENCES = 30  # fewer cannot pin six degrees of freedom against noise
+_BLOCK_STD_RELATIVE, _BLOCK_STD_BASE = 0.02, 0.01  # depth spread of a block on one surface
+_CYCLE_TOLERANCE = 0.25  # |step + previous step| below this fraction of |step|: a 2-cycle
+_NORMAL_AGREEMENT = 0.9  # cos 25 deg: neighbours on another face stay out of a plane fit
+
+
+class IcpConfig(StrictModel):
+    pixel_stride: int = Field(
+        5, ge=1, le=16, description="depth pixels averaged into one point per n x n block (px)"
+    )
+    max_depth: float = Field(4.0, gt=0, description="farther depth is ignored (m)")
+    voxel_size: float = Field(0.05, gt=0, description="source and target voxel size (m)")
+    max_source_points: int = Field(
+        2000, ge=50, description="source points kept after voxelisation, evenly spread (-)"
+    )
+    max_correspondence_distance: float = Field(
+        0.15, gt=0, description="pair distance of the first stage, the capture range (m)"
+    )
+    fine_correspondence_distance: float = Field(
+        0.08, gt=0, description="pair distance of the final stage and the fitness (m)"
+    )
+    max_iterations: int = Field(
+        30, ge=1, le=500, description="Gauss-Newton steps over both stages (-)"
+    )
+    convergence: float = Field(
+        3e-4, gt=0, description="a stage ends when no step component exceeds this (rad or m)"
+    )
+    normal_radius: float = Field(0.15, gt=0, description="target plane-fit neighbourhood (m)")
+    normal_neighbours: int = Field(40, ge=5, le=200, description="neighbours per normal (-)")
+    smoothing_iterations: int = Field(
+        2, ge=0, le=10, description="times target points are projected onto their local plane (-)"
+    )
+    min_fitness: float = Field(
+        0.3, ge=0, le=1, description="fraction of source points with a pair, to accept (-)"
+    )
+    max_rmse: float = Field(0.03, gt=0, description="point-to-plane rms to accept (m)")
+    sigma_floor: float = Field(
+        0.005, gt=0, description="smallest residual std used for the covariance (m)"
+    )
+    degeneracy_ratio: float = Field(
+        2e-3,
+        gt=0,
+        lt=1,
+        description="information eigenvalue / largest below which a direction is unconstrained (-)",
+    )
+    degenerate_sigma: float = Field(
+        10.0,
+        gt=0,
+        description="std reported along unconstrained directions (m; rotation: m at rms range)",
+    )
+
+    @model_validator(mode="after")
+    def _fine_within_capture(self) -> IcpConfig:
+        if self.fine_correspondence_distance > self.max_correspondence_distance:
+            raise ValueError(
+                "fine_correspondence_distance must not exceed max_correspondence_distance"
+            )
+        return self
+
+
+@dataclass(frozen=True)
+class IcpTarget:
+    """A world-frame cloud prepared for :func:`refine`; build it once per map or keyframe."""
+
+    points: np.ndarray  # (M, 3) world, smoothed voxel centroids
+    normals: np.ndarray  # (M, 3) unit, sign arbitrary
+    cloud: o3d.geometry.PointCloud  # the same points and normals, for Open3D users
+    origin: np.ndarray  # (3,) world position of the lookup grid's first cell corner
+    cell: float  # lookup grid cell size (m)
+    nearest: np.ndarray  # (X, Y, Z) int32 index of the nearest point, -1 beyond reach
+    reach: float  # m, the max_correspondence_distance the grid was built for
+
+    @property
+    def last_cell(self) -> np.ndarray:
+        """(3,) float index of the grid's last cell per axis, for clipping."""
+        return np.array(self.nearest.shape, dtype=np.float64) - 1.0
+
+    @property
+    def cell_strides(self) -> np.ndarray:
+        """(3,) element strides of ``nearest``: flat index = ijk @ strides."""
+        return np.array(self.nearest.strides, dtype=np.intp) // self.nearest.itemsize
+
+
+@dataclass(frozen=True)
+class IcpResult:
+    """Outcome of :func:`refine`. ``covariance`` is (6, 6), [rotation, translation], for the
+    right perturbation ``T @ Exp(xi)`` (NaN when no pairs were left to compute it);
+    ``reason`` explains a rejection, or notes weak directions whose covariance was inflated."""
+
+    T: np.ndarray  # (4, 4) T_world_camera
+    fitness: float  # fraction of source points paired within fine_correspondence_distance
+    rmse: float  # m, point-to-plane, over the pairs
+    covariance: np.ndarray  # (6, 6)
+    accepted: bool
+    reason: str
+    n_correspondences: int
+    iterations: int
+    weak_directions: int  # tangent directions the geometry does not constrain
+
+
+def depth_to_cloud(
+    depth: np.ndarray,
+    camera: CameraIntrinsics,
+    stride: int = 1,
+    max_depth: float = np.inf,
+) -> np.ndarray:
+    """(N, 3) float64 camera-frame points from an (H, W) depth image (m, 0 = no data).
+
+    With ``stride`` > 1 each stride x stride block becomes one point, the centroid of its
+    valid pixels (depth in (0, max_depth]): averaging, unlike skipping pixels, cuts the depth
+    noise by up to ``stride``. Blocks with fewer than half their pixels valid, or whose depths
+    spread like two surfaces (std above 2 % of the depth + 1 cm), are dropped. Lens
+    distortion is undone through cached per-pixel rays.
+    """
+    rx, ry = _pixel_rays(camera)
+    z = np.asarray(depth, dtype=np.float32)
+    valid = (z > 0) & (z <= max_depth)  # NaN and inf fail too
+    if stride == 1:
+        zv = z[valid].astype(np.float64)
+        return np.stack([rx[valid] * zv, ry[valid] * zv, zv], axis=1)
+    h, w = (z.shape[0] // stride) * stride, (z.shape[1] // stride) * stride
+    size = (w // stride, h // stride)
+    zv = np.where(valid, z, np.float32(0.0))[:h, :w]
+
+    def block_mean(a: np.ndarray) -> np.ndarray:
+        return cv2.resize(a, size, interpolation=cv2.INTER_AREA)  # exact for integer factors
+
+    frac = block_mean(valid[:h, :w].astype(np.float32))
+    ok = frac >= 0.5
+    frac, mz = frac[ok], block_mean(zv)[ok]
+    mean_z = mz / frac
+    var_z = block_mean(zv * zv)[ok] / frac - mean_z**2
+    one_surface = var_z <= (_BLOCK_STD_RELATIVE * mean_z + _BLOCK_STD_BASE) ** 2
+    mean_z, frac = mean_z[one_surface], frac[one_surface]
+    x = block_mean(zv * rx[:h, :w])[ok][one_surface] / frac
+    y = block_mean(zv * ry[:h, :w])[ok][one_surface] / frac
+    return np.stack([x, y, mean_z], axis=1).astype(np.float64)
+
+
+@lru_cache(maxsize=8)
+def _pixel_rays(camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) float32 x and y of each pixel's ray at z = 1, undistorted."""
+    u, v = np.meshgrid(
+        np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64)
+    )
+    if camera.is_distorted:
+        pix = np.stack([u.ravel(), v.ravel()], axis=1)[:, None]
+        # The default 5 iterations leave 0.1 px at the corners of a strong (TUM fr1) lens.
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+        dist = np.array(camera.distortion)
+        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4; 5 folded it into undistortPoints
+            xy = cv2.undistortPointsIter(pix, camera.K, dist, None, None, criteria)
+        else:
+            xy = cv2.undistortPoints(pix, camera.K, dist, criteria=criteria)
+        xy = xy.reshape(u.shape + (2,))
+        x, y = xy[..., 0], xy[..., 1]
+    else:
+        x, y = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
+    x, y = x.astype(np.float32), y.astype(np.float32)
+    x.flags.writeable = y.flags.writeable = False  # shared between calls
+    return x, y
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(K, 3) centroids of the (N, 3) points in each occupied voxel, in voxel-key order."""
+    if len(points) == 0:
+        return np.empty((0, 3))
+    keys = np.floor(points * (1.0 / voxel)).astype(np.int64)
+    keys -= keys.min(axis=0)
+    packed = (keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]  # 2^21 voxels per axis
+    order = np.argsort(packed)
+    packed = packed[order]
+    starts = np.flatnonzero(np.r_[True, packed[1:] != packed[:-1]])
+    counts = np.diff(np.r_[starts, len(packed)])
+    return np.add.reduceat(points[order], starts, axis=0) / counts[:, None]
+
+
+def make_target(points_world: np.ndarray, cfg: IcpConfig | None = None) -> IcpTarget:
+    """Prepare (M, 3) world points as an ICP target (slow-ish: once per map or keyframe).
+
+    Depth noise along the viewing rays makes a raw cloud a slab a few cm thick; pairing
+    points inside two slabs hides misalignment and biases ICP. So the voxel centroids are
+    projected onto the plane fitted to their neighbourhood, ``smoothing_iterations`` times,
+    using only neighbours whose normal agrees (within 25 deg) so that edges stay sharp.
+    Feed it block-averaged points (``depth_to_cloud`` with stride >= 2) for the same reason.
+    """
+    cfg = cfg or IcpConfig()
+    P = voxel_downsample(np.asarray(points_world, dtype=np.float64), cfg.voxel_size)
+    if len(P) < _MIN_CORRESPONDENCES:
+        raise ValueError(f"a target needs at least {_MIN_CORRESPONDENCES} voxels, got {len(P)}")
+    # The first fit only seeds the normals: its planes straddle the edges.
+    _, N, supported = _local_planes(P, None, cfg.normal_radius, cfg.normal_neighbours)
+    P, N = P[supported], N[supported]
+    for _ in range(cfg.smoothing_iterations):
+        centroid, N, supported = _local_planes(P, N, cfg.normal_radius, cfg.normal_neighbours)
+        P, N, centroid = P[supported], N[supported], centroid[supported]
+        P = P - N * np.sum(N * (P - centroid), axis=1, keepdims=True)
+    reach = cfg.max_correspondence_distance
+    origin, cell, nearest = _nearest_grid(P, reach, cfg.voxel_size)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    cloud.normals = o3d.utility.Vector3dVector(N)
+    return IcpTarget(P, N, cloud, origin, cell, nearest, reach)
+
+
+def _local_planes(
+    P: np.ndarray, N: np.ndarray | None, radius: float, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plane fits to each point's k nearest neighbours within ``radius`` (and, given the
+    previous normals N, only those whose normal agrees): centroids (M, 3), unit normals
+    (M, 3) and a (M,) mask of points with at least 5 such neighbours."""
+    k = min(k, len(P))
+    dist, idx = cKDTree(P).query(P, k=k, distance_upper_bound=radius, workers=-1)
+    dist, idx = dist.reshape(len(P), k), idx.reshape(len(P), k)
+    use = np.isfinite(dist)
+    idx = np.where(use, idx, np.arange(len(P))[:, None])
+    if N is not None:
+        use &= np.abs(np.einsum("mki,mi->mk", N[idx], N)) >= _NORMAL_AGREEMENT
+    w = use.astype(np.float64)
+    count = w.sum(axis=1)
+    X = P[idx]
+    centroid = np.einsum("mk,mki->mi", w, X) / count[:, None]
+    Y = (X - centroid[:, None]) * w[..., None]
+    _, V = np.linalg.eigh(np.einsum("mki,mkj->mij", Y, Y))
+    return centroid, V[:, :, 0], count >= 5
+
+
+def _nearest_grid(
+    P: np.ndarray, max_distance: float, cell: float
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Grid over the points' bounds plus ``max_distance``: each cell holds the index of the
+    point nearest its occupied neighbourhood (an exact distance transform on cells), -1 when
+    none is within reach. Lookups are then one gather per source point."""
+    span = np.ptp(P, axis=0) + 2.0 * (max_distance + 2.0 * cell)
+    cells = float(np.prod(np.ceil(span / cell)))
+    if cells > _MAX_GRID_CELLS:
+        cell *= float(np.cbrt(cells / _MAX_GRID_CELLS))
+    pad = max_distance + 2.0 * cell  # so that the border cells are out of reach
+    lo = P.min(axis=0) - pad
+    shape = tuple(np.ceil((P.max(axis=0) + pad - lo) / cell).astype(int))
+    ijk = ((P - lo) / cell).astype(np.intp)
+    owner = np.full(shape, -1, np.int32)
+    owner[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.arange(len(P), dtype=np.int32)
+    dist, (ii, jj, kk) = ndimage.distance_transform_edt(owner < 0, return_indices=True)
+    nearest = owner[ii, jj, kk]
+    # Query and point may each sit half a cell diagonal off their cell centres.
+    nearest[dist * cell > max_distance + cell * np.sqrt(3)] = -1
+    return lo, cell, nearest
+
+
+def refine(
+    source_points_camera: np.ndarray,
+    target: IcpTarget,
+    T_world_camera_init: np.ndarray,
+    cfg: IcpConfig | None = None,
+) -> IcpResult:
+    """Point-to-plane ICP of (N, 3) camera-frame points against ``target`` from an initial
+    (4, 4) T_world_camera.
+
+    The source is voxelised and thinned to ``max_source_points``; Gauss-Newton runs with the
+    capture-range pair distance, then the fine one. Directions the geometry leaves free
+    (information eigenvalue below ``degeneracy_ratio`` of the largest, rotation scaled by the
+    rms range) are not updated, so the estimate keeps the initial value there, and their
+    covariance is inflated to ``degenerate_sigma``.
+
+    Covariance: sigma^2 H^-1, H = sum J_i^T J_i with J_i = [(p_i x m_i)^T, m_i^T],
+    m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - and
+    sigma^2 = max(rmse^2, sigma_floor^2). It treats residuals as independent, so it is
+    optimistic for real sensors whose errors are correlated between neighbouring pixels.
+    """
+    cfg = cfg or IcpConfig()
+    if cfg.max_correspondence_distance > target.reach:
+        raise ValueError(
+            f"max_correspondence_distance {cfg.max_correspondence_distance} m exceeds the "
+            f"{target.reach} m the target was built for"
+        )
+    src = voxel_downsample(np.asarray(source_points_camera, dtype=np.float64), cfg.voxel_size)
+    if len(src) > cfg.max_source_points:
+        src = src[np.linspace(0, len(src) - 1, cfg.max_source_points).astype(np.intp)]
+    T = np.array(T_world_camera_init, dtype=np.float64)
+    if len(src) < _MIN_CORRESPONDENCES:
+        return _rejected(T, f"{len(src)} source points < {_MIN_CORRESPONDENCES}", 0)
+    scale = _rotation_scale(src)
+    iterations, converged = 0, False
+    for distance in (cfg.max_correspondence_distance, cfg.fine_correspondence_distance):
+        converged, previous = False, np.zeros(6)
+        while iterations < cfg.max_iterations and not converged:
+            pairs = _pairs(src, target, T, distance)
+            if pairs is None:
+                break
+            iterations += 1
+            step = _constrained_step(*pairs, scale, cfg.degeneracy_ratio)
+            # Pairs can flip between two sets, each undoing the other's step: stop midway.
+            cycling = np.linalg.norm(step + previous) < _CYCLE_TOLERANCE * np.linalg.norm(step)
+            if cycling:
+                step = step / 2.0
+            T = T @ exp_se3(step)
+            converged = bool(cycling or np.max(np.abs(step)) < cfg.convergence)
+            previous = step
+
+    pairs = _pairs(src, target, T, cfg.fine_correspondence_distance)
+    if pairs is None:
+        return _rejected(T, "no correspondences at the final pose", iterations)
+    J, r = pairs
+    n_pairs = len(r)
+    fitness = n_pairs / len(src)
+    rmse = float(np.sqrt(np.mean(r**2)))
+    cov, weak = _covariance(J, max(rmse, cfg.sigma_floor) ** 2, scale, cfg)
+    problems = []
+    if n_pairs < _MIN_CORRESPONDENCES:
+        problems.append(f"{n_pairs} correspondences < {_MIN_CORRESPONDENCES}")
+    if fitness < cfg.min_fitness:
+        problems.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
+    if rmse > cfg.max_rmse:
+        problems.append(f"rmse {rmse * 1000:.1f} mm > {cfg.max_rmse * 1000:.1f} mm")
+    if not converged:
+        problems.append(f"not converged in {cfg.max_iterations} iterations")
+    reason = "; ".join(problems)
+    if not problems and weak:
+        reason = f"{weak} unconstrained direction(s), covariance inflated"
+    return IcpResult(
+        T=T,
+        fitness=fitness,
+        rmse=rmse,
+        covariance=cov,
+        accepted=not problems,
+        reason=reason,
+        n_correspondences=n_pairs,
+        iterations=iterations,
+        weak_directions=weak,
+    )
+
+
+def associate(
+    points_camera: np.ndarray, target: IcpTarget, T_world_camera: np.ndarray, max_distance: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of (N, 3) camera-frame points with target points within ``max_distance`` at a
+    pose: indices (K,) into ``points_camera`` and (K,) into ``target.points``. Each point is
+    paired with the nearest target point of its lookup-grid cell - the pairing ICP uses."""
+    src = np.asarray(points_camera, dtype=np.float64)
+    keep, j, _ = _associate(src, target, T_world_camera, max_distance)
+    return keep, j
+
+
+def _associate(
+    src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source indices (K,), target indices (K,) and offsets world point - target point (K, 3)."""
+    pw = src @ T[:3, :3].T + T[:3, 3]
+    # Points outside the grid land on its border cells, which are all beyond reach (-1).
+    cell = np.clip((pw - target.origin) * (1.0 / target.cell), 0, target.last_cell)
+    j = target.nearest.ravel()[cell.astype(np.intp) @ target.cell_strides]
+    keep = np.flatnonzero(j >= 0)
+    j = j[keep]
+    d = pw[keep] - target.points[j]
+    near = np.einsum("ki,ki->k", d, d) <= distance**2
+    return keep[near], j[near], d[near]
+
+
+def _pairs(
+    src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Jacobians (K, 6) and residuals (K,) of the source points paired within ``distance``."""
+    keep, j, d = _associate(src, target, T, distance)
+    if len(keep) == 0:
+        return None
+    n = target.normals[j]
+    r = np.einsum("ki,ki->k", n, d)
+    m = n @ T[:3, :3]  # R^T n_i, the normal in the camera frame
+    p = src[keep]
+    J = np.empty((len(r), 6))
+    J[:, 0] = p[:, 1] * m[:, 2] - p[:, 2] * m[:, 1]  # p x m
+    J[:, 1] = p[:, 2] * m[:, 0] - p[:, 0] * m[:, 2]
+    J[:, 2] = p[:, 0] * m[:, 1] - p[:, 1] * m[:, 0]
+    J[:, 3:] = m
+    return J, r
+
+
+def _rotation_scale(src: np.ndarray) -> float:
+    """rms range of the source (m): rotation times it is a displacement comparable to t."""
+    return float(np.sqrt(np.mean(np.sum(src**2, axis=1))))
+
+
+def _scaled_eigen(
+    J: np.ndarray, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Eigen-decomposition of H in units where rotation is multiplied by ``scale``.
+
+    Returns eigenvalues (6,) and eigenvectors (6, 6) of D H D, D = diag(1/scale x3, 1 x3)
+    as (6,), and the scaled Jacobians J D (K, 6).
+    """
+    D = np.r_[np.full(3, 1.0 / scale), np.ones(3)]
+    Js = J * D
+    lam, V = np.linalg.eigh(Js.T @ Js)
+    return lam, V, D, Js
+
+
+def _constrained_step(J: np.ndarray, r: np.ndarray, scale: float, ratio: float) -> np.ndarray:
+    """Gauss-Newton step (6,) restricted to the well-constrained eigen-directions, so that
+    unconstrained ones keep their initial value (solution remapping, Zhang et al. 2016)."""
+    lam, V, D, Js = _scaled_eigen(J, scale)
+    strong = lam >= ratio * lam[-1]
+    g = V.T @ (Js.T @ r)
+    return D * (V[:, strong] @ (-g[strong] / lam[strong]))
+
+
+def _covariance(
+    J: np.ndarray, sigma2: float, scale: float, cfg: IcpConfig
+) -> tuple[np.ndarray, int]:
+    """(6, 6) sigma^2 H^-1 with unconstrained eigen-directions set to degenerate_sigma^2."""
+    lam, V, D, _ = _scaled_eigen(J, scale)
+    strong = lam >= cfg.degeneracy_ratio * lam[-1]
+    var = np.where(strong, sigma2 / np.where(strong, lam, 1.0), cfg.degenerate_sigma**2)
+    cov_s = (V * var) @ V.T
+    cov = D[:, None] * cov_s * D[None, :]
+    return (cov + cov.T) / 2.0, int((~strong).sum())
+
+
+def _rejected(T: np.ndarray, reason: str, iterations: int) -> IcpResult:
+    return IcpResult(
+        T=T,
+        fitness=0.0,
+        rmse=float("nan"),
+        covariance=np.full((6, 6), np.nan),
+        accepted=False,
+        reason=reason,
+        n_correspondences=0,
+        iterations=iterations,
+        weak_directions=6,
+    )

@@ -1,0 +1,260 @@
+"""The per-frame front-end: detections and depth in, a pose fix or "not localized" out.
+
+Stages: lift objects to 3D, describe them, build the object graph, match it to the map,
+estimate the pose by RANSAC, refine by ICP. No I/O; each stage is timed.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import replace
+from functools import partial
+
+import cv2
+import numpy as np
+
+from semantic.describe import Describer, similarity
+from semantic.frontend_config import FrontendConfig
+from semantic.graph import ObjectGraph, camera_height, gravity_in_camera
+from semantic.icp import depth_to_cloud, make_target, refine
+from semantic.lift import ObjectObservation, lift_detections
+from semantic.match import (
+    Candidates,
+    candidate_pools,
+    compatibility,
+    consistent_set,
+    nodes_needing_descriptors,
+    pool_similarity,
+    rank_candidates,
+)
+from semantic.measurement import FrameResult, NotLocalized, PoseFix
+from semantic.pose import PoseFailure, ransac_rigid
+from semantic.semantic_map import SemanticMap
+from semantic.types import Calibration, Detection, Frame
+
+
+class StageTimer:
+    """Collects wall time per stage, in seconds."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, stage: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.times[stage] = self.times.get(stage, 0.0) + time.perf_counter() - start
+
+
+class ObjectGraphBuilder:
+    """Lifts, describes and assembles a frame's objects (shared by mapping and localization)."""
+
+    def __init__(
+        self, calibration: Calibration, cfg: FrontendConfig, drop_truncated: bool = False
+    ) -> None:
+        self.calibration = calibration
+        self.cfg = cfg
+        self.drop_truncated = drop_truncated
+        self.describer = Describer(cfg.descriptors)
+        self.similarity = partial(
+            similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio
+        )
+
+    def build(
+        self, frame: Frame, detections: list[Detection], timer: StageTimer, describe: bool = True
+    ) -> ObjectGraph:
+        """The frame's graph; with ``describe`` False descriptors are left empty, for
+        :meth:`describe` to fill only where the matcher needs them."""
+        class_map = self.cfg.detector.class_map
+        dets = [
+            Detection(class_map.get(d.class_name, d.class_name), d.score, d.box) for d in detections
+        ]
+        if self.drop_truncated:
+            dets = [d for d in dets if not self._truncated(d.box).any()]
+        with timer("lift"):
+            obs = lift_detections(dets, frame.depth, self.calibration.camera, self.cfg.lift)
+            covariances = np.array([self._truncation_covariance(o) for o in obs])
+        boxes = np.array([o.detection.box for o in obs]).reshape(-1, 4)
+        descriptors = [np.zeros((0, self.describer.width), np.uint8) for _ in obs]
+        if describe and obs:
+            descriptors = self._descriptors(frame, boxes, timer)
+        with timer("graph"):
+            gravity, height = self._gravity_and_height(frame)
+            return ObjectGraph(
+                timestamp=frame.timestamp,
+                classes=np.array([o.detection.class_name for o in obs], dtype=str),
+                scores=np.array([o.detection.score for o in obs]),
+                positions=np.array([o.position for o in obs]).reshape(-1, 3),
+                covariances=covariances.reshape(-1, 3, 3),
+                descriptors=descriptors,
+                boxes=boxes,
+                gravity=gravity,
+                height=height,
+            )
+
+    def describe(
+        self, frame: Frame, graph: ObjectGraph, nodes: list[int], timer: StageTimer
+    ) -> ObjectGraph:
+        """``graph`` with descriptors computed for ``nodes``."""
+        if not nodes:
+            return graph
+        found = self._descriptors(frame, graph.boxes[nodes], timer)
+        descriptors = list(graph.descriptors)
+        for i, d in zip(nodes, found, strict=True):
+            descriptors[i] = d
+        return replace(graph, descriptors=descriptors)
+
+    def _descriptors(self, frame: Frame, boxes: np.ndarray, timer: StageTimer) -> list:
+        with timer("describe"):
+            gray = cv2.cvtColor(frame.color, cv2.COLOR_BGR2GRAY)
+            return self.describer.describe(gray, boxes)
+
+    def _truncated(self, box: np.ndarray) -> np.ndarray:
+        """(2,) bool: the box is cut by the image's left/right, top/bottom edge."""
+        cam, m = self.calibration.camera, self.cfg.border_margin
+        return np.array(
+            [box[0] < m or box[2] > cam.width - m, box[1] < m or box[3] > cam.height - m]
+        )
+
+    def _truncation_covariance(self, obs: ObjectObservation) -> np.ndarray:
+        """A box cut by the image edge centres on the visible part only: widen the object's
+        lateral uncertainty by half the box side along each cut axis (as metres at its depth)."""
+        cut = self._truncated(obs.detection.box)
+        if not cut.any():
+            return obs.covariance
+        cam = self.calibration.camera
+        box, z = obs.detection.box, obs.position[2]
+        extra = np.zeros(3)
+        extra[0] = (0.5 * (box[2] - box[0]) * z / cam.fx) ** 2 if cut[0] else 0.0
+        extra[1] = (0.5 * (box[3] - box[1]) * z / cam.fy) ** 2 if cut[1] else 0.0
+        return obs.covariance + np.diag(extra)
+
+    def _gravity_and_height(self, frame: Frame) -> tuple[np.ndarray | None, float | None]:
+        cal = self.calibration
+        if frame.imu is None or len(frame.imu) == 0:
+            return None, None
+        gravity = gravity_in_camera(frame.imu.accel, cal.T_body_camera)
+        height = None
+        if gravity is not None and frame.ranges is not None and cal.rangefinder is not None:
+            rf = cal.rangefinder
+            height = camera_height(
+                frame.ranges.range,
+                gravity,
+                cal.T_body_camera,
+                rf.T_body_rangefinder,
+                rf.min_range,
+                rf.max_range,
+            )
+        return gravity, height
+
+
+class SemanticLocalizer:
+    """Localizes frames against one semantic map. Keeps the last fix to gate candidates."""
+
+    def __init__(self, smap: SemanticMap, calibration: Calibration, cfg: FrontendConfig) -> None:
+        self.map = smap
+        self.cfg = cfg
+        self.calibration = calibration
+        self.graphs = ObjectGraphBuilder(calibration, cfg)
+        self._target = None
+        if cfg.use_icp and len(smap.cloud_points):
+            self._target = make_target(smap.cloud_points, cfg.icp)
+        self._pool_similarity = partial(
+            pool_similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio
+        )
+        self._last_fix: PoseFix | None = None
+        self._rng = np.random.default_rng(cfg.pose.seed)
+
+    def localize(
+        self, frame: Frame, detections: list[Detection], prior: np.ndarray | None = None
+    ) -> FrameResult:
+        """Fix for ``frame``. ``prior`` (4, 4) is a predicted T_world_camera; without one,
+        a recent fix of this localizer serves, and global matching is the fallback."""
+        timer = StageTimer()
+        graph = self.graphs.build(frame, detections, timer, describe=False)
+        result = self._localize_graph(frame, graph, prior, timer)
+        if result.localized:
+            self._last_fix = result
+        return result
+
+    def _localize_graph(
+        self, frame: Frame, graph: ObjectGraph, prior: np.ndarray | None, timer: StageTimer
+    ) -> FrameResult:
+        t, n = frame.timestamp, len(graph)
+
+        def fail(reason: str) -> NotLocalized:
+            return NotLocalized(t, reason, n, dict(timer.times))
+
+        if n < self.cfg.min_objects:
+            return fail(f"too few objects ({n} < {self.cfg.min_objects})")
+        age = 0.0
+        if prior is None and self._last_fix is not None:
+            age = t - self._last_fix.timestamp
+            if age <= self.cfg.tracking_timeout:
+                prior = self._last_fix.T_world_camera
+        graph, cands, chosen = self._match(frame, graph, prior, age, timer)
+        if len(chosen) < 3 and prior is not None:  # lost track: match against the whole map
+            graph, cands, chosen = self._match(frame, graph, None, 0.0, timer)
+        if len(chosen) < 3:
+            return fail(f"no consistent set ({len(chosen)} of {len(cands)} candidates)")
+        nodes, marks = cands.node[chosen], cands.landmark[chosen]
+        with timer("pose"):
+            # The same floor the edge test allows: surface centres stray from landmark
+            # centres by more than the sensor noise says.
+            floor = np.eye(3) * (self.cfg.matching.edge_floor / 2.0) ** 2
+            hyp = ransac_rigid(
+                graph.positions[nodes],
+                self.map.positions[marks],
+                graph.covariances[nodes] + floor,
+                self.map.covariances[marks],
+                self.cfg.pose,
+                self._rng,
+            )
+        if isinstance(hyp, PoseFailure):
+            return fail(f"pose rejected: {hyp.reason}")
+        T, cov = hyp.T, hyp.covariance
+        fitness = rmse = None
+        if self._target is not None:
+            with timer("icp"):
+                icp_cfg = self.cfg.icp
+                cloud = depth_to_cloud(
+                    frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
+                )
+                icp = refine(cloud, self._target, T, self.cfg.icp)
+            if not icp.accepted:
+                return fail(f"ICP rejected: {icp.reason}")
+            T, cov, fitness, rmse = icp.T, icp.covariance, icp.fitness, icp.rmse
+        inl = hyp.inliers
+        return PoseFix(
+            timestamp=t,
+            T_world_camera=T,
+            covariance=cov,
+            n_objects=n,
+            n_inliers=hyp.n_inliers,
+            correspondences=np.stack([nodes[inl], marks[inl]], axis=1),
+            T_semantic=hyp.T,
+            icp_fitness=fitness,
+            icp_rmse=rmse,
+            timings=dict(timer.times),
+        )
+
+    def _match(
+        self,
+        frame: Frame,
+        graph: ObjectGraph,
+        prior: np.ndarray | None,
+        age: float,
+        timer: StageTimer,
+    ) -> tuple[ObjectGraph, Candidates, np.ndarray]:
+        cfg = self.cfg.matching
+        with timer("match"):
+            pools = candidate_pools(graph, self.map, cfg, prior, age)
+        need = [i for i in nodes_needing_descriptors(pools, cfg) if not len(graph.descriptors[i])]
+        graph = self.graphs.describe(frame, graph, need, timer)
+        with timer("match"):
+            cands = rank_candidates(graph, self.map, pools, cfg, self._pool_similarity)
+            chosen = consistent_set(cands, compatibility(graph, self.map, cands, cfg), cfg)
+        return graph, cands, chosen

@@ -1,0 +1,44 @@
+"""What the front-end says about a frame: a pose fix with its covariance, or why there is none."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PoseFix:
+    """The camera pose in the map from matched objects (refined by ICP when it passed).
+
+    ``covariance`` is 6x6 in GTSAM's order [rotation, translation] for a right perturbation
+    ``T = T_world_camera * Exp(xi)``.
+    """
+
+    timestamp: float
+    T_world_camera: np.ndarray  # (4, 4)
+    covariance: np.ndarray  # (6, 6)
+    n_objects: int
+    n_inliers: int
+    correspondences: np.ndarray  # (K, 2) graph node, map landmark
+    T_semantic: np.ndarray  # (4, 4) before ICP
+    icp_fitness: float | None
+    icp_rmse: float | None
+    timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds
+
+    localized = True
+
+
+@dataclass(frozen=True)
+class NotLocalized:
+    """No pose for this frame, and the honest reason (too few objects, no consistent set, ...)."""
+
+    timestamp: float
+    reason: str
+    n_objects: int
+    timings: dict[str, float] = field(default_factory=dict)
+
+    localized = False
+
+
+FrameResult = PoseFix | NotLocalized

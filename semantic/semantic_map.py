@@ -1,0 +1,153 @@
+"""The semantic map: landmarks (class, position, covariance, descriptors) and keyframe clouds.
+
+Stored as one ``.npz`` of plain arrays plus a JSON header (no pickle), versioned.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from semantic.errors import InputError
+
+FORMAT = "semfuse-map"
+VERSION = 1
+
+
+@dataclass
+class SemanticMap:
+    """Landmarks in the world frame and the keyframe depth clouds used for ICP.
+
+    Descriptors of landmark i are ``descriptors[offsets[i]:offsets[i + 1]]``; cloud points of
+    keyframe k are ``cloud_points[cloud_offsets[k]:cloud_offsets[k + 1]]`` (world frame).
+    """
+
+    classes: np.ndarray  # (L,) str
+    positions: np.ndarray  # (L, 3) m
+    covariances: np.ndarray  # (L, 3, 3) m^2
+    observations: np.ndarray  # (L,) frames each landmark was seen in
+    descriptors: np.ndarray  # (D, dim) uint8
+    descriptor_offsets: np.ndarray  # (L + 1,)
+    keyframe_poses: np.ndarray  # (K, 4, 4) T_world_camera
+    cloud_points: np.ndarray  # (P, 3) float32, world frame
+    cloud_offsets: np.ndarray  # (K + 1,)
+    info: dict = field(default_factory=dict)  # descriptor kind, source, settings
+
+    def __len__(self) -> int:
+        return len(self.classes)
+
+    def landmark_descriptors(self, i: int) -> np.ndarray:
+        return self.descriptors[self.descriptor_offsets[i] : self.descriptor_offsets[i + 1]]
+
+    def keyframe_cloud(self, k: int) -> np.ndarray:
+        return self.cloud_points[self.cloud_offsets[k] : self.cloud_offsets[k + 1]]
+
+    @cached_property
+    def class_index(self) -> dict[str, tuple[np.ndarray, cKDTree]]:
+        """Per class: landmark indices and a KD-tree over their positions."""
+        out = {}
+        for name in np.unique(self.classes):
+            idx = np.flatnonzero(self.classes == name)
+            out[str(name)] = (idx, cKDTree(self.positions[idx]))
+        return out
+
+    def near(self, class_name: str, centre: np.ndarray, radius: float) -> np.ndarray:
+        """Indices of landmarks of ``class_name`` within ``radius`` (m) of ``centre`` (3,)."""
+        entry = self.class_index.get(class_name)
+        if entry is None:
+            return np.zeros(0, dtype=np.int64)
+        idx, tree = entry
+        return idx[np.asarray(tree.query_ball_point(centre, radius), dtype=np.int64)]
+
+    def of_class(self, class_name: str) -> np.ndarray:
+        entry = self.class_index.get(class_name)
+        return entry[0] if entry is not None else np.zeros(0, dtype=np.int64)
+
+    def summary(self) -> str:
+        names, counts = np.unique(self.classes, return_counts=True)
+        lo, hi = (self.positions.min(0), self.positions.max(0)) if len(self) else (np.zeros(3),) * 2
+        per_class = ", ".join(f"{n} {c}" for n, c in zip(names, counts, strict=True))
+        lines = [
+            f"landmarks   {len(self)} ({per_class})",
+            f"extent      x {lo[0]:.2f}..{hi[0]:.2f}  y {lo[1]:.2f}..{hi[1]:.2f}  "
+            f"z {lo[2]:.2f}..{hi[2]:.2f} m",
+            f"descriptors {len(self.descriptors)} {self.info.get('descriptor_kind', '?')}",
+            f"keyframes   {len(self.keyframe_poses)} with {len(self.cloud_points)} cloud points",
+        ]
+        if "source" in self.info:
+            lines.append(f"source      {self.info['source']}")
+        return "\n".join(lines)
+
+    def save(self, path: Path) -> None:
+        header = {"format": FORMAT, "version": VERSION, **self.info}
+        tmp = Path(path).with_suffix(".part.npz")
+        np.savez_compressed(
+            tmp,
+            header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+            classes=self.classes.astype(str),
+            positions=self.positions,
+            covariances=self.covariances,
+            observations=self.observations,
+            descriptors=self.descriptors,
+            descriptor_offsets=self.descriptor_offsets,
+            keyframe_poses=self.keyframe_poses,
+            cloud_points=self.cloud_points.astype(np.float32),
+            cloud_offsets=self.cloud_offsets,
+        )
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> SemanticMap:
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(path, "map file not found")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise InputError(path, f"not a semfuse map (cannot read: {exc})") from None
+        try:
+            header = json.loads(bytes(arrays.pop("header")).decode())
+        except (KeyError, ValueError):
+            raise InputError(path, "not a semfuse map (no header)") from None
+        if header.get("format") != FORMAT:
+            raise InputError(path, f"not a semfuse map (format {header.get('format')!r})")
+        if header.get("version") != VERSION:
+            raise InputError(
+                path, f"map version {header.get('version')} is not supported (need {VERSION})"
+            )
+        info = {k: v for k, v in header.items() if k not in ("format", "version")}
+        try:
+            m = cls(**arrays, info=info)
+        except TypeError as exc:
+            raise InputError(path, f"corrupt map ({exc})") from None
+        _check_shapes(path, m)
+        return m
+
+
+def _check_shapes(path: Path, m: SemanticMap) -> None:
+    n = len(m.classes)
+    k = len(m.keyframe_poses)
+    problems = [
+        (m.positions.shape != (n, 3), "positions"),
+        (m.covariances.shape != (n, 3, 3), "covariances"),
+        (m.observations.shape != (n,), "observations"),
+        (m.descriptor_offsets.shape != (n + 1,), "descriptor_offsets"),
+        (
+            len(m.descriptor_offsets) and m.descriptor_offsets[-1] != len(m.descriptors),
+            "descriptor_offsets",
+        ),
+        (m.keyframe_poses.shape[1:] != (4, 4), "keyframe_poses"),
+        (m.cloud_offsets.shape != (k + 1,), "cloud_offsets"),
+        (len(m.cloud_offsets) and m.cloud_offsets[-1] != len(m.cloud_points), "cloud_offsets"),
+        (not np.all(np.isfinite(m.positions)), "positions (not finite)"),
+    ]
+    for bad, name in problems:
+        if bad:
+            raise InputError(path, f"corrupt map: inconsistent {name}")

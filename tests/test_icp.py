@@ -1,0 +1,261 @@
+"""Point-to-plane ICP: depth lifting, target lookup, convergence (simulated and real), degenerate
+geometry, poor overlap and the covariance convention."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import gtsam
+import numpy as np
+import pytest
+from pydantic import ValidationError
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+from test_sim import look_at
+
+from semantic.geometry import invert, make_pose, rotation_angle
+from semantic.icp import (
+    IcpConfig,
+    associate,
+    depth_to_cloud,
+    make_target,
+    refine,
+    voxel_downsample,
+)
+from semantic.io import open_sequence
+from semantic.sim.config import DepthSim
+from semantic.sim.renderer import Renderer
+from semantic.sim.sensors import NoiseBank, depth_image
+from semantic.sim.world import WorldSpec, build_world, load_world
+from semantic.types import CameraIntrinsics
+
+CAMERA = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+# 5 cm and 3 deg off, in three different directions.
+PERTURBATIONS = [
+    make_pose(Rotation.from_rotvec(np.deg2rad(3.0) * np.asarray(axis)).as_matrix(), shift)
+    for axis, shift in (
+        ([0.6, 0.8, 0.0], [0.03, -0.04, 0.0]),
+        ([0.0, 0.6, -0.8], [0.0, 0.03, 0.04]),
+        ([-0.8, 0.0, 0.6], [-0.04, 0.0, -0.03]),
+    )
+]
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) of T_true^-1 T_est."""
+    E = invert(T_true) @ T_est
+    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E[:3, :3])))
+
+
+def noisy_depth(renderer: Renderer, T: np.ndarray, seed: int) -> np.ndarray:
+    view = renderer.render(T)
+    return depth_image(view, DepthSim(), np.random.default_rng(seed), NoiseBank(10**6, seed))
+
+
+def world_cloud(depth: np.ndarray, T_world_camera: np.ndarray, camera=CAMERA) -> np.ndarray:
+    p = depth_to_cloud(depth, camera, 2, IcpConfig().max_depth)
+    return p @ T_world_camera[:3, :3].T + T_world_camera[:3, 3]
+
+
+@pytest.fixture(scope="module")
+def office() -> Renderer:
+    return Renderer(load_world("office"), CAMERA)
+
+
+def test_depth_to_cloud_lifts_averages_and_filters():
+    z = np.full((480, 640), 2.0, np.float32)
+    z[0, 0], z[0, 1], z[0, 2] = 0.0, np.nan, 9.0  # no data, invalid, too far
+    pts = depth_to_cloud(z, CAMERA, 1, max_depth=4.0)
+    assert len(pts) == 480 * 640 - 3 and np.allclose(pts[:, 2], 2.0)
+    # Pixel (u, v) lifts onto its ray: back-projection is the pinhole model.
+    uv = pts[:, :2] / pts[:, 2:] * [CAMERA.fx, CAMERA.fy] + [CAMERA.cx, CAMERA.cy]
+    assert np.allclose(uv[[0, -1]], [[3.0, 0.0], [639.0, 479.0]], atol=1e-3)
+
+    rng = np.random.default_rng(0)
+    noisy = (2.0 + rng.normal(0.0, 0.01, (480, 640))).astype(np.float32)
+    blocks = depth_to_cloud(noisy, CAMERA, 4)
+    assert len(blocks) == 120 * 160
+    assert np.std(blocks[:, 2]) == pytest.approx(0.01 / 4, rel=0.1)  # 16 pixels averaged
+    # A block straddling a 1 m step is two surfaces, not one point halfway between.
+    step = np.full((480, 640), 2.0, np.float32)
+    step[:, 322:] = 3.0
+    depths = depth_to_cloud(step, CAMERA, 4)[:, 2]
+    assert len(depths) == 120 * 159 and set(np.round(depths, 6)) == {2.0, 3.0}
+
+
+def test_depth_to_cloud_undoes_lens_distortion():
+    cam = CameraIntrinsics(640, 480, 517.3, 516.5, 318.6, 255.3, (0.26, -0.95, -0.005, 0.003, 1.16))
+    pts = depth_to_cloud(np.full((480, 640), 1.5, np.float32), cam, 1)
+    uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K, np.array(cam.distortion))
+    u, v = np.meshgrid(np.arange(640), np.arange(480))
+    assert np.abs(uv.reshape(-1, 2) - np.c_[u.ravel(), v.ravel()]).max() < 0.01
+
+
+def test_lookup_grid_pairs_like_a_nearest_neighbour_search():
+    rng = np.random.default_rng(1)
+    # A box corner: three planes, so normals and pairs span all directions.
+    faces = [rng.uniform(0, 1, (4000, 3)) * m for m in ([1, 1, 0], [1, 0, 1], [0, 1, 1])]
+    cfg = IcpConfig()
+    target = make_target(np.vstack(faces), cfg)
+    assert np.allclose(np.linalg.norm(target.normals, axis=1), 1.0)
+    queries = rng.uniform(-0.1, 1.1, (3000, 3))
+    i, j = associate(queries, target, np.eye(4), cfg.max_correspondence_distance)
+    exact, _ = cKDTree(target.points).query(queries)
+    got = np.linalg.norm(queries[i] - target.points[j], axis=1)
+    reachable = exact <= cfg.max_correspondence_distance - 2 * np.sqrt(3) * target.cell
+    assert np.isin(np.flatnonzero(reachable), i).all()  # nothing within reach is missed
+    assert np.all(got <= cfg.max_correspondence_distance)
+    assert np.all(got <= exact[i] + 2 * np.sqrt(3) * target.cell)
+    assert np.median(got - exact[i]) < 0.2 * target.cell
+
+
+@pytest.mark.parametrize(
+    "name, T_source, T_target",
+    [
+        ("south wall, 3 m", ([4.0, 3.0, 1.4], [4.0, 0.0, 0.8]), ([4.3, 3.2, 1.5], [3.8, 0.0, 0.7])),
+        ("corner, 2 m", ([5.8, 4.2, 1.4], [7.5, 5.6, 0.6]), ([5.6, 4.0, 1.5], [7.4, 5.8, 0.7])),
+    ],
+)
+def test_converges_on_simulated_office(office: Renderer, name: str, T_source, T_target):
+    TA, TB = look_at(*T_source), look_at(*T_target)
+    cfg = IcpConfig()
+    target = make_target(world_cloud(noisy_depth(office, TB, 1), TB), cfg)
+    source = depth_to_cloud(noisy_depth(office, TA, 2), CAMERA, cfg.pixel_stride, cfg.max_depth)
+    for dT in PERTURBATIONS:
+        res = refine(source, target, TA @ dT, cfg)
+        dt, dr = pose_error(res.T, TA)
+        sd = np.sqrt(np.diag(res.covariance))
+        print(
+            f"{name}: error {dt * 1000:.1f} mm {dr:.2f} deg, fitness {res.fitness:.2f}, "
+            f"rmse {res.rmse * 1000:.1f} mm, {res.iterations} iterations, reported std "
+            f"{sd[3:].max() * 1000:.1f} mm {np.degrees(sd[:3].max()):.3f} deg"
+        )
+        assert res.accepted, res.reason
+        assert dt < 0.01 and dr < 0.5
+        assert res.fitness > 0.8 and 0.002 < res.rmse < 0.015
+        assert res.weak_directions == 0 and np.all(np.linalg.eigvalsh(res.covariance) > 0)
+
+
+def test_converges_on_real_tum_frames(tum_desk: Path):
+    """Consecutive freiburg1 frames; depth is registered to the colour image, so the colour
+    frame's ground truth applies (itself good to about a centimetre)."""
+    seq = open_sequence(tum_desk)
+    cam = seq.calibration.camera
+    cfg = IcpConfig()
+    for a in (0, 3, 7):
+        fa, fb = seq.frame(a), seq.frame(a + 1)
+        assert fa.T_world_camera is not None and fb.T_world_camera is not None
+        target = make_target(world_cloud(fa.depth, fa.T_world_camera, cam), cfg)
+        source = depth_to_cloud(fb.depth, cam, cfg.pixel_stride, cfg.max_depth)
+        from_truth = refine(source, target, fb.T_world_camera, cfg)
+        for dT in PERTURBATIONS:
+            res = refine(source, target, fb.T_world_camera @ dT, cfg)
+            dt, dr = pose_error(res.T, fb.T_world_camera)
+            print(
+                f"frames {a}-{a + 1}: error {dt * 1000:.1f} mm {dr:.2f} deg, fitness "
+                f"{res.fitness:.2f}, rmse {res.rmse * 1000:.1f} mm"
+            )
+            assert res.accepted, res.reason
+            assert dt < 0.03 and dr < 1.5
+            # The same optimum from 5 cm / 3 deg away as from the truth.
+            dt, dr = pose_error(res.T, from_truth.T)
+            assert dt < 0.003 and dr < 0.1
+
+
+def test_flat_wall_is_degenerate():
+    spec = WorldSpec.model_validate(
+        {
+            "name": "wall",
+            "room": {"size": [10.0, 10.0, 3.0]},
+            "free_area": {"center": [5, 5], "radii": [1, 1], "height": [1, 2]},
+        }
+    )
+    renderer = Renderer(build_world(spec), CAMERA)
+    TA = look_at([8.0, 5.0, 1.5], [10.0, 5.0, 1.5])  # only the x = 10 wall in view
+    TB = look_at([7.9, 5.2, 1.5], [10.0, 5.1, 1.5])
+    cfg = IcpConfig()
+    target = make_target(world_cloud(noisy_depth(renderer, TB, 1), TB), cfg)
+    source = depth_to_cloud(noisy_depth(renderer, TA, 2), CAMERA, cfg.pixel_stride)
+    init = TA @ PERTURBATIONS[0]
+    res = refine(source, target, init, cfg)
+    assert res.weak_directions == 3 and "covariance inflated" in res.reason
+    sd = np.sqrt(np.diag(res.covariance))
+    # Camera z is the wall normal: x, y translation and the rotation about z are free...
+    assert sd[3] > 1.0 and sd[4] > 1.0 and sd[2] > 1.0
+    # ...while depth and the two tilts are pinned down.
+    assert sd[5] < 0.01 and sd[0] < 0.05 and sd[1] < 0.05
+    # Free directions keep the initial value rather than drifting along the wall.
+    E = invert(init) @ res.T
+    assert (
+        np.abs(E[:2, 3]).max() < 0.005
+        and abs(Rotation.from_matrix(E[:3, :3]).as_rotvec()[2]) < 1e-3
+    )
+    # The constrained directions are corrected: depth and tilts now match the truth.
+    E = invert(TA) @ res.T
+    assert (
+        abs(E[2, 3]) < 0.005
+        and np.degrees(np.abs(Rotation.from_matrix(E[:3, :3]).as_rotvec()[:2])).max() < 0.2
+    )
+
+
+def test_covariance_matches_cost_curvature(office: Renderer):
+    """With pairs fixed at the solution, cost(retract(d)) + cost(retract(-d)) - 2 cost(0) =
+    2 d^T H d, where H = sigma^2 cov^-1: rotation first and right perturbation, as in GTSAM."""
+    TA = look_at([5.8, 4.2, 1.4], [7.5, 5.6, 0.6])
+    TB = look_at([5.6, 4.0, 1.5], [7.4, 5.8, 0.7])
+    cfg = IcpConfig(max_source_points=100_000)
+    target = make_target(world_cloud(noisy_depth(office, TB, 1), TB), cfg)
+    # Already voxelised, so refine works on exactly these points.
+    source = voxel_downsample(depth_to_cloud(noisy_depth(office, TA, 2), CAMERA, 5), cfg.voxel_size)
+    res = refine(source, target, TA @ PERTURBATIONS[0], cfg)
+    assert res.accepted and res.weak_directions == 0
+    i, j = associate(source, target, res.T, cfg.fine_correspondence_distance)
+    assert len(i) == res.n_correspondences
+    p, q, n = source[i], target.points[j], target.normals[j]
+
+    def cost(T: np.ndarray) -> float:
+        return float(np.sum(np.einsum("ki,ki->k", n, p @ T[:3, :3].T + T[:3, 3] - q) ** 2))
+
+    H = max(res.rmse, cfg.sigma_floor) ** 2 * np.linalg.inv(res.covariance)
+    pose, c0 = gtsam.Pose3(res.T), cost(res.T)
+
+    def curvature_error(perturb) -> float:
+        worst = 0.0
+        for u in np.random.default_rng(3).normal(0.0, 1.0, (20, 6)):
+            d = 1e-3 * u / np.linalg.norm(u)
+            second = cost(perturb(d)) + cost(perturb(-d)) - 2.0 * c0
+            worst = max(worst, abs(second / (2.0 * d @ H @ d) - 1.0))
+        return worst
+
+    right = curvature_error(lambda d: pose.retract(d).matrix())
+    left = curvature_error(lambda d: gtsam.Pose3.Expmap(d).matrix() @ res.T)
+    swapped = curvature_error(lambda d: pose.retract(np.r_[d[3:], d[:3]]).matrix())
+    print(f"curvature error: right {right:.4f}, left {left:.2f}, [trans, rot] {swapped:.2f}")
+    assert right < 0.01
+    assert left > 0.3 and swapped > 0.3
+
+
+def test_poor_overlap_is_rejected(office: Renderer):
+    TA = look_at([4.0, 3.0, 1.4], [4.0, 0.0, 0.8])
+    cfg = IcpConfig()
+    target = make_target(world_cloud(noisy_depth(office, TA, 1), TA), cfg)
+    cases = (([8.0, 1.0, 0.5], f"< {cfg.min_fitness}"), ([4.0, 6.0, 1.0], "no correspondences"))
+    for look, reason in cases:
+        T = look_at([4.0, 3.0, 1.4], look)
+        source = depth_to_cloud(noisy_depth(office, T, 2), CAMERA, cfg.pixel_stride)
+        res = refine(source, target, T, cfg)  # even from the true pose
+        print(f"looking at {look}: {res.reason}")
+        assert not res.accepted and reason in res.reason
+    res = refine(np.zeros((0, 3)), target, TA, cfg)
+    assert not res.accepted and "source points" in res.reason
+
+
+def test_config_and_target_reach_are_checked():
+    with pytest.raises(ValidationError, match="fine_correspondence_distance"):
+        IcpConfig(fine_correspondence_distance=0.2, max_correspondence_distance=0.15)
+    rng = np.random.default_rng(4)
+    target = make_target(rng.uniform(0, 1, (2000, 3)) * [1, 1, 0], IcpConfig())
+    wider = IcpConfig(max_correspondence_distance=0.3)
+    with pytest.raises(ValueError, match="target was built for"):
+        refine(rng.uniform(0, 1, (500, 3)), target, np.eye(4), wider)

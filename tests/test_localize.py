@@ -1,0 +1,142 @@
+"""End to end: simulate, map, localize (semantic only), on simulated and real data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fusion.cli import app
+from fusion.config import load_config
+from fusion.pipeline.localize import run_semantic
+from fusion.pipeline.mapping import map_sequence
+from semantic.semantic_map import SemanticMap
+from semantic.sim.evaluate import map_quality
+from semantic.sim.simulate import simulate
+from semantic.sim.world import load_world
+
+HALF = [
+    "simulation.camera.width=320",
+    "simulation.camera.height=240",
+    "simulation.camera.fx=262.5",
+    "simulation.camera.fy=262.5",
+    "simulation.workers=1",
+    # the detector's size limits scaled to the half-size image
+    "simulation.detector.min_pixels=40",
+    "simulation.detector.min_box_side=6",
+]
+# A 4 Hz mapping run sees each object in fewer frames than the 10 Hz default expects.
+SPARSE_MAPPING = ["mapping.min_observations=4"]
+
+
+def simulated(tmp: Path, world: str, kind: str, duration: float, fps: float, seed: int) -> Path:
+    cfg = load_config(None, [*HALF, f"simulation.camera.fps={fps}"])
+    folder = tmp / f"{world}_{kind}"
+    simulate(world, folder, kind, duration, seed, cfg.simulation, progress=False)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def office(tmp_path_factory) -> tuple[Path, Path, Path]:
+    tmp = tmp_path_factory.mktemp("office")
+    mapping = simulated(tmp, "office", "mapping", 60.0, 4.0, seed=1)
+    flight = simulated(tmp, "office", "flight", 8.0, 10.0, seed=2)
+    smap_path = tmp / "office.npz"
+    map_sequence(mapping, smap_path, load_config(None, SPARSE_MAPPING), progress=False)
+    return mapping, flight, smap_path
+
+
+def test_office_map_holds_each_object_once(office):
+    _, _, smap_path = office
+    quality = map_quality(SemanticMap.load(smap_path), load_world("office"))
+    assert quality["recall"] >= 0.85, quality
+    assert quality["precision"] >= 0.85, quality
+
+
+def test_office_flight_is_localized_accurately(office, tmp_path: Path):
+    _, flight, smap_path = office
+    summary = run_semantic(flight, smap_path, load_config(), tmp_path / "results", progress=False)
+    sem = summary.metrics["semantic"]
+    assert sem["localized_fraction"] >= 0.5, sem
+    assert sem["position_median_m"] < 0.05 and sem["rotation_median_deg"] < 1.0, sem
+    assert sem["wrong_fix_fraction"] <= 0.02, sem
+    folder = summary.folder
+    assert (tmp_path / "results" / "latest").resolve() == folder.resolve()
+    for name in ("trajectory.txt", "measurements.txt", "config.yaml", "metrics.json"):
+        assert (folder / name).is_file()
+    rows = [ln for ln in (folder / "trajectory.txt").read_text().splitlines() if ln[0] != "#"]
+    assert len(rows) == sem["localized"]
+    lines = [ln for ln in (folder / "measurements.txt").read_text().splitlines() if ln[0] != "#"]
+    assert len(lines) == summary.frames
+    assert json.loads((folder / "metrics.json").read_text())["semantic"] == sem
+
+
+def test_construction_site_says_not_localized(tmp_path: Path):
+    mapping = simulated(tmp_path, "construction_site", "mapping", 40.0, 3.0, seed=3)
+    flight = simulated(tmp_path, "construction_site", "flight", 6.0, 10.0, seed=4)
+    smap_path = tmp_path / "site.npz"
+    try:
+        map_sequence(mapping, smap_path, load_config(None, SPARSE_MAPPING), progress=False)
+    except Exception as exc:  # too few landmarks to map at all is an honest outcome too
+        assert "no landmark" in str(exc)
+        return
+    summary = run_semantic(flight, smap_path, load_config(), tmp_path / "r", progress=False)
+    sem = summary.metrics["semantic"]
+    assert sem.get("wrong_fixes", 0) <= max(1, int(0.01 * sem["frames"]))
+    assert summary.metrics["not_localized_reasons"]
+
+
+def test_cli_map_and_run(office, tmp_path: Path):
+    mapping, flight, _ = office
+    runner = CliRunner()
+    out = tmp_path / "m.npz"
+    result = runner.invoke(
+        app, ["map", str(mapping), "-o", str(out), "--set", "mapping.min_observations=4"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "landmarks" in result.output
+    result = runner.invoke(app, ["info", str(out)])
+    assert result.exit_code == 0 and "keyframes" in result.output
+    result = runner.invoke(
+        app,
+        ["run", str(flight), "--map", str(out), "--mode", "semantic", "-o", str(tmp_path / "res")],
+    )
+    assert result.exit_code == 0, result.output
+    assert "frames localized" in result.output
+    result = runner.invoke(app, ["run", str(flight), "--map", str(tmp_path / "nope.npz")])
+    assert result.exit_code == 1 and "map file not found" in result.output
+
+
+def test_real_cabinet_keyframes(shared_data: Path, tmp_path: Path):
+    """Map from the even keyframes of TUM fr3/cabinet, localize the odd ones.
+
+    The slice shows one object (the cabinet), so the three-object method must say
+    "not localized: too few objects" rather than guess.
+    """
+    src = shared_data / "tum_fr3_cabinet_kf"
+    even, odd = tmp_path / "freiburg3_even", tmp_path / "freiburg3_odd"
+    for folder, parity in ((even, 0), (odd, 1)):
+        folder.mkdir()
+        for name in ("rgb.txt", "depth.txt", "groundtruth.txt", "detections.txt"):
+            lines = [ln for ln in (src / name).read_text().splitlines() if not ln.startswith("#")]
+            stamps = sorted(
+                {
+                    ln.split()[0]
+                    for ln in (src / "rgb.txt").read_text().splitlines()
+                    if not ln.startswith("#")
+                }
+            )
+            keep = set(stamps[parity::2])
+            (folder / name).write_text("\n".join(ln for ln in lines if ln.split()[0] in keep))
+        for sub in ("rgb", "depth"):
+            (folder / sub).symlink_to(src / sub)
+    cfg = load_config(None, ["mapping.min_observations=3"])
+    smap = map_sequence(even, tmp_path / "cabinet.npz", cfg, progress=False)
+    assert smap.classes.tolist() == ["cabinet"]
+    summary = run_semantic(odd, tmp_path / "cabinet.npz", cfg, tmp_path / "r", progress=False)
+    assert summary.localized == 0
+    assert set(summary.metrics["not_localized_reasons"]) == {"too few objects"}
+    assert np.isfinite(smap.positions).all()

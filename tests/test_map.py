@@ -1,0 +1,108 @@
+"""The semantic map: building from observations, the file format and its errors."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from semantic.errors import InputError
+from semantic.mapping import MapBuilder, MappingConfig
+from semantic.semantic_map import SemanticMap
+
+OBJECTS = np.array([[1.0, 0.0, 0.5], [1.0, 0.8, 0.5], [3.0, 2.0, 1.0]])
+CLASSES = ["chair", "chair", "plant"]
+
+
+def view(yaw: float) -> np.ndarray:
+    """T_world_camera at 2.5 m from the room centre looking at it."""
+    centre = np.array([2.0, 1.0, 0.7])
+    eye = centre + 2.5 * np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    z = (centre - eye) / np.linalg.norm(centre - eye)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    T[:3, 3] = eye
+    return T
+
+
+def build(n_views: int, rng: np.random.Generator, spurious: bool = False) -> SemanticMap:
+    builder = MapBuilder(MappingConfig(min_observations=4), similarity=None)
+    for k in range(n_views):
+        T = view(-1.0 + 2.0 * k / n_views)
+        world = OBJECTS + rng.normal(0, 0.03, OBJECTS.shape)  # view-dependent surface points
+        classes = list(CLASSES)
+        if spurious and k == 3:  # a false positive seen once
+            world = np.vstack([world, [2.0, 1.0, 2.5]])
+            classes.append("plant")
+        cam = (world - T[:3, 3]) @ T[:3, :3]
+        cov = np.tile(np.eye(3) * 0.03**2, (len(cam), 1, 1))
+        desc = [np.zeros((0, 128), np.uint8)] * len(cam)
+        builder.add_observations(T, classes, np.ones(len(cam)), cam, cov, desc)
+        if builder.wants_keyframe(T):
+            builder.add_keyframe(T, world)
+    return builder.finish({"source": "test", "descriptor_kind": "sift"}, 128)
+
+
+def test_each_object_once_and_spurious_dropped():
+    smap = build(20, np.random.default_rng(0), spurious=True)
+    assert len(smap) == 3
+    for obj, name in zip(OBJECTS, CLASSES, strict=True):
+        d = np.linalg.norm(smap.positions - obj, axis=1)
+        k = int(np.argmin(d))
+        assert d[k] < 0.03 and smap.classes[k] == name and smap.observations[k] == 20
+    # the covariance describes the scatter of single views (3 cm) plus the floor
+    assert np.sqrt(smap.covariances[0][0, 0]) == pytest.approx(np.hypot(0.03, 0.03), rel=0.35)
+    assert len(smap.keyframe_poses) >= 2
+
+
+def test_map_file_round_trip(tmp_path: Path):
+    smap = build(10, np.random.default_rng(1))
+    path = tmp_path / "office.npz"
+    smap.save(path)
+    back = SemanticMap.load(path)
+    assert back.classes.tolist() == smap.classes.tolist()
+    np.testing.assert_array_equal(back.positions, smap.positions)
+    np.testing.assert_array_equal(back.cloud_points, smap.cloud_points)
+    assert back.info["source"] == "test"
+    assert "landmarks   3 (chair 2, plant 1)" in back.summary()
+    with np.load(path, allow_pickle=False) as data:  # plain arrays: no pickle needed
+        assert "header" in data.files
+
+
+def test_bad_map_files_are_clear_errors(tmp_path: Path):
+    with pytest.raises(InputError, match="map file not found"):
+        SemanticMap.load(tmp_path / "none.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(InputError, match=r"junk\.npz: not a semfuse map"):
+        SemanticMap.load(junk)
+    smap = build(10, np.random.default_rng(2))
+    good = tmp_path / "good.npz"
+    smap.save(good)
+    with zipfile.ZipFile(good) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+
+    def rewrite(name: str, replace: dict) -> Path:
+        path = tmp_path / name
+        with zipfile.ZipFile(path, "w") as z:
+            for member, data in members.items():
+                z.writestr(member, replace.get(member, data))
+        return path
+
+    header = json.loads(np.load(good)["header"].tobytes())
+    header["version"] = 99
+    new_header = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    buf = io.BytesIO()
+    np.save(buf, new_header)
+    with pytest.raises(InputError, match="map version 99 is not supported"):
+        SemanticMap.load(rewrite("future.npz", {"header.npy": buf.getvalue()}))
+    buf = io.BytesIO()
+    np.save(buf, np.zeros((2, 3)))
+    with pytest.raises(InputError, match="corrupt map: inconsistent positions"):
+        SemanticMap.load(rewrite("cut.npz", {"positions.npy": buf.getvalue()}))
