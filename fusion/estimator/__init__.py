@@ -1,0 +1,1 @@
+"""State estimators that fuse IMU, rangefinder and semantic pose fixes."""

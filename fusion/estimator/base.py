@@ -1,0 +1,56 @@
+"""What every estimator takes per camera frame and gives back, and the interface they share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Protocol
+
+import numpy as np
+
+from semantic.measurement import PoseFix
+from semantic.types import AccelSamples, Calibration, ImuSamples, RangeSamples
+
+
+class Status(StrEnum):
+    FUSED = "fused"  # a semantic fix was accepted at or shortly before this frame
+    DEAD_RECKONING = "imu_range_only"  # propagating on IMU and rangefinder since the last fix
+    NOT_INITIALISED = "not_initialised"  # no trustworthy fix yet: no pose output
+
+
+@dataclass(frozen=True)
+class FrameInput:
+    """Everything that arrived since the previous camera frame, plus this frame's fix."""
+
+    timestamp: float
+    imu: ImuSamples | None  # body frame, previous frame < t <= timestamp
+    accel: AccelSamples | None  # accelerometer-only sequences (TUM), camera frame
+    ranges: RangeSamples | None
+    fix: PoseFix | None  # the front-end's fix of this frame (None: not localized)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimator's answer at one camera frame.
+
+    ``covariance`` is the marginal 6x6 of T_world_camera in GTSAM's [rotation, translation]
+    order for a right perturbation. ``fix_accepted`` is None when the frame had no fix.
+    ``innovation`` is the fix's squared Mahalanobis distance to the prediction (None: no fix).
+    """
+
+    timestamp: float
+    status: Status
+    T_world_camera: np.ndarray | None  # (4, 4); None while not initialised
+    covariance: np.ndarray | None  # (6, 6)
+    fix_accepted: bool | None
+    innovation: float | None
+    update_seconds: float
+    event: str = ""  # e.g. "initialised", "re-localized", "reset after numerical failure"
+
+
+class Estimator(Protocol):
+    """Fed one FrameInput per camera frame, in time order."""
+
+    def __init__(self, calibration: Calibration, config: object) -> None: ...
+
+    def process(self, frame: FrameInput) -> Estimate: ...

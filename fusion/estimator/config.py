@@ -1,0 +1,76 @@
+"""Settings of the fusion back-end (both estimators), with units."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from semantic.config import StrictModel
+
+
+class ImuNoiseOverride(StrictModel):
+    """Overrides of calibration.yaml's IMU noise; unset fields keep the calibration's value."""
+
+    gyro_noise_density: float | None = Field(None, gt=0, description="rad/s/sqrt(Hz)")
+    accel_noise_density: float | None = Field(None, gt=0, description="m/s^2/sqrt(Hz)")
+    gyro_random_walk: float | None = Field(None, gt=0, description="rad/s^2/sqrt(Hz)")
+    accel_random_walk: float | None = Field(None, gt=0, description="m/s^3/sqrt(Hz)")
+    noise_scale: float = Field(
+        1.5, gt=0, description="multiplies all densities: margin for unmodelled effects (-)"
+    )
+
+
+class GateConfig(StrictModel):
+    chi2: float = Field(
+        22.46,
+        gt=0,
+        description="accept a fix below this squared Mahalanobis distance (6 dof, 0.999)",
+    )
+    relocalize_fixes: int = Field(
+        4, ge=2, description="consistent rejected fixes that trigger a re-localization (-)"
+    )
+    relocalize_window: float = Field(2.0, gt=0, description="they must fall within (s)")
+    consistency_position: float = Field(
+        0.25,
+        gt=0,
+        description="rejected fixes agree when their motion-corrected poses differ less (m)",
+    )
+    consistency_angle: float = Field(10.0, gt=0, description="and less than this (deg)")
+
+
+class InitConfig(StrictModel):
+    fixes: int = Field(3, ge=1, description="mutually consistent fixes needed to initialise (-)")
+    window: float = Field(1.5, gt=0, description="they must fall within (s)")
+    max_speed: float = Field(3.0, gt=0, description="motion allowed between them (m/s)")
+    max_rate_deg: float = Field(500.0, gt=0, description="rotation allowed between them (deg/s)")
+    tolerance: float = Field(0.15, ge=0, description="position slack on top of the motion (m)")
+
+
+class FusionConfig(StrictModel):
+    estimator: Literal["isam2", "ekf"] = Field("isam2", description="factor graph or EKF")
+    imu: ImuNoiseOverride = ImuNoiseOverride()
+    prior_scale: float = Field(
+        3.0, gt=0, description="multiplies front-end fix std devs: ICP's are optimistic (-)"
+    )
+    robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
+        "cauchy", description="robust loss of semantic priors"
+    )
+    robust_threshold: float = Field(2.5, gt=0, description="robust loss scale (std devs)")
+    gate: GateConfig = GateConfig()
+    init: InitConfig = InitConfig()
+    range_sigma: float = Field(0.03, gt=0, description="rangefinder noise std (m)")
+    range_loss_threshold: float = Field(2.0, gt=0, description="Huber threshold (std devs)")
+    range_max_tilt_deg: float = Field(35.0, gt=0, le=90, description="beam tilt beyond: unused")
+    range_gate: float = Field(
+        0.5, gt=0, description="readings this far from prediction: unused (m)"
+    )
+    keyframe_interval: float = Field(0.1, gt=0, description="time between estimator states (s)")
+    lag: float = Field(3.0, gt=0, description="fixed-lag window of the smoother (s)")
+    initial_velocity_sigma: float = Field(
+        0.5, gt=0, description="prior std of the first velocity (m/s)"
+    )
+    initial_gyro_bias_sigma: float = Field(0.01, gt=0, description="prior std of gyro bias (rad/s)")
+    initial_accel_bias_sigma: float = Field(
+        0.1, gt=0, description="prior std of accel bias (m/s^2)"
+    )

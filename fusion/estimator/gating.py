@@ -1,0 +1,107 @@
+"""Shared by both estimators: the chi-square gate on semantic fixes, re-localization when
+rejected fixes keep agreeing with each other, and initialisation from consistent fixes."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from fusion.estimator.config import GateConfig, InitConfig
+from semantic.geometry import invert, rotation_angle
+from semantic.measurement import PoseFix
+
+
+def pose_residual(T_pred: np.ndarray, T_meas: np.ndarray) -> np.ndarray:
+    """(6,) Log(T_pred^-1 T_meas) in [rotation, translation]: the right-perturbation error."""
+    return gtsam.Pose3.Logmap(gtsam.Pose3(T_pred).between(gtsam.Pose3(T_meas)))
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    accepted: bool
+    d2: float  # squared Mahalanobis distance of the fix to the prediction
+    relocalize: bool  # the rejected fixes agree: the estimate, not they, is wrong
+
+
+class FixGate:
+    """Accepts fixes within ``chi2`` of the prediction; remembers the rejected ones.
+
+    A kidnap or a wrong initialisation shows as rejected fixes that all need the same
+    correction ``D = T_fix T_pred^-1``; false fixes need different ones. When
+    ``relocalize_fixes`` rejected fixes within ``relocalize_window`` agree on D, the gate
+    says re-localize instead of rejecting forever.
+    """
+
+    def __init__(self, cfg: GateConfig) -> None:
+        self.cfg = cfg
+        self._rejected: deque[tuple[float, np.ndarray]] = deque()
+
+    def test(
+        self, fix: PoseFix, T_pred: np.ndarray, cov_pred: np.ndarray, fix_cov: np.ndarray
+    ) -> GateDecision:
+        """``cov_pred`` and ``fix_cov`` are 6x6 [rotation, translation] (fix_cov scaled)."""
+        r = pose_residual(T_pred, fix.T_world_camera)
+        S = cov_pred + fix_cov
+        d2 = float(r @ np.linalg.solve(S, r))
+        if d2 <= self.cfg.chi2:
+            self._rejected.clear()
+            return GateDecision(True, d2, False)
+        t = fix.timestamp
+        self._rejected.append((t, fix.T_world_camera @ invert(T_pred)))
+        while self._rejected and t - self._rejected[0][0] > self.cfg.relocalize_window:
+            self._rejected.popleft()
+        relocalize = self._agree()
+        if relocalize:
+            self._rejected.clear()
+        return GateDecision(False, d2, relocalize)
+
+    def _agree(self) -> bool:
+        if len(self._rejected) < self.cfg.relocalize_fixes:
+            return False
+        recent = [D for _, D in list(self._rejected)[-self.cfg.relocalize_fixes :]]
+        ref = recent[-1]
+        for D in recent[:-1]:
+            if np.linalg.norm(D[:3, 3] - ref[:3, 3]) > self.cfg.consistency_position:
+                return False
+            angle = np.rad2deg(rotation_angle(D[:3, :3].T @ ref[:3, :3]))
+            if angle > self.cfg.consistency_angle:
+                return False
+        return True
+
+    def reset(self) -> None:
+        self._rejected.clear()
+
+
+class FixInitializer:
+    """Waits for ``fixes`` mutually consistent fixes (motion-bounded) before trusting one."""
+
+    def __init__(self, cfg: InitConfig) -> None:
+        self.cfg = cfg
+        self._fixes: deque[PoseFix] = deque()
+
+    def add(self, fix: PoseFix) -> PoseFix | None:
+        """The fix to initialise from, once the last ``fixes`` agree; else None."""
+        self._fixes.append(fix)
+        while self._fixes and fix.timestamp - self._fixes[0].timestamp > self.cfg.window:
+            self._fixes.popleft()
+        if len(self._fixes) < self.cfg.fixes:
+            return None
+        recent = list(self._fixes)[-self.cfg.fixes :]
+        for a, b in zip(recent[:-1], recent[1:], strict=True):
+            dt = b.timestamp - a.timestamp
+            moved = np.linalg.norm(b.T_world_camera[:3, 3] - a.T_world_camera[:3, 3])
+            turned = np.rad2deg(
+                rotation_angle(a.T_world_camera[:3, :3].T @ b.T_world_camera[:3, :3])
+            )
+            if moved > self.cfg.max_speed * dt + self.cfg.tolerance:
+                return None
+            if turned > self.cfg.max_rate_deg * dt + 5.0:
+                return None
+        self._fixes.clear()
+        return recent[-1]
+
+    def reset(self) -> None:
+        self._fixes.clear()
