@@ -71,7 +71,7 @@ def main() -> None:
         "commit": commit,
         "per_frame_inline": per_frame_ms("office"),
         "end_to_end_10s": {
-            f"workers_{n}": end_to_end("office", 10.0, n, repeats=3) for n in (1, 2)
+            f"workers_{n}": end_to_end("office", 10.0, n, repeats=2) for n in (1, 2)
         },
         "target_fps": 15.0,
     }

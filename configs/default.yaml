@@ -93,7 +93,7 @@ frontend:
     min_box_side: 16.0  # boxes with a shorter side get no descriptors (px)
     box_shrink: 0.05  # fraction of each box side cut from every edge (-)
     min_keypoint_size: 0.03  # smallest keypoint diameter / shorter box side (-)
-    image_scale: 1.0  # keypoints are found on the image resized by this (-)
+    image_scale: 0.5  # keypoints are found on the image resized by this; OpenCV doubles it first (-)
     contrast_threshold: 0.01  # SIFT: smallest difference-of-Gaussian contrast (-)
     fast_threshold: 20  # ORB: FAST corner threshold (8-bit intensity)
     orb_features: 1500  # ORB: keypoints detected per frame at most (-)

@@ -43,7 +43,10 @@ class DescriptorConfig(StrictModel):
         0.03, ge=0, le=1, description="smallest keypoint diameter / shorter box side (-)"
     )
     image_scale: float = Field(
-        1.0, gt=0, le=1, description="keypoints are found on the image resized by this (-)"
+        0.5,
+        gt=0,
+        le=1,
+        description="keypoints are found on the image resized by this; OpenCV doubles it first (-)",
     )
     contrast_threshold: float = Field(
         0.01, gt=0, le=1, description="SIFT: smallest difference-of-Gaussian contrast (-)"
