@@ -26,7 +26,7 @@ OUT = Path(__file__).with_name("simulator.json")
 
 def per_frame_ms(world: str, frames: int = 60) -> dict[str, float]:
     """Median time of each stage of one frame (render, sensor models, detections, encode)."""
-    cfg = SimulationConfig(workers=1)
+    cfg = SimulationConfig()
     w = load_world(world)
     renderer = FrameSimulator(w, cfg, seed=0, n_threads=0)
     poses = build_trajectory(w, "flight", 20.0, cfg).pose(np.arange(frames) / 30.0)
@@ -43,11 +43,11 @@ def per_frame_ms(world: str, frames: int = 60) -> dict[str, float]:
     }
 
 
-def end_to_end(world: str, duration: float, workers: int, repeats: int) -> dict[str, float]:
+def end_to_end(world: str, duration: float, repeats: int) -> dict[str, float]:
     rates = []
     for _ in range(repeats):
         folder = Path(tempfile.mkdtemp()) / "seq"
-        cfg = SimulationConfig(workers=workers)
+        cfg = SimulationConfig()
         summary = simulate(world, folder, "flight", duration, seed=1, cfg=cfg, progress=False)
         rates.append(summary.frames_per_second)
         shutil.rmtree(folder.parent)
@@ -70,9 +70,7 @@ def main() -> None:
         "semfuse": __version__,
         "commit": commit,
         "per_frame_inline": per_frame_ms("office"),
-        "end_to_end_10s": {
-            f"workers_{n}": end_to_end("office", 10.0, n, repeats=2) for n in (1, 2)
-        },
+        "end_to_end_10s": end_to_end("office", 10.0, repeats=3),
         "target_fps": 15.0,
     }
     OUT.write_text(json.dumps(result, indent=2) + "\n")

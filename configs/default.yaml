@@ -59,7 +59,6 @@ simulation:
     kidnap_yaw_deg: 180.0  # kidnap: rotation of the pose about the free area's centre (deg)
   gravity: 9.81  # gravity magnitude (m/s^2)
   start_time: 1000.0  # timestamp of the first sample (s)
-  workers: 2  # rendering processes
 frontend:
   detector:
     source: auto  # auto: replay detections.txt when the sequence has one, else the model

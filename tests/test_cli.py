@@ -24,7 +24,6 @@ SMALL = [
     "--set",
     "simulation.camera.fy=131.25",
     "--set",
-    "simulation.workers=1",
 ]
 
 

@@ -23,7 +23,6 @@ HALF = [
     "simulation.camera.height=240",
     "simulation.camera.fx=262.5",
     "simulation.camera.fy=262.5",
-    "simulation.workers=1",
     # the detector's size limits scaled to the half-size image
     "simulation.detector.min_pixels=40",
     "simulation.detector.min_box_side=6",

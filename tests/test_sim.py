@@ -23,7 +23,6 @@ from semantic.types import CameraIntrinsics
 
 SMALL = {
     "camera": {"width": 160, "height": 120, "fx": 131.25, "fy": 131.25, "fps": 10.0},
-    "workers": 1,
 }
 
 

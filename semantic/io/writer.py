@@ -68,7 +68,10 @@ class FrameEncoder:
         depth_u16 = np.where((units > 0) & (units <= 65535), units, 0).astype(np.uint16)
         ok_c, color_bytes = cv2.imencode(f".{self.color_format}", color, color_params)
         ok_d, depth_bytes = cv2.imencode(
-            ".png", depth_u16, [cv2.IMWRITE_PNG_COMPRESSION, self.png_compression]
+            ".png",
+            depth_u16,
+            # Huffman-only: noisy depth compresses as well as with LZ matching, twice as fast
+            [cv2.IMWRITE_PNG_COMPRESSION, self.png_compression, cv2.IMWRITE_PNG_STRATEGY, 2],
         )
         if not (ok_c and ok_d):
             raise ValueError("image encoding failed")

@@ -105,4 +105,3 @@ class SimulationConfig(StrictModel):
     trajectory: TrajectorySim = TrajectorySim()
     gravity: float = Field(9.81, gt=0, description="gravity magnitude (m/s^2)")
     start_time: float = Field(1000.0, ge=0, description="timestamp of the first sample (s)")
-    workers: int = Field(2, ge=1, le=64, description="rendering processes")

@@ -13,8 +13,6 @@ from semantic.sim.textures import make_texture
 from semantic.sim.world import World
 from semantic.types import CameraIntrinsics
 
-numba.config.THREADING_LAYER = "workqueue"  # the TBB that open3d ships is too old for numba
-
 _TEX = 256  # texture side, px
 _MIP_LEVELS = 4  # pre-filtered levels so distant surfaces do not alias
 _LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])  # towards the light
@@ -40,7 +38,7 @@ class Renderer:
         self._scene = o3d.t.geometry.RaycastingScene()
         n = len(world.primitives)
         # Index n stands for "no hit"; its entries are never used for colour.
-        self._params = np.zeros((n + 1, 8), np.float32)  # see _sample
+        self._params = np.zeros((n + 1, 8), np.float32)  # see _shade
         self._instance = np.full(n + 1, -1, np.int32)
         geometry_to_primitive: dict[int, int] = {}
         rng = np.random.default_rng(world.spec.seed)
@@ -91,23 +89,24 @@ class Renderer:
 
     def render(self, T_world_camera: np.ndarray) -> RenderedView:
         cam = self.camera
-        R, t = T_world_camera[:3, :3].astype(np.float32), T_world_camera[:3, 3]
-        dirs = self._dirs_camera @ R.T
-        rays = np.empty((len(dirs), 6), np.float32)
-        rays[:, :3] = t
-        rays[:, 3:] = dirs
-        hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.n_threads)
+        R = T_world_camera[:3, :3].astype(np.float32)
+        t = T_world_camera[:3, 3].astype(np.float32)
+        n = len(self._dirs_camera)
+        rays = np.empty((n, 6), np.float32)
+        _make_rays(self._dirs_camera, R, t, rays)
+        hit = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.n_threads)
         depth = hit["t_hit"].numpy()
-        prim = self._primitive_of(hit["geometry_ids"].numpy())
         normals = hit["primitive_normals"].numpy()
-        colour = np.empty((len(dirs), 3), np.uint8)
-        albedo = np.empty(len(dirs), np.float32)
+        colour = np.empty((n, 3), np.uint8)
+        albedo = np.empty(n, np.float32)
+        instance = np.empty(n, np.int32)
         _shade(
-            prim,
+            hit["geometry_ids"].numpy(),
+            self._geometry_to_primitive,
+            self._instance,
             depth,
             normals,
-            dirs,
-            t.astype(np.float32),
+            rays,
             self._dirs_unit,
             self._params,
             self._texels,
@@ -116,23 +115,35 @@ class Renderer:
             _LIGHT.astype(np.float32),
             colour,
             albedo,
+            instance,
         )
         shape = (cam.height, cam.width)
         return RenderedView(
             color=colour.reshape(*shape, 3),
             depth=depth.reshape(shape),
-            instance=self._instance[prim].reshape(shape),
+            instance=instance.reshape(shape),
             albedo=albedo.reshape(shape),
         )
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True)
+@numba.njit(cache=True)
+def _make_rays(dirs_camera: np.ndarray, R: np.ndarray, t: np.ndarray, rays: np.ndarray) -> None:
+    """rays (N, 6) = origin t (3,), direction R @ d for each camera direction d (N, 3)."""
+    for i in range(len(dirs_camera)):
+        dx, dy, dz = dirs_camera[i, 0], dirs_camera[i, 1], dirs_camera[i, 2]
+        rays[i, 0], rays[i, 1], rays[i, 2] = t[0], t[1], t[2]
+        for r in range(3):
+            rays[i, 3 + r] = R[r, 0] * dx + R[r, 1] * dy + R[r, 2] * dz
+
+
+@numba.njit(cache=True, fastmath=True)
 def _shade(
-    prim: np.ndarray,
+    geometry_ids: np.ndarray,
+    geometry_to_primitive: np.ndarray,
+    instance_of: np.ndarray,
     depth: np.ndarray,
     normals: np.ndarray,
-    dirs: np.ndarray,
-    origin: np.ndarray,
+    rays: np.ndarray,
     dirs_unit: np.ndarray,
     params: np.ndarray,
     texels: np.ndarray,
@@ -141,24 +152,28 @@ def _shade(
     light: np.ndarray,
     colour: np.ndarray,
     albedo: np.ndarray,
+    instance: np.ndarray,
 ) -> None:
-    """Texture lookup and Lambert shading per pixel, written into ``colour`` and ``albedo``.
+    """Texture lookup and Lambert shading per pixel, into ``colour``, ``albedo``, ``instance``.
 
     ``params`` rows: cos, sin (primitives are placed by yaw only), centre x y z, radius,
     1/texel, is-cylinder. Textures: planar mapping on the face the normal points along,
     cylinders unroll their side; the mip level follows the pixel footprint in texels.
     """
-    for i in numba.prange(len(prim)):
+    n_geometries = len(geometry_to_primitive)
+    for i in range(len(depth)):
+        g = geometry_ids[i]
+        k = geometry_to_primitive[g] if g < n_geometries else n_textures - 1
+        instance[i] = instance_of[k]
         z = depth[i]
         if not np.isfinite(z):
             colour[i, 0] = colour[i, 1] = colour[i, 2] = 0
             albedo[i] = 0.0
             continue
-        k = prim[i]
         c, s = params[k, 0], params[k, 1]
-        dx = origin[0] + dirs[i, 0] * z - params[k, 2]
-        dy = origin[1] + dirs[i, 1] * z - params[k, 3]
-        lz = origin[2] + dirs[i, 2] * z - params[k, 4]
+        dx = rays[i, 0] + rays[i, 3] * z - params[k, 2]
+        dy = rays[i, 1] + rays[i, 4] * z - params[k, 3]
+        lz = rays[i, 2] + rays[i, 5] * z - params[k, 4]
         lx = c * dx + s * dy
         ly = c * dy - s * dx
         n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]

@@ -50,18 +50,11 @@ def depth_image(
     z = np.where(np.isfinite(view.depth), view.depth, 0.0).astype(np.float32)
     h, w = z.shape
     valid = (z >= cfg.min_range) & (z <= cfg.max_range)
-    # Edges: a large relative jump to a 4-neighbour.
-    zp = np.pad(z, 1, mode="edge")
-    jump = np.maximum.reduce(
-        [
-            np.abs(zp[1:-1, 2:] - z),
-            np.abs(zp[1:-1, :-2] - z),
-            np.abs(zp[2:, 1:-1] - z),
-            np.abs(zp[:-2, 1:-1] - z),
-        ]
-    )
+    # Edges: a large relative jump to a 4-neighbour (grey-level morphology finds it fast).
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    jump = np.maximum(cv2.dilate(z, cross) - z, z - cv2.erode(z, cross))
     edge = cv2.dilate((jump > cfg.edge_jump * np.maximum(z, 1e-3)).astype(np.uint8), None) > 0
-    valid &= ~(edge & (rng.random((h, w)) < cfg.edge_dropout))
+    valid &= ~(edge & (rng.random((h, w), dtype=np.float32) < cfg.edge_dropout))
     # Dark surfaces: blotchy dropout from a smooth random field.
     field = cv2.resize(
         rng.random((h // 8 + 1, w // 8 + 1)).astype(np.float32),
@@ -71,7 +64,7 @@ def depth_image(
     valid &= ~((view.albedo < cfg.dark_albedo) & (field < cfg.dark_dropout))
     sigma = cfg.sigma_base + cfg.sigma_quadratic * z**2
     depth = z + sigma * bank.draw(rng, (h, w))
-    outlier = rng.random((h, w)) < cfg.outlier_fraction
+    outlier = rng.random((h, w), dtype=np.float32) < cfg.outlier_fraction
     depth[outlier] = rng.uniform(cfg.min_range, cfg.max_range, int(outlier.sum()))
     depth[~valid & ~outlier] = 0.0
     return depth.astype(np.float32)

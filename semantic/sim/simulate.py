@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Literal
 
@@ -110,9 +109,10 @@ def build_trajectory(
 
 
 class FrameSimulator:
-    """Per-process state: one renderer; per-frame noise comes from (seed, stream, frame)."""
+    """Renders and senses one frame at a time; noise comes from (seed, stream, frame), so a
+    frame's data do not depend on which frames were made before it."""
 
-    def __init__(self, world: World, cfg: SimulationConfig, seed: int, n_threads: int) -> None:
+    def __init__(self, world: World, cfg: SimulationConfig, seed: int, n_threads: int = 0) -> None:
         self.world = world
         self.cfg = cfg
         self.seed = seed
@@ -142,19 +142,6 @@ class FrameSimulator:
             rng(_STREAM_DETECT),
         )
         return self.encoder.encode(color, depth), detections
-
-
-_worker: FrameSimulator | None = None
-
-
-def _init_worker(world_source: str, cfg: SimulationConfig, seed: int) -> None:
-    global _worker
-    _worker = FrameSimulator(load_world(world_source), cfg, seed, n_threads=1)
-
-
-def _render_in_worker(job: tuple[int, np.ndarray]) -> tuple[EncodedFrame, list[Detection]]:
-    assert _worker is not None
-    return _worker(job)
 
 
 def simulate(
@@ -189,14 +176,13 @@ def simulate(
         traj, t_imu, cfg.imu, np.random.default_rng([seed, _STREAM_IMU])
     )
     n_range = int(np.floor(duration * cfg.rangefinder.rate_hz + 1e-9)) + 1
-    inline = FrameSimulator(world, cfg, seed, n_threads=0) if cfg.workers == 1 else None
-    caster = inline.renderer.cast if inline else Renderer(world, calib.camera).cast
+    frames = FrameSimulator(world, cfg, seed)
     t_range, ranges = range_measurements(
         traj,
         np.arange(n_range) / cfg.rangefinder.rate_hz,
         calib.rangefinder.T_body_rangefinder,
         cfg.rangefinder,
-        caster,
+        frames.renderer.cast,
         np.random.default_rng([seed, _STREAM_RANGE]),
     )
 
@@ -210,15 +196,10 @@ def simulate(
     with SequenceWriter(folder, calib, encoder) as writer:
         writer.ensure_lists(("rgb.txt", "depth.txt", "detections.txt", "groundtruth.txt"))
         i_imu = i_range = 0
-        if inline is not None:
-            results = map(inline, jobs)
-            pool = None
-        else:
-            pool = ProcessPoolExecutor(
-                cfg.workers, get_context("spawn"), _init_worker, (str(world_source), cfg, seed)
-            )
-            results = pool.map(_render_in_worker, jobs, chunksize=2)
-        try:
+        # Two frames in flight: ray casting, numpy and image encoding release the GIL, so one
+        # frame's encoding overlaps the next one's rendering. Results come back in order.
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            results = pool.map(frames, jobs)
             bar = tqdm(
                 results, total=n_frames, desc=f"simulate {kind}", unit="frame", disable=not progress
             )
@@ -230,9 +211,6 @@ def simulate(
                 writer.add_ranges(stamp(t_range[i_range:j_range]), ranges[i_range:j_range])
                 i_imu, i_range = j_imu, j_range
                 writer.add_encoded(float(stamp(np.array(t))), images, detections, T)
-        finally:
-            if pool is not None:
-                pool.shutdown(cancel_futures=True)
     return SimulationSummary(
         folder, n_frames, duration, time.perf_counter() - started, len(t_imu), len(t_range)
     )
