@@ -15,15 +15,9 @@ from fusion.defaults import default_config_text
 
 runner = CliRunner()
 SMALL = [
-    "--set",
-    "simulation.camera.width=160",
-    "--set",
-    "simulation.camera.height=120",
-    "--set",
-    "simulation.camera.fx=131.25",
-    "--set",
-    "simulation.camera.fy=131.25",
-    "--set",
+    arg
+    for key in ("width=160", "height=120", "fx=131.25", "fy=131.25")
+    for arg in ("--set", f"simulation.camera.{key}")
 ]
 
 
