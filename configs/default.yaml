@@ -148,3 +148,37 @@ mapping:
   merge_similarity: 0.25  # or within max_distance and this descriptor-similar: merged too (-)
   keyframe_distance: 0.4  # keyframe every this much travel (m)
   keyframe_angle: 20.0  # or this much rotation (deg)
+fusion:
+  estimator: isam2  # factor graph or EKF
+  imu:
+    gyro_noise_density: null  # rad/s/sqrt(Hz)
+    accel_noise_density: null  # m/s^2/sqrt(Hz)
+    gyro_random_walk: null  # rad/s^2/sqrt(Hz)
+    accel_random_walk: null  # m/s^3/sqrt(Hz)
+    noise_scale: 1.5  # multiplies all densities: margin for unmodelled effects (-)
+  prior_scale: 3.0  # multiplies front-end fix std devs: ICP's are optimistic (-)
+  fix_floor_pos: 0.01  # std added to fix positions (m)
+  fix_floor_rot_deg: 0.3  # std added to fix rotations (deg)
+  robust_loss: cauchy  # robust loss of semantic priors
+  robust_threshold: 2.5  # robust loss scale (std devs)
+  gate:
+    chi2: 22.46  # accept a fix below this squared Mahalanobis distance (6 dof, 0.999)
+    relocalize_fixes: 4  # consistent rejected fixes that trigger a re-localization (-)
+    relocalize_window: 2.0  # they must fall within (s)
+    consistency_position: 0.25  # rejected fixes agree when their motion-corrected poses differ less (m)
+    consistency_angle: 10.0  # and less than this (deg)
+  init:
+    fixes: 3  # mutually consistent fixes needed to initialise (-)
+    window: 1.5  # they must fall within (s)
+    max_speed: 3.0  # motion allowed between them (m/s)
+    max_rate_deg: 500.0  # rotation allowed between them (deg/s)
+    tolerance: 0.15  # position slack on top of the motion (m)
+  range_sigma: 0.03  # rangefinder noise std (m)
+  range_loss_threshold: 2.0  # Huber threshold (std devs)
+  range_max_tilt_deg: 35.0  # beam tilt beyond: unused
+  range_gate: 0.5  # readings this far from prediction: unused (m)
+  keyframe_interval: 0.1  # time between estimator states (s)
+  lag: 3.0  # fixed-lag window of the smoother (s)
+  initial_velocity_sigma: 0.5  # prior std of the first velocity (m/s)
+  initial_gyro_bias_sigma: 0.01  # prior std of gyro bias (rad/s)
+  initial_accel_bias_sigma: 0.1  # prior std of accel bias (m/s^2)

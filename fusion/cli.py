@@ -157,7 +157,12 @@ def map_command(
 def run(
     sequence: Annotated[Path, typer.Argument(help="A sequence folder to localize.")],
     map_path: Annotated[Path, typer.Option("--map", "-m", help="Semantic map (.npz).")],
-    mode: Annotated[str, typer.Option(help="'semantic' (front-end fixes only).")] = "semantic",
+    mode: Annotated[
+        str, typer.Option(help="'fused' (estimator) or 'semantic' (front-end fixes only).")
+    ] = "fused",
+    estimator: Annotated[
+        str | None, typer.Option(help="'isam2' or 'ekf' (default: fusion.estimator).")
+    ] = None,
     output: Annotated[
         Path, typer.Option("--output", "-o", help="Folder that receives the result folders.")
     ] = Path("results"),
@@ -165,17 +170,24 @@ def run(
     set_: SetOption = None,
 ) -> None:
     """Localize a sequence against a map; writes results/<sequence>_<time>/ and results/latest."""
-    from fusion.pipeline.localize import run_semantic
+    from fusion.pipeline.localize import run_sequence
 
-    if mode != "semantic":
-        raise typer.BadParameter("only 'semantic' is available", param_hint="--mode")
-    summary = run_semantic(sequence, map_path, _config(config, set_), output)
+    overrides = list(set_ or [])
+    if estimator is not None:
+        overrides.append(f"fusion.estimator={estimator}")
+    summary = run_sequence(sequence, map_path, _config(config, overrides), mode, output)
     line = f"{summary.localized}/{summary.frames} frames localized"
     sem = summary.metrics.get("semantic", {})
     if "position_median_m" in sem:
         line += (
             f", median error {100 * sem['position_median_m']:.1f} cm / "
             f"{sem['rotation_median_deg']:.2f} deg, wrong fixes {sem['wrong_fixes']}"
+        )
+    fused = summary.metrics.get("fused", {})
+    if "position_rmse_m" in fused:
+        line += (
+            f"\nfused: {fused['frames_with_estimate']}/{fused['frames']} frames, position RMSE "
+            f"{100 * fused['position_rmse_m']:.1f} cm, update {fused['update_ms']['median']:.2f} ms"
         )
     typer.echo(f"{line}\nresults in {summary.folder}")
 

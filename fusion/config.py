@@ -7,6 +7,7 @@ from typing import Literal
 
 from pydantic import Field
 
+from fusion.estimator.config import FusionConfig
 from semantic.config import StrictModel, apply_overrides, read_yaml, validate
 from semantic.errors import ConfigError
 from semantic.frontend_config import FrontendConfig, MappingConfig
@@ -33,6 +34,7 @@ class Config(StrictModel):
     simulation: SimulationConfig = SimulationConfig()
     frontend: FrontendConfig = FrontendConfig()
     mapping: MappingConfig = MappingConfig()
+    fusion: FusionConfig = FusionConfig()
 
 
 def load_config(path: Path | None = None, overrides: list[str] | None = None) -> Config:

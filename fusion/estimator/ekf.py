@@ -1,0 +1,497 @@
+"""Error-state EKF: the baseline the factor graph must beat.
+
+Nominal state: R = R_world_body (3, 3), p, v (world, m and m/s), gyro bias bg (rad/s), accel
+bias ba (m/s^2). Error state (15,): [dtheta, dp, dv, dbg, dba] with R_true = R Exp(dtheta)
+(right, body-frame rotation error) and additive errors for the rest. filterpy's KalmanFilter
+keeps the error covariance; its mean is injected into the nominal state after every update and
+reset to zero.
+
+Inputs per camera frame: body-frame IMU samples (propagated sample by sample, midpoint rule),
+or, for accelerometer-only sequences, a constant-velocity model plus a tilt update from the
+mean accelerometer direction; downward rangefinder readings against the floor z = 0; the
+front-end's camera pose fix, gated by the same FixGate as the factor graph.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from fusion.estimator.base import Estimate, FrameInput, Status
+from fusion.estimator.config import FusionConfig
+from fusion.estimator.gating import FixGate, FixInitializer, pose_residual
+from semantic.errors import ConfigError
+from semantic.geometry import invert, make_pose, skew
+from semantic.measurement import PoseFix
+from semantic.types import AccelSamples, Calibration, ImuSamples, RangeSamples
+
+# Error-state blocks.
+ROT, POS, VEL, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(5))
+DIM = 15
+_E_Z = np.array([0.0, 0.0, 1.0])
+
+FUSED_WINDOW = 0.5  # s: a fix accepted this recently makes the frame FUSED
+
+# Constant-velocity model of accelerometer-only sequences (no gyro): a hand-held camera.
+CV_ROTATION_WALK = 0.5  # rad/sqrt(s): attitude random walk (about 5 deg per frame at 30 Hz)
+CV_ACCEL_DENSITY = 1.0  # m/s^2/sqrt(Hz): white acceleration driving the velocity
+# Tilt from the mean accelerometer direction, trusted only when it is close to gravity alone.
+TILT_NORM_TOLERANCE = 0.5  # m/s^2: | |mean accel| - g | must stay below
+TILT_SIGMA = 0.05  # rad: direction noise, mostly unmodelled hand accelerations
+TILT_GATE = 11.34  # chi-square, 3 dof, 0.99: a wrong sign convention is skipped, not fused
+
+
+@dataclass(frozen=True)
+class NominalState:
+    """The nominal state: R_world_body (3, 3), p (3,), v (3,), gyro bias (3,), accel bias (3,)."""
+
+    R: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    bg: np.ndarray
+    ba: np.ndarray
+
+    @property
+    def T_world_body(self) -> np.ndarray:
+        return make_pose(self.R, self.p)
+
+    def inject(self, dx: np.ndarray) -> NominalState:
+        """The state corrected by an error estimate ``dx`` (15,)."""
+        return NominalState(
+            self.R @ so3_exp(dx[ROT]),
+            self.p + dx[POS],
+            self.v + dx[VEL],
+            self.bg + dx[BG],
+            self.ba + dx[BA],
+        )
+
+    def is_finite(self) -> bool:
+        return all(np.all(np.isfinite(a)) for a in (self.R, self.p, self.v, self.bg, self.ba))
+
+
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the rotation vector ``phi`` (3,) (Rodrigues)."""
+    angle = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if angle < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + np.sin(angle) / angle * K + (1.0 - np.cos(angle)) / angle**2 * K @ K
+
+
+def body_pose_jacobian(R: np.ndarray) -> np.ndarray:
+    """(6, 15) d[rotation, translation] of the body pose's right perturbation w.r.t. the error.
+
+    T_true = (R Exp(dtheta), p + dp) = T Exp([dtheta, R^T dp]) to first order: rotation I,
+    translation R^T because dp is in the world frame and the pose's translation error in the body.
+    """
+    H = np.zeros((6, DIM))
+    H[0:3, ROT] = np.eye(3)
+    H[3:6, POS] = R.T
+    return H
+
+
+def range_prediction(
+    R: np.ndarray, p: np.ndarray, T_body_rangefinder: np.ndarray
+) -> tuple[float, float, np.ndarray]:
+    """Predicted range to the floor z = 0 along the beam, its tilt (rad) and H (15,).
+
+    Beam origin o = p + R t_br, direction d = R R_br e_z, range r = -o_z / d_z. With
+    R -> R (I + [dtheta]x): d o_z / d dtheta = -e_z^T R [t_br]x, d d_z / d dtheta = -e_z^T R [b]x
+    (b = R_br e_z), d o_z / d dp = e_z^T. The range is meaningless (inf) when the beam does not
+    point down; callers skip such readings by their tilt first.
+    """
+    t_br = T_body_rangefinder[:3, 3]
+    b = T_body_rangefinder[:3, 2]
+    o_z = p[2] + R[2] @ t_br
+    d_z = R[2] @ b
+    tilt = float(np.arccos(np.clip(-d_z, -1.0, 1.0)))
+    if d_z >= 0.0:
+        return float("inf"), tilt, np.zeros(DIM)
+    H = np.zeros(DIM)
+    H[ROT] = (R[2] @ skew(t_br)) / d_z - o_z / d_z**2 * (R[2] @ skew(b))
+    H[5] = -1.0 / d_z
+    return float(-o_z / d_z), tilt, H
+
+
+def imu_step(
+    s: NominalState, gyro: np.ndarray, accel: np.ndarray, dt: float, gravity: np.ndarray
+) -> NominalState:
+    """One Euler step of the nominal state with raw ``gyro``, ``accel`` (3,) and gravity (3,)."""
+    acc_world = s.R @ (accel - s.ba) + gravity
+    return NominalState(
+        s.R @ so3_exp((gyro - s.bg) * dt),
+        s.p + s.v * dt + 0.5 * acc_world * dt**2,
+        s.v + acc_world * dt,
+        s.bg,
+        s.ba,
+    )
+
+
+def imu_step_jacobian(R: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
+    """(15, 15) error transition of one Euler step with bias-corrected rates ``omega``, ``accel``.
+
+    dtheta' = Exp(-omega dt) dtheta - dt dbg; dv' = dv - R [a]x dtheta dt - R dba dt;
+    dp' = dp + dv dt + half the velocity terms times dt (R is the rotation before the step).
+    """
+    F = np.eye(DIM)
+    Ra = R @ skew(accel)
+    F[ROT, ROT] = so3_exp(omega * dt).T
+    F[ROT, BG] = -dt * np.eye(3)
+    F[POS, ROT] = -0.5 * dt**2 * Ra
+    F[POS, VEL] = dt * np.eye(3)
+    F[POS, BA] = -0.5 * dt**2 * R
+    F[VEL, ROT] = -dt * Ra
+    F[VEL, BA] = -dt * R
+    return F
+
+
+@dataclass(frozen=True)
+class _ImuNoise:
+    """Continuous densities actually used: calibration, config overrides, times noise_scale."""
+
+    gyro: float  # rad/s/sqrt(Hz)
+    accel: float  # m/s^2/sqrt(Hz)
+    gyro_walk: float  # rad/s^2/sqrt(Hz)
+    accel_walk: float  # m/s^3/sqrt(Hz)
+
+
+def _imu_noise(calibration: Calibration, config: FusionConfig) -> _ImuNoise | None:
+    """None when neither the calibration nor the config gives all four densities."""
+    o = config.imu
+    c = calibration.imu
+
+    def pick(override: float | None, name: str) -> float | None:
+        if override is not None:
+            return override * o.noise_scale
+        return None if c is None else getattr(c, name) * o.noise_scale
+
+    values = (
+        pick(o.gyro_noise_density, "gyro_noise_density"),
+        pick(o.accel_noise_density, "accel_noise_density"),
+        pick(o.gyro_random_walk, "gyro_random_walk"),
+        pick(o.accel_random_walk, "accel_random_walk"),
+    )
+    if any(v is None for v in values):
+        return None
+    return _ImuNoise(*values)
+
+
+class EkfEstimator:
+    """Error-state EKF over IMU (or accelerometer only), rangefinder and semantic pose fixes."""
+
+    def __init__(self, calibration: Calibration, config: FusionConfig) -> None:
+        self.calibration = calibration
+        self.config = config
+        self._T_bc = np.asarray(calibration.T_body_camera, dtype=float)
+        self._T_cb = invert(self._T_bc)
+        self._Ad_bc = gtsam.Pose3(self._T_bc).AdjointMap()  # camera -> body right perturbation
+        self._Ad_cb = gtsam.Pose3(self._T_cb).AdjointMap()
+        self._gravity = np.array([0.0, 0.0, -calibration.gravity])
+        self._noise = _imu_noise(calibration, config)
+        self._gate = FixGate(config.gate)
+        self._initializer = FixInitializer(config.init)
+        self._kf = KalmanFilter(dim_x=DIM, dim_z=6)
+        self._state: NominalState | None = None
+        self._good: NominalState | None = None  # last state that came out of process() finite
+        self._P0 = np.eye(DIM)  # covariance of the last (re-)initialisation, for resets
+        self._t = 0.0  # time of the nominal state (s)
+        self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
+        self._last_accepted: float | None = None
+
+    @property
+    def state(self) -> NominalState | None:
+        """The nominal state (None before initialisation)."""
+        return self._state
+
+    @property
+    def P(self) -> np.ndarray:
+        """(15, 15) error-state covariance."""
+        return self._kf.P
+
+    # ---- the Estimator interface -------------------------------------------------------------
+
+    def process(self, frame: FrameInput) -> Estimate:
+        start = time.perf_counter()
+        events: list[str] = []
+        accepted: bool | None = None if frame.fix is None else False
+        d2: float | None = None
+        if self._state is None:
+            self._hold_last_imu(frame.imu)
+            if frame.fix is not None:
+                chosen = self._initializer.add(frame.fix)
+                if chosen is not None:
+                    self._initialise(chosen, frame.timestamp, keep_biases=False)
+                    self._last_accepted = frame.timestamp
+                    accepted = True
+                    events.append("initialised")
+        else:
+            try:
+                self._propagate(frame)
+                self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
+                if frame.fix is not None:
+                    accepted, d2, relocalized = self._fix_update(frame.fix, frame.timestamp)
+                    if relocalized:
+                        events.append("re-localized")
+            except np.linalg.LinAlgError:
+                self._kf.P[:] = np.nan  # handled as any other numerical failure below
+            if not self._healthy():
+                self._reset(frame.timestamp)
+                events.append("reset after numerical failure")
+            self._good = self._state
+        return self._estimate(frame.timestamp, accepted, d2, start, events)
+
+    # ---- initialisation and resets -----------------------------------------------------------
+
+    def _initialise(self, fix: PoseFix, t: float, keep_biases: bool) -> None:
+        """State and covariance from a fix: v = 0, biases 0 (or kept, on re-localization)."""
+        T_wb = fix.T_world_camera @ self._T_cb
+        R = T_wb[:3, :3]
+        cov_body = self._fix_covariance_body(fix)
+        # Body right-perturbation [dtheta, R^T dp] -> error state [dtheta, dp].
+        J_inv = np.eye(6)
+        J_inv[3:6, 3:6] = R
+        P0 = np.zeros((DIM, DIM))
+        P0[0:6, 0:6] = J_inv @ cov_body @ J_inv.T
+        P0[VEL, VEL] = self.config.initial_velocity_sigma**2 * np.eye(3)
+        P0[BG, BG] = self.config.initial_gyro_bias_sigma**2 * np.eye(3)
+        P0[BA, BA] = self.config.initial_accel_bias_sigma**2 * np.eye(3)
+        zero = np.zeros(3)
+        if keep_biases and self._state is not None:
+            # The IMU did not change because the pose estimate was wrong: keep what it learnt.
+            bg, ba = self._state.bg, self._state.ba
+            P0[9:15, 9:15] = self._kf.P[9:15, 9:15]
+        else:
+            bg, ba = zero, zero
+        self._state = NominalState(R.copy(), T_wb[:3, 3].copy(), zero, bg, ba)
+        self._P0 = P0.copy()
+        self._kf.P = P0
+        self._kf.x = np.zeros((DIM, 1))
+        self._t = t
+        self._good = self._state
+        self._gate.reset()
+
+    def _healthy(self) -> bool:
+        return bool(
+            self._state is not None and self._state.is_finite() and np.all(np.isfinite(self._kf.P))
+        )
+
+    def _reset(self, t: float) -> None:
+        """Back to the last good state with the initial covariance, at time ``t``."""
+        assert self._good is not None
+        self._state = self._good
+        self._kf.P = self._P0.copy()
+        self._kf.x = np.zeros((DIM, 1))
+        self._t = t
+
+    # ---- propagation -------------------------------------------------------------------------
+
+    def _hold_last_imu(self, imu: ImuSamples | None) -> None:
+        if imu is not None and len(imu):
+            self._imu_last = (float(imu.t[-1]), imu.gyro[-1], imu.accel[-1])
+
+    def _propagate(self, frame: FrameInput) -> None:
+        """To the frame time, applying each range reading at its own time on the way."""
+        ranges = frame.ranges if self.calibration.rangefinder is not None else None
+        if frame.imu is not None:
+            if self._noise is None:
+                raise ConfigError(
+                    "calibration", "imu", "IMU samples but no noise densities (nor fusion.imu)"
+                )
+            self._propagate_imu(frame.imu, ranges, frame.timestamp)
+        else:
+            for t, r in self._range_items(ranges):
+                self._propagate_cv(t)
+                self._range_update(r)
+            self._propagate_cv(frame.timestamp)
+            if frame.accel is not None:
+                self._tilt_update(frame.accel)
+
+    @staticmethod
+    def _range_items(ranges: RangeSamples | None) -> list[tuple[float, float]]:
+        if ranges is None:
+            return []
+        return [(float(t), float(r)) for t, r in zip(ranges.t, ranges.range, strict=True)]
+
+    def _propagate_imu(self, imu: ImuSamples, ranges: RangeSamples | None, t_end: float) -> None:
+        pending = self._range_items(ranges)
+        i = 0
+        for t_k, gyro, accel in zip(imu.t, imu.gyro, imu.accel, strict=True):
+            t_k = float(t_k)
+            while i < len(pending) and pending[i][0] <= t_k:
+                self._integrate(pending[i][0], (t_k, gyro, accel))
+                self._range_update(pending[i][1])
+                i += 1
+            self._integrate(t_k, (t_k, gyro, accel))
+            self._imu_last = (t_k, gyro, accel)
+        for t_r, r in pending[i:]:
+            self._integrate(t_r, None)
+            self._range_update(r)
+        self._integrate(t_end, None)
+
+    def _integrate(self, t: float, upcoming: tuple[float, np.ndarray, np.ndarray] | None) -> None:
+        """One step from the state time to ``t`` with the measurement at the interval's middle:
+        interpolated towards the ``upcoming`` sample when known, else the last one held."""
+        dt = t - self._t
+        if dt <= 0.0:
+            return
+        last = self._imu_last if self._imu_last is not None else upcoming
+        if last is None:
+            self._propagate_cv(t)  # no IMU sample has arrived yet
+            return
+        t_last, gyro, accel = last
+        if upcoming is not None and upcoming[0] > t_last:
+            w = float(np.clip((self._t + 0.5 * dt - t_last) / (upcoming[0] - t_last), 0.0, 1.0))
+            gyro = (1.0 - w) * gyro + w * upcoming[1]
+            accel = (1.0 - w) * accel + w * upcoming[2]
+        s = self._state
+        assert s is not None
+        n = self._noise
+        assert n is not None
+        Q = np.zeros((DIM, DIM))
+        # White accel noise drives v (dt) and p (dt^3 / 3) with dt^2 / 2 between them.
+        qa = n.accel**2
+        Q[POS, POS] = qa * dt**3 / 3.0 * np.eye(3)
+        Q[POS, VEL] = Q[VEL, POS] = qa * dt**2 / 2.0 * np.eye(3)
+        Q[VEL, VEL] = qa * dt * np.eye(3)
+        Q[ROT, ROT] = n.gyro**2 * dt * np.eye(3)
+        Q[BG, BG] = n.gyro_walk**2 * dt * np.eye(3)
+        Q[BA, BA] = n.accel_walk**2 * dt * np.eye(3)
+        self._kf.predict(F=imu_step_jacobian(s.R, gyro - s.bg, accel - s.ba, dt), Q=Q)
+        self._state = imu_step(s, gyro, accel, dt, self._gravity)
+        self._t = t
+
+    def _propagate_cv(self, t: float) -> None:
+        """Constant velocity, attitude random walk; biases are left alone (unobserved here)."""
+        dt = t - self._t
+        if dt <= 0.0:
+            return
+        s = self._state
+        assert s is not None
+        F = np.eye(DIM)
+        F[POS, VEL] = dt * np.eye(3)
+        Q = np.zeros((DIM, DIM))
+        qa = CV_ACCEL_DENSITY**2
+        Q[POS, POS] = qa * dt**3 / 3.0 * np.eye(3)
+        Q[POS, VEL] = Q[VEL, POS] = qa * dt**2 / 2.0 * np.eye(3)
+        Q[VEL, VEL] = qa * dt * np.eye(3)
+        Q[ROT, ROT] = CV_ROTATION_WALK**2 * dt * np.eye(3)
+        self._kf.predict(F=F, Q=Q)
+        self._state = NominalState(s.R, s.p + s.v * dt, s.v, s.bg, s.ba)
+        self._t = t
+
+    # ---- updates -----------------------------------------------------------------------------
+
+    def _correct(self, y: np.ndarray, H: np.ndarray, R_meas: np.ndarray) -> None:
+        """Kalman update with innovation ``y`` (m,), ``H`` (m, 15), noise (m, m); then inject the
+        error estimate into the nominal state and reset it (with the rotation reset Jacobian)."""
+        self._kf.x = np.zeros((DIM, 1))
+        self._kf.update(y.reshape(-1, 1), R=R_meas, H=H)
+        dx = self._kf.x[:, 0]
+        assert self._state is not None
+        self._state = self._state.inject(dx)
+        G = np.eye(DIM)
+        G[ROT, ROT] -= 0.5 * skew(dx[ROT])
+        P = G @ self._kf.P @ G.T
+        self._kf.P = 0.5 * (P + P.T)
+        self._kf.x = np.zeros((DIM, 1))
+
+    def _range_update(self, r: float) -> None:
+        spec = self.calibration.rangefinder
+        assert spec is not None and self._state is not None
+        h, tilt, H = range_prediction(self._state.R, self._state.p, spec.T_body_rangefinder)
+        if tilt > np.deg2rad(self.config.range_max_tilt_deg):
+            return
+        y = r - h
+        if abs(y) > self.config.range_gate:  # the beam hit an object, or a spurious echo
+            return
+        self._correct(np.array([y]), H.reshape(1, DIM), np.array([[self.config.range_sigma**2]]))
+
+    def _tilt_update(self, accel: AccelSamples) -> None:
+        """Attitude from the mean specific force (camera frame) when it is about gravity alone."""
+        if not len(accel):
+            return
+        f = np.mean(accel.accel, axis=0)
+        norm = float(np.linalg.norm(f))
+        if abs(norm - self.calibration.gravity) > TILT_NORM_TOLERANCE:
+            return
+        s = self._state
+        assert s is not None
+        up_body = s.R.T @ _E_Z
+        R_cb = self._T_cb[:3, :3]
+        h = R_cb @ up_body  # at rest the specific force points up
+        H = np.zeros((3, DIM))
+        # R^T -> (I - [dtheta]x) R^T, so h -> h + R_cb [up_body]x dtheta.
+        H[:, ROT] = R_cb @ skew(up_body)
+        y = f / norm - h
+        R_meas = TILT_SIGMA**2 * np.eye(3)
+        S = H @ self._kf.P @ H.T + R_meas
+        if float(y @ np.linalg.solve(S, y)) > TILT_GATE:
+            return
+        self._correct(y, H, R_meas)
+
+    def _fix_covariance_body(self, fix: PoseFix) -> np.ndarray:
+        """(6, 6) scaled fix covariance for the body pose: T_wb Exp(xi_b) = T_wc Exp(xi_c) T_cb
+        exactly when xi_b = Ad(T_bc) xi_c."""
+        cov_cam = self.config.prior_scale**2 * fix.covariance
+        return self._Ad_bc @ cov_cam @ self._Ad_bc.T
+
+    def _fix_update(self, fix: PoseFix, t: float) -> tuple[bool, float, bool]:
+        """Gate the fix, then fuse it or re-localize on it. Returns accepted, d2, relocalized."""
+        s = self._state
+        assert s is not None
+        T_wb = s.T_world_body
+        decision = self._gate.test(
+            fix,
+            T_wb @ self._T_bc,
+            self._camera_covariance(),
+            self.config.prior_scale**2 * fix.covariance,
+        )
+        if decision.relocalize:
+            self._initialise(fix, t, keep_biases=True)
+            self._last_accepted = t
+            return True, decision.d2, True
+        if not decision.accepted:
+            return False, decision.d2, False
+        y = pose_residual(T_wb, fix.T_world_camera @ self._T_cb)
+        self._correct(y, body_pose_jacobian(s.R), self._fix_covariance_body(fix))
+        self._last_accepted = t
+        return True, decision.d2, False
+
+    # ---- output ------------------------------------------------------------------------------
+
+    def _camera_covariance(self) -> np.ndarray:
+        """(6, 6) marginal of T_world_camera, [rotation, translation], right perturbation."""
+        assert self._state is not None
+        J = self._Ad_cb @ body_pose_jacobian(self._state.R)
+        cov = J @ self._kf.P @ J.T
+        return 0.5 * (cov + cov.T)
+
+    def _estimate(
+        self,
+        t: float,
+        accepted: bool | None,
+        d2: float | None,
+        start: float,
+        events: list[str],
+    ) -> Estimate:
+        if self._state is None:
+            status, T, cov = Status.NOT_INITIALISED, None, None
+        else:
+            recent = self._last_accepted is not None and t - self._last_accepted <= FUSED_WINDOW
+            status = Status.FUSED if recent else Status.DEAD_RECKONING
+            T = self._state.T_world_body @ self._T_bc
+            cov = self._camera_covariance()
+        return Estimate(
+            timestamp=t,
+            status=status,
+            T_world_camera=T,
+            covariance=cov,
+            fix_accepted=accepted,
+            innovation=d2,
+            update_seconds=time.perf_counter() - start,
+            event="; ".join(events),
+        )

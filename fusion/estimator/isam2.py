@@ -1,0 +1,411 @@
+"""The fused estimator: a GTSAM iSAM2 factor graph over keyframe states (pose, velocity, IMU
+bias) with preintegrated IMU factors, rangefinder factors and robust semantic pose priors.
+
+Cost stays bounded: every ``lag`` seconds the graph is restarted from the marginals of its
+latest state (periodic marginalisation), so neither update time nor memory grows with the
+run. Any numerical failure restarts it around the last good state instead of ending the run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from fusion.estimator.base import Estimate, FrameInput, Status
+from fusion.estimator.config import FusionConfig
+from fusion.estimator.factors import (
+    attitude_factor_builtin,
+    pose_prior_factor,
+    predicted_range,
+    range_factor,
+    tilt_cos,
+)
+from fusion.estimator.gating import FixGate, FixInitializer
+from semantic.geometry import invert
+from semantic.measurement import PoseFix
+from semantic.types import Calibration
+
+_FUSED_HOLD = 0.5  # s after an accepted fix that frames still count as "fused"
+
+
+@dataclass
+class _Keyframe:
+    index: int
+    t: float
+    state: gtsam.NavState  # body pose and world velocity
+    bias: gtsam.imuBias.ConstantBias
+    pose_cov: np.ndarray  # (6, 6) body pose marginal, [rot, trans], right perturbation
+    vel_cov: np.ndarray  # (3, 3) world velocity marginal
+    bias_cov: np.ndarray  # (6, 6) [accel, gyro]
+
+
+class Isam2Estimator:
+    """Fuses IMU (or accelerometer-only attitude), rangefinder and semantic fixes."""
+
+    def __init__(self, calibration: Calibration, config: FusionConfig) -> None:
+        self.calibration = calibration
+        self.cfg = config
+        self.T_body_camera = np.asarray(calibration.T_body_camera, float)
+        self.T_camera_body = invert(self.T_body_camera)
+        # Right perturbations map between frames by the adjoint: xi_c = Ad(T_cb) xi_b.
+        self._ad_cb = gtsam.Pose3(self.T_camera_body).AdjointMap()
+        self._ad_bc = gtsam.Pose3(self.T_body_camera).AdjointMap()
+        self.gate = FixGate(config.gate)
+        self.initializer = FixInitializer(config.init)
+        self._params = self._imu_params()
+        self._kf: _Keyframe | None = None
+        self._pim: gtsam.PreintegratedCombinedMeasurements | None = None
+        self._t_imu: float | None = None  # time integrated up to
+        self._held: tuple[np.ndarray, np.ndarray] | None = None  # last accel, gyro sample
+        self._pending_ranges: list[tuple[float, float]] = []
+        self._pending_accel: list[np.ndarray] = []
+        self._last_accepted = -np.inf
+        self._prev_fix: PoseFix | None = None
+
+    # -- set-up -------------------------------------------------------------------------
+
+    def _imu_params(self) -> gtsam.PreintegrationCombinedParams | None:
+        imu = self.calibration.imu
+        if imu is None:
+            return None
+        o = self.cfg.imu
+        s = o.noise_scale
+        gyro = (o.gyro_noise_density or imu.gyro_noise_density) * s
+        accel = (o.accel_noise_density or imu.accel_noise_density) * s
+        gyro_rw = (o.gyro_random_walk or imu.gyro_random_walk) * s
+        accel_rw = (o.accel_random_walk or imu.accel_random_walk) * s
+        p = gtsam.PreintegrationCombinedParams.MakeSharedU(self.calibration.gravity)
+        # Continuous-time densities squared are what GTSAM expects (it divides by dt).
+        p.setGyroscopeCovariance(np.eye(3) * max(gyro, 1e-6) ** 2)
+        p.setAccelerometerCovariance(np.eye(3) * max(accel, 1e-5) ** 2)
+        p.setBiasOmegaCovariance(np.eye(3) * max(gyro_rw, 1e-7) ** 2)
+        p.setBiasAccCovariance(np.eye(3) * max(accel_rw, 1e-6) ** 2)
+        p.setIntegrationCovariance(np.eye(3) * 1e-8)
+        return p
+
+    # -- the per-frame entry point ------------------------------------------------------
+
+    def process(self, frame: FrameInput) -> Estimate:
+        started = time.perf_counter()
+        event = ""
+        if frame.ranges is not None:
+            self._pending_ranges += list(zip(frame.ranges.t, frame.ranges.range, strict=True))
+        if frame.accel is not None and len(frame.accel):
+            self._pending_accel.append(frame.accel.accel.mean(axis=0))
+        if self._kf is None:
+            start = self.initializer.add(frame.fix) if frame.fix is not None else None
+            if start is None:
+                self._prev_fix = frame.fix or self._prev_fix
+                self._discard_sensors(frame)
+                return Estimate(
+                    frame.timestamp,
+                    Status.NOT_INITIALISED,
+                    None,
+                    None,
+                    None if frame.fix is None else False,
+                    None,
+                    time.perf_counter() - started,
+                )
+            self._initialise(start, frame)
+            self._prev_fix = start
+            return self._estimate(frame.timestamp, True, None, started, "initialised")
+        self._integrate(frame)
+        accepted, d2 = None, None
+        if frame.fix is not None:
+            T_pred, cov_pred = self._predict_camera(frame.timestamp)
+            decision = self.gate.test(frame.fix, T_pred, cov_pred, self._fix_covariance(frame.fix))
+            d2 = decision.d2
+            accepted = decision.accepted
+            if decision.relocalize:
+                self._initialise(frame.fix, frame)
+                self.initializer.reset()
+                return self._estimate(frame.timestamp, True, d2, started, "re-localized")
+        due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
+        if accepted or due or self._params is None:
+            try:
+                self._add_keyframe(frame.timestamp, frame.fix if accepted else None)
+            except RuntimeError as exc:  # e.g. an indeterminant linear system
+                self._restart(self._kf)
+                event = f"reset after numerical failure ({str(exc).splitlines()[0][:80]})"
+            if accepted:
+                self._last_accepted = frame.timestamp
+        return self._estimate(frame.timestamp, accepted, d2, started, event)
+
+    def _discard_sensors(self, frame: FrameInput) -> None:
+        self._pending_ranges.clear()
+        self._pending_accel.clear()
+        if frame.imu is not None and len(frame.imu):
+            self._t_imu = float(frame.imu.t[-1])
+            self._held = (frame.imu.accel[-1], frame.imu.gyro[-1])
+
+    # -- IMU ------------------------------------------------------------------------------
+
+    def _integrate(self, frame: FrameInput) -> None:
+        """Preintegrate up to the frame time exactly: between samples with their mean (second
+        order: at 400 deg/s a held sample drifts by a degree a second), the last one held to the
+        frame time (IMU and camera rates need not divide)."""
+        if self._pim is None or frame.imu is None:
+            return
+        imu = frame.imu
+        for t, w, a in zip(imu.t, imu.gyro, imu.accel, strict=True):
+            if self._t_imu is not None and self._held is not None and t > self._t_imu:
+                a_mid = 0.5 * (self._held[0] + a)
+                w_mid = 0.5 * (self._held[1] + w)
+                self._pim.integrateMeasurement(a_mid, w_mid, t - self._t_imu)
+            self._t_imu, self._held = float(t), (a, w)
+        if self._held is not None and self._t_imu is not None and frame.timestamp > self._t_imu:
+            self._pim.integrateMeasurement(
+                self._held[0], self._held[1], frame.timestamp - self._t_imu
+            )
+            self._t_imu = frame.timestamp
+
+    def _predicted_state(self, t: float) -> gtsam.NavState:
+        kf = self._kf
+        if self._pim is None:
+            return kf.state
+        state = self._pim.predict(kf.state, kf.bias)
+        # IMU data may stop short of the frame time: extrapolate the remainder at constant
+        # velocity (a few ms at most on a live stream).
+        gap = t - (kf.t + self._pim.deltaTij())
+        if gap > 1e-4:
+            pose = state.pose()
+            moved = gtsam.Pose3(pose.rotation(), pose.translation() + state.velocity() * gap)
+            state = gtsam.NavState(moved, state.velocity())
+        return state
+
+    def _predicted_body_covariance(self, t: float) -> np.ndarray:
+        """(6, 6) body pose covariance at ``t``: the keyframe's marginal, grown by the velocity
+        uncertainty and the preintegration noise (cross terms neglected; used for gating)."""
+        kf = self._kf
+        dt = t - kf.t
+        R_kf = kf.state.pose().rotation().matrix()
+        R_now = self._predicted_state(t).pose().rotation().matrix()
+        rot = kf.pose_cov[:3, :3].copy()
+        pos_world = R_kf @ kf.pose_cov[3:, 3:] @ R_kf.T + dt**2 * kf.vel_cov
+        if self._pim is not None and self._pim.deltaTij() > 0:
+            pre = self._pim.preintMeasCov()
+            rot += pre[:3, :3]
+            pos_world += R_kf @ pre[3:6, 3:6] @ R_kf.T
+        else:  # no IMU: the motion model's random walk
+            rot += np.eye(3) * (self._motion_sigma_rot() ** 2) * dt
+            pos_world += np.eye(3) * (self._motion_sigma_pos() ** 2) * dt
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = rot
+        cov[3:, 3:] = R_now.T @ pos_world @ R_now
+        return cov
+
+    def _predict_camera(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        T_wb = self._predicted_state(t).pose().matrix()
+        cov_b = self._predicted_body_covariance(t)
+        return T_wb @ self.T_body_camera, self._ad_cb @ cov_b @ self._ad_cb.T
+
+    def _fix_covariance(self, fix: PoseFix) -> np.ndarray:
+        """The front-end's covariance scaled, and floored: ICP's is optimistic (it treats
+        neighbouring pixels' errors as independent) and map errors are not in it at all."""
+        floor = np.array(
+            [np.deg2rad(self.cfg.fix_floor_rot_deg)] * 3 + [self.cfg.fix_floor_pos] * 3
+        )
+        return self.cfg.prior_scale**2 * fix.covariance + np.diag(floor**2)
+
+    # -- graph ----------------------------------------------------------------------------
+
+    def _initialise(self, fix: PoseFix, frame: FrameInput) -> None:
+        """A fresh graph anchored at a trusted fix; velocity from the previous fix if recent."""
+        T_wb = fix.T_world_camera @ self.T_camera_body
+        velocity = np.zeros(3)
+        vel_sigma = self.cfg.initial_velocity_sigma
+        prev = self._prev_fix
+        if prev is not None and 0 < fix.timestamp - prev.timestamp < 0.5:
+            dt = fix.timestamp - prev.timestamp
+            velocity = (fix.T_world_camera[:3, 3] - prev.T_world_camera[:3, 3]) / dt
+        pose_cov = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
+        bias_cov = np.diag(
+            [self.cfg.initial_accel_bias_sigma**2] * 3 + [self.cfg.initial_gyro_bias_sigma**2] * 3
+        )
+        kf = _Keyframe(
+            0,
+            fix.timestamp,
+            gtsam.NavState(gtsam.Pose3(T_wb), velocity),
+            gtsam.imuBias.ConstantBias(),
+            pose_cov,
+            np.eye(3) * vel_sigma**2,
+            bias_cov,
+        )
+        self.gate.reset()
+        self._last_accepted = fix.timestamp
+        self._restart(kf)
+        if frame.imu is not None and len(frame.imu):
+            self._held = (frame.imu.accel[-1], frame.imu.gyro[-1])
+        self._t_imu = fix.timestamp
+        self._pending_ranges = [(t, r) for t, r in self._pending_ranges if t > fix.timestamp]
+
+    def _restart(self, kf: _Keyframe) -> None:
+        """A new iSAM2 holding only ``kf``, with priors from its marginals."""
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(0.01)
+        params.relinearizeSkip = 1
+        self._isam = gtsam.ISAM2(params)
+        self._restart_index = kf.index
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        k = kf.index
+        graph.add(
+            gtsam.PriorFactorPose3(
+                X(k), kf.state.pose(), gtsam.noiseModel.Gaussian.Covariance(kf.pose_cov)
+            )
+        )
+        graph.add(
+            gtsam.PriorFactorVector(
+                V(k), kf.state.velocity(), gtsam.noiseModel.Gaussian.Covariance(kf.vel_cov)
+            )
+        )
+        values.insert(X(k), kf.state.pose())
+        values.insert(V(k), kf.state.velocity())
+        if self._params is not None:
+            graph.add(
+                gtsam.PriorFactorConstantBias(
+                    B(k), kf.bias, gtsam.noiseModel.Gaussian.Covariance(kf.bias_cov)
+                )
+            )
+            values.insert(B(k), kf.bias)
+        self._isam.update(graph, values)
+        self._kf = kf
+        self._pim = (
+            gtsam.PreintegratedCombinedMeasurements(self._params, kf.bias)
+            if self._params is not None
+            else None
+        )
+
+    def _add_keyframe(self, t: float, fix: PoseFix | None) -> None:
+        kf = self._kf
+        i, j = kf.index, kf.index + 1
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        predicted = self._predicted_state(t)
+        values.insert(X(j), predicted.pose())
+        values.insert(V(j), predicted.velocity())
+        dt = max(t - kf.t, 1e-3)
+        if self._pim is not None:
+            graph.add(gtsam.CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), self._pim))
+            values.insert(B(j), kf.bias)
+        else:
+            self._add_motion_model(graph, i, j, dt)
+        T_wb_pred = predicted.pose().matrix()
+        self._add_ranges(graph, j, t, T_wb_pred, predicted.velocity())
+        if fix is not None:
+            T_wb = fix.T_world_camera @ self.T_camera_body
+            cov_b = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
+            graph.add(
+                pose_prior_factor(
+                    X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold
+                )
+            )
+        self._isam.update(graph, values)
+        estimate = self._isam.calculateEstimate()
+        pose = estimate.atPose3(X(j))
+        velocity = estimate.atVector(V(j))
+        bias = estimate.atConstantBias(B(j)) if self._pim is not None else kf.bias
+        new = _Keyframe(
+            j,
+            t,
+            gtsam.NavState(pose, velocity),
+            bias,
+            self._isam.marginalCovariance(X(j)),
+            self._isam.marginalCovariance(V(j)),
+            self._isam.marginalCovariance(B(j)) if self._pim is not None else kf.bias_cov,
+        )
+        self._kf = new
+        if self._pim is not None:
+            self._pim.resetIntegrationAndSetBias(bias)
+        if (j - self._restart_index) * self.cfg.keyframe_interval >= self.cfg.lag:
+            self._restart(new)  # periodic marginalisation: bounded cost and memory
+
+    def _add_motion_model(
+        self, graph: gtsam.NonlinearFactorGraph, i: int, j: int, dt: float
+    ) -> None:
+        """Without a gyroscope: constant velocity between keyframes, a random walk on the
+        pose, and an attitude factor from the accelerometer's gravity direction."""
+        sig = np.array([self._motion_sigma_rot()] * 3 + [self._motion_sigma_pos()] * 3)
+        graph.add(
+            gtsam.BetweenFactorPose3(
+                X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig * np.sqrt(dt))
+            )
+        )
+        graph.add(
+            gtsam.BetweenFactorVector(
+                V(i), V(j), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1.0 * np.sqrt(dt))
+            )
+        )
+        if self._pending_accel:
+            mean = np.mean(self._pending_accel, axis=0)
+            norm = np.linalg.norm(mean)
+            if abs(norm - self.calibration.gravity) < 1.0:  # not accelerating much
+                graph.add(
+                    attitude_factor_builtin(
+                        X(j), mean / norm, np.deg2rad(3.0), T_body_sensor=self.T_body_camera
+                    )
+                )
+        self._pending_accel.clear()
+
+    def _motion_sigma_rot(self) -> float:
+        return 1.0  # rad/sqrt(s): a hand-held camera turns freely
+
+    def _motion_sigma_pos(self) -> float:
+        return 0.5  # m/sqrt(s)
+
+    def _add_ranges(
+        self,
+        graph: gtsam.NonlinearFactorGraph,
+        j: int,
+        t: float,
+        T_wb: np.ndarray,
+        velocity: np.ndarray,
+    ) -> None:
+        """Readings since the last keyframe, moved to its time by the predicted climb rate."""
+        rf = self.calibration.rangefinder
+        readings, self._pending_ranges = self._pending_ranges, []
+        if rf is None:
+            return
+        cos_limit = np.cos(np.deg2rad(self.cfg.range_max_tilt_deg))
+        cos = tilt_cos(T_wb, rf.T_body_rangefinder)
+        if cos < cos_limit:
+            return
+        expected = predicted_range(T_wb, rf.T_body_rangefinder)
+        for t_r, r in readings:
+            if not rf.min_range <= r <= rf.max_range:
+                continue
+            at_keyframe = r + velocity[2] * (t - t_r) / cos
+            if abs(at_keyframe - expected) > self.cfg.range_gate:
+                continue  # the beam hit an object, or an outlier
+            graph.add(
+                range_factor(
+                    X(j),
+                    at_keyframe,
+                    rf.T_body_rangefinder,
+                    self.cfg.range_sigma,
+                    self.cfg.range_loss_threshold,
+                )
+            )
+
+    # -- output ---------------------------------------------------------------------------
+
+    def _estimate(
+        self, t: float, accepted: bool | None, d2: float | None, started: float, event: str
+    ) -> Estimate:
+        T_wb = self._predicted_state(t).pose().matrix()
+        cov_b = self._predicted_body_covariance(t)
+        status = Status.FUSED if t - self._last_accepted <= _FUSED_HOLD else Status.DEAD_RECKONING
+        return Estimate(
+            t,
+            status,
+            T_wb @ self.T_body_camera,
+            self._ad_cb @ cov_b @ self._ad_cb.T,
+            accepted,
+            d2,
+            time.perf_counter() - started,
+            event,
+        )

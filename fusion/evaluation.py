@@ -1,0 +1,371 @@
+"""Trajectory accuracy against ground truth: ATE, RPE over a time interval, and recall.
+
+The definitions follow evo (github.com/MichaelGrupp/evo) so that numbers can be compared with
+published results; evo is GPL-3 and is only used by the tests to cross-check, never imported here.
+
+- Association (default): each pose of the trajectory with fewer poses (the estimate on a tie) is
+  paired with the other trajectory's pose nearest in time, if within ``max_dt`` seconds; this is
+  ``evo.core.sync.associate_trajectories`` with ``SyncMethod.nearest_time``. The pairs are made
+  one-to-one: where evo would pair two poses with the same partner, only the closer one is kept.
+  With ``interpolate_gap`` set, ground truth is instead interpolated at every estimate time that
+  lies between two ground-truth samples at most ``interpolate_gap`` seconds apart.
+- ATE: position error ``|p_est - p_gt|`` (evo ``APE``, ``PoseRelation.translation_part``) and
+  rotation error, the angle of ``R_gt^T R_est`` (evo ``PoseRelation.rotation_angle_deg``).
+  Without alignment the estimate's frame is taken to be the ground truth's (the map frame is the
+  world frame); with it, the estimate is first moved by the Umeyama fit of its positions onto the
+  ground truth's (evo ``traj.align``).
+- RPE: ``E = (gt_i^-1 gt_j)^-1 (est_i^-1 est_j)`` over pairs ``delta`` seconds apart, taken as
+  evo takes its consecutive (``all_pairs=False``) pairs for a path-length delta: the first
+  associated pose is an anchor, the next anchor is the first pose at least ``delta`` seconds after
+  the previous one, and each pair joins two successive anchors. (evo 1.38 refuses
+  ``delta_unit=Unit.seconds``; this is its path rule with time in place of distance.) Pairs
+  stretching past ``delta * (1 + rel_tol)`` span a gap in the estimate and are left out.
+- Recall: of all ground-truth frames, the fraction whose nearest estimate within ``max_dt`` has a
+  position error below each threshold; a frame without an estimate that close is a miss.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fusion.metrics import pose_errors
+from semantic.errors import SemfuseError
+from semantic.geometry import invert, rotation_angle
+from semantic.io.trajectory import Trajectory, read_tum_trajectory
+
+MAX_DT = 0.02  # s, largest time difference of two associated poses
+THRESHOLDS = (0.10, 0.25)  # m, position errors for recall
+REL_TOL = 0.5  # RPE pairs longer than delta * (1 + REL_TOL) straddle a gap and are dropped
+
+
+class EvaluationError(SemfuseError):
+    """Trajectories that cannot be compared: no common times, too few poses, degenerate fit."""
+
+
+def _nearest(t_base: np.ndarray, t_other: np.ndarray, max_dt: float) -> tuple[np.ndarray, ...]:
+    """For each of ``t_base`` (N,), the index into sorted ``t_other`` (M,) nearest in time.
+
+    Returns (idx_base, idx_other, dt) of equal length K for the matches within ``max_dt``; an
+    exact tie goes to the earlier time, as in ``evo.core.sync.matching_time_indices``.
+    """
+    if len(t_base) == 0 or len(t_other) == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0)
+    upper = np.minimum(np.searchsorted(t_other, t_base, side="right"), len(t_other) - 1)
+    d_upper = np.abs(t_other[upper] - t_base)
+    d_lower = np.where(upper > 0, t_base - t_other[np.maximum(upper - 1, 0)], np.inf)
+    take_upper = d_upper < d_lower
+    idx = np.where(take_upper, upper, upper - 1)
+    dt = np.where(take_upper, d_upper, d_lower)
+    keep = dt <= max_dt
+    return np.flatnonzero(keep), idx[keep], dt[keep]
+
+
+def associate_trajectories(
+    est: Trajectory, gt: Trajectory, max_dt: float = MAX_DT
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (idx_est (K,), idx_gt (K,)) of poses at the same time, in time order.
+
+    Nearest-timestamp association within ``max_dt`` seconds, starting from the trajectory with
+    fewer poses (the estimate on a tie), like ``evo.core.sync.associate_trajectories``; a pose
+    claimed by two is kept only with the closer one, so the pairs are one-to-one.
+    """
+    est_is_base = len(est) <= len(gt)
+    base, other = (est, gt) if est_is_base else (gt, est)
+    idx_base, idx_other, dt = _nearest(base.t, other.t, max_dt)
+    order = np.lexsort((idx_base, dt, idx_other))  # by partner, closest (then earliest) first
+    first = np.unique(idx_other[order], return_index=True)[1]
+    keep = np.sort(order[first])
+    idx_base, idx_other = idx_base[keep], idx_other[keep]
+    return (idx_base, idx_other) if est_is_base else (idx_other, idx_base)
+
+
+def _span(traj: Trajectory) -> str:
+    return f"{traj.t[0]:.3f}..{traj.t[-1]:.3f} s" if len(traj) else "no poses"
+
+
+def _matched(
+    est: Trajectory, gt: Trajectory, max_dt: float, interpolate_gap: float | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Associated times (K,) (the estimate's) and poses (K, 4, 4) of estimate and ground truth."""
+    if interpolate_gap is None:
+        i_est, i_gt = associate_trajectories(est, gt, max_dt)
+        t, T_est, T_gt = est.t[i_est], est.poses[i_est], gt.poses[i_gt]
+        how = f"within {max_dt} s of"
+    else:
+        T_gt, valid = gt.interpolate(est.t, interpolate_gap)
+        t, T_est, T_gt = est.t[valid], est.poses[valid], T_gt[valid]
+        how = f"between two samples at most {interpolate_gap} s apart of"
+    if len(t) == 0:
+        raise EvaluationError(
+            f"no estimate pose lies {how} the ground truth "
+            f"(estimate {_span(est)}, ground truth {_span(gt)})"
+        )
+    return t, T_est, T_gt
+
+
+def align_se3(
+    est_positions: np.ndarray, gt_positions: np.ndarray, with_scale: bool = False
+) -> np.ndarray:
+    """(4, 4) transform ``[[s R, t], [0, 1]]`` best mapping (N, 3) estimate positions onto gt.
+
+    Least squares (Umeyama 1991, as ``evo.core.geometry.umeyama_alignment``); the scale ``s`` is
+    1 unless ``with_scale``. Raises EvaluationError when the points are fewer than three or all
+    on a line, which leaves the rotation undetermined.
+    """
+    x = np.asarray(est_positions, dtype=np.float64)
+    y = np.asarray(gt_positions, dtype=np.float64)
+    mean_x, mean_y = x.mean(axis=0), y.mean(axis=0)
+    dx, dy = x - mean_x, y - mean_y
+    cov = dy.T @ dx / len(x)
+    u, d, vt = np.linalg.svd(cov)
+    if len(x) < 3 or d[1] <= 1e-12 * max(d[0], np.finfo(float).tiny):
+        raise EvaluationError(
+            f"cannot align: the {len(x)} associated estimate positions are not spread in 2-D"
+        )
+    S = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
+        S[2, 2] = -1.0
+    R = u @ S @ vt
+    s = float(np.sum(d * np.diag(S)) / np.mean(np.sum(dx**2, axis=1))) if with_scale else 1.0
+    T = np.eye(4)
+    T[:3, :3] = s * R
+    T[:3, 3] = mean_y - s * R @ mean_x
+    return T
+
+
+def transform_trajectory(traj: Trajectory, T: np.ndarray) -> Trajectory:
+    """The trajectory moved by a (4, 4) similarity ``[[s R, t], [0, 1]]``: ``p' = s R p + t``,
+    ``R_i' = R R_i``."""
+    sR = T[:3, :3]
+    R = sR / np.cbrt(np.linalg.det(sR))
+    poses = traj.poses.copy()
+    poses[:, :3, :3] = R @ traj.poses[:, :3, :3]
+    poses[:, :3, 3] = traj.poses[:, :3, 3] @ sR.T + T[:3, 3]
+    return Trajectory(traj.t, poses)
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    """RMSE, mean, median, std and max of a (N,) error array, as plain floats."""
+    return {
+        "rmse": float(np.sqrt(np.mean(x**2))),
+        "mean": float(np.mean(x)),
+        "median": float(np.median(x)),
+        "std": float(np.std(x)),
+        "max": float(np.max(x)),
+    }
+
+
+def ate(
+    est: Trajectory,
+    gt: Trajectory,
+    align: bool = False,
+    *,
+    with_scale: bool = False,
+    max_dt: float = MAX_DT,
+    interpolate_gap: float | None = None,
+) -> dict[str, Any]:
+    """Absolute trajectory error of the associated poses.
+
+    Returns ``{"poses": K, "position_m": stats, "rotation_deg": stats}`` with stats as
+    ``{"rmse", "mean", "median", "std", "max"}``; with ``align`` also ``"alignment"``, the
+    (4, 4) similarity (nested lists) that was applied to the estimate first (scaled only with
+    ``with_scale``).
+    """
+    t, T_est, T_gt = _matched(est, gt, max_dt, interpolate_gap)
+    out: dict[str, Any] = {"poses": len(t)}
+    if align:
+        T = align_se3(T_est[:, :3, 3], T_gt[:, :3, 3], with_scale)
+        T_est = transform_trajectory(Trajectory(t, T_est), T).poses
+        out["alignment"] = T.tolist()
+    pos, rot = pose_errors(T_est, T_gt)
+    out.update(position_m=_stats(pos), rotation_deg=_stats(rot))
+    return out
+
+
+def rpe_pairs(t: np.ndarray, delta: float, rel_tol: float = REL_TOL) -> np.ndarray:
+    """(K, 2) index pairs of the sorted times (N,) about ``delta`` seconds apart.
+
+    Anchors: index 0, then each first index at least ``delta`` after the previous anchor; the
+    pairs join successive anchors (evo's consecutive pairs), except those more than
+    ``delta * (1 + rel_tol)`` apart.
+    """
+    if delta <= 0:
+        raise EvaluationError(f"RPE delta must be positive, got {delta} s")
+    anchors = [0] if len(t) else []
+    for k in range(1, len(t)):
+        if t[k] - t[anchors[-1]] >= delta:
+            anchors.append(k)
+    pairs = np.array(list(zip(anchors, anchors[1:], strict=False)), dtype=np.int64).reshape(-1, 2)
+    return pairs[t[pairs[:, 1]] - t[pairs[:, 0]] <= delta * (1.0 + rel_tol)]
+
+
+def _rpe_of(
+    t: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray, delta: float, rel_tol: float
+) -> dict[str, Any] | None:
+    """RPE of associated times (K,) and poses (K, 4, 4); None when no pair is ``delta`` apart."""
+    pairs = rpe_pairs(t, delta, rel_tol)
+    if len(pairs) == 0:
+        return None
+    i, j = pairs[:, 0], pairs[:, 1]
+    gt_rel = invert(T_gt[i]) @ T_gt[j]
+    est_rel = invert(T_est[i]) @ T_est[j]
+    E = invert(gt_rel) @ est_rel
+    return {
+        "delta_s": float(delta),
+        "pairs": len(pairs),
+        "translation_m": _stats(np.linalg.norm(E[:, :3, 3], axis=1)),
+        "rotation_deg": _stats(np.rad2deg(rotation_angle(E[:, :3, :3]))),
+    }
+
+
+def rpe(
+    est: Trajectory,
+    gt: Trajectory,
+    delta: float = 1.0,
+    *,
+    rel_tol: float = REL_TOL,
+    max_dt: float = MAX_DT,
+    interpolate_gap: float | None = None,
+) -> dict[str, Any]:
+    """Relative pose error over ``delta`` seconds of the associated poses (see ``rpe_pairs``).
+
+    Returns ``{"delta_s", "pairs": K, "translation_m": stats, "rotation_deg": stats}``, the
+    norm of the translation and the angle of the rotation of each error pose ``E``. Unchanged by
+    a rigid motion of the whole estimate, so it needs no alignment.
+    """
+    result = _rpe_of(*_matched(est, gt, max_dt, interpolate_gap), delta, rel_tol)
+    if result is None:
+        raise EvaluationError(
+            f"no two associated poses are {delta} s apart (estimate {_span(est)}); "
+            "use a smaller delta"
+        )
+    return result
+
+
+def recall(
+    est: Trajectory,
+    gt: Trajectory,
+    thresholds: Sequence[float] = THRESHOLDS,
+    *,
+    max_dt: float = MAX_DT,
+) -> dict[str, Any]:
+    """Fraction of all ground-truth frames localized within each position threshold (m).
+
+    A frame counts when its nearest estimate within ``max_dt`` seconds is closer than the
+    threshold; frames without such an estimate are misses. Returns ``{"frames": N, "with_estimate":
+    n, "thresholds_m": [...], "fractions": [...]}``.
+    """
+    i_gt, i_est, _ = _nearest(gt.t, est.t, max_dt)
+    err = np.linalg.norm(est.poses[i_est, :3, 3] - gt.poses[i_gt, :3, 3], axis=1)
+    n = len(gt)
+    return {
+        "frames": n,
+        "with_estimate": len(i_gt),
+        "thresholds_m": [float(x) for x in thresholds],
+        "fractions": [float(np.sum(err < x) / n) if n else 0.0 for x in thresholds],
+    }
+
+
+def evaluate(
+    est: Trajectory,
+    gt: Trajectory,
+    align: bool = False,
+    delta: float = 1.0,
+    *,
+    max_dt: float = MAX_DT,
+    interpolate_gap: float | None = None,
+    thresholds: Sequence[float] = THRESHOLDS,
+) -> dict[str, Any]:
+    """ATE, RPE and recall in one JSON-ready dict (plain floats, ints, lists and None).
+
+    Keys: ``"ate"`` (see ``ate``), ``"rpe"`` (see ``rpe``; None when the associated poses span
+    less than ``delta``), ``"recall"`` (see ``recall``, of the aligned estimate when ``align``),
+    ``"matched"`` (associated poses), ``"gt_frames"`` and ``"aligned"``.
+    """
+    ate_result = ate(est, gt, align, max_dt=max_dt, interpolate_gap=interpolate_gap)
+    if align:
+        est = transform_trajectory(est, np.array(ate_result["alignment"]))
+    rpe_result = _rpe_of(*_matched(est, gt, max_dt, interpolate_gap), delta, REL_TOL)
+    return {
+        "ate": ate_result,
+        "rpe": rpe_result,
+        "recall": recall(est, gt, thresholds, max_dt=max_dt),
+        "matched": ate_result["poses"],
+        "gt_frames": len(gt),
+        "aligned": bool(align),
+    }
+
+
+def evaluate_files(
+    est_path: Path,
+    gt_path: Path,
+    align: bool = False,
+    delta: float = 1.0,
+    *,
+    max_dt: float = MAX_DT,
+    interpolate_gap: float | None = None,
+    thresholds: Sequence[float] = THRESHOLDS,
+) -> dict[str, Any]:
+    """``evaluate`` of two TUM trajectory files (estimate, ground truth).
+
+    Raises InputError (naming file and line) for an unreadable file and EvaluationError naming
+    both files when they cannot be compared.
+    """
+    est = read_tum_trajectory(Path(est_path))
+    gt = read_tum_trajectory(Path(gt_path))
+    try:
+        return evaluate(
+            est,
+            gt,
+            align,
+            delta,
+            max_dt=max_dt,
+            interpolate_gap=interpolate_gap,
+            thresholds=thresholds,
+        )
+    except EvaluationError as exc:
+        raise EvaluationError(f"{est_path} vs ground truth {gt_path}: {exc}") from exc
+
+
+def format_report(result: dict[str, Any]) -> str:
+    """A short plain-text table of an ``evaluate`` result."""
+    head = f"{'':22}" + "".join(f"{k:>9}" for k in ("rmse", "mean", "median", "std", "max"))
+    lines = [
+        f"matched {result['matched']} poses of {result['gt_frames']} ground-truth frames"
+        + (", estimate aligned (SE(3))" if result["aligned"] else ", not aligned"),
+        head,
+    ]
+
+    def row(label: str, stats: dict[str, float]) -> str:
+        return f"{label:22}" + "".join(
+            f"{stats[k]:9.4f}" for k in ("rmse", "mean", "median", "std", "max")
+        )
+
+    lines += [
+        row("ATE position [m]", result["ate"]["position_m"]),
+        row("ATE rotation [deg]", result["ate"]["rotation_deg"]),
+    ]
+    r = result["rpe"]
+    if r is None:
+        lines.append("RPE: no associated poses far enough apart for the delta")
+    else:
+        lines += [
+            row(f"RPE {r['delta_s']:g} s trans [m]", r["translation_m"]),
+            row(f"RPE {r['delta_s']:g} s rot [deg]", r["rotation_deg"]),
+            f"RPE pairs: {r['pairs']}",
+        ]
+    rec = result["recall"]
+    lines.append(
+        "recall: "
+        + ", ".join(
+            f"{f:.1%} within {x:g} m"
+            for x, f in zip(rec["thresholds_m"], rec["fractions"], strict=True)
+        )
+        + f" (of {rec['frames']} frames, {rec['with_estimate']} with an estimate)"
+    )
+    return "\n".join(lines)
