@@ -150,6 +150,11 @@ mapping:
   keyframe_angle: 20.0  # or this much rotation (deg)
 fusion:
   estimator: isam2  # factor graph or EKF
+  false_fixes:
+    rate: 0.0  # fraction of fixes replaced (-)
+    offset: [0.5, 3.0]  # position offset range (m)
+    angle: [10.0, 90.0]  # rotation offset range (deg)
+    seed: 0  # seed of the injection
   imu:
     gyro_noise_density: null  # rad/s/sqrt(Hz)
     accel_noise_density: null  # m/s^2/sqrt(Hz)
@@ -182,3 +187,6 @@ fusion:
   initial_velocity_sigma: 0.5  # prior std of the first velocity (m/s)
   initial_gyro_bias_sigma: 0.01  # prior std of gyro bias (rad/s)
   initial_accel_bias_sigma: 0.1  # prior std of accel bias (m/s^2)
+output:
+  record: true  # write run.rrd (rerun) into the result folder
+  image_every: 10  # camera image logged every n-th frame

@@ -192,5 +192,28 @@ def run(
     typer.echo(f"{line}\nresults in {summary.folder}")
 
 
+@app.command("eval")
+@one_line_errors
+def eval_command(
+    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory (TUM format).")],
+    groundtruth: Annotated[Path, typer.Argument(help="Ground-truth trajectory (TUM format).")],
+    align: Annotated[bool, typer.Option(help="SE(3)-align the estimate first (Umeyama).")] = False,
+    delta: Annotated[float, typer.Option(help="RPE interval (s).")] = 1.0,
+    max_dt: Annotated[float, typer.Option(help="Timestamp association tolerance (s).")] = 0.02,
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="Also write the figures to this JSON file.")
+    ] = None,
+) -> None:
+    """ATE, RPE over a fixed interval and recall of an estimate against ground truth."""
+    import json
+
+    from fusion.evaluation import evaluate_files, format_report
+
+    result = evaluate_files(estimate, groundtruth, align=align, delta=delta, max_dt=max_dt)
+    typer.echo(format_report(result))
+    if json_out is not None:
+        json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+
+
 if __name__ == "__main__":
     app()

@@ -29,12 +29,18 @@ class ReaderConfig(StrictModel):
     )
 
 
+class OutputConfig(StrictModel):
+    record: bool = Field(True, description="write run.rrd (rerun) into the result folder")
+    image_every: int = Field(10, ge=1, description="camera image logged every n-th frame")
+
+
 class Config(StrictModel):
     reader: ReaderConfig = ReaderConfig()
     simulation: SimulationConfig = SimulationConfig()
     frontend: FrontendConfig = FrontendConfig()
     mapping: MappingConfig = MappingConfig()
     fusion: FusionConfig = FusionConfig()
+    output: OutputConfig = OutputConfig()
 
 
 def load_config(path: Path | None = None, overrides: list[str] | None = None) -> Config:

@@ -46,7 +46,9 @@ class EvaluationError(SemfuseError):
     """Trajectories that cannot be compared: no common times, too few poses, degenerate fit."""
 
 
-def _nearest(t_base: np.ndarray, t_other: np.ndarray, max_dt: float) -> tuple[np.ndarray, ...]:
+def _nearest(
+    t_base: np.ndarray, t_other: np.ndarray, max_dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each of ``t_base`` (N,), the index into sorted ``t_other`` (M,) nearest in time.
 
     Returns (idx_base, idx_other, dt) of equal length K for the matches within ``max_dt``; an

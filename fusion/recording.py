@@ -138,7 +138,6 @@ class RunRecorder:
         self._log_styles()
         self._class_ids: dict[str, int] = {}
         self._epoch_time: bool | None = None
-        self._time: float | None = None
         self._last_fused: np.ndarray | None = None  # (3,)
         self._last_fix: np.ndarray | None = None  # (3,)
         self._last_status: str | None = None
@@ -230,7 +229,7 @@ class RunRecorder:
                 rr.LineStrips3D(np.stack([self._last_fused, position])[None], colors=colour),
             )
         self._last_fused = position
-        if covariance is not None:
+        if covariance is not None and np.isfinite(covariance).all():
             half_sizes, quaternion = _ellipsoid(np.asarray(covariance)[3:, 3:])
             self._stream.log(
                 "world/camera/uncertainty",
@@ -357,15 +356,13 @@ class RunRecorder:
         )
 
     def _set_time(self, t: float) -> None:
-        if t == self._time:
-            return
+        """Set the ``time`` timeline (rerun keeps it per thread, so it is set on every call)."""
         if self._epoch_time is None:
             self._epoch_time = t >= EPOCH_THRESHOLD_S
         if self._epoch_time:
             self._stream.set_time(TIMELINE, timestamp=t)
         else:
             self._stream.set_time(TIMELINE, duration=t)
-        self._time = t
 
     def _ids(self, names: Sequence[str]) -> list[int]:
         """Class ids for ``names``; new classes are added to the (static) annotation context."""

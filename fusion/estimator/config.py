@@ -47,8 +47,18 @@ class InitConfig(StrictModel):
     tolerance: float = Field(0.15, ge=0, description="position slack on top of the motion (m)")
 
 
+class FalseFixes(StrictModel):
+    """Test switch: replace a share of the front-end's fixes by false ones before fusion."""
+
+    rate: float = Field(0.0, ge=0, le=1, description="fraction of fixes replaced (-)")
+    offset: tuple[float, float] = Field((0.5, 3.0), description="position offset range (m)")
+    angle: tuple[float, float] = Field((10.0, 90.0), description="rotation offset range (deg)")
+    seed: int = Field(0, ge=0, description="seed of the injection")
+
+
 class FusionConfig(StrictModel):
     estimator: Literal["isam2", "ekf"] = Field("isam2", description="factor graph or EKF")
+    false_fixes: FalseFixes = FalseFixes()
     imu: ImuNoiseOverride = ImuNoiseOverride()
     prior_scale: float = Field(
         3.0, gt=0, description="multiplies front-end fix std devs: ICP's are optimistic (-)"

@@ -215,6 +215,10 @@ class EkfEstimator:
     # ---- the Estimator interface -------------------------------------------------------------
 
     def process(self, frame: FrameInput) -> Estimate:
+        """Propagate to the frame (fusing range readings on the way), then gate and fuse its fix.
+
+        A fix that triggers a re-localization counts as accepted: the state is now built on it.
+        """
         start = time.perf_counter()
         events: list[str] = []
         accepted: bool | None = None if frame.fix is None else False
@@ -233,9 +237,9 @@ class EkfEstimator:
                 self._propagate(frame)
                 self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
                 if frame.fix is not None:
-                    accepted, d2, relocalized = self._fix_update(frame.fix, frame.timestamp)
-                    if relocalized:
-                        events.append("re-localized")
+                    accepted, d2, event = self._fix_update(frame.fix, frame.timestamp)
+                    if event:
+                        events.append(event)
             except np.linalg.LinAlgError:
                 self._kf.P[:] = np.nan  # handled as any other numerical failure below
             if not self._healthy():
@@ -263,7 +267,8 @@ class EkfEstimator:
         if keep_biases and self._state is not None:
             # The IMU did not change because the pose estimate was wrong: keep what it learnt.
             bg, ba = self._state.bg, self._state.ba
-            P0[9:15, 9:15] = self._kf.P[9:15, 9:15]
+            biases = slice(BG.start, BA.stop)
+            P0[biases, biases] = self._kf.P[biases, biases]
         else:
             bg, ba = zero, zero
         self._state = NominalState(R.copy(), T_wb[:3, 3].copy(), zero, bg, ba)
@@ -439,8 +444,11 @@ class EkfEstimator:
         cov_cam = self.config.prior_scale**2 * fix.covariance
         return self._Ad_bc @ cov_cam @ self._Ad_bc.T
 
-    def _fix_update(self, fix: PoseFix, t: float) -> tuple[bool, float, bool]:
-        """Gate the fix, then fuse it or re-localize on it. Returns accepted, d2, relocalized."""
+    def _fix_update(self, fix: PoseFix, t: float) -> tuple[bool, float, str]:
+        """Gate the fix, then fuse it or start over from it. Returns accepted, d2 and the event:
+        "re-localized" when the gate says so (biases kept), "re-initialised" when the filter is
+        lost: fixes rejected for ``relocalize_window`` and the initializer finds consistent ones
+        among them (biases reset: they were learnt on a wrong trajectory)."""
         s = self._state
         assert s is not None
         T_wb = s.T_world_body
@@ -453,13 +461,22 @@ class EkfEstimator:
         if decision.relocalize:
             self._initialise(fix, t, keep_biases=True)
             self._last_accepted = t
-            return True, decision.d2, True
+            return True, decision.d2, "re-localized"
         if not decision.accepted:
-            return False, decision.d2, False
+            # A wrong start, or a divergence, drifts too fast for the gate's rejected fixes to
+            # agree on one correction; consistent fixes for a while mean the filter is lost.
+            assert self._last_accepted is not None
+            if t - self._last_accepted > self.config.gate.relocalize_window:
+                chosen = self._initializer.add(fix)
+                if chosen is not None:
+                    self._initialise(chosen, t, keep_biases=False)
+                    self._last_accepted = t
+                    return True, decision.d2, "re-initialised"
+            return False, decision.d2, ""
         y = pose_residual(T_wb, fix.T_world_camera @ self._T_cb)
         self._correct(y, body_pose_jacobian(s.R), self._fix_covariance_body(fix))
         self._last_accepted = t
-        return True, decision.d2, False
+        return True, decision.d2, ""
 
     # ---- output ------------------------------------------------------------------------------
 

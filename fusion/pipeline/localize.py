@@ -2,23 +2,27 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+import gtsam
 import numpy as np
 from tqdm import tqdm
 
 from fusion.config import Config
 from fusion.estimator.base import Estimate, Estimator, FrameInput
+from fusion.estimator.config import FalseFixes
+from fusion.evaluation import EvaluationError, evaluate
 from fusion.metrics import fix_metrics, pose_errors
 from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.results import ResultWriter, make_result_folder
+from fusion.recording import RunRecorder
 from semantic.errors import ConfigError
-from semantic.io import open_sequence
+from semantic.io import Trajectory, open_sequence
 from semantic.localizer import SemanticLocalizer
-from semantic.measurement import FrameResult
+from semantic.measurement import FrameResult, PoseFix
 from semantic.semantic_map import SemanticMap
-from semantic.types import Calibration
+from semantic.types import Calibration, Frame
 
 
 @dataclass(frozen=True)
@@ -67,10 +71,21 @@ def run_sequence(
     localizer = SemanticLocalizer(smap, sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None
+    injector = FalseFixInjector(cfg.fusion.false_fixes) if cfg.fusion.false_fixes.rate else None
     folder = make_result_folder(results_root, sequence.name)
     results: list[FrameResult] = []
     estimates: list[Estimate] = []
     gt = sequence.groundtruth_at_frames
+    recorder = None
+    if cfg.output.record:
+        recorder = RunRecorder(
+            folder / "run.rrd",
+            recording_name=f"{sequence.name} ({mode})",
+            image_every=cfg.output.image_every,
+        )
+        recorder.log_map(smap)
+        if sequence.groundtruth is not None:
+            recorder.log_groundtruth(sequence.groundtruth.t, sequence.groundtruth.poses)
     with ResultWriter(folder, cfg) as out:
         try:
             for frame in tqdm(
@@ -86,30 +101,69 @@ def run_sequence(
                     prior = estimates[-1].T_world_camera  # last frame's estimate gates matching
                 result = localizer.localize(frame, detections, prior)
                 results.append(result)
-                if estimator is None:
-                    out.measurement(result, accepted=result.localized)
-                    if result.localized:
-                        out.pose(result.timestamp, result.T_world_camera)
-                    continue
-                estimate = estimator.process(
-                    FrameInput(
-                        frame.timestamp,
-                        frame.imu,
-                        frame.accel,
-                        frame.ranges,
-                        result if result.localized else None,
+                if result.localized and injector is not None:
+                    result = injector(result)
+                estimate = None
+                if estimator is not None:
+                    fix = result if result.localized else None
+                    estimate = estimator.process(
+                        FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix)
                     )
+                    estimates.append(estimate)
+                accepted = result.localized if estimate is None else bool(estimate.fix_accepted)
+                out.measurement(result, accepted=accepted)
+                T_out = (
+                    result.T_world_camera
+                    if estimate is None and result.localized
+                    else (estimate.T_world_camera if estimate is not None else None)
                 )
-                estimates.append(estimate)
-                out.measurement(result, accepted=bool(estimate.fix_accepted))
-                if estimate.T_world_camera is not None:
-                    out.pose(estimate.timestamp, estimate.T_world_camera)
+                if T_out is not None:
+                    out.pose(frame.timestamp, T_out)
+                if recorder is not None:
+                    _record(
+                        recorder,
+                        frame,
+                        detections,
+                        result,
+                        estimate,
+                        accepted,
+                        sequence.calibration,
+                        gt,
+                    )
         finally:
             metrics = semantic_metrics(results, gt)
+            metrics["evaluation"] = _evaluate_output(results, estimates, sequence.groundtruth)
             if estimator is not None:
                 metrics["fused"] = fused_metrics(estimates, gt)
+                if injector is not None:
+                    metrics["fused"]["false_fixes_injected"] = len(injector.injected)
             out.metrics(metrics)
+            if recorder is not None:
+                recorder.close()
     return RunSummary(folder, len(results), sum(r.localized for r in results), metrics)
+
+
+class FalseFixInjector:
+    """Replaces a share of fixes by the same pose moved by a random offset (a test switch)."""
+
+    def __init__(self, cfg: FalseFixes) -> None:
+        self.cfg = cfg
+        self.rng = np.random.default_rng(cfg.seed)
+        self.injected: list[float] = []
+
+    def __call__(self, fix: PoseFix) -> PoseFix:
+        if self.rng.random() >= self.cfg.rate:
+            return fix
+        axis, direction = self.rng.normal(size=3), self.rng.normal(size=3)
+        xi = np.concatenate(
+            [
+                axis / np.linalg.norm(axis) * np.deg2rad(self.rng.uniform(*self.cfg.angle)),
+                direction / np.linalg.norm(direction) * self.rng.uniform(*self.cfg.offset),
+            ]
+        )
+        self.injected.append(fix.timestamp)
+        false_pose = gtsam.Pose3(fix.T_world_camera).retract(xi).matrix()
+        return replace(fix, T_world_camera=false_pose)
 
 
 def run_semantic(
@@ -121,6 +175,55 @@ def run_semantic(
 ) -> RunSummary:
     """Semantic-only localization (see :func:`run_sequence`)."""
     return run_sequence(sequence_path, map_path, cfg, "semantic", results_root, progress)
+
+
+def _evaluate_output(
+    results: list[FrameResult], estimates: list[Estimate], groundtruth: Trajectory | None
+) -> dict | None:
+    """ATE, RPE(1 s) and recall of what trajectory.txt holds, against the ground truth."""
+    if groundtruth is None:
+        return None
+    if estimates:
+        rows = [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
+    else:
+        rows = [(r.timestamp, r.T_world_camera) for r in results if r.localized]
+    if len(rows) < 2:
+        return None
+    est = Trajectory(np.array([t for t, _ in rows]), np.array([T for _, T in rows]))
+    try:
+        return evaluate(est, groundtruth)
+    except EvaluationError as exc:
+        return {"error": str(exc)}
+
+
+def _record(
+    recorder: RunRecorder,
+    frame: Frame,
+    detections: list,
+    result: FrameResult,
+    estimate: Estimate | None,
+    accepted: bool,
+    calibration: Calibration,
+    gt: tuple[np.ndarray, np.ndarray] | None,
+) -> None:
+    t = frame.timestamp
+    T = None
+    if estimate is not None and estimate.T_world_camera is not None:
+        T = estimate.T_world_camera
+        recorder.log_estimate(t, T, estimate.status.value, estimate.covariance)
+    if result.localized:
+        recorder.log_semantic(t, result.T_world_camera, accepted)
+        T = T if T is not None else result.T_world_camera
+    recorder.log_frame(t, frame.color, detections, calibration.camera, T)
+    values: dict[str, float | None] = {
+        "inliers": float(result.n_inliers) if result.localized else None,
+        "update_ms": 1e3 * estimate.update_seconds if estimate is not None else None,
+        "innovation": estimate.innovation if estimate is not None else None,
+        "frontend_ms": 1e3 * sum(result.timings.values()),
+    }
+    if T is not None and gt is not None and gt[1][frame.index]:
+        values["position_error_m"] = float(np.linalg.norm(T[:3, 3] - gt[0][frame.index][:3, 3]))
+    recorder.log_scalars(t, values)
 
 
 def fused_metrics(estimates: list[Estimate], gt: tuple[np.ndarray, np.ndarray] | None) -> dict:

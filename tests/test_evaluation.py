@@ -1,0 +1,403 @@
+"""Trajectory evaluation: cross-checked against evo on its own sample data, plus constructed cases.
+
+evo (GPL-3) is imported here only, to compare numbers; ``fusion.evaluation`` never imports it.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from fusion.evaluation import (
+    EvaluationError,
+    align_se3,
+    associate_trajectories,
+    ate,
+    evaluate,
+    evaluate_files,
+    format_report,
+    recall,
+    rpe,
+    rpe_pairs,
+    transform_trajectory,
+)
+from semantic.errors import InputError
+from semantic.geometry import invert, make_pose
+from semantic.io.trajectory import Trajectory, read_tum_trajectory, write_tum_trajectory
+
+DATA = Path(__file__).parent / "data" / "evo"
+GT_FILE = DATA / "freiburg1_xyz-groundtruth.txt"
+EST_FILE = DATA / "freiburg1_xyz-rgbdslam.txt"
+MAX_DT = 0.02
+STATS = ("rmse", "mean", "median", "std", "max")
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def evo() -> SimpleNamespace:
+    """evo's modules, loaded on demand (the tests using it skip when it is not installed)."""
+    pytest.importorskip("evo")
+    from evo.core import filters, metrics, sync
+    from evo.core.sync_method import SyncMethod
+    from evo.core.trajectory import PoseTrajectory3D
+    from evo.core.units import Unit
+    from evo.tools import file_interface
+
+    return SimpleNamespace(
+        filters=filters,
+        metrics=metrics,
+        sync=sync,
+        SyncMethod=SyncMethod,
+        PoseTrajectory3D=PoseTrajectory3D,
+        Unit=Unit,
+        file_interface=file_interface,
+    )
+
+
+@pytest.fixture(scope="module")
+def ours() -> tuple[Trajectory, Trajectory]:
+    """(estimate, ground truth) read by semfuse."""
+    return read_tum_trajectory(EST_FILE), read_tum_trajectory(GT_FILE)
+
+
+@pytest.fixture(scope="module")
+def evo_synced(evo: SimpleNamespace) -> tuple[Any, Any]:
+    """(reference, estimate) as evo reads and associates them."""
+    ref = evo.file_interface.read_tum_trajectory_file(str(GT_FILE))
+    est = evo.file_interface.read_tum_trajectory_file(str(EST_FILE))
+    return evo.sync.associate_trajectories(ref, est, max_diff=MAX_DT)
+
+
+def _max_diff(mine: dict[str, float], theirs: dict[str, float]) -> float:
+    return max(abs(mine[k] - theirs[k]) for k in STATS)
+
+
+def _evo_stats(metric: Any, data: tuple[Any, Any]) -> dict[str, float]:
+    metric.process_data(data)
+    return metric.get_all_statistics()
+
+
+def _traj(t: np.ndarray, positions: np.ndarray, rotvecs: np.ndarray | None = None) -> Trajectory:
+    """Trajectory from times (N,), positions (N, 3) and optional rotation vectors (N, 3)."""
+    rot = np.zeros_like(positions) if rotvecs is None else rotvecs
+    R = Rotation.from_rotvec(rot).as_matrix()
+    return Trajectory(
+        np.asarray(t, float), np.stack([make_pose(r, p) for r, p in zip(R, positions, strict=True)])
+    )
+
+
+def _wiggly(n: int = 200, rate: float = 20.0, seed: int = 0) -> Trajectory:
+    """A smooth 3-D path with turning orientation, ``n`` poses at ``rate`` Hz."""
+    t = np.arange(n) / rate
+    pos = np.stack([np.cos(0.5 * t), np.sin(0.7 * t), 0.2 * t], axis=1)
+    rot = np.stack([0.1 * np.sin(t), 0.2 * np.cos(0.3 * t), 0.4 * t], axis=1)
+    rng = np.random.default_rng(seed)
+    return _traj(t, pos + rng.normal(0, 1e-3, pos.shape), rot)
+
+
+# --- cross-checks against evo ----------------------------------------------------------------
+
+
+def test_association_matches_evo(ours: tuple[Trajectory, Trajectory], evo_synced: Any) -> None:
+    est, gt = ours
+    ref_synced, est_synced = evo_synced
+    i_est, i_gt = associate_trajectories(est, gt, MAX_DT)
+    assert len(i_est) == est_synced.num_poses == 786
+    np.testing.assert_array_equal(est.t[i_est], est_synced.timestamps)
+    np.testing.assert_array_equal(gt.t[i_gt], ref_synced.timestamps)
+
+
+@pytest.mark.parametrize(("align", "with_scale"), [(False, False), (True, False), (True, True)])
+def test_ate_matches_evo(
+    ours: tuple[Trajectory, Trajectory],
+    evo: SimpleNamespace,
+    evo_synced: Any,
+    align: bool,
+    with_scale: bool,
+) -> None:
+    est, gt = ours
+    ref_synced, est_synced = evo_synced
+    est_synced = copy.deepcopy(est_synced)
+    mine = ate(est, gt, align, with_scale=with_scale, max_dt=MAX_DT)
+    if align:
+        R, t, s = est_synced.align(ref_synced, correct_scale=with_scale)
+        np.testing.assert_allclose(np.array(mine["alignment"])[:3, :3], s * R, atol=1e-9)
+        np.testing.assert_allclose(np.array(mine["alignment"])[:3, 3], t, atol=1e-9)
+    PR = evo.metrics.PoseRelation
+    pos = _evo_stats(evo.metrics.APE(PR.translation_part), (ref_synced, est_synced))
+    rot = _evo_stats(evo.metrics.APE(PR.rotation_angle_deg), (ref_synced, est_synced))
+    assert mine["poses"] == est_synced.num_poses
+    assert _max_diff(mine["position_m"], pos) < TOL
+    assert _max_diff(mine["rotation_deg"], rot) < TOL
+
+
+def test_rpe_pairs_follow_evo_path_rule_with_time(
+    ours: tuple[Trajectory, Trajectory], evo: SimpleNamespace
+) -> None:
+    """evo's consecutive pairs for a path delta, on a path whose length is the elapsed time.
+
+    The stamps share one float spacing, so evo's summed steps equal our differences exactly.
+    """
+    est, gt = ours
+    t = est.t[associate_trajectories(est, gt, MAX_DT)[0]]
+    poses = [make_pose(np.eye(3), np.array([x, 0.0, 0.0])) for x in t - t[0]]
+    expected = [list(p) for p in evo.filters.filter_pairs_by_path(poses, 1.0)]
+    assert rpe_pairs(t, 1.0).tolist() == expected
+    assert len(expected) == 26
+
+
+def test_rpe_matches_evo(
+    ours: tuple[Trajectory, Trajectory], evo: SimpleNamespace, evo_synced: Any
+) -> None:
+    """Our 1-s pairs join successive anchors, so evo's 1-frame RPE on the anchors is the same."""
+    est, gt = ours
+    t = est.t[associate_trajectories(est, gt, MAX_DT)[0]]
+    pairs = rpe_pairs(t, 1.0)
+    anchors = np.r_[pairs[:, 0], pairs[-1, 1]]
+    assert np.array_equal(anchors[1:-1], pairs[1:, 0])  # no pair was dropped: one chain
+    ref_synced, est_synced = (copy.deepcopy(x) for x in evo_synced)
+    ref_synced.reduce_to_ids(anchors)
+    est_synced.reduce_to_ids(anchors)
+    mine = rpe(est, gt, 1.0, max_dt=MAX_DT)
+    PR = evo.metrics.PoseRelation
+    for relation, key in (
+        (PR.translation_part, "translation_m"),
+        (PR.rotation_angle_deg, "rotation_deg"),
+    ):
+        metric = evo.metrics.RPE(relation, 1, evo.Unit.frames, all_pairs=False)
+        theirs = _evo_stats(metric, (ref_synced, est_synced))
+        assert _max_diff(mine[key], theirs) < TOL
+    assert mine["pairs"] == len(pairs) == 26
+
+
+def test_interpolated_ground_truth_matches_evo(
+    ours: tuple[Trajectory, Trajectory], evo: SimpleNamespace
+) -> None:
+    est, gt = ours
+    ref = evo.file_interface.read_tum_trajectory_file(str(GT_FILE))
+    est_evo = evo.file_interface.read_tum_trajectory_file(str(EST_FILE))
+    ref_i, est_i = evo.sync.associate_trajectories(
+        ref, est_evo, max_diff=MAX_DT, sync_method=evo.SyncMethod.interpolation
+    )
+    # evo keeps only estimate times within MAX_DT of a ground-truth stamp; compare on those
+    keep = np.isin(est.t, est_i.timestamps)
+    mine = ate(Trajectory(est.t[keep], est.poses[keep]), gt, interpolate_gap=0.2)
+    assert mine["poses"] == est_i.num_poses
+    PR = evo.metrics.PoseRelation
+    pos = _evo_stats(evo.metrics.APE(PR.translation_part), (ref_i, est_i))
+    rot = _evo_stats(evo.metrics.APE(PR.rotation_angle_deg), (ref_i, est_i))
+    assert _max_diff(mine["position_m"], pos) < TOL
+    assert _max_diff(mine["rotation_deg"], rot) < TOL
+
+
+# --- association ------------------------------------------------------------------------------
+
+
+def test_association_is_one_to_one(evo: SimpleNamespace) -> None:
+    gt = _traj(np.arange(5.0), np.zeros((5, 3)))
+    est = _traj(np.array([0.99, 1.005, 3.0]), np.zeros((3, 3)))
+    i_est, i_gt = associate_trajectories(est, gt, MAX_DT)
+    assert i_est.tolist() == [1, 2] and i_gt.tolist() == [1, 3]  # the closer of 0.99 / 1.005
+    # evo pairs both estimates with ground-truth pose 1: the one case where the two differ
+    _, evo_est = evo.sync.associate_trajectories(
+        evo.PoseTrajectory3D(poses_se3=list(gt.poses), timestamps=gt.t),
+        evo.PoseTrajectory3D(poses_se3=list(est.poses), timestamps=est.t),
+        max_diff=MAX_DT,
+    )
+    assert evo_est.num_poses == 3
+
+
+def test_association_starts_from_the_shorter_trajectory(evo: SimpleNamespace) -> None:
+    """Ground truth is shorter here, so each gt pose takes its nearest estimate (both want
+    estimate 1, the closer gt pose keeps it); starting from the estimate would pair two."""
+    gt = _traj(np.array([0.0, 0.010]), np.zeros((2, 3)))
+    est = _traj(np.array([-0.015, 0.006, 0.05, 0.06]), np.zeros((4, 3)))
+    i_est, i_gt = associate_trajectories(est, gt, MAX_DT)
+    assert i_est.tolist() == [1] and i_gt.tolist() == [1]
+    _, evo_est = evo.sync.associate_trajectories(
+        evo.PoseTrajectory3D(poses_se3=list(gt.poses), timestamps=gt.t),
+        evo.PoseTrajectory3D(poses_se3=list(est.poses), timestamps=est.t),
+        max_diff=MAX_DT,
+    )
+    assert evo_est.timestamps.tolist() == [0.006, 0.006]  # evo, too, starts from ground truth
+
+
+# --- conventions ------------------------------------------------------------------------------
+
+
+def test_rotation_error_is_angle_of_gt_inverse_times_est() -> None:
+    gt = _wiggly()
+    body = Rotation.from_rotvec([0.0, 0.0, np.deg2rad(5.0)]).as_matrix()
+    est = Trajectory(gt.t, gt.poses.copy())
+    est.poses[:, :3, :3] = gt.poses[:, :3, :3] @ body  # R_gt^T R_est = Rz(5 deg) everywhere
+    result = ate(est, gt)
+    assert result["rotation_deg"]["max"] == pytest.approx(5.0, abs=1e-9)
+    assert result["rotation_deg"]["rmse"] == pytest.approx(5.0, abs=1e-9)
+    assert result["position_m"]["max"] == pytest.approx(0.0, abs=1e-12)
+    # the opposite rotation gives the same (unsigned) angle
+    est.poses[:, :3, :3] = gt.poses[:, :3, :3] @ body.T
+    assert ate(est, gt)["rotation_deg"]["mean"] == pytest.approx(5.0, abs=1e-9)
+
+
+def test_rpe_error_is_body_frame_perturbation_of_the_second_pose() -> None:
+    """est_1 = gt_1 D with est_0 = gt_0 gives E = (gt_0^-1 gt_1)^-1 gt_0^-1 gt_1 D = D."""
+    t = np.arange(3.0)
+    gt = _traj(
+        t,
+        np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], float),
+        np.array([[0, 0, 0], [0, 0, 0.5], [0.3, 0, 1]]),
+    )
+    D = make_pose(
+        Rotation.from_rotvec([0.0, np.deg2rad(3.0), 0.0]).as_matrix(), np.array([0.1, 0.2, 0.0])
+    )
+    est = Trajectory(t, gt.poses.copy())
+    est.poses[1] = gt.poses[1] @ D
+    est.poses[2] = est.poses[1] @ invert(gt.poses[1]) @ gt.poses[2]  # pair (1, 2): E = I
+    result = rpe(est, gt, 1.0)
+    assert result["pairs"] == 2
+    assert result["translation_m"]["max"] == pytest.approx(np.hypot(0.1, 0.2), abs=1e-12)
+    assert result["translation_m"]["mean"] == pytest.approx(np.hypot(0.1, 0.2) / 2, abs=1e-12)
+    assert result["rotation_deg"]["max"] == pytest.approx(3.0, abs=1e-9)
+    assert result["rotation_deg"]["mean"] == pytest.approx(1.5, abs=1e-9)
+
+
+def test_rigid_motion_of_estimate_leaves_rpe_and_aligned_ate() -> None:
+    gt = _wiggly()
+    W = make_pose(Rotation.from_rotvec([0.2, -0.1, 1.0]).as_matrix(), np.array([3.0, -2.0, 0.5]))
+    est = Trajectory(gt.t, W @ gt.poses)
+    assert ate(est, gt)["position_m"]["rmse"] > 1.0
+    aligned = ate(est, gt, align=True)
+    assert aligned["position_m"]["max"] < 1e-9 and aligned["rotation_deg"]["max"] < 1e-6
+    np.testing.assert_allclose(np.array(aligned["alignment"]), invert(W), atol=1e-9)
+    assert rpe(est, gt)["translation_m"]["max"] < 1e-9
+
+
+def test_align_with_scale_recovers_similarity() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(50, 3))
+    R = Rotation.from_rotvec([0.3, 0.2, -0.5]).as_matrix()
+    y = 2.5 * x @ R.T + np.array([1.0, 2.0, 3.0])
+    T = align_se3(x, y, with_scale=True)
+    np.testing.assert_allclose(T[:3, :3], 2.5 * R, atol=1e-9)
+    np.testing.assert_allclose(T[:3, 3], [1.0, 2.0, 3.0], atol=1e-9)
+    moved = transform_trajectory(_traj(np.arange(50.0), x), T)
+    np.testing.assert_allclose(moved.poses[:, :3, 3], y, atol=1e-9)
+    np.testing.assert_allclose(moved.poses[:, :3, :3], np.broadcast_to(R, (50, 3, 3)), atol=1e-9)
+    assert np.allclose(align_se3(x, y)[:3, :3] @ align_se3(x, y)[:3, :3].T, np.eye(3))
+
+
+# --- RPE pairs --------------------------------------------------------------------------------
+
+
+def test_rpe_pairs_chain_and_gap() -> None:
+    t = np.r_[np.arange(21), np.arange(50, 61)] / 10.0  # 10 Hz, a 3-s gap after t = 2
+    pairs = rpe_pairs(t, 1.0)
+    np.testing.assert_allclose(t[pairs], [[0.0, 1.0], [1.0, 2.0], [5.0, 6.0]], atol=1e-12)
+    # without the tolerance the pair across the gap (2 -> 5) is kept, like evo's path rule
+    assert len(rpe_pairs(t, 1.0, rel_tol=np.inf)) == 4
+
+
+def test_rpe_too_short_for_delta() -> None:
+    gt = _wiggly(n=10)  # 0.45 s
+    with pytest.raises(EvaluationError, match="1.0 s apart"):
+        rpe(gt, gt, 1.0)
+    with pytest.raises(EvaluationError, match="positive"):
+        rpe(gt, gt, 0.0)
+    assert evaluate(gt, gt)["rpe"] is None
+    assert "RPE: no associated poses" in format_report(evaluate(gt, gt))
+
+
+# --- recall -----------------------------------------------------------------------------------
+
+
+def test_recall_counts_every_ground_truth_frame() -> None:
+    gt = _traj(np.arange(10) * 0.1, np.zeros((10, 3)))
+    err = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.5])
+    est = _traj(gt.t[:6] + 0.005, np.c_[err, np.zeros((6, 2))])  # frames 6..9 have no estimate
+    result = recall(est, gt)
+    assert result["frames"] == 10 and result["with_estimate"] == 6
+    assert result["thresholds_m"] == [0.10, 0.25]
+    assert result["fractions"] == pytest.approx([0.3, 0.5])
+    assert recall(est, gt, (1.0,))["fractions"] == pytest.approx([0.6])
+    # an estimate further than max_dt in time is no estimate
+    late = Trajectory(est.t + 0.03, est.poses)
+    assert recall(late, gt)["with_estimate"] == 0 and recall(late, gt)["fractions"] == [0.0, 0.0]
+
+
+def test_recall_with_denser_ground_truth_uses_nearest_estimate(
+    ours: tuple[Trajectory, Trajectory],
+) -> None:
+    est, gt = ours
+    result = recall(est, gt)
+    # 100 Hz ground truth, 30 Hz estimate: each frame takes its nearest estimate (brute force)
+    dt = np.abs(gt.t[:, None] - est.t[None, :])
+    nearest = np.argmin(dt, axis=1)
+    has = dt[np.arange(len(gt)), nearest] <= MAX_DT
+    err = np.linalg.norm(est.poses[nearest, :3, 3] - gt.poses[:, :3, 3], axis=1)
+    assert result["with_estimate"] == has.sum() == 2626  # of 2650 in its span: dropped frames
+    expected = [np.sum(has & (err < x)) / len(gt) for x in (0.10, 0.25)]
+    assert result["fractions"] == pytest.approx(expected, abs=1e-15)
+
+
+# --- errors and output ------------------------------------------------------------------------
+
+
+def test_no_common_time_names_both_files(tmp_path: Path) -> None:
+    gt = _wiggly()
+    est = Trajectory(gt.t + 100.0, gt.poses)
+    write_tum_trajectory(tmp_path / "est.txt", est)
+    write_tum_trajectory(tmp_path / "gt.txt", gt)
+    with pytest.raises(EvaluationError) as info:
+        evaluate_files(tmp_path / "est.txt", tmp_path / "gt.txt")
+    message = str(info.value)
+    assert "est.txt" in message and "gt.txt" in message and "no estimate pose" in message
+    with pytest.raises(EvaluationError, match="between two samples"):
+        ate(est, gt, interpolate_gap=0.1)
+
+
+def test_bad_file_is_input_error_with_line(tmp_path: Path) -> None:
+    write_tum_trajectory(tmp_path / "gt.txt", _wiggly())
+    bad = tmp_path / "est.txt"
+    bad.write_text("# t x y z qx qy qz qw\n0.0 0 0 0 0 0 0 1\n0.1 0 0 zero 0 0 0 1\n")
+    with pytest.raises(InputError, match=r"est\.txt:3"):
+        evaluate_files(bad, tmp_path / "gt.txt")
+    with pytest.raises(InputError, match="not found"):
+        evaluate_files(tmp_path / "missing.txt", tmp_path / "gt.txt")
+
+
+def test_degenerate_alignment() -> None:
+    t = np.arange(10) * 0.1
+    line = _traj(t, np.c_[t, np.zeros((10, 2))])
+    with pytest.raises(EvaluationError, match="cannot align"):
+        ate(line, line, align=True)
+
+
+def test_evaluate_is_json_ready(ours: tuple[Trajectory, Trajectory]) -> None:
+    est, gt = ours
+    for align in (False, True):
+        result = evaluate(est, gt, align=align)
+        assert set(result) == {"ate", "rpe", "recall", "matched", "gt_frames", "aligned"}
+        assert json.loads(json.dumps(result)) == result  # plain Python types only
+        assert result["matched"] == 786 and result["gt_frames"] == 3000
+        assert result["aligned"] is align
+        assert ("alignment" in result["ate"]) is align
+        report = format_report(result)
+        assert "ATE position [m]" in report and "RPE 1 s trans [m]" in report
+        assert "recall:" in report
+    plain, aligned = evaluate(est, gt), evaluate(est, gt, align=True)
+    assert aligned["ate"]["position_m"]["rmse"] < plain["ate"]["position_m"]["rmse"]
+    assert aligned["rpe"]["translation_m"]["rmse"] == pytest.approx(
+        plain["rpe"]["translation_m"]["rmse"], abs=1e-12
+    )
+
+
+def test_evaluate_files_matches_evaluate(ours: tuple[Trajectory, Trajectory]) -> None:
+    est, gt = ours
+    assert evaluate_files(EST_FILE, GT_FILE, delta=2.0) == evaluate(est, gt, delta=2.0)

@@ -1,0 +1,249 @@
+"""RunRecorder: record short synthetic runs, then read the .rrd files back with rerun's loader."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from fusion.recording import MAX_CLOUD_POINTS, RunRecorder, class_colour
+from semantic.semantic_map import SemanticMap
+from semantic.types import CameraIntrinsics, Detection
+
+N_FRAMES = 50
+CAMERA = CameraIntrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=32.0, cy=24.0)
+DETECTIONS = [
+    Detection("chair", 0.9, np.array([2.0, 3.0, 20.0, 30.0])),
+    Detection("monitor", 0.7, np.array([30.0, 5.0, 60.0, 25.0])),
+]
+
+
+def _tiny_map(n_cloud: int) -> SemanticMap:
+    """Three landmarks (two classes) and two keyframes sharing ``n_cloud`` cloud points."""
+    classes = np.array(["chair", "chair", "table"])
+    half = n_cloud // 2
+    return SemanticMap(
+        classes=classes,
+        positions=np.array([[1.0, 0.0, 0.5], [2.0, 1.0, 0.5], [0.0, 2.0, 0.8]]),
+        covariances=np.tile(np.eye(3) * 1e-3, (3, 1, 1)),
+        observations=np.array([5, 3, 4]),
+        descriptors=np.zeros((3, 8), dtype=np.uint8),
+        descriptor_offsets=np.arange(4),
+        keyframe_poses=np.tile(np.eye(4), (2, 1, 1)),
+        cloud_points=np.random.default_rng(0).random((n_cloud, 3), dtype=np.float32),
+        cloud_offsets=np.array([0, half, n_cloud]),
+    )
+
+
+def _pose(i: int) -> np.ndarray:
+    """(4, 4) a camera on a circle, yawing about the world z axis."""
+    a = 0.05 * i
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = [np.cos(a), np.sin(a), 1.0]
+    return T
+
+
+def _record(rec: RunRecorder, t0: float, n: int, extra_metric: str) -> None:
+    """``n`` frames at 30 Hz from ``t0``: fixes every 5th frame, accepted every 15th, dead
+    reckoning from frame 30, no covariance from frame 45."""
+    rng = np.random.default_rng(1)
+    for i in range(n):
+        t = t0 + i / 30.0
+        T = _pose(i)
+        has_fix = i % 5 == 0
+        covariance = np.eye(6) * 1e-3 if i < 45 else None
+        rec.log_estimate(t, T, "fused" if i < 30 else "imu_range_only", covariance)
+        if has_fix:
+            rec.log_semantic(t, T, accepted=i % 15 == 0)
+        image = rng.integers(0, 256, (CAMERA.height, CAMERA.width, 3), dtype=np.uint8)
+        rec.log_frame(t, image, DETECTIONS, CAMERA, T if i == 0 else None)
+        rec.log_scalars(
+            t,
+            {
+                "position_error_m": 0.01 * i,
+                "update_ms": 2.0,
+                "inliers": 6 if has_fix else None,
+                "innovation": 1.5 if has_fix else float("nan"),
+                extra_metric: float(i),
+            },
+        )
+
+
+class _Contents:
+    """An .rrd's recording store read back: chunks per entity path (leading '/' dropped)."""
+
+    def __init__(self, path: Path) -> None:
+        reader = RrdReader(path)
+        (self.store,) = reader.recordings()
+        self.blueprints = reader.blueprints()
+        self.temporal: dict[str, list] = defaultdict(list)
+        self.static: dict[str, list] = defaultdict(list)
+        for chunk in reader.stream().collect().stream():
+            batch = chunk.to_record_batch()
+            target = self.static if chunk.is_static else self.temporal
+            target[chunk.entity_path.lstrip("/")].append(batch)
+        self.blueprint_batches = [
+            chunk.to_record_batch()
+            for store in self.blueprints
+            for chunk in reader.stream(store=store)
+        ]
+
+    def rows(self, entity: str, column: str) -> list:
+        """Per-frame rows of ``column`` (each a list of instances), in time order."""
+        batches = [b for b in self.temporal.get(entity, []) if column in b.schema.names]
+        rows = [
+            (t, v) for b in batches for t, v in zip(b["time"], b[column].to_pylist(), strict=True)
+        ]
+        return [v for _, v in sorted(rows, key=lambda tv: tv[0].value)]
+
+    def static_value(self, entity: str, column: str) -> list:
+        """The instances of a static ``column``."""
+        (value,) = [
+            b[column].to_pylist()[-1] for b in self.static[entity] if column in b.schema.names
+        ]
+        return value
+
+    def times(self, entity: str) -> list:
+        return sorted(t for b in self.temporal[entity] for t in b["time"].to_pylist())
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory: pytest.TempPathFactory) -> _Contents:
+    path = tmp_path_factory.mktemp("rrd") / "sim.rrd"
+    gt_poses = np.stack([_pose(i) for i in range(N_FRAMES)])
+    with RunRecorder(path, recording_name="sim run", image_every=10) as rec:
+        rec.log_map(_tiny_map(n_cloud=120_000))
+        rec.log_groundtruth(1000.0 + np.arange(N_FRAMES) / 30.0, gt_poses)
+        _record(rec, 1000.0, N_FRAMES, "only_sim")
+    return _Contents(path)
+
+
+def test_static_map_groundtruth_and_name(sim_run: _Contents) -> None:
+    landmarks = sim_run.static_value("world/map/landmarks", "Points3D:positions")
+    assert len(landmarks) == 3
+    ids = sim_run.static_value("world/map/landmarks", "Points3D:class_ids")
+    assert ids[0] == ids[1] != ids[2]
+    (context,) = sim_run.static_value("world", "AnnotationContext:context")
+    infos = {i["label"]: i for i in (c["class_description"]["info"] for c in context)}
+    assert set(infos) == {"chair", "table", "monitor"}  # map classes and detected ones
+    r, g, b = class_colour("chair")
+    assert infos["chair"]["color"] == (r << 24) | (g << 16) | (b << 8) | 0xFF
+    assert infos["chair"]["id"] == ids[0]
+    cloud = sim_run.static_value("world/map/cloud", "Points3D:positions")
+    assert MAX_CLOUD_POINTS // 2 < len(cloud) <= MAX_CLOUD_POINTS
+    (strip,) = sim_run.static_value("world/groundtruth", "LineStrips3D:strips")
+    assert len(strip) == N_FRAMES
+    assert "world/groundtruth" not in sim_run.temporal
+    name = sim_run.static_value("__properties", "RecordingInfo:name")
+    assert name == ["sim run"]
+
+
+def test_per_frame_counts(sim_run: _Contents) -> None:
+    expected_rows = {
+        "position_error_m": N_FRAMES,
+        "update_ms": N_FRAMES,
+        "inliers": 10,
+        "innovation": 10,  # NaN samples are skipped
+        "only_sim": N_FRAMES,
+    }
+    for name, n in expected_rows.items():
+        rows = sim_run.rows(f"metrics/{name}", "Scalars:scalars")
+        assert len(rows) == n, name
+    errors = sim_run.rows("metrics/position_error_m", "Scalars:scalars")
+    np.testing.assert_allclose([v for (v,) in errors], 0.01 * np.arange(N_FRAMES))
+
+    images = sim_run.rows("world/camera/image", "EncodedImage:blob")
+    assert len(images) == N_FRAMES // 10
+    boxes = sim_run.rows("world/camera/image/detections", "Boxes2D:half_sizes")
+    assert [len(b) for b in boxes] == [2] * (N_FRAMES // 10)
+    labels = sim_run.rows("world/camera/image/detections", "Boxes2D:labels")
+    assert labels[0] == ["chair 0.90", "monitor 0.70"]
+    pinhole = sim_run.static_value("world/camera/image", "Pinhole:resolution")
+    assert pinhole == [[64.0, 48.0]]
+
+    accepted = sim_run.rows("world/fixes/accepted", "Points3D:positions")
+    rejected = sim_run.rows("world/fixes/rejected", "Points3D:positions")
+    assert sum(map(len, accepted)) == 4  # frames 0, 15, 30, 45
+    assert sum(map(len, rejected)) == 6
+    np.testing.assert_allclose(accepted[1][0], _pose(15)[:3, 3], atol=1e-6)
+    assert len(sim_run.rows("world/fixes/trajectory", "LineStrips3D:strips")) == 9
+
+    fused = sim_run.rows("world/fused", "LineStrips3D:strips")
+    assert len(fused) == N_FRAMES - 1
+    np.testing.assert_allclose(fused[-1][0][1], _pose(N_FRAMES - 1)[:3, 3], atol=1e-6)
+    colours = {c for (c,) in sim_run.rows("world/fused", "LineStrips3D:colors")}
+    assert len(colours) == 2  # fused and dead-reckoning segments
+    # one pose per estimate, plus the pose given with the first image (same time)
+    assert len(sim_run.rows("world/camera", "Transform3D:translation")) == N_FRAMES + 1
+    ellipsoids = sim_run.rows("world/camera/uncertainty", "Ellipsoids3D:half_sizes")
+    assert [len(e) for e in ellipsoids] == [1] * 45 + [0]  # cleared once the covariance is gone
+    np.testing.assert_allclose(ellipsoids[0][0], [3.0 * np.sqrt(1e-3)] * 3, rtol=1e-5)
+    events = sim_run.rows("events", "TextLog:text")
+    assert events == [["status: fused"], ["status: imu_range_only"]]
+
+
+def test_sim_times_are_durations(sim_run: _Contents) -> None:
+    times = sim_run.times("metrics/update_ms")
+    seconds = [t.total_seconds() for t in times]
+    np.testing.assert_allclose(seconds, 1000.0 + np.arange(N_FRAMES) / 30.0, atol=1e-6)
+    timelines = {n for b in sim_run.temporal["metrics/update_ms"] for n in b.schema.names}
+    assert not {"log_time", "log_tick"} & timelines
+
+
+def test_blueprint_is_in_the_file(sim_run: _Contents) -> None:
+    assert len(sim_run.blueprints) == 1
+    origins = {
+        o
+        for b in sim_run.blueprint_batches
+        if "ViewBlueprint:space_origin" in b.schema.names
+        for (o,) in b["ViewBlueprint:space_origin"].to_pylist()
+    }
+    assert {"world", "world/camera/image", "metrics/position_error_m", "metrics"} <= origins
+    history = [
+        b
+        for b in sim_run.blueprint_batches
+        if "VisibleTimeRanges:ranges" in b.schema.names
+        and b.schema.metadata[b"rerun:entity_path"].decode().endswith("/world/fused/visualizers")
+    ]
+    assert len(history) == 1
+
+
+def test_two_recorders_at_once_keep_their_own_data(tmp_path: Path) -> None:
+    path_a, path_b = tmp_path / "a.rrd", tmp_path / "b.rrd"
+    tum_t0 = 1305031102.175304
+    with RunRecorder(path_a, recording_name="a") as rec_a:
+        rec_b = RunRecorder(path_b, recording_name="b", image_every=5)
+        for i in range(20):  # interleaved, as two runs stepped side by side
+            rec_a.log_scalars(1000.0 + i, {"only_a": float(i)})
+            rec_b.log_scalars(tum_t0 + i, {"only_b": -float(i)})
+            rec_b.log_frame(tum_t0 + i, np.zeros((48, 64, 3), np.uint8), [], CAMERA, None)
+        rec_b.close()
+        rec_b.close()  # idempotent
+    a, b = _Contents(path_a), _Contents(path_b)
+    assert a.store.recording_id != b.store.recording_id
+    assert a.static_value("__properties", "RecordingInfo:name") == ["a"]
+    assert b.static_value("__properties", "RecordingInfo:name") == ["b"]
+    assert set(a.temporal) == {"metrics/only_a"}
+    assert set(b.temporal) == {
+        "metrics/only_b",
+        "world/camera/image",
+        "world/camera/image/detections",
+    }
+    assert [v for (v,) in a.rows("metrics/only_a", "Scalars:scalars")] == list(range(20))
+    assert [v for (v,) in b.rows("metrics/only_b", "Scalars:scalars")] == [-i for i in range(20)]
+    assert len(b.rows("world/camera/image", "EncodedImage:blob")) == 4
+    assert b.rows("world/camera/image/detections", "Boxes2D:half_sizes") == [[]] * 4
+    # epoch-like times become timestamps, simulated ones durations
+    assert b.times("metrics/only_b")[0].timestamp() == pytest.approx(tum_t0, abs=1e-6)
+    assert a.times("metrics/only_a")[0].total_seconds() == pytest.approx(1000.0)
+
+
+def test_rejects_bad_arguments(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="image_every"):
+        RunRecorder(tmp_path / "x.rrd", image_every=0)
+    with RunRecorder(tmp_path / "y.rrd") as rec, pytest.raises(ValueError, match="poses"):
+        rec.log_groundtruth(np.arange(3.0), np.zeros((3, 3, 4)))
