@@ -35,13 +35,17 @@ $(VENV)/.installed-dev: pyproject.toml | $(VENV)/bin/python
 setup: $(VENV)/.system-deps $(VENV)/.installed
 dev: $(VENV)/.system-deps $(VENV)/.installed-dev
 
-# Simulate a mapping run and a short flight through the office and summarise both.
+# The embedded default, end to end: simulate an office mapping run and a flight, build the
+# semantic map, localize the flight (fused), evaluate it; results and run.rrd in $(DEMO)/results.
 demo: setup
 	rm -rf $(DEMO)
-	$(VENV)/bin/semfuse simulate office -o $(DEMO)/office_mapping --trajectory mapping --duration 40 --fps 10 --seed 1
+	$(VENV)/bin/semfuse simulate office -o $(DEMO)/office_mapping --trajectory mapping --duration 60 --fps 10 --seed 1
 	$(VENV)/bin/semfuse simulate office -o $(DEMO)/office_flight --trajectory flight --duration 20 --seed 2
-	$(VENV)/bin/semfuse info $(DEMO)/office_mapping
 	$(VENV)/bin/semfuse info $(DEMO)/office_flight
+	$(VENV)/bin/semfuse map $(DEMO)/office_mapping -o $(DEMO)/office_map.npz
+	$(VENV)/bin/semfuse run $(DEMO)/office_flight --map $(DEMO)/office_map.npz -o $(DEMO)/results
+	$(VENV)/bin/semfuse eval $(DEMO)/results/latest/trajectory.txt $(DEMO)/office_flight/groundtruth.txt
+	@echo "open the recording with: rerun $(DEMO)/results/latest/run.rrd"
 
 test: dev
 	$(VENV)/bin/python -m pytest -q

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
-from synthetic import SyntheticRun, synthetic_run
 
 from fusion.estimator.base import Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.isam2 import Isam2Estimator
 from fusion.metrics import pose_errors
+from fusion.synthetic import SyntheticRun, synthetic_run
+from semantic.types import AccelSamples
 
 
 def run(data: SyntheticRun, cfg: FusionConfig | None = None):
@@ -73,3 +76,19 @@ def test_robust_losses_all_run(loss: str):
     data = synthetic_run(duration=4.0, outlier_rate=0.2, seed=4)
     out = run(data, FusionConfig(robust_loss=loss))
     assert out[-1].T_world_camera is not None
+
+
+def test_accelerometer_only_sequences_use_attitude_and_motion_model():
+    """TUM-style input: no gyroscope, a camera-frame accelerometer, fixes every third frame."""
+    # Without a gyro a 400 deg/s spin cannot be followed between fixes: fly without it.
+    data = synthetic_run(duration=7.0, seed=5, aggressive=False)
+    R_cb = data.calibration.T_body_camera[:3, :3].T
+    inputs = [
+        replace(f, imu=None, accel=AccelSamples(f.imu.t, f.imu.accel @ R_cb.T)) for f in data.inputs
+    ]
+    calibration = replace(data.calibration, imu=None)
+    est = Isam2Estimator(calibration, FusionConfig())
+    out = [est.process(f) for f in inputs]
+    (pos, _), _ = errors(data, out, since=1.0)
+    assert np.sqrt(np.mean(pos**2)) < 0.05
+    assert all(e.T_world_camera is not None for e in out[10:])

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.config import load_config
-from fusion.pipeline.localize import run_semantic
+from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
 from semantic.semantic_map import SemanticMap
 from semantic.sim.evaluate import map_quality
@@ -139,3 +139,21 @@ def test_real_cabinet_keyframes(shared_data: Path, tmp_path: Path):
     assert summary.localized == 0
     assert set(summary.metrics["not_localized_reasons"]) == {"too few objects"}
     assert np.isfinite(smap.positions).all()
+
+
+@pytest.mark.parametrize("estimator", ["isam2", "ekf"])
+def test_office_flight_fused(office, tmp_path: Path, estimator: str):
+    _, flight, smap_path = office
+    cfg = load_config(None, [f"fusion.estimator={estimator}"])
+    summary = run_sequence(flight, smap_path, cfg, "fused", tmp_path / "results", progress=False)
+    fused = summary.metrics["fused"]
+    ev = summary.metrics["evaluation"]
+    assert ev["ate"]["position_m"]["rmse"] < 0.05, ev["ate"]
+    assert fused["status"].get("not_initialised", 0) < 0.2 * fused["frames"]
+    # every frame after initialisation has an estimate
+    assert fused["frames_with_estimate"] == fused["frames"] - fused["status"].get(
+        "not_initialised", 0
+    )
+    rows = (summary.folder / "trajectory.txt").read_text().splitlines()
+    assert len([r for r in rows if r[0] != "#"]) == fused["frames_with_estimate"]
+    assert (summary.folder / "run.rrd").stat().st_size > 10_000

@@ -327,17 +327,22 @@ class Isam2Estimator:
     def _add_motion_model(
         self, graph: gtsam.NonlinearFactorGraph, i: int, j: int, dt: float
     ) -> None:
-        """Without a gyroscope: constant velocity between keyframes, a random walk on the
-        pose, and an attitude factor from the accelerometer's gravity direction."""
-        sig = np.array([self._motion_sigma_rot()] * 3 + [self._motion_sigma_pos()] * 3)
+        """Without a gyroscope: constant velocity between keyframes (t_j = t_i + v_i dt, a
+        random walk on velocity and rotation), and an attitude factor from the accelerometer's
+        gravity direction."""
+        rot_only = np.array([self._motion_sigma_rot()] * 3 + [1e3] * 3) * np.sqrt(dt)
         graph.add(
             gtsam.BetweenFactorPose3(
-                X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig * np.sqrt(dt))
+                X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(rot_only)
             )
         )
+        graph.add(_constant_velocity_factor(i, j, dt, self._motion_sigma_pos() * dt))
         graph.add(
             gtsam.BetweenFactorVector(
-                V(i), V(j), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1.0 * np.sqrt(dt))
+                V(i),
+                V(j),
+                np.zeros(3),
+                gtsam.noiseModel.Isotropic.Sigma(3, self._motion_sigma_accel() * np.sqrt(dt)),
             )
         )
         if self._pending_accel:
@@ -355,7 +360,10 @@ class Isam2Estimator:
         return 1.0  # rad/sqrt(s): a hand-held camera turns freely
 
     def _motion_sigma_pos(self) -> float:
-        return 0.5  # m/sqrt(s)
+        return 0.05  # m/s: how far a keyframe may stray from constant velocity, per second
+
+    def _motion_sigma_accel(self) -> float:
+        return 2.0  # m/s^2/sqrt(Hz): changes of velocity a drone or a hand makes
 
     def _add_ranges(
         self,
@@ -409,3 +417,26 @@ class Isam2Estimator:
             time.perf_counter() - started,
             event,
         )
+
+
+def _constant_velocity_factor(i: int, j: int, dt: float, sigma: float) -> gtsam.CustomFactor:
+    """3-D error t_j - t_i - v_i dt (world frame) between poses X(i), X(j) and velocity V(i).
+
+    Jacobians for right perturbations: d t = R dv_body, so -R_i and R_j on the translation
+    columns, and -dt I on the velocity.
+    """
+
+    def error(
+        _: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None
+    ) -> np.ndarray:
+        Xi, Xj = values.atPose3(X(i)), values.atPose3(X(j))
+        v = values.atVector(V(i))
+        if jacobians is not None:
+            zeros = np.zeros((3, 3))
+            jacobians[0] = np.hstack([zeros, -Xi.rotation().matrix()])
+            jacobians[1] = np.hstack([zeros, Xj.rotation().matrix()])
+            jacobians[2] = -dt * np.eye(3)
+        return Xj.translation() - Xi.translation() - v * dt
+
+    model = gtsam.noiseModel.Isotropic.Sigma(3, max(sigma, 1e-4))
+    return gtsam.CustomFactor(model, [X(i), X(j), V(i)], error)

@@ -44,9 +44,15 @@ def synthetic_run(
     kidnap_at: float | None = None,
     gap: tuple[float, float] | None = None,
     seed: int = 0,
+    aggressive: bool = True,
 ) -> SyntheticRun:
+    """A flight of ``duration`` s (with its aggressive segment at 40 % unless ``aggressive``
+    is False), fixes every ``fix_every``-th 30 Hz frame with the given noise (rad, m)."""
     rng = np.random.default_rng(seed)
-    cfg = SimulationConfig.model_validate({"trajectory": {"kidnap_at": kidnap_at}})
+    trajectory = {"kidnap_at": kidnap_at}
+    if not aggressive:
+        trajectory["aggressive_at"] = duration  # a segment that does not fit is left out
+    cfg = SimulationConfig.model_validate({"trajectory": trajectory})
     calib = calibration_for(cfg)
     traj = build_trajectory(load_world("office"), "flight", duration, cfg)
     t_imu = np.arange(0.0, duration + 1e-9, 1.0 / cfg.imu.rate_hz)
