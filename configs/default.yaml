@@ -162,8 +162,8 @@ fusion:
     accel_random_walk: null  # m/s^3/sqrt(Hz)
     noise_scale: 1.5  # multiplies all densities: margin for unmodelled effects (-)
   prior_scale: 3.0  # multiplies front-end fix std devs: ICP's are optimistic (-)
-  fix_floor_pos: 0.003  # std added to fix positions (m)
-  fix_floor_rot_deg: 0.1  # std added to fix rotations (deg)
+  fix_floor_pos: 0.001  # std added to fix positions (m)
+  fix_floor_rot_deg: 0.03  # std added to fix rotations (deg)
   robust_loss: cauchy  # robust loss of semantic priors
   robust_threshold: 2.5  # robust loss scale (std devs)
   gate:

@@ -63,8 +63,8 @@ class FusionConfig(StrictModel):
     prior_scale: float = Field(
         3.0, gt=0, description="multiplies front-end fix std devs: ICP's are optimistic (-)"
     )
-    fix_floor_pos: float = Field(0.003, ge=0, description="std added to fix positions (m)")
-    fix_floor_rot_deg: float = Field(0.1, ge=0, description="std added to fix rotations (deg)")
+    fix_floor_pos: float = Field(0.001, ge=0, description="std added to fix positions (m)")
+    fix_floor_rot_deg: float = Field(0.03, ge=0, description="std added to fix rotations (deg)")
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"
     )
