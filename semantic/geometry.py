@@ -92,3 +92,13 @@ def is_rigid(T: np.ndarray, tol: float = 1e-6) -> bool:
         and abs(np.linalg.det(R) - 1.0) < tol
         and np.allclose(T[3], [0, 0, 0, 1], atol=tol)
     )
+
+
+def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(4, 4) T_world_camera of an optical frame at ``position`` (3,) looking at ``target`` (3,),
+    image x horizontal (world z up; not for straight up or down views)."""
+    z = np.asarray(target, float) - np.asarray(position, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return make_pose(np.stack([x, np.cross(z, x), z], axis=1), np.asarray(position, float))

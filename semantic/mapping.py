@@ -35,6 +35,12 @@ class MappingConfig(StrictModel):
     merge_distance: float = Field(
         0.35, ge=0, description="same-class landmarks closer than this are merged (m)"
     )
+    merge_extent: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description="or closer than this fraction of the smaller one's apparent size (-)",
+    )
     merge_similarity: float = Field(
         0.25,
         ge=0,
@@ -58,6 +64,7 @@ class _Track:
     descriptors: list[np.ndarray] = field(default_factory=list)
     n_descriptors: int = 0
     last_frame: int = -1
+    extent: float = 0.0  # largest apparent size of the object (m)
 
     @property
     def position(self) -> np.ndarray:
@@ -93,8 +100,10 @@ class MapBuilder:
         positions: np.ndarray,
         covariances: np.ndarray,
         descriptors: list[np.ndarray],
+        extents: np.ndarray | None = None,
     ) -> None:
-        """One frame's objects: positions (N, 3) and covariances (N, 3, 3) in the camera frame."""
+        """One frame's objects: positions (N, 3) and covariances (N, 3, 3) in the camera frame;
+        ``extents`` (N,) the size each appears to have (m), which bounds merging."""
         R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
         world = positions @ R.T + t
         world_cov = R @ covariances @ R.T
@@ -110,6 +119,8 @@ class MapBuilder:
                 )
                 self.tracks.append(track)
             self._update(track, world[k], world_cov[k], descriptors[k])
+            if extents is not None:
+                track.extent = max(track.extent, float(extents[k]))
         self._frame += 1
 
     def _associate(self, classes, world, world_cov, descriptors):
@@ -211,7 +222,9 @@ class MapBuilder:
         if a.class_name != b.class_name:
             return False
         dist = np.linalg.norm(a.position - b.position)
-        if dist < self.cfg.merge_distance:
+        # Views of a large object, some cut by the image edge, land far apart on its surface.
+        reach = max(self.cfg.merge_distance, self.cfg.merge_extent * min(a.extent, b.extent))
+        if dist < reach:
             return True
         if dist > self.cfg.max_distance or self.similarity is None:
             return False
@@ -236,6 +249,7 @@ class MapBuilder:
             target.sum_x += tr.sum_x
             target.sum_xx += tr.sum_xx
             target.count += tr.count
+            target.extent = max(target.extent, tr.extent)
             room = self.cfg.max_descriptors - target.n_descriptors
             for d in tr.descriptors:
                 if room <= 0:

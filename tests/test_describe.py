@@ -12,7 +12,7 @@ import pytest
 from semantic.config import validate
 from semantic.describe import Describer, DescriptorConfig, match_count, similarity
 from semantic.errors import ConfigError
-from semantic.geometry import invert
+from semantic.geometry import invert, look_at
 from semantic.sim.config import CameraSim
 from semantic.sim.detections import visible_boxes
 from semantic.sim.renderer import Renderer
@@ -26,18 +26,6 @@ CHAIRS = (6, 8)
 REFERENCE_AZIMUTH = 90.0  # deg, direction from the chair to the reference camera
 N_VIEWS = 40  # per chair
 SEED = 7
-
-
-def look_at(position, target) -> np.ndarray:
-    """(4, 4) camera pose (optical frame) at ``position`` looking at ``target``, world z up."""
-    z = np.asarray(target, float) - np.asarray(position, float)
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = position
-    return T
 
 
 @dataclass(frozen=True)

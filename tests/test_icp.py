@@ -12,9 +12,8 @@ import pytest
 from pydantic import ValidationError
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
-from test_sim import look_at
 
-from semantic.geometry import invert, make_pose, rotation_angle
+from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.icp import (
     IcpConfig,
     associate,

@@ -10,7 +10,7 @@ import pytest
 
 from semantic.config import validate
 from semantic.errors import ConfigError
-from semantic.geometry import invert
+from semantic.geometry import invert, look_at
 from semantic.io import open_sequence
 from semantic.io.calibration import TUM_CAMERAS
 from semantic.lift import LiftConfig, lift_detections
@@ -22,18 +22,6 @@ from semantic.sim.world import World, WorldObject, load_world
 from semantic.types import CameraIntrinsics, Detection
 
 CAMERA = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
-
-
-def look_at(position, target) -> np.ndarray:
-    """(4, 4) camera pose (optical frame) at ``position`` looking at ``target``, world z up."""
-    z = np.asarray(target, float) - np.asarray(position, float)
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = position
-    return T
 
 
 def box_at(u: float, v: float, width: float, height: float | None = None) -> Detection:

@@ -51,8 +51,9 @@ def office(tmp_path_factory) -> tuple[Path, Path, Path]:
 def test_office_map_holds_each_object_once(office):
     _, _, smap_path = office
     quality = map_quality(SemanticMap.load(smap_path), load_world("office"))
-    assert quality["recall"] >= 0.85, quality
-    assert quality["precision"] >= 0.85, quality
+    # Every object is mapped; large objects seen in parts (desks) may leave a duplicate.
+    assert quality["recall"] >= 0.95, quality
+    assert quality["precision"] >= 0.8, quality
 
 
 def test_office_flight_is_localized_accurately(office, tmp_path: Path):

@@ -11,7 +11,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
 from semantic.errors import ConfigError
-from semantic.geometry import invert, rotation_angle
+from semantic.geometry import invert, look_at, rotation_angle
 from semantic.io import open_sequence
 from semantic.sim.config import DepthSim, DetectorSim, SimulationConfig
 from semantic.sim.detections import simulate_detections, visible_boxes
@@ -30,18 +30,6 @@ def small_config(**sections) -> SimulationConfig:
     data = {**SMALL, **sections}
     data["camera"] = {**SMALL["camera"], **sections.get("camera", {})}
     return SimulationConfig.model_validate(data)
-
-
-def look_at(position, target) -> np.ndarray:
-    """(4, 4) camera pose (optical frame) at ``position`` looking at ``target``, world z up."""
-    z = np.asarray(target, float) - np.asarray(position, float)
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = position
-    return T
 
 
 def test_worlds_meet_their_briefs():

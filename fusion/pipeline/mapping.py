@@ -5,6 +5,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from fusion.config import Config
@@ -39,8 +40,9 @@ def build_map(
     if not valid.any():
         raise InputError(sequence.path, "no frame has a pose to map from")
     detector = detector_for(sequence, front.detector)
-    # Truncated boxes would bias landmark centres; a mapping run sees each object whole often.
-    graphs = ObjectGraphBuilder(sequence.calibration, front, drop_truncated=True)
+    # Boxes cut by the image edge are kept (some objects are never seen whole) with a wider
+    # lateral covariance; the duplicates they make of large objects are merged by extent.
+    graphs = ObjectGraphBuilder(sequence.calibration, front, drop_truncated=False)
     builder = MapBuilder(cfg.mapping, graphs.similarity)
     timer = StageTimer()
     used = 0
@@ -51,6 +53,11 @@ def build_map(
             continue
         T = T_frames[frame.index]
         graph = graphs.build(frame, detector.detect(frame.color, frame.timestamp), timer)
+        cam = sequence.calibration.camera
+        sides = np.maximum(
+            (graph.boxes[:, 2] - graph.boxes[:, 0]) / cam.fx,
+            (graph.boxes[:, 3] - graph.boxes[:, 1]) / cam.fy,
+        )
         builder.add_observations(
             T,
             list(graph.classes),
@@ -58,6 +65,7 @@ def build_map(
             graph.positions,
             graph.covariances,
             graph.descriptors,
+            extents=sides * graph.positions[:, 2],
         )
         if builder.wants_keyframe(T):
             cloud = depth_to_cloud(
