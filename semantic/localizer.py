@@ -255,6 +255,14 @@ class SemanticLocalizer:
         need = [i for i in nodes_needing_descriptors(pools, cfg) if not len(graph.descriptors[i])]
         graph = self.graphs.describe(frame, graph, need, timer)
         with timer("match"):
-            cands = rank_candidates(graph, self.map, pools, cfg, self._pool_similarity)
+            cands = rank_candidates(
+                graph,
+                self.map,
+                pools,
+                cfg,
+                self._pool_similarity,
+                self.cfg.descriptors.ratio,
+                self.cfg.descriptors.kind,
+            )
             chosen = consistent_set(cands, compatibility(graph, self.map, cands, cfg), cfg)
         return graph, cands, chosen

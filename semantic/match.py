@@ -73,6 +73,9 @@ class MatchConfig(StrictModel):
     edge_floor: float = Field(0.08, ge=0, description="smallest edge tolerance (m)")
     height_floor: float = Field(0.08, ge=0, description="smallest relative-height tolerance (m)")
     seeds: int = Field(8, ge=1, description="seeds the consistent set is grown from")
+    index_min_landmarks: int = Field(
+        64, ge=2, description="classes with more landmarks are searched by descriptor index"
+    )
     exact_clique_max: int = Field(
         28, ge=0, le=64, description="exact maximum clique when candidates are at most this many"
     )
@@ -122,15 +125,25 @@ def rank_candidates(
     pools: list[np.ndarray],
     cfg: MatchConfig,
     similarity: PoolSimilarity | None,
+    ratio: float = 0.8,
+    kind: str = "sift",
 ) -> Candidates:
     """The best ``max_candidates`` landmarks of each pool by descriptor similarity; pools of
-    one landmark, or nodes without descriptors, keep their landmarks unranked."""
+    one landmark, or nodes without descriptors, keep their landmarks unranked. A pool of the
+    whole class larger than ``index_min_landmarks`` is ranked through the map's descriptor
+    index instead of landmark by landmark."""
     nodes, marks, sims = [], [], []
     for i, pool in enumerate(pools):
         if len(pool) == 0:
             continue
         desc = graph.descriptors[i]
-        if cfg.use_descriptors and similarity is not None and len(pool) > 1 and len(desc):
+        name = str(graph.classes[i])
+        large = len(pool) > cfg.index_min_landmarks and len(pool) == len(smap.of_class(name))
+        if cfg.use_descriptors and similarity is not None and large and len(desc):
+            pool, s = smap.descriptor_votes(name, desc, ratio, kind)
+            keep = s >= cfg.min_similarity
+            pool, s = pool[keep], s[keep]
+        elif cfg.use_descriptors and similarity is not None and len(pool) > 1 and len(desc):
             s = similarity(desc, [smap.landmark_descriptors(a) for a in pool])
             keep = s >= cfg.min_similarity
             pool, s = pool[keep], s[keep]

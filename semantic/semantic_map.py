@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -38,6 +39,7 @@ class SemanticMap:
     cloud_points: np.ndarray  # (P, 3) float32, world frame
     cloud_offsets: np.ndarray  # (K + 1,)
     info: dict = field(default_factory=dict)  # descriptor kind, source, settings
+    _indexes: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.classes)
@@ -56,6 +58,55 @@ class SemanticMap:
             idx = np.flatnonzero(self.classes == name)
             out[str(name)] = (idx, cKDTree(self.positions[idx]))
         return out
+
+    def descriptor_votes(
+        self, class_name: str, desc: np.ndarray, ratio: float, kind: str = "sift"
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Landmarks of ``class_name`` voted for by the frame's descriptors (M, D), and the
+        vote fractions, through an approximate nearest-neighbour index (randomised k-d trees
+        over all the class's descriptors): cost grows with log of the map size, not with it.
+
+        A descriptor votes for its nearest neighbour's landmark when that is closer than
+        ``ratio`` times the nearest neighbour of any other landmark among its 4 nearest.
+        """
+        index, owner = self._descriptor_index(class_name, kind)
+        if index is None or len(desc) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        query = np.sqrt(desc.astype(np.float32)) if kind == "sift" else desc
+        k = min(4, len(owner))
+        nearest, dist2 = index.knnSearch(np.ascontiguousarray(query), k, params={"checks": 32})
+        nearest = nearest.reshape(len(desc), k)
+        dist = np.sqrt(np.maximum(dist2.reshape(len(desc), k), 0.0))
+        marks = owner[nearest]
+        other = marks != marks[:, :1]
+        has_other = other.any(axis=1)
+        second = np.where(has_other, dist[np.arange(len(desc)), np.argmax(other, axis=1)], np.inf)
+        votes = marks[dist[:, 0] < ratio * second, 0]
+        ids, counts = np.unique(votes, return_counts=True)
+        return ids, counts / len(desc)
+
+    def _descriptor_index(self, class_name: str, kind: str):
+        """(cv2.flann_Index or None, (D,) landmark of each indexed descriptor), built once."""
+        key = (class_name, kind)
+        if key not in self._indexes:
+            self._indexes[key] = self._build_descriptor_index(class_name, kind)
+        return self._indexes[key]
+
+    def _build_descriptor_index(self, class_name: str, kind: str):
+        idx = self.of_class(class_name)
+        parts = [(i, self.landmark_descriptors(i)) for i in idx]
+        parts = [(i, d) for i, d in parts if len(d)]
+        if not parts:
+            return None, np.zeros(0, dtype=np.int64)
+        data = np.concatenate([d for _, d in parts])
+        owner = np.concatenate([np.full(len(d), i) for i, d in parts])
+        if kind == "sift":  # RootSIFT-like: square roots make L2 closer to Hellinger
+            index = cv2.flann_Index(np.sqrt(data.astype(np.float32)), {"algorithm": 1, "trees": 4})
+        else:  # LSH for binary descriptors
+            index = cv2.flann_Index(
+                data, {"algorithm": 6, "table_number": 6, "key_size": 12, "multi_probe_level": 1}
+            )
+        return index, owner
 
     def near(self, class_name: str, centre: np.ndarray, radius: float) -> np.ndarray:
         """Indices of landmarks of ``class_name`` within ``radius`` (m) of ``centre`` (3,)."""

@@ -173,3 +173,22 @@ def test_gravity_and_height_from_imu_and_rangefinder():
     h = camera_height(np.array([1.0, 1.02, 0.98]), g, T_body_camera, T_body_rf, 0.05, 4.0)
     assert h == pytest.approx(1.05)
     assert camera_height(np.array([9.0]), g, T_body_camera, T_body_rf, 0.05, 4.0) is None
+
+
+def test_large_classes_are_ranked_through_the_descriptor_index():
+    """10,000 chairs: the one whose stored view the frame's descriptors match comes first."""
+    rng = np.random.default_rng(5)
+    n, per = 10_000, 8
+    desc = rng.integers(0, 120, (n * per, 128)).astype(np.uint8)
+    smap = make_map(["chair"] * n, rng.uniform(0, 100, (n, 3)))
+    smap.descriptors = desc
+    smap.descriptor_offsets = np.arange(0, n * per + 1, per)
+    target = 4321
+    view = desc[target * per : (target + 1) * per].astype(int) + rng.integers(-3, 4, (per, 128))
+    graph = make_graph(["chair"], np.zeros((1, 3)))
+    graph.descriptors[0] = np.clip(view, 0, 255).astype(np.uint8)
+    cfg = MatchConfig()
+    pools = candidate_pools(graph, smap, cfg)
+    cands = rank_candidates(graph, smap, pools, cfg, pool_similarity)
+    assert cands.landmark[0] == target and cands.similarity[0] > 0.5
+    assert len(cands) <= cfg.max_candidates
