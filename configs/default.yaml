@@ -146,7 +146,10 @@ mapping:
   novelty: 0.5  # a view's descriptors are added if similarity is below
   position_floor: 0.03  # std added to every landmark position (m)
   merge_distance: 0.35  # same-class landmarks closer than this are merged (m)
-  merge_extent: 0.5  # or closer than this fraction of the smaller one's apparent size (-)
+  merge_extent: 0.6  # or closer than this fraction of the smaller one's apparent size (-)
+  fragment_distance: 1.0  # a landmark this close to a same-class one seen far more often... (m)
+  fragment_ratio: 0.25  # ...at most this fraction as often, is a fragment of it and merged (-)
+  occluder_distance: 0.4  # a landmark this close to a better-seen one of another class is dropped (m)
   merge_similarity: 0.25  # or within max_distance and this descriptor-similar: merged too (-)
   keyframe_distance: 0.4  # keyframe every this much travel (m)
   keyframe_angle: 20.0  # or this much rotation (deg)

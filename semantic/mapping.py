@@ -36,10 +36,26 @@ class MappingConfig(StrictModel):
         0.35, ge=0, description="same-class landmarks closer than this are merged (m)"
     )
     merge_extent: float = Field(
-        0.5,
+        0.6,
         ge=0,
         le=1,
         description="or closer than this fraction of the smaller one's apparent size (-)",
+    )
+    fragment_distance: float = Field(
+        1.0,
+        ge=0,
+        description="a landmark this close to a same-class one seen far more often... (m)",
+    )
+    fragment_ratio: float = Field(
+        0.25,
+        ge=0,
+        le=1,
+        description="...at most this fraction as often, is a fragment of it and merged (-)",
+    )
+    occluder_distance: float = Field(
+        0.4,
+        ge=0,
+        description="a landmark this close to a better-seen one of another class is dropped (m)",
     )
     merge_similarity: float = Field(
         0.25,
@@ -193,7 +209,7 @@ class MapBuilder:
     def finish(self, info: dict, descriptor_dim: int) -> SemanticMap:
         """Drop landmarks seen too rarely, merge duplicates, and pack the map."""
         tracks = [t for t in self.tracks if t.count >= self.cfg.min_observations]
-        tracks = self._merge(tracks)
+        tracks = self._drop_occluders(self._merge(tracks))
         floor = np.eye(3) * self.cfg.position_floor**2
         descs = [t.all_descriptors() for t in tracks]
         descs = [d if d is not None else np.zeros((0, descriptor_dim), np.uint8) for d in descs]
@@ -218,10 +234,31 @@ class MapBuilder:
             info=info,
         )
 
+    def _drop_occluders(self, tracks: list[_Track]) -> list[_Track]:
+        """A large box whose centre disc falls on a nearer object in front (a desk behind its
+        chair) lifts to that object: the landmark it makes coincides with the better-seen
+        landmark of the other class, and is dropped."""
+        if not tracks:
+            return tracks
+        pos = np.array([t.position for t in tracks])
+        keep = []
+        for i, tr in enumerate(tracks):
+            dist = np.linalg.norm(pos - pos[i], axis=1)
+            shadowed = any(
+                tracks[j].class_name != tr.class_name and tracks[j].count > tr.count
+                for j in np.flatnonzero(dist < self.cfg.occluder_distance)
+            )
+            if not shadowed:
+                keep.append(tr)
+        return keep
+
     def _same_object(self, a: _Track, b: _Track) -> bool:
+        """Whether ``b`` (seen no more often than ``a``) is another landmark of ``a``'s object."""
         if a.class_name != b.class_name:
             return False
         dist = np.linalg.norm(a.position - b.position)
+        if dist < self.cfg.fragment_distance and b.count <= self.cfg.fragment_ratio * a.count:
+            return True  # a few odd views of a well-seen object, e.g. cut by the image edge
         # Views of a large object, some cut by the image edge, land far apart on its surface.
         reach = max(self.cfg.merge_distance, self.cfg.merge_extent * min(a.extent, b.extent))
         if dist < reach:
@@ -236,7 +273,7 @@ class MapBuilder:
         )
 
     def _merge(self, tracks: list[_Track]) -> list[_Track]:
-        """Fold same-class landmarks closer than ``merge_distance`` into the better observed."""
+        """Fold landmarks of one object (see ``_same_object``) into the best observed one."""
         tracks = sorted(tracks, key=lambda t: -t.count)
         kept: list[_Track] = []
         for tr in tracks:
