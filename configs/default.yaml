@@ -160,6 +160,7 @@ fusion:
     offset: [0.5, 3.0]  # position offset range (m)
     angle: [10.0, 90.0]  # rotation offset range (deg)
     seed: 0  # seed of the injection
+  gravity_from: map  # world gravity: the map's -z (the format's convention), or the mean specific force at initialisation, for maps whose z is not up
   imu:
     gyro_noise_density: null  # rad/s/sqrt(Hz)
     accel_noise_density: null  # m/s^2/sqrt(Hz)

@@ -92,3 +92,33 @@ def test_accelerometer_only_sequences_use_attitude_and_motion_model():
     (pos, _), _ = errors(data, out, since=1.0)
     assert np.sqrt(np.mean(pos**2)) < 0.05
     assert all(e.T_world_camera is not None for e in out[10:])
+
+
+def test_gravity_from_the_accelerometer_when_the_map_is_tilted():
+    """A map frame tilted 8 deg from gravity: with gravity_from=accelerometer the estimator
+    finds gravity at start-up (hovering) and tracks; assuming z up it would not. (No
+    rangefinder: its floor is the plane z = 0, which a tilted map does not have.)"""
+    data = synthetic_run(duration=6.0, seed=6, aggressive=False)
+    c, s = np.cos(np.deg2rad(8.0)), np.sin(np.deg2rad(8.0))
+    tilt = np.eye(4)
+    tilt[:3, :3] = [[1, 0, 0], [0, c, -s], [0, s, c]]
+    tilted = [
+        replace(
+            f,
+            ranges=None,
+            fix=None
+            if f.fix is None
+            else replace(f.fix, T_world_camera=tilt @ f.fix.T_world_camera),
+        )
+        for f in data.inputs
+    ]
+    truth = tilt @ data.truth
+    rmse = {}
+    for source in ("map", "accelerometer"):
+        est = Isam2Estimator(data.calibration, FusionConfig(gravity_from=source))
+        out = [est.process(f) for f in tilted]
+        idx = [k for k, e in enumerate(out) if e.T_world_camera is not None and e.timestamp > 1]
+        pos, _ = pose_errors(np.array([out[k].T_world_camera for k in idx]), truth[idx])
+        rmse[source] = float(np.sqrt(np.mean(pos**2)))
+    assert rmse["accelerometer"] < 0.03
+    assert rmse["map"] > rmse["accelerometer"]

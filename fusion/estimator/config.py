@@ -59,6 +59,11 @@ class FalseFixes(StrictModel):
 class FusionConfig(StrictModel):
     estimator: Literal["isam2", "ekf"] = Field("isam2", description="factor graph or EKF")
     false_fixes: FalseFixes = FalseFixes()
+    gravity_from: Literal["map", "accelerometer"] = Field(
+        "map",
+        description="world gravity: the map's -z (the format's convention), or the mean "
+        "specific force at initialisation, for maps whose z is not up",
+    )
     imu: ImuNoiseOverride = ImuNoiseOverride()
     prior_scale: float = Field(
         3.0, gt=0, description="multiplies front-end fix std devs: ICP's are optimistic (-)"

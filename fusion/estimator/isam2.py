@@ -56,7 +56,7 @@ class Isam2Estimator:
         self._ad_bc = gtsam.Pose3(self.T_body_camera).AdjointMap()
         self.gate = FixGate(config.gate)
         self.initializer = FixInitializer(config.init)
-        self._params = self._imu_params()
+        self._params = self._imu_params(np.array([0.0, 0.0, -calibration.gravity]))
         self._kf: _Keyframe | None = None
         self._pim: gtsam.PreintegratedCombinedMeasurements | None = None
         self._t_imu: float | None = None  # time integrated up to
@@ -68,7 +68,8 @@ class Isam2Estimator:
 
     # -- set-up -------------------------------------------------------------------------
 
-    def _imu_params(self) -> gtsam.PreintegrationCombinedParams | None:
+    def _imu_params(self, n_gravity: np.ndarray) -> gtsam.PreintegrationCombinedParams | None:
+        """Preintegration settings for gravity ``n_gravity`` (3,) in the world (m/s^2)."""
         imu = self.calibration.imu
         if imu is None:
             return None
@@ -78,7 +79,7 @@ class Isam2Estimator:
         accel = (o.accel_noise_density or imu.accel_noise_density) * s
         gyro_rw = (o.gyro_random_walk or imu.gyro_random_walk) * s
         accel_rw = (o.accel_random_walk or imu.accel_random_walk) * s
-        p = gtsam.PreintegrationCombinedParams.MakeSharedU(self.calibration.gravity)
+        p = gtsam.PreintegrationCombinedParams(n_gravity)
         # Continuous-time densities squared are what GTSAM expects (it divides by dt).
         p.setGyroscopeCovariance(np.eye(3) * max(gyro, 1e-6) ** 2)
         p.setAccelerometerCovariance(np.eye(3) * max(accel, 1e-5) ** 2)
@@ -216,6 +217,10 @@ class Isam2Estimator:
     def _initialise(self, fix: PoseFix, frame: FrameInput) -> None:
         """A fresh graph anchored at a trusted fix; velocity from the previous fix if recent."""
         T_wb = fix.T_world_camera @ self.T_camera_body
+        if self.cfg.gravity_from == "accelerometer" and frame.imu is not None and len(frame.imu):
+            # Hovering at start-up, the specific force points up: gravity in the map frame.
+            up = T_wb[:3, :3] @ frame.imu.accel.mean(axis=0)
+            self._params = self._imu_params(-self.calibration.gravity * up / np.linalg.norm(up))
         velocity = np.zeros(3)
         vel_sigma = self.cfg.initial_velocity_sigma
         prev = self._prev_fix
