@@ -135,6 +135,7 @@ frontend:
     degenerate_sigma: 10.0  # std reported along unconstrained directions (m; rotation: m at rms range)
   use_icp: true  # refine semantic poses by ICP against map clouds
   min_objects: 3  # frames with fewer lifted objects are skipped
+  range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)
   border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
   tracking_timeout: 1.0  # a fix this recent gates candidates spatially (s)
 mapping:

@@ -43,6 +43,9 @@ class FrontendConfig(StrictModel):
     icp: IcpConfig = IcpConfig()
     use_icp: bool = Field(True, description="refine semantic poses by ICP against map clouds")
     min_objects: int = Field(3, ge=3, description="frames with fewer lifted objects are skipped")
+    range_tolerance: float = Field(
+        0.15, gt=0, description="a pose this far below the rangefinder's height is rejected (m)"
+    )
     border_margin: float = Field(
         2.0, ge=0, description="boxes this close to the image edge count as truncated (px)"
     )

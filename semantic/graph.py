@@ -42,26 +42,33 @@ class ObjectGraph:
             return None
         return -(self.positions @ self.gravity)
 
-    @property
-    def object_heights(self) -> np.ndarray | None:
-        """(N,) each object's height above the floor (m): rangefinder node plus gravity."""
-        rel = self.heights_relative
-        if rel is None or self.height is None:
-            return None
-        return self.height + rel
+    def below_rangefinder(self, T_world_camera: np.ndarray, tolerance: float) -> bool:
+        """Whether a pose puts the camera lower than the rangefinder node allows.
+
+        The beam can hit an object below the drone, which shortens the range, but never
+        passes through the floor: a true camera is at least ``height`` above it. So only
+        a pose more than ``tolerance`` (m) below that is ruled out; one above it may be
+        over a desk. False without a rangefinder node.
+        """
+        return self.height is not None and T_world_camera[2, 3] < self.height - tolerance
 
 
-def gravity_in_camera(accel_body: np.ndarray, T_body_camera: np.ndarray) -> np.ndarray | None:
-    """Unit down direction in the camera frame from specific-force samples (N, 3), body frame.
+def gravity_in_camera(
+    accel_body: np.ndarray, gyro_body: np.ndarray, T_body_camera: np.ndarray
+) -> np.ndarray | None:
+    """Unit down direction in the camera frame from IMU samples (N, 3) each, body frame.
 
     A hovering or slowly moving drone measures -g; the mean over the frame interval suffices
-    for the height check (a few degrees of tilt error move a 2 m distant object by ~10 cm).
+    for the height checks (a few degrees of tilt error move a 2 m distant object by ~10 cm).
+    A manoeuvring one does not: turning (centripetal acceleration) or a specific force far
+    from 1 g gives no direction (a 30 deg error was seen in a 400 deg/s spin).
     """
     if len(accel_body) == 0:
         return None
     mean = accel_body.mean(axis=0)
     norm = np.linalg.norm(mean)
-    if not 7.0 < norm < 12.5:  # far from 1 g: accelerating hard, the direction is unreliable
+    turning = np.linalg.norm(gyro_body, axis=1).max() > 0.5  # rad/s
+    if turning or abs(norm - 9.81) > 1.0:
         return None
     down_body = -mean / norm
     return T_body_camera[:3, :3].T @ down_body

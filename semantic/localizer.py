@@ -136,7 +136,7 @@ class ObjectGraphBuilder:
         cal = self.calibration
         if frame.imu is None or len(frame.imu) == 0:
             return None, None
-        gravity = gravity_in_camera(frame.imu.accel, cal.T_body_camera)
+        gravity = gravity_in_camera(frame.imu.accel, frame.imu.gyro, cal.T_body_camera)
         height = None
         if gravity is not None and frame.ranges is not None and cal.rangefinder is not None:
             rf = cal.rangefinder
@@ -227,6 +227,11 @@ class SemanticLocalizer:
             if not icp.accepted:
                 return fail(f"ICP rejected: {icp.reason}")
             T, cov, fitness, rmse = icp.T, icp.covariance, icp.fitness, icp.rmse
+        if graph.below_rangefinder(T, self.cfg.range_tolerance):
+            return fail(
+                f"pose rejected: camera at {T[2, 3]:.2f} m, below the rangefinder's "
+                f"{graph.height:.2f} m"
+            )
         inl = hyp.inliers
         return PoseFix(
             timestamp=t,

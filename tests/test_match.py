@@ -164,9 +164,12 @@ def test_gravity_and_height_from_imu_and_rangefinder():
     T_body_camera = np.eye(4)
     T_body_camera[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # level forward camera
     accel = np.tile([0.0, 0.0, 9.81], (10, 1))  # hovering: specific force up
-    g = gravity_in_camera(accel, T_body_camera)
+    calm = np.zeros((10, 3))
+    g = gravity_in_camera(accel, calm, T_body_camera)
     assert np.allclose(g, [0, 1, 0])  # camera y points down
-    assert gravity_in_camera(np.tile([0.0, 0.0, 20.0], (5, 1)), T_body_camera) is None
+    assert gravity_in_camera(np.tile([0.0, 0.0, 20.0], (10, 1)), calm, T_body_camera) is None
+    spinning = np.tile([0.0, 0.0, 3.0], (10, 1))
+    assert gravity_in_camera(accel, spinning, T_body_camera) is None
     T_body_rf = np.eye(4)
     T_body_rf[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T_body_rf[:3, 3] = [0, 0, -0.05]  # 5 cm below the camera
@@ -192,3 +195,15 @@ def test_large_classes_are_ranked_through_the_descriptor_index():
     cands = rank_candidates(graph, smap, pools, cfg, pool_similarity)
     assert cands.landmark[0] == target and cands.similarity[0] > 0.5
     assert len(cands) <= cfg.max_candidates
+
+
+def test_rangefinder_node_rules_out_poses_below_the_floor_it_sees():
+    graph = make_graph(["chair"], np.zeros((1, 3)), height=1.2)
+    T = np.eye(4)
+    T[2, 3] = 1.19
+    assert not graph.below_rangefinder(T, 0.15)
+    T[2, 3] = 1.6  # above: the beam may have hit a desk
+    assert not graph.below_rangefinder(T, 0.15)
+    T[2, 3] = 0.9  # the beam cannot pass through the floor
+    assert graph.below_rangefinder(T, 0.15)
+    assert not make_graph(["chair"], np.zeros((1, 3))).below_rangefinder(T, 0.15)

@@ -30,6 +30,10 @@ from semantic.measurement import PoseFix
 from semantic.types import Calibration
 
 _FUSED_HOLD = 0.5  # s after an accepted fix that frames still count as "fused"
+# Motion model without a gyroscope (a drone or a hand-held camera):
+_MOTION_ROT = 1.0  # rad/sqrt(s): it turns freely
+_MOTION_POS = 0.05  # m/s: how far a keyframe may stray from constant velocity, per second
+_MOTION_ACCEL = 2.0  # m/s^2/sqrt(Hz): the velocity changes it makes
 
 
 @dataclass
@@ -192,8 +196,8 @@ class Isam2Estimator:
             rot += pre[:3, :3]
             pos_world += R_kf @ pre[3:6, 3:6] @ R_kf.T
         else:  # no IMU: the motion model's random walk
-            rot += np.eye(3) * (self._motion_sigma_rot() ** 2) * dt
-            pos_world += np.eye(3) * (self._motion_sigma_pos() ** 2) * dt
+            rot += np.eye(3) * (_MOTION_ROT**2) * dt
+            pos_world += np.eye(3) * (_MOTION_POS**2) * dt
         cov = np.zeros((6, 6))
         cov[:3, :3] = rot
         cov[3:, 3:] = R_now.T @ pos_world @ R_now
@@ -335,19 +339,19 @@ class Isam2Estimator:
         """Without a gyroscope: constant velocity between keyframes (t_j = t_i + v_i dt, a
         random walk on velocity and rotation), and an attitude factor from the accelerometer's
         gravity direction."""
-        rot_only = np.array([self._motion_sigma_rot()] * 3 + [1e3] * 3) * np.sqrt(dt)
+        rot_only = np.array([_MOTION_ROT] * 3 + [1e3] * 3) * np.sqrt(dt)
         graph.add(
             gtsam.BetweenFactorPose3(
                 X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(rot_only)
             )
         )
-        graph.add(_constant_velocity_factor(i, j, dt, self._motion_sigma_pos() * dt))
+        graph.add(_constant_velocity_factor(i, j, dt, _MOTION_POS * dt))
         graph.add(
             gtsam.BetweenFactorVector(
                 V(i),
                 V(j),
                 np.zeros(3),
-                gtsam.noiseModel.Isotropic.Sigma(3, self._motion_sigma_accel() * np.sqrt(dt)),
+                gtsam.noiseModel.Isotropic.Sigma(3, _MOTION_ACCEL * np.sqrt(dt)),
             )
         )
         if self._pending_accel:
@@ -360,15 +364,6 @@ class Isam2Estimator:
                     )
                 )
         self._pending_accel.clear()
-
-    def _motion_sigma_rot(self) -> float:
-        return 1.0  # rad/sqrt(s): a hand-held camera turns freely
-
-    def _motion_sigma_pos(self) -> float:
-        return 0.05  # m/s: how far a keyframe may stray from constant velocity, per second
-
-    def _motion_sigma_accel(self) -> float:
-        return 2.0  # m/s^2/sqrt(Hz): changes of velocity a drone or a hand makes
 
     def _add_ranges(
         self,
