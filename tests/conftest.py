@@ -1,13 +1,58 @@
-"""Shared fixtures: the real TUM RGB-D slices in ``../shared/data`` (skipped when absent)."""
+"""Shared fixtures: the real TUM RGB-D slices in ``../shared/data`` (skipped when absent), and
+a small simulated office (mapping run, map, flight) made once per test session."""
 
 from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+HALF = [
+    "simulation.camera.width=320",
+    "simulation.camera.height=240",
+    "simulation.camera.fx=262.5",
+    "simulation.camera.fy=262.5",
+    # the detector's size limits scaled to the half-size image
+    "simulation.detector.min_pixels=40",
+    "simulation.detector.min_box_side=6",
+]
+# A 4 Hz mapping run sees each object in fewer frames than the 10 Hz default expects.
+SPARSE_MAPPING = ["mapping.min_observations=4"]
+
+
+def simulated(tmp: Path, world: str, kind: str, duration: float, fps: float, seed: int) -> Path:
+    """A half-size simulated sequence of ``world`` in ``tmp``."""
+    from fusion.config import load_config
+    from semantic.sim.simulate import simulate
+
+    cfg = load_config(None, [*HALF, f"simulation.camera.fps={fps}"])
+    folder = tmp / f"{world}_{kind}_{seed}"
+    simulate(world, folder, kind, duration, seed, cfg.simulation, progress=False)
+    return folder
+
+
+class Office(NamedTuple):
+    mapping: Path
+    flight: Path  # 8 s at 10 Hz, half-size images
+    map: Path
+
+
+@pytest.fixture(scope="session")
+def office(tmp_path_factory) -> Office:
+    """The office world: a 60 s mapping run at 4 Hz, its map, and an 8 s flight."""
+    from fusion.config import load_config
+    from fusion.pipeline.mapping import map_sequence
+
+    tmp = tmp_path_factory.mktemp("office")
+    mapping = simulated(tmp, "office", "mapping", 60.0, 4.0, seed=1)
+    flight = simulated(tmp, "office", "flight", 8.0, 10.0, seed=2)
+    smap_path = tmp / "office.npz"
+    map_sequence(mapping, smap_path, load_config(None, SPARSE_MAPPING), progress=False)
+    return Office(mapping, flight, smap_path)
 
 
 def _slice(name: str) -> Path:

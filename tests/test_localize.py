@@ -7,45 +7,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SPARSE_MAPPING, simulated
 from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.config import load_config
+from fusion.estimator.config import FalseFixes
 from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
+from fusion.pipeline.replay import frontend_pass, replay
+from fusion.pipeline.results import read_result
 from semantic.semantic_map import SemanticMap
 from semantic.sim.evaluate import map_quality
-from semantic.sim.simulate import simulate
 from semantic.sim.world import load_world
-
-HALF = [
-    "simulation.camera.width=320",
-    "simulation.camera.height=240",
-    "simulation.camera.fx=262.5",
-    "simulation.camera.fy=262.5",
-    # the detector's size limits scaled to the half-size image
-    "simulation.detector.min_pixels=40",
-    "simulation.detector.min_box_side=6",
-]
-# A 4 Hz mapping run sees each object in fewer frames than the 10 Hz default expects.
-SPARSE_MAPPING = ["mapping.min_observations=4"]
-
-
-def simulated(tmp: Path, world: str, kind: str, duration: float, fps: float, seed: int) -> Path:
-    cfg = load_config(None, [*HALF, f"simulation.camera.fps={fps}"])
-    folder = tmp / f"{world}_{kind}"
-    simulate(world, folder, kind, duration, seed, cfg.simulation, progress=False)
-    return folder
-
-
-@pytest.fixture(scope="module")
-def office(tmp_path_factory) -> tuple[Path, Path, Path]:
-    tmp = tmp_path_factory.mktemp("office")
-    mapping = simulated(tmp, "office", "mapping", 60.0, 4.0, seed=1)
-    flight = simulated(tmp, "office", "flight", 8.0, 10.0, seed=2)
-    smap_path = tmp / "office.npz"
-    map_sequence(mapping, smap_path, load_config(None, SPARSE_MAPPING), progress=False)
-    return mapping, flight, smap_path
 
 
 def test_office_map_holds_each_object_once(office):
@@ -158,3 +132,27 @@ def test_office_flight_fused(office, tmp_path: Path, estimator: str):
     rows = (summary.folder / "trajectory.txt").read_text().splitlines()
     assert len([r for r in rows if r[0] != "#"]) == fused["frames_with_estimate"]
     assert (summary.folder / "run.rrd").stat().st_size > 10_000
+    result = read_result(summary.folder)
+    assert len(result.fused.t) == fused["frames_with_estimate"]
+    np.testing.assert_allclose(result.fused.poses, result.trajectory.poses, atol=1e-8)
+    assert set(result.fused.status) <= {"fused", "imu_range_only"}
+    assert np.isfinite(result.fused.covariance).all()
+    sd = np.sqrt(np.diagonal(result.fused.covariance, axis1=1, axis2=2))
+    assert (sd[:, 3:] < 0.1).all()  # position sigma under 10 cm throughout
+    assert result.fixes.accepted.sum() == fused["fixes_accepted"]
+    assert len(result.fixes.t_all) == summary.frames
+
+
+def test_replay_matches_a_semantic_run(office, tmp_path: Path):
+    """The front-end pass gives the fixes of a semantic run; replays of the estimator over it
+    reach the accuracy of a live fused run, and a false-fix share is injected as configured."""
+    cfg = load_config(None, ["output.record=false"])
+    live = run_sequence(office.flight, office.map, cfg, "semantic", tmp_path, progress=False)
+    fp = frontend_pass(office.flight, office.map, cfg)
+    assert sum(r.localized for r in fp.results) == live.localized
+    assert fp.semantic_metrics["semantic"] == live.metrics["semantic"]
+    clean = replay(fp, cfg.fusion)
+    assert clean.metrics["evaluation"]["ate"]["position_m"]["rmse"] < 0.05
+    assert len(clean.trajectory) == clean.metrics["frames_with_estimate"]
+    noisy = replay(fp, cfg.fusion.model_copy(update={"false_fixes": FalseFixes(rate=0.5, seed=3)}))
+    assert 0.3 * live.localized < len(noisy.injected) < 0.7 * live.localized

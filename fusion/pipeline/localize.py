@@ -110,6 +110,7 @@ def run_sequence(
                         FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix)
                     )
                     estimates.append(estimate)
+                    out.estimate(estimate)
                 accepted = result.localized if estimate is None else bool(estimate.fix_accepted)
                 out.measurement(result, accepted=accepted)
                 T_out = (
@@ -132,7 +133,11 @@ def run_sequence(
                     )
         finally:
             metrics = semantic_metrics(results, gt)
-            metrics["evaluation"] = _evaluate_output(results, estimates, sequence.groundtruth)
+            metrics["evaluation"] = (
+                estimates_evaluation(estimates, sequence.groundtruth)
+                if estimator is not None
+                else fixes_evaluation(results, sequence.groundtruth)
+            )
             if estimator is not None:
                 metrics["fused"] = fused_metrics(estimates, gt)
                 if injector is not None:
@@ -177,23 +182,29 @@ def run_semantic(
     return run_sequence(sequence_path, map_path, cfg, "semantic", results_root, progress)
 
 
-def _evaluate_output(
-    results: list[FrameResult], estimates: list[Estimate], groundtruth: Trajectory | None
+def trajectory_evaluation(
+    rows: list[tuple[float, np.ndarray]], groundtruth: Trajectory | None
 ) -> dict | None:
-    """ATE, RPE(1 s) and recall of what trajectory.txt holds, against the ground truth."""
-    if groundtruth is None:
-        return None
-    if estimates:
-        rows = [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
-    else:
-        rows = [(r.timestamp, r.T_world_camera) for r in results if r.localized]
-    if len(rows) < 2:
+    """ATE, RPE(1 s) and recall of (timestamp, T_world_camera) rows against the ground truth."""
+    if groundtruth is None or len(rows) < 2:
         return None
     est = Trajectory(np.array([t for t, _ in rows]), np.array([T for _, T in rows]))
     try:
         return evaluate(est, groundtruth)
     except EvaluationError as exc:
         return {"error": str(exc)}
+
+
+def estimates_evaluation(estimates: list[Estimate], groundtruth: Trajectory | None) -> dict | None:
+    """Evaluation of the fused output (every frame after initialisation)."""
+    rows = [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
+    return trajectory_evaluation(rows, groundtruth)
+
+
+def fixes_evaluation(results: list[FrameResult], groundtruth: Trajectory | None) -> dict | None:
+    """Evaluation of the semantic-only output (the localized frames)."""
+    rows = [(r.timestamp, r.T_world_camera) for r in results if r.localized]
+    return trajectory_evaluation(rows, groundtruth)
 
 
 def _record(

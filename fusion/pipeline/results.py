@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from types import TracebackType
@@ -15,8 +16,12 @@ from typing import TextIO
 import numpy as np
 from pydantic import BaseModel
 
-from semantic.config import dump_yaml
-from semantic.geometry import poses_to_tum
+from fusion.estimator.base import Estimate
+from semantic.config import dump_yaml, read_yaml
+from semantic.errors import InputError
+from semantic.geometry import poses_from_tum, poses_to_tum
+from semantic.io.textfile import read_table, timestamps
+from semantic.io.trajectory import Trajectory, read_tum_trajectory
 from semantic.measurement import FrameResult
 
 
@@ -46,8 +51,17 @@ MEASUREMENT_HEADER = (
 )
 
 
+ESTIMATE_HEADER = (
+    "fused estimates, one line per frame after initialisation\n"
+    "timestamp status tx ty tz qx qy qz qw covariance(36, row-major)\n"
+    "covariance: marginal 6x6 of T_world_camera, GTSAM order [rotation (rad), translation (m)]"
+    " for a right (camera-frame) perturbation"
+)
+
+
 class ResultWriter:
-    """Streams trajectory.txt and measurements.txt; writes config.yaml and metrics.json."""
+    """Streams trajectory.txt, measurements.txt and estimates.txt (fused runs); writes
+    config.yaml and metrics.json."""
 
     def __init__(self, folder: Path, config: BaseModel) -> None:
         self.folder = folder
@@ -56,6 +70,7 @@ class ResultWriter:
             "trajectory.txt", "camera poses (TUM)\ntimestamp tx ty tz qx qy qz qw"
         )
         self._measurements = self._open("measurements.txt", MEASUREMENT_HEADER)
+        self._estimates: TextIO | None = None
 
     def _open(self, name: str, header: str) -> TextIO:
         f = open(self.folder / name, "w", encoding="utf-8")  # noqa: SIM115 (kept open)
@@ -89,6 +104,20 @@ class ResultWriter:
         self._measurements.write(line + "\n")
         self._measurements.flush()
 
+    def estimate(self, estimate: Estimate) -> None:
+        """A fused estimate with its status and covariance (skipped while not initialised)."""
+        if estimate.T_world_camera is None:
+            return
+        if self._estimates is None:
+            self._estimates = self._open("estimates.txt", ESTIMATE_HEADER)
+        pose = " ".join(f"{v:.9f}" for v in poses_to_tum(estimate.T_world_camera)[0])
+        cov = estimate.covariance if estimate.covariance is not None else np.full((6, 6), np.nan)
+        cov_text = " ".join(f"{v:.6e}" for v in np.asarray(cov).ravel())
+        self._estimates.write(
+            f"{estimate.timestamp:.9f} {estimate.status.value} {pose} {cov_text}\n"
+        )
+        self._estimates.flush()
+
     def metrics(self, values: dict) -> None:
         path = self.folder / "metrics.json"
         path.write_text(json.dumps(values, indent=2, sort_keys=True) + "\n", encoding="utf-8")
@@ -96,6 +125,8 @@ class ResultWriter:
     def close(self) -> None:
         self._trajectory.close()
         self._measurements.close()
+        if self._estimates is not None:
+            self._estimates.close()
 
     def __enter__(self) -> ResultWriter:
         return self
@@ -107,3 +138,96 @@ class ResultWriter:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+@dataclass(frozen=True)
+class FusedTrack:
+    """estimates.txt: t (N,), status (N,) str, poses (N, 4, 4), covariance (N, 6, 6)."""
+
+    t: np.ndarray
+    status: np.ndarray
+    poses: np.ndarray
+    covariance: np.ndarray
+
+
+@dataclass(frozen=True)
+class FixTrack:
+    """measurements.txt rows that hold a fix: t (K,), accepted (K,) bool, poses (K, 4, 4);
+    ``t_all`` (N,) and ``reason`` (N,) cover every frame ('-' where a fix was made)."""
+
+    t: np.ndarray
+    accepted: np.ndarray
+    poses: np.ndarray
+    n_inliers: np.ndarray
+    t_all: np.ndarray
+    reason: np.ndarray
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a result folder holds, read back."""
+
+    folder: Path
+    trajectory: Trajectory
+    fixes: FixTrack
+    fused: FusedTrack | None  # None: a semantic-only run
+    metrics: dict
+    config: dict
+
+
+def read_estimates(path: Path) -> FusedTrack:
+    table = read_table(path, 45)
+    t = timestamps(table)
+    pose_rows = table.floats(slice(2, 9))
+    cov_values = np.array(
+        [[float(v) for v in row[9:45]] for row in table.fields], dtype=np.float64
+    ).reshape(-1, 6, 6)  # NaN allowed: an estimate without a covariance
+    return FusedTrack(
+        t,
+        np.array(table.column(1), dtype=object),
+        poses_from_tum(pose_rows).reshape(-1, 4, 4),
+        cov_values,
+    )
+
+
+def read_measurements(path: Path) -> FixTrack:
+    table = read_table(path, 17)
+    t_all = timestamps(table)
+    status = np.array(table.column(1))
+    rows = np.flatnonzero(status == "fix")
+    fix_fields = [table.fields[k] for k in rows]
+    values = np.array([[float(v) for v in f[2:12]] for f in fix_fields]).reshape(-1, 10)
+    for k, row in zip(rows, values, strict=True):
+        if not np.isfinite(row).all():
+            raise InputError(path, "NaN in a fix's pose", table.line_of(int(k)))
+    return FixTrack(
+        t_all[rows],
+        values[:, 0].astype(bool),
+        poses_from_tum(values[:, 3:10]).reshape(-1, 4, 4),
+        values[:, 2].astype(int),
+        t_all,
+        np.array(table.column(16), dtype=object),
+    )
+
+
+def read_result(folder: Path) -> RunResult:
+    """Read a result folder written by ``semfuse run`` (a missing file is an InputError)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(folder, "result folder not found")
+    metrics_path = folder / "metrics.json"
+    try:
+        metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(metrics_path, "file not found") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(metrics_path, f"not JSON ({exc.msg})", exc.lineno) from None
+    estimates = folder / "estimates.txt"
+    return RunResult(
+        folder,
+        read_tum_trajectory(folder / "trajectory.txt"),
+        read_measurements(folder / "measurements.txt"),
+        read_estimates(estimates) if estimates.exists() else None,
+        metrics,
+        read_yaml(folder / "config.yaml") or {},
+    )

@@ -1,0 +1,113 @@
+"""The front-end once, the estimator many times: for tuning noise, notebooks and benchmarks.
+
+The fusion settings do not change what the front-end sees, so a sequence's fixes are computed
+once (:func:`frontend_pass`) and every estimator configuration is replayed over them
+(:func:`replay`) in a fraction of the time of a full run. The front-end runs without the
+estimator's predicted pose, as in ``semfuse run --mode semantic``; a live fused run may match a
+few more frames because the prediction narrows the candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from fusion.config import Config
+from fusion.estimator.base import Estimate, FrameInput
+from fusion.estimator.config import FusionConfig
+from fusion.pipeline.detectors import detector_for
+from fusion.pipeline.localize import (
+    FalseFixInjector,
+    estimates_evaluation,
+    fused_metrics,
+    make_estimator,
+    semantic_metrics,
+)
+from semantic.io import Trajectory, open_sequence
+from semantic.localizer import SemanticLocalizer
+from semantic.measurement import FrameResult
+from semantic.semantic_map import SemanticMap
+from semantic.types import Calibration
+
+
+@dataclass
+class FrontendPass:
+    """A sequence's sensor data and front-end fixes, frame by frame (held in memory)."""
+
+    name: str
+    calibration: Calibration
+    inputs: list[FrameInput]  # fix: the front-end's fix (None where not localized)
+    results: list[FrameResult]
+    groundtruth: Trajectory | None
+    groundtruth_at_frames: tuple[np.ndarray, np.ndarray] | None  # (N, 4, 4) poses, (N,) valid
+
+    @property
+    def semantic_metrics(self) -> dict:
+        return semantic_metrics(self.results, self.groundtruth_at_frames)
+
+
+@dataclass
+class Replay:
+    """One estimator configuration over a front-end pass."""
+
+    estimates: list[Estimate]
+    metrics: dict  # fused_metrics plus "evaluation" (ATE, RPE, recall; None without truth)
+    injected: list[float]  # times of the false fixes put in place of real ones
+
+    @property
+    def trajectory(self) -> Trajectory:
+        rows = [
+            (e.timestamp, e.T_world_camera) for e in self.estimates if e.T_world_camera is not None
+        ]
+        return Trajectory(
+            np.array([t for t, _ in rows]), np.array([T for _, T in rows]).reshape(-1, 4, 4)
+        )
+
+
+def frontend_pass(
+    sequence_path: Path, map_path: Path, cfg: Config, progress: bool = False
+) -> FrontendPass:
+    """Read a sequence and localize each frame against the map on its own."""
+    sequence = open_sequence(
+        sequence_path,
+        cfg.reader.max_association_dt,
+        cfg.reader.groundtruth_max_gap,
+        cfg.reader.camera,
+    )
+    localizer = SemanticLocalizer(SemanticMap.load(map_path), sequence.calibration, cfg.frontend)
+    detector = detector_for(sequence, cfg.frontend.detector)
+    inputs, results = [], []
+    for frame in tqdm(
+        sequence, total=len(sequence), desc="front-end", unit="frame", disable=not progress
+    ):
+        result = localizer.localize(frame, detector.detect(frame.color, frame.timestamp), None)
+        results.append(result)
+        fix = result if result.localized else None
+        inputs.append(FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix))
+    return FrontendPass(
+        sequence.name,
+        sequence.calibration,
+        inputs,
+        results,
+        sequence.groundtruth,
+        sequence.groundtruth_at_frames,
+    )
+
+
+def replay(run: FrontendPass, fusion: FusionConfig) -> Replay:
+    """Run the configured estimator over the pass's inputs (false fixes injected if set)."""
+    estimator = make_estimator(Config(fusion=fusion), run.calibration)
+    injector = FalseFixInjector(fusion.false_fixes) if fusion.false_fixes.rate else None
+    estimates = []
+    for frame in run.inputs:
+        if frame.fix is not None and injector is not None:
+            frame = FrameInput(
+                frame.timestamp, frame.imu, frame.accel, frame.ranges, injector(frame.fix)
+            )
+        estimates.append(estimator.process(frame))
+    metrics = fused_metrics(estimates, run.groundtruth_at_frames)
+    metrics["evaluation"] = estimates_evaluation(estimates, run.groundtruth)
+    return Replay(estimates, metrics, injector.injected if injector is not None else [])
