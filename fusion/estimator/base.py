@@ -27,6 +27,7 @@ class FrameInput:
     accel: AccelSamples | None  # accelerometer-only sequences (TUM), camera frame
     ranges: RangeSamples | None
     fix: PoseFix | None  # the front-end's fix of this frame (None: not localized)
+    start: bool = False  # the fix is a known start pose (a surveyed pad): initialise from it
 
 
 @dataclass(frozen=True)

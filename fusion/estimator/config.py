@@ -45,6 +45,13 @@ class InitConfig(StrictModel):
     max_speed: float = Field(3.0, gt=0, description="motion allowed between them (m/s)")
     max_rate_deg: float = Field(500.0, gt=0, description="rotation allowed between them (deg/s)")
     tolerance: float = Field(0.15, ge=0, description="position slack on top of the motion (m)")
+    start_from_groundtruth: bool = Field(
+        False,
+        description="start at the ground truth's first pose (a surveyed take-off pad) "
+        "instead of waiting for consistent fixes",
+    )
+    start_sigma_pos: float = Field(0.02, gt=0, description="std of that start position (m)")
+    start_sigma_rot_deg: float = Field(1.0, gt=0, description="std of its rotation (deg)")
 
 
 class FalseFixes(StrictModel):

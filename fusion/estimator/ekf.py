@@ -226,7 +226,7 @@ class EkfEstimator:
         if self._state is None:
             self._hold_last_imu(frame.imu)
             if frame.fix is not None:
-                chosen = self._initializer.add(frame.fix)
+                chosen = frame.fix if frame.start else self._initializer.add(frame.fix)
                 if chosen is not None:
                     self._initialise(chosen, frame.timestamp, keep_biases=False)
                     self._last_accepted = frame.timestamp

@@ -9,7 +9,7 @@ run. Any numerical failure restarts it around the last good state instead of end
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -45,6 +45,17 @@ class _Keyframe:
     pose_cov: np.ndarray  # (6, 6) body pose marginal, [rot, trans], right perturbation
     vel_cov: np.ndarray  # (3, 3) world velocity marginal
     bias_cov: np.ndarray  # (6, 6) [accel, gyro]
+    joint_information: np.ndarray | None = None  # (15, 15) or (9, 9) over [pose, vel, bias]
+
+
+@dataclass(frozen=True)
+class _FrameLink:
+    """A frame's online body pose and where it hangs off its keyframe, for smoothing."""
+
+    t: float
+    key: tuple[int, int]  # (epoch, keyframe index)
+    T_kf_body: np.ndarray  # (4, 4) the frame's body pose in the keyframe's body frame
+    T_world_body: np.ndarray  # (4, 4) online estimate
 
 
 class Isam2Estimator:
@@ -69,6 +80,14 @@ class Isam2Estimator:
         self._pending_accel: list[np.ndarray] = []
         self._last_accepted = -np.inf
         self._prev_fix: PoseFix | None = None
+        # Smoothed output: each keyframe's body pose as the last window holding it saw it,
+        # keyed by (epoch, index) since indices restart with each initialisation.
+        self._isam: gtsam.ISAM2 | None = None
+        self._restart_index = 0
+        self._epoch = 0
+        self._isam_epoch = 0
+        self._smoothed: dict[tuple[int, int], np.ndarray] = {}
+        self._links: list[_FrameLink] = []
 
     # -- set-up -------------------------------------------------------------------------
 
@@ -95,16 +114,22 @@ class Isam2Estimator:
     # -- the per-frame entry point ------------------------------------------------------
 
     def process(self, frame: FrameInput) -> Estimate:
-        started = time.perf_counter()
+        estimate = self._step(frame, time.perf_counter())
+        if frame.fix is not None:
+            self._prev_fix = frame.fix  # a velocity for a re-initialisation
+        return estimate
+
+    def _step(self, frame: FrameInput, started: float) -> Estimate:
         event = ""
         if frame.ranges is not None:
             self._pending_ranges += list(zip(frame.ranges.t, frame.ranges.range, strict=True))
         if frame.accel is not None and len(frame.accel):
             self._pending_accel.append(frame.accel.accel.mean(axis=0))
         if self._kf is None:
-            start = self.initializer.add(frame.fix) if frame.fix is not None else None
+            start = frame.fix if frame.start else None
+            if start is None and frame.fix is not None:
+                start = self.initializer.add(frame.fix)
             if start is None:
-                self._prev_fix = frame.fix or self._prev_fix
                 self._discard_sensors(frame)
                 return Estimate(
                     frame.timestamp,
@@ -116,7 +141,6 @@ class Isam2Estimator:
                     time.perf_counter() - started,
                 )
             self._initialise(start, frame)
-            self._prev_fix = start
             return self._estimate(frame.timestamp, True, None, started, "initialised")
         self._integrate(frame)
         accepted, d2 = None, None
@@ -126,16 +150,30 @@ class Isam2Estimator:
             d2 = decision.d2
             accepted = decision.accepted
             if decision.relocalize:
-                self._initialise(frame.fix, frame)
+                # The estimate jumped (a kidnap) or was wrong; the IMU's velocity still holds,
+                # turned by the same correction.
+                T_pred_wb = T_pred @ self.T_camera_body
+                D = frame.fix.T_world_camera @ self.T_camera_body @ invert(T_pred_wb)
+                velocity = D[:3, :3] @ self._predicted_state(frame.timestamp).velocity()
+                self._initialise(frame.fix, frame, velocity, keep_bias=True)
                 self.initializer.reset()
                 return self._estimate(frame.timestamp, True, d2, started, "re-localized")
+            lost = frame.timestamp - self._last_accepted > self.cfg.gate.relocalize_window
+            if not accepted and lost:
+                # Lost (a divergence drifts too fast for the rejected fixes to agree on one
+                # correction): start over from consistent fixes, as at start-up.
+                start = self.initializer.add(frame.fix)
+                if start is not None:
+                    self._initialise(start, frame)
+                    return self._estimate(frame.timestamp, True, d2, started, "re-initialised")
         due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
         if accepted or due or self._params is None:
             try:
                 self._add_keyframe(frame.timestamp, frame.fix if accepted else None)
             except RuntimeError as exc:  # e.g. an indeterminant linear system
                 self._restart(self._kf)
-                event = f"reset after numerical failure ({str(exc).splitlines()[0][:80]})"
+                lines = [line for line in str(exc).splitlines() if line.strip()]
+                event = f"reset after numerical failure ({(lines or ['?'])[0][:80]})"
             if accepted:
                 self._last_accepted = frame.timestamp
         return self._estimate(frame.timestamp, accepted, d2, started, event)
@@ -218,34 +256,50 @@ class Isam2Estimator:
 
     # -- graph ----------------------------------------------------------------------------
 
-    def _initialise(self, fix: PoseFix, frame: FrameInput) -> None:
-        """A fresh graph anchored at a trusted fix; velocity from the previous fix if recent."""
+    def _initialise(
+        self,
+        fix: PoseFix,
+        frame: FrameInput,
+        velocity: np.ndarray | None = None,
+        keep_bias: bool = False,
+    ) -> None:
+        """A fresh graph anchored at a trusted fix; velocity given, else from the previous fix
+        if recent, else zero. ``keep_bias``: the IMU biases learnt so far stay (a
+        re-localization: the pose was wrong, not the IMU)."""
         T_wb = fix.T_world_camera @ self.T_camera_body
         if self.cfg.gravity_from == "accelerometer" and frame.imu is not None and len(frame.imu):
             # Hovering at start-up, the specific force points up: gravity in the map frame.
             up = T_wb[:3, :3] @ frame.imu.accel.mean(axis=0)
             self._params = self._imu_params(-self.calibration.gravity * up / np.linalg.norm(up))
-        velocity = np.zeros(3)
         vel_sigma = self.cfg.initial_velocity_sigma
         prev = self._prev_fix
-        if prev is not None and 0 < fix.timestamp - prev.timestamp < 0.5:
-            dt = fix.timestamp - prev.timestamp
-            velocity = (fix.T_world_camera[:3, 3] - prev.T_world_camera[:3, 3]) / dt
+        if velocity is None:
+            velocity = np.zeros(3)
+            if prev is not None and 0 < fix.timestamp - prev.timestamp < 0.5:
+                dt = fix.timestamp - prev.timestamp
+                velocity = (fix.T_world_camera[:3, 3] - prev.T_world_camera[:3, 3]) / dt
         pose_cov = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
-        bias_cov = np.diag(
-            [self.cfg.initial_accel_bias_sigma**2] * 3 + [self.cfg.initial_gyro_bias_sigma**2] * 3
+        bias, bias_cov = (
+            gtsam.imuBias.ConstantBias(),
+            np.diag(
+                [self.cfg.initial_accel_bias_sigma**2] * 3
+                + [self.cfg.initial_gyro_bias_sigma**2] * 3
+            ),
         )
+        if keep_bias and self._kf is not None:
+            bias, bias_cov = self._kf.bias, self._kf.bias_cov
         kf = _Keyframe(
             0,
             fix.timestamp,
             gtsam.NavState(gtsam.Pose3(T_wb), velocity),
-            gtsam.imuBias.ConstantBias(),
+            bias,
             pose_cov,
             np.eye(3) * vel_sigma**2,
             bias_cov,
         )
         self.gate.reset()
         self._last_accepted = fix.timestamp
+        self._epoch += 1
         self._restart(kf)
         if frame.imu is not None and len(frame.imu):
             self._held = (frame.imu.accel[-1], frame.imu.gyro[-1])
@@ -254,33 +308,45 @@ class Isam2Estimator:
 
     def _restart(self, kf: _Keyframe) -> None:
         """A new iSAM2 holding only ``kf``, with priors from its marginals."""
+        self._harvest()
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(0.01)
         params.relinearizeSkip = 1
+        params.setFactorization("QR")
         self._isam = gtsam.ISAM2(params)
+        self._isam_epoch = self._epoch
         self._restart_index = kf.index
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         k = kf.index
-        graph.add(
-            gtsam.PriorFactorPose3(
-                X(k), kf.state.pose(), gtsam.noiseModel.Gaussian.Covariance(kf.pose_cov)
-            )
-        )
-        graph.add(
-            gtsam.PriorFactorVector(
-                V(k), kf.state.velocity(), gtsam.noiseModel.Gaussian.Covariance(kf.vel_cov)
-            )
-        )
+        keys = [X(k), V(k)] + ([B(k)] if self._params is not None else [])
         values.insert(X(k), kf.state.pose())
         values.insert(V(k), kf.state.velocity())
         if self._params is not None:
+            values.insert(B(k), kf.bias)
+        if kf.joint_information is not None:
+            # The window's information on this state, correlations kept (a marginal per
+            # variable would forget that pose, velocity and bias errors move together).
             graph.add(
-                gtsam.PriorFactorConstantBias(
-                    B(k), kf.bias, gtsam.noiseModel.Gaussian.Covariance(kf.bias_cov)
+                gtsam.LinearContainerFactor(_hessian_prior(keys, kf.joint_information), values)
+            )
+        else:
+            graph.add(
+                gtsam.PriorFactorPose3(
+                    X(k), kf.state.pose(), gtsam.noiseModel.Gaussian.Covariance(kf.pose_cov)
                 )
             )
-            values.insert(B(k), kf.bias)
+            graph.add(
+                gtsam.PriorFactorVector(
+                    V(k), kf.state.velocity(), gtsam.noiseModel.Gaussian.Covariance(kf.vel_cov)
+                )
+            )
+            if self._params is not None:
+                graph.add(
+                    gtsam.PriorFactorConstantBias(
+                        B(k), kf.bias, gtsam.noiseModel.Gaussian.Covariance(kf.bias_cov)
+                    )
+                )
         self._isam.update(graph, values)
         self._kf = kf
         self._pim = (
@@ -331,7 +397,11 @@ class Isam2Estimator:
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(bias)
         if (j - self._restart_index) * self.cfg.keyframe_interval >= self.cfg.lag:
-            self._restart(new)  # periodic marginalisation: bounded cost and memory
+            # periodic marginalisation: bounded cost and memory
+            keys = [X(j), V(j)] + ([B(j)] if self._pim is not None else [])
+            marginal = self._isam.jointMarginalInformation(gtsam.KeyVector(keys))
+            info = np.block([[marginal.at(a, b) for b in keys] for a in keys])
+            self._restart(replace(new, joint_information=info))
 
     def _add_motion_model(
         self, graph: gtsam.NonlinearFactorGraph, i: int, j: int, dt: float
@@ -373,7 +443,8 @@ class Isam2Estimator:
         T_wb: np.ndarray,
         velocity: np.ndarray,
     ) -> None:
-        """Readings since the last keyframe, moved to its time by the predicted climb rate."""
+        """Readings since the last keyframe, moved to its time by the predicted climb rate, as
+        one factor."""
         rf = self.calibration.rangefinder
         readings, self._pending_ranges = self._pending_ranges, []
         if rf is None:
@@ -383,29 +454,62 @@ class Isam2Estimator:
         if cos < cos_limit:
             return
         expected = predicted_range(T_wb, rf.T_body_rangefinder)
-        for t_r, r in readings:
-            if not rf.min_range <= r <= rf.max_range:
-                continue
-            at_keyframe = r + velocity[2] * (t - t_r) / cos
-            if abs(at_keyframe - expected) > self.cfg.range_gate:
-                continue  # the beam hit an object, or an outlier
-            graph.add(
-                range_factor(
-                    X(j),
-                    at_keyframe,
-                    rf.T_body_rangefinder,
-                    self.cfg.range_sigma,
-                    self.cfg.range_loss_threshold,
-                )
+        readings = [(t_r, r) for t_r, r in readings if rf.min_range <= r <= rf.max_range]
+        moved = np.array([r + velocity[2] * (t - t_r) / cos for t_r, r in readings])
+        ages = np.array([t - t_r for t_r, _ in readings])
+        near = np.abs(moved - expected) <= self.cfg.range_gate
+        if not near.any():
+            return  # every beam hit an object, or no reading
+        # One factor per keyframe from the median: readings a few ms apart share their error
+        # (the same object or floor patch), so n factors would count it n times. Moving them
+        # to the keyframe's time by an uncertain climb rate adds to their noise.
+        sd_climb = np.sqrt(self._kf.vel_cov[2, 2])
+        sigma = np.hypot(self.cfg.range_sigma, sd_climb * float(np.median(ages[near])) / cos)
+        graph.add(
+            range_factor(
+                X(j),
+                float(np.median(moved[near])),
+                rf.T_body_rangefinder,
+                sigma,
+                self.cfg.range_loss_threshold,
             )
+        )
 
     # -- output ---------------------------------------------------------------------------
+
+    def _harvest(self) -> None:
+        """Keep the current window's keyframe poses: later keyframes' data has refined them."""
+        if self._isam is None or self._kf is None:
+            return
+        try:
+            values = self._isam.calculateEstimate()
+        except RuntimeError:  # a failed window: its frames keep their online poses
+            return
+        for k in range(self._restart_index, self._kf.index + 1):
+            if values.exists(X(k)):
+                self._smoothed[(self._isam_epoch, k)] = values.atPose3(X(k)).matrix()
+
+    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """Times (N,) and camera poses (N, 4, 4) of every frame with an estimate, smoothed:
+        each frame hangs off its keyframe as estimated at the end of the keyframe's window
+        (up to ``lag`` s of later data), so past poses gain from later fixes, as a filter's
+        cannot. Frames whose window failed keep their online pose."""
+        self._harvest()
+        t = np.array([link.t for link in self._links])
+        poses = np.empty((len(self._links), 4, 4))
+        for n, link in enumerate(self._links):
+            T_kf = self._smoothed.get(link.key)
+            T_wb = link.T_world_body if T_kf is None else T_kf @ link.T_kf_body
+            poses[n] = T_wb @ self.T_body_camera
+        return t, poses
 
     def _estimate(
         self, t: float, accepted: bool | None, d2: float | None, started: float, event: str
     ) -> Estimate:
         T_wb = self._predicted_state(t).pose().matrix()
         cov_b = self._predicted_body_covariance(t)
+        T_kf = self._kf.state.pose().matrix()
+        self._links.append(_FrameLink(t, (self._epoch, self._kf.index), invert(T_kf) @ T_wb, T_wb))
         status = Status.FUSED if t - self._last_accepted <= _FUSED_HOLD else Status.DEAD_RECKONING
         return Estimate(
             t,
@@ -417,6 +521,23 @@ class Isam2Estimator:
             time.perf_counter() - started,
             event,
         )
+
+
+def _hessian_prior(keys: list[int], information: np.ndarray) -> gtsam.HessianFactor:
+    """A zero-mean Gaussian on the tangent deltas of ``keys`` with the given joint information
+    (blocks in key order: pose 6, velocity 3, bias 6)."""
+    sizes = [6, 3, 6][: len(keys)]
+    edges = np.cumsum([0, *sizes])
+    G = [
+        [information[edges[a] : edges[a + 1], edges[b] : edges[b + 1]] for b in range(len(keys))]
+        for a in range(len(keys))
+    ]
+    g = [np.zeros((n, 1)) for n in sizes]
+    if len(keys) == 2:
+        return gtsam.HessianFactor(*keys, G[0][0], G[0][1], g[0], G[1][1], g[1], 0.0)
+    return gtsam.HessianFactor(
+        *keys, G[0][0], G[0][1], G[0][2], g[0], G[1][1], G[1][2], g[1], G[2][2], g[2], 0.0
+    )
 
 
 def _constant_velocity_factor(i: int, j: int, dt: float, sigma: float) -> gtsam.CustomFactor:

@@ -11,14 +11,15 @@ from tqdm import tqdm
 
 from fusion.config import Config
 from fusion.estimator.base import Estimate, Estimator, FrameInput
-from fusion.estimator.config import FalseFixes
+from fusion.estimator.config import FalseFixes, InitConfig
+from fusion.estimator.gating import known_start
 from fusion.evaluation import EvaluationError, evaluate
 from fusion.metrics import fix_metrics, pose_errors
 from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.results import ResultWriter, make_result_folder
 from fusion.recording import RunRecorder
 from semantic.errors import ConfigError
-from semantic.io import Trajectory, open_sequence
+from semantic.io import Trajectory, open_sequence, write_tum_trajectory
 from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult, PoseFix
 from semantic.semantic_map import SemanticMap
@@ -72,6 +73,7 @@ def run_sequence(
     detector = detector_for(sequence, cfg.frontend.detector)
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None
     injector = FalseFixInjector(cfg.fusion.false_fixes) if cfg.fusion.false_fixes.rate else None
+    start = start_frame(cfg.fusion.init, sequence.groundtruth_at_frames)
     folder = make_result_folder(results_root, sequence.name)
     results: list[FrameResult] = []
     estimates: list[Estimate] = []
@@ -106,8 +108,13 @@ def run_sequence(
                 estimate = None
                 if estimator is not None:
                     fix = result if result.localized else None
+                    is_start = start is not None and frame.index == start[0]
+                    if is_start:
+                        fix = known_start(frame.timestamp, start[1], cfg.fusion.init)
                     estimate = estimator.process(
-                        FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix)
+                        FrameInput(
+                            frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, is_start
+                        )
                     )
                     estimates.append(estimate)
                     out.estimate(estimate)
@@ -138,6 +145,11 @@ def run_sequence(
                 if estimator is not None
                 else fixes_evaluation(results, sequence.groundtruth)
             )
+            smoothed, metrics["smoothed_evaluation"] = smoothed_output(
+                estimator, sequence.groundtruth
+            )
+            if smoothed is not None:
+                write_tum_trajectory(folder / "smoothed.txt", smoothed)
             if estimator is not None:
                 metrics["fused"] = fused_metrics(estimates, gt)
                 if injector is not None:
@@ -146,6 +158,20 @@ def run_sequence(
             if recorder is not None:
                 recorder.close()
     return RunSummary(folder, len(results), sum(r.localized for r in results), metrics)
+
+
+def start_frame(
+    init: InitConfig, groundtruth_at_frames: tuple[np.ndarray, np.ndarray] | None
+) -> tuple[int, np.ndarray] | None:
+    """The frame index and true camera pose to start from, when configured to."""
+    if not init.start_from_groundtruth:
+        return None
+    if groundtruth_at_frames is None or not groundtruth_at_frames[1].any():
+        raise ConfigError(
+            "config", "fusion.init.start_from_groundtruth", "the sequence has no ground truth"
+        )
+    first = int(np.argmax(groundtruth_at_frames[1]))
+    return first, groundtruth_at_frames[0][first]
 
 
 class FalseFixInjector:
@@ -199,6 +225,19 @@ def estimates_evaluation(estimates: list[Estimate], groundtruth: Trajectory | No
     """Evaluation of the fused output (every frame after initialisation)."""
     rows = [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
     return trajectory_evaluation(rows, groundtruth)
+
+
+def smoothed_output(
+    estimator: Estimator | None, groundtruth: Trajectory | None
+) -> tuple[Trajectory | None, dict | None]:
+    """The smoothed trajectory of an estimator that revises past poses (iSAM2; None for a
+    filter), and its evaluation."""
+    smoothed = getattr(estimator, "smoothed_trajectory", None)
+    if smoothed is None:
+        return None, None
+    t, poses = smoothed()
+    rows = list(zip(t, poses, strict=True))
+    return Trajectory(t, poses), trajectory_evaluation(rows, groundtruth)
 
 
 def fixes_evaluation(results: list[FrameResult], groundtruth: Trajectory | None) -> dict | None:

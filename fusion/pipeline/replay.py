@@ -9,7 +9,7 @@ few more frames because the prediction narrows the candidates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,7 @@ from tqdm import tqdm
 from fusion.config import Config
 from fusion.estimator.base import Estimate, FrameInput
 from fusion.estimator.config import FusionConfig
+from fusion.estimator.gating import known_start
 from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.localize import (
     FalseFixInjector,
@@ -25,6 +26,8 @@ from fusion.pipeline.localize import (
     fused_metrics,
     make_estimator,
     semantic_metrics,
+    smoothed_output,
+    start_frame,
 )
 from semantic.io import Trajectory, open_sequence
 from semantic.localizer import SemanticLocalizer
@@ -56,6 +59,7 @@ class Replay:
     estimates: list[Estimate]
     metrics: dict  # fused_metrics plus "evaluation" (ATE, RPE, recall; None without truth)
     injected: list[float]  # times of the false fixes put in place of real ones
+    smoothed: Trajectory | None  # iSAM2's revised past poses (None: a filter)
 
     @property
     def trajectory(self) -> Trajectory:
@@ -101,13 +105,17 @@ def replay(run: FrontendPass, fusion: FusionConfig) -> Replay:
     """Run the configured estimator over the pass's inputs (false fixes injected if set)."""
     estimator = make_estimator(Config(fusion=fusion), run.calibration)
     injector = FalseFixInjector(fusion.false_fixes) if fusion.false_fixes.rate else None
+    start = start_frame(fusion.init, run.groundtruth_at_frames)
     estimates = []
-    for frame in run.inputs:
-        if frame.fix is not None and injector is not None:
-            frame = FrameInput(
-                frame.timestamp, frame.imu, frame.accel, frame.ranges, injector(frame.fix)
-            )
+    for k, frame in enumerate(run.inputs):
+        if start is not None and k == start[0]:
+            fix = known_start(frame.timestamp, start[1], fusion.init)
+            frame = replace(frame, fix=fix, start=True)
+        elif frame.fix is not None and injector is not None:
+            frame = replace(frame, fix=injector(frame.fix))
         estimates.append(estimator.process(frame))
     metrics = fused_metrics(estimates, run.groundtruth_at_frames)
     metrics["evaluation"] = estimates_evaluation(estimates, run.groundtruth)
-    return Replay(estimates, metrics, injector.injected if injector is not None else [])
+    smoothed, metrics["smoothed_evaluation"] = smoothed_output(estimator, run.groundtruth)
+    injected = injector.injected if injector is not None else []
+    return Replay(estimates, metrics, injected, smoothed)
