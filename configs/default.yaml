@@ -3,6 +3,15 @@ reader:
   max_association_dt: 0.02  # colour/depth pairing tolerance (s)
   groundtruth_max_gap: 0.1  # longest ground-truth gap interpolated across (s)
   camera: null  # force TUM intrinsics instead of calibration.yaml / the folder name
+  bag:  # ROS 2 bag topics (null: guessed by type)
+    color: null  # colour images: Image or CompressedImage
+    depth: null  # depth on colour: Image 16UC1/mono16 mm, 32FC1 m, compressedDepth
+    camera_info: null  # CameraInfo of the colour camera
+    imu: null  # Imu; its frame_id is the body frame
+    range: null  # Range of the downward rangefinder
+    groundtruth: null  # PoseStamped or Odometry; /tf only when named here
+    groundtruth_frame: null  # frame the ground truth is of (null: Odometry child, else IMU frame)
+    detections: null  # vision_msgs/Detection2DArray to replay
 simulation:
   camera:
     width: 640  # image width (px)
@@ -185,6 +194,10 @@ fusion:
     max_speed: 3.0  # motion allowed between them (m/s)
     max_rate_deg: 500.0  # rotation allowed between them (deg/s)
     tolerance: 0.15  # position slack on top of the motion (m)
+    start_from_groundtruth: false  # start at the ground truth's first pose (a surveyed take-off pad) instead of waiting for consistent fixes
+    start_sigma_pos: 0.02  # std of that start position (m)
+    start_sigma_rot_deg: 1.0  # std of its rotation (deg)
+  use_rangefinder: true  # fuse the rangefinder (off: for comparison)
   range_sigma: 0.03  # rangefinder noise std (m)
   range_loss_threshold: 2.0  # Huber threshold (std devs)
   range_max_tilt_deg: 35.0  # beam tilt beyond: unused

@@ -11,6 +11,7 @@ from fusion.estimator.config import FusionConfig
 from semantic.config import StrictModel, apply_overrides, read_yaml, validate
 from semantic.errors import ConfigError
 from semantic.frontend_config import FrontendConfig, MappingConfig
+from semantic.io.rosbag_config import BagTopics
 from semantic.sim.config import SimulationConfig
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -27,6 +28,7 @@ class ReaderConfig(StrictModel):
     camera: Literal["freiburg1", "freiburg2", "freiburg3"] | None = Field(
         None, description="force TUM intrinsics instead of calibration.yaml / the folder name"
     )
+    bag: BagTopics = Field(BagTopics(), description="ROS 2 bag topics (null: guessed by type)")
 
 
 class OutputConfig(StrictModel):

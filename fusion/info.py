@@ -1,14 +1,18 @@
-"""What a sequence folder holds, as a plain report (the library side of ``semfuse info``)."""
+"""What a sequence folder or ROS 2 bag holds, as a plain report (the side of ``semfuse info``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fusion.config import ReaderConfig
-from semantic.io import open_sequence
+from semantic.io import is_rosbag, open_sequence
+
+if TYPE_CHECKING:
+    from semantic.io.rosbag import TopicInfo
 
 
 def _rate(t: np.ndarray) -> float | None:
@@ -25,6 +29,8 @@ class SequenceReport:
     frame_rate: float | None
     camera: str
     sensors: dict[str, str] = field(default_factory=dict)
+    topics: list[TopicInfo] = field(default_factory=list)  # a bag's, with the role of each
+    notes: list[str] = field(default_factory=list)  # what the reader had to assume
 
     def format(self) -> str:
         span = self.end - self.start
@@ -36,12 +42,31 @@ class SequenceReport:
             f"camera      {self.camera}",
         ]
         lines += [f"{name:<11} {text}" for name, text in self.sensors.items()]
+        lines += _topic_lines(self.topics)
+        lines += [f"note        {note}" for note in self.notes]
         return "\n".join(lines)
+
+
+def _topic_lines(topics: list[TopicInfo]) -> list[str]:
+    if not topics:
+        return []
+    width = max(len(t.name) for t in topics)
+    type_width = max(len(t.msgtype) for t in topics)
+    lines = []
+    for k, t in enumerate(topics):
+        rate = f"{t.rate_hz:7.1f} Hz" if t.rate_hz else " " * 10
+        role = f"  -> {t.role}" if t.role else ""
+        head = "topics" if k == 0 else ""
+        line = f"{head:<11} {t.name:<{width}}  {t.msgtype:<{type_width}}  {t.count:6d} {rate}{role}"
+        lines.append(line.rstrip())
+    return lines
 
 
 def describe_sequence(path: Path, reader: ReaderConfig | None = None) -> SequenceReport:
     reader = reader or ReaderConfig()
-    seq = open_sequence(path, reader.max_association_dt, reader.groundtruth_max_gap, reader.camera)
+    seq = open_sequence(
+        path, reader.max_association_dt, reader.groundtruth_max_gap, reader.camera, reader.bag
+    )
     t = seq.timestamps
     cal = seq.calibration
     cam = cal.camera
@@ -83,6 +108,20 @@ def describe_sequence(path: Path, reader: ReaderConfig | None = None) -> Sequenc
             f"{len(boxes)} boxes in {len(seq.detections)} frames, {len(classes)} classes: "
             + ", ".join(classes)
         )
+    topics = []
+    if is_rosbag(path):
+        from semantic.io.rosbag import list_topics
+
+        topics = list_topics(path, reader.bag)
     return SequenceReport(
-        seq.name, Path(path), len(seq), float(t[0]), float(t[-1]), _rate(t), camera, sensors
+        seq.name,
+        Path(path),
+        len(seq),
+        float(t[0]),
+        float(t[-1]),
+        _rate(t),
+        camera,
+        sensors,
+        topics,
+        list(getattr(seq, "notes", [])),  # a bag reader says what it had to assume
     )

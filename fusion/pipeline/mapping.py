@@ -100,6 +100,7 @@ def map_sequence(
         cfg.reader.max_association_dt,
         cfg.reader.groundtruth_max_gap,
         cfg.reader.camera,
+        cfg.reader.bag,
     )
     poses = read_tum_trajectory(poses_path) if poses_path is not None else None
     smap = build_map(sequence, cfg, poses, progress)

@@ -1,0 +1,97 @@
+"""ROS 2 bags to and from semfuse's folders: the library side of ``convert`` and ``export``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fusion.config import ReaderConfig
+from fusion.pipeline.results import read_result
+from semantic.errors import InputError
+from semantic.io import SequenceReader, SequenceWriter, Trajectory, open_sequence
+from semantic.io.rosbag import RosbagSequence
+from semantic.io.rosbag_writer import (
+    ColorEncoding,
+    DepthEncoding,
+    PoseTopic,
+    Storage,
+    write_pose_bag,
+    write_sequence_bag,
+)
+from semantic.io.writer import FrameEncoder
+
+POSE_TOPIC = "/semfuse/pose"
+FIXES_TOPIC = "/semfuse/fixes"
+REJECTED_FIXES_TOPIC = "/semfuse/fixes_rejected"
+
+
+def write_sequence(sequence: SequenceReader, folder: Path) -> Path:
+    """Write any sequence in the sequence format (lossless PNG images); returns ``folder``."""
+    folder = Path(folder)
+    if folder.exists() and any(folder.iterdir()):
+        raise InputError(folder, "exists and is not empty")
+    cal = sequence.calibration
+    with SequenceWriter(folder, cal, FrameEncoder(cal.camera.depth_scale, "png")) as out:
+        for frame in sequence:
+            out.add_frame(
+                frame.timestamp, frame.color, frame.depth, frame.detections, frame.T_world_camera
+            )
+        if sequence.detections is not None:
+            out.ensure_lists(("detections.txt",))
+        if sequence.imu is not None:
+            out.add_imu(sequence.imu.t, sequence.imu.gyro, sequence.imu.accel)
+        if sequence.ranges is not None:
+            out.add_ranges(sequence.ranges.t, sequence.ranges.range)
+    return folder
+
+
+def convert_bag(bag: Path, out_dir: Path, reader: ReaderConfig | None = None) -> Path:
+    """Write a ROS 2 bag as a sequence folder ``out_dir``; returns it.
+
+    Ground truth is written at the frame times (interpolated, as ``reader`` allows).
+    """
+    reader = reader or ReaderConfig()
+    sequence = RosbagSequence(
+        bag, reader.max_association_dt, reader.groundtruth_max_gap, reader.camera, reader.bag
+    )
+    return write_sequence(sequence, out_dir)
+
+
+def write_result_bag(result_folder: Path, out: Path, storage: Storage = "sqlite3") -> Path:
+    """Write a run's result folder as a bag for RViz; returns ``out``.
+
+    /semfuse/path: nav_msgs/Path of trajectory.txt (one message, at the last pose);
+    /semfuse/pose: PoseWithCovarianceStamped per fused estimate, covariance in ROS order and
+    frame; /semfuse/fixes and /semfuse/fixes_rejected: the semantic fixes the estimator took
+    or refused (a semantic-only run: every fix is taken) as PoseStamped. All poses are of the
+    camera optical frame in ``world``.
+    """
+    result = read_result(result_folder)
+    fixes = result.fixes
+    topics = []
+    if result.fused is not None:
+        fused = result.fused
+        topics.append(PoseTopic(POSE_TOPIC, Trajectory(fused.t, fused.poses), fused.covariance))
+    for topic, keep in ((FIXES_TOPIC, fixes.accepted), (REJECTED_FIXES_TOPIC, ~fixes.accepted)):
+        if np.any(keep):
+            topics.append(PoseTopic(topic, Trajectory(fixes.t[keep], fixes.poses[keep])))
+    return write_pose_bag(out, result.trajectory, topics, storage)
+
+
+def export_folder(
+    folder: Path,
+    out: Path,
+    storage: Storage = "sqlite3",
+    image_encoding: ColorEncoding = "bgr8",
+    depth_encoding: DepthEncoding = "16UC1",
+    reader: ReaderConfig | None = None,
+) -> Path:
+    """A result folder (it has metrics.json) as a result bag, any other sequence as a bag."""
+    if (Path(folder) / "metrics.json").is_file():
+        return write_result_bag(folder, out, storage)
+    reader = reader or ReaderConfig()
+    sequence = open_sequence(
+        folder, reader.max_association_dt, reader.groundtruth_max_gap, reader.camera, reader.bag
+    )
+    return write_sequence_bag(sequence, out, storage, image_encoding, depth_encoding)

@@ -1,0 +1,461 @@
+"""Writers of ROS 2 bags (sqlite3 or mcap, Humble message types) through rosbags.
+
+``write_sequence_bag`` exports a sequence (recorded or simulated) as a camera driver, an IMU,
+a rangefinder and a motion-capture system would have recorded it; ``write_pose_bag`` writes
+estimated poses (nav_msgs/Path, PoseWithCovarianceStamped, PoseStamped) to replay in RViz.
+Messages are written in time order, images one frame at a time.
+"""
+
+from __future__ import annotations
+
+import heapq
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import cv2
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+
+from semantic.errors import InputError
+from semantic.geometry import invert, poses_to_tum
+from semantic.io.calibration import save_calibration
+from semantic.io.rosbag import (
+    CAMERA_INFO,
+    COMPRESSED,
+    DEPTH_MM,
+    DETECTIONS,
+    IMAGE,
+    IMU,
+    POSE_STAMPED,
+    RANGE,
+    TF,
+    TF_STATIC,
+    humble_typestore,
+    one_line,
+)
+from semantic.io.trajectory import Trajectory
+from semantic.types import Calibration, Detection, Frame
+
+if TYPE_CHECKING:
+    from semantic.io import SequenceReader
+
+Storage = Literal["sqlite3", "mcap"]
+ColorEncoding = Literal["bgr8", "rgb8", "jpeg", "png"]
+DepthEncoding = Literal["16UC1", "mono16", "32FC1", "compressedDepth"]
+
+WORLD_FRAME = "world"
+BODY_FRAME = "base_link"  # also the IMU's frame
+CAMERA_FRAME = "camera_color_optical_frame"
+RANGEFINDER_FRAME = "rangefinder"
+
+# The topics write_sequence_bag uses (image topics get image_transport's suffix when compressed)
+COLOR_TOPIC = "/camera/color/image_raw"
+DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
+CAMERA_INFO_TOPIC = "/camera/color/camera_info"
+IMU_TOPIC = "/imu/data"
+RANGE_TOPIC = "/rangefinder/range"
+GROUNDTRUTH_TOPIC = "/groundtruth/pose"
+DETECTIONS_TOPIC = "/detections"
+
+_STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+_COLOR_ENCODINGS = ("bgr8", "rgb8", "jpeg", "png")
+POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
+_DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1", "compressedDepth")
+
+
+class _Messages:
+    """Builds Humble messages from the project's types (times in s, poses 4x4)."""
+
+    def __init__(self) -> None:
+        self.store = humble_typestore()
+        self.T = self.store.types
+
+    def time(self, t: float) -> Any:
+        ns = round(t * 1e9)
+        return self.T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+
+    def header(self, t: float, frame: str) -> Any:
+        return self.T["std_msgs/msg/Header"](stamp=self.time(t), frame_id=frame)
+
+    def pose(self, T_a_b: np.ndarray) -> Any:
+        x, y, z, qx, qy, qz, qw = poses_to_tum(T_a_b)[0]
+        point = self.T["geometry_msgs/msg/Point"](x=x, y=y, z=z)
+        q = self.T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)
+        return self.T["geometry_msgs/msg/Pose"](position=point, orientation=q)
+
+    def pose_stamped(self, t: float, frame: str, T_a_b: np.ndarray) -> Any:
+        return self.T["geometry_msgs/msg/PoseStamped"](
+            header=self.header(t, frame), pose=self.pose(T_a_b)
+        )
+
+    def transform(self, t: float, parent: str, child: str, T_parent_child: np.ndarray) -> Any:
+        x, y, z, qx, qy, qz, qw = poses_to_tum(T_parent_child)[0]
+        transform = self.T["geometry_msgs/msg/Transform"](
+            translation=self.T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
+            rotation=self.T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+        )
+        return self.T["geometry_msgs/msg/TransformStamped"](
+            header=self.header(t, parent), child_frame_id=child, transform=transform
+        )
+
+    def vector(self, v: np.ndarray) -> Any:
+        return self.T["geometry_msgs/msg/Vector3"](x=v[0], y=v[1], z=v[2])
+
+    def image(self, t: float, frame: str, pixels: np.ndarray, encoding: str) -> Any:
+        """Image of (H, W) or (H, W, C) ``pixels`` already in ``encoding``'s layout."""
+        pixels = np.ascontiguousarray(pixels)
+        h, w = pixels.shape[:2]
+        return self.T[IMAGE](
+            header=self.header(t, frame),
+            height=h,
+            width=w,
+            encoding=encoding,
+            is_bigendian=0,
+            step=pixels.strides[0],
+            data=pixels.view(np.uint8).reshape(-1),
+        )
+
+    def compressed(self, t: float, frame: str, fmt: str, data: bytes) -> Any:
+        return self.T[COMPRESSED](
+            header=self.header(t, frame), format=fmt, data=np.frombuffer(data, np.uint8)
+        )
+
+    def camera_info(self, t: float, frame: str, calibration: Calibration) -> Any:
+        c = calibration.camera
+        return self.T[CAMERA_INFO](
+            header=self.header(t, frame),
+            height=c.height,
+            width=c.width,
+            distortion_model="plumb_bob",
+            d=np.array(c.distortion, dtype=np.float64),
+            k=c.K.ravel(),
+            r=np.eye(3).ravel(),
+            p=np.hstack([c.K, np.zeros((3, 1))]).ravel(),
+            binning_x=0,
+            binning_y=0,
+            roi=self.T["sensor_msgs/msg/RegionOfInterest"](
+                x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+            ),
+        )
+
+    def imu(self, t: float, gyro: np.ndarray, accel: np.ndarray, cov: np.ndarray) -> Any:
+        """Imu without orientation (covariance[0] = -1, REP 145); ``cov`` (2,) per-axis
+        variances of gyro and accel samples, 0 when unknown."""
+        no_orientation = np.zeros(9)
+        no_orientation[0] = -1.0
+        return self.T[IMU](
+            header=self.header(t, BODY_FRAME),
+            orientation=self.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=no_orientation,
+            angular_velocity=self.vector(gyro),
+            angular_velocity_covariance=(np.eye(3) * cov[0]).ravel(),
+            linear_acceleration=self.vector(accel),
+            linear_acceleration_covariance=(np.eye(3) * cov[1]).ravel(),
+        )
+
+    def range(self, t: float, r: float, calibration: Calibration) -> Any:
+        spec = calibration.rangefinder
+        return self.T[RANGE](
+            header=self.header(t, RANGEFINDER_FRAME),
+            radiation_type=self.T[RANGE].INFRARED,
+            field_of_view=0.05,
+            min_range=0.0 if spec is None else spec.min_range,
+            max_range=np.inf if spec is None else spec.max_range,
+            range=r,
+        )
+
+    def detections(self, t: float, detections: list[Detection]) -> Any:
+        T = self.T
+        items = []
+        for d in detections:
+            x1, y1, x2, y2 = d.box
+            center = T["vision_msgs/msg/Pose2D"](
+                position=T["vision_msgs/msg/Point2D"](x=(x1 + x2) / 2, y=(y1 + y2) / 2), theta=0.0
+            )
+            hypothesis = T["vision_msgs/msg/ObjectHypothesisWithPose"](
+                hypothesis=T["vision_msgs/msg/ObjectHypothesis"](
+                    class_id=d.class_name, score=d.score
+                ),
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=self.pose(np.eye(4)), covariance=np.zeros(36)
+                ),
+            )
+            items.append(
+                T["vision_msgs/msg/Detection2D"](
+                    header=self.header(t, CAMERA_FRAME),
+                    results=[hypothesis],
+                    bbox=T["vision_msgs/msg/BoundingBox2D"](
+                        center=center, size_x=x2 - x1, size_y=y2 - y1
+                    ),
+                    id="",
+                )
+            )
+        return T[DETECTIONS](header=self.header(t, CAMERA_FRAME), detections=items)
+
+
+def _color_message(m: _Messages, frame: Frame, encoding: str) -> Any:
+    if encoding in ("jpeg", "png"):
+        ok, data = cv2.imencode(f".{'jpg' if encoding == 'jpeg' else 'png'}", frame.color)
+        if not ok:
+            raise ValueError(f"{encoding} encoding failed")
+        # image_transport's "compressed" format string
+        return m.compressed(
+            frame.timestamp, CAMERA_FRAME, f"bgr8; {encoding} compressed bgr8", data.tobytes()
+        )
+    pixels = frame.color if encoding == "bgr8" else frame.color[:, :, ::-1]
+    return m.image(frame.timestamp, CAMERA_FRAME, pixels, encoding)
+
+
+def _depth_message(m: _Messages, frame: Frame, encoding: str) -> Any:
+    t = frame.timestamp
+    if encoding == "32FC1":
+        metres = np.where(frame.depth > 0, frame.depth, np.nan).astype(np.float32)  # REP 118
+        return m.image(t, CAMERA_FRAME, metres, "32FC1")
+    mm = np.round(np.nan_to_num(frame.depth, nan=0.0) * DEPTH_MM)
+    mm = np.where((mm > 0) & (mm <= 65535), mm, 0).astype(np.uint16)
+    if encoding != "compressedDepth":
+        return m.image(t, CAMERA_FRAME, mm, encoding)
+    ok, png = cv2.imencode(".png", mm)
+    if not ok:
+        raise ValueError("depth PNG encoding failed")
+    # compressed_depth_image_transport: format, two quantisation floats (unused for 16-bit)
+    header = struct.pack("<iff", 0, 0.0, 0.0)
+    return m.compressed(t, CAMERA_FRAME, "16UC1; compressedDepth png", header + png.tobytes())
+
+
+_Item = tuple[int, int, int, str, Any]  # log time ns, stream, index, topic key, message
+
+
+def _stream(stream: int, items: Iterable[tuple[float, str, Any]]) -> Iterator[_Item]:
+    """Items of one time-ordered stream, keyed so a merge never compares messages."""
+    for k, (t, key, msg) in enumerate(items):
+        yield round(t * 1e9), stream, k, key, msg
+
+
+class _BagOut:
+    """A rosbags Writer with connections by key; errors name the bag."""
+
+    def __init__(self, out: Path, storage: str) -> None:
+        if storage not in _STORAGES:
+            raise ValueError(f"storage must be one of {', '.join(_STORAGES)}, got {storage!r}")
+        self.out = Path(out)
+        self.m = _Messages()
+        try:
+            self.writer = Writer(self.out, version=9, storage_plugin=_STORAGES[storage])
+            self.writer.open()
+        except WriterError as exc:
+            raise InputError(self.out, f"cannot write the bag ({one_line(exc)})") from None
+        self.connections: dict[str, Any] = {}
+
+    def add(self, key: str, topic: str, msgtype: str) -> None:
+        self.connections[key] = self.writer.add_connection(topic, msgtype, typestore=self.m.store)
+
+    def write(self, items: Iterable[_Item]) -> None:
+        for ns, _, _, key, msg in items:
+            conn = self.connections[key]
+            self.writer.write(conn, ns, self.m.store.serialize_cdr(msg, conn.msgtype))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def write_sequence_bag(
+    sequence: SequenceReader,
+    out: Path,
+    storage: Storage = "sqlite3",
+    image_encoding: ColorEncoding = "bgr8",
+    depth_encoding: DepthEncoding = "16UC1",
+) -> Path:
+    """Write a sequence as a ROS 2 bag folder ``out``; returns it.
+
+    Colour as Image (bgr8, rgb8) or CompressedImage (jpeg, png); depth as Image (16UC1 or
+    mono16 in mm, 32FC1 in m with NaN for none) or compressedDepth PNG, registered to colour;
+    CameraInfo with every frame; Imu in ``base_link`` (the body); Range; ground truth as
+    PoseStamped of the body in ``world``; detections as vision_msgs/Detection2DArray; the
+    camera and rangefinder mounts on /tf_static. IMU noise densities and gravity have no ROS
+    message: they go into ``calibration.yaml`` beside the bag's files, which ROS ignores.
+    Accelerometer-only data (TUM's accelerometer.txt) is not written.
+    """
+    if image_encoding not in _COLOR_ENCODINGS:
+        raise ValueError(f"image_encoding must be one of {', '.join(_COLOR_ENCODINGS)}")
+    if depth_encoding not in _DEPTH_ENCODINGS:
+        raise ValueError(f"depth_encoding must be one of {', '.join(_DEPTH_ENCODINGS)}")
+    bag = _BagOut(out, storage)
+    try:
+        sources = [
+            _camera_messages(bag, sequence, image_encoding, depth_encoding),
+            *_sensor_messages(bag, sequence),
+        ]
+        bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
+    finally:
+        bag.close()
+    cal = sequence.calibration
+    # 16-bit depth is in millimetres whatever the source's PNG units were
+    depth_scale = cal.camera.depth_scale if depth_encoding == "32FC1" else DEPTH_MM
+    save_calibration(
+        bag.out / "calibration.yaml",
+        replace(cal, camera=replace(cal.camera, depth_scale=depth_scale)),
+    )
+    return bag.out
+
+
+def _camera_messages(
+    bag: _BagOut, sequence: SequenceReader, image_encoding: str, depth_encoding: str
+) -> Iterator[tuple[float, str, Any]]:
+    """Adds the camera's connections; yields /tf_static, then each frame's messages."""
+    m, cal = bag.m, sequence.calibration
+    compressed_color = image_encoding in ("jpeg", "png")
+    compressed_depth = depth_encoding == "compressedDepth"
+    bag.add(
+        "color",
+        COLOR_TOPIC + ("/compressed" if compressed_color else ""),
+        COMPRESSED if compressed_color else IMAGE,
+    )
+    bag.add(
+        "depth",
+        DEPTH_TOPIC + ("/compressedDepth" if compressed_depth else ""),
+        COMPRESSED if compressed_depth else IMAGE,
+    )
+    bag.add("camera_info", CAMERA_INFO_TOPIC, CAMERA_INFO)
+    bag.add("tf_static", TF_STATIC, TF)
+    if sequence.detections is not None:
+        bag.add("detections", DETECTIONS_TOPIC, DETECTIONS)
+
+    def items() -> Iterator[tuple[float, str, Any]]:
+        t0 = float(sequence.timestamps[0])
+        yield t0, "tf_static", _static_tf(m, t0, cal)
+        for frame in sequence:
+            t = frame.timestamp
+            yield t, "color", _color_message(m, frame, image_encoding)
+            yield t, "depth", _depth_message(m, frame, depth_encoding)
+            yield t, "camera_info", m.camera_info(t, CAMERA_FRAME, cal)
+            if frame.detections is not None:
+                yield t, "detections", m.detections(t, frame.detections)
+
+    return items()
+
+
+def _sensor_messages(
+    bag: _BagOut, sequence: SequenceReader
+) -> list[Iterator[tuple[float, str, Any]]]:
+    """Adds the IMU's, rangefinder's and ground truth's connections; their message streams."""
+    m, cal = bag.m, sequence.calibration
+    streams = []
+    if sequence.imu is not None:
+        bag.add("imu", IMU_TOPIC, IMU)
+        imu, cov = sequence.imu, _imu_variances(cal)
+        streams.append(
+            (t, "imu", m.imu(t, w, a, cov))
+            for t, w, a in zip(imu.t, imu.gyro, imu.accel, strict=True)
+        )
+    if sequence.ranges is not None:
+        bag.add("range", RANGE_TOPIC, RANGE)
+        r = sequence.ranges
+        streams.append((t, "range", m.range(t, v, cal)) for t, v in zip(r.t, r.range, strict=True))
+    if sequence.groundtruth is not None:
+        bag.add("groundtruth", GROUNDTRUTH_TOPIC, POSE_STAMPED)
+        gt = sequence.groundtruth
+        T_world_body = gt.poses @ invert(cal.T_body_camera)  # mocap tracks the body
+        streams.append(
+            (t, "groundtruth", m.pose_stamped(t, WORLD_FRAME, T))
+            for t, T in zip(gt.t, T_world_body, strict=True)
+        )
+    return streams
+
+
+def _static_tf(m: _Messages, t: float, cal: Calibration) -> Any:
+    transforms = [m.transform(t, BODY_FRAME, CAMERA_FRAME, cal.T_body_camera)]
+    if cal.rangefinder is not None:
+        transforms.append(
+            m.transform(t, BODY_FRAME, RANGEFINDER_FRAME, cal.rangefinder.T_body_rangefinder)
+        )
+    return m.T[TF](transforms=transforms)
+
+
+def _imu_variances(cal: Calibration) -> np.ndarray:
+    """(2,) per-sample variances of gyro and accel: density^2 * rate (0 when unknown)."""
+    if cal.imu is None:
+        return np.zeros(2)
+    n = cal.imu
+    return np.array([n.gyro_noise_density**2, n.accel_noise_density**2]) * n.rate_hz
+
+
+def ros_pose_covariance(T_world_camera: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """(6, 6) ROS PoseWithCovariance covariance from a GTSAM one.
+
+    GTSAM's is over [rotation, translation] of a right perturbation, T Exp(xi), in the camera
+    frame; ROS's is over [x, y, z, rot x, rot y, rot z] in the parent frame (a left
+    perturbation). To first order dp = R v and dtheta = R omega.
+    """
+    R = T_world_camera[:3, :3]
+    J = np.zeros((6, 6))
+    J[:3, 3:] = R
+    J[3:, :3] = R
+    return J @ covariance @ J.T
+
+
+@dataclass(frozen=True)
+class PoseTopic:
+    """Poses to publish on one topic: t (N,), T_world_camera (N, 4, 4); with ``covariance``
+    (N, 6, 6) in GTSAM order they go out as PoseWithCovarianceStamped, else as PoseStamped."""
+
+    topic: str
+    track: Trajectory
+    covariance: np.ndarray | None = None
+
+
+def write_pose_bag(
+    out: Path, path: Trajectory, poses: list[PoseTopic], storage: Storage = "sqlite3"
+) -> Path:
+    """Write estimated camera poses as a bag for RViz; returns ``out``.
+
+    ``path`` becomes one nav_msgs/Path on /semfuse/path, stamped with its last pose; each
+    PoseTopic becomes one message per pose. Everything is in the ``world`` frame; a NaN
+    covariance is published as unknown (covariance[0] = -1, as REP 145 does for Imu).
+    """
+    bag = _BagOut(out, storage)
+    m = bag.m
+    sources: list[Iterable[tuple[float, str, Any]]] = []
+    try:
+        if len(path):
+            bag.add("path", "/semfuse/path", "nav_msgs/msg/Path")
+            stamped = [
+                m.pose_stamped(t, WORLD_FRAME, T) for t, T in zip(path.t, path.poses, strict=True)
+            ]
+            msg = m.T["nav_msgs/msg/Path"](
+                header=m.header(float(path.t[-1]), WORLD_FRAME), poses=stamped
+            )
+            sources.append([(float(path.t[-1]), "path", msg)])
+        for k, topic in enumerate(poses):
+            key = f"poses{k}"
+            with_cov = topic.covariance is not None
+            bag.add(key, topic.topic, POSE_WITH_COVARIANCE if with_cov else POSE_STAMPED)
+            sources.append(_pose_items(m, key, topic))
+        bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
+    finally:
+        bag.close()
+    return bag.out
+
+
+def _pose_items(m: _Messages, key: str, topic: PoseTopic) -> Iterator[tuple[float, str, Any]]:
+    for k, (t, T) in enumerate(zip(topic.track.t, topic.track.poses, strict=True)):
+        if topic.covariance is None:
+            yield t, key, m.pose_stamped(t, WORLD_FRAME, T)
+            continue
+        cov = topic.covariance[k]
+        if np.isfinite(cov).all():
+            ros = ros_pose_covariance(T, cov).ravel()
+        else:
+            ros = np.zeros(36)
+            ros[0] = -1.0
+        yield (
+            t,
+            key,
+            m.T[POSE_WITH_COVARIANCE](
+                header=m.header(t, WORLD_FRAME),
+                pose=m.T["geometry_msgs/msg/PoseWithCovariance"](pose=m.pose(T), covariance=ros),
+            ),
+        )
