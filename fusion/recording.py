@@ -1,9 +1,12 @@
 """Rerun recording of a run: map, trajectories, camera, detections and metrics in one ``.rrd``.
 
 Each :class:`RunRecorder` owns an explicit ``rr.RecordingStream`` writing to its own file (no
-global recording, no viewer, no network), so a notebook can hold several runs at once. The file
-carries a blueprint: a 3D view of ``world``, the camera image with its detection boxes, the
-metric time series and the estimator's status events.
+global recording, no viewer, no network), so a notebook can hold several runs at once; without a
+file the stream keeps its data in memory until a sink is attached, e.g. an inline notebook
+viewer (``stream.notebook_show()``) or a file (``stream.save(path)``). The recording carries a
+blueprint: a 3D view of ``world``, the camera image with its detection boxes, the metric time
+series and the estimator's status events. :func:`record_replay` records an estimator replay
+(:mod:`fusion.pipeline.replay`) that way, one stream per run.
 
 Entity paths (all poses are ``T_world_camera``, world frame z up, camera optical frame):
 
@@ -30,7 +33,7 @@ import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Self
+from typing import TYPE_CHECKING, Self
 
 import cv2
 import numpy as np
@@ -41,6 +44,9 @@ from scipy.spatial.transform import Rotation
 from fusion.estimator.base import Status
 from semantic.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
+
+if TYPE_CHECKING:
+    from fusion.pipeline.replay import FrontendPass, Replay
 
 TIMELINE = "time"
 EPOCH_THRESHOLD_S = 1e8  # times above this are Unix epoch seconds (TUM), below: sim seconds
@@ -75,7 +81,7 @@ def class_colour(name: str) -> tuple[int, int, int]:
     return round(r * 255), round(g * 255), round(b * 255)
 
 
-def _blueprint() -> rrb.Blueprint:
+def _blueprint(camera_view: bool = True) -> rrb.Blueprint:
     history = rrb.VisibleTimeRanges(
         timeline=TIMELINE,
         start=rrb.TimeRangeBoundary.infinite(),
@@ -86,6 +92,17 @@ def _blueprint() -> rrb.Blueprint:
     ]
     others = ["+ metrics/**", *(f"- metrics/{name}" for name in BLUEPRINT_METRICS)]
     metric_views.append(rrb.TimeSeriesView(origin="metrics", contents=others, name="other"))
+    metrics_grid = rrb.Grid(*metric_views, grid_columns=2)
+    events = rrb.TextLogView(origin="events", name="events")
+    if camera_view:
+        side = rrb.Vertical(
+            rrb.Spatial2DView(origin="world/camera/image", name="camera"),
+            metrics_grid,
+            events,
+            row_shares=[3, 4, 1],
+        )
+    else:
+        side = rrb.Vertical(metrics_grid, events, row_shares=[6, 1])
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(
@@ -93,12 +110,7 @@ def _blueprint() -> rrb.Blueprint:
                 name="world",
                 overrides={path: history for path in _HISTORY_ENTITIES},
             ),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="world/camera/image", name="camera"),
-                rrb.Grid(*metric_views, grid_columns=2),
-                rrb.TextLogView(origin="events", name="events"),
-                row_shares=[3, 4, 1],
-            ),
+            side,
             column_shares=[3, 2],
         ),
         collapse_panels=True,
@@ -106,7 +118,8 @@ def _blueprint() -> rrb.Blueprint:
 
 
 class RunRecorder:
-    """Writes one run to an ``.rrd`` file; use as a context manager or call :meth:`close`.
+    """Writes one run to an ``.rrd`` file (or to memory); use as a context manager or call
+    :meth:`close`.
 
     All ``t`` are seconds on the ``time`` timeline: epoch-like values (TUM, ~1.3e9 s) are logged
     as timestamps, smaller ones (simulation, from 1000 s) as durations. The choice is made at the
@@ -115,25 +128,32 @@ class RunRecorder:
 
     def __init__(
         self,
-        path: Path,
+        path: Path | None,
         application_id: str = "semfuse",
         recording_name: str | None = None,
         image_every: int = 10,
+        camera_view: bool = True,
     ) -> None:
         """Open ``path`` for writing and send the blueprint; images go in every ``image_every``-th
-        :meth:`log_frame` call (the first one included)."""
+        :meth:`log_frame` call (the first one included).
+
+        ``path`` None: no file; :attr:`stream` buffers everything in memory until a sink is
+        attached (``notebook_show``, ``save``, ``memory_recording``). ``camera_view`` False
+        leaves the camera image out of the blueprint (for runs recorded without images).
+        """
         if image_every < 1:
             raise ValueError(f"image_every must be >= 1, got {image_every}")
-        self.path = Path(path)
+        self.path = Path(path) if path is not None else None
         self.image_every = image_every
         self._stream = rr.RecordingStream(application_id)
-        self._stream.save(self.path)  # before any logging, or the data stays in a memory buffer
+        if self.path is not None:
+            self._stream.save(self.path)  # before any logging, or the data stays in memory
         # only our "time" timeline: log_time/log_tick would bloat rows and become the default
         self._stream.set_log_time_enabled(False)
         self._stream.set_log_tick_enabled(False)
         if recording_name is not None:
             self._stream.send_recording_name(recording_name)
-        self._stream.send_blueprint(_blueprint())
+        self._stream.send_blueprint(_blueprint(camera_view))
         self._stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._log_styles()
         self._class_ids: dict[str, int] = {}
@@ -158,13 +178,20 @@ class RunRecorder:
     ) -> None:
         self.close()
 
+    @property
+    def stream(self) -> rr.RecordingStream:
+        """The recording stream (to show inline: ``recorder.stream.notebook_show()``)."""
+        return self._stream
+
     def close(self) -> None:
-        """Flush everything and finalise the file (footer included); idempotent."""
+        """Flush everything and finalise the file (footer included); idempotent. Without a file
+        the data stays in the stream's memory buffer."""
         if self._closed:
             return
         self._closed = True
         self._stream.flush()
-        self._stream.disconnect()
+        if self.path is not None:
+            self._stream.disconnect()
 
     # --- static content -------------------------------------------------------------------
 
@@ -390,3 +417,44 @@ def _ellipsoid(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if np.linalg.det(v) < 0:
         v[:, 0] = -v[:, 0]
     return _SIGMA * np.sqrt(np.clip(w, 0.0, None)), Rotation.from_matrix(v).as_quat()
+
+
+def record_replay(
+    run: FrontendPass,
+    replay: Replay,
+    smap: SemanticMap | None,
+    name: str,
+    application_id: str = "semfuse",
+) -> rr.RecordingStream:
+    """An in-memory recording of one estimator replay over a front-end pass: the map, the
+    ground truth, the fused trajectory by status with its uncertainty, the fixes accepted and
+    rejected, and the metric series (position error, inliers, update time, innovation).
+
+    No camera images (a front-end pass keeps none). Show it inline with
+    ``rec.notebook_show()`` or write it with ``rec.save(path)``; both get everything logged.
+    """
+    recorder = RunRecorder(
+        None, application_id=application_id, recording_name=name, camera_view=False
+    )
+    if smap is not None:
+        recorder.log_map(smap)
+    if run.groundtruth is not None and len(run.groundtruth):
+        recorder.log_groundtruth(run.groundtruth.t, run.groundtruth.poses)
+    gt = run.groundtruth_at_frames
+    for k, (result, estimate) in enumerate(zip(run.results, replay.estimates, strict=True)):
+        t = estimate.timestamp
+        T = estimate.T_world_camera
+        if T is not None:
+            recorder.log_estimate(t, T, estimate.status.value, estimate.covariance)
+        if result.localized:
+            recorder.log_semantic(t, result.T_world_camera, bool(estimate.fix_accepted))
+        values: dict[str, float | None] = {
+            "inliers": float(result.n_inliers) if result.localized else None,
+            "update_ms": 1e3 * estimate.update_seconds,
+            "innovation": estimate.innovation,
+        }
+        if T is not None and gt is not None and gt[1][k]:
+            values["position_error_m"] = float(np.linalg.norm(T[:3, 3] - gt[0][k][:3, 3]))
+        recorder.log_scalars(t, values)
+    recorder.close()
+    return recorder.stream

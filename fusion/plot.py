@@ -1,0 +1,503 @@
+"""Figures of localization runs: the top view over the map's landmarks, position per axis,
+position error over time and its distribution, and ATE against a swept noise parameter.
+
+``draw_*`` functions draw onto matplotlib Axes, ``*_figure`` functions lay them out, and
+:func:`plot_result` writes a result folder's figures as PNGs (``semfuse plot``). Figures are
+plain ``matplotlib.figure.Figure`` objects made without pyplot, so nothing here touches the
+global backend: PNGs are rendered by Agg, and a notebook shows the same figures inline (after
+``%matplotlib inline``). Positions are in metres, errors in centimetres, times in seconds since
+the first pose drawn.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from fusion.evaluation import MAX_DT, associate_trajectories
+from fusion.pipeline.results import RunResult, read_result
+from fusion.recording import class_colour
+from semantic.errors import InputError
+from semantic.io.trajectory import Trajectory, read_tum_trajectory
+from semantic.semantic_map import SemanticMap
+
+if TYPE_CHECKING:
+    from fusion.pipeline.replay import FrontendPass, Replay
+
+DPI = 120
+RUN_COLOURS = ("tab:blue", "tab:purple", "tab:cyan", "tab:brown", "tab:pink", "tab:olive")
+GROUNDTRUTH = "ground truth"
+ACCEPTED_COLOUR, REJECTED_COLOUR = "tab:green", "tab:red"
+STATUS_SHADES = {
+    "imu_range_only": ("tab:orange", "dead reckoning (IMU + range)"),
+    "not_initialised": ("0.6", "not initialised"),
+}
+GAP_S = 0.5  # a line is broken where consecutive poses are further apart than this (s)
+LOG_RANGE = 30.0  # error axes turn logarithmic when the largest error exceeds this x the median
+
+
+@dataclass(frozen=True)
+class RunTrack:
+    """One run as drawn: its output ``trajectory`` (N,) with each pose's ``status`` (N,) str
+    (None for a semantic-only run), and its semantic ``fixes`` (K,) with ``accepted`` (K,) bool."""
+
+    name: str
+    trajectory: Trajectory
+    status: np.ndarray | None
+    fixes: Trajectory
+    accepted: np.ndarray
+
+
+def track_of_result(result: RunResult, name: str | None = None) -> RunTrack:
+    """A result folder's run: the fused estimates (fused runs; none if it never initialised)
+    or the fixes (semantic runs)."""
+    fixes = Trajectory(result.fixes.t, result.fixes.poses)
+    if result.fused is None and "fused" not in result.metrics:
+        return RunTrack(name or "semantic fixes", fixes, None, fixes, result.fixes.accepted)
+    estimator = (result.config.get("fusion") or {}).get("estimator", "fused")
+    if result.fused is None:  # estimates.txt is only written from the first estimate on
+        trajectory, status = Trajectory(np.zeros(0), np.zeros((0, 4, 4))), np.zeros(0, str)
+    else:
+        trajectory = Trajectory(result.fused.t, result.fused.poses)
+        status = result.fused.status.astype(str)
+    return RunTrack(
+        name or f"fused ({estimator})", trajectory, status, fixes, result.fixes.accepted
+    )
+
+
+def track_of_replay(run: FrontendPass, replay: Replay, name: str) -> RunTrack:
+    """A replayed estimator configuration over a front-end pass (the fixes are the front-end's,
+    accepted or rejected by this replay's estimator)."""
+    status = [e.status.value for e in replay.estimates if e.T_world_camera is not None]
+    pairs = [
+        (r.timestamp, r.T_world_camera, bool(e.fix_accepted))
+        for r, e in zip(run.results, replay.estimates, strict=True)
+        if r.localized
+    ]
+    fixes = Trajectory(
+        np.array([t for t, _, _ in pairs]), np.array([T for _, T, _ in pairs]).reshape(-1, 4, 4)
+    )
+    accepted = np.array([a for _, _, a in pairs], dtype=bool)
+    return RunTrack(name, replay.trajectory, np.array(status, dtype=str), fixes, accepted)
+
+
+def position_error(
+    trajectory: Trajectory, groundtruth: Trajectory, max_dt: float = MAX_DT
+) -> tuple[np.ndarray, np.ndarray]:
+    """Times (K,) and position errors (K,) in m of the poses associated with the ground truth
+    (nearest time within ``max_dt``, as the ATE of :mod:`fusion.evaluation` pairs them)."""
+    idx, err = _associated_errors(trajectory, groundtruth, max_dt)
+    return trajectory.t[idx], err
+
+
+def start_time(runs: Sequence[RunTrack], groundtruth: Trajectory | None = None) -> float:
+    """The earliest time of the runs and the ground truth: time zero of every time axis."""
+    starts = [r.trajectory.t[0] for r in runs if len(r.trajectory)]
+    starts += [r.fixes.t[0] for r in runs if len(r.fixes)]
+    if groundtruth is not None and len(groundtruth):
+        starts.append(groundtruth.t[0])
+    return float(min(starts)) if starts else 0.0
+
+
+# --- drawing onto Axes ---------------------------------------------------------------------
+
+
+def draw_landmarks(ax: Axes, smap: SemanticMap, labels: bool = True) -> None:
+    """The map's landmarks (L,) in top view, coloured by class (the colours of the rerun
+    recordings) and labelled with their class names."""
+    names = [str(c) for c in smap.classes]
+    colours = np.array([class_colour(n) for n in names], dtype=float).reshape(-1, 3) / 255.0
+    xy = smap.positions[:, :2]
+    ax.scatter(
+        xy[:, 0],
+        xy[:, 1],
+        c=colours,
+        marker="s",
+        s=40,
+        edgecolors="0.2",
+        linewidths=0.6,
+        label=f"landmarks ({len(names)})",
+        zorder=2,
+    )
+    if labels:
+        for (x, y), name in zip(xy, names, strict=True):
+            ax.annotate(
+                name, (x, y), xytext=(4, 3), textcoords="offset points", fontsize=7, color="0.25"
+            )
+
+
+def draw_top_view(
+    ax: Axes,
+    runs: Sequence[RunTrack],
+    groundtruth: Trajectory | None = None,
+    smap: SemanticMap | None = None,
+    fixes: bool = True,
+) -> None:
+    """x-y trajectories of the runs over the landmarks, the ground truth, and the first run's
+    fixes (accepted and rejected); equal axis scales."""
+    if smap is not None:
+        draw_landmarks(ax, smap)
+    if groundtruth is not None and len(groundtruth):
+        p = groundtruth.poses[:, :3, 3]
+        ax.plot(*_broken(groundtruth.t, p[:, 0], p[:, 1]), "k--", lw=1.0, label=GROUNDTRUTH)
+        ax.plot(p[0, 0], p[0, 1], "k^", ms=7, label="start", zorder=4)
+    for k, run in enumerate(runs):
+        p = run.trajectory.poses[:, :3, 3]
+        ax.plot(
+            *_broken(run.trajectory.t, p[:, 0], p[:, 1]), color=_colour(k), lw=1.5, label=run.name
+        )
+    if fixes and runs:
+        p = runs[0].fixes.poses[:, :3, 3]
+        _scatter_fixes(ax, p[:, 0], p[:, 1], runs[0].accepted)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set(xlabel="x [m]", ylabel="y [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: no cover
+
+
+def draw_positions(
+    axes: Sequence[Axes],
+    runs: Sequence[RunTrack],
+    groundtruth: Trajectory | None = None,
+    t0: float | None = None,
+    fixes: bool = True,
+) -> None:
+    """Position x, y, z (one of the three ``axes`` each) over time: ground truth, runs and the
+    first run's fixes."""
+    if len(axes) != 3:
+        raise ValueError(f"need 3 axes (x, y, z), got {len(axes)}")
+    t0 = start_time(runs, groundtruth) if t0 is None else t0
+    for i, ax in enumerate(axes):
+        if groundtruth is not None and len(groundtruth):
+            gt = groundtruth.poses[:, i, 3]
+            ax.plot(
+                *_broken(groundtruth.t, groundtruth.t - t0, gt), "k--", lw=1.0, label=GROUNDTRUTH
+            )
+        for k, run in enumerate(runs):
+            y = run.trajectory.poses[:, i, 3]
+            ax.plot(
+                *_broken(run.trajectory.t, run.trajectory.t - t0, y),
+                color=_colour(k),
+                lw=1.3,
+                label=run.name,
+            )
+        if fixes and runs:
+            _scatter_fixes(ax, runs[0].fixes.t - t0, runs[0].fixes.poses[:, i, 3], runs[0].accepted)
+        ax.set_ylabel(f"{'xyz'[i]} [m]")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].legend(fontsize=8, loc="best", ncol=2)
+
+
+def draw_status(ax: Axes, t: np.ndarray, status: np.ndarray, t0: float, t_first: float) -> None:
+    """Shade the time spans (``t`` (N,) pose times, ``status`` (N,)) not fused from a fix:
+    dead reckoning in orange, and grey from ``t_first`` to the first pose (not initialised)."""
+    if len(t) == 0:
+        return
+    shades: dict[str, bool] = {}
+    if t[0] > t_first:
+        ax.axvspan(t_first - t0, t[0] - t0, color=STATUS_SHADES["not_initialised"][0], alpha=0.2)
+        shades["not_initialised"] = True
+    starts = np.flatnonzero(np.r_[True, status[1:] != status[:-1]])
+    for a, b in zip(starts, [*starts[1:], len(t) - 1], strict=True):
+        if status[a] in STATUS_SHADES:
+            ax.axvspan(t[a] - t0, t[b] - t0, color=STATUS_SHADES[status[a]][0], alpha=0.2)
+            shades[status[a]] = True
+    handles = [
+        Patch(color=STATUS_SHADES[s][0], alpha=0.3, label=STATUS_SHADES[s][1]) for s in shades
+    ]
+    if handles:
+        ax.add_artist(ax.legend(handles=handles, fontsize=8, loc="upper left"))
+
+
+def draw_error(
+    ax: Axes,
+    runs: Sequence[RunTrack],
+    groundtruth: Trajectory,
+    t0: float | None = None,
+    fixes: bool = True,
+) -> None:
+    """Position error (cm) over time of each run; the first run's fixes (accepted, rejected)
+    and its status shading. The error axis is logarithmic when the errors span a wide range."""
+    t0 = start_time(runs, groundtruth) if t0 is None else t0
+    drawn = []
+    if runs and runs[0].status is not None:
+        t_first = groundtruth.t[0] if len(groundtruth) else t0
+        draw_status(ax, runs[0].trajectory.t, runs[0].status, t0, t_first)
+    for k, run in enumerate(runs):
+        t, err = position_error(run.trajectory, groundtruth)
+        ax.plot(*_broken(t, t - t0, 100 * err), color=_colour(k), lw=1.3, label=run.name)
+        drawn.append(err)
+    if fixes and runs:
+        idx, err = _associated_errors(runs[0].fixes, groundtruth)
+        _scatter_fixes(ax, runs[0].fixes.t[idx] - t0, 100 * err, runs[0].accepted[idx])
+        drawn.append(err)
+    _error_scale(ax, np.concatenate(drawn) if drawn else np.zeros(0))
+    ax.set(xlabel="time [s]", ylabel="position error [cm]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper right")
+
+
+def draw_error_distribution(
+    ax_hist: Axes, ax_cdf: Axes, runs: Sequence[RunTrack], groundtruth: Trajectory
+) -> None:
+    """Histogram (shared bins) and cumulative distribution of each run's position error (cm),
+    with the median and 95th percentile in the legend."""
+    errors = [100 * position_error(r.trajectory, groundtruth)[1] for r in runs]
+    every = np.concatenate(errors) if errors else np.zeros(0)
+    bins = np.linspace(0.0, float(every.max()) if len(every) else 1.0, 31)
+    for k, (run, err) in enumerate(zip(runs, errors, strict=True)):
+        if not len(err):
+            continue
+        med, p95 = np.median(err), np.percentile(err, 95)
+        label = f"{run.name}: median {med:.2f}, p95 {p95:.2f} cm"
+        ax_hist.hist(err, bins=bins, histtype="step", lw=1.5, color=_colour(k), label=label)
+        x = np.sort(err)
+        ax_cdf.plot(x, np.arange(1, len(x) + 1) / len(x), color=_colour(k), lw=1.5, label=label)
+        ax_cdf.axvline(p95, color=_colour(k), ls=":", lw=1.0)
+    ax_hist.set(xlabel="position error [cm]", ylabel="poses", title="histogram")
+    ax_cdf.set(xlabel="position error [cm]", ylabel="fraction of poses", title="cumulative")
+    ax_cdf.set_ylim(0, 1.02)
+    for ax in (ax_hist, ax_cdf):
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8, loc="lower right" if ax is ax_cdf else "upper right")
+
+
+def draw_sweep(
+    ax: Axes,
+    values: Sequence[float],
+    ate_m: Sequence[float],
+    parameter: str,
+    baseline: float | None = None,
+) -> None:
+    """ATE position RMSE (cm) against the swept ``values`` (K,) of ``parameter`` (the x label,
+    with its unit); the best value is starred, the ``baseline`` value marked. The x axis is
+    logarithmic when the values span a factor of 10 or more."""
+    x, y = np.asarray(values, dtype=float), 100 * np.asarray(ate_m, dtype=float)
+    ax.plot(x, y, "o-", color=_colour(0), lw=1.5, label="ATE RMSE")
+    if np.isfinite(y).any():
+        best = int(np.nanargmin(y))
+        ax.plot(x[best], y[best], "*", ms=14, color="gold", mec="k", label=f"best: {x[best]:g}")
+    if baseline is not None:
+        ax.axvline(baseline, color="0.4", ls="--", lw=1.0, label=f"default: {baseline:g}")
+    if len(x) and x.min() > 0 and x.max() / x.min() >= 10:
+        ax.set_xscale("log")
+    ax.set(xlabel=parameter, ylabel="ATE position RMSE [cm]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+
+
+# --- figures ---------------------------------------------------------------------------
+
+
+def top_view_figure(
+    runs: Sequence[RunTrack],
+    groundtruth: Trajectory | None = None,
+    smap: SemanticMap | None = None,
+    title: str = "top view",
+) -> Figure:
+    fig = Figure(figsize=(10, 7), layout="constrained")
+    draw_top_view(fig.add_subplot(), runs, groundtruth, smap)
+    fig.suptitle(title)
+    return fig
+
+
+def positions_figure(
+    runs: Sequence[RunTrack], groundtruth: Trajectory | None = None, title: str = "position"
+) -> Figure:
+    fig = Figure(figsize=(10, 8), layout="constrained")
+    draw_positions(fig.subplots(3, 1, sharex=True), runs, groundtruth)
+    fig.suptitle(title)
+    return fig
+
+
+def error_figure(
+    runs: Sequence[RunTrack], groundtruth: Trajectory, title: str = "position error"
+) -> Figure:
+    fig = Figure(figsize=(10, 4.5), layout="constrained")
+    draw_error(fig.add_subplot(), runs, groundtruth)
+    fig.suptitle(title)
+    return fig
+
+
+def error_distribution_figure(
+    runs: Sequence[RunTrack], groundtruth: Trajectory, title: str = "position error distribution"
+) -> Figure:
+    fig = Figure(figsize=(11, 4.5), layout="constrained")
+    ax_hist, ax_cdf = fig.subplots(1, 2)
+    draw_error_distribution(ax_hist, ax_cdf, runs, groundtruth)
+    fig.suptitle(title)
+    return fig
+
+
+def sweep_figure(
+    values: Sequence[float],
+    ate_m: Sequence[float],
+    parameter: str,
+    baseline: float | None = None,
+    title: str | None = None,
+) -> Figure:
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    draw_sweep(fig.add_subplot(), values, ate_m, parameter, baseline)
+    fig.suptitle(title or f"ATE against {parameter}")
+    return fig
+
+
+# --- tables ----------------------------------------------------------------------------
+
+
+def ate_rmse(evaluation: Mapping | None) -> float:
+    """ATE position RMSE (m) of an :func:`fusion.evaluation.evaluate` result; NaN without one."""
+    if not evaluation or "ate" not in evaluation:
+        return float("nan")
+    return float(evaluation["ate"]["position_m"]["rmse"])
+
+
+def evaluation_table(evaluations: Mapping[str, Mapping | None]) -> str:
+    """A Markdown table of ATE and RPE, one row per run (``evaluate`` results by run name;
+    None: no ground truth, ``{"error": ...}``: could not be compared)."""
+    head = (
+        "| run | ATE RMSE [cm] | ATE median [cm] | ATE max [cm] | ATE rot RMSE [deg] "
+        "| RPE trans RMSE [cm] | RPE rot RMSE [deg] | matched / gt | within 10 cm |"
+    )
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, ev in evaluations.items():
+        if not ev or "ate" not in ev:
+            why = "no ground truth" if not ev else str(ev.get("error", "no evaluation"))
+            lines.append(f"| {name} | {why} |" + " |" * 7)
+            continue
+        pos, rot, rpe = ev["ate"]["position_m"], ev["ate"]["rotation_deg"], ev.get("rpe")
+        rpe_cells = (
+            f"{100 * rpe['translation_m']['rmse']:.2f} | {rpe['rotation_deg']['rmse']:.3f}"
+            if rpe
+            else "- | -"
+        )
+        recall = ev["recall"]["fractions"][0] if ev.get("recall") else float("nan")
+        lines.append(
+            f"| {name} | {100 * pos['rmse']:.2f} | {100 * pos['median']:.2f} | "
+            f"{100 * pos['max']:.2f} | {rot['rmse']:.3f} | {rpe_cells} | "
+            f"{ev['matched']} / {ev['gt_frames']} | {recall:.1%} |"
+        )
+    return "\n".join(lines)
+
+
+# --- a result folder -------------------------------------------------------------------
+
+
+def read_groundtruth(path: Path) -> Trajectory:
+    """A TUM ground-truth file, or a sequence folder's ``groundtruth.txt``."""
+    path = Path(path)
+    return read_tum_trajectory(path / "groundtruth.txt" if path.is_dir() else path)
+
+
+def plot_result(
+    result_dir: Path,
+    out_dir: Path | None = None,
+    groundtruth: Path | None = None,
+    map_path: Path | None = None,
+) -> list[Path]:
+    """Write a result folder's figures as PNGs into ``out_dir`` (default ``result_dir/plots``):
+    ``top_view.png`` and ``position.png``, and with ``groundtruth`` (a TUM file or the sequence
+    folder) also ``error.png`` and ``error_distribution.png``; ``map_path`` adds the landmarks
+    to the top view. Returns the paths written."""
+    result_dir = Path(result_dir)
+    if not result_dir.is_dir():
+        raise InputError(result_dir, "result folder not found")
+    missing = [n for n in ("metrics.json", "trajectory.txt") if not (result_dir / n).is_file()]
+    if missing:
+        raise InputError(
+            result_dir, f"not a result folder of `semfuse run` (no {' or '.join(missing)})"
+        )
+    result = read_result(result_dir)
+    gt = read_groundtruth(groundtruth) if groundtruth is not None else None
+    smap = SemanticMap.load(map_path) if map_path is not None else None
+    run = track_of_result(result)
+    name = result_dir.resolve().name
+    ate = ate_rmse(result.metrics.get("evaluation"))
+    subtitle = f"{name}: {run.name}" + (f", ATE {100 * ate:.2f} cm" if np.isfinite(ate) else "")
+    figures = {
+        "top_view": top_view_figure([run], gt, smap, f"top view - {subtitle}"),
+        "position": positions_figure([run], gt, f"position - {subtitle}"),
+    }
+    if gt is not None:
+        figures["error"] = error_figure([run], gt, f"position error - {subtitle}")
+        figures["error_distribution"] = error_distribution_figure(
+            [run], gt, f"position error distribution - {subtitle}"
+        )
+    out = Path(out_dir) if out_dir is not None else result_dir / "plots"
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for stem, fig in figures.items():
+        path = out / f"{stem}.png"
+        FigureCanvasAgg(fig)  # rendered by Agg whatever the session's backend
+        fig.savefig(path, dpi=DPI)
+        paths.append(path)
+    return paths
+
+
+# --- helpers ---------------------------------------------------------------------------
+
+
+def _colour(k: int) -> str:
+    return RUN_COLOURS[k % len(RUN_COLOURS)]
+
+
+def _broken(t: np.ndarray, *series: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Each series (N,) of the times ``t`` (N,) with a NaN inserted wherever the time jumps by
+    more than ``GAP_S`` (and 5 median steps), so that a line is not drawn across a gap."""
+    t = np.asarray(t, dtype=float)
+    gaps = np.zeros(0, dtype=np.int64)
+    if len(t) >= 3:
+        dt = np.diff(t)
+        gaps = np.flatnonzero(dt > max(GAP_S, 5 * float(np.median(dt)))) + 1
+    return tuple(np.insert(np.asarray(s, dtype=float), gaps, np.nan) for s in series)
+
+
+def _associated_errors(
+    trajectory: Trajectory, groundtruth: Trajectory, max_dt: float = MAX_DT
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (K,) into ``trajectory`` of its poses associated with the ground truth, and
+    their position errors (K,) in m."""
+    if len(trajectory) == 0 or len(groundtruth) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    i_est, i_gt = associate_trajectories(trajectory, groundtruth, max_dt)
+    err = np.linalg.norm(trajectory.poses[i_est, :3, 3] - groundtruth.poses[i_gt, :3, 3], axis=1)
+    return i_est, err
+
+
+def _scatter_fixes(ax: Axes, x: np.ndarray, y: np.ndarray, accepted: np.ndarray) -> None:
+    """Fix markers: accepted as green dots, rejected as red crosses, counted in the legend."""
+    accepted = np.asarray(accepted, dtype=bool)
+    for mask, colour, marker, what in (
+        (accepted, ACCEPTED_COLOUR, ".", "accepted"),
+        (~accepted, REJECTED_COLOUR, "x", "rejected"),
+    ):
+        if mask.any():
+            ax.scatter(
+                x[mask],
+                y[mask],
+                s=18 if marker == "." else 22,
+                c=colour,
+                marker=marker,
+                linewidths=1.0,
+                label=f"fixes {what} ({int(mask.sum())})",
+                zorder=3,
+            )
+
+
+def _error_scale(ax: Axes, err: np.ndarray) -> None:
+    """A logarithmic error axis when the largest error dwarfs the typical one."""
+    err = err[np.isfinite(err) & (err > 0)]
+    if len(err) and err.max() > LOG_RANGE * np.median(err):
+        ax.set_yscale("log")
+    else:
+        ax.set_ylim(bottom=0)

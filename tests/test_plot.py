@@ -1,0 +1,237 @@
+"""semfuse plot: a fused run of the simulated office drawn as PNGs, through the library and the
+CLI; the drawing functions plot the run's own data."""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from typer.testing import CliRunner
+
+from fusion.cli import app
+from fusion.config import load_config
+from fusion.pipeline.localize import run_sequence
+from fusion.pipeline.results import RunResult, read_result
+from fusion.plot import (
+    RunTrack,
+    ate_rmse,
+    draw_error,
+    draw_positions,
+    draw_top_view,
+    error_distribution_figure,
+    error_figure,
+    evaluation_table,
+    plot_result,
+    position_error,
+    positions_figure,
+    read_groundtruth,
+    start_time,
+    sweep_figure,
+    top_view_figure,
+    track_of_result,
+)
+from semantic.errors import InputError
+from semantic.io.trajectory import Trajectory
+from semantic.semantic_map import SemanticMap
+
+PNGS = {"top_view.png", "position.png", "error.png", "error_distribution.png"}
+
+
+@pytest.fixture(scope="module")
+def fused(office, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The result folder of a fused run of the office flight (no recording)."""
+    cfg = load_config(None, ["output.record=false"])
+    root = tmp_path_factory.mktemp("results")
+    return run_sequence(office.flight, office.map, cfg, "fused", root, progress=False).folder
+
+
+@pytest.fixture(scope="module")
+def result(fused: Path) -> RunResult:
+    return read_result(fused)
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    """Width and height from a PNG's signature and IHDR chunk (fails on anything else)."""
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    assert head[12:16] == b"IHDR"
+    return struct.unpack(">II", head[16:24])
+
+
+def _line(ax: Axes, label: str):
+    (line,) = [ln for ln in ax.get_lines() if ln.get_label() == label]
+    return line
+
+
+def _scatter(ax: Axes, prefix: str) -> np.ndarray:
+    """(K, 2) offsets of the one scatter whose label starts with ``prefix``."""
+    (points,) = [c for c in ax.collections if str(c.get_label()).startswith(prefix)]
+    return np.asarray(points.get_offsets())
+
+
+def test_plot_result_writes_the_pngs(fused: Path, office, tmp_path: Path) -> None:
+    paths = plot_result(fused, tmp_path / "plots", office.flight, office.map)
+    assert {p.name for p in paths} == PNGS
+    for path in paths:
+        assert path.parent == tmp_path / "plots"
+        width, height = _png_size(path)
+        assert 600 <= width <= 2000 and 400 <= height <= 1500, (path.name, width, height)
+        assert path.stat().st_size > 20_000  # drawn, not blank
+
+
+def test_without_groundtruth_and_map_only_the_trajectory(fused: Path) -> None:
+    paths = plot_result(fused)
+    assert {p.name for p in paths} == {"top_view.png", "position.png"}
+    assert all(p.parent == fused / "plots" and p.is_file() for p in paths)
+
+
+def test_top_view_draws_the_run_the_truth_the_fixes_and_the_landmarks(
+    result: RunResult, office
+) -> None:
+    run, gt, smap = track_of_result(result), read_groundtruth(office.flight), _map(office)
+    assert run.name == "fused (isam2)" and result.fused is not None
+    ax = Figure().add_subplot()
+    draw_top_view(ax, [run], gt, smap)
+    line = _line(ax, run.name)
+    np.testing.assert_allclose(line.get_xdata(), result.fused.poses[:, 0, 3])
+    np.testing.assert_allclose(line.get_ydata(), result.fused.poses[:, 1, 3])
+    np.testing.assert_allclose(_line(ax, "ground truth").get_xydata(), gt.poses[:, :2, 3])
+    np.testing.assert_allclose(_scatter(ax, "landmarks"), smap.positions[:, :2])
+    accepted = result.fixes.accepted
+    assert accepted.any() and (~accepted).any()  # the first fixes wait for initialisation
+    fixes_xy = result.fixes.poses[:, :2, 3]
+    np.testing.assert_allclose(_scatter(ax, "fixes accepted"), fixes_xy[accepted])
+    np.testing.assert_allclose(_scatter(ax, "fixes rejected"), fixes_xy[~accepted])
+    labels = {t.get_text() for t in ax.texts}
+    assert labels == {str(c) for c in smap.classes}  # every landmark labelled by its class
+    assert ax.get_xlabel() == "x [m]" and ax.get_legend() is not None
+
+
+def test_position_per_axis_is_the_trajectory_over_time(result: RunResult, office) -> None:
+    run, gt = track_of_result(result), read_groundtruth(office.flight)
+    axes = Figure().subplots(3, 1)
+    draw_positions(axes, [run], gt)
+    t0 = start_time([run], gt)
+    assert t0 == gt.t[0]
+    for i, ax in enumerate(axes):
+        np.testing.assert_allclose(_line(ax, run.name).get_xdata(), run.trajectory.t - t0)
+        np.testing.assert_allclose(_line(ax, run.name).get_ydata(), run.trajectory.poses[:, i, 3])
+        np.testing.assert_allclose(_line(ax, "ground truth").get_ydata(), gt.poses[:, i, 3])
+        assert ax.get_ylabel() == f"{'xyz'[i]} [m]"
+
+
+def test_error_over_time_is_the_ate_of_the_run(result: RunResult, office) -> None:
+    run, gt = track_of_result(result), read_groundtruth(office.flight)
+    t, err = position_error(run.trajectory, gt)
+    ate = ate_rmse(result.metrics["evaluation"])
+    assert np.sqrt(np.mean(err**2)) == pytest.approx(ate, rel=1e-4)
+    ax = Figure().add_subplot()
+    draw_error(ax, [run], gt)
+    line = _line(ax, run.name)
+    np.testing.assert_allclose(line.get_xdata(), t - gt.t[0])
+    np.testing.assert_allclose(line.get_ydata(), 100 * err)
+    assert ax.get_ylabel() == "position error [cm]"
+
+
+def test_status_shading_marks_dead_reckoning_and_the_time_before_initialisation() -> None:
+    t = 10.0 + 0.1 * np.arange(30)
+    poses = np.tile(np.eye(4), (30, 1, 1))
+    poses[:, 0, 3] = 0.01 * np.arange(30)
+    status = np.array(["fused"] * 10 + ["imu_range_only"] * 10 + ["fused"] * 10)
+    empty = Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+    run = RunTrack("run", Trajectory(t, poses), status, empty, np.zeros(0, bool))
+    gt = Trajectory(9.0 + 0.1 * np.arange(41), np.tile(np.eye(4), (41, 1, 1)))
+    ax = Figure().add_subplot()
+    draw_error(ax, [run], gt)
+    spans = sorted(p.get_x() for p in ax.patches if p.get_width())
+    widths = sorted(round(p.get_width(), 6) for p in ax.patches if p.get_width())
+    assert spans == pytest.approx([0.0, 2.0])  # from the truth's start, and at the 11th pose
+    assert widths == pytest.approx([1.0, 1.0])
+    legends = [c for c in ax.get_children() if type(c).__name__ == "Legend"]
+    texts = {t.get_text() for leg in legends for t in leg.get_texts()}
+    assert {"not initialised", "dead reckoning (IMU + range)", "run"} <= texts
+
+
+def test_a_gap_breaks_the_line() -> None:
+    t = np.r_[np.arange(10) * 0.1, 5.0 + np.arange(10) * 0.1]
+    poses = np.tile(np.eye(4), (20, 1, 1))
+    empty = Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+    run = RunTrack("run", Trajectory(t, poses), None, empty, np.zeros(0, bool))
+    ax = Figure().add_subplot()
+    draw_top_view(ax, [run])
+    x = _line(ax, "run").get_xdata()
+    assert len(x) == 21 and np.isnan(x[10]) and np.isfinite(np.delete(x, 10)).all()
+
+
+def test_semantic_and_never_initialised_runs(result: RunResult, office) -> None:
+    gt, smap = read_groundtruth(office.flight), _map(office)
+    metrics = {k: v for k, v in result.metrics.items() if k != "fused"}
+    semantic = track_of_result(replace(result, fused=None, metrics=metrics))
+    assert semantic.name == "semantic fixes" and semantic.status is None
+    np.testing.assert_array_equal(semantic.trajectory.t, result.fixes.t)
+    lost = track_of_result(replace(result, fused=None))  # estimates.txt never written
+    assert lost.name == "fused (isam2)" and len(lost.trajectory) == 0
+    for runs in ([semantic], [lost], [lost, semantic]):
+        figures = [
+            top_view_figure(runs, gt, smap),
+            positions_figure(runs, gt),
+            error_figure(runs, gt),
+            error_distribution_figure(runs, gt),
+        ]
+        for fig in figures:
+            FigureCanvasAgg(fig).draw()  # renders without error
+
+
+def test_sweep_figure_and_table() -> None:
+    values, ates = [0.01, 0.03, 0.1, 1.0], [0.02, 0.01, 0.015, 0.03]
+    fig = sweep_figure(values, ates, "range_sigma [m]", baseline=0.03)
+    (ax,) = fig.axes
+    line = _line(ax, "ATE RMSE")
+    np.testing.assert_allclose(line.get_xdata(), values)
+    np.testing.assert_allclose(line.get_ydata(), 100 * np.array(ates))
+    np.testing.assert_allclose(_line(ax, "best: 0.03").get_xydata(), [[0.03, 1.0]])
+    assert ax.get_xscale() == "log" and ax.get_xlabel() == "range_sigma [m]"
+
+    stats = {"rmse": 0.0123, "mean": 0.01, "median": 0.011, "std": 0.001, "max": 0.05}
+    ev = {
+        "ate": {"poses": 9, "position_m": stats, "rotation_deg": stats},
+        "rpe": None,
+        "recall": {"fractions": [0.9, 1.0]},
+        "matched": 9,
+        "gt_frames": 10,
+    }
+    table = evaluation_table({"a": ev, "b": None, "c": {"error": "no common times"}})
+    lines = table.splitlines()
+    assert len(lines) == 5 and all(ln.count("|") == lines[0].count("|") for ln in lines)
+    assert "| a | 1.23 | 1.10 | 5.00 |" in lines[2] and "9 / 10 | 90.0% |" in lines[2]
+    assert "no ground truth" in lines[3] and "no common times" in lines[4]
+
+
+def test_cli_plot(fused: Path, office, tmp_path: Path) -> None:
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    args = ["plot", str(fused), "-g", str(office.flight / "groundtruth.txt"), "-m", str(office.map)]
+    result = runner.invoke(app, [*args, "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert result.output.count("wrote ") == 4
+    assert {p.name for p in out.iterdir()} == PNGS
+    bad = runner.invoke(app, ["plot", str(office.flight)])
+    assert bad.exit_code == 1
+    assert "not a result folder" in bad.output and "Traceback" not in bad.output
+
+
+def test_not_a_result_folder(tmp_path: Path, office) -> None:
+    with pytest.raises(InputError, match="result folder not found"):
+        plot_result(tmp_path / "absent")
+    with pytest.raises(InputError, match="not a result folder"):
+        plot_result(office.flight)
+
+
+def _map(office) -> SemanticMap:
+    return SemanticMap.load(office.map)
