@@ -118,7 +118,9 @@ def simulate(
 @app.command()
 @one_line_errors
 def info(
-    path: Annotated[Path, typer.Argument(help="A sequence folder or a semantic map (.npz).")],
+    path: Annotated[
+        Path, typer.Argument(help="A sequence folder, a ROS 2 bag, or a semantic map (.npz).")
+    ],
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
@@ -155,7 +157,7 @@ def map_command(
 @app.command()
 @one_line_errors
 def run(
-    sequence: Annotated[Path, typer.Argument(help="A sequence folder to localize.")],
+    sequence: Annotated[Path, typer.Argument(help="A sequence folder or ROS 2 bag to localize.")],
     map_path: Annotated[Path, typer.Option("--map", "-m", help="Semantic map (.npz).")],
     mode: Annotated[
         str, typer.Option(help="'fused' (estimator) or 'semantic' (front-end fixes only).")
@@ -213,6 +215,130 @@ def eval_command(
     typer.echo(format_report(result))
     if json_out is not None:
         json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+
+
+@app.command("plot")
+@one_line_errors
+def plot_command(
+    result: Annotated[Path, typer.Argument(help="A result folder (e.g. results/latest).")],
+    groundtruth: Annotated[
+        Path | None,
+        typer.Option("--groundtruth", "-g", help="Ground truth: a TUM file or the sequence."),
+    ] = None,
+    map_path: Annotated[
+        Path | None, typer.Option("--map", "-m", help="Semantic map (.npz): landmarks shown.")
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="PNG folder; default RESULT/plots.")
+    ] = None,
+) -> None:
+    """Draw a run as PNGs: top view over the map, position per axis, error and its spread."""
+    from fusion.plot import plot_result
+
+    for path in plot_result(result, output, groundtruth, map_path):
+        typer.echo(f"wrote {path}")
+
+
+@app.command("tune")
+@one_line_errors
+def tune_command(
+    sequences: Annotated[
+        list[str], typer.Argument(help="SEQ:MAP (a sequence folder and its map), or SEQ and --map.")
+    ],
+    space: Annotated[
+        Path | None, typer.Option(help="Search-space YAML; default configs/tune/space.yaml.")
+    ] = None,
+    trials: Annotated[int, typer.Option("--trials", "-n", min=1, help="Trials to run.")] = 50,
+    rpe_weight: Annotated[
+        float, typer.Option(min=0.0, help="Objective: ATE RMSE + W * RPE(1 s) RMSE (m).")
+    ] = 1.0,
+    map_path: Annotated[
+        Path | None, typer.Option("--map", "-m", help="Map of the sequences given without :MAP.")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the sampler (TPE).")] = 0,
+    ray: Annotated[
+        str | None,
+        typer.Option(help="Trials on Ray: ADDRESS, 'auto' or 'local' (needs the 'ray' extra)."),
+    ] = None,
+    storage: Annotated[
+        str | None,
+        typer.Option(help="Optuna storage URL to keep and resume the study (sqlite:///f.db)."),
+    ] = None,
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Folder for trials.txt, trials.json, best.yaml.")
+    ] = Path("results/tune"),
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Search the fusion noise settings over sequences (Optuna); writes the best as a config."""
+    import optuna
+
+    from fusion.tune import (
+        DEFAULT_SPACE,
+        format_table,
+        load_space,
+        sequence_pairs,
+        tune,
+        write_results,
+    )
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # the table says it all
+    pairs = sequence_pairs(sequences, map_path)
+    search = load_space(space or DEFAULT_SPACE)
+    cfg = _config(config, set_)
+    result = tune(pairs, search, cfg, trials, rpe_weight, seed, ray, storage, progress=True)
+    written = write_results(result, output)
+    typer.echo(format_table(result))
+    if result.best is None:
+        raise SemfuseError(f"no trial completed (see {written[0]})")
+    typer.echo(f"best {result.best.summary()}\nwrote " + ", ".join(str(p) for p in written))
+
+
+@app.command()
+@one_line_errors
+def convert(
+    bag: Annotated[Path, typer.Argument(help="A ROS 2 bag: folder, .db3 or .mcap.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Sequence folder to write.")],
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Convert a ROS 2 bag into the sequence format (topics from reader.bag, else guessed)."""
+    from fusion.convert import convert_bag
+
+    folder = convert_bag(bag, output, _config(config, set_).reader)
+    typer.echo(f"wrote {folder}")
+
+
+@app.command()
+@one_line_errors
+def export(
+    folder: Annotated[Path, typer.Argument(help="A result folder, or a sequence to export.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Bag folder to write.")],
+    storage: Annotated[str, typer.Option(help="'sqlite3' or 'mcap'.")] = "sqlite3",
+    image_encoding: Annotated[
+        str, typer.Option(help="Sequences: colour as bgr8, rgb8, jpeg or png.")
+    ] = "bgr8",
+    depth_encoding: Annotated[
+        str, typer.Option(help="Sequences: depth as 16UC1, mono16, 32FC1 or compressedDepth.")
+    ] = "16UC1",
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Write a ROS 2 bag: a run's results (nav_msgs/Path, PoseWithCovarianceStamped) for RViz,
+    or a sequence (images, CameraInfo, Imu, Range, ground truth, detections)."""
+    from fusion.convert import export_folder
+
+    choices = {
+        "--storage": (storage, ("sqlite3", "mcap")),
+        "--image-encoding": (image_encoding, ("bgr8", "rgb8", "jpeg", "png")),
+        "--depth-encoding": (depth_encoding, ("16UC1", "mono16", "32FC1", "compressedDepth")),
+    }
+    for hint, (value, allowed) in choices.items():
+        if value not in allowed:
+            raise typer.BadParameter(f"must be one of {', '.join(allowed)}", param_hint=hint)
+    reader = _config(config, set_).reader
+    bag = export_folder(folder, output, storage, image_encoding, depth_encoding, reader)  # type: ignore[arg-type]
+    typer.echo(f"wrote {bag}")
 
 
 if __name__ == "__main__":
