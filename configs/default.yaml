@@ -186,6 +186,7 @@ fusion:
     chi2: 22.46  # accept a fix below this squared Mahalanobis distance (6 dof, 0.999)
     relocalize_fixes: 4  # consistent rejected fixes that trigger a re-localization (-)
     relocalize_window: 2.0  # they must fall within (s)
+    relocalize_min_span: 1.0  # and span at least this long (s): a mismatch repeated over a few frames must not move a well-supported estimate
     consistency_position: 0.25  # rejected fixes agree when their motion-corrected poses differ less (m)
     consistency_angle: 10.0  # and less than this (deg)
   init:

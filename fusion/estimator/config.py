@@ -31,6 +31,12 @@ class GateConfig(StrictModel):
         4, ge=2, description="consistent rejected fixes that trigger a re-localization (-)"
     )
     relocalize_window: float = Field(2.0, gt=0, description="they must fall within (s)")
+    relocalize_min_span: float = Field(
+        1.0,
+        ge=0,
+        description="and span at least this long (s): a mismatch repeated over a few frames "
+        "must not move a well-supported estimate",
+    )
     consistency_position: float = Field(
         0.25,
         gt=0,
@@ -83,6 +89,7 @@ class FusionConfig(StrictModel):
     robust_threshold: float = Field(2.5, gt=0, description="robust loss scale (std devs)")
     gate: GateConfig = GateConfig()
     init: InitConfig = InitConfig()
+    use_rangefinder: bool = Field(True, description="fuse the rangefinder (off: for comparison)")
     range_sigma: float = Field(0.03, gt=0, description="rangefinder noise std (m)")
     range_loss_threshold: float = Field(2.0, gt=0, description="Huber threshold (std devs)")
     range_max_tilt_deg: float = Field(35.0, gt=0, le=90, description="beam tilt beyond: unused")

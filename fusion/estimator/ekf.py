@@ -300,7 +300,8 @@ class EkfEstimator:
 
     def _propagate(self, frame: FrameInput) -> None:
         """To the frame time, applying each range reading at its own time on the way."""
-        ranges = frame.ranges if self.calibration.rangefinder is not None else None
+        use = self.calibration.rangefinder is not None and self.config.use_rangefinder
+        ranges = frame.ranges if use else None
         if frame.imu is not None:
             if self._noise is None:
                 raise ConfigError(

@@ -59,17 +59,22 @@ class FixGate:
         return GateDecision(False, d2, relocalize)
 
     def _agree(self) -> bool:
+        """Enough rejected fixes in the window need the latest one's correction, over a long
+        enough span."""
         if len(self._rejected) < self.cfg.relocalize_fixes:
             return False
-        recent = [D for _, D in list(self._rejected)[-self.cfg.relocalize_fixes :]]
-        ref = recent[-1]
-        for D in recent[:-1]:
-            if np.linalg.norm(D[:3, 3] - ref[:3, 3]) > self.cfg.consistency_position:
-                return False
-            angle = np.rad2deg(rotation_angle(D[:3, :3].T @ ref[:3, :3]))
-            if angle > self.cfg.consistency_angle:
-                return False
-        return True
+        ref = self._rejected[-1][1]
+        times = [t for t, D in self._rejected if self._same_correction(D, ref)]
+        return (
+            len(times) >= self.cfg.relocalize_fixes
+            and times[-1] - times[0] >= self.cfg.relocalize_min_span
+        )
+
+    def _same_correction(self, D: np.ndarray, ref: np.ndarray) -> bool:
+        if np.linalg.norm(D[:3, 3] - ref[:3, 3]) > self.cfg.consistency_position:
+            return False
+        angle = np.rad2deg(rotation_angle(D[:3, :3].T @ ref[:3, :3]))
+        return angle <= self.cfg.consistency_angle
 
     def reset(self) -> None:
         self._rejected.clear()

@@ -121,7 +121,7 @@ class Isam2Estimator:
 
     def _step(self, frame: FrameInput, started: float) -> Estimate:
         event = ""
-        if frame.ranges is not None:
+        if frame.ranges is not None and self.cfg.use_rangefinder:
             self._pending_ranges += list(zip(frame.ranges.t, frame.ranges.range, strict=True))
         if frame.accel is not None and len(frame.accel):
             self._pending_accel.append(frame.accel.accel.mean(axis=0))
@@ -158,14 +158,6 @@ class Isam2Estimator:
                 self._initialise(frame.fix, frame, velocity, keep_bias=True)
                 self.initializer.reset()
                 return self._estimate(frame.timestamp, True, d2, started, "re-localized")
-            lost = frame.timestamp - self._last_accepted > self.cfg.gate.relocalize_window
-            if not accepted and lost:
-                # Lost (a divergence drifts too fast for the rejected fixes to agree on one
-                # correction): start over from consistent fixes, as at start-up.
-                start = self.initializer.add(frame.fix)
-                if start is not None:
-                    self._initialise(start, frame)
-                    return self._estimate(frame.timestamp, True, d2, started, "re-initialised")
         due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
         if accepted or due or self._params is None:
             try:

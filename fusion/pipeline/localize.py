@@ -67,6 +67,7 @@ def run_sequence(
         cfg.reader.max_association_dt,
         cfg.reader.groundtruth_max_gap,
         cfg.reader.camera,
+        cfg.reader.bag,
     )
     smap = SemanticMap.load(map_path)
     localizer = SemanticLocalizer(smap, sequence.calibration, cfg.frontend)

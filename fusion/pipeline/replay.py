@@ -9,6 +9,7 @@ few more frames because the prediction narrows the candidates.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -29,7 +30,8 @@ from fusion.pipeline.localize import (
     smoothed_output,
     start_frame,
 )
-from semantic.io import Trajectory, open_sequence
+from semantic.detect import Detector
+from semantic.io import SequenceReader, Trajectory, open_sequence
 from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult
 from semantic.semantic_map import SemanticMap
@@ -72,17 +74,27 @@ class Replay:
 
 
 def frontend_pass(
-    sequence_path: Path, map_path: Path, cfg: Config, progress: bool = False
+    sequence_path: Path,
+    map_path: Path,
+    cfg: Config,
+    progress: bool = False,
+    wrap_detector: Callable[[Detector, SequenceReader], Detector] | None = None,
 ) -> FrontendPass:
-    """Read a sequence and localize each frame against the map on its own."""
+    """Read a sequence and localize each frame against the map on its own.
+
+    ``wrap_detector`` may replace the sequence's detector (e.g. by a :class:`NoisyDetector`
+    around it)."""
     sequence = open_sequence(
         sequence_path,
         cfg.reader.max_association_dt,
         cfg.reader.groundtruth_max_gap,
         cfg.reader.camera,
+        cfg.reader.bag,
     )
     localizer = SemanticLocalizer(SemanticMap.load(map_path), sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)
+    if wrap_detector is not None:
+        detector = wrap_detector(detector, sequence)
     inputs, results = [], []
     for frame in tqdm(
         sequence, total=len(sequence), desc="front-end", unit="frame", disable=not progress

@@ -6,6 +6,7 @@ from semantic.detect.base import Detector, ModelFormatError
 from semantic.detect.factory import create_detector, model_layout
 from semantic.detect.fastestdet import FastestDetDetector
 from semantic.detect.nms import nms_classwise
+from semantic.detect.noise import NoisyDetector
 from semantic.detect.onnx_model import OnnxModel, load_onnx_model
 from semantic.detect.replay import ReplayDetector
 from semantic.detect.yolo import Letterbox, YoloDetector
@@ -15,6 +16,7 @@ __all__ = [
     "FastestDetDetector",
     "Letterbox",
     "ModelFormatError",
+    "NoisyDetector",
     "OnnxModel",
     "ReplayDetector",
     "YoloDetector",
