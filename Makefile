@@ -53,8 +53,9 @@ test: dev
 lint: dev
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
 
-bench: dev
-	$(VENV)/bin/python benchmarks/bench_simulator.py
+# The benchmark suite: bench/results.md, bench/results.json and plots (QUICK=1: under 5 min).
+bench: setup
+	$(VENV)/bin/semfuse bench -o bench $(if $(QUICK),--quick)
 
 clean:
 	rm -rf $(VENV) out results .pytest_cache

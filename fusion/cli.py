@@ -341,5 +341,34 @@ def export(
     typer.echo(f"wrote {bag}")
 
 
+@app.command("bench")
+@one_line_errors
+def bench_command(
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Folder for results.md, results.json, plots.")
+    ] = Path("bench"),
+    quick: Annotated[
+        bool, typer.Option(help="Fewer seeds and shorter runs: every table in under 5 min.")
+    ] = False,
+    work: Annotated[
+        Path | None,
+        typer.Option(help="Keep the simulated sequences here (reused on the next run)."),
+    ] = None,
+    section: Annotated[
+        list[str] | None,
+        typer.Option(help="Only these: accuracy, construction_site, real, speed (repeatable)."),
+    ] = None,
+) -> None:
+    """Run the benchmark suite: accuracy and robustness tables, real data, speed and scaling."""
+    from fusion.bench.suite import SECTIONS, run_bench
+
+    chosen = tuple(section or SECTIONS)
+    unknown = [s for s in chosen if s not in SECTIONS]
+    if unknown:
+        raise typer.BadParameter(f"unknown section {unknown[0]!r}", param_hint="--section")
+    run_bench(output, quick, work=work, sections=chosen, progress=typer.echo)
+    typer.echo(f"wrote {output / 'results.md'} and {output / 'results.json'}")
+
+
 if __name__ == "__main__":
     app()

@@ -1,0 +1,299 @@
+"""Accuracy and robustness: estimators side by side on the same seeded flights.
+
+Each flight's front-end runs once (:func:`fusion.pipeline.replay.frontend_pass`); the
+estimators and their variants are replayed over the same fixes, so differences between them
+are the estimators', not the sensor noise's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fusion.bench.data import flight, world_map
+from fusion.config import Config, load_config
+from fusion.estimator.config import FalseFixes, FusionConfig
+from fusion.evaluation import EvaluationError, evaluate
+from fusion.metrics import pose_errors
+from fusion.pipeline.localize import FalseFixInjector, fixes_evaluation, make_estimator
+from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
+from fusion.synthetic import synthetic_run
+from semantic.detect import NoisyDetector
+from semantic.io import Trajectory
+
+WORLDS = ("office", "living_room", "construction_site")
+ESTIMATORS = ("semantic", "ekf", "isam2", "isam2_smoothed")
+FALSE_RATES = (0.0, 0.1, 0.3, 0.5, 0.7)
+DETECTOR_NOISE = (  # miss rate, false positives per frame, corner jitter (fraction of size)
+    (0.0, 0.0, 0.0),
+    (0.2, 0.5, 0.05),
+    (0.4, 1.0, 0.10),
+)
+RECOVERY_ERROR = 0.25  # m: "recovered" after a kidnap once the error stays below this
+
+
+def _scores(evaluation: dict | None) -> dict:
+    """The figures a table shows, from an evaluation (None where there is nothing to score)."""
+    if not evaluation or "ate" not in evaluation:
+        return {"ate_m": None, "ate_deg": None, "rpe_m": None, "rpe_deg": None, "recall": None}
+    rpe = evaluation.get("rpe") or {}
+    return {
+        "ate_m": evaluation["ate"]["position_m"]["rmse"],
+        "ate_deg": evaluation["ate"]["rotation_deg"]["rmse"],
+        "rpe_m": (rpe.get("translation_m") or {}).get("rmse"),
+        "rpe_deg": (rpe.get("rotation_deg") or {}).get("rmse"),
+        "recall": dict(
+            zip(
+                (f"{x:g}" for x in evaluation["recall"]["thresholds_m"]),
+                evaluation["recall"]["fractions"],
+                strict=True,
+            )
+        ),
+    }
+
+
+def semantic_scores(fp: FrontendPass, false_fixes: FalseFixes | None = None) -> dict:
+    """Semantic-only output (each frame's fix on its own), false fixes injected if given."""
+    results = fp.results
+    if false_fixes is not None and false_fixes.rate:
+        inject = FalseFixInjector(false_fixes)
+        results = [inject(r) if r.localized else r for r in results]
+    sem = fp.semantic_metrics.get("semantic", {})
+    out = _scores(fixes_evaluation(results, fp.groundtruth))
+    out.update(
+        localized=sem.get("localized_fraction"),
+        wrong_fix_rate=sem.get("wrong_fix_fraction"),
+    )
+    return out
+
+
+def fused_scores(fp: FrontendPass, fusion: FusionConfig) -> dict[str, dict]:
+    """iSAM2 online and smoothed (or the EKF) over the pass, keyed by estimator name."""
+    run = replay(fp, fusion)
+    frames = max(run.metrics["frames"], 1)
+    online = _scores(run.metrics["evaluation"])
+    online["with_estimate"] = run.metrics.get("frames_with_estimate", 0) / frames
+    online["update_ms"] = run.metrics.get("update_ms")
+    if fusion.estimator == "ekf":
+        return {"ekf": online}
+    smoothed = _scores(run.metrics["smoothed_evaluation"])
+    smoothed["with_estimate"] = online["with_estimate"]
+    return {"isam2": online, "isam2_smoothed": smoothed}
+
+
+def all_estimators(fp: FrontendPass, fusion: FusionConfig) -> dict[str, dict]:
+    out = {"semantic": semantic_scores(fp, fusion.false_fixes)}
+    out.update(fused_scores(fp, fusion.model_copy(update={"estimator": "ekf"})))
+    out.update(fused_scores(fp, fusion.model_copy(update={"estimator": "isam2"})))
+    return out
+
+
+def summarise(runs: list[dict[str, dict]]) -> dict[str, dict]:
+    """Median and min-max over seeds of every figure, per estimator."""
+    out: dict[str, dict] = {}
+    for name in runs[0]:
+        fields: dict[str, dict] = {}
+        for key in ("ate_m", "ate_deg", "rpe_m", "rpe_deg", "localized", "wrong_fix_rate"):
+            values = [r[name].get(key) for r in runs if r[name].get(key) is not None]
+            if values:
+                fields[key] = {
+                    "median": float(np.median(values)),
+                    "min": float(np.min(values)),
+                    "max": float(np.max(values)),
+                    "n": len(values),
+                }
+        recalls = [r[name]["recall"] for r in runs if r[name].get("recall")]
+        if recalls:
+            for threshold in recalls[0]:
+                values = [rc[threshold] for rc in recalls]
+                fields[f"recall_{threshold}"] = {
+                    "median": float(np.median(values)),
+                    "min": float(np.min(values)),
+                    "max": float(np.max(values)),
+                    "n": len(values),
+                }
+        with_estimate = [r[name]["with_estimate"] for r in runs if "with_estimate" in r[name]]
+        if with_estimate:
+            fields["with_estimate"] = {"median": float(np.median(with_estimate))}
+        out[name] = fields
+    return out
+
+
+def kidnap_recovery(run: Replay, groundtruth: Trajectory, kidnap_t: float) -> float | None:
+    """Seconds from the kidnap until the error is under RECOVERY_ERROR for good (None: never)."""
+    est = run.trajectory
+    T_gt, ok = groundtruth.interpolate(est.t, 0.05)
+    err = np.linalg.norm(est.poses[:, :3, 3] - T_gt[:, :3, 3], axis=1)
+    after = (est.t >= kidnap_t) & ok
+    if not after.any():
+        return None
+    bad = np.flatnonzero(after & (err >= RECOVERY_ERROR))
+    last_bad = est.t[bad[-1]] if len(bad) else kidnap_t
+    return float(last_bad - kidnap_t) if last_bad < est.t[-1] else None
+
+
+def window_errors(run: Replay, groundtruth: Trajectory, t0: float, t1: float) -> dict:
+    """Position/rotation RMSE of the online estimate inside [t0, t1] (the aggressive part)."""
+    est = run.trajectory
+    inside = (est.t >= t0) & (est.t <= t1)
+    T_gt, ok = groundtruth.interpolate(est.t[inside], 0.05)
+    if not ok.any():
+        return {}
+    pos, rot = pose_errors(est.poses[inside][ok], T_gt[ok])
+    return {"ate_m": float(np.sqrt(np.mean(pos**2))), "ate_deg": float(np.sqrt(np.mean(rot**2)))}
+
+
+def long_run(duration: float, seed: int = 7) -> dict:
+    """A long flight with synthetic fixes (no rendering): does accuracy hold over time?"""
+    data = synthetic_run(duration=duration, seed=seed)
+    out = {"duration_s": duration, "frames": len(data.inputs), "kind": "synthetic fixes"}
+    for name in ("isam2", "ekf"):
+        est = make_estimator(Config(fusion=FusionConfig(estimator=name)), data.calibration)
+        poses, times = [], []
+        for frame in data.inputs:
+            e = est.process(frame)
+            if e.T_world_camera is not None:
+                poses.append(e.T_world_camera)
+                times.append(e.timestamp)
+        t = np.array(times)
+        truth = Trajectory(np.array([f.timestamp for f in data.inputs]), data.truth)
+        try:
+            ev = evaluate(Trajectory(t, np.array(poses)), truth)
+        except EvaluationError as exc:
+            out[name] = {"error": str(exc)}
+            continue
+        first, last = t < t[0] + 60, t > t[-1] - 60
+        T_gt, _ = truth.interpolate(t, 0.05)
+        err = np.linalg.norm(np.array(poses)[:, :3, 3] - T_gt[:, :3, 3], axis=1)
+        out[name] = _scores(ev) | {
+            "first_minute_rmse_m": float(np.sqrt(np.mean(err[first] ** 2))),
+            "last_minute_rmse_m": float(np.sqrt(np.mean(err[last] ** 2))),
+        }
+    return out
+
+
+def accuracy_section(work: Path, quick: bool) -> dict:
+    """Every accuracy and robustness table of the suite; figures per world, variant, sweep."""
+    seeds = (2,) if quick else (2, 3, 4)
+    duration = 10.0 if quick else 30.0
+    base = load_config()
+    out: dict = {"seeds": list(seeds), "flight_s": duration, "worlds": {}}
+    passes: dict[tuple[str, int], FrontendPass] = {}
+    for world in WORLDS:
+        data = world_map(work, world)
+        if data.map is None:
+            out["worlds"][world] = {"map_error": data.map_error}
+            continue
+        runs = []
+        for seed in seeds:
+            fp = frontend_pass(flight(work, world, seed, duration), data.map, base)
+            passes[(world, seed)] = fp
+            runs.append(all_estimators(fp, base.fusion))
+        out["worlds"][world] = {"per_seed": runs, "summary": summarise(runs)}
+    office = world_map(work, "office").map
+    office_passes = [passes[("office", s)] for s in seeds]
+
+    variants: dict[str, dict] = {}
+    for label, overrides in (
+        ("no descriptors", ["frontend.matching.use_descriptors=false"]),
+        ("no ICP refinement", ["frontend.use_icp=false"]),
+    ):
+        cfg = load_config(None, overrides)
+        runs = [
+            all_estimators(
+                frontend_pass(flight(work, "office", s, duration), office, cfg), cfg.fusion
+            )
+            for s in seeds
+        ]
+        variants[label] = summarise(runs)
+    no_range = base.fusion.model_copy(update={"use_rangefinder": False})
+    variants["no rangefinder"] = summarise([all_estimators(fp, no_range) for fp in office_passes])
+    variants["all on"] = out["worlds"]["office"]["summary"]
+    out["office_variants"] = variants
+
+    sweep: dict[str, dict] = {}
+    for rate in FALSE_RATES:
+        runs = []
+        for k, fp in enumerate(office_passes):
+            fusion = base.fusion.model_copy(
+                update={"false_fixes": FalseFixes(rate=rate, seed=k + 1)}
+            )
+            runs.append(all_estimators(fp, fusion))
+        sweep[f"{rate:g}"] = summarise(runs)
+    out["false_fix_sweep"] = sweep
+
+    noise: dict[str, dict] = {}
+    for miss, fp_rate, jitter in DETECTOR_NOISE:
+
+        def wrap(detector, sequence, miss=miss, fp_rate=fp_rate, jitter=jitter):
+            cam = sequence.calibration.camera
+            return NoisyDetector(detector, (cam.width, cam.height), miss, fp_rate, jitter, seed=5)
+
+        runs = [
+            all_estimators(
+                frontend_pass(flight(work, "office", s, duration), office, base, False, wrap),
+                base.fusion,
+            )
+            for s in seeds
+        ]
+        noise[f"miss {miss:g}, false positives {fp_rate:g}/frame, jitter {jitter:g}"] = summarise(
+            runs
+        )
+    out["detector_noise_sweep"] = noise
+
+    out["scenarios"] = scenarios(work, office, office_passes[0], duration, quick)
+    return out
+
+
+def scenarios(work: Path, office: Path, fp: FrontendPass, duration: float, quick: bool) -> dict:
+    """Aggressive rotation segment, kidnap recovery, long run."""
+    base = load_config()
+    traj = base.simulation.trajectory
+    t0 = fp.inputs[0].timestamp + (traj.aggressive_at or 0.4 * duration)
+    t1 = t0 + traj.aggressive_duration
+    aggressive = {"window_s": [t0 - fp.inputs[0].timestamp, t1 - fp.inputs[0].timestamp]}
+    for name in ("ekf", "isam2"):
+        run = replay(fp, base.fusion.model_copy(update={"estimator": name}))
+        aggressive[name] = window_errors(run, fp.groundtruth, t0, t1)
+    kidnap_at = duration / 2 + 1.0
+    kid_fp = frontend_pass(flight(work, "office", 9, duration, kidnap_at), office, base)
+    kidnap: dict = {"kidnap_at_s": kidnap_at}
+    for name in ("ekf", "isam2"):
+        run = replay(kid_fp, base.fusion.model_copy(update={"estimator": name}))
+        t_kid = kid_fp.inputs[0].timestamp + kidnap_at
+        kidnap[name] = {
+            "recovery_s": kidnap_recovery(run, kid_fp.groundtruth, t_kid),
+            "events": run.metrics["events"][:6],
+        }
+    return {
+        "aggressive": aggressive,
+        "kidnap": kidnap,
+        "long_run": long_run(120.0 if quick else 600.0),
+    }
+
+
+def site_with_known_start(work: Path, quick: bool) -> dict:
+    """The construction site from a surveyed take-off pad: no semantic support after it, so
+    every frame must say "IMU/range only" with a covariance that grows."""
+    data = world_map(work, "construction_site")
+    if data.map is None:
+        return {"map_error": data.map_error}
+    fp = frontend_pass(
+        flight(work, "construction_site", 2, 10.0 if quick else 30.0), data.map, load_config()
+    )
+    cfg = load_config(None, ["fusion.init.start_from_groundtruth=true"]).fusion
+    out: dict = {"localized_frames": sum(r.localized for r in fp.results)}
+    gt, ok = fp.groundtruth_at_frames
+    for name in ("isam2", "ekf"):
+        run = replay(fp, cfg.model_copy(update={"estimator": name}))
+        rows = []
+        for k in range(0, len(run.estimates), 30):
+            e = run.estimates[k]
+            if e.T_world_camera is None or not ok[k]:
+                continue
+            sd = float(np.sqrt(np.trace(e.covariance[3:, 3:])))
+            err = float(np.linalg.norm(e.T_world_camera[:3, 3] - gt[k][:3, 3]))
+            rows.append((e.timestamp - fp.inputs[0].timestamp, e.status.value, err, sd))
+        out[name] = {"status": run.metrics["status"], "samples": rows}
+    return out

@@ -1,0 +1,265 @@
+"""The suite's outputs: a stamp (machine, versions, commit), results.md tables and PNG plots."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+from datetime import UTC, datetime
+from importlib.metadata import version
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from semantic import __version__  # noqa: E402
+
+PACKAGES = ("gtsam", "open3d", "onnxruntime", "numpy", "rerun-sdk", "opencv-python-headless")
+ESTIMATOR_LABELS = {
+    "semantic": "semantic only",
+    "ekf": "EKF",
+    "isam2": "iSAM2 (online)",
+    "isam2_smoothed": "iSAM2 (smoothed)",
+}
+# The seed paper (YOLOv8 + object graphs + ICP on an RK3588), measured on its own data.
+PAPER = {
+    "office": "0.6 m ATE, 82 % local accuracy",
+    "living_room": "0.95 m ATE, 70 % local accuracy",
+    "construction_site": "failed (too few objects)",
+}
+PAPER_REAL = "~10 cm mean error in a real room"
+GOALS = {"office_ate_m": 0.03, "office_ate_50pct_false_m": 0.10}
+
+
+def stamp(repo: Path) -> dict:
+    commit = subprocess.run(
+        ["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    return {
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": commit + ("+changes" if dirty else "") if commit else "unknown",
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
+        "python": platform.python_version(),
+        "versions": {"semfuse": __version__} | {p: version(p) for p in PACKAGES},
+    }
+
+
+def _cm(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.2f}"
+
+
+def _cell(fields: dict, key: str, scale: float = 1.0, digits: int = 2) -> str:
+    """'median [min-max]' of a summarised figure, scaled (e.g. 100: m to cm)."""
+    f = fields.get(key)
+    if not f:
+        return "-"
+    med, lo, hi = (scale * f[k] for k in ("median", "min", "max"))
+    if f.get("n", 1) == 1:
+        return f"{med:.{digits}f}"
+    return f"{med:.{digits}f} [{lo:.{digits}f}-{hi:.{digits}f}]"
+
+
+def estimator_table(summary: dict, paper: str | None = None) -> list[str]:
+    head = (
+        "| estimator | ATE (cm) | ATE (deg) | RPE 1 s (cm) | RPE 1 s (deg) | recall 10 cm "
+        "| recall 25 cm | localized / with estimate | wrong fixes |"
+    )
+    if paper is not None:
+        head += " seed paper (other data) |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, label in ESTIMATOR_LABELS.items():
+        if name not in summary:
+            continue
+        f = summary[name]
+        share = f.get("localized") or f.get("with_estimate")
+        share_text = "-" if not share else f"{100 * share['median']:.0f} %"
+        row = (
+            f"| {label} | {_cell(f, 'ate_m', 100)} | {_cell(f, 'ate_deg')} | "
+            f"{_cell(f, 'rpe_m', 100)} | {_cell(f, 'rpe_deg')} | "
+            f"{_cell(f, 'recall_0.1', 100, 0)} % | {_cell(f, 'recall_0.25', 100, 0)} % | "
+            f"{share_text} | {_cell(f, 'wrong_fix_rate', 100, 1)} % |"
+        )
+        if paper is not None:
+            row += f" {paper if name == 'isam2' else ''} |"
+        lines.append(row)
+    return lines
+
+
+def accuracy_markdown(acc: dict) -> list[str]:
+    seeds = ", ".join(map(str, acc["seeds"]))
+    md = [
+        "## Accuracy and robustness",
+        "",
+        f"Simulated flights of {acc['flight_s']:g} s at 30 Hz, 640x480, seeds {seeds}; "
+        "median [min-max] over seeds. Every estimator runs on the same front-end fixes. "
+        "iSAM2 (online) is the pose at each frame as it is output; iSAM2 (smoothed) the same "
+        "poses revised by later data within the smoother's window (`smoothed.txt`). The seed "
+        "paper's figures were measured on its own data, not these sequences.",
+        "",
+    ]
+    for world, data in acc["worlds"].items():
+        md.append(f"### {world}")
+        md.append("")
+        if "map_error" in data:
+            md += [f"Not mapped: {data['map_error']}", ""]
+            continue
+        md += estimator_table(data["summary"], PAPER.get(world)) + [""]
+    md += ["### Office: with and without each part", ""]
+    for label, summary in acc["office_variants"].items():
+        md += [f"**{label}**", ""] + estimator_table(summary) + [""]
+    md += [
+        "### False-fix sweep (office)",
+        "",
+        "Fixes replaced by the same pose moved 0.5-3 m and 10-90 deg.",
+        "",
+    ]
+    md += sweep_table(acc["false_fix_sweep"], "false fixes") + [""]
+    md += [
+        "### Detector-noise sweep (office)",
+        "",
+        "Extra detector errors on top of the simulated detector's own.",
+        "",
+    ]
+    md += sweep_table(acc["detector_noise_sweep"], "detector noise", localized=True) + [""]
+    sc = acc["scenarios"]
+    md += ["### Scenarios", ""]
+    agg = sc["aggressive"]
+    md.append(
+        f"- Aggressive rotation segment ({agg['window_s'][0]:.1f}-{agg['window_s'][1]:.1f} s): "
+        + ", ".join(
+            f"{ESTIMATOR_LABELS[e]} ATE {_cm(agg[e].get('ate_m'))} cm / "
+            f"{agg[e].get('ate_deg', float('nan')):.2f} deg"
+            for e in ("ekf", "isam2")
+            if agg.get(e)
+        )
+    )
+    kid = sc["kidnap"]
+    md.append(
+        f"- Kidnap at {kid['kidnap_at_s']:g} s: back under 25 cm after "
+        + ", ".join(
+            f"{ESTIMATOR_LABELS[e]} "
+            + ("never" if kid[e]["recovery_s"] is None else f"{kid[e]['recovery_s']:.2f} s")
+            for e in ("ekf", "isam2")
+        )
+    )
+    lr = sc["long_run"]
+    md.append(
+        f"- Long run ({lr['duration_s'] / 60:g} min, {lr['kind']}): "
+        + ", ".join(
+            f"{ESTIMATOR_LABELS[e]} ATE {_cm(lr[e].get('ate_m'))} cm (first minute "
+            f"{_cm(lr[e].get('first_minute_rmse_m'))}, last {_cm(lr[e].get('last_minute_rmse_m'))})"
+            for e in ("isam2", "ekf")
+            if "ate_m" in lr.get(e, {})
+        )
+    )
+    return md + [""]
+
+
+def sweep_table(sweep: dict, label: str, localized: bool = False) -> list[str]:
+    names = [n for n in ESTIMATOR_LABELS if n in next(iter(sweep.values()))]
+    head = f"| {label} | " + " | ".join(f"{ESTIMATOR_LABELS[n]} ATE (cm)" for n in names)
+    head += " | localized | wrong fixes |" if localized else " |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for level, summary in sweep.items():
+        row = f"| {level} | " + " | ".join(_cell(summary[n], "ate_m", 100) for n in names)
+        if localized:
+            sem = summary["semantic"]
+            row += (
+                f" | {_cell(sem, 'localized', 100, 0)} % | {_cell(sem, 'wrong_fix_rate', 100, 1)} %"
+            )
+        lines.append(row + " |")
+    return lines
+
+
+def goals_markdown(acc: dict) -> list[str]:
+    office = acc["worlds"].get("office", {}).get("summary", {})
+    fifty = acc["false_fix_sweep"].get("0.5", {})
+    md = ["## Goals", "", "| goal | where it stands |", "|---|---|"]
+    for name in ("isam2", "isam2_smoothed", "ekf"):
+        ate = office.get(name, {}).get("ate_m", {}).get("median")
+        ate50 = fifty.get(name, {}).get("ate_m", {}).get("median")
+        if ate is None:
+            continue
+        ok = "met" if ate <= GOALS["office_ate_m"] else "not met"
+        ok50 = (
+            "met" if ate50 is not None and ate50 <= GOALS["office_ate_50pct_false_m"] else "not met"
+        )
+        md.append(f"| office fused ATE <= 3 cm ({ESTIMATOR_LABELS[name]}) | {_cm(ate)} cm: {ok} |")
+        md.append(
+            f"| office ATE <= 10 cm with 50 % false fixes ({ESTIMATOR_LABELS[name]}) "
+            f"| {_cm(ate50)} cm: {ok50} |"
+        )
+    return md + [""]
+
+
+def site_markdown(site: dict) -> list[str]:
+    md = ["## Construction site from a known start", ""]
+    if "map_error" in site:
+        return md + [f"Not mapped: {site['map_error']}", ""]
+    md += [
+        f"Started at the ground truth's first pose (a surveyed pad); {site['localized_frames']} "
+        "frames localized by the front-end. Position error against the 1-sigma position "
+        "uncertainty (norm of the three sigmas):",
+        "",
+        "| t (s) | " + " | ".join(f"{e} status, error, sigma (m)" for e in ("isam2", "ekf")) + " |",
+        "|---|---|---|",
+    ]
+    for a, b in zip(site["isam2"]["samples"], site["ekf"]["samples"], strict=False):
+        md.append(
+            f"| {a[0]:.1f} | {a[1]}, {a[2]:.2f}, {a[3]:.2f} | {b[1]}, {b[2]:.2f}, {b[3]:.2f} |"
+        )
+    return md + [""]
+
+
+def real_markdown(real: dict) -> list[str]:
+    md = ["## Real data", ""]
+    if "skipped" in real:
+        return md + [f"Skipped: {real['skipped']}", ""]
+    cab = real["cabinet"]
+    if "skipped" in cab:
+        md.append(f"- TUM fr3/cabinet: skipped ({cab['skipped']})")
+    else:
+        md.append(
+            f"- TUM fr3/cabinet, map from even keyframes ({', '.join(cab['landmarks'])}), "
+            f"localize odd: {cab['localized']}/{cab['frames']} localized; reasons "
+            f"{cab['not_localized_reasons']}; {cab['note']}. Seed paper: {PAPER_REAL} (other data)."
+        )
+    det = real["fastestdet_desk"]
+    if "skipped" in det:
+        md.append(f"- FastestDet on TUM fr1/desk: skipped ({det['skipped']})")
+    else:
+        md.append(
+            f"- FastestDet on {det['frames']} TUM fr1/desk frames: {det['detections_by_class']}"
+        )
+    return md + [""]
+
+
+def sweep_plot(sweep: dict, out: Path) -> Path:
+    rates = [float(r) for r in sweep]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, label in ESTIMATOR_LABELS.items():
+        ys = [sweep[r].get(name, {}).get("ate_m", {}).get("median") for r in sweep]
+        if any(y is not None for y in ys):
+            ax.plot(
+                [100 * r for r in rates],
+                [100 * y if y is not None else float("nan") for y in ys],
+                "o-",
+                label=label,
+            )
+    ax.set_xlabel("false fixes (%)")
+    ax.set_ylabel("ATE RMSE (cm)")
+    ax.set_yscale("log")
+    ax.set_title("Office: ATE against the share of false fixes")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -1,0 +1,109 @@
+"""``semfuse bench``: the whole suite, writing results.json, results.md and PNG plots.
+
+results.json is rewritten after every section, so a suite that fails late keeps the sections
+it finished. The simulated sequences go to a work folder (a temporary one unless given) and
+are reused when it is given again.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from fusion.bench import report
+from fusion.bench.accuracy import accuracy_section, site_with_known_start
+from fusion.bench.data import flight, world_map
+from fusion.bench.real import real_section
+
+REPO = Path(__file__).resolve().parents[2]
+SHARED_DATA = REPO.parent / "shared" / "data"
+SECTIONS = ("accuracy", "construction_site", "real", "speed")
+
+
+def _write(out_dir: Path, results: dict) -> None:
+    (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+
+
+def markdown(results: dict) -> str:
+    s = results["stamp"]
+    versions = ", ".join(f"{k} {v}" for k, v in s["versions"].items())
+    md = [
+        "# semfuse benchmark results",
+        "",
+        f"{'Quick' if results['quick'] else 'Full'} suite, {s['date']}, commit {s['commit']}.  ",
+        f"Machine: {s['machine']}, Python {s['python']}.  ",
+        f"Versions: {versions}.  ",
+        "Sections took: "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in results.get("seconds", {}).items())
+        + ".",
+        "",
+        "Regenerate with `make bench` (full) or `semfuse bench --quick`.",
+        "",
+    ]
+    if "accuracy" in results:
+        md += report.goals_markdown(results["accuracy"])
+        md += report.accuracy_markdown(results["accuracy"])
+    if "construction_site" in results:
+        md += report.site_markdown(results["construction_site"])
+    if "real" in results:
+        md += report.real_markdown(results["real"])
+    if "speed" in results:
+        from fusion.bench.speed import speed_markdown
+
+        md.append(speed_markdown(results["speed"]))
+    return "\n".join(md) + "\n"
+
+
+def run_bench(
+    out_dir: Path,
+    quick: bool = False,
+    shared_data: Path | None = SHARED_DATA,
+    work: Path | None = None,
+    sections: tuple[str, ...] = SECTIONS,
+    progress: Callable[[str], None] = print,
+) -> dict:
+    """Run the suite's ``sections`` and write ``out_dir``/results.{json,md} and plots."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    keep = work is not None
+    work = Path(work) if work is not None else Path(tempfile.mkdtemp(prefix="semfuse-bench-"))
+    work.mkdir(parents=True, exist_ok=True)
+    results: dict = {"quick": quick, "stamp": report.stamp(REPO), "seconds": {}}
+    plots: list[Path] = []
+    try:
+        for section in sections:
+            progress(f"bench: {section} ...")
+            started = time.perf_counter()
+            if section == "accuracy":
+                results["accuracy"] = accuracy_section(work, quick)
+                plots.append(
+                    report.sweep_plot(
+                        results["accuracy"]["false_fix_sweep"], out_dir / "false_fix_sweep.png"
+                    )
+                )
+            elif section == "construction_site":
+                results["construction_site"] = site_with_known_start(work, quick)
+            elif section == "real":
+                results["real"] = real_section(shared_data, work)
+            elif section == "speed":
+                from fusion.bench.speed import speed_plots, speed_section
+
+                office = world_map(work, "office").map
+                seq = flight(work, "office", 2, 10.0 if quick else 60.0)
+                results["speed"] = speed_section(
+                    work / "speed", quick, shared_data, flight=(seq, office)
+                )
+                plots += speed_plots(results["speed"], out_dir)
+            else:
+                raise ValueError(f"unknown section {section!r}")
+            results["seconds"][section] = time.perf_counter() - started
+            results["plots"] = [p.name for p in plots]
+            _write(out_dir, results)
+            (out_dir / "results.md").write_text(markdown(results), encoding="utf-8")
+    finally:
+        if not keep:
+            shutil.rmtree(work, ignore_errors=True)
+    return results

@@ -1,0 +1,112 @@
+"""The benchmark suite measures what it says: its aggregation, scenario timings, detector
+noise and report are checked here on small inputs (its figures are not asserted)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fusion.bench import report
+from fusion.bench.accuracy import (
+    kidnap_recovery,
+    semantic_scores,
+    summarise,
+    window_errors,
+)
+from fusion.bench.suite import markdown, run_bench
+from fusion.config import load_config
+from fusion.estimator.base import Estimate, Status
+from fusion.estimator.config import FalseFixes
+from fusion.pipeline.replay import Replay, frontend_pass
+from semantic.detect import NoisyDetector
+from semantic.io import Trajectory
+from semantic.types import Detection
+
+
+def _replay_at(t: np.ndarray, x: np.ndarray) -> Replay:
+    poses = np.tile(np.eye(4), (len(t), 1, 1))
+    poses[:, 0, 3] = x
+    estimates = [
+        Estimate(ti, Status.FUSED, T, np.eye(6), None, None, 0.0)
+        for ti, T in zip(t, poses, strict=True)
+    ]
+    return Replay(estimates, {}, [], None)
+
+
+def test_summary_is_median_and_range_over_seeds():
+    runs = [
+        {"ekf": {"ate_m": a, "recall": {"0.1": r}, "with_estimate": 1.0}}
+        for a, r in ((0.01, 0.9), (0.03, 0.7), (0.02, 0.8))
+    ]
+    s = summarise(runs)["ekf"]
+    assert s["ate_m"] == {"median": 0.02, "min": 0.01, "max": 0.03, "n": 3}
+    assert s["recall_0.1"]["median"] == pytest.approx(0.8)
+    assert "rpe_m" not in s  # absent figures are left out, not zero
+
+
+def test_kidnap_recovery_is_the_time_the_error_stays_low():
+    t = np.arange(0.0, 10.0, 0.1)
+    truth = Trajectory(t, np.tile(np.eye(4), (len(t), 1, 1)))
+    x = np.where((t >= 5.0) & (t < 6.5), 2.0, 0.0)  # wrong from the kidnap until 6.5 s
+    assert kidnap_recovery(_replay_at(t, x), truth, 5.0) == pytest.approx(1.4, abs=1e-9)
+    never = np.where(t >= 5.0, 2.0, 0.0)
+    assert kidnap_recovery(_replay_at(t, never), truth, 5.0) is None
+    inside = window_errors(_replay_at(t, np.where(t < 3, 0.1, 0.0)), truth, 0.0, 2.95)
+    assert inside["ate_m"] == pytest.approx(0.1)
+
+
+def test_noisy_detector_rates():
+    class Fixed:
+        class_names = ["chair", "tv"]
+
+        def detect(self, color, timestamp):
+            return [Detection("chair", 0.9, np.array([100.0, 100.0, 200.0, 300.0]))] * 10
+
+    noisy = NoisyDetector(Fixed(), (640, 480), 0.3, 2.0, 0.05, seed=1)
+    kept, spurious, shifts = 0, 0, []
+    for k in range(300):
+        boxes = noisy.detect(np.zeros((480, 640, 3), np.uint8), float(k))
+        near = [d for d in boxes if abs(d.box[0] - 100) < 40 and abs(d.box[3] - 300) < 60]
+        kept += len(near)
+        spurious += len(boxes) - len(near)
+        shifts += [(d.box[0] - 100) / 100 for d in near]
+        assert all(
+            0 <= d.box[0] <= d.box[2] <= 640 and 0 <= d.box[1] <= d.box[3] <= 480 for d in boxes
+        )
+    assert kept / 3000 == pytest.approx(0.7, abs=0.03)
+    assert spurious / 300 == pytest.approx(2.0, abs=0.3)
+    assert np.std(shifts) == pytest.approx(0.05, abs=0.01)
+
+
+def test_semantic_scores_with_false_fixes(office):
+    fp = frontend_pass(office.flight, office.map, load_config())
+    clean = semantic_scores(fp)
+    dirty = semantic_scores(fp, FalseFixes(rate=0.5, seed=2))
+    assert clean["ate_m"] < 0.05
+    assert dirty["ate_m"] > 5 * clean["ate_m"]  # injected offsets are 0.5 to 3 m
+    assert dirty["localized"] == clean["localized"]  # same frames, only poses replaced
+
+
+def test_report_of_a_real_data_run(shared_data: Path, tmp_path: Path):
+    out = tmp_path / "bench"
+    results = run_bench(
+        out, quick=True, shared_data=shared_data, sections=("real",), progress=lambda s: None
+    )
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["real"]["cabinet"]["frames"] == results["real"]["cabinet"]["frames"] > 0
+    assert saved["stamp"]["versions"]["gtsam"] and saved["stamp"]["commit"]
+    md = (out / "results.md").read_text()
+    assert "## Real data" in md and "fr3/cabinet" in md and saved["stamp"]["machine"] in md
+    assert md == markdown(saved)
+
+
+def test_sweep_plot_and_tables(tmp_path: Path):
+    fields = {"ate_m": {"median": 0.01, "min": 0.01, "max": 0.02, "n": 2}}
+    sweep = {f"{r:g}": {"ekf": fields, "isam2": fields} for r in (0.0, 0.5)}
+    png = report.sweep_plot(sweep, tmp_path / "sweep.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = report.sweep_table(sweep, "false fixes")
+    assert table[2].startswith("| 0 | 1.00 [1.00-2.00] | 1.00 [1.00-2.00]")
