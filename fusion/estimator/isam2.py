@@ -79,7 +79,6 @@ class Isam2Estimator:
         self._pending_ranges: list[tuple[float, float]] = []
         self._pending_accel: list[np.ndarray] = []
         self._last_accepted = -np.inf
-        self._prev_fix: PoseFix | None = None
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
@@ -114,12 +113,7 @@ class Isam2Estimator:
     # -- the per-frame entry point ------------------------------------------------------
 
     def process(self, frame: FrameInput) -> Estimate:
-        estimate = self._step(frame, time.perf_counter())
-        if frame.fix is not None:
-            self._prev_fix = frame.fix  # a velocity for a re-initialisation
-        return estimate
-
-    def _step(self, frame: FrameInput, started: float) -> Estimate:
+        started = time.perf_counter()
         event = ""
         if frame.ranges is not None and self.cfg.use_rangefinder:
             self._pending_ranges += list(zip(frame.ranges.t, frame.ranges.range, strict=True))
@@ -255,8 +249,9 @@ class Isam2Estimator:
         velocity: np.ndarray | None = None,
         keep_bias: bool = False,
     ) -> None:
-        """A fresh graph anchored at a trusted fix; velocity given, else from the previous fix
-        if recent, else zero. ``keep_bias``: the IMU biases learnt so far stay (a
+        """A fresh graph anchored at a trusted fix; velocity given, else zero with the initial
+        sigma (differencing two fixes a frame apart would turn centimetres of fix noise into
+        metres per second). ``keep_bias``: the IMU biases learnt so far stay (a
         re-localization: the pose was wrong, not the IMU)."""
         T_wb = fix.T_world_camera @ self.T_camera_body
         if self.cfg.gravity_from == "accelerometer" and frame.imu is not None and len(frame.imu):
@@ -264,12 +259,8 @@ class Isam2Estimator:
             up = T_wb[:3, :3] @ frame.imu.accel.mean(axis=0)
             self._params = self._imu_params(-self.calibration.gravity * up / np.linalg.norm(up))
         vel_sigma = self.cfg.initial_velocity_sigma
-        prev = self._prev_fix
         if velocity is None:
             velocity = np.zeros(3)
-            if prev is not None and 0 < fix.timestamp - prev.timestamp < 0.5:
-                dt = fix.timestamp - prev.timestamp
-                velocity = (fix.T_world_camera[:3, 3] - prev.T_world_camera[:3, 3]) / dt
         pose_cov = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
         bias, bias_cov = (
             gtsam.imuBias.ConstantBias(),
