@@ -156,3 +156,29 @@ def test_replay_matches_a_semantic_run(office, tmp_path: Path):
     assert len(clean.trajectory) == clean.metrics["frames_with_estimate"]
     noisy = replay(fp, cfg.fusion.model_copy(update={"false_fixes": FalseFixes(rate=0.5, seed=3)}))
     assert 0.3 * live.localized < len(noisy.injected) < 0.7 * live.localized
+
+
+@pytest.mark.parametrize("estimator", ["isam2", "ekf"])
+def test_construction_site_from_a_known_start_says_imu_range_only(tmp_path: Path, estimator: str):
+    """No semantic support after a surveyed start: every later frame says "IMU/range only",
+    its position uncertainty grows, and the error stays within it (no confident wrong pose)."""
+    mapping = simulated(tmp_path, "construction_site", "mapping", 40.0, 3.0, seed=3)
+    flight = simulated(tmp_path, "construction_site", "flight", 6.0, 10.0, seed=4)
+    smap_path = tmp_path / "site.npz"
+    map_sequence(mapping, smap_path, load_config(None, SPARSE_MAPPING), progress=False)
+    cfg = load_config(
+        None, ["fusion.init.start_from_groundtruth=true", f"fusion.estimator={estimator}"]
+    )
+    fp = frontend_pass(flight, smap_path, cfg)
+    assert not any(r.localized for r in fp.results)
+    run = replay(fp, cfg.fusion)
+    gt, ok = fp.groundtruth_at_frames
+    t0 = run.estimates[0].timestamp
+    later = [k for k, e in enumerate(run.estimates) if e.timestamp - t0 > 0.6 and ok[k]]
+    assert {run.estimates[k].status.value for k in later} == {"imu_range_only"}
+    sd = np.array([np.sqrt(np.trace(run.estimates[k].covariance[3:, 3:])) for k in later])
+    err = np.array(
+        [np.linalg.norm(run.estimates[k].T_world_camera[:3, 3] - gt[k][:3, 3]) for k in later]
+    )
+    assert sd[-1] > 5 * sd[0]  # it grows...
+    assert (err < 3 * sd).all()  # ...and covers the error: E|e|^2 = trace for a consistent one
