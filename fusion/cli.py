@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-import functools
+import os
+
+# The pipeline's matrices are small (tens of rows): OpenBLAS's thread pool only adds
+# contention on a small CPU, which made matching 10-50x slower in bursts. Set before numpy
+# loads it; a user's own setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import functools  # noqa: E402
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any

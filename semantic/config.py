@@ -104,7 +104,9 @@ def dump_yaml(model: BaseModel, indent: int = 0) -> str:
 
 
 def _plain(value: Any) -> Any:
-    """Tuples and models as YAML-safe lists and dicts."""
+    """Tuples, paths and models as YAML-safe lists, strings and dicts."""
+    if isinstance(value, Path):
+        return str(value)
     if isinstance(value, BaseModel):
         return value.model_dump(mode="json")
     if isinstance(value, tuple | list):

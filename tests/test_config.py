@@ -289,3 +289,12 @@ def test_camera_argument_forces_tum_intrinsics(tmp_path: Path) -> None:
     assert load_calibration(tmp_path, camera="fr2").camera == TUM_CAMERAS["freiburg2"]
     with pytest.raises(CalibrationError, match="unknown camera"):
         load_calibration(tmp_path, camera="kinect")
+
+
+def test_a_config_with_paths_is_written_and_read_back(tmp_path) -> None:
+    from fusion.config import load_config
+
+    cfg = load_config(None, ["frontend.detector.model_path=/models/x.onnx"])
+    path = tmp_path / "config.yaml"
+    path.write_text(dump_yaml(cfg))
+    assert load_config(path) == cfg
