@@ -20,6 +20,7 @@ from fusion.pipeline.results import ResultWriter, make_result_folder
 from fusion.recording import RunRecorder
 from semantic.errors import ConfigError
 from semantic.io import Trajectory, open_sequence, write_tum_trajectory
+from semantic.io.prefetch import prefetched
 from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult, PoseFix
 from semantic.semantic_map import SemanticMap
@@ -92,7 +93,7 @@ def run_sequence(
     with ResultWriter(folder, cfg) as out:
         try:
             for frame in tqdm(
-                sequence,
+                prefetched(sequence),
                 total=len(sequence),
                 desc=f"localize ({mode})",
                 unit="frame",

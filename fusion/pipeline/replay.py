@@ -32,6 +32,7 @@ from fusion.pipeline.localize import (
 )
 from semantic.detect import Detector
 from semantic.io import SequenceReader, Trajectory, open_sequence
+from semantic.io.prefetch import prefetched
 from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult
 from semantic.semantic_map import SemanticMap
@@ -97,7 +98,11 @@ def frontend_pass(
         detector = wrap_detector(detector, sequence)
     inputs, results = [], []
     for frame in tqdm(
-        sequence, total=len(sequence), desc="front-end", unit="frame", disable=not progress
+        prefetched(sequence),
+        total=len(sequence),
+        desc="front-end",
+        unit="frame",
+        disable=not progress,
     ):
         result = localizer.localize(frame, detector.detect(frame.color, frame.timestamp), None)
         results.append(result)
