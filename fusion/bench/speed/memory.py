@@ -1,0 +1,90 @@
+"""Peak memory of iSAM2 runs, each measured in a fresh Python subprocess."""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+import tracemalloc
+
+from fusion.bench.speed.common import MB
+from fusion.estimator.config import FusionConfig
+from fusion.estimator.isam2 import Isam2Estimator
+from fusion.synthetic import synthetic_run
+
+
+def _ru_maxrss_mb() -> float:
+    """``ru_maxrss`` of this process (MB; Linux reports KiB). On Linux it carries over the
+    parent's peak through fork and exec, so a child's value is at least its parent's."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident set size of this process's own memory so far (MB): ``VmHWM``, which
+    exec resets; ``ru_maxrss`` where /proc is missing."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            line = next(ln for ln in f if ln.startswith("VmHWM:"))
+        return int(line.split()[1]) / 1024.0
+    except (OSError, StopIteration, ValueError):
+        return _ru_maxrss_mb()
+
+
+def memory_run(duration_s: float, seed: int = 11) -> dict:
+    """In this process: iSAM2 over a synthetic run of ``duration_s``, untraced (peak RSS), then
+    again traced (tracemalloc peak of the Python and numpy allocations made during the loop;
+    GTSAM's C++ heap is in RSS only). Meant to run in a fresh subprocess."""
+    after_import = _peak_rss_mb()
+    run = synthetic_run(duration_s, seed=seed, aggressive=False)
+    before = _peak_rss_mb()
+    estimator = Isam2Estimator(run.calibration, FusionConfig())
+    for frame in run.inputs:
+        estimator.process(frame)  # estimates are dropped, as a run writes them out
+    peak, ru_maxrss = _peak_rss_mb(), _ru_maxrss_mb()
+    del estimator
+    tracemalloc.start()
+    estimator = Isam2Estimator(run.calibration, FusionConfig())
+    for frame in run.inputs:
+        estimator.process(frame)
+    current, traced_peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {
+        "duration_s": duration_s,
+        "frames": len(run.inputs),
+        "maxrss_after_import_mb": after_import,
+        "maxrss_before_run_mb": before,
+        "maxrss_mb": peak,
+        "run_rss_growth_mb": peak - before,
+        "ru_maxrss_mb": ru_maxrss,
+        "tracemalloc_peak_mb": traced_peak / MB,
+        "tracemalloc_retained_mb": current / MB,
+    }
+
+
+def memory_subprocess(duration_s: float, seed: int = 11) -> dict:
+    """:func:`memory_run` in a fresh Python process, so nothing measured before counts."""
+    code = (
+        "import json, sys; from fusion.bench.speed.memory import memory_run; "
+        "print(json.dumps(memory_run(float(sys.argv[1]), int(sys.argv[2]))))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, repr(duration_s), str(seed)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def peak_memory(minutes: float = 10.0) -> dict:
+    """Peak memory of an iSAM2 run of ``minutes`` and of one half as long (to show whether
+    it grows with length), each in its own subprocess."""
+    full, half = memory_subprocess(60.0 * minutes), memory_subprocess(30.0 * minutes)
+    return {
+        "estimator": "isam2",
+        "input": "fusion.synthetic.synthetic_run (30 Hz frames, 200 Hz IMU, fixes every 0.1 s)",
+        "runs": [half, full],
+        "growth_mb_full_minus_half": full["maxrss_mb"] - half["maxrss_mb"],
+        "tracemalloc_full_over_half": full["tracemalloc_peak_mb"] / half["tracemalloc_peak_mb"],
+    }
