@@ -11,6 +11,7 @@ from fusion.estimator.config import FusionConfig
 from semantic.config import StrictModel, apply_overrides, read_yaml, validate
 from semantic.errors import ConfigError
 from semantic.frontend_config import FrontendConfig, MappingConfig
+from semantic.io import SequenceReader, open_sequence
 from semantic.io.rosbag_config import BagTopics
 from semantic.sim.config import SimulationConfig
 
@@ -29,6 +30,12 @@ class ReaderConfig(StrictModel):
         None, description="force TUM intrinsics instead of calibration.yaml / the folder name"
     )
     bag: BagTopics = Field(BagTopics(), description="ROS 2 bag topics (null: guessed by type)")
+
+    def open(self, path: Path) -> SequenceReader:
+        """The sequence at ``path`` (TUM folder or ROS 2 bag) read with these settings."""
+        return open_sequence(
+            path, self.max_association_dt, self.groundtruth_max_gap, self.camera, self.bag
+        )
 
 
 class OutputConfig(StrictModel):

@@ -9,7 +9,7 @@ import numpy as np
 from fusion.config import ReaderConfig
 from fusion.pipeline.results import read_result
 from semantic.errors import InputError
-from semantic.io import SequenceReader, SequenceWriter, Trajectory, open_sequence
+from semantic.io import SequenceReader, SequenceWriter, Trajectory
 from semantic.io.rosbag import RosbagSequence
 from semantic.io.rosbag_writer import (
     ColorEncoding,
@@ -91,7 +91,5 @@ def export_folder(
     if (Path(folder) / "metrics.json").is_file():
         return write_result_bag(folder, out, storage)
     reader = reader or ReaderConfig()
-    sequence = open_sequence(
-        folder, reader.max_association_dt, reader.groundtruth_max_gap, reader.camera, reader.bag
-    )
+    sequence = reader.open(folder)
     return write_sequence_bag(sequence, out, storage, image_encoding, depth_encoding)

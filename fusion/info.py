@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fusion.config import ReaderConfig
-from semantic.io import is_rosbag, open_sequence
+from semantic.io import is_rosbag
 
 if TYPE_CHECKING:
     from semantic.io.rosbag import TopicInfo
@@ -64,9 +64,7 @@ def _topic_lines(topics: list[TopicInfo]) -> list[str]:
 
 def describe_sequence(path: Path, reader: ReaderConfig | None = None) -> SequenceReport:
     reader = reader or ReaderConfig()
-    seq = open_sequence(
-        path, reader.max_association_dt, reader.groundtruth_max_gap, reader.camera, reader.bag
-    )
+    seq = reader.open(path)
     t = seq.timestamps
     cal = seq.calibration
     cam = cal.camera

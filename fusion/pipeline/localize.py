@@ -19,7 +19,7 @@ from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.results import ResultWriter, make_result_folder
 from fusion.recording import RunRecorder
 from semantic.errors import ConfigError
-from semantic.io import Trajectory, open_sequence, write_tum_trajectory
+from semantic.io import Trajectory, write_tum_trajectory
 from semantic.io.prefetch import prefetched
 from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult, PoseFix
@@ -63,13 +63,7 @@ def run_sequence(
     """
     if mode not in ("semantic", "fused"):
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
-    sequence = open_sequence(
-        sequence_path,
-        cfg.reader.max_association_dt,
-        cfg.reader.groundtruth_max_gap,
-        cfg.reader.camera,
-        cfg.reader.bag,
-    )
+    sequence = cfg.reader.open(sequence_path)
     smap = SemanticMap.load(map_path)
     localizer = SemanticLocalizer(smap, sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)

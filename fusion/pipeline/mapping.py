@@ -14,7 +14,7 @@ from semantic.config import dump_yaml
 from semantic.describe import DESCRIPTOR_BYTES
 from semantic.errors import InputError
 from semantic.icp import depth_to_cloud, voxel_downsample
-from semantic.io import SequenceReader, Trajectory, open_sequence, read_tum_trajectory
+from semantic.io import SequenceReader, Trajectory, read_tum_trajectory
 from semantic.localizer import ObjectGraphBuilder, StageTimer
 from semantic.mapping import MapBuilder
 from semantic.semantic_map import SemanticMap
@@ -95,13 +95,7 @@ def map_sequence(
     progress: bool = True,
 ) -> SemanticMap:
     """Build and save the map of a sequence folder; returns it."""
-    sequence = open_sequence(
-        sequence_path,
-        cfg.reader.max_association_dt,
-        cfg.reader.groundtruth_max_gap,
-        cfg.reader.camera,
-        cfg.reader.bag,
-    )
+    sequence = cfg.reader.open(sequence_path)
     poses = read_tum_trajectory(poses_path) if poses_path is not None else None
     smap = build_map(sequence, cfg, poses, progress)
     if len(smap) == 0:

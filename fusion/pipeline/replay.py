@@ -31,7 +31,7 @@ from fusion.pipeline.localize import (
     start_frame,
 )
 from semantic.detect import Detector
-from semantic.io import SequenceReader, Trajectory, open_sequence
+from semantic.io import SequenceReader, Trajectory
 from semantic.io.prefetch import prefetched
 from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult
@@ -85,13 +85,7 @@ def frontend_pass(
 
     ``wrap_detector`` may replace the sequence's detector (e.g. by a :class:`NoisyDetector`
     around it)."""
-    sequence = open_sequence(
-        sequence_path,
-        cfg.reader.max_association_dt,
-        cfg.reader.groundtruth_max_gap,
-        cfg.reader.camera,
-        cfg.reader.bag,
-    )
+    sequence = cfg.reader.open(sequence_path)
     localizer = SemanticLocalizer(SemanticMap.load(map_path), sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)
     if wrap_detector is not None:

@@ -19,7 +19,6 @@ from fusion.pipeline.localize import _record, make_estimator, start_frame
 from fusion.pipeline.replay import FrontendPass, replay
 from fusion.recording import RunRecorder
 from semantic.detect import create_detector
-from semantic.io import open_sequence
 from semantic.localizer import SemanticLocalizer
 from semantic.semantic_map import SemanticMap
 
@@ -81,9 +80,7 @@ def _instrumented_pass(
 ) -> tuple[FrontendPass, dict]:
     """Run the flight frame by frame as ``run_sequence`` does (fused, iSAM2 prior gating the
     matcher), timing reading, detection, the front-end's stages and the recorder's calls."""
-    sequence = open_sequence(
-        flight, cfg.reader.max_association_dt, cfg.reader.groundtruth_max_gap, cfg.reader.camera
-    )
+    sequence = cfg.reader.open(flight)
     smap = SemanticMap.load(map_path)
     localizer = SemanticLocalizer(smap, sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)
