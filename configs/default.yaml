@@ -129,7 +129,7 @@ frontend:
     pixel_stride: 5  # depth pixels averaged into one point per n x n block (px)
     max_depth: 4.0  # farther depth is ignored (m)
     voxel_size: 0.05  # source and target voxel size (m)
-    max_source_points: 2000  # source points kept after voxelisation, evenly spread (-)
+    max_source_points: 1000  # source points kept after voxelisation, evenly spread (-)
     max_correspondence_distance: 0.15  # pair distance of the first stage, the capture range (m)
     fine_correspondence_distance: 0.08  # pair distance of the final stage and the fitness (m)
     max_iterations: 30  # Gauss-Newton steps over both stages (-)

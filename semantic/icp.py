@@ -41,7 +41,7 @@ class IcpConfig(StrictModel):
     max_depth: float = Field(4.0, gt=0, description="farther depth is ignored (m)")
     voxel_size: float = Field(0.05, gt=0, description="source and target voxel size (m)")
     max_source_points: int = Field(
-        2000, ge=50, description="source points kept after voxelisation, evenly spread (-)"
+        1000, ge=50, description="source points kept after voxelisation, evenly spread (-)"
     )
     max_correspondence_distance: float = Field(
         0.15, gt=0, description="pair distance of the first stage, the capture range (m)"
