@@ -178,12 +178,12 @@ fusion:
     accel_random_walk: null  # m/s^3/sqrt(Hz)
     noise_scale: 1.5  # multiplies all densities: margin for unmodelled effects (-)
   prior_scale: 3.0  # multiplies front-end fix std devs: ICP's are optimistic (-)
-  fix_floor_pos: 0.001  # std added to fix positions (m)
-  fix_floor_rot_deg: 0.03  # std added to fix rotations (deg)
+  fix_floor_pos: 0.0  # std added to fix positions (m)
+  fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)
   robust_loss: cauchy  # robust loss of semantic priors
   robust_threshold: 2.5  # robust loss scale (std devs)
   gate:
-    chi2: 22.46  # accept a fix below this squared Mahalanobis distance (6 dof, 0.999)
+    chi2: 40.0  # accept a fix below this squared Mahalanobis distance (6 dof; above the Gaussian 0.999 quantile 22.5: fix errors are correlated in time, so heavier-tailed)
     relocalize_fixes: 4  # consistent rejected fixes that trigger a re-localization (-)
     relocalize_window: 2.0  # they must fall within (s)
     relocalize_min_span: 1.0  # and span at least this long (s): a mismatch repeated over a few frames must not move a well-supported estimate

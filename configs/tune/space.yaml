@@ -8,12 +8,12 @@
 parameters:
   # Front-end fixes: ICP's covariances are optimistic; the scale and the floors set their weight.
   fusion.prior_scale: {type: float, low: 0.5, high: 20.0, log: true}  # default 3 (-)
-  fusion.fix_floor_pos: {type: float, low: 0.0001, high: 0.05, log: true}  # default 0.001 m
-  fusion.fix_floor_rot_deg: {type: float, low: 0.005, high: 2.0, log: true}  # default 0.03 deg
+  fusion.fix_floor_pos: {type: float, low: 0.0, high: 0.02}  # default 0 m
+  fusion.fix_floor_rot_deg: {type: float, low: 0.0, high: 0.5}  # default 0 deg
   # Outlier handling of the fixes: the robust loss, its scale and the Mahalanobis gate.
   fusion.robust_loss: {type: categorical, choices: [none, huber, cauchy, tukey, geman_mcclure]}
   fusion.robust_threshold: {type: float, low: 1.0, high: 6.0}  # default 2.5 std devs
-  fusion.gate.chi2: {type: float, low: 12.59, high: 100.0, log: true}  # 12.59: 6 dof at 0.95
+  fusion.gate.chi2: {type: float, low: 12.59, high: 100.0, log: true}  # default 40; 12.59: 6 dof at 0.95
   # Rangefinder.
   fusion.range_sigma: {type: float, low: 0.005, high: 0.2, log: true}  # default 0.03 m
   fusion.range_loss_threshold: {type: float, low: 1.0, high: 5.0}  # default 2 std devs

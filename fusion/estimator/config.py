@@ -23,9 +23,10 @@ class ImuNoiseOverride(StrictModel):
 
 class GateConfig(StrictModel):
     chi2: float = Field(
-        22.46,
+        40.0,
         gt=0,
-        description="accept a fix below this squared Mahalanobis distance (6 dof, 0.999)",
+        description="accept a fix below this squared Mahalanobis distance (6 dof; above the "
+        "Gaussian 0.999 quantile 22.5: fix errors are correlated in time, so heavier-tailed)",
     )
     relocalize_fixes: int = Field(
         4, ge=2, description="consistent rejected fixes that trigger a re-localization (-)"
@@ -81,8 +82,8 @@ class FusionConfig(StrictModel):
     prior_scale: float = Field(
         3.0, gt=0, description="multiplies front-end fix std devs: ICP's are optimistic (-)"
     )
-    fix_floor_pos: float = Field(0.001, ge=0, description="std added to fix positions (m)")
-    fix_floor_rot_deg: float = Field(0.03, ge=0, description="std added to fix rotations (deg)")
+    fix_floor_pos: float = Field(0.0, ge=0, description="std added to fix positions (m)")
+    fix_floor_rot_deg: float = Field(0.0, ge=0, description="std added to fix rotations (deg)")
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"
     )

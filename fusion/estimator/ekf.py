@@ -23,7 +23,7 @@ from filterpy.kalman import KalmanFilter
 
 from fusion.estimator.base import Estimate, FrameInput, Status
 from fusion.estimator.config import FusionConfig
-from fusion.estimator.gating import FixGate, FixInitializer, pose_residual
+from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
 from semantic.errors import ConfigError
 from semantic.geometry import invert, make_pose, skew
 from semantic.measurement import PoseFix
@@ -442,7 +442,7 @@ class EkfEstimator:
     def _fix_covariance_body(self, fix: PoseFix) -> np.ndarray:
         """(6, 6) scaled fix covariance for the body pose: T_wb Exp(xi_b) = T_wc Exp(xi_c) T_cb
         exactly when xi_b = Ad(T_bc) xi_c."""
-        cov_cam = self.config.prior_scale**2 * fix.covariance
+        cov_cam = fix_covariance(fix, self.config)
         return self._Ad_bc @ cov_cam @ self._Ad_bc.T
 
     def _fix_update(self, fix: PoseFix, t: float) -> tuple[bool, float, str]:
@@ -457,7 +457,7 @@ class EkfEstimator:
             fix,
             T_wb @ self._T_bc,
             self._camera_covariance(),
-            self.config.prior_scale**2 * fix.covariance,
+            fix_covariance(fix, self.config),
         )
         if decision.relocalize:
             self._initialise(fix, t, keep_biases=True)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from fusion.estimator.config import GateConfig, InitConfig
+from fusion.estimator.config import FusionConfig, GateConfig, InitConfig
 from semantic.geometry import invert, rotation_angle
 from semantic.measurement import PoseFix
 
@@ -110,6 +110,14 @@ class FixInitializer:
 
     def reset(self) -> None:
         self._fixes.clear()
+
+
+def fix_covariance(fix: PoseFix, cfg: FusionConfig) -> np.ndarray:
+    """(6, 6) camera-frame covariance a fix enters fusion with, the same in both estimators:
+    the front-end's scaled by ``prior_scale`` (ICP's treats neighbouring pixels' errors as
+    independent), plus optional floors for errors it does not model at all."""
+    floor = np.array([np.deg2rad(cfg.fix_floor_rot_deg)] * 3 + [cfg.fix_floor_pos] * 3)
+    return cfg.prior_scale**2 * fix.covariance + np.diag(floor**2)
 
 
 def known_start(t: float, T_world_camera: np.ndarray, cfg: InitConfig) -> PoseFix:

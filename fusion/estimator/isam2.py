@@ -9,6 +9,7 @@ run. Any numerical failure restarts it around the last good state instead of end
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import gtsam
@@ -24,7 +25,7 @@ from fusion.estimator.factors import (
     range_factor,
     tilt_cos,
 )
-from fusion.estimator.gating import FixGate, FixInitializer
+from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance
 from semantic.geometry import invert
 from semantic.measurement import PoseFix
 from semantic.types import Calibration
@@ -138,6 +139,11 @@ class Isam2Estimator:
             return self._estimate(frame.timestamp, True, None, started, "initialised")
         self._integrate(frame)
         accepted, d2 = None, None
+        due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
+        if frame.fix is not None or due or self._params is None:
+            # A frame with a fix becomes a keyframe first, so that the gate sees the exact
+            # predicted marginal (every correlation of the window), then the fix is added.
+            event = self._guarded(lambda: self._add_keyframe(frame.timestamp))
         if frame.fix is not None:
             T_pred, cov_pred = self._predict_camera(frame.timestamp)
             decision = self.gate.test(frame.fix, T_pred, cov_pred, self._fix_covariance(frame.fix))
@@ -152,17 +158,21 @@ class Isam2Estimator:
                 self._initialise(frame.fix, frame, velocity, keep_bias=True)
                 self.initializer.reset()
                 return self._estimate(frame.timestamp, True, d2, started, "re-localized")
-        due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
-        if accepted or due or self._params is None:
-            try:
-                self._add_keyframe(frame.timestamp, frame.fix if accepted else None)
-            except RuntimeError as exc:  # e.g. an indeterminant linear system
-                self._restart(self._kf)
-                lines = [line for line in str(exc).splitlines() if line.strip()]
-                event = f"reset after numerical failure ({(lines or ['?'])[0][:80]})"
             if accepted:
+                event = event or self._guarded(lambda: self._add_fix(frame.fix))
                 self._last_accepted = frame.timestamp
         return self._estimate(frame.timestamp, accepted, d2, started, event)
+
+    def _guarded(self, step: Callable[[], None]) -> str:
+        """Run a graph update; a numerical failure restarts around the last good keyframe
+        and is reported as the frame's event instead of ending the run."""
+        try:
+            step()
+        except RuntimeError as exc:  # e.g. an indeterminant linear system
+            self._restart(self._kf)
+            lines = [line for line in str(exc).splitlines() if line.strip()]
+            return f"reset after numerical failure ({(lines or ['?'])[0][:80]})"
+        return ""
 
     def _discard_sensors(self, frame: FrameInput) -> None:
         self._pending_ranges.clear()
@@ -233,12 +243,7 @@ class Isam2Estimator:
         return T_wb @ self.T_body_camera, self._ad_cb @ cov_b @ self._ad_cb.T
 
     def _fix_covariance(self, fix: PoseFix) -> np.ndarray:
-        """The front-end's covariance scaled, and floored: ICP's is optimistic (it treats
-        neighbouring pixels' errors as independent) and map errors are not in it at all."""
-        floor = np.array(
-            [np.deg2rad(self.cfg.fix_floor_rot_deg)] * 3 + [self.cfg.fix_floor_pos] * 3
-        )
-        return self.cfg.prior_scale**2 * fix.covariance + np.diag(floor**2)
+        return fix_covariance(fix, self.cfg)
 
     # -- graph ----------------------------------------------------------------------------
 
@@ -338,7 +343,8 @@ class Isam2Estimator:
             else None
         )
 
-    def _add_keyframe(self, t: float, fix: PoseFix | None) -> None:
+    def _add_keyframe(self, t: float) -> None:
+        """A new state at ``t``: IMU (or motion model) and rangefinder factors."""
         kf = self._kf
         i, j = kf.index, kf.index + 1
         graph = gtsam.NonlinearFactorGraph()
@@ -352,39 +358,49 @@ class Isam2Estimator:
             values.insert(B(j), kf.bias)
         else:
             self._add_motion_model(graph, i, j, dt)
-        T_wb_pred = predicted.pose().matrix()
-        self._add_ranges(graph, j, t, T_wb_pred, predicted.velocity())
-        if fix is not None:
-            T_wb = fix.T_world_camera @ self.T_camera_body
-            cov_b = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
-            graph.add(
-                pose_prior_factor(
-                    X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold
-                )
-            )
+        self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
         self._isam.update(graph, values)
+        self._kf = self._read_keyframe(j, t, kf)
+        if self._pim is not None:
+            self._pim.resetIntegrationAndSetBias(self._kf.bias)
+        self._marginalise_if_due()
+
+    def _add_fix(self, fix: PoseFix) -> None:
+        """The accepted fix as a robust prior on the latest keyframe (made at its time)."""
+        j = self._kf.index
+        T_wb = fix.T_world_camera @ self.T_camera_body
+        cov_b = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(
+            pose_prior_factor(X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold)
+        )
+        self._isam.update(graph, gtsam.Values())
+        self._kf = self._read_keyframe(j, self._kf.t, self._kf)
+        if self._pim is not None:
+            self._pim.resetIntegrationAndSetBias(self._kf.bias)
+
+    def _read_keyframe(self, j: int, t: float, previous: _Keyframe) -> _Keyframe:
         estimate = self._isam.calculateEstimate()
-        pose = estimate.atPose3(X(j))
-        velocity = estimate.atVector(V(j))
-        bias = estimate.atConstantBias(B(j)) if self._pim is not None else kf.bias
-        new = _Keyframe(
+        imu = self._pim is not None
+        return _Keyframe(
             j,
             t,
-            gtsam.NavState(pose, velocity),
-            bias,
+            gtsam.NavState(estimate.atPose3(X(j)), estimate.atVector(V(j))),
+            estimate.atConstantBias(B(j)) if imu else previous.bias,
             self._isam.marginalCovariance(X(j)),
             self._isam.marginalCovariance(V(j)),
-            self._isam.marginalCovariance(B(j)) if self._pim is not None else kf.bias_cov,
+            self._isam.marginalCovariance(B(j)) if imu else previous.bias_cov,
         )
-        self._kf = new
-        if self._pim is not None:
-            self._pim.resetIntegrationAndSetBias(bias)
-        if (j - self._restart_index) * self.cfg.keyframe_interval >= self.cfg.lag:
-            # periodic marginalisation: bounded cost and memory
-            keys = [X(j), V(j)] + ([B(j)] if self._pim is not None else [])
-            marginal = self._isam.jointMarginalInformation(gtsam.KeyVector(keys))
-            info = np.block([[marginal.at(a, b) for b in keys] for a in keys])
-            self._restart(replace(new, joint_information=info))
+
+    def _marginalise_if_due(self) -> None:
+        """Periodic marginalisation: bounded cost and memory."""
+        j = self._kf.index
+        if (j - self._restart_index) * self.cfg.keyframe_interval < self.cfg.lag:
+            return
+        keys = [X(j), V(j)] + ([B(j)] if self._pim is not None else [])
+        marginal = self._isam.jointMarginalInformation(gtsam.KeyVector(keys))
+        info = np.block([[marginal.at(a, b) for b in keys] for a in keys])
+        self._restart(replace(self._kf, joint_information=info))
 
     def _add_motion_model(
         self, graph: gtsam.NonlinearFactorGraph, i: int, j: int, dt: float
