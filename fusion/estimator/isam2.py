@@ -139,11 +139,6 @@ class Isam2Estimator:
             return self._estimate(frame.timestamp, True, None, started, "initialised")
         self._integrate(frame)
         accepted, d2 = None, None
-        due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
-        if frame.fix is not None or due or self._params is None:
-            # A frame with a fix becomes a keyframe first, so that the gate sees the exact
-            # predicted marginal (every correlation of the window), then the fix is added.
-            event = self._guarded(lambda: self._add_keyframe(frame.timestamp))
         if frame.fix is not None:
             T_pred, cov_pred = self._predict_camera(frame.timestamp)
             decision = self.gate.test(frame.fix, T_pred, cov_pred, self._fix_covariance(frame.fix))
@@ -158,8 +153,11 @@ class Isam2Estimator:
                 self._initialise(frame.fix, frame, velocity, keep_bias=True)
                 self.initializer.reset()
                 return self._estimate(frame.timestamp, True, d2, started, "re-localized")
+        due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
+        if accepted or due or self._params is None:
+            fix = frame.fix if accepted else None
+            event = self._guarded(lambda: self._add_keyframe(frame.timestamp, fix))
             if accepted:
-                event = event or self._guarded(lambda: self._add_fix(frame.fix))
                 self._last_accepted = frame.timestamp
         return self._estimate(frame.timestamp, accepted, d2, started, event)
 
@@ -343,8 +341,9 @@ class Isam2Estimator:
             else None
         )
 
-    def _add_keyframe(self, t: float) -> None:
-        """A new state at ``t``: IMU (or motion model) and rangefinder factors."""
+    def _add_keyframe(self, t: float, fix: PoseFix | None) -> None:
+        """A new state at ``t``: IMU (or motion model) and rangefinder factors, and the
+        accepted fix as a robust prior on it."""
         kf = self._kf
         i, j = kf.index, kf.index + 1
         graph = gtsam.NonlinearFactorGraph()
@@ -359,25 +358,19 @@ class Isam2Estimator:
         else:
             self._add_motion_model(graph, i, j, dt)
         self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
+        if fix is not None:
+            T_wb = fix.T_world_camera @ self.T_camera_body
+            cov_b = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
+            graph.add(
+                pose_prior_factor(
+                    X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold
+                )
+            )
         self._isam.update(graph, values)
         self._kf = self._read_keyframe(j, t, kf)
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(self._kf.bias)
         self._marginalise_if_due()
-
-    def _add_fix(self, fix: PoseFix) -> None:
-        """The accepted fix as a robust prior on the latest keyframe (made at its time)."""
-        j = self._kf.index
-        T_wb = fix.T_world_camera @ self.T_camera_body
-        cov_b = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(
-            pose_prior_factor(X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold)
-        )
-        self._isam.update(graph, gtsam.Values())
-        self._kf = self._read_keyframe(j, self._kf.t, self._kf)
-        if self._pim is not None:
-            self._pim.resetIntegrationAndSetBias(self._kf.bias)
 
     def _read_keyframe(self, j: int, t: float, previous: _Keyframe) -> _Keyframe:
         estimate = self._isam.calculateEstimate()
