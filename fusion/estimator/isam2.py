@@ -1,9 +1,11 @@
 """The fused estimator: a GTSAM iSAM2 factor graph over keyframe states (pose, velocity, IMU
 bias) with preintegrated IMU factors, rangefinder factors and robust semantic pose priors.
 
-Cost stays bounded: every ``lag`` seconds the graph is restarted from the marginals of its
-latest state (periodic marginalisation), so neither update time nor memory grows with the
+Cost stays bounded: every ``lag`` seconds the graph is restarted from the joint marginal of
+its latest state (periodic marginalisation), so neither update time nor memory grows with the
 run. Any numerical failure restarts it around the last good state instead of ending the run.
+Each frame's pose is output at once; :meth:`Isam2Estimator.smoothed_trajectory` gives the same
+frames as revised by the later data of their window.
 """
 
 from __future__ import annotations
