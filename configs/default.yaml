@@ -116,6 +116,7 @@ frontend:
     height_floor: 0.08  # smallest relative-height tolerance (m)
     seeds: 8  # seeds the consistent set is grown from
     index_min_landmarks: 64  # classes with more landmarks are searched by descriptor index
+    index_max_queries: 12  # an object's strongest descriptors looked up in that index: the lookups cost most of matching against a large map (-)
     exact_clique_max: 28  # exact maximum clique when candidates are at most this many
   pose:
     ransac_iterations: 200  # random triplets tried; all when fewer exist (-)

@@ -76,6 +76,12 @@ class MatchConfig(StrictModel):
     index_min_landmarks: int = Field(
         64, ge=2, description="classes with more landmarks are searched by descriptor index"
     )
+    index_max_queries: int = Field(
+        12,
+        ge=1,
+        description="an object's strongest descriptors looked up in that index: the lookups "
+        "cost most of matching against a large map (-)",
+    )
     exact_clique_max: int = Field(
         28, ge=0, le=64, description="exact maximum clique when candidates are at most this many"
     )
@@ -140,7 +146,7 @@ def rank_candidates(
         name = str(graph.classes[i])
         large = len(pool) > cfg.index_min_landmarks and len(pool) == len(smap.of_class(name))
         if cfg.use_descriptors and similarity is not None and large and len(desc):
-            pool, s = smap.descriptor_votes(name, desc, ratio, kind)
+            pool, s = smap.descriptor_votes(name, desc[: cfg.index_max_queries], ratio, kind)
             keep = s >= cfg.min_similarity
             pool, s = pool[keep], s[keep]
         elif cfg.use_descriptors and similarity is not None and len(pool) > 1 and len(desc):
