@@ -16,7 +16,12 @@ from fusion.config import Config, load_config
 from fusion.estimator.config import FalseFixes, FusionConfig
 from fusion.evaluation import EvaluationError, evaluate
 from fusion.metrics import pose_errors
-from fusion.pipeline.localize import FalseFixInjector, fixes_evaluation, make_estimator
+from fusion.pipeline.localize import (
+    FalseFixInjector,
+    fixes_evaluation,
+    fused_trajectory,
+    make_estimator,
+)
 from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
 from fusion.synthetic import synthetic_run
 from semantic.detect import NoisyDetector
@@ -148,24 +153,18 @@ def long_run(duration: float, seed: int = 7) -> dict:
     """A long flight with synthetic fixes (no rendering): does accuracy hold over time?"""
     data = synthetic_run(duration=duration, seed=seed)
     out = {"duration_s": duration, "frames": len(data.inputs), "kind": "synthetic fixes"}
+    truth = Trajectory(np.array([f.timestamp for f in data.inputs]), data.truth)
     for name in ("isam2", "ekf"):
         est = make_estimator(Config(fusion=FusionConfig(estimator=name)), data.calibration)
-        poses, times = [], []
-        for frame in data.inputs:
-            e = est.process(frame)
-            if e.T_world_camera is not None:
-                poses.append(e.T_world_camera)
-                times.append(e.timestamp)
-        t = np.array(times)
-        truth = Trajectory(np.array([f.timestamp for f in data.inputs]), data.truth)
+        traj = fused_trajectory([est.process(frame) for frame in data.inputs])
         try:
-            ev = evaluate(Trajectory(t, np.array(poses)), truth)
+            ev = evaluate(traj, truth)
         except EvaluationError as exc:
             out[name] = {"error": str(exc)}
             continue
-        first, last = t < t[0] + 60, t > t[-1] - 60
-        T_gt, _ = truth.interpolate(t, 0.05)
-        err = np.linalg.norm(np.array(poses)[:, :3, 3] - T_gt[:, :3, 3], axis=1)
+        T_gt, _ = truth.interpolate(traj.t, 0.05)
+        err = np.linalg.norm(traj.poses[:, :3, 3] - T_gt[:, :3, 3], axis=1)
+        first, last = traj.t < traj.t[0] + 60, traj.t > traj.t[-1] - 60
         out[name] = _scores(ev) | {
             "first_minute_rmse_m": float(np.sqrt(np.mean(err[first] ** 2))),
             "last_minute_rmse_m": float(np.sqrt(np.mean(err[last] ** 2))),

@@ -124,7 +124,7 @@ def run_sequence(
                 if T_out is not None:
                     out.pose(frame.timestamp, T_out)
                 if recorder is not None:
-                    _record(
+                    record_frame(
                         recorder,
                         frame,
                         detections,
@@ -204,13 +204,22 @@ def run_semantic(
     return run_sequence(sequence_path, map_path, cfg, "semantic", results_root, progress)
 
 
-def trajectory_evaluation(
-    rows: list[tuple[float, np.ndarray]], groundtruth: Trajectory | None
-) -> dict | None:
-    """ATE, RPE(1 s) and recall of (timestamp, T_world_camera) rows against the ground truth."""
-    if groundtruth is None or len(rows) < 2:
+def fused_trajectory(estimates: list[Estimate]) -> Trajectory:
+    """The fused output as a trajectory: every frame after initialisation."""
+    rows = [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
+    return _trajectory(rows)
+
+
+def _trajectory(rows: list[tuple[float, np.ndarray]]) -> Trajectory:
+    return Trajectory(
+        np.array([t for t, _ in rows]), np.array([T for _, T in rows]).reshape(-1, 4, 4)
+    )
+
+
+def trajectory_evaluation(est: Trajectory, groundtruth: Trajectory | None) -> dict | None:
+    """ATE, RPE(1 s) and recall of an estimated trajectory against the ground truth."""
+    if groundtruth is None or len(est) < 2:
         return None
-    est = Trajectory(np.array([t for t, _ in rows]), np.array([T for _, T in rows]))
     try:
         return evaluate(est, groundtruth)
     except EvaluationError as exc:
@@ -219,8 +228,7 @@ def trajectory_evaluation(
 
 def estimates_evaluation(estimates: list[Estimate], groundtruth: Trajectory | None) -> dict | None:
     """Evaluation of the fused output (every frame after initialisation)."""
-    rows = [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
-    return trajectory_evaluation(rows, groundtruth)
+    return trajectory_evaluation(fused_trajectory(estimates), groundtruth)
 
 
 def smoothed_output(
@@ -231,18 +239,17 @@ def smoothed_output(
     smoothed = getattr(estimator, "smoothed_trajectory", None)
     if smoothed is None:
         return None, None
-    t, poses = smoothed()
-    rows = list(zip(t, poses, strict=True))
-    return Trajectory(t, poses), trajectory_evaluation(rows, groundtruth)
+    traj = Trajectory(*smoothed())
+    return traj, trajectory_evaluation(traj, groundtruth)
 
 
 def fixes_evaluation(results: list[FrameResult], groundtruth: Trajectory | None) -> dict | None:
     """Evaluation of the semantic-only output (the localized frames)."""
     rows = [(r.timestamp, r.T_world_camera) for r in results if r.localized]
-    return trajectory_evaluation(rows, groundtruth)
+    return trajectory_evaluation(_trajectory(rows), groundtruth)
 
 
-def _record(
+def record_frame(
     recorder: RunRecorder,
     frame: Frame,
     detections: list,

@@ -25,6 +25,7 @@ from fusion.pipeline.localize import (
     FalseFixInjector,
     estimates_evaluation,
     fused_metrics,
+    fused_trajectory,
     make_estimator,
     semantic_metrics,
     smoothed_output,
@@ -66,12 +67,7 @@ class Replay:
 
     @property
     def trajectory(self) -> Trajectory:
-        rows = [
-            (e.timestamp, e.T_world_camera) for e in self.estimates if e.T_world_camera is not None
-        ]
-        return Trajectory(
-            np.array([t for t, _ in rows]), np.array([T for _, T in rows]).reshape(-1, 4, 4)
-        )
+        return fused_trajectory(self.estimates)
 
 
 def frontend_pass(

@@ -15,7 +15,7 @@ from fusion.estimator.base import FrameInput
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.gating import known_start
 from fusion.pipeline.detectors import detector_for
-from fusion.pipeline.localize import _record, make_estimator, start_frame
+from fusion.pipeline.localize import make_estimator, record_frame, start_frame
 from fusion.pipeline.replay import FrontendPass, replay
 from fusion.recording import RunRecorder
 from semantic.detect import create_detector
@@ -120,7 +120,9 @@ def _instrumented_pass(
         prior = estimate.T_world_camera
         accepted = bool(estimate.fix_accepted)
         t3 = time.perf_counter()
-        _record(recorder, frame, detections, result, estimate, accepted, sequence.calibration, gt)
+        record_frame(
+            recorder, frame, detections, result, estimate, accepted, sequence.calibration, gt
+        )
         log["logging"].append(time.perf_counter() - t3)
     t4 = time.perf_counter()
     extra["loop_s"] = t4 - loop_start  # every frame's work, without set-up and metrics
@@ -174,7 +176,7 @@ def stage_timing(
         "stages": {stage: stages[stage] for stage in order},
         "decode_what": "reading the next frame from the sequence (colour {} + depth {} "
         "decoded, IMU and rangefinder slices)".format(*extra["image_formats"]),
-        "logging_method": "the recorder calls of fusion.pipeline.localize._record timed "
+        "logging_method": "the recorder calls of fusion.pipeline.localize.record_frame timed "
         "directly per frame (main-thread cost; rerun encodes and writes on its own thread, "
         "which the end-to-end run with recording includes)",
         "estimator_method": "Estimate.update_seconds, iSAM2 and EKF replayed over the same "
