@@ -72,7 +72,7 @@ frontend:
   detector:
     source: auto  # auto: replay detections.txt when the sequence has one, else the model
     kind: auto  # network output layout; auto picks it from the output shape
-    model_path: null  # ONNX model file
+    model_path: null  # ONNX model file; null: the FastestDet (COCO) shipped with semfuse
     names_path: null  # class names file, one per line
     conf_threshold: 0.35  # box score threshold (-)
     iou_threshold: 0.45  # NMS overlap threshold (-)
@@ -148,6 +148,7 @@ frontend:
   range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)
   border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
   tracking_timeout: 1.0  # a fix this recent gates candidates spatially (s)
+  ignore_classes: [person, bicycle, car, motorcycle, motorbike, airplane, aeroplane, bus, train, truck, boat, bird, cat, dog, horse, sheep, cow, elephant, bear, zebra, giraffe]  # moving classes, neither mapped nor used to localize (names after class_map)
 mapping:
   gate_sigmas: 3.0  # Mahalanobis gate for association (-)
   max_distance: 0.7  # farthest association distance (m)

@@ -15,6 +15,32 @@ from semantic.mapping import MappingConfig
 from semantic.match import MatchConfig
 from semantic.pose import PoseConfig
 
+# COCO classes that move (both spellings: Ultralytics YOLO's and FastestDet's coco.names):
+# landmarks must stay put, so they are neither mapped nor used to localize
+MOVING_CLASSES: tuple[str, ...] = (
+    "person",
+    "bicycle",
+    "car",
+    "motorcycle",
+    "motorbike",
+    "airplane",
+    "aeroplane",
+    "bus",
+    "train",
+    "truck",
+    "boat",
+    "bird",
+    "cat",
+    "dog",
+    "horse",
+    "sheep",
+    "cow",
+    "elephant",
+    "bear",
+    "zebra",
+    "giraffe",
+)
+
 
 class DetectorConfig(StrictModel):
     source: Literal["auto", "replay", "model"] = Field(
@@ -23,7 +49,9 @@ class DetectorConfig(StrictModel):
     kind: Literal["auto", "yolo", "fastestdet"] = Field(
         "auto", description="network output layout; auto picks it from the output shape"
     )
-    model_path: Path | None = Field(None, description="ONNX model file")
+    model_path: Path | None = Field(
+        None, description="ONNX model file; null: the FastestDet (COCO) shipped with semfuse"
+    )
     names_path: Path | None = Field(None, description="class names file, one per line")
     conf_threshold: float = Field(0.35, ge=0, le=1, description="box score threshold (-)")
     iou_threshold: float = Field(0.45, ge=0, le=1, description="NMS overlap threshold (-)")
@@ -51,6 +79,10 @@ class FrontendConfig(StrictModel):
     )
     tracking_timeout: float = Field(
         1.0, ge=0, description="a fix this recent gates candidates spatially (s)"
+    )
+    ignore_classes: list[str] = Field(
+        default_factory=lambda: list(MOVING_CLASSES),
+        description="moving classes, neither mapped nor used to localize (names after class_map)",
     )
 
 

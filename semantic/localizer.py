@@ -72,6 +72,8 @@ class ObjectGraphBuilder:
         dets = [
             Detection(class_map.get(d.class_name, d.class_name), d.score, d.box) for d in detections
         ]
+        ignored = set(self.cfg.ignore_classes)  # things that move make no landmarks
+        dets = [d for d in dets if d.class_name not in ignored]
         if self.drop_truncated:
             dets = [d for d in dets if not self._truncated(d.box).any()]
         with timer("lift"):

@@ -3,6 +3,7 @@ NMS and replay."""
 
 from __future__ import annotations
 
+from importlib.resources import files
 from pathlib import Path
 
 import cv2
@@ -363,3 +364,30 @@ def test_fastestdet_cabinet_frames(fastestdet: FastestDetDetector) -> None:
         for d in found:
             assert inside(d.box, (0, 0, 0, 0), (640, 480, 640, 480))
     assert matches >= 0.85 * len(recorded)
+
+
+def test_shipped_fastestdet_is_package_data() -> None:
+    folder = files("semantic.detect") / "models" / "fastestdet"
+    assert (folder / "LICENSE.md").read_text(encoding="utf-8").startswith("BSD 3-Clause License")
+    names = (folder / "coco.names").read_text(encoding="utf-8").split()
+    detector = create_detector("auto", None, None, 0.5, 0.45)  # no model: the shipped one
+    assert isinstance(detector, FastestDetDetector)
+    assert detector.input_hw == (352, 352) and len(detector.class_names) == 80
+    assert detector.class_names[:3] == names[:3] == ["person", "bicycle", "car"]
+    with pytest.raises(ConfigError, match="needs a model file"):
+        create_detector("yolo", None, None, 0.5, 0.45)
+
+
+def test_shipped_fastestdet_detects_on_a_desk_frame(tum_desk: Path) -> None:
+    shipped = create_detector("fastestdet", None, None, 0.5, 0.45)
+    image = cv2.imread(str(tum_desk / "rgb" / "1305031453.459685.png"))
+    found = shipped.detect(image, 1305031453.459685)
+    # the boxes checked by eye in test_fastestdet_desk_frame
+    (monitor,) = boxes_of(found, {"tvmonitor"})
+    assert inside(monitor, (0, 0, 180, 200), (30, 50, 260, 290))
+    (mouse,) = boxes_of(found, {"mouse"})
+    assert inside(mouse, (10, 260, 80, 300), (60, 300, 140, 350))
+    if FASTESTDET.is_file():  # the same network as the one in ../shared: the same boxes
+        by_path = create_detector("fastestdet", FASTESTDET, None, 0.5, 0.45).detect(image, 0.0)
+        assert [d.class_name for d in by_path] == [d.class_name for d in found]
+        np.testing.assert_array_equal([d.box for d in by_path], [d.box for d in found])

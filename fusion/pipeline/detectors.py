@@ -1,4 +1,5 @@
-"""Which detector a sequence gets: replayed boxes when it has them, else the configured model."""
+"""Which detector a sequence gets: replayed boxes when it has them, else the configured model
+(the shipped FastestDet when none is configured)."""
 
 from __future__ import annotations
 
@@ -16,12 +17,6 @@ def detector_for(sequence: SequenceReader, cfg: DetectorConfig) -> Detector:
                 "frontend.detector", "source", f"replay needs {sequence.path}/detections.txt"
             )
         return ReplayDetector(sequence.detections)
-    if cfg.model_path is None:
-        raise ConfigError(
-            "frontend.detector",
-            "model_path",
-            f"{sequence.path} has no detections.txt: give a model (frontend.detector.model_path)",
-        )
     return create_detector(
         cfg.kind,
         cfg.model_path,

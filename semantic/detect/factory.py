@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Literal
 
 from semantic.detect.base import Detector, ModelFormatError, format_shape
+from semantic.detect.builtin import shipped_fastestdet
 from semantic.detect.fastestdet import FastestDetDetector, fits_fastestdet_layout
 from semantic.detect.onnx_model import OnnxModel, load_onnx_model
 from semantic.detect.yolo import YoloDetector, fits_yolo_layout
@@ -40,12 +42,17 @@ def create_detector(
     intra_op_threads: int = 2,
 ) -> Detector:
     """A network detector of ``kind`` ("yolo", "fastestdet" or "auto": chosen from the output
-    shape). Without ``names_path`` the names come from the model metadata (FastestDet: from
-    coco.names beside the model first)."""
+    shape). Without ``model_path`` it is the FastestDet shipped with the package. Without
+    ``names_path`` the names come from the model metadata (FastestDet: from coco.names beside
+    the model first)."""
     if kind not in KINDS:
         raise ConfigError(CONFIG_SOURCE, "kind", f"{kind!r} is not one of {', '.join(KINDS)}")
-    if model_path is None:
-        raise ConfigError(CONFIG_SOURCE, "model_path", f"detector kind {kind!r} needs a model file")
+    if model_path is None and kind == "yolo":
+        raise ConfigError(
+            CONFIG_SOURCE,
+            "model_path",
+            "detector kind 'yolo' needs a model file (the shipped model is FastestDet)",
+        )
     for key, value in (("conf_threshold", conf_threshold), ("iou_threshold", iou_threshold)):
         if not 0.0 <= value <= 1.0:
             raise ConfigError(CONFIG_SOURCE, key, f"{value} is outside [0, 1]")
@@ -53,13 +60,18 @@ def create_detector(
         raise ConfigError(CONFIG_SOURCE, "max_detections", f"{max_detections} is below 1")
     if intra_op_threads < 1:
         raise ConfigError(CONFIG_SOURCE, "intra_op_threads", f"{intra_op_threads} is below 1")
-    model = load_onnx_model(model_path, intra_op_threads)
-    layout = model_layout(model) if kind == "auto" else kind
-    detector_class = YoloDetector if layout == "yolo" else FastestDetDetector
-    return detector_class(
-        model,
-        names_path=names_path,
-        conf_threshold=conf_threshold,
-        iou_threshold=iou_threshold,
-        max_detections=max_detections,
-    )
+    with ExitStack() as stack:
+        if model_path is None:
+            # the session and the names are read here, so the files may vanish after the block
+            model_path, shipped_names = stack.enter_context(shipped_fastestdet())
+            names_path = names_path or shipped_names
+        model = load_onnx_model(model_path, intra_op_threads)
+        layout = model_layout(model) if kind == "auto" else kind
+        detector_class = YoloDetector if layout == "yolo" else FastestDetDetector
+        return detector_class(
+            model,
+            names_path=names_path,
+            conf_threshold=conf_threshold,
+            iou_threshold=iou_threshold,
+            max_detections=max_detections,
+        )
