@@ -64,6 +64,8 @@ class Calibration:
     rangefinder: RangefinderSpec | None = None
     imu: ImuNoise | None = None
     gravity: float = 9.81
+    # (3, 3) f_camera = R @ f_accelerometer: the accelerometer's axes in the optical frame
+    R_camera_accelerometer: np.ndarray = field(default_factory=lambda: np.eye(3))
 
 
 @dataclass(frozen=True)
@@ -98,10 +100,14 @@ class ImuSamples:
 
 @dataclass(frozen=True)
 class AccelSamples:
-    """Accelerometer-only samples in the camera frame (TUM's accelerometer.txt)."""
+    """Accelerometer-only samples (TUM's accelerometer.txt) in the camera optical frame.
+
+    The file holds them in the sensor's own axes; the reader turns them into the optical frame
+    with ``Calibration.R_camera_accelerometer`` (for TUM's Kinect about a half turn about z).
+    """
 
     t: np.ndarray  # (N,) s
-    accel: np.ndarray  # (N, 3) m/s^2
+    accel: np.ndarray  # (N, 3) m/s^2, specific force
 
     def __len__(self) -> int:
         return len(self.t)

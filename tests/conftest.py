@@ -82,6 +82,12 @@ def tum_cabinet(shared_data: Path) -> Path:
     return _slice("tum_fr3_cabinet_kf")
 
 
+@pytest.fixture(scope="session")
+def tum_rpy(shared_data: Path) -> Path:
+    """tum_fr1_rpy_first_half: 361 frames of freiburg1_rpy with accelerometer and ground truth."""
+    return _slice("tum_fr1_rpy_first_half")
+
+
 @pytest.fixture
 def desk_copy(tum_desk: Path, tmp_path: Path) -> Path:
     """A writable copy of tum_fr1_desk_9 (same folder name, so freiburg1 intrinsics apply)."""

@@ -131,7 +131,11 @@ def synthetic_calibration() -> Calibration:
         8.0,
     )
     imu = ImuNoise(200.0, 1.7e-4, 2.0e-3, 1.9e-5, 3.0e-3)
-    return Calibration(camera, T_body_camera, rangefinder, imu, 9.80665)
+    # not axis-aligned: every value in accelerometer.txt differs from the camera-frame one
+    R_camera_accelerometer = Rotation.from_euler("zyx", [177.0, 2.0, -3.0], degrees=True)
+    return Calibration(
+        camera, T_body_camera, rangefinder, imu, 9.80665, R_camera_accelerometer.as_matrix()
+    )
 
 
 def write_synthetic(folder: Path, seed: int = 0) -> Synthetic:
@@ -223,6 +227,9 @@ def test_round_trip_poses_detections_calibration(synthetic: Synthetic) -> None:
     assert c.camera == synthetic.calibration.camera
     np.testing.assert_allclose(c.T_body_camera, synthetic.calibration.T_body_camera, atol=1e-12)
     assert c.imu == synthetic.calibration.imu and c.gravity == synthetic.calibration.gravity
+    np.testing.assert_array_equal(
+        c.R_camera_accelerometer, synthetic.calibration.R_camera_accelerometer
+    )
     assert c.rangefinder.min_range == 0.05 and c.rangefinder.max_range == 8.0
     gt_poses, gt_valid = seq.groundtruth_at_frames
     assert gt_valid.all()  # frames 0.25 s apart > 0.1 s max gap: only exact times are valid
@@ -258,7 +265,8 @@ def test_round_trip_sensor_slicing(synthetic: Synthetic) -> None:
         assert np.all(f.imu.t > prev) and np.all(f.imu.t <= f.timestamp)
         sel = (s.t_acc > prev) & (s.t_acc <= f.timestamp)
         np.testing.assert_allclose(f.accel.t, s.t_acc[sel], rtol=0, atol=1e-9)
-        np.testing.assert_allclose(f.accel.accel, s.acc[sel], rtol=0, atol=5e-10)
+        # written in sensor axes to 9 decimals, then rotated back: up to sqrt(3) * 5e-10
+        np.testing.assert_allclose(f.accel.accel, s.acc[sel], rtol=0, atol=1e-9)
         sel = (s.t_range > prev) & (s.t_range <= f.timestamp)
         np.testing.assert_allclose(f.ranges.t, s.t_range[sel], rtol=0, atol=1e-9)
         np.testing.assert_allclose(f.ranges.range, s.ranges[sel], rtol=0, atol=5e-7)

@@ -3,39 +3,70 @@
 from __future__ import annotations
 
 import re
+from copy import deepcopy
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import yaml
 from pydantic import Field, ValidationInfo, field_validator
+from scipy.spatial.transform import Rotation
 
 from semantic.config import StrictModel, load_yaml_model, validate
 from semantic.errors import CalibrationError
-from semantic.geometry import is_rigid
+from semantic.geometry import is_rigid, make_pose
 from semantic.types import Calibration, CameraIntrinsics, ImuNoise, RangefinderSpec
 
-# Published TUM RGB-D colour intrinsics (vision.in.tum.de, "File Formats"); freiburg3 frames
-# are already undistorted.
-TUM_CAMERAS: dict[str, CameraIntrinsics] = {
-    "freiburg1": CameraIntrinsics(
-        640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)
+# The Kinect's accelerometer axes: its optical frame's turned half about the optical axis (x
+# and y negated); no data here refines it for freiburg2 and freiburg3.
+_KINECT_HALF_TURN = np.diag([-1.0, -1.0, 1.0])
+
+# Fallback calibrations: TUM RGB-D's published colour intrinsics (vision.in.tum.de, "File
+# Formats"; freiburg3 frames are already undistorted) and the accelerometer rotation.
+TUM_CALIBRATIONS: dict[str, Calibration] = {
+    "freiburg1": Calibration(
+        CameraIntrinsics(
+            640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)
+        ),
+        # Wahba fit of the mean specific force between frames against ground-truth up on
+        # fr1_rpy's first 361 frames; the pure half turn leaves 4.5 deg median, this 2.0 deg.
+        # from_matrix: the nearest rotation again, as rounding left it 1e-4 off orthonormal.
+        R_camera_accelerometer=Rotation.from_matrix(
+            [[-0.9984, 0.0257, -0.0494], [-0.028, -0.9985, 0.0469], [-0.0481, 0.0482, 0.9977]]
+        ).as_matrix(),
     ),
-    "freiburg2": CameraIntrinsics(
-        640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)
+    "freiburg2": Calibration(
+        CameraIntrinsics(
+            640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)
+        ),
+        R_camera_accelerometer=_KINECT_HALF_TURN,
     ),
-    "freiburg3": CameraIntrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
+    "freiburg3": Calibration(
+        CameraIntrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
+        R_camera_accelerometer=_KINECT_HALF_TURN,
+    ),
 }
+TUM_CAMERAS: dict[str, CameraIntrinsics] = {k: c.camera for k, c in TUM_CALIBRATIONS.items()}
 
 # "freiburg2", "fr2" as a name part: not inside a word ("xfr1") nor a longer number ("fr10")
 _TUM_NAME = re.compile(r"(?<![a-z])(?:freiburg|fr)([123])(?![0-9])", re.IGNORECASE)
 
 
+def _square(value: list[list[float]], n: int) -> np.ndarray:
+    if len(value) != n or any(len(row) != n for row in value):
+        raise ValueError(f"must be a {n}x{n} matrix ({n} rows of {n} numbers)")
+    return np.array(value, dtype=float)
+
+
 def _check_rigid(value: list[list[float]]) -> list[list[float]]:
-    if len(value) != 4 or any(len(row) != 4 for row in value):
-        raise ValueError("must be a 4x4 matrix (4 rows of 4 numbers)")
-    if not is_rigid(np.array(value, dtype=float), tol=1e-4):
+    if not is_rigid(_square(value, 4), tol=1e-4):
         raise ValueError("must be a 4x4 rigid transform (orthonormal rotation, last row 0 0 0 1)")
+    return value
+
+
+def _check_rotation(value: list[list[float]]) -> list[list[float]]:
+    if not is_rigid(make_pose(_square(value, 3), np.zeros(3)), tol=1e-4):
+        raise ValueError("must be a 3x3 rotation (orthonormal, determinant +1)")
     return value
 
 
@@ -81,25 +112,30 @@ class CalibrationModel(StrictModel):
     T_body_camera: list[list[float]] = Field(
         default=np.eye(4).tolist(), description="camera optical frame in body frame (4x4)"
     )
+    R_camera_accelerometer: list[list[float]] = Field(
+        default=np.eye(3).tolist(),
+        description="accelerometer.txt's axes in the camera optical frame (3x3 rotation)",
+    )
     rangefinder: RangefinderModel | None = None
     imu: ImuModel | None = None
     gravity: float = Field(default=9.81, gt=0, description="gravity magnitude (m/s^2)")
 
     _rigid = field_validator("T_body_camera")(_check_rigid)
+    _rotation = field_validator("R_camera_accelerometer")(_check_rotation)
 
 
 def load_calibration(folder: Path, camera: str | None = None) -> Calibration:
-    """The sequence's calibration: ``calibration.yaml`` if present, else TUM intrinsics by name.
+    """The sequence's calibration: ``calibration.yaml`` if present, else TUM's by folder name.
 
-    ``camera`` ('freiburg1'..'freiburg3') forces the TUM intrinsics.
+    ``camera`` ('freiburg1'..'freiburg3') forces the TUM fallback (intrinsics, accelerometer).
     """
     path = folder / "calibration.yaml"
     if camera is not None:
         key = _tum_key(camera)
         if key is None:
-            known = ", ".join(TUM_CAMERAS)
+            known = ", ".join(TUM_CALIBRATIONS)
             raise CalibrationError(folder, f"unknown camera {camera!r} (known: {known})")
-        return Calibration(camera=TUM_CAMERAS[key])
+        return _tum_calibration(key)
     if path.is_file():
         return to_calibration(load_yaml_model(CalibrationModel, path))
     key = _tum_key(folder.resolve().name)
@@ -107,7 +143,12 @@ def load_calibration(folder: Path, camera: str | None = None) -> Calibration:
         raise CalibrationError(
             path, "not found, and the folder name names no TUM camera (give --camera freiburgN)"
         )
-    return Calibration(camera=TUM_CAMERAS[key])
+    return _tum_calibration(key)
+
+
+def _tum_calibration(key: str) -> Calibration:
+    # a copy: each reader owns its arrays, the published values stay as they are
+    return deepcopy(TUM_CALIBRATIONS[key])
 
 
 def _tum_key(name: str) -> str | None:
@@ -125,7 +166,14 @@ def to_calibration(m: CalibrationModel) -> Calibration:
         r = m.rangefinder
         rangefinder = RangefinderSpec(np.array(r.T_body_rangefinder), r.min_range, r.max_range)
     imu = ImuNoise(**m.imu.model_dump()) if m.imu is not None else None
-    return Calibration(camera, np.array(m.T_body_camera), rangefinder, imu, m.gravity)
+    return Calibration(
+        camera,
+        np.array(m.T_body_camera),
+        rangefinder,
+        imu,
+        m.gravity,
+        np.array(m.R_camera_accelerometer),
+    )
 
 
 def save_calibration(path: Path, calib: Calibration) -> None:
@@ -134,6 +182,7 @@ def save_calibration(path: Path, calib: Calibration) -> None:
     data = {
         "camera": asdict(calib.camera),
         "T_body_camera": np.asarray(calib.T_body_camera, dtype=float).tolist(),
+        "R_camera_accelerometer": np.asarray(calib.R_camera_accelerometer, dtype=float).tolist(),
         "rangefinder": None
         if r is None
         else {

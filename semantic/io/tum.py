@@ -79,7 +79,9 @@ class TumSequence:
             else (None, None)
         )
         self.imu: ImuSamples | None = self._optional(_read_imu, "imu.txt")
-        self.accel: AccelSamples | None = self._optional(_read_accel, "accelerometer.txt")
+        self.accel: AccelSamples | None = self._optional(
+            lambda p: _read_accel(p, self.calibration.R_camera_accelerometer), "accelerometer.txt"
+        )
         self.ranges: RangeSamples | None = self._optional(_read_ranges, "range.txt")
         self.detections: dict[float, list[Detection]] | None = self._optional(
             lambda p: _read_detections(p, self._rgb.t), "detections.txt"
@@ -193,9 +195,10 @@ def _read_imu(path: Path) -> ImuSamples:
     return ImuSamples(timestamps(table), values[:, :3], values[:, 3:])
 
 
-def _read_accel(path: Path) -> AccelSamples:
+def _read_accel(path: Path, R_camera_accelerometer: np.ndarray) -> AccelSamples:
+    """The file's samples (sensor axes), turned once into the camera optical frame."""
     table = read_table(path, 4)
-    return AccelSamples(timestamps(table), table.floats(slice(1, 4)))
+    return AccelSamples(timestamps(table), table.floats(slice(1, 4)) @ R_camera_accelerometer.T)
 
 
 def _read_ranges(path: Path) -> RangeSamples:

@@ -24,7 +24,8 @@ _HEADERS = {
     "groundtruth.txt": "ground truth trajectory (camera optical frame in world)\n"
     "timestamp tx ty tz qx qy qz qw",
     "imu.txt": "imu (body frame)\ntimestamp wx wy wz ax ay az",
-    "accelerometer.txt": "accelerometer (camera frame)\ntimestamp ax ay az",
+    "accelerometer.txt": "accelerometer (sensor axes; calibration.yaml's R_camera_accelerometer"
+    " maps them to the camera optical frame)\ntimestamp ax ay az",
     "range.txt": "downward rangefinder\ntimestamp range",
     "detections.txt": "detections\ntimestamp class score x1 y1 x2 y2",
 }
@@ -163,9 +164,15 @@ class SequenceWriter:
         f.flush()
 
     def add_accel(self, t: np.ndarray, accel: np.ndarray) -> None:
-        """Accelerometer-only samples (TUM's accelerometer.txt): t (N,), accel (N, 3) m/s^2."""
+        """Accelerometer-only samples (TUM's accelerometer.txt): t (N,), accel (N, 3) m/s^2 in
+        the camera optical frame, as a reader's AccelSamples hold them.
+
+        They are written in the sensor's axes, as the calibration's R_camera_accelerometer has
+        them, so the file reads back to the same samples and a TUM sequence keeps its raw axes.
+        """
         f = self._file("accelerometer.txt")
-        for ti, a in zip(t, accel, strict=True):
+        sensor = np.asarray(accel) @ self.calibration.R_camera_accelerometer  # rows R^T f_camera
+        for ti, a in zip(t, sensor, strict=True):
             f.write(f"{ti:.6f} {a[0]:.9f} {a[1]:.9f} {a[2]:.9f}\n")
         f.flush()
 
