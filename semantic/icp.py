@@ -7,6 +7,10 @@ steps with no tree search. (Open3D's ``registration_icp``, legacy or tensor, reb
 search tree of the target on every call: 9 ms and more per frame on 2 cores with a
 17k-point target, against about 5 ms here for the whole refine.)
 
+Residuals are weighted by the noise a correct alignment leaves (:class:`ResidualModel`: the
+sensor's depth noise at each point's range and the target's own thickness), so acceptance,
+convergence and the covariance follow the sensor instead of fixed millimetres.
+
 Covariances are 6x6 in GTSAM's Pose3 tangent order [rotation (rad), translation (m)] for
 the right perturbation ``T_world_camera @ Exp(xi)``.
 """
@@ -21,17 +25,20 @@ import numpy as np
 import open3d as o3d
 from pydantic import Field, model_validator
 from scipy import ndimage
+from scipy.optimize import nnls
 from scipy.spatial import cKDTree
 
 from semantic.config import StrictModel
 from semantic.pose import exp_se3
-from semantic.types import CameraIntrinsics
+from semantic.types import CameraIntrinsics, DepthNoise
 
 _MAX_GRID_CELLS = 1 << 24  # lookup grid cap (64 MB of int32); coarser cells beyond it
 _MIN_CORRESPONDENCES = 30  # fewer cannot pin six degrees of freedom against noise
 _BLOCK_STD_RELATIVE, _BLOCK_STD_BASE = 0.02, 0.01  # depth spread of a block on one surface
 _CYCLE_TOLERANCE = 0.25  # |step + previous step| below this fraction of |step|: a 2-cycle
 _NORMAL_AGREEMENT = 0.9  # cos 25 deg: neighbours on another face stay out of a plane fit
+_MAD_TO_STD = 1.4826  # median absolute deviation of a unit Gaussian, inverted
+_FIT_BINS, _FIT_MIN_PAIRS = 8, 50  # residual model fit: range bins, pairs per bin at least
 
 
 class IcpConfig(StrictModel):
@@ -53,7 +60,10 @@ class IcpConfig(StrictModel):
         30, ge=1, le=500, description="Gauss-Newton steps over both stages (-)"
     )
     convergence: float = Field(
-        3e-4, gt=0, description="a stage ends when no step component exceeds this (rad or m)"
+        0.5,
+        gt=0,
+        description="a stage ends when a step is shorter than this many standard deviations "
+        "of the estimate (Mahalanobis length under the pairs' information) (-)",
     )
     normal_radius: float = Field(0.15, gt=0, description="target plane-fit neighbourhood (m)")
     normal_neighbours: int = Field(40, ge=5, le=200, description="neighbours per normal (-)")
@@ -63,9 +73,11 @@ class IcpConfig(StrictModel):
     min_fitness: float = Field(
         0.3, ge=0, le=1, description="fraction of source points with a pair, to accept (-)"
     )
-    max_rmse: float = Field(0.03, gt=0, description="point-to-plane rms to accept (m)")
-    sigma_floor: float = Field(
-        0.005, gt=0, description="smallest residual std used for the covariance (m)"
+    max_normalized_rmse: float = Field(
+        2.0,
+        gt=0,
+        description="rms of the residuals in units of their expected std (ResidualModel) to "
+        "accept; about 1 at a correct pose (-)",
     )
     degeneracy_ratio: float = Field(
         2e-3,
@@ -86,6 +98,23 @@ class IcpConfig(StrictModel):
                 "fine_correspondence_distance must not exceed max_correspondence_distance"
             )
         return self
+
+
+@dataclass(frozen=True)
+class ResidualModel:
+    """Point-to-plane residual std a correct alignment leaves at each source point (m):
+    the sensor's depth noise at the point's z-depth, scaled by ``depth_scale`` (the source
+    points are block averages: white noise averages down, a structured-light sensor's
+    correlated noise hardly does), and the target's own thickness (noise and pose errors of
+    the clouds it was built from), independent. :func:`fit_residual_model` measures both."""
+
+    depth: DepthNoise
+    depth_scale: float = 1.0  # -
+    target: float = 0.0  # m
+
+    def sigma(self, z: np.ndarray) -> np.ndarray:
+        """(N,) std (m) for source points at z-depths ``z`` (N,) (m)."""
+        return np.sqrt(self.depth_scale * self.depth.sigma(z) ** 2 + self.target**2)
 
 
 @dataclass(frozen=True)
@@ -120,6 +149,8 @@ class IcpResult:
     T: np.ndarray  # (4, 4) T_world_camera
     fitness: float  # fraction of source points paired within fine_correspondence_distance
     rmse: float  # m, point-to-plane, over the pairs
+    normalized_rmse: float  # rms of the pairs' residuals over their expected std (-)
+    cost: float  # m^2, mean over source points of min(r^2, fine distance^2): comparable
     covariance: np.ndarray  # (6, 6)
     accepted: bool
     reason: str
@@ -281,21 +312,24 @@ def refine(
     source_points_camera: np.ndarray,
     target: IcpTarget,
     T_world_camera_init: np.ndarray,
+    residual: ResidualModel,
     cfg: IcpConfig | None = None,
 ) -> IcpResult:
     """Point-to-plane ICP of (N, 3) camera-frame points against ``target`` from an initial
-    (4, 4) T_world_camera.
+    (4, 4) T_world_camera, each residual weighted by ``residual``'s expected std.
 
     The source is voxelised and thinned to ``max_source_points``; Gauss-Newton runs with the
-    capture-range pair distance, then the fine one. Directions the geometry leaves free
+    capture-range pair distance, then the fine one; a stage ends when a step is shorter than
+    ``convergence`` standard deviations of the estimate. Directions the geometry leaves free
     (information eigenvalue below ``degeneracy_ratio`` of the largest, rotation scaled by the
     rms range) are not updated, so the estimate keeps the initial value there, and their
     covariance is inflated to ``degenerate_sigma``.
 
-    Covariance: sigma^2 H^-1, H = sum J_i^T J_i with J_i = [(p_i x m_i)^T, m_i^T],
-    m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - and
-    sigma^2 = max(rmse^2, sigma_floor^2). It treats residuals as independent, so it is
-    optimistic for real sensors whose errors are correlated between neighbouring pixels.
+    Covariance: s^2 H^-1, H = sum J_i^T J_i / sigma_i^2 with J_i = [(p_i x m_i)^T, m_i^T],
+    m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - and s the
+    normalised rmse when above 1 (the residuals are noisier than modelled). It treats
+    residuals as independent, so it is optimistic for real sensors whose errors are correlated
+    between neighbouring pixels.
     """
     cfg = cfg or IcpConfig()
     if cfg.max_correspondence_distance > target.reach:
@@ -309,6 +343,7 @@ def refine(
     T = np.array(T_world_camera_init, dtype=np.float64)
     if len(src) < _MIN_CORRESPONDENCES:
         return _rejected(T, f"{len(src)} source points < {_MIN_CORRESPONDENCES}", 0)
+    weight = 1.0 / residual.sigma(src[:, 2]) ** 2
     scale = _rotation_scale(src)
     iterations, converged = 0, False
     for distance in (cfg.max_correspondence_distance, cfg.fine_correspondence_distance):
@@ -318,30 +353,40 @@ def refine(
             if pairs is None:
                 break
             iterations += 1
-            step = _constrained_step(*pairs, scale, cfg.degeneracy_ratio)
+            keep, J, r = pairs
+            w = weight[keep]
+            step, length = _constrained_step(J, r, w, scale, cfg.degeneracy_ratio)
             # Pairs can flip between two sets, each undoing the other's step: stop midway.
             cycling = np.linalg.norm(step + previous) < _CYCLE_TOLERANCE * np.linalg.norm(step)
             if cycling:
                 step = step / 2.0
             T = T @ exp_se3(step)
-            converged = bool(cycling or np.max(np.abs(step)) < cfg.convergence)
+            # In standard deviations of the estimate, widened when residuals exceed the model.
+            spread = max(float(np.sqrt(np.mean(w * r**2))), 1.0)
+            converged = bool(cycling or length / spread < cfg.convergence)
             previous = step
 
     pairs = _pairs(src, target, T, cfg.fine_correspondence_distance)
     if pairs is None:
         return _rejected(T, "no correspondences at the final pose", iterations)
-    J, r = pairs
+    keep, J, r = pairs
+    w = weight[keep]
     n_pairs = len(r)
     fitness = n_pairs / len(src)
     rmse = float(np.sqrt(np.mean(r**2)))
-    cov, weak = _covariance(J, max(rmse, cfg.sigma_floor) ** 2, scale, cfg)
+    normalized = float(np.sqrt(np.mean(w * r**2)))
+    cost = float(np.sum(r**2) + (len(src) - n_pairs) * cfg.fine_correspondence_distance**2)
+    cov, weak = _covariance(J, w, max(normalized, 1.0) ** 2, scale, cfg)
     problems = []
     if n_pairs < _MIN_CORRESPONDENCES:
         problems.append(f"{n_pairs} correspondences < {_MIN_CORRESPONDENCES}")
     if fitness < cfg.min_fitness:
         problems.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
-    if rmse > cfg.max_rmse:
-        problems.append(f"rmse {rmse * 1000:.1f} mm > {cfg.max_rmse * 1000:.1f} mm")
+    if normalized > cfg.max_normalized_rmse:
+        problems.append(
+            f"residuals {normalized:.1f} x their expected std > {cfg.max_normalized_rmse} "
+            f"(rmse {rmse * 1000:.1f} mm)"
+        )
     if not converged:
         problems.append(f"not converged in {cfg.max_iterations} iterations")
     reason = "; ".join(problems)
@@ -351,6 +396,8 @@ def refine(
         T=T,
         fitness=fitness,
         rmse=rmse,
+        normalized_rmse=normalized,
+        cost=cost / len(src),
         covariance=cov,
         accepted=not problems,
         reason=reason,
@@ -358,6 +405,40 @@ def refine(
         iterations=iterations,
         weak_directions=weak,
     )
+
+
+def fit_residual_model(
+    target: IcpTarget,
+    views: list[tuple[np.ndarray, np.ndarray]],
+    depth: DepthNoise,
+    cfg: IcpConfig | None = None,
+) -> ResidualModel:
+    """The residuals correct poses leave against ``target``, as a :class:`ResidualModel`.
+
+    ``views``: (T_world_camera (4, 4), camera-frame points (N, 3)) of frames at known poses,
+    best ones that did not go into the target. Their pairs' residuals are binned by the
+    sensor variance the depth model predicts; each bin's robust variance (median absolute
+    residual: pairs within the fine distance still hold outliers) is fitted as
+    ``depth_scale * predicted + target^2`` with both terms non-negative. Without enough
+    pairs the nominal sensor model is returned.
+    """
+    cfg = cfg or IcpConfig()
+    residuals, predicted = [], []
+    for T, points in views:
+        src = voxel_downsample(np.asarray(points, dtype=np.float64), cfg.voxel_size)
+        pairs = _pairs(src, target, T, cfg.fine_correspondence_distance) if len(src) else None
+        if pairs is not None:
+            residuals.append(pairs[2])
+            predicted.append(depth.sigma(src[pairs[0], 2]) ** 2)
+    if not residuals or sum(len(r) for r in residuals) < _FIT_BINS * _FIT_MIN_PAIRS:
+        return ResidualModel(depth)
+    r, v = np.concatenate(residuals), np.concatenate(predicted)
+    bins = np.array_split(np.argsort(v), _FIT_BINS)
+    robust = np.array([(_MAD_TO_STD * np.median(np.abs(r[b]))) ** 2 for b in bins])
+    A = np.stack([[np.mean(v[b]) for b in bins], np.ones(_FIT_BINS)], axis=1)
+    # Relative errors: the near bins' few mm^2 count as much as the far bins' cm^2.
+    (scale, floor), _ = nnls(A / robust[:, None], np.ones(_FIT_BINS))
+    return ResidualModel(depth, float(scale), float(np.sqrt(floor)))
 
 
 def associate(
@@ -388,8 +469,9 @@ def _associate(
 
 def _pairs(
     src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Jacobians (K, 6) and residuals (K,) of the source points paired within ``distance``."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Indices (K,) of the source points paired within ``distance``, their Jacobians (K, 6)
+    and residuals (K,)."""
     keep, j, d = _associate(src, target, T, distance)
     if len(keep) == 0:
         return None
@@ -402,7 +484,7 @@ def _pairs(
     J[:, 1] = p[:, 2] * m[:, 0] - p[:, 0] * m[:, 2]
     J[:, 2] = p[:, 0] * m[:, 1] - p[:, 1] * m[:, 0]
     J[:, 3:] = m
-    return J, r
+    return keep, J, r
 
 
 def _rotation_scale(src: np.ndarray) -> float:
@@ -411,35 +493,40 @@ def _rotation_scale(src: np.ndarray) -> float:
 
 
 def _scaled_eigen(
-    J: np.ndarray, scale: float
+    J: np.ndarray, w: np.ndarray, scale: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Eigen-decomposition of H in units where rotation is multiplied by ``scale``.
+    """Eigen-decomposition of the information H = J^T diag(w) J in units where rotation is
+    multiplied by ``scale``.
 
     Returns eigenvalues (6,) and eigenvectors (6, 6) of D H D, D = diag(1/scale x3, 1 x3)
-    as (6,), and the scaled Jacobians J D (K, 6).
+    as (6,), and the scaled, weighted Jacobians sqrt(w) J D (K, 6).
     """
     D = np.r_[np.full(3, 1.0 / scale), np.ones(3)]
-    Js = J * D
+    Js = J * D * np.sqrt(w)[:, None]
     lam, V = np.linalg.eigh(Js.T @ Js)
     return lam, V, D, Js
 
 
-def _constrained_step(J: np.ndarray, r: np.ndarray, scale: float, ratio: float) -> np.ndarray:
-    """Gauss-Newton step (6,) restricted to the well-constrained eigen-directions, so that
-    unconstrained ones keep their initial value (solution remapping, Zhang et al. 2016)."""
-    lam, V, D, Js = _scaled_eigen(J, scale)
+def _constrained_step(
+    J: np.ndarray, r: np.ndarray, w: np.ndarray, scale: float, ratio: float
+) -> tuple[np.ndarray, float]:
+    """Weighted Gauss-Newton step (6,) restricted to the well-constrained eigen-directions, so
+    that unconstrained ones keep their initial value (solution remapping, Zhang et al. 2016),
+    and its Mahalanobis length under the information (standard deviations of the estimate)."""
+    lam, V, D, Js = _scaled_eigen(J, w, scale)
     strong = lam >= ratio * lam[-1]
-    g = V.T @ (Js.T @ r)
-    return D * (V[:, strong] @ (-g[strong] / lam[strong]))
+    g = V.T @ (Js.T @ (np.sqrt(w) * r))
+    coeff = -g[strong] / lam[strong]
+    return D * (V[:, strong] @ coeff), float(np.sqrt(np.sum(lam[strong] * coeff**2)))
 
 
 def _covariance(
-    J: np.ndarray, sigma2: float, scale: float, cfg: IcpConfig
+    J: np.ndarray, w: np.ndarray, s2: float, scale: float, cfg: IcpConfig
 ) -> tuple[np.ndarray, int]:
-    """(6, 6) sigma^2 H^-1 with unconstrained eigen-directions set to degenerate_sigma^2."""
-    lam, V, D, _ = _scaled_eigen(J, scale)
+    """(6, 6) s2 H^-1 with unconstrained eigen-directions set to degenerate_sigma^2."""
+    lam, V, D, _ = _scaled_eigen(J, w, scale)
     strong = lam >= cfg.degeneracy_ratio * lam[-1]
-    var = np.where(strong, sigma2 / np.where(strong, lam, 1.0), cfg.degenerate_sigma**2)
+    var = np.where(strong, s2 / np.where(strong, lam, 1.0), cfg.degenerate_sigma**2)
     cov_s = (V * var) @ V.T
     cov = D[:, None] * cov_s * D[None, :]
     return (cov + cov.T) / 2.0, int((~strong).sum())
@@ -450,6 +537,8 @@ def _rejected(T: np.ndarray, reason: str, iterations: int) -> IcpResult:
         T=T,
         fitness=0.0,
         rmse=float("nan"),
+        normalized_rmse=float("nan"),
+        cost=float("inf"),
         covariance=np.full((6, 6), np.nan),
         accepted=False,
         reason=reason,

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from semantic.config import StrictModel
-from semantic.types import CameraIntrinsics, Detection
+from semantic.types import CameraIntrinsics, DepthNoise, Detection
 
 _MEDIAN_EFFICIENCY = np.pi / 2  # variance of the median of Gaussian samples / that of the mean
 _IQR_TO_STD = 1.349  # interquartile range of a unit Gaussian
@@ -57,10 +57,6 @@ class LiftConfig(StrictModel):
     )
     min_depth: float = Field(0.3, ge=0, description="depths below are invalid (m)")
     max_depth: float = Field(8.0, gt=0, description="depths above are invalid (m)")
-    sigma_base: float = Field(0.002, ge=0, description="depth noise std at zero range (m)")
-    sigma_quadratic: float = Field(
-        0.003, ge=0, description="depth noise growth: std = base + k z^2 (1/m)"
-    )
     center_sigma_fraction: float = Field(
         0.05, ge=0, le=1, description="std of the box centre per box side (-)"
     )
@@ -88,6 +84,7 @@ def lift_detections(
     depth: np.ndarray,
     camera: CameraIntrinsics,
     cfg: LiftConfig | None = None,
+    noise: DepthNoise | None = None,
 ) -> list[ObjectObservation]:
     """Observations of the detections whose disc has enough valid depth, in input order.
 
@@ -98,7 +95,7 @@ def lift_detections(
     Covariance model, all terms independent:
 
     * depth: ``var_z = (pi/2) sigma(z)^2 / n + max(s^2 - sigma(z)^2, 0)``. The first term is
-      the sensor noise ``sigma(z) = sigma_base + sigma_quadratic z^2`` averaged over the n
+      the sensor noise ``sigma(z)`` (``noise``, the calibration's; default Kinect v1) over the n
       samples used, with the median's efficiency (used for the trimmed mean too, which errs on
       the safe side). The second is the depth extent of the surface the disc sees beyond the
       noise (s: robust std of the disc's depths): which point of that extent the estimate
@@ -110,6 +107,7 @@ def lift_detections(
     normalised coordinates by pixel (from the undistortion when the camera is distorted).
     """
     cfg = cfg or LiftConfig()
+    noise = noise or DepthNoise()
     if not detections:
         return []
     boxes = np.array([d.box for d in detections], dtype=np.float64)  # (K, 4)
@@ -146,7 +144,7 @@ def lift_detections(
     spread = (at(0.75) - at(0.25)) / _IQR_TO_STD
 
     xy, J = _normalised(centre[keep], camera)  # (k, 2), (k, 2, 2)
-    sigma = cfg.sigma_base + cfg.sigma_quadratic * z**2
+    sigma = noise.sigma(z)
     var_z = _MEDIAN_EFFICIENCY * sigma**2 / m + np.maximum(spread**2 - sigma**2, 0.0)
     S_uv = (cfg.center_sigma_fraction * size[keep]) ** 2  # (k, 2) pixel variances
     ray = np.concatenate([xy, np.ones((len(keep), 1))], axis=1)  # (k, 3)

@@ -17,7 +17,7 @@ import numpy as np
 from semantic.describe import Describer, similarity
 from semantic.frontend_config import FrontendConfig
 from semantic.graph import ObjectGraph, camera_height, gravity_in_camera
-from semantic.icp import depth_to_cloud, make_target, refine
+from semantic.icp import IcpResult, ResidualModel, depth_to_cloud, make_target, refine
 from semantic.lift import ObjectObservation, lift_detections
 from semantic.match import (
     Candidates,
@@ -77,7 +77,8 @@ class ObjectGraphBuilder:
         if self.drop_truncated:
             dets = [d for d in dets if not self._truncated(d.box).any()]
         with timer("lift"):
-            obs = lift_detections(dets, frame.depth, self.calibration.camera, self.cfg.lift)
+            cal = self.calibration
+            obs = lift_detections(dets, frame.depth, cal.camera, self.cfg.lift, cal.depth_noise)
             covariances = np.array([self._truncation_covariance(o) for o in obs])
         boxes = np.array([o.detection.box for o in obs]).reshape(-1, 4)
         descriptors = [np.zeros((0, self.describer.width), np.uint8) for _ in obs]
@@ -164,6 +165,9 @@ class SemanticLocalizer:
         self._target = None
         if cfg.use_icp and len(smap.cloud_points):
             self._target = make_target(smap.cloud_points, cfg.icp)
+        self._residual = ResidualModel(
+            calibration.depth_noise, smap.residual_scale, smap.residual_floor
+        )
         self._pool_similarity = partial(
             pool_similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio
         )
@@ -221,11 +225,7 @@ class SemanticLocalizer:
         fitness = rmse = None
         if self._target is not None:
             with timer("icp"):
-                icp_cfg = self.cfg.icp
-                cloud = depth_to_cloud(
-                    frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
-                )
-                icp = refine(cloud, self._target, T, self.cfg.icp)
+                icp = self._refine(frame, T, prior)
             if not icp.accepted:
                 return fail(f"ICP rejected: {icp.reason}")
             T, cov, fitness, rmse = icp.T, icp.covariance, icp.fitness, icp.rmse
@@ -247,6 +247,26 @@ class SemanticLocalizer:
             icp_rmse=rmse,
             timings=dict(timer.times),
         )
+
+    def _refine(self, frame: Frame, T_semantic: np.ndarray, prior: np.ndarray | None) -> IcpResult:
+        """ICP against the map from the semantic pose and, when there is one, from the prior.
+
+        Object centres of a real detector's boxes put the semantic pose 10-40 cm and up to
+        20 deg off; from there ICP on a desk seen from above can slide into a wrong basin
+        that fits as well as any single measure tells. The prior (a recent pose) is usually
+        inside the right one: of the two results the one whose residuals over all source
+        points are lower wins.
+        """
+        icp_cfg = self.cfg.icp
+        cloud = depth_to_cloud(
+            frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
+        )
+        best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
+        if prior is not None:
+            tracked = refine(cloud, self._target, prior, self._residual, icp_cfg)
+            if tracked.accepted and (not best.accepted or tracked.cost < best.cost):
+                best = tracked
+        return best
 
     def _match(
         self,

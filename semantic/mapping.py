@@ -52,11 +52,6 @@ class MappingConfig(StrictModel):
         le=1,
         description="...at most this fraction as often, is a fragment of it and merged (-)",
     )
-    occluder_distance: float = Field(
-        0.4,
-        ge=0,
-        description="a landmark this close to a better-seen one of another class is dropped (m)",
-    )
     merge_similarity: float = Field(
         0.25,
         ge=0,
@@ -209,7 +204,11 @@ class MapBuilder:
     def finish(self, info: dict, descriptor_dim: int) -> SemanticMap:
         """Drop landmarks seen too rarely, merge duplicates, and pack the map."""
         tracks = [t for t in self.tracks if t.count >= self.cfg.min_observations]
-        tracks = self._drop_occluders(self._merge(tracks))
+        # Landmarks of different classes may share a spot: a desk whose box centre lies on
+        # the chair in front, or one object a weak detector calls cup and bottle by turns.
+        # Both are kept: they are what the detector reports there, and a real desk holds
+        # distinct objects a hand apart, which no distance rule tells from those.
+        tracks = self._merge(tracks)
         floor = np.eye(3) * self.cfg.position_floor**2
         descs = [t.all_descriptors() for t in tracks]
         descs = [d if d is not None else np.zeros((0, descriptor_dim), np.uint8) for d in descs]
@@ -233,24 +232,6 @@ class MapBuilder:
             ),
             info=info,
         )
-
-    def _drop_occluders(self, tracks: list[_Track]) -> list[_Track]:
-        """A large box whose centre disc falls on a nearer object in front (a desk behind its
-        chair) lifts to that object: the landmark it makes coincides with the better-seen
-        landmark of the other class, and is dropped."""
-        if not tracks:
-            return tracks
-        pos = np.array([t.position for t in tracks])
-        keep = []
-        for i, tr in enumerate(tracks):
-            dist = np.linalg.norm(pos - pos[i], axis=1)
-            shadowed = any(
-                tracks[j].class_name != tr.class_name and tracks[j].count > tr.count
-                for j in np.flatnonzero(dist < self.cfg.occluder_distance)
-            )
-            if not shadowed:
-                keep.append(tr)
-        return keep
 
     def _same_object(self, a: _Track, b: _Track) -> bool:
         """Whether ``b`` (seen no more often than ``a``) is another landmark of ``a``'s object."""

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from semantic.errors import InputError
 
 FORMAT = "semfuse-map"
-VERSION = 1
+VERSION = 2  # 2: residual_model
 
 
 @dataclass
@@ -38,6 +38,11 @@ class SemanticMap:
     keyframe_poses: np.ndarray  # (K, 4, 4) T_world_camera
     cloud_points: np.ndarray  # (P, 3) float32, world frame
     cloud_offsets: np.ndarray  # (K + 1,)
+    # the point-to-plane residuals a correct pose leaves against the clouds, measured on
+    # mapping frames at their known poses (icp.fit_residual_model): the sensor's depth noise
+    # scaled by residual_scale (-), and residual_floor (m) independent of range
+    residual_scale: float = 1.0
+    residual_floor: float = 0.0
     info: dict = field(default_factory=dict)  # descriptor kind, source, settings
     _indexes: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -129,7 +134,9 @@ class SemanticMap:
             f"extent      x {lo[0]:.2f}..{hi[0]:.2f}  y {lo[1]:.2f}..{hi[1]:.2f}  "
             f"z {lo[2]:.2f}..{hi[2]:.2f} m",
             f"descriptors {len(self.descriptors)} {self.info.get('descriptor_kind', '?')}",
-            f"keyframes   {len(self.keyframe_poses)} with {len(self.cloud_points)} cloud points",
+            f"keyframes   {len(self.keyframe_poses)} with {len(self.cloud_points)} cloud points "
+            f"(residuals: {self.residual_scale:.2g} x sensor noise + "
+            f"{1000 * self.residual_floor:.1f} mm)",
         ]
         if "source" in self.info:
             lines.append(f"source      {self.info['source']}")
@@ -150,6 +157,7 @@ class SemanticMap:
             keyframe_poses=self.keyframe_poses,
             cloud_points=self.cloud_points.astype(np.float32),
             cloud_offsets=self.cloud_offsets,
+            residual_model=np.array([self.residual_scale, self.residual_floor]),
         )
         tmp.replace(path)
 
@@ -175,8 +183,9 @@ class SemanticMap:
             )
         info = {k: v for k, v in header.items() if k not in ("format", "version")}
         try:
-            m = cls(**arrays, info=info)
-        except TypeError as exc:
+            scale, floor = (float(x) for x in arrays.pop("residual_model"))
+            m = cls(**arrays, residual_scale=scale, residual_floor=floor, info=info)
+        except (KeyError, TypeError, ValueError) as exc:
             raise InputError(path, f"corrupt map ({exc})") from None
         _check_shapes(path, m)
         return m
@@ -198,6 +207,10 @@ def _check_shapes(path: Path, m: SemanticMap) -> None:
         (m.cloud_offsets.shape != (k + 1,), "cloud_offsets"),
         (len(m.cloud_offsets) and m.cloud_offsets[-1] != len(m.cloud_points), "cloud_offsets"),
         (not np.all(np.isfinite(m.positions)), "positions (not finite)"),
+        (
+            not all(np.isfinite(x) and x >= 0 for x in (m.residual_scale, m.residual_floor)),
+            "residual_model",
+        ),
     ]
     for bad, name in problems:
         if bad:

@@ -56,6 +56,23 @@ class RangefinderSpec:
 
 
 @dataclass(frozen=True)
+class DepthNoise:
+    """Random depth error std of the RGB-D sensor, ``base + quadratic z^2`` (m) at z-depth z.
+
+    The default is the Microsoft Kinect v1's (structured light: the error grows with the
+    square of range; Nguyen et al., 3DIMPVT 2012, fit 0.0012 + 0.0019 (z - 0.4)^2, taken here
+    without the offset, which overstates it by at most 1.5 mm below 1 m).
+    """
+
+    base: float = 0.0012  # m
+    quadratic: float = 0.0019  # 1/m
+
+    def sigma(self, z: np.ndarray | float) -> np.ndarray:
+        """Std (m) at z-depth ``z`` (m), any shape."""
+        return self.base + self.quadratic * np.square(z)
+
+
+@dataclass(frozen=True)
 class Calibration:
     """Everything ``calibration.yaml`` holds; sensors absent from a sequence are None."""
 
@@ -66,6 +83,7 @@ class Calibration:
     gravity: float = 9.81
     # (3, 3) f_camera = R @ f_accelerometer: the accelerometer's axes in the optical frame
     R_camera_accelerometer: np.ndarray = field(default_factory=lambda: np.eye(3))
+    depth_noise: DepthNoise = DepthNoise()
 
 
 @dataclass(frozen=True)

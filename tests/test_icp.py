@@ -16,8 +16,10 @@ from scipy.spatial.transform import Rotation
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.icp import (
     IcpConfig,
+    ResidualModel,
     associate,
     depth_to_cloud,
+    fit_residual_model,
     make_target,
     refine,
     voxel_downsample,
@@ -27,9 +29,14 @@ from semantic.sim.config import DepthSim
 from semantic.sim.renderer import Renderer
 from semantic.sim.sensors import NoiseBank, depth_image
 from semantic.sim.world import WorldSpec, build_world, load_world
-from semantic.types import CameraIntrinsics
+from semantic.types import CameraIntrinsics, DepthNoise
 
 CAMERA = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+SIM_NOISE = DepthNoise(DepthSim().sigma_base, DepthSim().sigma_quadratic)
+# Simulated depth noise is white per pixel: the block and voxel averages ICP pairs, against a
+# target smoothed onto its planes, keep a few percent of its variance (fit_residual_model
+# measures 2 % on the south wall); a tenth leaves margin for other views.
+SIM_RESIDUAL = ResidualModel(SIM_NOISE, 0.1)
 # 5 cm and 3 deg off, in three different directions.
 PERTURBATIONS = [
     make_pose(Rotation.from_rotvec(np.deg2rad(3.0) * np.asarray(axis)).as_matrix(), shift)
@@ -122,17 +129,12 @@ def test_converges_on_simulated_office(office: Renderer, name: str, T_source, T_
     target = make_target(world_cloud(noisy_depth(office, TB, 1), TB), cfg)
     source = depth_to_cloud(noisy_depth(office, TA, 2), CAMERA, cfg.pixel_stride, cfg.max_depth)
     for dT in PERTURBATIONS:
-        res = refine(source, target, TA @ dT, cfg)
+        res = refine(source, target, TA @ dT, SIM_RESIDUAL, cfg)
         dt, dr = pose_error(res.T, TA)
-        sd = np.sqrt(np.diag(res.covariance))
-        print(
-            f"{name}: error {dt * 1000:.1f} mm {dr:.2f} deg, fitness {res.fitness:.2f}, "
-            f"rmse {res.rmse * 1000:.1f} mm, {res.iterations} iterations, reported std "
-            f"{sd[3:].max() * 1000:.1f} mm {np.degrees(sd[:3].max()):.3f} deg"
-        )
         assert res.accepted, res.reason
         assert dt < 0.01 and dr < 0.5
         assert res.fitness > 0.8 and 0.002 < res.rmse < 0.015
+        assert 0.2 < res.normalized_rmse < cfg.max_normalized_rmse  # the model fits
         assert res.weak_directions == 0 and np.all(np.linalg.eigvalsh(res.covariance) > 0)
 
 
@@ -142,19 +144,17 @@ def test_converges_on_real_tum_frames(tum_desk: Path):
     seq = open_sequence(tum_desk)
     cam = seq.calibration.camera
     cfg = IcpConfig()
+    # A target of one frame at its ground-truth pose is as thick as that pose's error.
+    residual = ResidualModel(seq.calibration.depth_noise, target=0.01)
     for a in (0, 3, 7):
         fa, fb = seq.frame(a), seq.frame(a + 1)
         assert fa.T_world_camera is not None and fb.T_world_camera is not None
         target = make_target(world_cloud(fa.depth, fa.T_world_camera, cam), cfg)
         source = depth_to_cloud(fb.depth, cam, cfg.pixel_stride, cfg.max_depth)
-        from_truth = refine(source, target, fb.T_world_camera, cfg)
+        from_truth = refine(source, target, fb.T_world_camera, residual, cfg)
         for dT in PERTURBATIONS:
-            res = refine(source, target, fb.T_world_camera @ dT, cfg)
+            res = refine(source, target, fb.T_world_camera @ dT, residual, cfg)
             dt, dr = pose_error(res.T, fb.T_world_camera)
-            print(
-                f"frames {a}-{a + 1}: error {dt * 1000:.1f} mm {dr:.2f} deg, fitness "
-                f"{res.fitness:.2f}, rmse {res.rmse * 1000:.1f} mm"
-            )
             assert res.accepted, res.reason
             assert dt < 0.03 and dr < 1.5
             # The same optimum from 5 cm / 3 deg away as from the truth.
@@ -177,7 +177,7 @@ def test_flat_wall_is_degenerate():
     target = make_target(world_cloud(noisy_depth(renderer, TB, 1), TB), cfg)
     source = depth_to_cloud(noisy_depth(renderer, TA, 2), CAMERA, cfg.pixel_stride)
     init = TA @ PERTURBATIONS[0]
-    res = refine(source, target, init, cfg)
+    res = refine(source, target, init, SIM_RESIDUAL, cfg)
     assert res.weak_directions == 3 and "covariance inflated" in res.reason
     sd = np.sqrt(np.diag(res.covariance))
     # Camera z is the wall normal: x, y translation and the rotation about z are free...
@@ -200,23 +200,26 @@ def test_flat_wall_is_degenerate():
 
 def test_covariance_matches_cost_curvature(office: Renderer):
     """With pairs fixed at the solution, cost(retract(d)) + cost(retract(-d)) - 2 cost(0) =
-    2 d^T H d, where H = sigma^2 cov^-1: rotation first and right perturbation, as in GTSAM."""
+    2 d^T H d for the weighted cost, where H = s^2 cov^-1: rotation first and right
+    perturbation, as in GTSAM."""
     TA = look_at([5.8, 4.2, 1.4], [7.5, 5.6, 0.6])
     TB = look_at([5.6, 4.0, 1.5], [7.4, 5.8, 0.7])
     cfg = IcpConfig(max_source_points=100_000)
     target = make_target(world_cloud(noisy_depth(office, TB, 1), TB), cfg)
     # Already voxelised, so refine works on exactly these points.
     source = voxel_downsample(depth_to_cloud(noisy_depth(office, TA, 2), CAMERA, 5), cfg.voxel_size)
-    res = refine(source, target, TA @ PERTURBATIONS[0], cfg)
+    res = refine(source, target, TA @ PERTURBATIONS[0], SIM_RESIDUAL, cfg)
     assert res.accepted and res.weak_directions == 0
     i, j = associate(source, target, res.T, cfg.fine_correspondence_distance)
     assert len(i) == res.n_correspondences
     p, q, n = source[i], target.points[j], target.normals[j]
+    w = 1.0 / SIM_RESIDUAL.sigma(p[:, 2]) ** 2
 
     def cost(T: np.ndarray) -> float:
-        return float(np.sum(np.einsum("ki,ki->k", n, p @ T[:3, :3].T + T[:3, 3] - q) ** 2))
+        r = np.einsum("ki,ki->k", n, p @ T[:3, :3].T + T[:3, 3] - q)
+        return float(np.sum(w * r**2))
 
-    H = max(res.rmse, cfg.sigma_floor) ** 2 * np.linalg.inv(res.covariance)
+    H = max(res.normalized_rmse, 1.0) ** 2 * np.linalg.inv(res.covariance)
     pose, c0 = gtsam.Pose3(res.T), cost(res.T)
 
     def curvature_error(perturb) -> float:
@@ -230,7 +233,6 @@ def test_covariance_matches_cost_curvature(office: Renderer):
     right = curvature_error(lambda d: pose.retract(d).matrix())
     left = curvature_error(lambda d: gtsam.Pose3.Expmap(d).matrix() @ res.T)
     swapped = curvature_error(lambda d: pose.retract(np.r_[d[3:], d[:3]]).matrix())
-    print(f"curvature error: right {right:.4f}, left {left:.2f}, [trans, rot] {swapped:.2f}")
     assert right < 0.01
     assert left > 0.3 and swapped > 0.3
 
@@ -243,10 +245,9 @@ def test_poor_overlap_is_rejected(office: Renderer):
     for look, reason in cases:
         T = look_at([4.0, 3.0, 1.4], look)
         source = depth_to_cloud(noisy_depth(office, T, 2), CAMERA, cfg.pixel_stride)
-        res = refine(source, target, T, cfg)  # even from the true pose
-        print(f"looking at {look}: {res.reason}")
+        res = refine(source, target, T, SIM_RESIDUAL, cfg)  # even from the true pose
         assert not res.accepted and reason in res.reason
-    res = refine(np.zeros((0, 3)), target, TA, cfg)
+    res = refine(np.zeros((0, 3)), target, TA, SIM_RESIDUAL, cfg)
     assert not res.accepted and "source points" in res.reason
 
 
@@ -257,4 +258,38 @@ def test_config_and_target_reach_are_checked():
     target = make_target(rng.uniform(0, 1, (2000, 3)) * [1, 1, 0], IcpConfig())
     wider = IcpConfig(max_correspondence_distance=0.3)
     with pytest.raises(ValueError, match="target was built for"):
-        refine(rng.uniform(0, 1, (500, 3)), target, np.eye(4), wider)
+        refine(rng.uniform(0, 1, (500, 3)), target, np.eye(4), SIM_RESIDUAL, wider)
+
+
+def test_residuals_beyond_the_noise_are_rejected(office: Renderer):
+    """The same alignment, judged by a model of a quieter sensor: its residuals are many
+    times their expected std, so it is not accepted, whatever their size in millimetres."""
+    TA = look_at([4.0, 3.0, 1.4], [4.0, 0.0, 0.8])
+    cfg = IcpConfig()
+    target = make_target(world_cloud(noisy_depth(office, TA, 1), TA), cfg)
+    source = depth_to_cloud(noisy_depth(office, TA, 2), CAMERA, cfg.pixel_stride)
+    assert refine(source, target, TA, SIM_RESIDUAL, cfg).accepted
+    quiet = ResidualModel(SIM_NOISE, SIM_RESIDUAL.depth_scale / 100)
+    res = refine(source, target, TA, quiet, cfg)
+    assert not res.accepted and "expected std" in res.reason
+    assert res.normalized_rmse > cfg.max_normalized_rmse
+
+
+def test_residual_model_is_fitted_to_what_true_poses_leave(office: Renderer):
+    """Views at their true poses against a target of another view: the fit finds the
+    averaging of white pixel noise (a few percent of its variance) and no floor; the same views
+    with their poses 3 cm off along the optical axis leave residuals several times larger."""
+    TA = look_at([4.0, 3.0, 1.4], [4.0, 0.0, 0.8])
+    cfg = IcpConfig()
+    target = make_target(world_cloud(noisy_depth(office, TA, 1), TA), cfg)
+    views = [
+        (T, depth_to_cloud(noisy_depth(office, T, 3 + k), CAMERA, cfg.pixel_stride))
+        for k, T in enumerate([TA, look_at([4.1, 3.0, 1.4], [4.0, 0.0, 0.8])])
+    ]
+    clean = fit_residual_model(target, views, SIM_NOISE, cfg)
+    assert 0.005 < clean.depth_scale < 0.1 and clean.target < 0.003
+    shifted = [(T @ make_pose(np.eye(3), [0.0, 0.0, 0.03]), p) for T, p in views]
+    off = fit_residual_model(target, shifted, SIM_NOISE, cfg)
+    at = np.array([1.5, 2.5, 3.5])  # m, the ranges the views see
+    assert np.all(off.sigma(at) > 3.0 * clean.sigma(at))
+    assert fit_residual_model(target, [], SIM_NOISE, cfg) == ResidualModel(SIM_NOISE)

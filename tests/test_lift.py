@@ -19,7 +19,7 @@ from semantic.sim.detections import visible_boxes
 from semantic.sim.renderer import RenderedView, Renderer
 from semantic.sim.sensors import NoiseBank, depth_image
 from semantic.sim.world import World, WorldObject, load_world
-from semantic.types import CameraIntrinsics, Detection
+from semantic.types import CameraIntrinsics, DepthNoise, Detection
 
 CAMERA = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
 
@@ -164,10 +164,11 @@ def test_distorted_camera_back_projects_along_the_undistorted_ray():
 
 def test_covariance_follows_the_noise_model():
     cfg = LiftConfig()
+    noise = DepthNoise(0.002, 0.003)
     z = 2.0
-    sigma = cfg.sigma_base + cfg.sigma_quadratic * z**2
+    sigma = float(noise.sigma(z))
     det = box_at(500, 100, 80, 120)  # off-centre, so the ray is oblique
-    (flat,) = lift_detections([det], plane(z, sigma), CAMERA, cfg)
+    (flat,) = lift_detections([det], plane(z, sigma), CAMERA, cfg, noise)
     C = flat.covariance
     assert np.allclose(C, C.T) and np.all(np.linalg.eigvalsh(C) > 0)
     # Averaged sensor noise on a flat surface: far below one pixel's noise, not below the mean's.
@@ -178,7 +179,7 @@ def test_covariance_follows_the_noise_model():
     assert np.sqrt(C[1, 1]) == pytest.approx(z * cfg.center_sigma_fraction * 120 / 525, rel=0.05)
     # A slanted surface (5 mm per pixel): its depth extent dominates, along the viewing ray.
     ramp = plane(z) + 0.005 * (np.arange(640, dtype=np.float32) - 500)[None, :]
-    (slanted,) = lift_detections([box_at(500, 100, 80, 80)], ramp, CAMERA, cfg)
+    (slanted,) = lift_detections([box_at(500, 100, 80, 80)], ramp, CAMERA, cfg, noise)
     # The depths along a disc have std r / 2; the interquartile estimate is 11 % above it.
     assert slanted.depth_spread == pytest.approx(0.005 * 80 / 3 / 2, rel=0.2)
     extent = slanted.depth_spread**2 - sigma**2

@@ -108,24 +108,28 @@ def test_bad_map_files_are_clear_errors(tmp_path: Path):
         SemanticMap.load(rewrite("cut.npz", {"positions.npy": buf.getvalue()}))
 
 
-def test_occluder_and_fragment_landmarks_are_folded_away():
-    """A desk box whose disc lands on the chair in front lifts to the chair: that 'desk' is
-    dropped; a few edge-cut views of the chair 0.6 m off are merged into it."""
+def test_fragments_are_folded_away_and_neighbours_of_other_classes_kept():
+    """A few edge-cut views of the chair 0.6 m off are merged into it; a desk box whose disc
+    lands on the chair, and a cup a hand's width from it, stay landmarks of their own."""
     builder = MapBuilder(MappingConfig(min_observations=2), similarity=None)
     T = view(0.0)
-    chair, desk_seen_on_chair, chair_fragment = (
+    chair, desk_seen_on_chair, cup, chair_fragment = (
         np.array([1.0, 0.0, 0.5]),
         np.array([1.05, 0.05, 0.55]),
+        np.array([1.0, 0.15, 0.5]),
         np.array([1.0, 0.6, 0.5]),
     )
     cov = np.eye(3)[None] * 0.03**2
     none = [np.zeros((0, 128), np.uint8)]
     for k in range(20):
-        seen = [("chair", chair)] + ([("desk", desk_seen_on_chair)] if k < 5 else [])
+        seen = [("chair", chair), ("cup", cup)] + ([("desk", desk_seen_on_chair)] if k < 5 else [])
         seen += [("chair", chair_fragment)] if k < 3 else []
         for name, p in seen:  # one object per call, so the fragment forms its own track
             cam = ((p - T[:3, 3]) @ T[:3, :3])[None]
             builder.add_observations(T, [name], np.ones(1), cam, cov, none)
     smap = builder.finish({}, 128)
-    assert smap.classes.tolist() == ["chair"]
-    assert smap.observations.tolist() == [23]
+    assert sorted(zip(smap.classes.tolist(), smap.observations.tolist(), strict=True)) == [
+        ("chair", 23),
+        ("cup", 20),
+        ("desk", 5),
+    ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -13,11 +14,13 @@ from fusion.pipeline.detectors import detector_for
 from semantic.config import dump_yaml
 from semantic.describe import DESCRIPTOR_BYTES
 from semantic.errors import InputError
-from semantic.icp import depth_to_cloud, voxel_downsample
+from semantic.icp import depth_to_cloud, fit_residual_model, make_target, voxel_downsample
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory
 from semantic.localizer import ObjectGraphBuilder, StageTimer
 from semantic.mapping import MapBuilder
 from semantic.semantic_map import SemanticMap
+
+_CHECK_VIEWS = 30  # mapping frames, not keyframes, that measure the clouds' residuals
 
 
 def build_map(
@@ -27,7 +30,8 @@ def build_map(
     progress: bool = True,
 ) -> SemanticMap:
     """Map from every frame with a pose: ``poses`` (interpolated to frame times) or the
-    sequence's ground truth."""
+    sequence's ground truth. Frames that do not become keyframes, spread over the run, then
+    measure the residual a correct pose leaves against the keyframe clouds."""
     front = cfg.frontend
     if poses is not None:
         T_frames, valid = poses.interpolate(sequence.timestamps, cfg.reader.groundtruth_max_gap)
@@ -46,6 +50,8 @@ def build_map(
     builder = MapBuilder(cfg.mapping, graphs.similarity)
     timer = StageTimer()
     used = 0
+    check_every = max(1, int(valid.sum()) // _CHECK_VIEWS)
+    views: list[tuple[np.ndarray, np.ndarray]] = []  # (T_world_camera, camera points)
     for frame in tqdm(
         sequence, total=len(sequence), desc="map", unit="frame", disable=not progress
     ):
@@ -67,15 +73,19 @@ def build_map(
             graph.descriptors,
             extents=sides * graph.positions[:, 2],
         )
-        if builder.wants_keyframe(T):
+        keyframe = builder.wants_keyframe(T)
+        if keyframe or used % check_every == 0:
             cloud = depth_to_cloud(
                 frame.depth,
                 sequence.calibration.camera,
                 front.icp.pixel_stride,
                 front.icp.max_depth,
             )
-            world = cloud @ T[:3, :3].T + T[:3, 3]
-            builder.add_keyframe(T, voxel_downsample(world, front.icp.voxel_size))
+            if keyframe:
+                world = cloud @ T[:3, :3].T + T[:3, 3]
+                builder.add_keyframe(T, voxel_downsample(world, front.icp.voxel_size))
+            else:
+                views.append((T, cloud))
         used += 1
     info = {
         "source": str(sequence.path),
@@ -84,7 +94,12 @@ def build_map(
         "descriptor_kind": front.descriptors.kind,
         "settings": dump_yaml(cfg.mapping),
     }
-    return builder.finish(info, DESCRIPTOR_BYTES[front.descriptors.kind])
+    smap = builder.finish(info, DESCRIPTOR_BYTES[front.descriptors.kind])
+    if len(smap.cloud_points) == 0:
+        return smap
+    target = make_target(smap.cloud_points, front.icp)
+    model = fit_residual_model(target, views, sequence.calibration.depth_noise, front.icp)
+    return replace(smap, residual_scale=model.depth_scale, residual_floor=model.target)
 
 
 def map_sequence(

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from semantic.config import StrictModel, load_yaml_model, validate
 from semantic.errors import CalibrationError
 from semantic.geometry import is_rigid, make_pose
-from semantic.types import Calibration, CameraIntrinsics, ImuNoise, RangefinderSpec
+from semantic.types import Calibration, CameraIntrinsics, DepthNoise, ImuNoise, RangefinderSpec
 
 # The Kinect's accelerometer axes: its optical frame's turned half about the optical axis (x
 # and y negated); no data here refines it for freiburg2 and freiburg3.
@@ -107,6 +107,13 @@ class ImuModel(StrictModel):
     accel_random_walk: float = Field(ge=0, description="accel bias random walk (m/s^3/sqrt(Hz))")
 
 
+class DepthNoiseModel(StrictModel):
+    base: float = Field(DepthNoise.base, ge=0, description="depth noise std at zero range (m)")
+    quadratic: float = Field(
+        DepthNoise.quadratic, ge=0, description="its growth: std = base + quadratic z^2 (1/m)"
+    )
+
+
 class CalibrationModel(StrictModel):
     camera: CameraModel
     T_body_camera: list[list[float]] = Field(
@@ -115,6 +122,9 @@ class CalibrationModel(StrictModel):
     R_camera_accelerometer: list[list[float]] = Field(
         default=np.eye(3).tolist(),
         description="accelerometer.txt's axes in the camera optical frame (3x3 rotation)",
+    )
+    depth_noise: DepthNoiseModel = Field(
+        DepthNoiseModel(), description="random depth error (default: Kinect v1)"
     )
     rangefinder: RangefinderModel | None = None
     imu: ImuModel | None = None
@@ -173,6 +183,7 @@ def to_calibration(m: CalibrationModel) -> Calibration:
         imu,
         m.gravity,
         np.array(m.R_camera_accelerometer),
+        DepthNoise(**m.depth_noise.model_dump()),
     )
 
 
@@ -183,6 +194,7 @@ def save_calibration(path: Path, calib: Calibration) -> None:
         "camera": asdict(calib.camera),
         "T_body_camera": np.asarray(calib.T_body_camera, dtype=float).tolist(),
         "R_camera_accelerometer": np.asarray(calib.R_camera_accelerometer, dtype=float).tolist(),
+        "depth_noise": asdict(calib.depth_noise),
         "rangefinder": None
         if r is None
         else {

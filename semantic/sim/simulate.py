@@ -28,7 +28,14 @@ from semantic.sim.sensors import (
 )
 from semantic.sim.trajectory import BodyTrajectory, flight_path, kidnap_about, mapping_path
 from semantic.sim.world import World, load_world
-from semantic.types import Calibration, CameraIntrinsics, Detection, ImuNoise, RangefinderSpec
+from semantic.types import (
+    Calibration,
+    CameraIntrinsics,
+    DepthNoise,
+    Detection,
+    ImuNoise,
+    RangefinderSpec,
+)
 
 TrajectoryKind = Literal["mapping", "flight"]
 
@@ -84,6 +91,7 @@ def calibration_for(cfg: SimulationConfig) -> Calibration:
             imu.accel_random_walk,
         ),
         gravity=cfg.gravity,
+        depth_noise=DepthNoise(cfg.depth.sigma_base, cfg.depth.sigma_quadratic),
     )
 
 
