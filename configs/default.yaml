@@ -140,7 +140,20 @@ frontend:
     max_normalized_rmse: 2.0  # rms of the residuals in units of their expected std (ResidualModel) to accept; about 1 at a correct pose (-)
     degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is unconstrained (-)
     degenerate_sigma: 10.0  # std reported along unconstrained directions (m; rotation: m at rms range)
+  odometry:
+    pixel_stride: 8  # depth pixels averaged into one vertex per n x n block (px)
+    max_depth: 4.0  # farther depth is ignored (m)
+    max_points: 1200  # source vertices used at most, evenly spread (-)
+    coarse_distance: 0.1  # pair distance of the first stage, the capture range (m)
+    fine_distance: 0.03  # pair distance of the final stage and the fitness (m)
+    normal_agreement: 0.8  # paired normals' cosine at least (-)
+    max_iterations: 20  # Gauss-Newton steps at most (-)
+    convergence: 0.5  # a stage ends at a step shorter than this many std devs (-)
+    min_fitness: 0.5  # fraction of source vertices paired at the end, to accept
+    degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is free (-)
+    degenerate_sigma: 10.0  # std reported along free directions (m; rotation: m at range)
   use_icp: true  # refine semantic poses by ICP against map clouds
+  use_odometry: true  # frame-to-frame depth odometry, for tracking and fusion
   min_objects: 3  # frames with fewer lifted objects are skipped
   range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)
   border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
@@ -176,6 +189,8 @@ fusion:
     accel_random_walk: null  # m/s^3/sqrt(Hz)
     noise_scale: 1.5  # multiplies all densities: margin for unmodelled effects (-)
   prior_scale: 3.0  # multiplies front-end fix std devs: ICP's are optimistic (-)
+  odometry_scale: 10.0  # multiplies odometry std devs: its information counts a thousand neighbouring residuals as independent; on Kinect frames against ground truth its errors are about ten times the std it reports (-)
+  odometry_gate: 22.46  # accept a keyframe's odometry below this squared Mahalanobis distance to the motion predicted without it (6 dof, 0.999) (-)
   fix_floor_pos: 0.0  # std added to fix positions (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)
   robust_loss: cauchy  # robust loss of semantic priors

@@ -13,6 +13,7 @@ from semantic.icp import IcpConfig
 from semantic.lift import LiftConfig
 from semantic.mapping import MappingConfig
 from semantic.match import MatchConfig
+from semantic.odometry import OdometryConfig
 from semantic.pose import PoseConfig
 
 # COCO classes that move (both spellings: Ultralytics YOLO's and FastestDet's coco.names):
@@ -69,7 +70,11 @@ class FrontendConfig(StrictModel):
     matching: MatchConfig = MatchConfig()
     pose: PoseConfig = PoseConfig()
     icp: IcpConfig = IcpConfig()
+    odometry: OdometryConfig = OdometryConfig()
     use_icp: bool = Field(True, description="refine semantic poses by ICP against map clouds")
+    use_odometry: bool = Field(
+        True, description="frame-to-frame depth odometry, for tracking and fusion"
+    )
     min_objects: int = Field(3, ge=3, description="frames with fewer lifted objects are skipped")
     range_tolerance: float = Field(
         0.15, gt=0, description="a pose this far below the rangefinder's height is rejected (m)"

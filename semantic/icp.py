@@ -18,7 +18,7 @@ the right perturbation ``T_world_camera @ Exp(xi)``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import cv2
 import numpy as np
@@ -29,13 +29,12 @@ from scipy.optimize import nnls
 from scipy.spatial import cKDTree
 
 from semantic.config import StrictModel
-from semantic.pose import exp_se3
+from semantic.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
 from semantic.types import CameraIntrinsics, DepthNoise
 
 _MAX_GRID_CELLS = 1 << 24  # lookup grid cap (64 MB of int32); coarser cells beyond it
 _MIN_CORRESPONDENCES = 30  # fewer cannot pin six degrees of freedom against noise
 _BLOCK_STD_RELATIVE, _BLOCK_STD_BASE = 0.02, 0.01  # depth spread of a block on one surface
-_CYCLE_TOLERANCE = 0.25  # |step + previous step| below this fraction of |step|: a 2-cycle
 _NORMAL_AGREEMENT = 0.9  # cos 25 deg: neighbours on another face stay out of a plane fit
 _MAD_TO_STD = 1.4826  # median absolute deviation of a unit Gaussian, inverted
 _FIT_BINS, _FIT_MIN_PAIRS = 8, 50  # residual model fit: range bins, pairs per bin at least
@@ -167,18 +166,32 @@ def depth_to_cloud(
 ) -> np.ndarray:
     """(N, 3) float64 camera-frame points from an (H, W) depth image (m, 0 = no data).
 
-    With ``stride`` > 1 each stride x stride block becomes one point, the centroid of its
-    valid pixels (depth in (0, max_depth]): averaging, unlike skipping pixels, cuts the depth
-    noise by up to ``stride``. Blocks with fewer than half their pixels valid, or whose depths
-    spread like two surfaces (std above 2 % of the depth + 1 cm), are dropped. Lens
-    distortion is undone through cached per-pixel rays.
+    With ``stride`` > 1 each stride x stride block becomes one point (see
+    :func:`vertex_map`), in row-major block order. Lens distortion is undone through cached
+    per-pixel rays.
+    """
+    if stride == 1:
+        rx, ry = _pixel_rays(camera)
+        z = np.asarray(depth, dtype=np.float32)
+        valid = (z > 0) & (z <= max_depth)  # NaN and inf fail too
+        zv = z[valid].astype(np.float64)
+        return np.stack([rx[valid] * zv, ry[valid] * zv, zv], axis=1)
+    points = vertex_map(depth, camera, stride, max_depth).reshape(-1, 3)
+    return points[~np.isnan(points[:, 2])].astype(np.float64)
+
+
+def vertex_map(
+    depth: np.ndarray, camera: CameraIntrinsics, stride: int, max_depth: float = np.inf
+) -> np.ndarray:
+    """(H // stride, W // stride, 3) float32 camera-frame points, one per stride x stride
+    block of an (H, W) depth image (m, 0 = no data): the centroid of its valid pixels (depth
+    in (0, max_depth]); NaN where fewer than half are valid or where their depths spread like
+    two surfaces (std above 2 % of the depth + 1 cm). Averaging, unlike skipping pixels, cuts
+    white depth noise by up to ``stride``.
     """
     rx, ry = _pixel_rays(camera)
     z = np.asarray(depth, dtype=np.float32)
     valid = (z > 0) & (z <= max_depth)  # NaN and inf fail too
-    if stride == 1:
-        zv = z[valid].astype(np.float64)
-        return np.stack([rx[valid] * zv, ry[valid] * zv, zv], axis=1)
     h, w = (z.shape[0] // stride) * stride, (z.shape[1] // stride) * stride
     size = (w // stride, h // stride)
     zv = np.where(valid, z, np.float32(0.0))[:h, :w]
@@ -187,15 +200,17 @@ def depth_to_cloud(
         return cv2.resize(a, size, interpolation=cv2.INTER_AREA)  # exact for integer factors
 
     frac = block_mean(valid[:h, :w].astype(np.float32))
-    ok = frac >= 0.5
-    frac, mz = frac[ok], block_mean(zv)[ok]
-    mean_z = mz / frac
-    var_z = block_mean(zv * zv)[ok] / frac - mean_z**2
-    one_surface = var_z <= (_BLOCK_STD_RELATIVE * mean_z + _BLOCK_STD_BASE) ** 2
-    mean_z, frac = mean_z[one_surface], frac[one_surface]
-    x = block_mean(zv * rx[:h, :w])[ok][one_surface] / frac
-    y = block_mean(zv * ry[:h, :w])[ok][one_surface] / frac
-    return np.stack([x, y, mean_z], axis=1).astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean_z = block_mean(zv) / frac
+        var_z = block_mean(zv * zv) / frac - mean_z**2
+        one_surface = var_z <= (_BLOCK_STD_RELATIVE * mean_z + _BLOCK_STD_BASE) ** 2
+        keep = (frac >= 0.5) & one_surface
+        out = np.stack(
+            [block_mean(zv * rx[:h, :w]) / frac, block_mean(zv * ry[:h, :w]) / frac, mean_z],
+            axis=2,
+        )
+    out[~keep] = np.nan
+    return out
 
 
 @lru_cache(maxsize=8)
@@ -344,27 +359,17 @@ def refine(
     if len(src) < _MIN_CORRESPONDENCES:
         return _rejected(T, f"{len(src)} source points < {_MIN_CORRESPONDENCES}", 0)
     weight = 1.0 / residual.sigma(src[:, 2]) ** 2
-    scale = _rotation_scale(src)
-    iterations, converged = 0, False
-    for distance in (cfg.max_correspondence_distance, cfg.fine_correspondence_distance):
-        converged, previous = False, np.zeros(6)
-        while iterations < cfg.max_iterations and not converged:
-            pairs = _pairs(src, target, T, distance)
-            if pairs is None:
-                break
-            iterations += 1
-            keep, J, r = pairs
-            w = weight[keep]
-            step, length = _constrained_step(J, r, w, scale, cfg.degeneracy_ratio)
-            # Pairs can flip between two sets, each undoing the other's step: stop midway.
-            cycling = np.linalg.norm(step + previous) < _CYCLE_TOLERANCE * np.linalg.norm(step)
-            if cycling:
-                step = step / 2.0
-            T = T @ exp_se3(step)
-            # In standard deviations of the estimate, widened when residuals exceed the model.
-            spread = max(float(np.sqrt(np.mean(w * r**2))), 1.0)
-            converged = bool(cycling or length / spread < cfg.convergence)
-            previous = step
+    scale = rotation_scale(src)
+    T, iterations, converged = gauss_newton(
+        partial(_pairs, src, target),
+        weight,
+        T,
+        (cfg.max_correspondence_distance, cfg.fine_correspondence_distance),
+        cfg.max_iterations,
+        cfg.convergence,
+        scale,
+        cfg.degeneracy_ratio,
+    )
 
     pairs = _pairs(src, target, T, cfg.fine_correspondence_distance)
     if pairs is None:
@@ -376,7 +381,9 @@ def refine(
     rmse = float(np.sqrt(np.mean(r**2)))
     normalized = float(np.sqrt(np.mean(w * r**2)))
     cost = float(np.sum(r**2) + (len(src) - n_pairs) * cfg.fine_correspondence_distance**2)
-    cov, weak = _covariance(J, w, max(normalized, 1.0) ** 2, scale, cfg)
+    cov, weak = covariance(
+        J, w, max(normalized, 1.0) ** 2, scale, cfg.degeneracy_ratio, cfg.degenerate_sigma
+    )
     problems = []
     if n_pairs < _MIN_CORRESPONDENCES:
         problems.append(f"{n_pairs} correspondences < {_MIN_CORRESPONDENCES}")
@@ -467,9 +474,7 @@ def _associate(
     return keep[near], j[near], d[near]
 
 
-def _pairs(
-    src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def _pairs(src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float) -> Pairs | None:
     """Indices (K,) of the source points paired within ``distance``, their Jacobians (K, 6)
     and residuals (K,)."""
     keep, j, d = _associate(src, target, T, distance)
@@ -479,57 +484,7 @@ def _pairs(
     r = np.einsum("ki,ki->k", n, d)
     m = n @ T[:3, :3]  # R^T n_i, the normal in the camera frame
     p = src[keep]
-    J = np.empty((len(r), 6))
-    J[:, 0] = p[:, 1] * m[:, 2] - p[:, 2] * m[:, 1]  # p x m
-    J[:, 1] = p[:, 2] * m[:, 0] - p[:, 0] * m[:, 2]
-    J[:, 2] = p[:, 0] * m[:, 1] - p[:, 1] * m[:, 0]
-    J[:, 3:] = m
-    return keep, J, r
-
-
-def _rotation_scale(src: np.ndarray) -> float:
-    """rms range of the source (m): rotation times it is a displacement comparable to t."""
-    return float(np.sqrt(np.mean(np.sum(src**2, axis=1))))
-
-
-def _scaled_eigen(
-    J: np.ndarray, w: np.ndarray, scale: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Eigen-decomposition of the information H = J^T diag(w) J in units where rotation is
-    multiplied by ``scale``.
-
-    Returns eigenvalues (6,) and eigenvectors (6, 6) of D H D, D = diag(1/scale x3, 1 x3)
-    as (6,), and the scaled, weighted Jacobians sqrt(w) J D (K, 6).
-    """
-    D = np.r_[np.full(3, 1.0 / scale), np.ones(3)]
-    Js = J * D * np.sqrt(w)[:, None]
-    lam, V = np.linalg.eigh(Js.T @ Js)
-    return lam, V, D, Js
-
-
-def _constrained_step(
-    J: np.ndarray, r: np.ndarray, w: np.ndarray, scale: float, ratio: float
-) -> tuple[np.ndarray, float]:
-    """Weighted Gauss-Newton step (6,) restricted to the well-constrained eigen-directions, so
-    that unconstrained ones keep their initial value (solution remapping, Zhang et al. 2016),
-    and its Mahalanobis length under the information (standard deviations of the estimate)."""
-    lam, V, D, Js = _scaled_eigen(J, w, scale)
-    strong = lam >= ratio * lam[-1]
-    g = V.T @ (Js.T @ (np.sqrt(w) * r))
-    coeff = -g[strong] / lam[strong]
-    return D * (V[:, strong] @ coeff), float(np.sqrt(np.sum(lam[strong] * coeff**2)))
-
-
-def _covariance(
-    J: np.ndarray, w: np.ndarray, s2: float, scale: float, cfg: IcpConfig
-) -> tuple[np.ndarray, int]:
-    """(6, 6) s2 H^-1 with unconstrained eigen-directions set to degenerate_sigma^2."""
-    lam, V, D, _ = _scaled_eigen(J, w, scale)
-    strong = lam >= cfg.degeneracy_ratio * lam[-1]
-    var = np.where(strong, s2 / np.where(strong, lam, 1.0), cfg.degenerate_sigma**2)
-    cov_s = (V * var) @ V.T
-    cov = D[:, None] * cov_s * D[None, :]
-    return (cov + cov.T) / 2.0, int((~strong).sum())
+    return keep, jacobians(p, m), r
 
 
 def _rejected(T: np.ndarray, reason: str, iterations: int) -> IcpResult:

@@ -253,9 +253,10 @@ class SemanticLocalizer:
 
         Object centres of a real detector's boxes put the semantic pose 10-40 cm and up to
         20 deg off; from there ICP on a desk seen from above can slide into a wrong basin
-        that fits as well as any single measure tells. The prior (a recent pose) is usually
-        inside the right one: of the two results the one whose residuals over all source
-        points are lower wins.
+        that fits as well as any single measure tells, and the matched objects, that far
+        off themselves, cannot tell either. The prior (a recent pose) is usually inside the
+        right one: of the two results the one whose residuals over all source points are
+        lower wins.
         """
         icp_cfg = self.cfg.icp
         cloud = depth_to_cloud(

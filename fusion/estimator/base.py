@@ -9,6 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from semantic.measurement import PoseFix
+from semantic.odometry import OdometryStep
 from semantic.types import AccelSamples, Calibration, ImuSamples, RangeSamples
 
 
@@ -28,6 +29,7 @@ class FrameInput:
     ranges: RangeSamples | None
     fix: PoseFix | None  # the front-end's fix of this frame (None: not localized)
     start: bool = False  # the fix is a known start pose (a surveyed pad): initialise from it
+    odometry: OdometryStep | None = None  # accepted camera motion since the previous frame
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,19 @@ class FusionConfig(StrictModel):
     prior_scale: float = Field(
         3.0, gt=0, description="multiplies front-end fix std devs: ICP's are optimistic (-)"
     )
+    odometry_scale: float = Field(
+        10.0,
+        gt=0,
+        description="multiplies odometry std devs: its information counts a thousand "
+        "neighbouring residuals as independent; on Kinect frames against ground truth its "
+        "errors are about ten times the std it reports (-)",
+    )
+    odometry_gate: float = Field(
+        22.46,
+        gt=0,
+        description="accept a keyframe's odometry below this squared Mahalanobis distance to "
+        "the motion predicted without it (6 dof, 0.999) (-)",
+    )
     fix_floor_pos: float = Field(0.0, ge=0, description="std added to fix positions (m)")
     fix_floor_rot_deg: float = Field(0.0, ge=0, description="std added to fix rotations (deg)")
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(

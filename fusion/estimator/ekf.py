@@ -9,13 +9,16 @@ reset to zero.
 Inputs per camera frame: body-frame IMU samples (propagated sample by sample, midpoint rule),
 or, for accelerometer-only sequences, a constant-velocity model plus a tilt update from the
 mean accelerometer direction; downward rangefinder readings against the floor z = 0; the
-front-end's camera pose fix, gated by the same FixGate as the factor graph.
+front-end's camera pose fix, gated by the same FixGate as the factor graph; the front-end's
+frame-to-frame odometry as a relative-pose update by stochastic cloning (Roumeliotis and
+Burdick, ICRA 2002): the previous frame's pose error rides along in the state, so the motion
+between the two is a measurement of both.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -27,11 +30,14 @@ from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pos
 from semantic.errors import ConfigError
 from semantic.geometry import invert, make_pose, skew
 from semantic.measurement import PoseFix
+from semantic.odometry import OdometryStep
 from semantic.types import AccelSamples, Calibration, ImuSamples, RangeSamples
 
-# Error-state blocks.
+# Error-state blocks; the filter's state adds the clone of the previous frame's pose error.
 ROT, POS, VEL, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(5))
 DIM = 15
+CLONE_ROT, CLONE_POS = slice(DIM, DIM + 3), slice(DIM + 3, DIM + 6)
+DIM_CLONED = DIM + 6
 _E_Z = np.array([0.0, 0.0, 1.0])
 
 FUSED_WINDOW = 0.5  # s: a fix accepted this recently makes the frame FUSED
@@ -194,13 +200,15 @@ class EkfEstimator:
         self._noise = _imu_noise(calibration, config)
         self._gate = FixGate(config.gate)
         self._initializer = FixInitializer(config.init)
-        self._kf = KalmanFilter(dim_x=DIM, dim_z=6)
+        self._kf = KalmanFilter(dim_x=DIM_CLONED, dim_z=6)
         self._state: NominalState | None = None
+        self._clone: NominalState | None = None  # the previous frame's nominal pose (R, p)
         self._good: NominalState | None = None  # last state that came out of process() finite
-        self._P0 = np.eye(DIM)  # covariance of the last (re-)initialisation, for resets
+        self._P0 = np.eye(DIM_CLONED)  # covariance of the last (re-)initialisation, for resets
         self._t = 0.0  # time of the nominal state (s)
         self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
         self._last_accepted: float | None = None
+        self.odometry_rejected = 0  # odometry updates beyond the gate
 
     @property
     def state(self) -> NominalState | None:
@@ -209,8 +217,8 @@ class EkfEstimator:
 
     @property
     def P(self) -> np.ndarray:
-        """(15, 15) error-state covariance."""
-        return self._kf.P
+        """(15, 15) error-state covariance (a view: the clone's rows are left out)."""
+        return self._kf.P[:DIM, :DIM]
 
     # ---- the Estimator interface -------------------------------------------------------------
 
@@ -236,6 +244,8 @@ class EkfEstimator:
             try:
                 self._propagate(frame)
                 self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
+                if frame.odometry is not None:
+                    self._odometry_update(frame.odometry)
                 if frame.fix is not None:
                     accepted, d2, event = self._fix_update(frame.fix, frame.timestamp)
                     if event:
@@ -246,6 +256,7 @@ class EkfEstimator:
                 self._reset(frame.timestamp)
                 events.append("reset after numerical failure")
             self._good = self._state
+            self._clone_pose()
         return self._estimate(frame.timestamp, accepted, d2, start, events)
 
     # ---- initialisation and resets -----------------------------------------------------------
@@ -258,7 +269,7 @@ class EkfEstimator:
         # Body right-perturbation [dtheta, R^T dp] -> error state [dtheta, dp].
         J_inv = np.eye(6)
         J_inv[3:6, 3:6] = R
-        P0 = np.zeros((DIM, DIM))
+        P0 = np.zeros((DIM_CLONED, DIM_CLONED))
         P0[0:6, 0:6] = J_inv @ cov_body @ J_inv.T
         P0[VEL, VEL] = self.config.initial_velocity_sigma**2 * np.eye(3)
         P0[BG, BG] = self.config.initial_gyro_bias_sigma**2 * np.eye(3)
@@ -272,11 +283,12 @@ class EkfEstimator:
         else:
             bg, ba = zero, zero
         self._state = NominalState(R.copy(), T_wb[:3, 3].copy(), zero, bg, ba)
-        self._P0 = P0.copy()
         self._kf.P = P0
-        self._kf.x = np.zeros((DIM, 1))
+        self._kf.x = np.zeros((DIM_CLONED, 1))
         self._t = t
         self._good = self._state
+        self._clone_pose()
+        self._P0 = self._kf.P.copy()
         self._gate.reset()
 
     def _healthy(self) -> bool:
@@ -289,8 +301,9 @@ class EkfEstimator:
         assert self._good is not None
         self._state = self._good
         self._kf.P = self._P0.copy()
-        self._kf.x = np.zeros((DIM, 1))
+        self._kf.x = np.zeros((DIM_CLONED, 1))
         self._t = t
+        self._clone_pose()
 
     # ---- propagation -------------------------------------------------------------------------
 
@@ -366,7 +379,7 @@ class EkfEstimator:
         Q[ROT, ROT] = n.gyro**2 * dt * np.eye(3)
         Q[BG, BG] = n.gyro_walk**2 * dt * np.eye(3)
         Q[BA, BA] = n.accel_walk**2 * dt * np.eye(3)
-        self._kf.predict(F=imu_step_jacobian(s.R, gyro - s.bg, accel - s.ba, dt), Q=Q)
+        self._predict(imu_step_jacobian(s.R, gyro - s.bg, accel - s.ba, dt), Q)
         self._state = imu_step(s, gyro, accel, dt, self._gravity)
         self._t = t
 
@@ -385,25 +398,67 @@ class EkfEstimator:
         Q[POS, VEL] = Q[VEL, POS] = qa * dt**2 / 2.0 * np.eye(3)
         Q[VEL, VEL] = qa * dt * np.eye(3)
         Q[ROT, ROT] = CV_ROTATION_WALK**2 * dt * np.eye(3)
-        self._kf.predict(F=F, Q=Q)
+        self._predict(F, Q)
         self._state = NominalState(s.R, s.p + s.v * dt, s.v, s.bg, s.ba)
         self._t = t
+
+    def _predict(self, F: np.ndarray, Q: np.ndarray) -> None:
+        """Propagate the (15, 15) transition ``F`` and noise ``Q``; the clone stays put."""
+        F_c = np.eye(DIM_CLONED)
+        F_c[:DIM, :DIM] = F
+        Q_c = np.zeros((DIM_CLONED, DIM_CLONED))
+        Q_c[:DIM, :DIM] = Q
+        self._kf.predict(F=F_c, Q=Q_c)
+
+    def _clone_pose(self) -> None:
+        """The current pose error becomes the clone (fully correlated with it): the reference
+        of the next frame's odometry."""
+        J = np.zeros((DIM_CLONED, DIM_CLONED))
+        J[:DIM, :DIM] = np.eye(DIM)
+        J[CLONE_ROT, ROT] = np.eye(3)
+        J[CLONE_POS, POS] = np.eye(3)
+        self._kf.P = J @ self._kf.P @ J.T
+        self._clone = self._state
 
     # ---- updates -----------------------------------------------------------------------------
 
     def _correct(self, y: np.ndarray, H: np.ndarray, R_meas: np.ndarray) -> None:
-        """Kalman update with innovation ``y`` (m,), ``H`` (m, 15), noise (m, m); then inject the
-        error estimate into the nominal state and reset it (with the rotation reset Jacobian)."""
-        self._kf.x = np.zeros((DIM, 1))
+        """Kalman update with innovation ``y`` (m,), ``H`` (m, 15) or (m, 21) with the clone,
+        noise (m, m); then inject the error estimate into the nominal state and the clone and
+        reset it (with the rotation reset Jacobian)."""
+        H = np.hstack([H, np.zeros((len(H), DIM_CLONED - H.shape[1]))])
+        self._kf.x = np.zeros((DIM_CLONED, 1))
         self._kf.update(y.reshape(-1, 1), R=R_meas, H=H)
         dx = self._kf.x[:, 0]
-        assert self._state is not None
-        self._state = self._state.inject(dx)
-        G = np.eye(DIM)
+        assert self._state is not None and self._clone is not None
+        self._state = self._state.inject(dx[:DIM])
+        c = self._clone
+        self._clone = replace(c, R=c.R @ so3_exp(dx[CLONE_ROT]), p=c.p + dx[CLONE_POS])
+        G = np.eye(DIM_CLONED)
         G[ROT, ROT] -= 0.5 * skew(dx[ROT])
+        G[CLONE_ROT, CLONE_ROT] -= 0.5 * skew(dx[CLONE_ROT])
         P = G @ self._kf.P @ G.T
         self._kf.P = 0.5 * (P + P.T)
-        self._kf.x = np.zeros((DIM, 1))
+        self._kf.x = np.zeros((DIM_CLONED, 1))
+
+    def _odometry_update(self, step: OdometryStep) -> None:
+        """The camera's motion since the previous frame, as the body's B = T_bc C T_cb, against
+        the nominal B^ = T_clone^-1 T: with body right perturbations xi, Log(B^-1 B) =
+        xi - Ad(B^-1) xi_clone. Skipped beyond the chi-square gate."""
+        s, c = self._state, self._clone
+        assert s is not None and c is not None
+        B = self._T_bc @ step.T_previous_current @ self._T_cb
+        cov = self._Ad_bc @ (self.config.odometry_scale**2 * step.covariance) @ self._Ad_bc.T
+        B_pred = invert(c.T_world_body) @ s.T_world_body
+        y = pose_residual(B_pred, B)
+        H = np.zeros((6, DIM_CLONED))
+        H[:, :DIM] = body_pose_jacobian(s.R)
+        H[:, DIM:] = -gtsam.Pose3(invert(B_pred)).AdjointMap() @ body_pose_jacobian(c.R)[:, :6]
+        S = H @ self._kf.P @ H.T + cov
+        if float(y @ np.linalg.solve(S, y)) > self.config.odometry_gate:
+            self.odometry_rejected += 1
+            return
+        self._correct(y, H, 0.5 * (cov + cov.T))
 
     def _range_update(self, r: float) -> None:
         spec = self.calibration.rangefinder
@@ -434,7 +489,7 @@ class EkfEstimator:
         H[:, ROT] = R_cb @ skew(up_body)
         y = f / norm - h
         R_meas = TILT_SIGMA**2 * np.eye(3)
-        S = H @ self._kf.P @ H.T + R_meas
+        S = H @ self.P @ H.T + R_meas
         if float(y @ np.linalg.solve(S, y)) > TILT_GATE:
             return
         self._correct(y, H, R_meas)
@@ -485,7 +540,7 @@ class EkfEstimator:
         """(6, 6) marginal of T_world_camera, [rotation, translation], right perturbation."""
         assert self._state is not None
         J = self._Ad_cb @ body_pose_jacobian(self._state.R)
-        cov = J @ self._kf.P @ J.T
+        cov = J @ self.P @ J.T
         return 0.5 * (cov + cov.T)
 
     def _estimate(

@@ -1,5 +1,6 @@
 """The fused estimator: a GTSAM iSAM2 factor graph over keyframe states (pose, velocity, IMU
-bias) with preintegrated IMU factors, rangefinder factors and robust semantic pose priors.
+bias) with preintegrated IMU factors, rangefinder factors, robust semantic pose priors and the
+front-end's frame-to-frame odometry as between-factors.
 
 Cost stays bounded: every ``lag`` seconds the graph is restarted from the joint marginal of
 its latest state (periodic marginalisation), so neither update time nor memory grows with the
@@ -25,9 +26,10 @@ from fusion.estimator.factors import (
     pose_prior_factor,
     predicted_range,
     range_factor,
+    robust,
     tilt_cos,
 )
-from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance
+from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
 from semantic.geometry import invert
 from semantic.measurement import PoseFix
 from semantic.types import Calibration
@@ -49,6 +51,24 @@ class _Keyframe:
     vel_cov: np.ndarray  # (3, 3) world velocity marginal
     bias_cov: np.ndarray  # (6, 6) [accel, gyro]
     joint_information: np.ndarray | None = None  # (15, 15) or (9, 9) over [pose, vel, bias]
+
+
+@dataclass(frozen=True)
+class _Chain:
+    """The odometry since the current keyframe: the camera's motion from it (4, 4) and that
+    motion's covariance (6, 6), camera frame, right perturbation, scaled for fusion."""
+
+    T_keyframe_camera: np.ndarray
+    covariance: np.ndarray
+
+    def then(self, T: np.ndarray, cov: np.ndarray) -> _Chain:
+        """The chain extended by one more motion T (4, 4) with covariance cov (6, 6):
+        T_a Exp(x) T_b Exp(y) = T_a T_b Exp(Ad(T_b^-1) x + y)."""
+        ad = gtsam.Pose3(invert(T)).AdjointMap()
+        return _Chain(self.T_keyframe_camera @ T, ad @ self.covariance @ ad.T + cov)
+
+
+_NO_MOTION = _Chain(np.eye(4), np.zeros((6, 6)))
 
 
 @dataclass(frozen=True)
@@ -81,6 +101,8 @@ class Isam2Estimator:
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # last accel, gyro sample
         self._pending_ranges: list[tuple[float, float]] = []
         self._pending_accel: list[np.ndarray] = []
+        self._odometry: _Chain | None = None  # None: broken since the keyframe, unusable
+        self.odometry_rejected = 0  # keyframes whose odometry disagreed with the motion model
         self._last_accepted = -np.inf
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
@@ -140,6 +162,7 @@ class Isam2Estimator:
             self._initialise(start, frame)
             return self._estimate(frame.timestamp, True, None, started, "initialised")
         self._integrate(frame)
+        self._chain(frame)
         accepted, d2 = None, None
         if frame.fix is not None:
             T_pred, cov_pred = self._predict_camera(frame.timestamp)
@@ -202,10 +225,63 @@ class Isam2Estimator:
             )
             self._t_imu = frame.timestamp
 
+    # -- odometry -------------------------------------------------------------------------
+
+    def _chain(self, frame: FrameInput) -> None:
+        """Extend the odometry chain by the frame's motion; a frame without one breaks it."""
+        if self._odometry is None:
+            return
+        step = frame.odometry
+        if step is None:
+            self._odometry = None
+            return
+        cov = self.cfg.odometry_scale**2 * step.covariance
+        self._odometry = self._odometry.then(step.T_previous_current, cov)
+
+    def _odometry_body(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The chain as the body's motion since the keyframe (4, 4) and its covariance
+        (6, 6): T_bc C T_cb, and xi_b = Ad(T_bc) xi_c."""
+        if self._odometry is None:
+            return None
+        B = self.T_body_camera @ self._odometry.T_keyframe_camera @ self.T_camera_body
+        return B, self._ad_bc @ self._odometry.covariance @ self._ad_bc.T
+
+    def _motion_without_odometry(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The body's motion since the keyframe (4, 4) that the IMU, or else the motion model,
+        predicts, and its covariance (6, 6), for gating the odometry."""
+        kf = self._kf
+        dt = t - kf.t
+        if self._pim is not None:
+            pose = self._pim.predict(kf.state, kf.bias).pose()
+            cov = self._pim.preintMeasCov()[:6, :6]
+        else:
+            pose = self._constant_velocity(t)
+            cov = np.diag([_MOTION_ROT**2 * dt] * 3 + [_MOTION_POS**2 * dt] * 3)
+            R_kf = kf.state.pose().rotation().matrix()
+            cov[3:, 3:] += R_kf.T @ kf.vel_cov @ R_kf * dt**2
+        return kf.state.pose().between(pose).matrix(), cov
+
+    def _odometry_agrees(self, t: float, B: np.ndarray, cov_b: np.ndarray) -> bool:
+        """The keyframe's odometry passes the chi-square gate around the prediction."""
+        B_pred, cov_pred = self._motion_without_odometry(t)
+        r = pose_residual(B_pred, B)
+        return float(r @ np.linalg.solve(cov_pred + cov_b, r)) <= self.cfg.odometry_gate
+
+    def _constant_velocity(self, t: float) -> gtsam.Pose3:
+        """The keyframe's pose moved on at its velocity, attitude kept (no gyroscope)."""
+        kf = self._kf
+        pose = kf.state.pose()
+        return gtsam.Pose3(pose.rotation(), pose.translation() + kf.state.velocity() * (t - kf.t))
+
     def _predicted_state(self, t: float) -> gtsam.NavState:
         kf = self._kf
         if self._pim is None:
-            return kf.state
+            odometry = self._odometry_body()
+            if odometry is not None:
+                pose = kf.state.pose().compose(gtsam.Pose3(odometry[0]))
+            else:
+                pose = self._constant_velocity(t)
+            return gtsam.NavState(pose, kf.state.velocity())
         state = self._pim.predict(kf.state, kf.bias)
         # IMU data may stop short of the frame time: extrapolate the remainder at constant
         # velocity (a few ms at most on a live stream).
@@ -218,8 +294,13 @@ class Isam2Estimator:
 
     def _predicted_body_covariance(self, t: float) -> np.ndarray:
         """(6, 6) body pose covariance at ``t``: the keyframe's marginal, grown by the velocity
-        uncertainty and the preintegration noise (cross terms neglected; used for gating)."""
+        uncertainty and the preintegration noise (cross terms neglected; used for gating); with
+        odometry and no IMU, carried along the odometry and grown by its covariance."""
         kf = self._kf
+        odometry = self._odometry_body() if self._pim is None else None
+        if odometry is not None:
+            ad = gtsam.Pose3(invert(odometry[0])).AdjointMap()
+            return ad @ kf.pose_cov @ ad.T + odometry[1]
         dt = t - kf.t
         R_kf = kf.state.pose().rotation().matrix()
         R_now = self._predicted_state(t).pose().rotation().matrix()
@@ -289,6 +370,7 @@ class Isam2Estimator:
         self._last_accepted = fix.timestamp
         self._epoch += 1
         self._restart(kf)
+        self._odometry = _NO_MOTION
         if frame.imu is not None and len(frame.imu):
             self._held = (frame.imu.accel[-1], frame.imu.gyro[-1])
         self._t_imu = fix.timestamp
@@ -354,11 +436,25 @@ class Isam2Estimator:
         values.insert(X(j), predicted.pose())
         values.insert(V(j), predicted.velocity())
         dt = max(t - kf.t, 1e-3)
+        odometry = self._odometry_body()
+        if odometry is not None and not self._odometry_agrees(t, *odometry):
+            self.odometry_rejected += 1
+            odometry = None
         if self._pim is not None:
             graph.add(gtsam.CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), self._pim))
             values.insert(B(j), kf.bias)
         else:
-            self._add_motion_model(graph, i, j, dt)
+            self._add_motion_model(graph, i, j, dt, turn_freely=odometry is None)
+        if odometry is not None:
+            noise = gtsam.noiseModel.Gaussian.Covariance(0.5 * (odometry[1] + odometry[1].T))
+            graph.add(
+                gtsam.BetweenFactorPose3(
+                    X(i),
+                    X(j),
+                    gtsam.Pose3(odometry[0]),
+                    robust("huber", self.cfg.robust_threshold, noise),
+                )
+            )
         self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
         if fix is not None:
             T_wb = fix.T_world_camera @ self.T_camera_body
@@ -370,6 +466,7 @@ class Isam2Estimator:
             )
         self._isam.update(graph, values)
         self._kf = self._read_keyframe(j, t, kf)
+        self._odometry = _NO_MOTION
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(self._kf.bias)
         self._marginalise_if_due()
@@ -398,17 +495,18 @@ class Isam2Estimator:
         self._restart(replace(self._kf, joint_information=info))
 
     def _add_motion_model(
-        self, graph: gtsam.NonlinearFactorGraph, i: int, j: int, dt: float
+        self, graph: gtsam.NonlinearFactorGraph, i: int, j: int, dt: float, turn_freely: bool
     ) -> None:
         """Without a gyroscope: constant velocity between keyframes (t_j = t_i + v_i dt, a
-        random walk on velocity and rotation), and an attitude factor from the accelerometer's
-        gravity direction."""
-        rot_only = np.array([_MOTION_ROT] * 3 + [1e3] * 3) * np.sqrt(dt)
-        graph.add(
-            gtsam.BetweenFactorPose3(
-                X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(rot_only)
+        random walk on velocity and, with ``turn_freely``, when no odometry measured the turn,
+        on rotation), and an attitude factor from the accelerometer's gravity direction."""
+        if turn_freely:
+            rot_only = np.array([_MOTION_ROT] * 3 + [1e3] * 3) * np.sqrt(dt)
+            graph.add(
+                gtsam.BetweenFactorPose3(
+                    X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(rot_only)
+                )
             )
-        )
         graph.add(_constant_velocity_factor(i, j, dt, _MOTION_POS * dt))
         graph.add(
             gtsam.BetweenFactorVector(

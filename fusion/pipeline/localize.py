@@ -19,10 +19,11 @@ from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.results import ResultWriter, make_result_folder
 from fusion.recording import RunRecorder
 from semantic.errors import ConfigError
+from semantic.frontend import FrontEnd
 from semantic.io import Trajectory, write_tum_trajectory
 from semantic.io.prefetch import prefetched
-from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult, PoseFix
+from semantic.odometry import OdometryStep
 from semantic.semantic_map import SemanticMap
 from semantic.types import Calibration, Frame
 
@@ -65,8 +66,8 @@ def run_sequence(
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
     sequence = cfg.reader.open(sequence_path)
     smap = SemanticMap.load(map_path)
-    localizer = SemanticLocalizer(smap, sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)
+    frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None
     injector = FalseFixInjector(cfg.fusion.false_fixes) if cfg.fusion.false_fixes.rate else None
     start = start_frame(cfg.fusion.init, sequence.groundtruth_at_frames)
@@ -93,11 +94,11 @@ def run_sequence(
                 unit="frame",
                 disable=not progress,
             ):
-                detections = detector.detect(frame.color, frame.timestamp)
                 prior = None
                 if estimates and estimates[-1].T_world_camera is not None:
-                    prior = estimates[-1].T_world_camera  # last frame's estimate gates matching
-                result = localizer.localize(frame, detections, prior)
+                    prior = estimates[-1].T_world_camera  # moved on by odometry, gates matching
+                output = frontend.process(frame, prior)
+                detections, result = output.detections, output.result
                 results.append(result)
                 if result.localized and injector is not None:
                     result = injector(result)
@@ -109,7 +110,13 @@ def run_sequence(
                         fix = known_start(frame.timestamp, start[1], cfg.fusion.init)
                     estimate = estimator.process(
                         FrameInput(
-                            frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, is_start
+                            frame.timestamp,
+                            frame.imu,
+                            frame.accel,
+                            frame.ranges,
+                            fix,
+                            is_start,
+                            accepted_odometry(output.odometry),
                         )
                     )
                     estimates.append(estimate)
@@ -154,6 +161,11 @@ def run_sequence(
             if recorder is not None:
                 recorder.close()
     return RunSummary(folder, len(results), sum(r.localized for r in results), metrics)
+
+
+def accepted_odometry(step: OdometryStep | None) -> OdometryStep | None:
+    """The step, if the front-end accepted it: what the estimators are given."""
+    return step if step is not None and step.accepted else None
 
 
 def start_frame(

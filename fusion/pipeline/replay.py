@@ -23,6 +23,7 @@ from fusion.estimator.gating import known_start
 from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.localize import (
     FalseFixInjector,
+    accepted_odometry,
     estimates_evaluation,
     fused_metrics,
     fused_trajectory,
@@ -32,9 +33,9 @@ from fusion.pipeline.localize import (
     start_frame,
 )
 from semantic.detect import Detector
+from semantic.frontend import FrontEnd
 from semantic.io import SequenceReader, Trajectory
 from semantic.io.prefetch import prefetched
-from semantic.localizer import SemanticLocalizer
 from semantic.measurement import FrameResult
 from semantic.semantic_map import SemanticMap
 from semantic.types import Calibration
@@ -82,10 +83,10 @@ def frontend_pass(
     ``wrap_detector`` may replace the sequence's detector (e.g. by a :class:`NoisyDetector`
     around it)."""
     sequence = cfg.reader.open(sequence_path)
-    localizer = SemanticLocalizer(SemanticMap.load(map_path), sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)
     if wrap_detector is not None:
         detector = wrap_detector(detector, sequence)
+    frontend = FrontEnd(SemanticMap.load(map_path), sequence.calibration, cfg.frontend, detector)
     inputs, results = [], []
     for frame in tqdm(
         prefetched(sequence),
@@ -94,10 +95,14 @@ def frontend_pass(
         unit="frame",
         disable=not progress,
     ):
-        result = localizer.localize(frame, detector.detect(frame.color, frame.timestamp), None)
+        output = frontend.process(frame)
+        result = output.result
         results.append(result)
         fix = result if result.localized else None
-        inputs.append(FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix))
+        odometry = accepted_odometry(output.odometry)
+        inputs.append(
+            FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, False, odometry)
+        )
     return FrontendPass(
         sequence.name,
         sequence.calibration,

@@ -15,11 +15,11 @@ from fusion.estimator.base import FrameInput
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.gating import known_start
 from fusion.pipeline.detectors import detector_for
-from fusion.pipeline.localize import make_estimator, record_frame, start_frame
+from fusion.pipeline.localize import accepted_odometry, make_estimator, record_frame, start_frame
 from fusion.pipeline.replay import FrontendPass, replay
 from fusion.recording import RunRecorder
 from semantic.detect import create_detector
-from semantic.localizer import SemanticLocalizer
+from semantic.frontend import FrontEnd
 from semantic.semantic_map import SemanticMap
 
 FRONTEND_STAGES = ("lift", "describe", "graph", "match", "pose", "icp")  # StageTimer names
@@ -82,8 +82,8 @@ def _instrumented_pass(
     matcher), timing reading, detection, the front-end's stages and the recorder's calls."""
     sequence = cfg.reader.open(flight)
     smap = SemanticMap.load(map_path)
-    localizer = SemanticLocalizer(smap, sequence.calibration, cfg.frontend)
     detector = detector_for(sequence, cfg.frontend.detector)
+    frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
     estimator = make_estimator(cfg, sequence.calibration)
     gt = sequence.groundtruth_at_frames
     start = start_frame(cfg.fusion.init, gt)
@@ -102,17 +102,21 @@ def _instrumented_pass(
         t0 = time.perf_counter()
         frame = next(frames)
         t1 = time.perf_counter()
-        detections = detector.detect(frame.color, frame.timestamp)
-        t2 = time.perf_counter()
+        output = frontend.process(frame, prior)
+        detections, result = output.detections, output.result
         log["decode"].append(t1 - t0)
-        log["detector_replay"].append(t2 - t1)
-        result = localizer.localize(frame, detections, prior)
+        log["detector_replay"].append(output.detector_seconds)
         results.append(result)
         for stage, seconds in result.timings.items():
             log.setdefault(stage, []).append(seconds)
+        if output.odometry is not None:
+            log.setdefault("odometry", []).append(output.odometry.seconds)
         log["frontend_total"].append(sum(result.timings.values()))
         fix = result if result.localized else None
-        inputs.append(FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix))
+        odometry = accepted_odometry(output.odometry)
+        inputs.append(
+            FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, False, odometry)
+        )
         is_start = start is not None and frame.index == start[0]
         if is_start:
             fix = known_start(frame.timestamp, start[1], cfg.fusion.init)

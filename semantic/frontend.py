@@ -1,0 +1,71 @@
+"""The whole per-frame front-end: detector, semantic localizer and depth odometry. No I/O.
+
+Between fixes the last fix, carried forward by the odometry, is the prior that gates the
+matcher and seeds ICP, so tracking does not depend on an estimator running.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from semantic.detect import Detector
+from semantic.frontend_config import FrontendConfig
+from semantic.localizer import SemanticLocalizer
+from semantic.measurement import FrameResult
+from semantic.odometry import DepthOdometry, OdometryStep
+from semantic.semantic_map import SemanticMap
+from semantic.types import Calibration, Detection, Frame
+
+
+@dataclass(frozen=True)
+class FrontendOutput:
+    """What the front-end says about one frame."""
+
+    detections: list[Detection]
+    result: FrameResult  # the semantic fix, or why there is none
+    odometry: OdometryStep | None  # motion since the previous frame (None: first, or off)
+    detector_seconds: float
+
+
+class FrontEnd:
+    """Detections, a fix and the motion since the previous frame, frame by frame."""
+
+    def __init__(
+        self,
+        smap: SemanticMap,
+        calibration: Calibration,
+        cfg: FrontendConfig,
+        detector: Detector,
+    ) -> None:
+        self.detector = detector
+        self.localizer = SemanticLocalizer(smap, calibration, cfg)
+        self.odometry = (
+            DepthOdometry(calibration.camera, calibration.depth_noise, cfg.odometry)
+            if cfg.use_odometry
+            else None
+        )
+        self._tracked: np.ndarray | None = None  # (4, 4) the last fix moved on by odometry
+
+    def process(self, frame: Frame, previous: np.ndarray | None = None) -> FrontendOutput:
+        """The frame's output. ``previous`` (4, 4): the previous frame's T_world_camera as
+        estimated (by a filter or smoother); without one the last fix carried forward frame
+        by frame serves. Moved on by this frame's odometry, it is the prior that gates the
+        matcher and seeds ICP; a chain the odometry broke is dropped."""
+        started = time.perf_counter()
+        detections = self.detector.detect(frame.color, frame.timestamp)
+        detector_seconds = time.perf_counter() - started
+        base = previous if previous is not None else self._tracked
+        odometry = None
+        prior = previous
+        if self.odometry is not None:
+            odometry = self.odometry.step(frame.timestamp, frame.depth)
+            moved = odometry is not None and odometry.accepted
+            prior = base @ odometry.T_previous_current if moved and base is not None else None
+            if prior is None and previous is not None:
+                prior = previous  # the estimate unmoved beats none for gating the matcher
+        result = self.localizer.localize(frame, detections, prior)
+        self._tracked = result.T_world_camera if result.localized else prior
+        return FrontendOutput(detections, result, odometry, detector_seconds)

@@ -1,0 +1,273 @@
+"""Frame-to-frame RGB-D odometry: point-to-plane ICP of each depth frame against the previous
+one, with projective data association (KinectFusion's): a source point finds its plane by
+projecting into the previous frame's vertex and normal maps, so there is no search structure
+to build and a frame costs a few milliseconds. Seeded by the previous motion (constant
+velocity) or a given prediction. No I/O.
+
+The motion is ``T_previous_current``, the current camera pose in the previous camera frame;
+its covariance is 6x6 in GTSAM's Pose3 order [rotation, translation] for the right
+perturbation ``T @ Exp(xi)``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from functools import partial
+
+import gtsam
+import numpy as np
+from pydantic import Field, model_validator
+
+from semantic.config import StrictModel
+from semantic.icp import vertex_map
+from semantic.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
+from semantic.types import CameraIntrinsics, DepthNoise
+
+_MIN_PAIRS = 100  # fewer cannot pin six degrees of freedom against noise and outliers
+_EDGE = 0.05  # neighbour farther than this fraction of the depth: across an edge, no normal
+
+
+class OdometryConfig(StrictModel):
+    pixel_stride: int = Field(
+        8, ge=2, le=32, description="depth pixels averaged into one vertex per n x n block (px)"
+    )
+    max_depth: float = Field(4.0, gt=0, description="farther depth is ignored (m)")
+    max_points: int = Field(
+        1200, ge=100, description="source vertices used at most, evenly spread (-)"
+    )
+    coarse_distance: float = Field(
+        0.1, gt=0, description="pair distance of the first stage, the capture range (m)"
+    )
+    fine_distance: float = Field(
+        0.03, gt=0, description="pair distance of the final stage and the fitness (m)"
+    )
+    normal_agreement: float = Field(
+        0.8, ge=0, le=1, description="paired normals' cosine at least (-)"
+    )
+    max_iterations: int = Field(20, ge=1, le=200, description="Gauss-Newton steps at most (-)")
+    convergence: float = Field(
+        0.5, gt=0, description="a stage ends at a step shorter than this many std devs (-)"
+    )
+    min_fitness: float = Field(
+        0.5, ge=0, le=1, description="fraction of source vertices paired at the end, to accept"
+    )
+    degeneracy_ratio: float = Field(
+        2e-3,
+        gt=0,
+        lt=1,
+        description="information eigenvalue / largest below which a direction is free (-)",
+    )
+    degenerate_sigma: float = Field(
+        10.0, gt=0, description="std reported along free directions (m; rotation: m at range)"
+    )
+
+    @model_validator(mode="after")
+    def _fine_within_coarse(self) -> OdometryConfig:
+        if self.fine_distance > self.coarse_distance:
+            raise ValueError("fine_distance must not exceed coarse_distance")
+        return self
+
+
+@dataclass(frozen=True)
+class OdometryStep:
+    """The camera's motion between two frames, or why there is none (``accepted`` False)."""
+
+    t_previous: float  # s
+    t: float  # s
+    T_previous_current: np.ndarray  # (4, 4)
+    covariance: np.ndarray  # (6, 6), [rotation, translation]
+    fitness: float  # fraction of source vertices paired within fine_distance
+    rmse: float  # m, point-to-plane over the pairs
+    iterations: int
+    weak_directions: int  # tangent directions the geometry leaves free
+    accepted: bool
+    reason: str
+    seconds: float = 0.0  # wall time of the step
+
+
+@dataclass(frozen=True)
+class _Maps:
+    """A frame's vertex and normal maps (h, w, 3) float64, NaN where undefined."""
+
+    t: float
+    vertices: np.ndarray
+    normals: np.ndarray
+
+
+class DepthOdometry:
+    """Feeds on consecutive depth frames; :meth:`step` returns the motion since the last one."""
+
+    def __init__(
+        self, camera: CameraIntrinsics, noise: DepthNoise, cfg: OdometryConfig | None = None
+    ) -> None:
+        self.camera = camera
+        self.noise = noise
+        self.cfg = cfg or OdometryConfig()
+        self._previous: _Maps | None = None
+        self._velocity: tuple[float, np.ndarray] | None = None  # dt, last accepted motion
+
+    def reset(self) -> None:
+        self._previous = None
+        self._velocity = None
+
+    def step(
+        self, t: float, depth: np.ndarray, prediction: np.ndarray | None = None
+    ) -> OdometryStep | None:
+        """Motion from the previous frame to this one (None for the first frame).
+
+        ``prediction`` (4, 4) T_previous_current seeds the alignment (an IMU's, say); without
+        it the last accepted motion scaled to this interval does (constant velocity).
+        """
+        started = time.perf_counter()
+        cfg = self.cfg
+        vertices = vertex_map(depth, self.camera, cfg.pixel_stride, cfg.max_depth)
+        current = _Maps(t, vertices.astype(np.float64), _normals(vertices))
+        previous, self._previous = self._previous, current
+        if previous is None:
+            return None
+        dt = t - previous.t
+        T0 = prediction if prediction is not None else self._constant_velocity(dt)
+        src = current.vertices.reshape(-1, 3)
+        src = src[~np.isnan(src[:, 2])]
+        if len(src) > cfg.max_points:
+            src = src[np.linspace(0, len(src) - 1, cfg.max_points).astype(np.intp)]
+        result = replace(
+            self._align(src, previous, T0, previous.t, t), seconds=time.perf_counter() - started
+        )
+        if result.accepted:
+            self._velocity = (dt, result.T_previous_current)
+        return result
+
+    def _constant_velocity(self, dt: float) -> np.ndarray:
+        if self._velocity is None:
+            return np.eye(4)
+        dt_last, T = self._velocity
+        if dt_last <= 0.0 or dt > 3.0 * dt_last:  # a gap: the last motion says little
+            return np.eye(4)
+        return gtsam.Pose3.Expmap(gtsam.Pose3.Logmap(gtsam.Pose3(T)) * (dt / dt_last)).matrix()
+
+    def _align(
+        self, src: np.ndarray, previous: _Maps, T0: np.ndarray, t0: float, t1: float
+    ) -> OdometryStep:
+        cfg = self.cfg
+        if len(src) < _MIN_PAIRS:
+            return _failed(t0, t1, T0, f"{len(src)} valid depth blocks < {_MIN_PAIRS}")
+        weight = 1.0 / (self.noise.sigma(src[:, 2]) ** 2 * 2.0)  # both frames are noisy
+        associate = partial(_project, src, previous, self.camera, cfg)
+        scale = rotation_scale(src)
+        T, iterations, converged = gauss_newton(
+            associate,
+            weight,
+            np.array(T0, dtype=np.float64),
+            (cfg.coarse_distance, cfg.fine_distance),
+            cfg.max_iterations,
+            cfg.convergence,
+            scale,
+            cfg.degeneracy_ratio,
+        )
+        pairs = associate(T, cfg.fine_distance)
+        if pairs is None or len(pairs[0]) < _MIN_PAIRS:
+            found = 0 if pairs is None else len(pairs[0])
+            return _failed(t0, t1, T, f"{found} pairs < {_MIN_PAIRS}", iterations)
+        keep, J, r = pairs
+        w = weight[keep]
+        fitness = len(keep) / len(src)
+        # The residuals' own scale: the depth model gives only their relative sizes.
+        s2 = float(np.mean(w * r**2))
+        cov, weak = covariance(J, w, s2, scale, cfg.degeneracy_ratio, cfg.degenerate_sigma)
+        problems = []
+        if fitness < cfg.min_fitness:
+            problems.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
+        if not converged:
+            problems.append(f"not converged in {cfg.max_iterations} iterations")
+        return OdometryStep(
+            t0,
+            t1,
+            T,
+            cov,
+            fitness,
+            float(np.sqrt(np.mean(r**2))),
+            iterations,
+            weak,
+            not problems,
+            "; ".join(problems),
+        )
+
+
+def _normals(vertices: np.ndarray) -> np.ndarray:
+    """(h, w, 3) unit normals facing the camera from central differences of a vertex map;
+    NaN at the border, next to missing vertices and across depth edges."""
+    V = vertices.astype(np.float64)
+    N = np.full_like(V, np.nan)
+    dx = V[1:-1, 2:] - V[1:-1, :-2]
+    dy = V[2:, 1:-1] - V[:-2, 1:-1]
+    n = np.cross(dx, dy)
+    z = V[1:-1, 1:-1, 2]
+    with np.errstate(invalid="ignore"):
+        edge = (np.abs(dx[..., 2]) > 2 * _EDGE * z) | (np.abs(dy[..., 2]) > 2 * _EDGE * z)
+        length = np.linalg.norm(n, axis=2)
+        n = n / length[..., None]
+        facing = np.einsum("hwi,hwi->hw", n, V[1:-1, 1:-1])
+    n[facing > 0] *= -1.0
+    n[edge | ~(length > 0)] = np.nan
+    N[1:-1, 1:-1] = n
+    return N
+
+
+def _project(
+    src: np.ndarray,
+    previous: _Maps,
+    camera: CameraIntrinsics,
+    cfg: OdometryConfig,
+    T: np.ndarray,
+    distance: float,
+) -> Pairs | None:
+    """Pairs of source points (N, 3, current camera) with the previous frame's vertices they
+    project onto under ``T`` = T_previous_current, within ``distance`` and with agreeing
+    normals (the source's own normal is not computed: the plane's must face the camera)."""
+    q = src @ T[:3, :3].T + T[:3, 3]
+    front = q[:, 2] > 0.1
+    idx = np.flatnonzero(front)
+    u, v = _pixels(q[idx], camera)
+    s = cfg.pixel_stride
+    h, w = previous.vertices.shape[:2]
+    col = np.floor((u + 0.5) / s).astype(np.intp)
+    row = np.floor((v + 0.5) / s).astype(np.intp)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    idx, col, row = idx[inside], col[inside], row[inside]
+    target = previous.vertices[row, col]
+    normal = previous.normals[row, col]
+    d = q[idx] - target
+    r = np.einsum("ki,ki->k", normal, d)
+    with np.errstate(invalid="ignore"):
+        near = np.einsum("ki,ki->k", d, d) <= distance**2
+        # The plane seen from the current camera too: its normal towards the point's ray.
+        ray = q[idx] / np.linalg.norm(q[idx], axis=1, keepdims=True)
+        facing = -np.einsum("ki,ki->k", normal, ray) >= 1.0 - cfg.normal_agreement
+    ok = near & facing & np.isfinite(r)
+    if not ok.any():
+        return None
+    idx, r, normal = idx[ok], r[ok], normal[ok]
+    return idx, jacobians(src[idx], normal @ T[:3, :3]), r
+
+
+def _pixels(q: np.ndarray, camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) u, v of camera-frame points (K, 3) through the lens model (OpenCV's five-term
+    distortion), pixel centres at integers."""
+    x, y = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
+    if camera.is_distorted:
+        k1, k2, p1, p2, k3 = camera.distortion
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        x, y = (
+            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+        )
+    return camera.fx * x + camera.cx, camera.fy * y + camera.cy
+
+
+def _failed(t0: float, t1: float, T: np.ndarray, reason: str, iterations: int = 0) -> OdometryStep:
+    return OdometryStep(
+        t0, t1, T, np.full((6, 6), np.nan), 0.0, float("nan"), iterations, 6, False, reason
+    )
