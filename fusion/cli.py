@@ -186,6 +186,10 @@ def run(
         overrides.append(f"fusion.estimator={estimator}")
     summary = run_sequence(sequence, map_path, _config(config, overrides), mode, output)
     line = f"{summary.localized}/{summary.frames} frames localized"
+    reasons = summary.metrics.get("not_localized_reasons", {})
+    if reasons:  # the main ones first, so a run that localizes nothing says why
+        ranked = sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))
+        line += " (not localized: " + ", ".join(f"{k}: {n}" for k, n in ranked) + ")"
     sem = summary.metrics.get("semantic", {})
     if "position_median_m" in sem:
         line += (

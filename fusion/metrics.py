@@ -18,7 +18,7 @@ def fix_metrics(
     T_fix: np.ndarray,
     T_gt: np.ndarray,
     n_frames: int,
-    wrong_position: float = 0.5,
+    wrong_position: float = 0.25,
     wrong_rotation_deg: float = 10.0,
 ) -> dict[str, float]:
     """Semantic-fix quality: localized fraction, error statistics, fraction of wrong fixes.

@@ -1,7 +1,9 @@
 """The whole per-frame front-end: detector, semantic localizer and depth odometry. No I/O.
 
-Between fixes the last fix, carried forward by the odometry, is the prior that gates the
-matcher and seeds ICP, so tracking does not depend on an estimator running.
+Detection needs only the colour image, so it is a step of its own (:meth:`FrontEnd.detect`)
+that a runner can do ahead, on the thread that reads frames. Between fixes the last fix,
+carried forward by the odometry, is the prior that gates the matcher and seeds ICP, so
+tracking does not depend on an estimator running.
 """
 
 from __future__ import annotations
@@ -18,6 +20,15 @@ from semantic.measurement import FrameResult
 from semantic.odometry import DepthOdometry, OdometryStep
 from semantic.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
+
+
+@dataclass(frozen=True)
+class Detected:
+    """A frame with its detector boxes."""
+
+    frame: Frame
+    detections: list[Detection]
+    seconds: float  # the detector's wall time
 
 
 @dataclass(frozen=True)
@@ -49,14 +60,19 @@ class FrontEnd:
         )
         self._tracked: np.ndarray | None = None  # (4, 4) the last fix moved on by odometry
 
-    def process(self, frame: Frame, previous: np.ndarray | None = None) -> FrontendOutput:
+    def detect(self, frame: Frame) -> Detected:
+        """The frame's boxes; independent of every other frame, so it may run ahead."""
+        started = time.perf_counter()
+        detections = self.detector.detect(frame.color, frame.timestamp)
+        return Detected(frame, detections, time.perf_counter() - started)
+
+    def process(self, detected: Detected, previous: np.ndarray | None = None) -> FrontendOutput:
         """The frame's output. ``previous`` (4, 4): the previous frame's T_world_camera as
         estimated (by a filter or smoother); without one the last fix carried forward frame
         by frame serves. Moved on by this frame's odometry, it is the prior that gates the
-        matcher and seeds ICP; a chain the odometry broke is dropped."""
-        started = time.perf_counter()
-        detections = self.detector.detect(frame.color, frame.timestamp)
-        detector_seconds = time.perf_counter() - started
+        matcher and seeds ICP; a chain the odometry broke is dropped. Frames must come in
+        time order."""
+        frame, detections = detected.frame, detected.detections
         base = previous if previous is not None else self._tracked
         odometry = None
         prior = previous
@@ -68,4 +84,4 @@ class FrontEnd:
                 prior = previous  # the estimate unmoved beats none for gating the matcher
         result = self.localizer.localize(frame, detections, prior)
         self._tracked = result.T_world_camera if result.localized else prior
-        return FrontendOutput(detections, result, odometry, detector_seconds)
+        return FrontendOutput(detections, result, odometry, detected.seconds)

@@ -90,7 +90,12 @@ def test_semantic_scores_with_false_fixes(office):
     assert dirty["localized"] == clean["localized"]  # same frames, only poses replaced
 
 
-def test_report_of_a_real_data_run(shared_data: Path, tmp_path: Path):
+@pytest.mark.slow
+def test_real_data_section_meets_the_targets(shared_data: Path, tmp_path: Path):
+    """The bench's real section end to end: fr1/rpy mapped from its first 60 % with FastestDet
+    run on the frames, localized over the rest by the front-end, iSAM2 and the EKF. Accuracy
+    is asserted against the issue's targets with some margin; the frame rate is the bench's
+    to report (CI machines are shared)."""
     out = tmp_path / "bench"
     results = run_bench(
         out, quick=True, shared_data=shared_data, sections=("real",), progress=lambda s: None
@@ -99,8 +104,20 @@ def test_report_of_a_real_data_run(shared_data: Path, tmp_path: Path):
     assert saved["real"]["cabinet"]["frames"] == results["real"]["cabinet"]["frames"] > 0
     assert saved["stamp"]["versions"]["gtsam"] and saved["stamp"]["commit"]
     md = (out / "results.md").read_text()
-    assert "## Real data" in md and "fr3/cabinet" in md and saved["stamp"]["machine"] in md
-    assert md == markdown(saved)
+    assert "## Real data" in md and "fr1/rpy" in md and "fr3/cabinet" in md
+    assert saved["stamp"]["machine"] in md and md == markdown(saved)
+
+    rpy = saved["real"]["rpy"]
+    fe, isam2, ekf = rpy["frontend"], rpy["isam2"], rpy["ekf"]
+    assert fe["frames"] > 100 and rpy["landmarks"] >= 10
+    assert fe["localized"] >= 0.7 and fe["wrong"] <= 0.02
+    assert fe["median_m"] <= 0.035 and fe["median_deg"] <= 2.5
+    for fused in (isam2, ekf):
+        assert fused["estimate_after_init"] and fused["coverage"] >= 0.9
+        assert fused["ate_m"] <= 0.06 and fused["rotation_deg"] <= 2.5
+    assert isam2["ate_m"] < fe["rmse_m"]  # fusion removes the front-end's outliers
+    assert isam2["smoothed_ate_m"] < fe["rmse_m"]
+    assert all(r["frames_per_second"] > 0 for r in (fe, isam2, ekf))
 
 
 def test_sweep_plot_and_tables(tmp_path: Path):

@@ -42,7 +42,12 @@ def test_map_then_run_without_detections_or_model(tum_desk: Path, tmp_path: Path
     result = runner.invoke(app, [*args, str(results), "--set", "output.record=false"])
     assert result.exit_code == 0, result.output
     assert "/9 frames localized" in result.output
-    assert json.loads((results / "latest" / "metrics.json").read_text())["frames"] == 9
+    metrics = json.loads((results / "latest" / "metrics.json").read_text())
+    assert metrics["frames"] == 9
+    # A run that leaves frames unlocalized says why on the terminal, most frequent first.
+    reasons = sorted(metrics["not_localized_reasons"].items(), key=lambda kv: -kv[1])
+    if reasons:
+        assert f"(not localized: {reasons[0][0]}: {reasons[0][1]}" in result.output
     rows = [
         line.split()
         for line in (results / "latest" / "measurements.txt").read_text().splitlines()

@@ -1,22 +1,45 @@
-"""Real data: the TUM fr3/cabinet keyframes (map from the even ones, localize the odd ones) and
-FastestDet's detections on real TUM frames. Skipped with a note when ../shared is absent."""
+"""Real data: TUM fr1/rpy (a handheld Kinect turning over an office desk) mapped from its first
+60 % with ground-truth poses and localized over the rest, front-end and both estimators side by
+side, FastestDet run on every frame; and the TUM fr3/cabinet keyframes (map from the even
+ones, localize the odd ones). Skipped with a note when ../shared is absent."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from fusion.config import load_config
-from fusion.pipeline.localize import run_semantic
+from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
-from semantic.detect import create_detector
-from semantic.io import open_sequence
+from semantic.io.textfile import read_table
 
 CABINET = "tum_fr3_cabinet_kf"
-DESK = "tum_fr1_desk_9"
+RPY = "tum_fr1_rpy_first_half"
+MAP_FRACTION = 0.6
+# Text files cut at the split, and how far each side reaches across it (s): ground truth is
+# interpolated to frame times, and a first frame takes the sensor samples up to it.
+SPLIT_FILES = {"rgb.txt": 0.0, "depth.txt": 0.0, "groundtruth.txt": 0.1, "accelerometer.txt": 0.1}
+# The issue's targets on this split (frames, metres, degrees, frames per second).
+TARGETS = {
+    "frontend_localized_min": 0.75,
+    "frontend_wrong_max": 0.01,
+    "frontend_median_m_max": 0.03,
+    "frontend_median_deg_max": 2.0,
+    "fused_ate_m_max": 0.05,
+    "fused_rotation_deg_max": 2.0,
+    "frames_per_second_min": 30.0,
+}
 
 
 def _data_lines(path: Path) -> list[str]:
     return [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+
+
+def _link_images(src: Path, folder: Path) -> None:
+    for sub in ("rgb", "depth"):
+        if not (folder / sub).exists():
+            (folder / sub).symlink_to(src.resolve() / sub)
 
 
 def split_keyframes(src: Path, work: Path) -> tuple[Path, Path]:
@@ -31,11 +54,32 @@ def split_keyframes(src: Path, work: Path) -> tuple[Path, Path]:
             if (src / f).is_file():
                 rows = [ln for ln in _data_lines(src / f) if ln.split()[0] in keep]
                 (folder / f).write_text("\n".join(rows) + "\n")
-        for sub in ("rgb", "depth"):
-            if not (folder / sub).exists():
-                (folder / sub).symlink_to(src / sub)
+        _link_images(src, folder)
         folders.append(folder)
     return folders[0], folders[1]
+
+
+def split_sequence(src: Path, work: Path, fraction: float, prefix: str) -> tuple[Path, Path]:
+    """Two TUM folders: the first ``fraction`` of ``src``'s colour frames and the rest, every
+    text file cut at the time between them (images linked, not copied). ``prefix`` names the
+    folders (``freiburg1_...`` keeps TUM's intrinsics)."""
+    t_rgb = np.sort(read_table(src / "rgb.txt", 2).floats(slice(0, 1))[:, 0])
+    k = int(round(fraction * len(t_rgb)))
+    if not 0 < k < len(t_rgb):
+        raise ValueError(f"a split at {fraction} leaves one side of {src} without frames")
+    t_split = 0.5 * (t_rgb[k - 1] + t_rgb[k])
+    folders = (work / f"{prefix}_map", work / f"{prefix}_localize")
+    for folder, before in zip(folders, (True, False), strict=True):
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, reach in SPLIT_FILES.items():
+            if not (src / name).is_file():
+                continue
+            t = [float(ln.split()[0]) for ln in _data_lines(src / name)]
+            keep = [(ti < t_split + reach) if before else (ti >= t_split - reach) for ti in t]
+            rows = [ln for ln, k in zip(_data_lines(src / name), keep, strict=True) if k]
+            (folder / name).write_text("\n".join(rows) + "\n")
+        _link_images(src, folder)
+    return folders
 
 
 def cabinet(shared_data: Path, work: Path) -> dict:
@@ -55,25 +99,94 @@ def cabinet(shared_data: Path, work: Path) -> dict:
     }
 
 
-def fastestdet_on_desk(shared_data: Path) -> dict:
-    model = shared_data.parent / "models" / "fastestdet" / "FastestDet.onnx"
-    src = shared_data / DESK
-    if not model.is_file() or not (src / "rgb.txt").is_file():
-        return {"skipped": f"{model} or {src} not found"}
-    detector = create_detector("fastestdet", model, None, 0.5, 0.45, 50, 2)
-    counts: dict[str, int] = {}
-    frames = 0
-    for frame in open_sequence(src):
-        frames += 1
-        for d in detector.detect(frame.color, frame.timestamp):
-            counts[d.class_name] = counts.get(d.class_name, 0) + 1
-    return {"frames": frames, "detections_by_class": dict(sorted(counts.items()))}
+def _frontend_figures(metrics: dict) -> dict:
+    sem = metrics.get("semantic", {})
+    return {
+        "frames": metrics["frames"],
+        "localized": sem.get("localized_fraction", 0.0),
+        "wrong": sem.get("wrong_fix_fraction_of_frames"),
+        "median_m": sem.get("position_median_m"),
+        "median_deg": sem.get("rotation_median_deg"),
+        "rmse_m": sem.get("position_rmse_m"),
+        "rmse_deg": sem.get("rotation_rmse_deg"),
+        "not_localized_reasons": metrics["not_localized_reasons"],
+        "stages_ms": {k: v["median"] for k, v in metrics["timing_ms"].items()},
+        "frames_per_second": metrics["frame_loop"]["frames_per_second"],
+    }
+
+
+def _fused_figures(metrics: dict) -> dict:
+    fused = metrics["fused"]
+    ate = (metrics.get("evaluation") or {}).get("ate", {})
+    status = fused["status"]
+    after_init = fused["frames"] - status.get("not_initialised", 0)
+    out = {
+        "coverage": fused.get("frames_with_estimate", 0) / max(fused["frames"], 1),
+        "estimate_after_init": fused.get("frames_with_estimate", 0) == after_init,
+        "ate_m": ate.get("position_m", {}).get("rmse"),
+        "median_m": ate.get("position_m", {}).get("median"),
+        "rotation_deg": ate.get("rotation_deg", {}).get("rmse"),
+        "rotation_median_deg": ate.get("rotation_deg", {}).get("median"),
+        "status": status,
+        "fixes_rejected": fused["fixes_rejected"],
+        "update_ms": fused.get("update_ms", {}).get("median"),
+        "frames_per_second": metrics["frame_loop"]["frames_per_second"],
+    }
+    smoothed = (metrics.get("smoothed_evaluation") or {}).get("ate")
+    if smoothed:
+        out["smoothed_ate_m"] = smoothed["position_m"]["rmse"]
+        out["smoothed_median_m"] = smoothed["position_m"]["median"]
+        out["smoothed_rotation_deg"] = smoothed["rotation_deg"]["rmse"]
+    return out
+
+
+def rpy_split(shared_data: Path, work: Path) -> dict:
+    """Map fr1/rpy's first 60 % with ground-truth poses, localize the rest: the front-end on
+    its own, then fused by iSAM2 and by the EKF, FastestDet run on every frame."""
+    src = shared_data / RPY
+    if not (src / "rgb.txt").is_file():
+        return {"skipped": f"{src} not found"}
+    mapping, localize = split_sequence(src, work / "rpy", MAP_FRACTION, "freiburg1_rpy")
+    cfg = load_config(None, ["output.record=false"])
+    smap = map_sequence(mapping, work / "rpy.npz", cfg, progress=False)
+    results = work / "rpy_results"
+    runs = {"frontend": run_sequence(localize, work / "rpy.npz", cfg, "semantic", results, False)}
+    for name in ("isam2", "ekf"):
+        fused = load_config(None, ["output.record=false", f"fusion.estimator={name}"])
+        runs[name] = run_sequence(localize, work / "rpy.npz", fused, "fused", results, False)
+    return {
+        "mapping_frames": int(len(_data_lines(mapping / "rgb.txt"))),
+        "landmarks": len(smap),
+        "landmark_classes": sorted({str(c) for c in smap.classes}),
+        "residual_model": [smap.residual_scale, smap.residual_floor],
+        "frontend": _frontend_figures(runs["frontend"].metrics),
+        "isam2": _fused_figures(runs["isam2"].metrics),
+        "ekf": _fused_figures(runs["ekf"].metrics),
+        "targets": TARGETS,
+    }
+
+
+def targets_met(rpy: dict) -> dict[str, bool]:
+    """Each target of the split, met or not."""
+    fe, isam2, ekf = rpy["frontend"], rpy["isam2"], rpy["ekf"]
+    t = rpy["targets"]
+    rate = min(r["frames_per_second"] for r in (fe, isam2, ekf))
+    return {
+        "front-end localized": fe["localized"] >= t["frontend_localized_min"],
+        "front-end wrong fixes": fe["wrong"] <= t["frontend_wrong_max"],
+        "front-end median": fe["median_m"] <= t["frontend_median_m_max"]
+        and fe["median_deg"] <= t["frontend_median_deg_max"],
+        "iSAM2 estimate every frame after initialisation": isam2["estimate_after_init"],
+        "iSAM2 ATE and rotation": isam2["ate_m"] <= t["fused_ate_m_max"]
+        and isam2["rotation_deg"] <= t["fused_rotation_deg_max"],
+        "iSAM2 better than the front-end (RMSE and median)": isam2["ate_m"] < fe["rmse_m"]
+        and isam2["median_m"] < fe["median_m"],
+        "iSAM2 better than the EKF": isam2["ate_m"] < ekf["ate_m"],
+        "all-in frame rate": rate >= t["frames_per_second_min"],
+    }
 
 
 def real_section(shared_data: Path | None, work: Path) -> dict:
     if shared_data is None or not shared_data.is_dir():
         return {"skipped": "no ../shared/data beside the repository"}
-    return {
-        "cabinet": cabinet(shared_data, work),
-        "fastestdet_desk": fastestdet_on_desk(shared_data),
-    }
+    return {"rpy": rpy_split(shared_data, work), "cabinet": cabinet(shared_data, work)}

@@ -218,10 +218,70 @@ def site_markdown(site: dict) -> list[str]:
     return md + [""]
 
 
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def _pair(a: float | None, b: float | None, scale: float = 100.0) -> str:
+    return "-" if a is None or b is None else f"{scale * a:.2f} / {b:.2f}"
+
+
+def rpy_markdown(rpy: dict) -> list[str]:
+    from fusion.bench.real import targets_met
+
+    fe, isam2, ekf = rpy["frontend"], rpy["isam2"], rpy["ekf"]
+    scale, floor = rpy["residual_model"]
+    md = [
+        f"### TUM fr1/rpy: map from the first 60 % ({rpy['mapping_frames']} frames, "
+        f"ground-truth poses), localize the last 40 % ({fe['frames']} frames)",
+        "",
+        "FastestDet run on every frame (no detections replayed). Map: "
+        f"{rpy['landmarks']} landmarks ({', '.join(rpy['landmark_classes'])}); ICP residuals "
+        f"{scale:.2g} x the Kinect's depth noise + {1000 * floor:.1f} mm. Wrong fix: more than "
+        "25 cm or 10 deg off. Errors against ground truth, no alignment.",
+        "",
+        "| | localized / estimate | wrong | median (cm / deg) | RMSE (cm / deg) "
+        "| frames/s, all in |",
+        "|---|---|---|---|---|---|",
+        f"| front-end | {_pct(fe['localized'])} | {_pct(fe['wrong'])} "
+        f"| {_pair(fe['median_m'], fe['median_deg'])} | {_pair(fe['rmse_m'], fe['rmse_deg'])} "
+        f"| {fe['frames_per_second']:.1f} |",
+    ]
+    for label, f in (("iSAM2 (online)", isam2), ("EKF", ekf)):
+        md.append(
+            f"| {label} | {_pct(f['coverage'])} | - "
+            f"| {_pair(f['median_m'], f['rotation_median_deg'])} "
+            f"| {_pair(f['ate_m'], f['rotation_deg'])} | {f['frames_per_second']:.1f} |"
+        )
+        if label.startswith("iSAM2") and "smoothed_ate_m" in f:
+            md.append(
+                f"| iSAM2 (smoothed) | {_pct(f['coverage'])} | - | "
+                f"{100 * f['smoothed_median_m']:.2f} / - "
+                f"| {_pair(f['smoothed_ate_m'], f['smoothed_rotation_deg'])} | - |"
+            )
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in fe["stages_ms"].items())
+    md += [
+        "",
+        f"Front-end stage medians (ms): {stages}; odometry and estimator update (iSAM2 "
+        f"{isam2['update_ms']:.2f}, EKF {ekf['update_ms']:.2f}) come on top. Frames not "
+        f"localized: {fe['not_localized_reasons'] or 'none'}.",
+        "",
+        "| target | met |",
+        "|---|---|",
+    ]
+    md += [f"| {name} | {'yes' if ok else '**no**'} |" for name, ok in targets_met(rpy).items()]
+    return md + [""]
+
+
 def real_markdown(real: dict) -> list[str]:
     md = ["## Real data", ""]
     if "skipped" in real:
         return md + [f"Skipped: {real['skipped']}", ""]
+    rpy = real["rpy"]
+    if "skipped" in rpy:
+        md += [f"TUM fr1/rpy: skipped ({rpy['skipped']})", ""]
+    else:
+        md += rpy_markdown(rpy)
     cab = real["cabinet"]
     if "skipped" in cab:
         md.append(f"- TUM fr3/cabinet: skipped ({cab['skipped']})")
@@ -230,13 +290,6 @@ def real_markdown(real: dict) -> list[str]:
             f"- TUM fr3/cabinet, map from even keyframes ({', '.join(cab['landmarks'])}), "
             f"localize odd: {cab['localized']}/{cab['frames']} localized; reasons "
             f"{cab['not_localized_reasons']}; {cab['note']}. Seed paper: {PAPER_REAL} (other data)."
-        )
-    det = real["fastestdet_desk"]
-    if "skipped" in det:
-        md.append(f"- FastestDet on TUM fr1/desk: skipped ({det['skipped']})")
-    else:
-        md.append(
-            f"- FastestDet on {det['frames']} TUM fr1/desk frames: {det['detections_by_class']}"
         )
     return md + [""]
 

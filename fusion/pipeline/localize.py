@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -87,17 +88,20 @@ def run_sequence(
             recorder.log_groundtruth(sequence.groundtruth.t, sequence.groundtruth.poses)
     with ResultWriter(folder, cfg) as out:
         try:
-            for frame in tqdm(
-                prefetched(sequence),
+            loop_started = time.perf_counter()
+            # Frames are read and their boxes detected ahead, on the reading thread.
+            for detected in tqdm(
+                prefetched(map(frontend.detect, sequence)),
                 total=len(sequence),
                 desc=f"localize ({mode})",
                 unit="frame",
                 disable=not progress,
             ):
+                frame = detected.frame
                 prior = None
                 if estimates and estimates[-1].T_world_camera is not None:
                     prior = estimates[-1].T_world_camera  # moved on by odometry, gates matching
-                output = frontend.process(frame, prior)
+                output = frontend.process(detected, prior)
                 detections, result = output.detections, output.result
                 results.append(result)
                 if result.localized and injector is not None:
@@ -143,6 +147,11 @@ def run_sequence(
                     )
         finally:
             metrics = semantic_metrics(results, gt)
+            loop = time.perf_counter() - loop_started if results else 0.0
+            metrics["frame_loop"] = {
+                "seconds": loop,
+                "frames_per_second": len(results) / loop if loop > 0 else None,
+            }
             metrics["evaluation"] = (
                 estimates_evaluation(estimates, sequence.groundtruth)
                 if estimator is not None

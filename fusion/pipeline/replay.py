@@ -88,14 +88,15 @@ def frontend_pass(
         detector = wrap_detector(detector, sequence)
     frontend = FrontEnd(SemanticMap.load(map_path), sequence.calibration, cfg.frontend, detector)
     inputs, results = [], []
-    for frame in tqdm(
-        prefetched(sequence),
+    for detected in tqdm(
+        prefetched(map(frontend.detect, sequence)),
         total=len(sequence),
         desc="front-end",
         unit="frame",
         disable=not progress,
     ):
-        output = frontend.process(frame)
+        frame = detected.frame
+        output = frontend.process(detected)
         result = output.result
         results.append(result)
         fix = result if result.localized else None

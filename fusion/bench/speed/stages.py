@@ -102,7 +102,7 @@ def _instrumented_pass(
         t0 = time.perf_counter()
         frame = next(frames)
         t1 = time.perf_counter()
-        output = frontend.process(frame, prior)
+        output = frontend.process(frontend.detect(frame), prior)
         detections, result = output.detections, output.result
         log["decode"].append(t1 - t0)
         log["detector_replay"].append(output.detector_seconds)
