@@ -14,7 +14,12 @@ import pytest
 from fusion.estimator.base import Estimate, FrameInput, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import (
+    CLONE_POS,
+    CLONE_ROT,
     DIM,
+    DIM_CLONED,
+    POS,
+    ROT,
     EkfEstimator,
     NominalState,
     body_pose_jacobian,
@@ -24,8 +29,9 @@ from fusion.estimator.ekf import (
     so3_exp,
 )
 from fusion.estimator.gating import pose_residual
-from semantic.geometry import make_pose
+from semantic.geometry import invert, make_pose
 from semantic.measurement import PoseFix
+from semantic.odometry import OdometryStep
 from semantic.sim.config import SimulationConfig, TrajectorySim
 from semantic.sim.sensors import imu_measurements
 from semantic.sim.simulate import build_trajectory, calibration_for
@@ -427,3 +433,174 @@ def test_fix_covariance_maps_to_the_body_by_the_adjoint():
         xi_c = rng.normal(0.0, 0.3, 6)
         T_wb_perturbed = T_wb @ T_bc @ gtsam.Pose3.Expmap(xi_c).matrix() @ np.linalg.inv(T_bc)
         np.testing.assert_allclose(pose_residual(T_wb, T_wb_perturbed), Ad_bc @ xi_c, atol=1e-9)
+
+
+# ---- odometry: stochastic cloning --------------------------------------------------------
+
+# What the front-end reports on real frames: about half a millimetre and half a milliradian.
+ODO_COV = np.diag([0.0005**2] * 3 + [0.0005**2] * 3)
+
+
+def odometry_step(t0: float, t1: float, T: np.ndarray, cov: np.ndarray = ODO_COV) -> OdometryStep:
+    return OdometryStep(t0, t1, T, cov, 0.8, 0.002, 4, 0, True, "")
+
+
+def with_odometry(run: Run, start: int, odometry: bool = True, fixes: bool = False):
+    """The run's frames from ``start`` on: a known start (the true pose) there, then each
+    frame's exact camera motion since the previous one; the run's later fixes if ``fixes``."""
+    frames = []
+    for i in range(start, len(run.frames)):
+        f = run.frames[i]
+        step = None
+        if odometry and i > start:
+            step = odometry_step(run.t[i - 1], run.t[i], invert(run.truth[i - 1]) @ run.truth[i])
+        fix = f.fix if fixes and i > start else None
+        if i == start:
+            fix = pose_fix(run.t[i], run.truth[i])
+        frames.append(replace(f, fix=fix, start=i == start, odometry=step))
+    return frames
+
+
+def random_spd(rng: np.random.Generator, scale: float) -> np.ndarray:
+    A = rng.normal(0.0, scale, (6, 6))
+    return A @ A.T + scale**2 * np.eye(6)
+
+
+def clone_inject(c: NominalState, dx: np.ndarray) -> NominalState:
+    """The clone corrected as _correct does: rotation right-multiplied, position added."""
+    return replace(c, R=c.R @ so3_exp(dx[CLONE_ROT]), p=c.p + dx[CLONE_POS])
+
+
+def numeric_jacobian_cloned(f: Callable[[np.ndarray], np.ndarray], eps: float = 1e-6):
+    """(m, 21) central differences over the cloned error state."""
+    cols = []
+    for k in range(DIM_CLONED):
+        dx = np.zeros(DIM_CLONED)
+        dx[k] = eps
+        cols.append((f(dx) - f(-dx)) / (2 * eps))
+    return np.stack(cols, axis=1)
+
+
+def started_ekf(rng: np.random.Generator) -> EkfEstimator:
+    ekf = EkfEstimator(CALIB, CONFIG)
+    T = random_state(rng).T_world_body @ CALIB.T_body_camera
+    assert ekf.process(FrameInput(T0, None, None, None, pose_fix(T0, T), True)).event
+    return ekf
+
+
+def test_odometry_jacobian_matches_finite_differences():
+    """H of the odometry update over [state (15), clone (6)] against numerical derivatives of
+    the predicted body motion B = T_clone^-1 T, both errors injected as _correct does; and its
+    noise is the camera motion's scaled covariance carried to the body by the adjoint."""
+    rng = np.random.default_rng(20)
+    ekf = started_ekf(rng)
+    captured = []
+    ekf._correct = lambda y, H, R: captured.append((y, H, R))
+    T_bc, T_cb = CALIB.T_body_camera, invert(CALIB.T_body_camera)
+    for _ in range(5):
+        s, c = random_state(rng), random_state(rng)
+        ekf._state, ekf._clone = s, c
+        B_pred = invert(c.T_world_body) @ s.T_world_body
+        cov_cam = random_spd(rng, 1e-3)
+        ekf._odometry_update(odometry_step(T0, T0 + 1 / FPS, T_cb @ B_pred @ T_bc, cov_cam))
+        y, H, R_meas = captured[-1]
+        np.testing.assert_allclose(y, 0.0, atol=1e-9)  # the measurement is the prediction
+
+        def h(dx: np.ndarray, s: NominalState = s, c: NominalState = c, B=B_pred) -> np.ndarray:
+            moved = invert(clone_inject(c, dx).T_world_body) @ s.inject(dx[:DIM]).T_world_body
+            return pose_residual(B, moved)
+
+        assert H.shape == (6, DIM_CLONED)
+        np.testing.assert_allclose(H, numeric_jacobian_cloned(h), atol=1e-6)
+
+        # C Exp(xi_c) as a body motion is B Exp(J xi_c): the noise must be J cov J^T.
+        C = T_cb @ B_pred @ T_bc
+
+        def body(xi: np.ndarray, C=C, B=B_pred) -> np.ndarray:
+            return pose_residual(B, T_bc @ C @ gtsam.Pose3.Expmap(xi).matrix() @ T_cb)
+
+        J = np.stack([(body(e * 1e-6) - body(-e * 1e-6)) / 2e-6 for e in np.eye(6)], axis=1)
+        expected = J @ (CONFIG.odometry_scale**2 * cov_cam) @ J.T
+        np.testing.assert_allclose(R_meas, expected, rtol=1e-5, atol=1e-12)
+
+
+def test_odometry_update_moves_both_poses_towards_the_measured_motion():
+    """State and clone independent and loose, the odometry precise: after the update the
+    predicted motion is the measured one (a sign error in H or y would move it away)."""
+    rng = np.random.default_rng(21)
+    ekf = started_ekf(rng)
+    s, c = random_state(rng), random_state(rng)
+    ekf._state, ekf._clone = s, c
+    P = np.eye(DIM_CLONED) * 1e-4
+    P[ROT, ROT] = P[CLONE_ROT, CLONE_ROT] = np.eye(3) * np.deg2rad(2.0) ** 2
+    P[POS, POS] = P[CLONE_POS, CLONE_POS] = np.eye(3) * 0.05**2
+    ekf._kf.P = P
+    T_bc, T_cb = CALIB.T_body_camera, invert(CALIB.T_body_camera)
+    B_pred = invert(c.T_world_body) @ s.T_world_body
+    delta = np.r_[np.deg2rad([0.5, -0.3, 0.4]), 0.01, 0.02, -0.015]
+    B_meas = B_pred @ gtsam.Pose3.Expmap(delta).matrix()
+    tiny = np.eye(6) * 1e-5**2  # scaled by 10: 0.1 mm
+    ekf._odometry_update(odometry_step(T0, T0 + 1 / FPS, T_cb @ B_meas @ T_bc, tiny))
+    assert ekf.odometry_rejected == 0
+    B_new = invert(ekf._clone.T_world_body) @ ekf.state.T_world_body
+    left = pose_residual(B_new, B_meas)
+    assert np.linalg.norm(left) < 0.02 * np.linalg.norm(delta), left
+    # Equal uncertainty on both ends: each pose takes about half the correction.
+    moved = pose_residual(s.T_world_body, ekf.state.T_world_body)
+    assert 0.3 < np.linalg.norm(moved[3:]) / np.linalg.norm(delta[3:]) < 0.7
+
+
+@pytest.mark.parametrize("sensor", ["imu", "accelerometer"])
+def test_odometry_alone_follows_the_trajectory(office, sensor: str):
+    """A known start 1.5 s into the flight (at 0.4 m/s, the velocity unknown: zero with its
+    0.5 m/s prior), then no fixes, through the aggressive segment: with each frame's exact
+    motion the EKF stays on the trajectory; without it, it dead-reckons far away."""
+    accel_only = sensor == "accelerometer"
+    calib = Calibration(camera=CALIB.camera, gravity=SIM.gravity) if accel_only else CALIB
+    traj = flight(office, 7.0)
+    run = sensor_run(traj, 7.0, seed=14, fix_at=lambda t: False, accel_only=accel_only, calib=calib)
+    start = int(1.5 * FPS)
+    err = {}
+    for odometry in (True, False):
+        ekf = EkfEstimator(calib, CONFIG)
+        est = [ekf.process(f) for f in with_odometry(run, start, odometry)]
+        assert est[0].event == "initialised"
+        assert all(e.status is Status.DEAD_RECKONING for e in est[20:])
+        err[odometry] = np.linalg.norm(
+            position_errors(replace(run, truth=run.truth[start:]), est), axis=1
+        )
+        assert ekf.odometry_rejected == 0
+    # Measured 2.2 cm with the IMU; 12.8 cm with the constant-velocity model, whose
+    # straight-line prior resists the odometry through the 500 deg/s spin.
+    bound = 0.06 if sensor == "imu" else 0.25
+    assert err[True].max() < bound, err[True].max()
+    assert err[False][-1] > 10.0 * err[True][-1]  # measured 2.9 m and 1.4 m
+    assert err[False][-1] > 1.0
+
+
+def test_a_far_off_odometry_step_is_gated_and_leaves_the_estimate(office):
+    """A 1 m jump in one frame's odometry, fixes every third frame otherwise: the gate
+    rejects it, counts it, and the frame's estimate is exactly that of the frame without
+    odometry."""
+    run = sensor_run(flight(office, 5.0), 5.0, seed=15)
+    clean = with_odometry(run, 0, fixes=True)
+    k = 100  # not a fix frame: only the odometry could move it
+    assert clean[k].fix is None
+    step = clean[k].odometry
+    jump = make_pose(np.eye(3), np.array([1.0, 0.0, 0.0]))
+    bad = list(clean)
+    bad[k] = replace(
+        clean[k], odometry=replace(step, T_previous_current=step.T_previous_current @ jump)
+    )
+    skipped = list(clean)
+    skipped[k] = replace(clean[k], odometry=None)
+    out, ekfs = {}, {}
+    for name, frames in (("clean", clean), ("bad", bad), ("skipped", skipped)):
+        ekfs[name] = EkfEstimator(CALIB, CONFIG)
+        out[name] = [ekfs[name].process(f) for f in frames[: k + 1]]
+    assert ekfs["clean"].odometry_rejected == 0 and ekfs["skipped"].odometry_rejected == 0
+    assert ekfs["bad"].odometry_rejected == 1
+    np.testing.assert_allclose(out["bad"][k].T_world_camera, out["skipped"][k].T_world_camera)
+    np.testing.assert_allclose(out["bad"][k].covariance, out["skipped"][k].covariance)
+    err = np.linalg.norm(position_errors(run, out["bad"])[k])
+    assert err < 0.03, err

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import gtsam
 import numpy as np
 import pytest
 
-from fusion.estimator.base import Status
+from fusion.estimator.base import FrameInput, Status
 from fusion.estimator.config import FusionConfig
-from fusion.estimator.isam2 import Isam2Estimator
+from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain
 from fusion.metrics import pose_errors
 from fusion.synthetic import SyntheticRun, synthetic_run
-from semantic.types import AccelSamples
+from semantic.geometry import invert, make_pose
+from semantic.measurement import PoseFix
+from semantic.odometry import OdometryStep
+from semantic.types import AccelSamples, Calibration
 
 
 def run(data: SyntheticRun, cfg: FusionConfig | None = None):
@@ -122,3 +126,228 @@ def test_gravity_from_the_accelerometer_when_the_map_is_tilted():
         rmse[source] = float(np.sqrt(np.mean(pos**2)))
     assert rmse["accelerometer"] < 0.03
     assert rmse["map"] > rmse["accelerometer"]
+
+
+# ---- odometry: between-factors ---------------------------------------------------------------
+
+ODO_SD = 0.0005  # m and rad: what the front-end reports on real frames (fr1_rpy)
+JUMP = make_pose(np.eye(3), np.array([1.0, 0.0, 0.0]))
+
+
+def odometry_step(t0: float, t1: float, T: np.ndarray, sd: float = ODO_SD) -> OdometryStep:
+    return OdometryStep(t0, t1, T, np.eye(6) * sd**2, 0.8, 0.002, 4, 0, True, "")
+
+
+def known_start(
+    data: SyntheticRun, start: int = 0, odometry: bool = True, fixes: bool = False, sd=ODO_SD
+) -> list[FrameInput]:
+    """Frames from ``start`` on: the true pose as a known start there, then each frame's exact
+    camera motion (``odometry``) and, with ``fixes``, the run's own fixes."""
+    out = []
+    for k in range(start, len(data.inputs)):
+        f = data.inputs[k]
+        step = None
+        if odometry and k > start:
+            T = invert(data.truth[k - 1]) @ data.truth[k]
+            step = odometry_step(data.inputs[k - 1].timestamp, f.timestamp, T, sd)
+        fix = f.fix if fixes else None
+        if k == start:
+            cov = np.eye(6) * 0.01**2
+            T = data.truth[k]
+            fix = PoseFix(f.timestamp, T, cov, 5, 5, np.zeros((0, 2), int), T, None, None)
+        out.append(replace(f, fix=fix, start=k == start, odometry=step))
+    return out
+
+
+def without_gyro(inputs: list[FrameInput], calibration: Calibration):
+    """TUM-style: the camera-frame accelerometer instead of the IMU."""
+    R_cb = calibration.T_body_camera[:3, :3].T
+    frames = [
+        replace(f, imu=None, accel=AccelSamples(f.imu.t, f.imu.accel @ R_cb.T)) for f in inputs
+    ]
+    return frames, replace(calibration, imu=None)
+
+
+def sensor_inputs(data: SyntheticRun, inputs: list[FrameInput], sensor: str):
+    if sensor == "imu":
+        return inputs, data.calibration
+    return without_gyro(inputs, data.calibration)
+
+
+def position_errors(data: SyntheticRun, out, start: int = 0) -> np.ndarray:
+    pos, _ = pose_errors(np.array([e.T_world_camera for e in out]), data.truth[start:])
+    return pos
+
+
+@pytest.fixture(scope="module")
+def calm() -> SyntheticRun:
+    """6 s of flight without the aggressive segment (a constant-velocity model cannot fly
+    a 400 deg/s spin), from a hover."""
+    return synthetic_run(duration=6.0, seed=5, aggressive=False)
+
+
+@pytest.mark.parametrize("sensor", ["imu", "accelerometer"])
+def test_odometry_alone_follows_the_trajectory(calm: SyntheticRun, sensor: str):
+    """A known start, then no fixes: with each frame's exact motion the estimate stays on
+    the trajectory (about 2 cm, from the start's own uncertainty); without it, it drifts."""
+    err, rejected = {}, {}
+    for odometry in (True, False):
+        inputs, calibration = sensor_inputs(calm, known_start(calm, odometry=odometry), sensor)
+        est = Isam2Estimator(calibration, FusionConfig())
+        out = [est.process(f) for f in inputs]
+        assert out[0].event == "initialised"
+        assert all(e.status == Status.DEAD_RECKONING for e in out[30:])
+        err[odometry], rejected[odometry] = position_errors(calm, out), est.odometry_rejected
+    assert rejected[True] == 0
+    assert err[True].max() < 0.05, err[True].max()
+    assert err[False][-1] > 0.3 and err[False][-1] > 10.0 * err[True][-1], err[False][-1]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="fusion/estimator/isam2.py _motion_without_odometry: with an IMU the gate's "
+    "predicted-motion covariance is preintMeasCov alone, without the keyframe's velocity "
+    "(or bias) uncertainty, so after a start in motion every keyframe's odometry is rejected",
+)
+def test_odometry_is_not_locked_out_after_a_start_in_motion(calm: SyntheticRun):
+    """A known start 1.5 s in, at 0.4 m/s (the velocity unknown: zero with its 0.5 m/s prior,
+    so within one sigma), odometry as precise as fr1_desk's (0.3 mm): the IMU's predicted
+    motion is 4 cm off per keyframe until the velocity is learnt, which the gate's 0.1 mm
+    std does not allow: measured all 44 keyframes' odometry rejected and 4.5 m of drift (the
+    EKF on the same input: none rejected, 2 cm)."""
+    start = 45
+    est = Isam2Estimator(calm.calibration, FusionConfig())
+    out = [est.process(f) for f in known_start(calm, start, sd=0.0003)]
+    assert est.odometry_rejected <= 2, est.odometry_rejected
+    assert position_errors(calm, out, start).max() < 0.1
+
+
+@pytest.mark.parametrize("sensor", ["imu", "accelerometer"])
+def test_a_corrupted_odometry_step_is_gated(calm: SyntheticRun, sensor: str):
+    """One frame's odometry 1 m off: its keyframe's chain fails the gate (counted), and no
+    frame's estimate jumps; afterwards the run is the clean one's."""
+    k = 100
+    clean, calibration = sensor_inputs(calm, known_start(calm), sensor)
+    bad = list(clean)
+    step = clean[k].odometry
+    bad[k] = replace(
+        clean[k], odometry=replace(step, T_previous_current=step.T_previous_current @ JUMP)
+    )
+    runs = {}
+    for name, inputs in (("clean", clean), ("bad", bad)):
+        est = Isam2Estimator(calibration, FusionConfig())
+        runs[name] = (position_errors(calm, [est.process(f) for f in inputs]), est)
+    assert runs["clean"][1].odometry_rejected == 0
+    assert runs["bad"][1].odometry_rejected == 1
+    err_bad, err_clean = runs["bad"][0], runs["clean"][0]
+    assert err_bad.max() < 0.05, err_bad.max()
+    assert np.abs(err_bad[k + 5 :] - err_clean[k + 5 :]).max() < 0.01
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="fusion/estimator/isam2.py process: without an IMU the fix is gated against "
+    "_predict_camera, which composes the odometry chain before _add_keyframe has gated it, "
+    "so a correct fix beside a corrupted odometry step is rejected (d2 227)",
+)
+def test_a_correct_fix_beside_a_corrupted_odometry_step_is_accepted(calm: SyntheticRun):
+    """Accelerometer only (every frame a keyframe), fixes every third frame: a frame whose
+    odometry is 1 m off but whose fix is right. The odometry is rejected as it should be;
+    the fix must not be (the EKF, which gates the odometry first, accepts it)."""
+    k = 99
+    inputs, calibration = without_gyro(known_start(calm, fixes=True), calm.calibration)
+    assert inputs[k].fix is not None
+    step = inputs[k].odometry
+    inputs[k] = replace(
+        inputs[k], odometry=replace(step, T_previous_current=step.T_previous_current @ JUMP)
+    )
+    est = Isam2Estimator(calibration, FusionConfig())
+    out = [est.process(f) for f in inputs[: k + 1]]
+    assert est.odometry_rejected == 1
+    assert out[k].fix_accepted, out[k].innovation
+
+
+@pytest.mark.parametrize("sensor", ["imu", "accelerometer"])
+def test_covariance_grows_with_odometry_and_no_fixes(calm: SyntheticRun, sensor: str):
+    """Relative motion alone cannot hold the horizontal position nor the heading: their
+    reported variances grow frame after frame, less than without odometry."""
+    final = {}
+    for odometry in (True, False):
+        inputs, calibration = sensor_inputs(calm, known_start(calm, odometry=odometry), sensor)
+        est = Isam2Estimator(calibration, FusionConfig())
+        out = [est.process(f) for f in inputs]
+        R = np.array([e.T_world_camera[:3, :3] for e in out])
+        pos = np.einsum("nij,njk,nlk->nil", R, np.array([e.covariance[3:, 3:] for e in out]), R)
+        rot = np.einsum("nij,njk,nlk->nil", R, np.array([e.covariance[:3, :3] for e in out]), R)
+        xy = pos[:, 0, 0] + pos[:, 1, 1]
+        yaw = rot[:, 2, 2]
+        final[odometry] = xy[-1]
+        if not odometry:
+            continue
+        settled = np.array([e.timestamp for e in out]) >= out[0].timestamp + 0.5
+        assert np.all(np.diff(xy[settled]) >= -1e-5 * xy[settled][1:])
+        assert xy[-1] > 3.0 * xy[settled][0], (xy[settled][0], xy[-1])
+        # (between keyframes the body turns under an anisotropic covariance: 1e-5 wobbles)
+        assert np.all(np.diff(yaw[settled]) >= -1e-4 * yaw[settled][1:])
+        assert yaw[-1] > 2.0 * yaw[0], (yaw[0], yaw[-1])
+    assert final[True] < final[False]
+
+
+def numeric_right_jacobian(f, eps: float = 1e-6) -> np.ndarray:
+    return np.stack([(f(e * eps) - f(-e * eps)) / (2 * eps) for e in np.eye(6)], axis=1)
+
+
+def test_odometry_chain_composes_motions_and_covariances(calm: SyntheticRun):
+    """_Chain.then: T_a Exp(x) T_b Exp(y) = T_a T_b Exp(J_x x + J_y y), so the covariance is
+    J_x cov_a J_x^T + J_y cov_b J_y^T; and _odometry_body carries it to the body frame."""
+    rng = np.random.default_rng(30)
+
+    def random_pose() -> np.ndarray:
+        return gtsam.Pose3.Expmap(rng.normal(0.0, 0.3, 6)).matrix()
+
+    def random_cov() -> np.ndarray:
+        A = rng.normal(0.0, 1e-2, (6, 6))
+        return A @ A.T + 1e-6 * np.eye(6)
+
+    Ta, Tb, cov_a, cov_b = random_pose(), random_pose(), random_cov(), random_cov()
+    chain = _Chain(Ta, cov_a).then(Tb, cov_b)
+    np.testing.assert_allclose(chain.T_keyframe_camera, Ta @ Tb, atol=1e-12)
+    T = Ta @ Tb
+
+    def composed(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        moved = Ta @ gtsam.Pose3.Expmap(x).matrix() @ Tb @ gtsam.Pose3.Expmap(y).matrix()
+        return gtsam.Pose3.Logmap(gtsam.Pose3(T).between(gtsam.Pose3(moved)))
+
+    Jx = numeric_right_jacobian(lambda x: composed(x, np.zeros(6)))
+    Jy = numeric_right_jacobian(lambda y: composed(np.zeros(6), y))
+    np.testing.assert_allclose(Jy, np.eye(6), atol=1e-6)
+    expected = Jx @ cov_a @ Jx.T + Jy @ cov_b @ Jy.T
+    np.testing.assert_allclose(chain.covariance, expected, rtol=1e-5, atol=1e-12)
+
+    est = Isam2Estimator(calm.calibration, FusionConfig())
+    T_bc, T_cb = est.T_body_camera, est.T_camera_body
+    assert not np.allclose(T_bc, np.eye(4))
+    est._odometry = chain
+    B, cov_body = est._odometry_body()
+    np.testing.assert_allclose(B, T_bc @ T @ T_cb, atol=1e-12)
+
+    def body(xi: np.ndarray) -> np.ndarray:
+        moved = T_bc @ T @ gtsam.Pose3.Expmap(xi).matrix() @ T_cb
+        return gtsam.Pose3.Logmap(gtsam.Pose3(B).between(gtsam.Pose3(moved)))
+
+    J = numeric_right_jacobian(body)
+    np.testing.assert_allclose(cov_body, J @ chain.covariance @ J.T, rtol=1e-5, atol=1e-12)
+
+    # _chain scales each step's covariance, composes, and breaks for good on a missing one.
+    scale = FusionConfig().odometry_scale
+    est._odometry = _NO_MOTION
+    step = odometry_step(0.0, 0.033, Tb)
+    est._chain(FrameInput(0.033, None, None, None, None, odometry=step))
+    est._chain(FrameInput(0.066, None, None, None, None, odometry=step))
+    np.testing.assert_allclose(est._odometry.T_keyframe_camera, Tb @ Tb, atol=1e-12)
+    twice = _Chain(Tb, scale**2 * step.covariance).then(Tb, scale**2 * step.covariance)
+    np.testing.assert_allclose(est._odometry.covariance, twice.covariance, atol=1e-15)
+    est._chain(FrameInput(0.1, None, None, None, None))
+    assert est._odometry is None
+    est._chain(FrameInput(0.133, None, None, None, None, odometry=step))
+    assert est._odometry is None and est._odometry_body() is None

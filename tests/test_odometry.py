@@ -1,0 +1,432 @@
+"""Frame-to-frame depth odometry (projective point-to-plane ICP between consecutive depth
+frames): accuracy on real TUM frames against ground truth, simulated views with known motion,
+failure and degenerate cases, seeding, the covariance convention; and the FrontEnd that
+carries the last fix forward by odometry as the localizer's prior."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gtsam
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from fusion.estimator.config import FusionConfig
+from semantic.detect.replay import ReplayDetector
+from semantic.frontend import FrontEnd
+from semantic.frontend_config import FrontendConfig
+from semantic.geometry import invert, look_at, make_pose, rotation_angle
+from semantic.icp import vertex_map
+from semantic.io import open_sequence
+from semantic.measurement import NotLocalized, PoseFix
+from semantic.odometry import DepthOdometry, OdometryConfig, _project
+from semantic.semantic_map import SemanticMap
+from semantic.sim.config import DepthSim
+from semantic.sim.renderer import Renderer
+from semantic.sim.sensors import NoiseBank, depth_image
+from semantic.sim.world import WorldSpec, build_world, load_world
+from semantic.types import Calibration, CameraIntrinsics, DepthNoise, Frame
+
+CAMERA = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+SIM_NOISE = DepthNoise(DepthSim().sigma_base, DepthSim().sigma_quadratic)
+DT = 1.0 / 30.0  # s, between frames
+CORNER = ([5.8, 4.2, 1.4], [7.5, 5.6, 0.6])  # an office corner at about 2 m: all six pinned
+SOUTH_WALL = ([4.0, 3.0, 1.4], [4.0, 0.0, 0.8])  # a wall and furniture at about 3 m
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) of T_true^-1 T_est."""
+    E = invert(T_true) @ T_est
+    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E[:3, :3])))
+
+
+def motion(rotvec_deg, shift) -> np.ndarray:
+    """(4, 4) a motion: rotation vector (deg, 3) and translation (m, 3)."""
+    R = Rotation.from_rotvec(np.deg2rad(np.asarray(rotvec_deg, float))).as_matrix()
+    return make_pose(R, np.asarray(shift, float))
+
+
+def noisy_depth(renderer: Renderer, T: np.ndarray, seed: int) -> np.ndarray:
+    view = renderer.render(T)
+    return depth_image(view, DepthSim(), np.random.default_rng(seed), NoiseBank(10**6, seed))
+
+
+def two_views(depth_a: np.ndarray, depth_b: np.ndarray, prediction=None, cfg=None):
+    """The first step (None expected) and the step from view a to view b."""
+    odo = DepthOdometry(CAMERA, SIM_NOISE, cfg)
+    first = odo.step(0.0, depth_a)
+    return first, odo.step(DT, depth_b, prediction)
+
+
+@pytest.fixture(scope="module")
+def office() -> Renderer:
+    return Renderer(load_world("office"), CAMERA)
+
+
+@pytest.fixture(scope="module")
+def wall() -> Renderer:
+    spec = WorldSpec.model_validate(
+        {
+            "name": "wall",
+            "room": {"size": [10.0, 10.0, 3.0]},
+            "free_area": {"center": [5, 5], "radii": [1, 1], "height": [1, 2]},
+        }
+    )
+    return Renderer(build_world(spec), CAMERA)
+
+
+# ---- real TUM frames against ground truth --------------------------------------------------
+
+
+def run_real(folder: Path, first: int, count: int):
+    """Odometry over ``count`` + 1 consecutive frames from ``first``: the steps, the ground
+    truth's relative poses, and the ground truth at the ends."""
+    seq = open_sequence(folder)
+    gt, valid = seq.groundtruth_at_frames
+    assert valid[first : first + count + 1].all()
+    odo = DepthOdometry(seq.calibration.camera, seq.calibration.depth_noise)
+    frame = seq.frame(first)
+    assert odo.step(frame.timestamp, frame.depth) is None
+    steps, truth = [], []
+    for i in range(first + 1, first + count + 1):
+        frame = seq.frame(i)
+        steps.append(odo.step(frame.timestamp, frame.depth))
+        truth.append(invert(gt[i - 1]) @ gt[i])
+    return steps, truth, gt[first], gt[first + count]
+
+
+def check_real(steps, truth, T_start, T_end, chain_m: float, chain_deg: float) -> None:
+    assert all(s.accepted for s in steps), [s.reason for s in steps if not s.accepted]
+    err = np.array([pose_error(s.T_previous_current, T) for s, T in zip(steps, truth, strict=True)])
+    assert np.median(err[:, 0]) < 0.005, np.median(err[:, 0])
+    assert np.median(err[:, 1]) < 0.5, np.median(err[:, 1])
+    chained = np.linalg.multi_dot([np.eye(4), *[s.T_previous_current for s in steps]])
+    dt, dr = pose_error(chained, invert(T_start) @ T_end)
+    assert dt < chain_m and dr < chain_deg, (dt, dr)
+    # Scaled by fusion.odometry_scale the reported covariance covers the errors: their
+    # squared Mahalanobis distance (6 dof) has a median near chi-square's 5.3; unscaled it is
+    # about a hundred times that.
+    scale = FusionConfig().odometry_scale
+    d2 = []
+    for s, T in zip(steps, truth, strict=True):
+        e = gtsam.Pose3.Logmap(gtsam.Pose3(s.T_previous_current).between(gtsam.Pose3(T)))
+        d2.append(e @ np.linalg.solve(scale**2 * s.covariance, e))
+    assert 1.5 < np.median(d2) < 20.0, np.median(d2)
+    assert all(np.isfinite(s.covariance).all() for s in steps)
+    assert all(s.fitness >= OdometryConfig().min_fitness and s.rmse < 0.02 for s in steps)
+    assert np.median([s.seconds for s in steps]) < 0.05  # about 7 ms on 2 cores
+
+
+def test_real_rpy_frames_match_ground_truth(tum_rpy: Path):
+    """40 consecutive frames of fr1_rpy (1.3 s, 34 deg of turning): per frame about 2 mm and
+    0.3 deg off the ground truth's relative pose, chained about 2 cm and 4.5 deg."""
+    steps, truth, T_start, T_end = run_real(tum_rpy, 150, 40)
+    assert pose_error(T_end, T_start)[1] > 25.0  # the camera did turn
+    check_real(steps, truth, T_start, T_end, chain_m=0.04, chain_deg=7.0)
+    # Time stamps: each step spans its two frames.
+    assert all(b.t_previous == a.t for a, b in zip(steps[:-1], steps[1:], strict=True))
+    assert all(0.0 < s.t - s.t_previous < 0.1 for s in steps)
+
+
+def test_real_desk_frames_match_ground_truth(tum_desk: Path):
+    """The 9 frames of fr1_desk: about 2 mm and 0.3 deg a frame, chained about 1 cm, 1 deg."""
+    steps, truth, T_start, T_end = run_real(tum_desk, 0, 8)
+    check_real(steps, truth, T_start, T_end, chain_m=0.025, chain_deg=2.5)
+
+
+def test_real_prediction_and_constant_velocity_seed_a_large_motion(tum_rpy: Path):
+    """Every third frame of fr1_rpy: 5.5 deg between frames, three times the usual. From the
+    identity the alignment is lost (too few pairs); seeded by a prediction (here the ground
+    truth's motion, as an IMU's would be) it is recovered, and the next step, seeded by that
+    motion (constant velocity), is too; a lost step seeds nothing."""
+    seq = open_sequence(tum_rpy)
+    gt, _ = seq.groundtruth_at_frames
+    idx = [150, 153, 156]
+    frames = [seq.frame(i) for i in idx]
+    M1, M2 = (invert(gt[a]) @ gt[b] for a, b in zip(idx[:-1], idx[1:], strict=True))
+    assert pose_error(M1, np.eye(4))[1] > 5.0 and pose_error(M2, np.eye(4))[1] > 5.0
+
+    for a, b, M in ((frames[0], frames[1], M1), (frames[1], frames[2], M2)):
+        odo = DepthOdometry(seq.calibration.camera, seq.calibration.depth_noise)
+        odo.step(a.timestamp, a.depth)
+        lost = odo.step(b.timestamp, b.depth)
+        assert not lost.accepted and "pairs" in lost.reason
+        assert pose_error(lost.T_previous_current, M)[0] > 0.1
+        # A lost step seeds nothing (its motion is 40 cm off): the same depth again, as
+        # long after, is aligned from the identity to the identity.
+        still = odo.step(2.0 * b.timestamp - a.timestamp, b.depth)
+        assert still.accepted, still.reason
+        dt, dr = pose_error(still.T_previous_current, np.eye(4))
+        assert dt < 0.001 and dr < 0.05, (dt, dr)
+    odo = DepthOdometry(seq.calibration.camera, seq.calibration.depth_noise)
+    odo.step(frames[0].timestamp, frames[0].depth)
+    seeded = odo.step(frames[1].timestamp, frames[1].depth, M1)
+    assert seeded.accepted, seeded.reason
+    dt, dr = pose_error(seeded.T_previous_current, M1)
+    assert dt < 0.01 and dr < 1.0, (dt, dr)
+    carried = odo.step(frames[2].timestamp, frames[2].depth)  # constant velocity
+    assert carried.accepted, carried.reason
+    dt, dr = pose_error(carried.T_previous_current, M2)
+    assert dt < 0.01 and dr < 1.0, (dt, dr)
+
+
+# ---- simulated views -----------------------------------------------------------------------
+
+
+def test_first_frame_gives_none_then_a_small_motion_is_recovered(office: Renderer):
+    TA = look_at(*CORNER)
+    M = motion([0.6, 0.0, 0.8], [0.01, -0.005, 0.015])  # 1 deg, 1.9 cm
+    first, step = two_views(noisy_depth(office, TA, 1), noisy_depth(office, TA @ M, 2))
+    assert first is None
+    assert step.accepted, step.reason
+    assert step.t_previous == 0.0 and step.t == DT
+    dt, dr = pose_error(step.T_previous_current, M)
+    assert dt < 0.002 and dr < 0.1, (dt, dr)  # measured 0.7 mm, 0.04 deg
+    # Not the inverse: the motion is T_previous_current, the new camera in the old frame.
+    assert pose_error(step.T_previous_current, invert(M))[0] > 0.02
+    assert step.weak_directions == 0 and step.iterations >= 1
+    assert np.all(np.linalg.eigvalsh(step.covariance) > 0)
+    assert np.allclose(step.covariance, step.covariance.T)
+    sd = np.sqrt(np.diag(step.covariance))
+    assert np.all(sd[:3] < 0.005) and np.all(sd[3:] < 0.005)  # rad, m
+    assert 0.0 < step.rmse < 0.01 and step.seconds > 0.0
+
+
+def test_no_depth_is_a_rejected_step_not_an_error(office: Renderer):
+    empty = np.zeros((480, 640), np.float32)
+    good = noisy_depth(office, look_at(*CORNER), 1)
+    odo = DepthOdometry(CAMERA, SIM_NOISE)
+    assert odo.step(0.0, empty) is None
+    cases = [(empty, "valid depth blocks"), (good, "pairs"), (empty, "valid depth blocks")]
+    for k, (depth, reason) in enumerate(cases, start=1):
+        step = odo.step(k * DT, depth)
+        assert not step.accepted and reason in step.reason, step.reason
+        assert step.t_previous == (k - 1) * DT and step.t == k * DT
+        assert step.fitness == 0.0 and np.isnan(step.covariance).all()
+    # A NaN-filled image (an invalid depth format, say) is no depth either.
+    nan = np.full((480, 640), np.nan, np.float32)
+    step = odo.step(4 * DT, nan)
+    assert not step.accepted and "valid depth blocks" in step.reason
+
+
+def test_flat_wall_leaves_three_free_directions(wall: Renderer):
+    """Only the x = 10 wall in view: the two tilts and the depth are measured; translation
+    along the wall and the rotation about its normal (camera z) are free, keep the seed and
+    get the degenerate std instead of a tiny one."""
+    TA = look_at([8.0, 5.0, 1.5], [10.0, 5.0, 1.5])
+    M = motion([0.5, -0.5, 0.3], [0.01, 0.01, -0.01])
+    _, step = two_views(noisy_depth(wall, TA, 1), noisy_depth(wall, TA @ M, 2))
+    assert step.weak_directions == 3
+    cfg = OdometryConfig()
+    sd = np.sqrt(np.diag(step.covariance))
+    assert sd[3] > 0.5 * cfg.degenerate_sigma and sd[4] > 0.5 * cfg.degenerate_sigma
+    assert sd[2] > 1.0  # rad: the degenerate std at the wall's range
+    # The measured directions keep their information (conditional std: the free ones held).
+    info = np.linalg.inv(step.covariance)
+    conditional = 1.0 / np.sqrt(np.diag(info))
+    assert conditional[5] < 0.005 and np.all(conditional[:2] < np.deg2rad(0.5)), conditional
+    # Free directions stay at the seed (the identity), measured ones are corrected.
+    rotvec = Rotation.from_matrix(step.T_previous_current[:3, :3]).as_rotvec()
+    assert np.abs(step.T_previous_current[:2, 3]).max() < 0.002 and abs(rotvec[2]) < 1e-3
+    truth = Rotation.from_matrix(M[:3, :3]).as_rotvec()
+    assert abs(step.T_previous_current[2, 3] - M[2, 3]) < 0.002
+    assert np.degrees(np.abs(rotvec[:2] - truth[:2])).max() < 0.1
+
+
+def test_prediction_seeds_a_motion_beyond_the_capture_range(office: Renderer):
+    """30 cm forward and 4 deg before a wall 3 m away (a frame or two dropped at speed):
+    from the identity the alignment is lost, 30 cm off; from a prediction 1.7 cm and
+    0.5 deg off it is recovered to the millimetre."""
+    TA = look_at(*SOUTH_WALL)
+    M = motion([1.0, 4.0, 0.0], [0.05, 0.0, 0.3])
+    A, B = noisy_depth(office, TA, 1), noisy_depth(office, TA @ M, 2)
+    _, lost = two_views(A, B)
+    assert not lost.accepted and pose_error(lost.T_previous_current, M)[0] > 0.1
+    prediction = M @ motion([0.5, 0.0, 0.0], [0.01, -0.01, 0.01])
+    _, seeded = two_views(A, B, prediction)
+    dt, dr = pose_error(seeded.T_previous_current, M)
+    assert dt < 0.004 and dr < 0.15, (dt, dr)  # measured 1.9 mm, 0.07 deg
+
+
+def test_covariance_matches_cost_curvature(office: Renderer):
+    """With the pairs fixed at the solution, cost(retract(d)) + cost(retract(-d)) - 2 cost(0)
+    = 2 d^T H d for the weighted cost sum w r^2, where H = s2 cov^-1 and s2 = mean(w r^2):
+    the covariance is for the right perturbation T Exp(xi), rotation first (GTSAM's)."""
+    TA = look_at(*CORNER)
+    M = motion([0.6, 0.0, 0.8], [0.01, -0.005, 0.015])
+    cfg = OdometryConfig(max_points=100_000)  # no subsampling: every vertex is a source
+    odo = DepthOdometry(CAMERA, SIM_NOISE, cfg)
+    odo.step(0.0, noisy_depth(office, TA, 1))
+    previous = odo._previous
+    depth = noisy_depth(office, TA @ M, 2)
+    step = odo.step(DT, depth)
+    assert step.accepted and step.weak_directions == 0, step.reason
+    src = vertex_map(depth, CAMERA, cfg.pixel_stride, cfg.max_depth).astype(np.float64)
+    src = src.reshape(-1, 3)
+    src = src[~np.isnan(src[:, 2])]
+    idx, J, r0 = _project(src, previous, CAMERA, cfg, step.T_previous_current, cfg.fine_distance)
+    assert len(idx) / len(src) == pytest.approx(step.fitness)  # the step's own pairs
+    p = src[idx]
+    R0, t0 = step.T_previous_current[:3, :3], step.T_previous_current[:3, 3]
+    n = J[:, 3:] @ R0.T  # the planes' normals, previous frame (J's translation part is R^T n)
+    w = 1.0 / SIM_NOISE.sigma(p[:, 2]) ** 2  # relative weights; their scale cancels in s2 H^-1
+    base = np.einsum("ki,ki->k", n, p @ R0.T + t0)
+
+    def cost(T: np.ndarray) -> float:
+        r = np.einsum("ki,ki->k", n, p @ T[:3, :3].T + T[:3, 3]) - base + r0
+        return float(np.sum(w * r**2))
+
+    s2 = float(np.mean(w * r0**2))
+    H = s2 * np.linalg.inv(step.covariance)
+    pose, c0 = gtsam.Pose3(step.T_previous_current), cost(step.T_previous_current)
+
+    def curvature_error(perturb) -> float:
+        worst = 0.0
+        for u in np.random.default_rng(3).normal(0.0, 1.0, (20, 6)):
+            d = 1e-3 * u / np.linalg.norm(u)
+            second = cost(perturb(d)) + cost(perturb(-d)) - 2.0 * c0
+            worst = max(worst, abs(second / (2.0 * d @ H @ d) - 1.0))
+        return worst
+
+    right = curvature_error(lambda d: pose.retract(d).matrix())
+    left = curvature_error(lambda d: gtsam.Pose3.Expmap(d).matrix() @ step.T_previous_current)
+    swapped = curvature_error(lambda d: pose.retract(np.r_[d[3:], d[:3]]).matrix())
+    assert right < 0.003, right  # measured 1e-4
+    # A frame's motion is small, so the left perturbation differs only by its adjoint (a few
+    # percent, measured 3.5 %); the swapped order is far off.
+    assert left > 10.0 * right and swapped > 0.3, (left, swapped)
+    # So the most certain eigen-direction of the covariance raises the cost most.
+    lam, V = np.linalg.eigh(step.covariance)
+    rise = [cost(pose.retract(1e-3 * V[:, k]).matrix()) - c0 for k in (0, 5)]
+    assert rise[0] > 10.0 * rise[1]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="semantic/odometry.py _normals: a block gets a normal only when all four "
+    "neighbours have vertices, so ~40 % of valid simulated blocks have none and fitness "
+    "(paired / all source vertices) stays near 0.5 even for identical views",
+)
+def test_identical_views_pair_almost_every_vertex(office: Renderer):
+    """Two noise draws of the same view: every source vertex lands on its own block, so the
+    fitness should be the share of blocks with data (about 0.87 here), well above
+    min_fitness; measured 0.52, and a 3 deg pan recovered to 1 mm is rejected at 0.48."""
+    TA = look_at(*CORNER)
+    _, same = two_views(noisy_depth(office, TA, 1), noisy_depth(office, TA, 2))
+    assert pose_error(same.T_previous_current, np.eye(4))[0] < 0.001
+    assert same.fitness > 0.8, same.fitness
+
+
+def test_config_is_checked():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="fine_distance"):
+        OdometryConfig(fine_distance=0.2, coarse_distance=0.1)
+    assert FrontendConfig().use_odometry and FrontendConfig().odometry == OdometryConfig()
+
+
+# ---- the front-end: localizer prior carried by odometry -------------------------------------
+
+
+def empty_map() -> SemanticMap:
+    return SemanticMap(
+        classes=np.zeros(0, dtype=str),
+        positions=np.zeros((0, 3)),
+        covariances=np.zeros((0, 3, 3)),
+        observations=np.zeros(0, dtype=int),
+        descriptors=np.zeros((0, 128), np.uint8),
+        descriptor_offsets=np.zeros(1, dtype=int),
+        keyframe_poses=np.zeros((0, 4, 4)),
+        cloud_points=np.zeros((0, 3), np.float32),
+        cloud_offsets=np.zeros(1, dtype=int),
+    )
+
+
+class FakeLocalizer:
+    """Records the prior of each call; a fix (the true pose) on the frames listed."""
+
+    def __init__(self, truth: dict[int, np.ndarray], fix_at: set[int]) -> None:
+        self.truth, self.fix_at = truth, fix_at
+        self.priors: dict[int, np.ndarray | None] = {}
+
+    def localize(self, frame: Frame, detections, prior=None):
+        self.priors[frame.index] = None if prior is None else prior.copy()
+        if frame.index not in self.fix_at:
+            return NotLocalized(frame.timestamp, "fake: no fix", 0)
+        T = self.truth[frame.index]
+        return PoseFix(
+            frame.timestamp, T, np.eye(6) * 1e-4, 5, 5, np.zeros((0, 2), int), T, None, None
+        )
+
+
+@pytest.fixture(scope="module")
+def walk(office: Renderer) -> tuple[list[Frame], list[np.ndarray]]:
+    """Six frames of a slow turn-and-drift past the office corner (0.6 deg, 1.3 cm a frame),
+    with their true T_world_camera."""
+    TA = look_at(*CORNER)
+    step = gtsam.Pose3.Logmap(gtsam.Pose3(motion([0.2, 0.5, 0.2], [0.01, 0.005, 0.008])))
+    poses = [TA @ gtsam.Pose3.Expmap(k * step).matrix() for k in range(6)]
+    color = np.zeros((480, 640, 3), np.uint8)
+    frames = [
+        Frame(k, 100.0 + k * DT, color, noisy_depth(office, T, 10 + k), 100.0 + k * DT)
+        for k, T in enumerate(poses)
+    ]
+    return frames, poses
+
+
+def process(frontend: FrontEnd, frame: Frame, previous: np.ndarray | None = None):
+    return frontend.process(frontend.detect(frame), previous)
+
+
+# Simulated blocks pair at about 0.5 (see the xfail above): accept from 0.3 here, where the
+# front-end's plumbing, not the odometry's acceptance, is tested.
+LENIENT = FrontendConfig(odometry=OdometryConfig(min_fitness=0.3))
+
+
+def test_frontend_returns_odometry_without_detections(walk):
+    frames, poses = walk
+    calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
+    frontend = FrontEnd(empty_map(), calibration, LENIENT, ReplayDetector({}))
+    out = [process(frontend, f) for f in frames]
+    assert all(not o.result.localized and o.detections == [] for o in out)
+    assert all("too few objects" in o.result.reason for o in out)
+    assert out[0].odometry is None
+    for k in range(1, len(frames)):
+        step = out[k].odometry
+        assert step is not None and step.accepted, step and step.reason
+        assert step.t_previous == frames[k - 1].timestamp and step.t == frames[k].timestamp
+        assert pose_error(step.T_previous_current, invert(poses[k - 1]) @ poses[k])[0] < 0.003
+    off = FrontEnd(empty_map(), calibration, FrontendConfig(use_odometry=False), ReplayDetector({}))
+    assert all(process(off, f).odometry is None for f in frames[:2])
+
+
+def test_frontend_prior_is_the_last_fix_moved_on_by_odometry(walk):
+    frames, poses = walk
+    calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
+    frontend = FrontEnd(empty_map(), calibration, LENIENT, ReplayDetector({}))
+    fake = FakeLocalizer(dict(enumerate(poses)), fix_at={1})
+    frontend.localizer = fake
+    out = [process(frontend, f) for f in frames[:4]]
+    assert fake.priors[0] is None and fake.priors[1] is None  # nothing to carry yet
+    # The fix of frame 1 moved on frame by frame: T_world_1 @ T_1_2 (@ T_2_3).
+    np.testing.assert_allclose(fake.priors[2], poses[1] @ out[2].odometry.T_previous_current)
+    carried = poses[1] @ out[2].odometry.T_previous_current @ out[3].odometry.T_previous_current
+    np.testing.assert_allclose(fake.priors[3], carried)
+    for k in (2, 3):  # and so about the true pose, not the fix's
+        dt, dr = pose_error(fake.priors[k], poses[k])
+        assert dt < 0.005 and dr < 0.2, (k, dt, dr)
+        assert pose_error(fake.priors[k], poses[1])[0] > 0.008
+    # An estimate of the previous frame, when given, is what odometry moves on.
+    given = poses[3] @ motion([0.0, 0.0, 5.0], [0.1, 0.0, 0.0])
+    moved = process(frontend, frames[4], given).odometry
+    np.testing.assert_allclose(fake.priors[4], given @ moved.T_previous_current)
+    # A frame the odometry cannot follow breaks the chain: no prior, none carried on...
+    broken = Frame(5, frames[5].timestamp, frames[5].color, np.zeros((480, 640), np.float32), 0)
+    out_broken = process(frontend, broken)
+    assert not out_broken.odometry.accepted and fake.priors[5] is None
+    # ...but the previous frame's estimate unmoved still beats none.
+    later = Frame(6, frames[5].timestamp + DT, frames[5].color, frames[5].depth, 0)
+    process(frontend, later, given)
+    assert fake.priors[6] is not None
+    np.testing.assert_allclose(fake.priors[6], given)
