@@ -146,7 +146,7 @@ frontend:
     max_points: 1200  # source vertices used at most, evenly spread (-)
     coarse_distance: 0.1  # pair distance of the first stage, the capture range (m)
     fine_distance: 0.03  # pair distance of the final stage and the fitness (m)
-    normal_agreement: 0.8  # paired normals' cosine at least (-)
+    min_facing: 0.2  # cosine of a target plane's normal to the previous camera's ray at least: surfaces seen edge-on pair nothing (-)
     max_iterations: 20  # Gauss-Newton steps at most (-)
     convergence: 0.5  # a stage ends at a step shorter than this many std devs (-)
     min_fitness: 0.5  # fraction of source vertices paired at the end, to accept

@@ -42,8 +42,12 @@ class OdometryConfig(StrictModel):
     fine_distance: float = Field(
         0.03, gt=0, description="pair distance of the final stage and the fitness (m)"
     )
-    normal_agreement: float = Field(
-        0.8, ge=0, le=1, description="paired normals' cosine at least (-)"
+    min_facing: float = Field(
+        0.2,
+        ge=0,
+        le=1,
+        description="cosine of a target plane's normal to the previous camera's ray at least: "
+        "surfaces seen edge-on pair nothing (-)",
     )
     max_iterations: int = Field(20, ge=1, le=200, description="Gauss-Newton steps at most (-)")
     convergence: float = Field(
@@ -172,7 +176,9 @@ class DepthOdometry:
             return _failed(t0, t1, T, f"{found} pairs < {_MIN_PAIRS}", iterations)
         keep, J, r = pairs
         w = weight[keep]
-        fitness = len(keep) / len(src)
+        # Blocks next to a missing one have no normal: who lands there is neither in nor out.
+        undecided = _undecided(src, previous, self.camera, cfg.pixel_stride, T)
+        fitness = len(keep) / max(len(src) - undecided, 1)
         # The residuals' own scale: the depth model gives only their relative sizes.
         s2 = float(np.mean(w * r**2))
         cov, weak = covariance(J, w, s2, scale, cfg.degeneracy_ratio, cfg.degenerate_sigma)
@@ -215,6 +221,24 @@ def _normals(vertices: np.ndarray) -> np.ndarray:
     return N
 
 
+def _lookup(
+    src: np.ndarray, previous: _Maps, camera: CameraIntrinsics, stride: int, T: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where source points (N, 3, current camera) land in the previous frame under ``T`` =
+    T_previous_current: indices (K,) of those inside its image and in front, their positions
+    in the previous camera (K, 3), and the vertices (K, 3) and normals (K, 3) of the blocks
+    they project onto (NaN where a block has none)."""
+    q = src @ T[:3, :3].T + T[:3, 3]
+    idx = np.flatnonzero(q[:, 2] > 0.1)
+    u, v = _pixels(q[idx], camera)
+    h, w = previous.vertices.shape[:2]
+    col = np.floor((u + 0.5) / stride).astype(np.intp)
+    row = np.floor((v + 0.5) / stride).astype(np.intp)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    idx, col, row = idx[inside], col[inside], row[inside]
+    return idx, q[idx], previous.vertices[row, col], previous.normals[row, col]
+
+
 def _project(
     src: np.ndarray,
     previous: _Maps,
@@ -224,32 +248,28 @@ def _project(
     distance: float,
 ) -> Pairs | None:
     """Pairs of source points (N, 3, current camera) with the previous frame's vertices they
-    project onto under ``T`` = T_previous_current, within ``distance`` and with agreeing
-    normals (the source's own normal is not computed: the plane's must face the camera)."""
-    q = src @ T[:3, :3].T + T[:3, 3]
-    front = q[:, 2] > 0.1
-    idx = np.flatnonzero(front)
-    u, v = _pixels(q[idx], camera)
-    s = cfg.pixel_stride
-    h, w = previous.vertices.shape[:2]
-    col = np.floor((u + 0.5) / s).astype(np.intp)
-    row = np.floor((v + 0.5) / s).astype(np.intp)
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    idx, col, row = idx[inside], col[inside], row[inside]
-    target = previous.vertices[row, col]
-    normal = previous.normals[row, col]
-    d = q[idx] - target
+    project onto under ``T`` = T_previous_current, within ``distance``, on planes that face
+    the previous camera (the source's own normals are not computed)."""
+    idx, q, target, normal = _lookup(src, previous, camera, cfg.pixel_stride, T)
+    d = q - target
     r = np.einsum("ki,ki->k", normal, d)
     with np.errstate(invalid="ignore"):
         near = np.einsum("ki,ki->k", d, d) <= distance**2
-        # The plane seen from the current camera too: its normal towards the point's ray.
-        ray = q[idx] / np.linalg.norm(q[idx], axis=1, keepdims=True)
-        facing = -np.einsum("ki,ki->k", normal, ray) >= 1.0 - cfg.normal_agreement
+        ray = q / np.linalg.norm(q, axis=1, keepdims=True)
+        facing = -np.einsum("ki,ki->k", normal, ray) >= cfg.min_facing
     ok = near & facing & np.isfinite(r)
     if not ok.any():
         return None
     idx, r, normal = idx[ok], r[ok], normal[ok]
     return idx, jacobians(src[idx], normal @ T[:3, :3]), r
+
+
+def _undecided(
+    src: np.ndarray, previous: _Maps, camera: CameraIntrinsics, stride: int, T: np.ndarray
+) -> int:
+    """How many source points land on a block with a vertex but no normal."""
+    _, _, target, normal = _lookup(src, previous, camera, stride, T)
+    return int(np.sum(~np.isnan(target[:, 2]) & np.isnan(normal[:, 2])))
 
 
 def _pixels(q: np.ndarray, camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:

@@ -203,12 +203,6 @@ def test_odometry_alone_follows_the_trajectory(calm: SyntheticRun, sensor: str):
     assert err[False][-1] > 0.3 and err[False][-1] > 10.0 * err[True][-1], err[False][-1]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="fusion/estimator/isam2.py _motion_without_odometry: with an IMU the gate's "
-    "predicted-motion covariance is preintMeasCov alone, without the keyframe's velocity "
-    "(or bias) uncertainty, so after a start in motion every keyframe's odometry is rejected",
-)
 def test_odometry_is_not_locked_out_after_a_start_in_motion(calm: SyntheticRun):
     """A known start 1.5 s in, at 0.4 m/s (the velocity unknown: zero with its 0.5 m/s prior,
     so within one sigma), odometry as precise as fr1_desk's (0.3 mm): the IMU's predicted
@@ -244,12 +238,6 @@ def test_a_corrupted_odometry_step_is_gated(calm: SyntheticRun, sensor: str):
     assert np.abs(err_bad[k + 5 :] - err_clean[k + 5 :]).max() < 0.01
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="fusion/estimator/isam2.py process: without an IMU the fix is gated against "
-    "_predict_camera, which composes the odometry chain before _add_keyframe has gated it, "
-    "so a correct fix beside a corrupted odometry step is rejected (d2 227)",
-)
 def test_a_correct_fix_beside_a_corrupted_odometry_step_is_accepted(calm: SyntheticRun):
     """Accelerometer only (every frame a keyframe), fixes every third frame: a frame whose
     odometry is 1 m off but whose fix is right. The odometry is rejected as it should be;
@@ -338,8 +326,10 @@ def test_odometry_chain_composes_motions_and_covariances(calm: SyntheticRun):
     J = numeric_right_jacobian(body)
     np.testing.assert_allclose(cov_body, J @ chain.covariance @ J.T, rtol=1e-5, atol=1e-12)
 
-    # _chain scales each step's covariance, composes, and breaks for good on a missing one.
+    # _chain scales each step's covariance, composes, and breaks for good on a missing one
+    # (its gate, which needs a keyframe, is tested by the runs above).
     scale = FusionConfig().odometry_scale
+    est._odometry_agrees = lambda *_: True
     est._odometry = _NO_MOTION
     step = odometry_step(0.0, 0.033, Tb)
     est._chain(FrameInput(0.033, None, None, None, None, odometry=step))

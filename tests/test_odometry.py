@@ -266,7 +266,8 @@ def test_covariance_matches_cost_curvature(office: Renderer):
     src = src.reshape(-1, 3)
     src = src[~np.isnan(src[:, 2])]
     idx, J, r0 = _project(src, previous, CAMERA, cfg, step.T_previous_current, cfg.fine_distance)
-    assert len(idx) / len(src) == pytest.approx(step.fitness)  # the step's own pairs
+    # The step's own pairs; its fitness leaves out points on blocks without a normal.
+    assert len(idx) / len(src) <= step.fitness <= 1.0
     p = src[idx]
     R0, t0 = step.T_previous_current[:3, :3], step.T_previous_current[:3, 3]
     n = J[:, 3:] @ R0.T  # the planes' normals, previous frame (J's translation part is R^T n)
@@ -302,16 +303,10 @@ def test_covariance_matches_cost_curvature(office: Renderer):
     assert rise[0] > 10.0 * rise[1]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="semantic/odometry.py _normals: a block gets a normal only when all four "
-    "neighbours have vertices, so ~40 % of valid simulated blocks have none and fitness "
-    "(paired / all source vertices) stays near 0.5 even for identical views",
-)
 def test_identical_views_pair_almost_every_vertex(office: Renderer):
     """Two noise draws of the same view: every source vertex lands on its own block, so the
-    fitness should be the share of blocks with data (about 0.87 here), well above
-    min_fitness; measured 0.52, and a 3 deg pan recovered to 1 mm is rejected at 0.48."""
+    fitness is near 1, well above min_fitness (blocks beside a missing one have no normal:
+    points landing there count neither way; counted against, it was 0.52)."""
     TA = look_at(*CORNER)
     _, same = two_views(noisy_depth(office, TA, 1), noisy_depth(office, TA, 2))
     assert pose_error(same.T_previous_current, np.eye(4))[0] < 0.001
@@ -379,15 +374,10 @@ def process(frontend: FrontEnd, frame: Frame, previous: np.ndarray | None = None
     return frontend.process(frontend.detect(frame), previous)
 
 
-# Simulated blocks pair at about 0.5 (see the xfail above): accept from 0.3 here, where the
-# front-end's plumbing, not the odometry's acceptance, is tested.
-LENIENT = FrontendConfig(odometry=OdometryConfig(min_fitness=0.3))
-
-
 def test_frontend_returns_odometry_without_detections(walk):
     frames, poses = walk
     calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
-    frontend = FrontEnd(empty_map(), calibration, LENIENT, ReplayDetector({}))
+    frontend = FrontEnd(empty_map(), calibration, FrontendConfig(), ReplayDetector({}))
     out = [process(frontend, f) for f in frames]
     assert all(not o.result.localized and o.detections == [] for o in out)
     assert all("too few objects" in o.result.reason for o in out)
@@ -404,7 +394,7 @@ def test_frontend_returns_odometry_without_detections(walk):
 def test_frontend_prior_is_the_last_fix_moved_on_by_odometry(walk):
     frames, poses = walk
     calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
-    frontend = FrontEnd(empty_map(), calibration, LENIENT, ReplayDetector({}))
+    frontend = FrontEnd(empty_map(), calibration, FrontendConfig(), ReplayDetector({}))
     fake = FakeLocalizer(dict(enumerate(poses)), fix_at={1})
     frontend.localizer = fake
     out = [process(frontend, f) for f in frames[:4]]

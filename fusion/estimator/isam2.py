@@ -228,7 +228,9 @@ class Isam2Estimator:
     # -- odometry -------------------------------------------------------------------------
 
     def _chain(self, frame: FrameInput) -> None:
-        """Extend the odometry chain by the frame's motion; a frame without one breaks it."""
+        """Extend the odometry chain by the frame's motion, gated at once (before a fix of the
+        same frame is tested against a prediction that would include it); a frame without a
+        motion, or with one beyond the gate, breaks the chain until the next keyframe."""
         if self._odometry is None:
             return
         step = frame.odometry
@@ -237,6 +239,9 @@ class Isam2Estimator:
             return
         cov = self.cfg.odometry_scale**2 * step.covariance
         self._odometry = self._odometry.then(step.T_previous_current, cov)
+        if not self._odometry_agrees(frame.timestamp, *self._odometry_body()):
+            self.odometry_rejected += 1
+            self._odometry = None
 
     def _odometry_body(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The chain as the body's motion since the keyframe (4, 4) and its covariance
@@ -253,12 +258,13 @@ class Isam2Estimator:
         dt = t - kf.t
         if self._pim is not None:
             pose = self._pim.predict(kf.state, kf.bias).pose()
-            cov = self._pim.preintMeasCov()[:6, :6]
+            cov = self._pim.preintMeasCov()[:6, :6].copy()
         else:
             pose = self._constant_velocity(t)
             cov = np.diag([_MOTION_ROT**2 * dt] * 3 + [_MOTION_POS**2 * dt] * 3)
-            R_kf = kf.state.pose().rotation().matrix()
-            cov[3:, 3:] += R_kf.T @ kf.vel_cov @ R_kf * dt**2
+        # Either way the position moves on at the keyframe's velocity, known only so well.
+        R_kf = kf.state.pose().rotation().matrix()
+        cov[3:, 3:] += R_kf.T @ kf.vel_cov @ R_kf * dt**2
         return kf.state.pose().between(pose).matrix(), cov
 
     def _odometry_agrees(self, t: float, B: np.ndarray, cov_b: np.ndarray) -> bool:
@@ -436,10 +442,7 @@ class Isam2Estimator:
         values.insert(X(j), predicted.pose())
         values.insert(V(j), predicted.velocity())
         dt = max(t - kf.t, 1e-3)
-        odometry = self._odometry_body()
-        if odometry is not None and not self._odometry_agrees(t, *odometry):
-            self.odometry_rejected += 1
-            odometry = None
+        odometry = self._odometry_body()  # gated frame by frame as it grew
         if self._pim is not None:
             graph.add(gtsam.CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), self._pim))
             values.insert(B(j), kf.bias)
