@@ -34,6 +34,9 @@ simulation:
     dark_albedo: 0.15  # albedo below which depth drops out
     dark_dropout: 0.7  # dropout probability on dark areas
     outlier_fraction: 0.004  # fraction of pixels with a random depth (salt and pepper)
+    correlated_fraction: 0.7  # share of the noise variance that is smooth over correlation_px, as a structured-light sensor's matching window makes it: averaging pixels removes little of it (-)
+    correlation_px: 8.0  # size of the smooth noise's patches (px)
+    quantization: 0.0029  # inverse-depth step, the depth step at 1 m: disparity comes in equal steps, so depth steps grow with z^2 (Kinect v1: 1 / (8 f b), f 580 px, b 7.5 cm) (1/m; 0: none)
     depth_scale: 5000.0  # depth PNG units per metre
   imu:
     rate_hz: 200.0  # sample rate (Hz)
@@ -77,7 +80,7 @@ frontend:
     conf_threshold: 0.35  # box score threshold (-)
     iou_threshold: 0.45  # NMS overlap threshold (-)
     max_detections: 100  # boxes kept per frame
-    threads: 2  # onnxruntime intra-op threads
+    threads: 1  # onnxruntime intra-op threads: the detector runs on the reading thread beside the front-end, and a second compute thread of its own slowed a 2-core run (fr1/rpy, fused: 39 against 31-35 frames/s)
     class_map: {}  # rename detector classes to map classes
   lift:
     method: median  # robust statistic of the disc's depths (-)
@@ -99,7 +102,7 @@ frontend:
     min_box_side: 16.0  # boxes with a shorter side get no descriptors (px)
     box_shrink: 0.05  # fraction of each box side cut from every edge (-)
     min_keypoint_size: 0.03  # smallest keypoint diameter / shorter box side (-)
-    image_scale: 0.5  # keypoints are found on the image resized by this; OpenCV doubles it first (-)
+    image_scale: 0.35  # keypoints are found on the image resized by this; OpenCV doubles it first (0.35: 10 ms for a whole 640x480 frame against 23 ms at 0.5 on 2 cores; fr1/rpy and the office localize as well) (-)
     contrast_threshold: 0.01  # SIFT: smallest difference-of-Gaussian contrast (-)
     fast_threshold: 20  # ORB: FAST corner threshold (8-bit intensity)
     orb_features: 1500  # ORB: keypoints detected per frame at most (-)

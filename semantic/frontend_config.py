@@ -57,7 +57,14 @@ class DetectorConfig(StrictModel):
     conf_threshold: float = Field(0.35, ge=0, le=1, description="box score threshold (-)")
     iou_threshold: float = Field(0.45, ge=0, le=1, description="NMS overlap threshold (-)")
     max_detections: int = Field(100, ge=1, description="boxes kept per frame")
-    threads: int = Field(2, ge=1, le=64, description="onnxruntime intra-op threads")
+    threads: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="onnxruntime intra-op threads: the detector runs on the reading thread "
+        "beside the front-end, and a second compute thread of its own slowed a 2-core run "
+        "(fr1/rpy, fused: 39 against 31-35 frames/s)",
+    )
     class_map: dict[str, str] = Field(
         default_factory=dict, description="rename detector classes to map classes"
     )

@@ -256,13 +256,22 @@ class SemanticLocalizer:
         that fits as well as any single measure tells, and the matched objects, that far
         off themselves, cannot tell either. The prior (a recent pose) is usually inside the
         right one: of the two results the one whose residuals over all source points are
-        lower wins.
+        lower wins. Directions the geometry leaves free keep their seed's value, so from the
+        semantic pose they are no fix at all: such a result is rejected (from the prior it
+        stands, with those directions' covariance inflated).
         """
         icp_cfg = self.cfg.icp
         cloud = depth_to_cloud(
             frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
         )
         best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
+        if best.accepted and best.weak_directions:
+            best = replace(
+                best,
+                accepted=False,
+                reason=f"{best.weak_directions} direction(s) free of the map's geometry, "
+                "left where the semantic pose put them",
+            )
         if prior is not None:
             tracked = refine(cloud, self._target, prior, self._residual, icp_cfg)
             if tracked.accepted and (not best.accepted or tracked.cost < best.cost):

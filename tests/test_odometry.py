@@ -47,9 +47,15 @@ def motion(rotvec_deg, shift) -> np.ndarray:
     return make_pose(R, np.asarray(shift, float))
 
 
+# The mechanism tests below take the simulator's pixel noise white and unquantized: its
+# smooth, stepped default (a structured-light sensor's) puts bumps on a flat wall that pin
+# it as a real sensor's could, and the real-data tests above measure accuracy on real noise.
+WHITE = DepthSim(correlated_fraction=0.0, quantization=0.0)
+
+
 def noisy_depth(renderer: Renderer, T: np.ndarray, seed: int) -> np.ndarray:
     view = renderer.render(T)
-    return depth_image(view, DepthSim(), np.random.default_rng(seed), NoiseBank(10**6, seed))
+    return depth_image(view, WHITE, np.random.default_rng(seed), NoiseBank(10**6, seed))
 
 
 def two_views(depth_a: np.ndarray, depth_b: np.ndarray, prediction=None, cfg=None):

@@ -152,13 +152,21 @@ def test_rendered_plane_depth_matches_noise_model():
     assert np.allclose(view.depth, distance, atol=1e-4)  # z-depth of a fronto-parallel plane
     cfg = DepthSim(outlier_fraction=0.0)
     sigma = cfg.sigma_base + cfg.sigma_quadratic * distance**2
+    step = cfg.quantization * distance**2  # disparity steps: 2.6 cm at 3 m
     noisy = np.stack(
         [depth_image(view, cfg, np.random.default_rng(i), NoiseBank(10**6, i)) for i in range(5)]
     )
     valid = noisy[noisy > 0]
     assert valid.size > 0.95 * noisy.size  # a plain bright wall: almost no dropouts
-    assert abs(valid.mean() - distance) < 4 * sigma / np.sqrt(valid.size)
-    assert valid.std() == pytest.approx(sigma, rel=0.05)
+    # The smooth part of the noise averages over its patches only, not over pixels.
+    patches = 5 * (160 / cfg.correlation_px + 1) * (120 / cfg.correlation_px + 1)
+    assert abs(valid.mean() - distance) < 4 * sigma * np.sqrt(cfg.correlated_fraction / patches)
+    assert valid.std() == pytest.approx(np.sqrt(sigma**2 + step**2 / 12), rel=0.1)
+    steps = 1.0 / valid / cfg.quantization  # inverse depth on its grid
+    assert np.allclose(steps, np.round(steps), atol=1e-3)
+    # Averaging 5 x 5 pixels leaves most of the smooth variance (a real sensor's, too).
+    blocks = noisy[0, :120, :160].reshape(24, 5, 32, 5).mean(axis=(1, 3))
+    assert blocks.std() > 0.8 * sigma * np.sqrt(cfg.correlated_fraction)
     outliers = depth_image(
         view, DepthSim(outlier_fraction=0.05), np.random.default_rng(9), NoiseBank(10**6, 9)
     )

@@ -38,6 +38,22 @@ class DepthSim(StrictModel):
     outlier_fraction: float = Field(
         0.004, ge=0, le=0.5, description="fraction of pixels with a random depth (salt and pepper)"
     )
+    correlated_fraction: float = Field(
+        0.7,
+        ge=0,
+        le=1,
+        description="share of the noise variance that is smooth over correlation_px, as a "
+        "structured-light sensor's matching window makes it: averaging pixels removes little "
+        "of it (-)",
+    )
+    correlation_px: float = Field(8.0, gt=0, description="size of the smooth noise's patches (px)")
+    quantization: float = Field(
+        2.9e-3,
+        ge=0,
+        description="inverse-depth step, the depth step at 1 m: disparity comes in equal "
+        "steps, so depth steps grow with z^2 (Kinect v1: 1 / (8 f b), f 580 px, b 7.5 cm) "
+        "(1/m; 0: none)",
+    )
     depth_scale: float = Field(5000.0, gt=0, description="depth PNG units per metre")
 
 

@@ -44,8 +44,10 @@ def depth_image(
 ) -> np.ndarray:
     """(H, W) float32 metres, 0 where the sensor returns nothing.
 
-    A cheap stereo/ToF sensor: noise std ``base + k z^2``, holes at depth edges and on dark
-    surfaces (in blobs, not single pixels), and salt-and-pepper outliers.
+    A cheap structured-light sensor: noise std ``base + k z^2``, most of its variance smooth
+    over patches of ``correlation_px`` (the matching window couples neighbouring pixels),
+    depth quantized in steps growing with z^2 (disparity steps), holes at depth edges and on
+    dark surfaces (in blobs, not single pixels), and salt-and-pepper outliers.
     """
     z = np.where(np.isfinite(view.depth), view.depth, 0.0).astype(np.float32)
     h, w = z.shape
@@ -63,11 +65,31 @@ def depth_image(
     )
     valid &= ~((view.albedo < cfg.dark_albedo) & (field < cfg.dark_dropout))
     sigma = cfg.sigma_base + cfg.sigma_quadratic * z**2
-    depth = z + sigma * bank.draw(rng, (h, w))
+    depth = z + sigma * _correlated_noise(rng, bank, (h, w), cfg)
+    if cfg.quantization > 0:  # disparity, so inverse depth, comes in equal steps
+        inverse = np.round(1.0 / np.maximum(depth, cfg.min_range) / cfg.quantization)
+        depth = 1.0 / (np.maximum(inverse, 1.0) * np.float32(cfg.quantization))
     outlier = rng.random((h, w), dtype=np.float32) < cfg.outlier_fraction
     depth[outlier] = rng.uniform(cfg.min_range, cfg.max_range, int(outlier.sum()))
     depth[~valid & ~outlier] = 0.0
     return depth.astype(np.float32)
+
+
+def _correlated_noise(
+    rng: np.random.Generator, bank: NoiseBank, shape: tuple[int, int], cfg: DepthSim
+) -> np.ndarray:
+    """(H, W) float32 unit-variance noise, ``correlated_fraction`` of it smooth over patches
+    of ``correlation_px`` (coarse noise, upsampled bilinearly, rescaled to unit variance)."""
+    h, w = shape
+    white = bank.draw(rng, shape)
+    if cfg.correlated_fraction <= 0:
+        return white
+    ch, cw = max(int(h / cfg.correlation_px), 1) + 1, max(int(w / cfg.correlation_px), 1) + 1
+    coarse = rng.standard_normal((ch, cw)).astype(np.float32)
+    smooth = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+    smooth /= max(float(smooth.std()), 1e-6)
+    a = np.float32(np.sqrt(cfg.correlated_fraction))
+    return a * smooth + np.sqrt(np.float32(1.0) - a * a) * white
 
 
 def imu_measurements(
