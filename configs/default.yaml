@@ -192,7 +192,7 @@ fusion:
     accel_random_walk: null  # m/s^3/sqrt(Hz)
     noise_scale: 1.5  # multiplies all densities: margin for unmodelled effects (-)
   prior_scale: 3.0  # multiplies front-end fix std devs: ICP's are optimistic (-)
-  odometry_scale: 10.0  # multiplies odometry std devs: its information counts a thousand neighbouring residuals as independent; on Kinect frames against ground truth its errors are about ten times the std it reports (-)
+  odometry_scale: 20.0  # multiplies odometry std devs: its information counts a thousand neighbouring residuals as independent, and consecutive frames' errors are alike, so a keyframe's chain of them is off more than their independent sum says; on Kinect frames single steps are off about ten times the std they report (-)
   odometry_gate: 22.46  # accept a keyframe's odometry below this squared Mahalanobis distance to the motion predicted without it (6 dof, 0.999) (-)
   fix_floor_pos: 0.0  # std added to fix positions (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)

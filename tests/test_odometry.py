@@ -111,14 +111,15 @@ def check_real(steps, truth, T_start, T_end, chain_m: float, chain_deg: float) -
     dt, dr = pose_error(chained, invert(T_start) @ T_end)
     assert dt < chain_m and dr < chain_deg, (dt, dr)
     # Scaled by fusion.odometry_scale the reported covariance covers the errors: their
-    # squared Mahalanobis distance (6 dof) has a median near chi-square's 5.3; unscaled it is
-    # about a hundred times that.
+    # squared Mahalanobis distance (6 dof) has a median at most chi-square's 5.3 (the scale
+    # leaves room for a keyframe's chain of alike errors), and not far below; unscaled it is
+    # hundreds of times that.
     scale = FusionConfig().odometry_scale
     d2 = []
     for s, T in zip(steps, truth, strict=True):
         e = gtsam.Pose3.Logmap(gtsam.Pose3(s.T_previous_current).between(gtsam.Pose3(T)))
         d2.append(e @ np.linalg.solve(scale**2 * s.covariance, e))
-    assert 1.5 < np.median(d2) < 20.0, np.median(d2)
+    assert 0.5 < np.median(d2) < 6.0, np.median(d2)
     assert all(np.isfinite(s.covariance).all() for s in steps)
     assert all(s.fitness >= OdometryConfig().min_fitness and s.rmse < 0.02 for s in steps)
     assert np.median([s.seconds for s in steps]) < 0.05  # about 7 ms on 2 cores

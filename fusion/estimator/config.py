@@ -83,11 +83,12 @@ class FusionConfig(StrictModel):
         3.0, gt=0, description="multiplies front-end fix std devs: ICP's are optimistic (-)"
     )
     odometry_scale: float = Field(
-        10.0,
+        20.0,
         gt=0,
         description="multiplies odometry std devs: its information counts a thousand "
-        "neighbouring residuals as independent; on Kinect frames against ground truth its "
-        "errors are about ten times the std it reports (-)",
+        "neighbouring residuals as independent, and consecutive frames' errors are alike, "
+        "so a keyframe's chain of them is off more than their independent sum says; on "
+        "Kinect frames single steps are off about ten times the std they report (-)",
     )
     odometry_gate: float = Field(
         22.46,
