@@ -254,6 +254,14 @@ def test_nms_matches_reference(threshold: float) -> None:
     assert nms_classwise(boxes, scores, classes, threshold, 5).tolist() == expected[:5]
 
 
+def test_nms_max_detections_counts_survivors() -> None:
+    # ten near-copies outscore two separate boxes: the cap applies after suppression
+    boxes = np.array([[0.0, 0, 10, 10]] * 10 + [[50, 50, 60, 60], [80, 80, 90, 90]])
+    scores = np.linspace(0.9, 0.5, 12)
+    kept = nms_classwise(boxes, scores, np.zeros(12, int), 0.5, 2)
+    assert kept.tolist() == [0, 10]
+
+
 def test_nms_degenerate_and_empty() -> None:
     boxes = np.array([[5.0, 5, 5, 5], [5, 5, 5, 5]])
     kept = nms_classwise(boxes, np.array([0.9, 0.8]), np.array([0, 0]), 0.5, 10)

@@ -1,7 +1,8 @@
-"""Class-wise greedy non-maximum suppression on corner boxes."""
+"""Class-wise non-maximum suppression on corner boxes, by OpenCV's ``NMSBoxesBatched``."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -17,25 +18,29 @@ def nms_classwise(
     boxes: (N, 4) x1, y1, x2, y2; scores: (N,); class_ids: (N,) int. A box is dropped when a
     higher-scored box of the same class overlaps it with IoU > ``iou_threshold`` (as
     torchvision's nms); equal scores keep input order. Returns (K,) int64, K <= max_detections.
+
+    ``cv2.dnn.NMSBoxesBatched`` does the work (boxes as x, y, w, h). OpenCV counts two
+    zero-area boxes as identical (IoU 1); here a zero-area box overlaps nothing, so such
+    boxes bypass OpenCV and are merged back in score order. OpenCV ranks by float32 scores;
+    the detectors' scores are float32 already.
     """
-    order = np.argsort(-scores, kind="stable")
-    x1, y1, x2, y2 = boxes.T
-    areas = np.clip(x2 - x1, 0.0, None) * np.clip(y2 - y1, 0.0, None)
-    keep: list[int] = []
-    # one iteration per kept box; each compares it against all remaining boxes at once
-    while order.size and len(keep) < max_detections:
-        best = order[0]
-        keep.append(int(best))
-        rest = order[1:]
-        same = np.flatnonzero(class_ids[rest] == class_ids[best])
-        others = rest[same]
-        w = np.minimum(x2[best], x2[others]) - np.maximum(x1[best], x1[others])
-        h = np.minimum(y2[best], y2[others]) - np.maximum(y1[best], y1[others])
-        inter = np.clip(w, 0.0, None) * np.clip(h, 0.0, None)
-        union = areas[best] + areas[others] - inter
-        # two zero-area boxes have union 0 and inter 0: IoU 0, not NaN
-        iou = inter / np.maximum(union, np.finfo(np.float64).tiny)
-        survives = np.ones(rest.size, dtype=bool)
-        survives[same[iou > iou_threshold]] = False
-        order = rest[survives]
-    return np.asarray(keep, dtype=np.int64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, dtype=np.float64)
+    class_ids = np.asarray(class_ids, dtype=np.int64)
+    if boxes.shape[0] == 0 or max_detections <= 0:
+        return np.zeros(0, dtype=np.int64)
+    sizes = np.clip(boxes[:, 2:] - boxes[:, :2], 0.0, None)
+    flat = np.flatnonzero(sizes.prod(axis=1) <= 0.0)
+    solid = np.flatnonzero(sizes.prod(axis=1) > 0.0)
+    kept = flat
+    if solid.size:
+        xywh = np.hstack([boxes[solid, :2], sizes[solid]])
+        # score threshold -inf: the callers have already thresholded by confidence. No top_k:
+        # OpenCV applies it to the candidates before suppression, not to the survivors.
+        picked = cv2.dnn.NMSBoxesBatched(
+            xywh, scores[solid], class_ids[solid], -np.inf, iou_threshold
+        )
+        kept = np.concatenate([solid[np.asarray(picked, dtype=np.int64).ravel()], flat])
+    # decreasing score, ties by input order (OpenCV sorts stably by score too)
+    kept = kept[np.lexsort((kept, -scores[kept]))]
+    return kept[:max_detections].astype(np.int64)
