@@ -10,9 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import gtsam
 import numpy as np
-
-from semantic.pose import exp_se3
 
 # Source indices (K,), Jacobians (K, 6) and point-to-plane residuals (K,) of the pairs found
 # at a pose within a pair distance; None when there are none.
@@ -112,7 +111,7 @@ def gauss_newton(
             cycling = np.linalg.norm(step + previous) < _CYCLE_TOLERANCE * np.linalg.norm(step)
             if cycling:
                 step = step / 2.0
-            T = T @ exp_se3(step)
+            T = T @ gtsam.Pose3.Expmap(step).matrix()
             spread = max(float(np.sqrt(np.mean(w * r**2))), 1.0)
             converged = bool(cycling or length / spread < convergence)
             previous = step

@@ -11,11 +11,12 @@ from functools import lru_cache
 from itertools import combinations
 from math import comb
 
+import gtsam
 import numpy as np
 from pydantic import Field
 
 from semantic.config import StrictModel
-from semantic.geometry import make_pose, skew
+from semantic.geometry import make_pose
 
 _MAX_REFITS = 3  # inlier set re-classified after each refit; it settles in one or two
 _GN_ITERATIONS = 5  # Gauss-Newton steps from the Kabsch start; it converges in one to three
@@ -304,7 +305,7 @@ def _refit(
     for _ in range(_GN_ITERATIONS):
         H, g = _normal_equations(T, p, q, _combined_information(T[:3, :3], S, D))
         step = -np.linalg.solve(H, g)
-        T = T @ exp_se3(step)
+        T = T @ gtsam.Pose3.Expmap(step).matrix()
         if np.max(np.abs(step)) < _GN_TOLERANCE:
             break
     return T
@@ -333,23 +334,6 @@ def _skew_batch(v: np.ndarray) -> np.ndarray:
     out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
     out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
     return out
-
-
-def exp_se3(xi: np.ndarray) -> np.ndarray:
-    """(4, 4) Exp of xi = [omega, v] (6,), the same map as gtsam.Pose3.Expmap."""
-    w, v = xi[:3], xi[3:]
-    theta = float(np.linalg.norm(w))
-    W = skew(w)
-    if theta < 1e-8:
-        A, B, C = 1.0, 0.5, 1.0 / 6.0
-    else:
-        A = np.sin(theta) / theta
-        B = (1.0 - np.cos(theta)) / theta**2
-        C = (theta - np.sin(theta)) / theta**3
-    T = np.eye(4)
-    T[:3, :3] = np.eye(3) + A * W + B * W @ W
-    T[:3, 3] = (np.eye(3) + B * W + C * W @ W) @ v
-    return T
 
 
 def _symmetric_inverse(H: np.ndarray) -> np.ndarray:

@@ -13,7 +13,6 @@ from semantic.pose import (
     PoseConfig,
     PoseFailure,
     PoseHypothesis,
-    exp_se3,
     ransac_rigid,
     weighted_rigid_transform,
 )
@@ -186,13 +185,6 @@ def test_gtsam_retract_is_right_multiplication_by_expmap():
     # [rotation, translation]: a pure translation tangent moves the origin along R v.
     v = np.array([0.0, 0.0, 0.0, 1.0, 2.0, 3.0])
     assert np.allclose(gtsam.Pose3(T).retract(v).translation(), T[:3, 3] + T[:3, :3] @ v[3:])
-
-
-def test_exp_se3_is_gtsam_expmap():
-    rng = np.random.default_rng(9)
-    for scale in (1e-10, 1e-3, 0.5, 2.0):
-        xi = rng.normal(0.0, scale, 6)
-        assert np.allclose(exp_se3(xi), gtsam.Pose3.Expmap(xi).matrix(), atol=1e-12)
 
 
 def covariance_ratio(empirical: np.ndarray, reported: np.ndarray) -> np.ndarray:
