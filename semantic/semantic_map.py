@@ -52,9 +52,6 @@ class SemanticMap:
     def landmark_descriptors(self, i: int) -> np.ndarray:
         return self.descriptors[self.descriptor_offsets[i] : self.descriptor_offsets[i + 1]]
 
-    def keyframe_cloud(self, k: int) -> np.ndarray:
-        return self.cloud_points[self.cloud_offsets[k] : self.cloud_offsets[k + 1]]
-
     @cached_property
     def class_index(self) -> dict[str, tuple[np.ndarray, cKDTree]]:
         """Per class: landmark indices and a KD-tree over their positions."""
