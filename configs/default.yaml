@@ -224,6 +224,19 @@ fusion:
   initial_velocity_sigma: 0.5  # prior std of the first velocity (m/s)
   initial_gyro_bias_sigma: 0.01  # prior std of gyro bias (rad/s)
   initial_accel_bias_sigma: 0.1  # prior std of accel bias (m/s^2)
+  fused_window: 0.5  # a frame is FUSED within this long after an accepted fix (s)
+  motion:  # without a gyroscope: constant velocity and random walks; each estimator keeps its own walks, set with it (iSAM2 per keyframe, the EKF per frame): one value for both would change one's results
+    rotation_walk: 1.0  # iSAM2: attitude random walk, it turns freely (rad/sqrt(s))
+    position_walk: 0.05  # iSAM2: how far a keyframe may stray from constant velocity, per second (m/s)
+    accel_density: 2.0  # iSAM2: white acceleration driving the velocity (m/s^2/sqrt(Hz))
+    ekf_rotation_walk: 0.5  # EKF: attitude random walk, about 5 deg per frame at 30 Hz (rad/sqrt(s))
+    ekf_accel_density: 1.0  # EKF: white acceleration driving the velocity (m/s^2/sqrt(Hz))
+  attitude:  # without a gyroscope: roll and pitch from the mean accelerometer direction; iSAM2's attitude factor per keyframe and the EKF's gated tilt update per frame keep their own noise and tolerance, set with each
+    sigma_deg: 3.0  # iSAM2: std of the up direction, per keyframe (deg)
+    norm_tolerance: 1.0  # iSAM2: used while | |mean accel| - g | is below (m/s^2)
+    ekf_sigma: 0.05  # EKF: std of the up direction, per frame, mostly unmodelled hand accelerations (rad)
+    ekf_norm_tolerance: 0.5  # EKF: used while | |mean accel| - g | is at most (m/s^2)
+    ekf_gate: 11.34  # EKF: squared Mahalanobis distance beyond which a tilt is skipped, not fused: a wrong sign convention (3 dof, 0.99) (-)
 output:
   record: true  # write run.rrd (rerun) into the result folder
   image_every: 10  # camera image logged every n-th frame

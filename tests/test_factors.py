@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import gtsam
 import numpy as np
@@ -14,7 +13,6 @@ from scipy.spatial.transform import Rotation
 from fusion.estimator.factors import (
     INVALID_RANGE_ERROR,
     attitude_factor,
-    attitude_factor_builtin,
     body_to_camera_covariance,
     body_to_camera_pose,
     camera_to_body_covariance,
@@ -99,7 +97,6 @@ def test_range_jacobian_matches_central_differences() -> None:
             atol=1e-12,
         )
         np.testing.assert_allclose(unwhitened(factor, pose), [-0.01], atol=1e-12)
-    print(f"range factor: worst relative Jacobian error {worst:.2e}")
     assert worst < 1e-6
 
 
@@ -172,7 +169,6 @@ def test_attitude_jacobian_matches_central_differences() -> None:
         up = pose.rotation().matrix()[2] + rng.normal(0.0, 0.05, 3)
         factor = attitude_factor(X(0), up, sigma_rad=1.0)
         worst = max(worst, relative_jacobian_error(factor, pose))
-    print(f"attitude factor: worst relative Jacobian error {worst:.2e}")
     assert worst < 1e-6
 
 
@@ -195,32 +191,39 @@ def test_attitude_is_zero_at_truth_for_any_yaw_and_grows_with_tilt() -> None:
         assert np.all(np.diff(norms) > 0)
 
 
-def test_attitude_yaw_direction_has_zero_jacobian() -> None:
+def test_attitude_cost_ignores_yaw_and_translation() -> None:
     rng = np.random.default_rng(RNG_SEED + 3)
     for _ in range(10):
         pose = random_pose(rng)
         up = pose.rotation().matrix()[2] + rng.normal(0.0, 0.1, 3)
-        J = analytic_jacobian(attitude_factor(X(0), up, 1.0), pose)
+        factor = attitude_factor(X(0), up, 1.0)
+        J = analytic_jacobian(factor, pose)
+        e = unwhitened(factor, pose)
         # World yaw as a right perturbation: omega along world z seen in the body, R^T e_z.
+        # It turns the error vector (world tangent plane at e_z) but keeps its norm: zero
+        # cost gradient e^T J along it.
         yaw = np.concatenate([pose.rotation().matrix()[2], np.zeros(3)])
-        np.testing.assert_allclose(J @ yaw, np.zeros(2), atol=1e-12)
+        assert e @ J @ yaw == pytest.approx(0.0, abs=1e-12)
         np.testing.assert_array_equal(J[:, 3:], np.zeros((2, 3)))
+        for angle in (0.3, -2.0):
+            yawed = gtsam.Pose3(
+                gtsam.Rot3.Rz(angle) * pose.rotation(), pose.translation() + rng.normal(size=3)
+            )
+            assert np.linalg.norm(unwhitened(factor, yawed)) == pytest.approx(np.linalg.norm(e))
 
 
-def test_attitude_sensor_frame_and_builtin_agree() -> None:
+def test_attitude_in_the_sensor_frame_is_the_body_frame_measurement() -> None:
     rng = np.random.default_rng(RNG_SEED + 4)
     for _ in range(10):
         pose = random_pose(rng)
         up_body = pose.rotation().matrix()[2] + rng.normal(0.0, 0.1, 3)
         up_camera = T_BC[:3, :3].T @ up_body
-        ours = attitude_factor(X(0), up_camera, 0.05, T_body_sensor=T_BC)
-        theirs = attitude_factor_builtin(X(0), up_camera, 0.05, T_body_sensor=T_BC)
-        in_body = attitude_factor(X(0), up_body, 0.05)
-        np.testing.assert_allclose(unwhitened(ours, pose), unwhitened(in_body, pose), atol=1e-12)
-        values = gtsam.Values()
-        values.insert(X(0), pose)
-        # Different tangent bases, same norm: same cost.
-        assert ours.error(values) == pytest.approx(theirs.error(values), rel=1e-9)
+        in_camera = attitude_factor(X(0), up_camera, 0.05, T_body_sensor=T_BC)
+        in_body = attitude_factor(X(0), 3.0 * up_body, 0.05)  # any norm
+        np.testing.assert_allclose(
+            unwhitened(in_camera, pose), unwhitened(in_body, pose), atol=1e-12
+        )
+        assert relative_jacobian_error(attitude_factor(X(0), up_camera, 1.0, T_BC), pose) < 1e-6
 
 
 def test_attitude_rejects_a_zero_measurement() -> None:
@@ -349,29 +352,3 @@ def test_camera_to_body_covariance_matches_sampling() -> None:
     sample = np.cov(xi_b, rowvar=False)
     scale = np.sqrt(np.outer(np.diag(cov_b), np.diag(cov_b)))
     assert np.max(np.abs(sample - cov_b) / scale) < 0.05  # ~1/sqrt(n) sampling noise
-
-
-# --- cost -------------------------------------------------------------------------------------
-
-
-def test_report_linearize_cost() -> None:
-    """Measured, not asserted: one error + Jacobian evaluation (linearize) per factor kind."""
-    pose = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 0.5), np.array([0.5, 0.5, 1.2]))
-    values = gtsam.Values()
-    values.insert(X(0), pose)
-    up = pose.rotation().matrix()[2]
-    factors = {
-        "range (custom)": range_factor(X(0), 1.1, T_BR, 0.03, 2.0),
-        "attitude (custom)": attitude_factor(X(0), up, 0.02),
-        "attitude (AttitudeFactorPose3)": attitude_factor_builtin(X(0), up, 0.02),
-        "prior (PriorFactorPose3, cauchy)": pose_prior_factor(
-            X(0), pose.matrix(), np.eye(6) * 1e-3, "cauchy", 2.5
-        ),
-    }
-    n = 20000
-    for name, factor in factors.items():
-        factor.linearize(values)
-        start = time.perf_counter()
-        for _ in range(n):
-            factor.linearize(values)
-        print(f"linearize {name}: {(time.perf_counter() - start) / n * 1e6:.2f} us")

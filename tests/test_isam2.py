@@ -7,10 +7,11 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 import pytest
+from gtsam.symbol_shorthand import V, X
 
 from fusion.estimator.base import FrameInput, Status
 from fusion.estimator.config import FusionConfig
-from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain
+from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain, _constant_velocity_factor
 from fusion.metrics import pose_errors
 from fusion.synthetic import SyntheticRun, synthetic_run
 from semantic.geometry import invert, make_pose
@@ -313,7 +314,8 @@ def test_odometry_chain_composes_motions_and_covariances(calm: SyntheticRun):
     np.testing.assert_allclose(chain.covariance, expected, rtol=1e-5, atol=1e-12)
 
     est = Isam2Estimator(calm.calibration, FusionConfig())
-    T_bc, T_cb = est.T_body_camera, est.T_camera_body
+    T_bc = est.T_body_camera
+    T_cb = invert(T_bc)
     assert not np.allclose(T_bc, np.eye(4))
     est._odometry = chain
     B, cov_body = est._odometry_body()
@@ -341,3 +343,34 @@ def test_odometry_chain_composes_motions_and_covariances(calm: SyntheticRun):
     assert est._odometry is None
     est._chain(FrameInput(0.133, None, None, None, None, odometry=step))
     assert est._odometry is None and est._odometry_body() is None
+
+
+def test_constant_velocity_factor_jacobians_match_central_differences():
+    """The motion model's custom factor t_j - t_i - v_i dt: its Jacobians over X(i), X(j)
+    (right perturbations) and V(i) against central differences, GTSAM style."""
+    rng = np.random.default_rng(31)
+    dt = 0.1
+    factor = _constant_velocity_factor(0, 1, dt, 1.0)  # sigma 1: whitened = unwhitened
+    for _ in range(5):
+        Xi = gtsam.Pose3.Expmap(rng.normal(0.0, 1.0, 6))
+        Xj = gtsam.Pose3.Expmap(rng.normal(0.0, 1.0, 6))
+        v = rng.normal(0.0, 1.0, 3)
+
+        def error(d: np.ndarray, Xi=Xi, Xj=Xj, v=v) -> np.ndarray:
+            values = gtsam.Values()
+            values.insert(X(0), Xi.retract(d[:6]))
+            values.insert(X(1), Xj.retract(d[6:12]))
+            values.insert(V(0), v + d[12:])
+            return np.asarray(factor.unwhitenedError(values))
+
+        eps = 1e-6
+        numeric = np.stack(
+            [(error(e * eps) - error(-e * eps)) / (2 * eps) for e in np.eye(15)], axis=1
+        )
+        values = gtsam.Values()
+        values.insert(X(0), Xi)
+        values.insert(X(1), Xj)
+        values.insert(V(0), v)
+        A, b = factor.linearize(values).jacobian()
+        np.testing.assert_allclose(A, numeric, atol=1e-6)
+        np.testing.assert_allclose(-b, error(np.zeros(15)), atol=1e-12)

@@ -70,6 +70,65 @@ class FalseFixes(StrictModel):
     seed: int = Field(0, ge=0, description="seed of the injection")
 
 
+class MotionModelConfig(StrictModel):
+    """Motion model without a gyroscope (accelerometer-only sequences such as TUM's, a drone or
+    a hand-held camera): constant velocity with random walks on rotation and velocity.
+
+    iSAM2 and the EKF keep their own rotation and acceleration values, as each was set with its
+    estimator: iSAM2 applies them once per keyframe as between-factor noise (the rotation walk
+    only when no odometry measured the turn), the EKF at every frame's propagation; one value
+    for both would change one estimator's results."""
+
+    rotation_walk: float = Field(
+        1.0, gt=0, description="iSAM2: attitude random walk, it turns freely (rad/sqrt(s))"
+    )
+    position_walk: float = Field(
+        0.05,
+        gt=0,
+        description="iSAM2: how far a keyframe may stray from constant velocity, per second (m/s)",
+    )
+    accel_density: float = Field(
+        2.0, gt=0, description="iSAM2: white acceleration driving the velocity (m/s^2/sqrt(Hz))"
+    )
+    ekf_rotation_walk: float = Field(
+        0.5,
+        gt=0,
+        description="EKF: attitude random walk, about 5 deg per frame at 30 Hz (rad/sqrt(s))",
+    )
+    ekf_accel_density: float = Field(
+        1.0, gt=0, description="EKF: white acceleration driving the velocity (m/s^2/sqrt(Hz))"
+    )
+
+
+class AttitudeConfig(StrictModel):
+    """Roll and pitch from the mean accelerometer direction (without a gyroscope), trusted only
+    when its norm is close to gravity alone. iSAM2 (an attitude factor per keyframe) and the
+    EKF (a tilt update per frame, gated) keep their own noise and tolerance, set with each
+    estimator; one value for both would change one estimator's results."""
+
+    sigma_deg: float = Field(
+        3.0, gt=0, description="iSAM2: std of the up direction, per keyframe (deg)"
+    )
+    norm_tolerance: float = Field(
+        1.0, gt=0, description="iSAM2: used while | |mean accel| - g | is below (m/s^2)"
+    )
+    ekf_sigma: float = Field(
+        0.05,
+        gt=0,
+        description="EKF: std of the up direction, per frame, mostly unmodelled hand "
+        "accelerations (rad)",
+    )
+    ekf_norm_tolerance: float = Field(
+        0.5, gt=0, description="EKF: used while | |mean accel| - g | is at most (m/s^2)"
+    )
+    ekf_gate: float = Field(
+        11.34,
+        gt=0,
+        description="EKF: squared Mahalanobis distance beyond which a tilt is skipped, not "
+        "fused: a wrong sign convention (3 dof, 0.99) (-)",
+    )
+
+
 class FusionConfig(StrictModel):
     estimator: Literal["isam2", "ekf"] = Field("isam2", description="factor graph or EKF")
     false_fixes: FalseFixes = FalseFixes()
@@ -119,4 +178,19 @@ class FusionConfig(StrictModel):
     initial_gyro_bias_sigma: float = Field(0.01, gt=0, description="prior std of gyro bias (rad/s)")
     initial_accel_bias_sigma: float = Field(
         0.1, gt=0, description="prior std of accel bias (m/s^2)"
+    )
+    fused_window: float = Field(
+        0.5, ge=0, description="a frame is FUSED within this long after an accepted fix (s)"
+    )
+    motion: MotionModelConfig = Field(
+        default_factory=MotionModelConfig,
+        description="without a gyroscope: constant velocity and random walks; each estimator "
+        "keeps its own walks, set with it (iSAM2 per keyframe, the EKF per frame): one value "
+        "for both would change one's results",
+    )
+    attitude: AttitudeConfig = Field(
+        default_factory=AttitudeConfig,
+        description="without a gyroscope: roll and pitch from the mean accelerometer "
+        "direction; iSAM2's attitude factor per keyframe and the EKF's gated tilt update per "
+        "frame keep their own noise and tolerance, set with each",
     )

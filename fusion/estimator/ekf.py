@@ -26,6 +26,15 @@ from filterpy.kalman import KalmanFilter
 
 from fusion.estimator.base import Estimate, FrameInput, Status
 from fusion.estimator.config import FusionConfig
+from fusion.estimator.factors import (
+    body_to_camera_covariance,
+    body_to_camera_pose,
+    camera_to_body_covariance,
+    camera_to_body_pose,
+    predicted_range,
+    predicted_range_jacobian,
+    tilt_cos,
+)
 from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
 from semantic.errors import ConfigError
 from semantic.geometry import invert, make_pose, skew
@@ -39,16 +48,6 @@ DIM = 15
 CLONE_ROT, CLONE_POS = slice(DIM, DIM + 3), slice(DIM + 3, DIM + 6)
 DIM_CLONED = DIM + 6
 _E_Z = np.array([0.0, 0.0, 1.0])
-
-FUSED_WINDOW = 0.5  # s: a fix accepted this recently makes the frame FUSED
-
-# Constant-velocity model of accelerometer-only sequences (no gyro): a hand-held camera.
-CV_ROTATION_WALK = 0.5  # rad/sqrt(s): attitude random walk (about 5 deg per frame at 30 Hz)
-CV_ACCEL_DENSITY = 1.0  # m/s^2/sqrt(Hz): white acceleration driving the velocity
-# Tilt from the mean accelerometer direction, trusted only when it is close to gravity alone.
-TILT_NORM_TOLERANCE = 0.5  # m/s^2: | |mean accel| - g | must stay below
-TILT_SIGMA = 0.05  # rad: direction noise, mostly unmodelled hand accelerations
-TILT_GATE = 11.34  # chi-square, 3 dof, 0.99: a wrong sign convention is skipped, not fused
 
 
 @dataclass(frozen=True)
@@ -105,22 +104,15 @@ def range_prediction(
 ) -> tuple[float, float, np.ndarray]:
     """Predicted range to the floor z = 0 along the beam, its tilt (rad) and H (15,).
 
-    Beam origin o = p + R t_br, direction d = R R_br e_z, range r = -o_z / d_z. With
-    R -> R (I + [dtheta]x): d o_z / d dtheta = -e_z^T R [t_br]x, d d_z / d dtheta = -e_z^T R [b]x
-    (b = R_br e_z), d o_z / d dp = e_z^T. The range is meaningless (inf) when the beam does not
-    point down; callers skip such readings by their tilt first.
+    The range model is the factor graph's (``factors.predicted_range``); H is its Jacobian
+    in the pose tangent space carried to the error state by ``body_pose_jacobian``. The range
+    is inf, H zero, when the beam does not point down (``factors.MIN_BEAM_DOWN``); callers skip
+    such readings by their tilt first.
     """
-    t_br = T_body_rangefinder[:3, 3]
-    b = T_body_rangefinder[:3, 2]
-    o_z = p[2] + R[2] @ t_br
-    d_z = R[2] @ b
-    tilt = float(np.arccos(np.clip(-d_z, -1.0, 1.0)))
-    if d_z >= 0.0:
-        return float("inf"), tilt, np.zeros(DIM)
-    H = np.zeros(DIM)
-    H[ROT] = (R[2] @ skew(t_br)) / d_z - o_z / d_z**2 * (R[2] @ skew(b))
-    H[5] = -1.0 / d_z
-    return float(-o_z / d_z), tilt, H
+    T_wb = make_pose(R, p)
+    tilt = float(np.arccos(np.clip(tilt_cos(T_wb, T_body_rangefinder), -1.0, 1.0)))
+    H = predicted_range_jacobian(T_wb, T_body_rangefinder) @ body_pose_jacobian(R)
+    return predicted_range(T_wb, T_body_rangefinder), tilt, H[0]
 
 
 def imu_step(
@@ -193,9 +185,6 @@ class EkfEstimator:
         self.calibration = calibration
         self.config = config
         self._T_bc = np.asarray(calibration.T_body_camera, dtype=float)
-        self._T_cb = invert(self._T_bc)
-        self._Ad_bc = gtsam.Pose3(self._T_bc).AdjointMap()  # camera -> body right perturbation
-        self._Ad_cb = gtsam.Pose3(self._T_cb).AdjointMap()
         self._gravity = np.array([0.0, 0.0, -calibration.gravity])
         self._noise = _imu_noise(calibration, config)
         self._gate = FixGate(config.gate)
@@ -263,7 +252,7 @@ class EkfEstimator:
 
     def _initialise(self, fix: PoseFix, t: float, keep_biases: bool) -> None:
         """State and covariance from a fix: v = 0, biases 0 (or kept, on re-localization)."""
-        T_wb = fix.T_world_camera @ self._T_cb
+        T_wb = camera_to_body_pose(fix.T_world_camera, self._T_bc)
         R = T_wb[:3, :3]
         cov_body = self._fix_covariance_body(fix)
         # Body right-perturbation [dtheta, R^T dp] -> error state [dtheta, dp].
@@ -393,11 +382,11 @@ class EkfEstimator:
         F = np.eye(DIM)
         F[POS, VEL] = dt * np.eye(3)
         Q = np.zeros((DIM, DIM))
-        qa = CV_ACCEL_DENSITY**2
+        qa = self.config.motion.ekf_accel_density**2
         Q[POS, POS] = qa * dt**3 / 3.0 * np.eye(3)
         Q[POS, VEL] = Q[VEL, POS] = qa * dt**2 / 2.0 * np.eye(3)
         Q[VEL, VEL] = qa * dt * np.eye(3)
-        Q[ROT, ROT] = CV_ROTATION_WALK**2 * dt * np.eye(3)
+        Q[ROT, ROT] = self.config.motion.ekf_rotation_walk**2 * dt * np.eye(3)
         self._predict(F, Q)
         self._state = NominalState(s.R, s.p + s.v * dt, s.v, s.bg, s.ba)
         self._t = t
@@ -447,8 +436,9 @@ class EkfEstimator:
         xi - Ad(B^-1) xi_clone. Skipped beyond the chi-square gate."""
         s, c = self._state, self._clone
         assert s is not None and c is not None
-        B = self._T_bc @ step.T_previous_current @ self._T_cb
-        cov = self._Ad_bc @ (self.config.odometry_scale**2 * step.covariance) @ self._Ad_bc.T
+        # The camera's pose in the previous body frame, T_bc C, turned into the body's.
+        B = camera_to_body_pose(self._T_bc @ step.T_previous_current, self._T_bc)
+        cov = camera_to_body_covariance(self.config.odometry_scale**2 * step.covariance, self._T_bc)
         B_pred = invert(c.T_world_body) @ s.T_world_body
         y = pose_residual(B_pred, B)
         H = np.zeros((6, DIM_CLONED))
@@ -477,28 +467,27 @@ class EkfEstimator:
             return
         f = np.mean(accel.accel, axis=0)
         norm = float(np.linalg.norm(f))
-        if abs(norm - self.calibration.gravity) > TILT_NORM_TOLERANCE:
+        attitude = self.config.attitude
+        if abs(norm - self.calibration.gravity) > attitude.ekf_norm_tolerance:
             return
         s = self._state
         assert s is not None
         up_body = s.R.T @ _E_Z
-        R_cb = self._T_cb[:3, :3]
+        R_cb = self._T_bc[:3, :3].T
         h = R_cb @ up_body  # at rest the specific force points up
         H = np.zeros((3, DIM))
         # R^T -> (I - [dtheta]x) R^T, so h -> h + R_cb [up_body]x dtheta.
         H[:, ROT] = R_cb @ skew(up_body)
         y = f / norm - h
-        R_meas = TILT_SIGMA**2 * np.eye(3)
+        R_meas = attitude.ekf_sigma**2 * np.eye(3)
         S = H @ self.P @ H.T + R_meas
-        if float(y @ np.linalg.solve(S, y)) > TILT_GATE:
+        if float(y @ np.linalg.solve(S, y)) > attitude.ekf_gate:
             return
         self._correct(y, H, R_meas)
 
     def _fix_covariance_body(self, fix: PoseFix) -> np.ndarray:
-        """(6, 6) scaled fix covariance for the body pose: T_wb Exp(xi_b) = T_wc Exp(xi_c) T_cb
-        exactly when xi_b = Ad(T_bc) xi_c."""
-        cov_cam = fix_covariance(fix, self.config)
-        return self._Ad_bc @ cov_cam @ self._Ad_bc.T
+        """(6, 6) scaled fix covariance for the body pose (``camera_to_body_covariance``)."""
+        return camera_to_body_covariance(fix_covariance(fix, self.config), self._T_bc)
 
     def _fix_update(self, fix: PoseFix, t: float) -> tuple[bool, float, str]:
         """Gate the fix, then fuse it or start over from it. Returns accepted, d2 and the event:
@@ -510,7 +499,7 @@ class EkfEstimator:
         T_wb = s.T_world_body
         decision = self._gate.test(
             fix,
-            T_wb @ self._T_bc,
+            body_to_camera_pose(T_wb, self._T_bc),
             self._camera_covariance(),
             fix_covariance(fix, self.config),
         )
@@ -529,7 +518,7 @@ class EkfEstimator:
                     self._last_accepted = t
                     return True, decision.d2, "re-initialised"
             return False, decision.d2, ""
-        y = pose_residual(T_wb, fix.T_world_camera @ self._T_cb)
+        y = pose_residual(T_wb, camera_to_body_pose(fix.T_world_camera, self._T_bc))
         self._correct(y, body_pose_jacobian(s.R), self._fix_covariance_body(fix))
         self._last_accepted = t
         return True, decision.d2, ""
@@ -539,9 +528,13 @@ class EkfEstimator:
     def _camera_covariance(self) -> np.ndarray:
         """(6, 6) marginal of T_world_camera, [rotation, translation], right perturbation."""
         assert self._state is not None
-        J = self._Ad_cb @ body_pose_jacobian(self._state.R)
-        cov = J @ self.P @ J.T
+        J = body_pose_jacobian(self._state.R)
+        cov = body_to_camera_covariance(J @ self.P @ J.T, self._T_bc)
         return 0.5 * (cov + cov.T)
+
+    def smoothed_trajectory(self) -> None:
+        """A filter revises no past pose (see :class:`fusion.estimator.base.Estimator`)."""
+        return None
 
     def _estimate(
         self,
@@ -554,9 +547,10 @@ class EkfEstimator:
         if self._state is None:
             status, T, cov = Status.NOT_INITIALISED, None, None
         else:
-            recent = self._last_accepted is not None and t - self._last_accepted <= FUSED_WINDOW
+            window = self.config.fused_window
+            recent = self._last_accepted is not None and t - self._last_accepted <= window
             status = Status.FUSED if recent else Status.DEAD_RECKONING
-            T = self._state.T_world_body @ self._T_bc
+            T = body_to_camera_pose(self._state.T_world_body, self._T_bc)
             cov = self._camera_covariance()
         return Estimate(
             timestamp=t,

@@ -1,11 +1,15 @@
-"""Factors of the estimator: downward rangefinder, accelerometer attitude, robust pose priors.
+"""Factors of the estimator: downward rangefinder, accelerometer attitude, robust pose priors,
+and the camera/body conversions of poses and their covariances.
 
 Conventions: world z up, the floor is the plane z = 0, the state is the body (IMU) pose
 T_world_body. Jacobians are 6-column, in GTSAM's Pose3 tangent order [omega, v] for the right
 perturbation ``T_world_body.retract(xi) = T_world_body * Exp(xi)``.
 
-The custom factors are ``gtsam.CustomFactor`` with Python callbacks, ~100x slower than a
-built-in factor: the callbacks read one row of the pose matrix and do scalar arithmetic.
+The rangefinder factor is a ``gtsam.CustomFactor`` with a Python callback (no built-in
+factor measures the distance to a plane along a tilted beam): it reads one row of the pose
+matrix and does scalar arithmetic, 5.3 us a linearization against 0.7-0.9 us for the
+built-in attitude and prior factors. ``predicted_range`` and ``predicted_range_jacobian``
+are its model for the EKF too.
 """
 
 from __future__ import annotations
@@ -165,65 +169,18 @@ def attitude_factor(
     measured_up: np.ndarray,
     sigma_rad: float,
     T_body_sensor: np.ndarray | None = None,
-) -> gtsam.CustomFactor:
-    """2-D factor on roll and pitch of X(key) from the measured direction of world up.
+) -> gtsam.AttitudeFactorPose3:
+    """2-D factor on roll and pitch of X(key) from the measured direction of world up:
+    GTSAM's C++ ``AttitudeFactorPose3``.
 
     ``measured_up``: (3,), e.g. the accelerometer's specific force when not accelerating (any
     norm), in the sensor frame of ``T_body_sensor`` (4, 4), or in the body frame when None.
-    Error ``B^T R_wb^T e_z`` with B (3, 2) an orthonormal basis of the plane perpendicular to
-    the measured up m: about the angle (rad) between predicted and measured up, zero for any
-    yaw. Also zero upside down (predicted = -m), far outside any use. ``sigma_rad``: std (rad).
-    """
-    m = _up_in_body(measured_up, T_body_sensor)
-    B = gtsam.Unit3(m).basis()
-    b1 = B[:, 0].tolist()
-    b2 = B[:, 1].tolist()
-    model = gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad)
+    The error is e_z's tangent-plane coordinates of R_wb m (m the measured up in the body):
+    its norm is the sine of the angle (rad) between predicted and measured up, zero for any
+    yaw (and upside down, far outside any use). ``sigma_rad``: std (rad).
 
-    def error(
-        _: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None
-    ) -> np.ndarray:
-        # Third row of R_wb = R_wb^T e_z: world up seen in the body.
-        g0, g1, g2 = values.atPose3(key).matrix()[2, :3].tolist()
-        if jacobians is not None:
-            # d g = g x omega, so d (b . g) = (b x g) . omega; translation does not enter.
-            jacobians[0] = np.array(
-                [
-                    [
-                        b1[1] * g2 - b1[2] * g1,
-                        b1[2] * g0 - b1[0] * g2,
-                        b1[0] * g1 - b1[1] * g0,
-                        0.0,
-                        0.0,
-                        0.0,
-                    ],
-                    [
-                        b2[1] * g2 - b2[2] * g1,
-                        b2[2] * g0 - b2[0] * g2,
-                        b2[0] * g1 - b2[1] * g0,
-                        0.0,
-                        0.0,
-                        0.0,
-                    ],
-                ]
-            )
-        return np.array(
-            [b1[0] * g0 + b1[1] * g1 + b1[2] * g2, b2[0] * g0 + b2[1] * g1 + b2[2] * g2]
-        )
-
-    return gtsam.CustomFactor(model, [key], error)
-
-
-def attitude_factor_builtin(
-    key: int,
-    measured_up: np.ndarray,
-    sigma_rad: float,
-    T_body_sensor: np.ndarray | None = None,
-) -> gtsam.AttitudeFactorPose3:
-    """GTSAM's C++ AttitudeFactorPose3 with the arguments of ``attitude_factor``.
-
-    Its error lives in the world tangent plane of e_z instead of the body tangent plane of
-    the measurement: a rotated 2-vector of the same norm, so the same cost, much faster.
+    Built-in rather than a Python ``CustomFactor``: a linearization takes 0.67 us, the
+    custom factor of the same cost it replaced took 5.1 us.
     """
     m = _up_in_body(measured_up, T_body_sensor)
     return gtsam.AttitudeFactorPose3(

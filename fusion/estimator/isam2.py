@@ -22,7 +22,11 @@ from gtsam.symbol_shorthand import B, V, X
 from fusion.estimator.base import Estimate, FrameInput, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.factors import (
-    attitude_factor_builtin,
+    attitude_factor,
+    body_to_camera_covariance,
+    body_to_camera_pose,
+    camera_to_body_covariance,
+    camera_to_body_pose,
     pose_prior_factor,
     predicted_range,
     range_factor,
@@ -33,12 +37,6 @@ from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pos
 from semantic.geometry import invert
 from semantic.measurement import PoseFix
 from semantic.types import Calibration
-
-_FUSED_HOLD = 0.5  # s after an accepted fix that frames still count as "fused"
-# Motion model without a gyroscope (a drone or a hand-held camera):
-_MOTION_ROT = 1.0  # rad/sqrt(s): it turns freely
-_MOTION_POS = 0.05  # m/s: how far a keyframe may stray from constant velocity, per second
-_MOTION_ACCEL = 2.0  # m/s^2/sqrt(Hz): the velocity changes it makes
 
 
 @dataclass
@@ -88,10 +86,6 @@ class Isam2Estimator:
         self.calibration = calibration
         self.cfg = config
         self.T_body_camera = np.asarray(calibration.T_body_camera, float)
-        self.T_camera_body = invert(self.T_body_camera)
-        # Right perturbations map between frames by the adjoint: xi_c = Ad(T_cb) xi_b.
-        self._ad_cb = gtsam.Pose3(self.T_camera_body).AdjointMap()
-        self._ad_bc = gtsam.Pose3(self.T_body_camera).AdjointMap()
         self.gate = FixGate(config.gate)
         self.initializer = FixInitializer(config.init)
         self._params = self._imu_params(np.array([0.0, 0.0, -calibration.gravity]))
@@ -172,8 +166,9 @@ class Isam2Estimator:
             if decision.relocalize:
                 # The estimate jumped (a kidnap) or was wrong; the IMU's velocity still holds,
                 # turned by the same correction.
-                T_pred_wb = T_pred @ self.T_camera_body
-                D = frame.fix.T_world_camera @ self.T_camera_body @ invert(T_pred_wb)
+                T_pred_wb = camera_to_body_pose(T_pred, self.T_body_camera)
+                T_fix_wb = camera_to_body_pose(frame.fix.T_world_camera, self.T_body_camera)
+                D = T_fix_wb @ invert(T_pred_wb)
                 velocity = D[:3, :3] @ self._predicted_state(frame.timestamp).velocity()
                 self._initialise(frame.fix, frame, velocity, keep_bias=True)
                 self.initializer.reset()
@@ -245,11 +240,13 @@ class Isam2Estimator:
 
     def _odometry_body(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The chain as the body's motion since the keyframe (4, 4) and its covariance
-        (6, 6): T_bc C T_cb, and xi_b = Ad(T_bc) xi_c."""
+        (6, 6): T_bc C T_cb, and xi_b = Ad(T_bc) xi_c (the camera's pose in the keyframe's
+        body frame, T_bc C, turned into the body's)."""
         if self._odometry is None:
             return None
-        B = self.T_body_camera @ self._odometry.T_keyframe_camera @ self.T_camera_body
-        return B, self._ad_bc @ self._odometry.covariance @ self._ad_bc.T
+        T_bc = self.T_body_camera
+        B = camera_to_body_pose(T_bc @ self._odometry.T_keyframe_camera, T_bc)
+        return B, camera_to_body_covariance(self._odometry.covariance, T_bc)
 
     def _motion_without_odometry(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The body's motion since the keyframe (4, 4) that the IMU, or else the motion model,
@@ -261,7 +258,8 @@ class Isam2Estimator:
             cov = self._pim.preintMeasCov()[:6, :6].copy()
         else:
             pose = self._constant_velocity(t)
-            cov = np.diag([_MOTION_ROT**2 * dt] * 3 + [_MOTION_POS**2 * dt] * 3)
+            m = self.cfg.motion
+            cov = np.diag([m.rotation_walk**2 * dt] * 3 + [m.position_walk**2 * dt] * 3)
         # Either way the position moves on at the keyframe's velocity, known only so well.
         R_kf = kf.state.pose().rotation().matrix()
         cov[3:, 3:] += R_kf.T @ kf.vel_cov @ R_kf * dt**2
@@ -317,8 +315,8 @@ class Isam2Estimator:
             rot += pre[:3, :3]
             pos_world += R_kf @ pre[3:6, 3:6] @ R_kf.T
         else:  # no IMU: the motion model's random walk
-            rot += np.eye(3) * (_MOTION_ROT**2) * dt
-            pos_world += np.eye(3) * (_MOTION_POS**2) * dt
+            rot += np.eye(3) * (self.cfg.motion.rotation_walk**2) * dt
+            pos_world += np.eye(3) * (self.cfg.motion.position_walk**2) * dt
         cov = np.zeros((6, 6))
         cov[:3, :3] = rot
         cov[3:, 3:] = R_now.T @ pos_world @ R_now
@@ -327,7 +325,10 @@ class Isam2Estimator:
     def _predict_camera(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         T_wb = self._predicted_state(t).pose().matrix()
         cov_b = self._predicted_body_covariance(t)
-        return T_wb @ self.T_body_camera, self._ad_cb @ cov_b @ self._ad_cb.T
+        return (
+            body_to_camera_pose(T_wb, self.T_body_camera),
+            body_to_camera_covariance(cov_b, self.T_body_camera),
+        )
 
     def _fix_covariance(self, fix: PoseFix) -> np.ndarray:
         return fix_covariance(fix, self.cfg)
@@ -345,7 +346,7 @@ class Isam2Estimator:
         sigma (differencing two fixes a frame apart would turn centimetres of fix noise into
         metres per second). ``keep_bias``: the IMU biases learnt so far stay (a
         re-localization: the pose was wrong, not the IMU)."""
-        T_wb = fix.T_world_camera @ self.T_camera_body
+        T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
         if self.cfg.gravity_from == "accelerometer" and frame.imu is not None and len(frame.imu):
             # Hovering at start-up, the specific force points up: gravity in the map frame.
             up = T_wb[:3, :3] @ frame.imu.accel.mean(axis=0)
@@ -353,7 +354,7 @@ class Isam2Estimator:
         vel_sigma = self.cfg.initial_velocity_sigma
         if velocity is None:
             velocity = np.zeros(3)
-        pose_cov = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
+        pose_cov = camera_to_body_covariance(self._fix_covariance(fix), self.T_body_camera)
         bias, bias_cov = (
             gtsam.imuBias.ConstantBias(),
             np.diag(
@@ -460,8 +461,8 @@ class Isam2Estimator:
             )
         self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
         if fix is not None:
-            T_wb = fix.T_world_camera @ self.T_camera_body
-            cov_b = self._ad_bc @ self._fix_covariance(fix) @ self._ad_bc.T
+            T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
+            cov_b = camera_to_body_covariance(self._fix_covariance(fix), self.T_body_camera)
             graph.add(
                 pose_prior_factor(
                     X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold
@@ -503,29 +504,34 @@ class Isam2Estimator:
         """Without a gyroscope: constant velocity between keyframes (t_j = t_i + v_i dt, a
         random walk on velocity and, with ``turn_freely``, when no odometry measured the turn,
         on rotation), and an attitude factor from the accelerometer's gravity direction."""
+        motion = self.cfg.motion
         if turn_freely:
-            rot_only = np.array([_MOTION_ROT] * 3 + [1e3] * 3) * np.sqrt(dt)
+            rot_only = np.array([motion.rotation_walk] * 3 + [1e3] * 3) * np.sqrt(dt)
             graph.add(
                 gtsam.BetweenFactorPose3(
                     X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(rot_only)
                 )
             )
-        graph.add(_constant_velocity_factor(i, j, dt, _MOTION_POS * dt))
+        graph.add(_constant_velocity_factor(i, j, dt, motion.position_walk * dt))
         graph.add(
             gtsam.BetweenFactorVector(
                 V(i),
                 V(j),
                 np.zeros(3),
-                gtsam.noiseModel.Isotropic.Sigma(3, _MOTION_ACCEL * np.sqrt(dt)),
+                gtsam.noiseModel.Isotropic.Sigma(3, motion.accel_density * np.sqrt(dt)),
             )
         )
         if self._pending_accel:
             mean = np.mean(self._pending_accel, axis=0)
             norm = np.linalg.norm(mean)
-            if abs(norm - self.calibration.gravity) < 1.0:  # not accelerating much
+            attitude = self.cfg.attitude
+            if abs(norm - self.calibration.gravity) < attitude.norm_tolerance:  # not accelerating
                 graph.add(
-                    attitude_factor_builtin(
-                        X(j), mean / norm, np.deg2rad(3.0), T_body_sensor=self.T_body_camera
+                    attitude_factor(
+                        X(j),
+                        mean / norm,
+                        np.deg2rad(attitude.sigma_deg),
+                        T_body_sensor=self.T_body_camera,
                     )
                 )
         self._pending_accel.clear()
@@ -595,7 +601,7 @@ class Isam2Estimator:
         for n, link in enumerate(self._links):
             T_kf = self._smoothed.get(link.key)
             T_wb = link.T_world_body if T_kf is None else T_kf @ link.T_kf_body
-            poses[n] = T_wb @ self.T_body_camera
+            poses[n] = body_to_camera_pose(T_wb, self.T_body_camera)
         return t, poses
 
     def _estimate(
@@ -605,12 +611,13 @@ class Isam2Estimator:
         cov_b = self._predicted_body_covariance(t)
         T_kf = self._kf.state.pose().matrix()
         self._links.append(_FrameLink(t, (self._epoch, self._kf.index), invert(T_kf) @ T_wb, T_wb))
-        status = Status.FUSED if t - self._last_accepted <= _FUSED_HOLD else Status.DEAD_RECKONING
+        fused = t - self._last_accepted <= self.cfg.fused_window
+        status = Status.FUSED if fused else Status.DEAD_RECKONING
         return Estimate(
             t,
             status,
-            T_wb @ self.T_body_camera,
-            self._ad_cb @ cov_b @ self._ad_cb.T,
+            body_to_camera_pose(T_wb, self.T_body_camera),
+            body_to_camera_covariance(cov_b, self.T_body_camera),
             accepted,
             d2,
             time.perf_counter() - started,
