@@ -519,6 +519,17 @@ def test_depth_size_differs_from_colour(desk_copy: Path) -> None:
     assert "320x240" in str(err) and "640x480" in str(err)
 
 
+def test_image_size_differs_from_calibration(desk_copy: Path) -> None:
+    line, fields = data_line(desk_copy / "rgb.txt", 3)
+    _, depth_fields = data_line(desk_copy / "depth.txt", 3)
+    cv2.imwrite(str(desk_copy / fields[1]), np.zeros((240, 320, 3), np.uint8))
+    cv2.imwrite(str(desk_copy / depth_fields[1]), np.full((240, 320), 5000, np.uint16))
+    err = expect_error(desk_copy, f"rgb.txt:{line}", iterate=True)
+    assert str(err).endswith(
+        f"image {desk_copy / fields[1]} is 320x240, the calibration says 640x480"
+    )
+
+
 def test_missing_rgb_list(desk_copy: Path) -> None:
     (desk_copy / "rgb.txt").unlink()
     assert "not found" in str(expect_error(desk_copy, "rgb.txt"))

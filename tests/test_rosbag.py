@@ -354,6 +354,52 @@ def test_unknown_encoding(plain_bag: Path, tmp_path: Path):
     assert "encoding 'yuv422' is not supported (color: bgr8, rgb8" in message
 
 
+def _frame_error(path: Path) -> str:
+    """The error of reading the bag's frames (opening it is fine)."""
+    seq = RosbagSequence(path)
+    with pytest.raises(InputError) as info:
+        list(seq)
+    return str(info.value)
+
+
+def test_image_sizes_and_detection_stamps(plain_bag: Path, tmp_path: Path):
+    color, depth = "/camera/color/image_raw", "/camera/aligned_depth_to_color/image_raw"
+    seq = RosbagSequence(plain_bag)
+    t0, (h, w) = seq.timestamps[0], seq.frame(0).depth.shape
+
+    def half_depth(topic: str, msg: Any) -> list[tuple[str, Any]]:
+        if topic == depth:
+            rows = msg.height // 2
+            msg = dataclasses.replace(msg, height=rows, data=msg.data[: rows * msg.step])
+        return [(topic, msg)]
+
+    message = _frame_error(_rewrite(plain_bag, tmp_path / "half", half_depth))
+    assert message == (
+        f"{tmp_path / 'half'}: depth image {t0:.9f} on {depth} is {w}x{h // 2}, "
+        f"the colour image {t0:.9f} on {color} is {w}x{h}"
+    )
+
+    def wider_info(topic: str, msg: Any) -> list[tuple[str, Any]]:
+        if topic == "/camera/color/camera_info":
+            msg = dataclasses.replace(msg, width=msg.width + 2)
+        return [(topic, msg)]
+
+    message = _frame_error(_rewrite(plain_bag, tmp_path / "wider", wider_info))
+    assert message.endswith(
+        f"calibration ({w + 2}x{h}) is {w + 2}x{h}, the colour image {t0:.9f} on {color} is {w}x{h}"
+    )
+
+    def late(topic: str, msg: Any) -> list[tuple[str, Any]]:
+        if topic == "/detections":
+            stamp = dataclasses.replace(msg.header.stamp, nanosec=msg.header.stamp.nanosec + 5000)
+            msg = dataclasses.replace(msg, header=dataclasses.replace(msg.header, stamp=stamp))
+        return [(topic, msg)]
+
+    message = _error(_rewrite(plain_bag, tmp_path / "late", late))
+    assert "topic /detections (reader.bag.detections): stamp " in message
+    assert message.endswith(" is no colour image's")
+
+
 def test_corrupt_or_absent_metadata(plain_bag: Path, tmp_path: Path):
     broken = Path(shutil.copytree(plain_bag, tmp_path / "broken"))
     (broken / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")

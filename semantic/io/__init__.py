@@ -1,6 +1,7 @@
 """Readers and writer of sequence formats, behind one interface.
 
-Every reader yields typed :class:`semantic.types.Frame` objects lazily.
+Every reader yields typed :class:`semantic.types.Frame` objects lazily; the readers share
+their frame assembly (:class:`semantic.io.sequence.FrameSequence`).
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ class SequenceReader(Protocol):
     def __len__(self) -> int: ...
 
     def __iter__(self) -> Iterator[Frame]: ...
+
+    def frame(self, index: int, since: float | None = None) -> Frame:
+        """Frame ``index``; sensor samples are those after ``since`` (default: previous frame)."""
+        ...
 
 
 def is_rosbag(path: Path) -> bool:

@@ -22,10 +22,11 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from semantic.errors import InputError
 from semantic.geometry import invert, poses_to_tum
 from semantic.io.calibration import save_calibration
-from semantic.io.rosbag import (
+from semantic.io.rosbag.bag import one_line
+from semantic.io.rosbag.images import DEPTH_MM
+from semantic.io.rosbag.typestore import (
     CAMERA_INFO,
     COMPRESSED,
-    DEPTH_MM,
     DETECTIONS,
     IMAGE,
     IMU,
@@ -34,7 +35,6 @@ from semantic.io.rosbag import (
     TF,
     TF_STATIC,
     humble_typestore,
-    one_line,
 )
 from semantic.io.trajectory import Trajectory
 from semantic.types import Calibration, Detection, Frame

@@ -2,29 +2,25 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from dataclasses import dataclass, fields
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TypeVar
 
 import cv2
 import numpy as np
 
 from semantic.errors import InputError
-from semantic.io.associate import associate
 from semantic.io.calibration import load_calibration
+from semantic.io.sequence import FrameSequence, color_stamps
 from semantic.io.textfile import Table, read_table, timestamps
-from semantic.io.trajectory import Trajectory, read_tum_trajectory
+from semantic.io.trajectory import read_tum_trajectory
 from semantic.types import (
     AccelSamples,
     Calibration,
     Detection,
-    Frame,
     ImuSamples,
     RangeSamples,
 )
-
-S = TypeVar("S", ImuSamples, AccelSamples, RangeSamples)
 
 
 @dataclass(frozen=True)
@@ -44,7 +40,7 @@ def _read_image_list(folder: Path, name: str) -> _ImageList:
     return _ImageList(t, paths, table)
 
 
-class TumSequence:
+class TumSequence(FrameSequence[None]):
     """A sequence folder, read lazily: images are decoded only when their frame is yielded.
 
     Options: ``max_association_dt`` (s) pairs colour and depth; ``groundtruth_max_gap`` (s) is
@@ -65,18 +61,14 @@ class TumSequence:
         self.calibration: Calibration = load_calibration(self.path, camera)
         self._rgb = _read_image_list(self.path, "rgb.txt")
         self._depth = _read_image_list(self.path, "depth.txt")
-        self._pairs = associate(self._rgb.t, self._depth.t, max_association_dt)
-        if len(self._pairs) == 0:
+        self._pair_frames(self._rgb.t, self._depth.t, max_association_dt)
+        if len(self) == 0:
             raise InputError(
                 self.path / "depth.txt",
                 f"no depth image within {max_association_dt} s of any colour image in rgb.txt",
             )
-        self.timestamps = self._rgb.t[self._pairs[:, 0]]
-        self.groundtruth: Trajectory | None = self._optional(read_tum_trajectory, "groundtruth.txt")
-        self._gt_poses, self._gt_valid = (
-            self.groundtruth.interpolate(self.timestamps, groundtruth_max_gap)
-            if self.groundtruth is not None
-            else (None, None)
+        self._set_groundtruth(
+            self._optional(read_tum_trajectory, "groundtruth.txt"), groundtruth_max_gap
         )
         self.imu: ImuSamples | None = self._optional(_read_imu, "imu.txt")
         self.accel: AccelSamples | None = self._optional(
@@ -91,66 +83,10 @@ class TumSequence:
         path = self.path / name
         return read(path) if path.exists() else None
 
-    def __len__(self) -> int:
-        return len(self._pairs)
+    def _image_source(self) -> AbstractContextManager[None]:
+        return nullcontext()  # each image is a file of its own, opened when read
 
-    @property
-    def groundtruth_at_frames(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(N, 4, 4) interpolated ground truth at frame times and its (N,) validity mask."""
-        return None if self._gt_poses is None else (self._gt_poses, self._gt_valid)
-
-    def __iter__(self) -> Iterator[Frame]:
-        prev = -np.inf
-        for index in range(len(self)):
-            frame = self.frame(index, since=prev)
-            prev = frame.timestamp
-            yield frame
-
-    def frame(self, index: int, since: float | None = None) -> Frame:
-        """Frame ``index``; sensor samples are those after ``since`` (default: previous frame)."""
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"frame {index} of a {len(self)}-frame sequence")
-        index = int(index) % len(self)
-        i_rgb, i_depth = self._pairs[index]
-        t = float(self._rgb.t[i_rgb])
-        if since is None:
-            since = float(self.timestamps[index - 1]) if index > 0 else -np.inf
-        color = self._load_color(i_rgb)
-        depth = self._load_depth(i_depth)
-        if depth.shape != color.shape[:2]:
-            raise InputError(
-                self._depth.table.path,
-                f"depth image {self._depth.paths[i_depth]} is {depth.shape[1]}x{depth.shape[0]}, "
-                f"its colour image {self._rgb.paths[i_rgb]} "
-                f"({self._rgb.table.path.name}:{self._rgb.table.line_of(i_rgb)}) is "
-                f"{color.shape[1]}x{color.shape[0]}",
-                self._depth.table.line_of(i_depth),
-            )
-        cam = self.calibration.camera
-        if (cam.width, cam.height) != (color.shape[1], color.shape[0]):
-            raise InputError(
-                self._rgb.table.path,
-                f"image {self._rgb.paths[i_rgb]} is {color.shape[1]}x{color.shape[0]}, "
-                f"the calibration says {cam.width}x{cam.height}",
-                self._rgb.table.line_of(i_rgb),
-            )
-        gt = None
-        if self._gt_poses is not None and self._gt_valid[index]:
-            gt = self._gt_poses[index]
-        return Frame(
-            index=index,
-            timestamp=t,
-            color=color,
-            depth=depth,
-            depth_timestamp=float(self._depth.t[i_depth]),
-            detections=None if self.detections is None else self.detections.get(t, []),
-            imu=None if self.imu is None else _slice(self.imu, since, t),
-            accel=None if self.accel is None else _slice(self.accel, since, t),
-            ranges=None if self.ranges is None else _slice(self.ranges, since, t),
-            T_world_camera=gt,
-        )
-
-    def _load_color(self, i: int) -> np.ndarray:
+    def _read_color(self, source: None, i: int) -> np.ndarray:
         path = self._rgb.paths[i]
         # ANYDEPTH: without it OpenCV silently scales a 16-bit PNG (say, a depth map listed in
         # rgb.txt by mistake) down to 8 bits, and the check below could never fire
@@ -164,7 +100,7 @@ class TumSequence:
             )
         return image
 
-    def _load_depth(self, i: int) -> np.ndarray:
+    def _read_depth(self, source: None, i: int) -> np.ndarray:
         path = self._depth.paths[i]
         line = self._depth.table.line_of(i)
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -179,14 +115,26 @@ class TumSequence:
             )
         return raw.astype(np.float32) / np.float32(self.calibration.camera.depth_scale)
 
+    def _depth_size_error(
+        self, i_color: int, i_depth: int, color: tuple[int, int], depth: tuple[int, int]
+    ) -> InputError:
+        return InputError(
+            self._depth.table.path,
+            f"depth image {self._depth.paths[i_depth]} is {depth[0]}x{depth[1]}, "
+            f"its colour image {self._rgb.paths[i_color]} "
+            f"({self._rgb.table.path.name}:{self._rgb.table.line_of(i_color)}) is "
+            f"{color[0]}x{color[1]}",
+            self._depth.table.line_of(i_depth),
+        )
 
-def _slice(samples: S, since: float, until: float) -> S:
-    """The samples with since < t <= until (every array field sliced alike)."""
-    w = slice(
-        np.searchsorted(samples.t, since, side="right"),
-        np.searchsorted(samples.t, until, side="right"),
-    )
-    return type(samples)(*(getattr(samples, f.name)[w] for f in fields(samples)))
+    def _calibration_size_error(self, i_color: int, color: tuple[int, int]) -> InputError:
+        cam = self.calibration.camera
+        return InputError(
+            self._rgb.table.path,
+            f"image {self._rgb.paths[i_color]} is {color[0]}x{color[1]}, "
+            f"the calibration says {cam.width}x{cam.height}",
+            self._rgb.table.line_of(i_color),
+        )
 
 
 def _read_imu(path: Path) -> ImuSamples:
@@ -215,11 +163,11 @@ def _read_detections(path: Path, rgb_t: np.ndarray) -> dict[float, list[Detectio
     t = timestamps(table, strictly_increasing=False)
     values = table.floats(slice(2, 7))
     names = table.column(1)
-    idx = np.clip(np.searchsorted(rgb_t, t - 1e-6), 0, len(rgb_t) - 1)
+    keys = color_stamps(rgb_t, t)
     out: dict[float, list[Detection]] = {}
     for row in range(len(table)):
         score, x1, y1, x2, y2 = values[row]
-        if abs(rgb_t[idx[row]] - t[row]) > 1e-6:
+        if np.isnan(keys[row]):
             message = f"timestamp {t[row]:.6f} is no colour image's"
             raise InputError(path, message, table.line_of(row))
         if not 0.0 <= score <= 1.0:
@@ -228,6 +176,6 @@ def _read_detections(path: Path, rgb_t: np.ndarray) -> dict[float, list[Detectio
             raise InputError(
                 path, "box corners out of order (need x1<=x2, y1<=y2)", table.line_of(row)
             )
-        key = float(rgb_t[idx[row]])
+        key = float(keys[row])
         out.setdefault(key, []).append(Detection(names[row], float(score), values[row, 1:].copy()))
     return out
