@@ -21,6 +21,8 @@ from semantic.semantic_map import SemanticMap
 from semantic.sim.evaluate import map_quality
 from semantic.sim.world import load_world
 
+pytestmark = pytest.mark.slow  # end to end: every test here simulates or maps and runs
+
 
 def test_office_map_holds_each_object_once(office):
     _, _, smap_path = office

@@ -68,6 +68,7 @@ def executed(office, tmp_path_factory: pytest.TempPathFactory) -> nbformat.Noteb
     return nb
 
 
+@pytest.mark.slow
 def test_runs_headless_without_errors(executed: nbformat.NotebookNode) -> None:
     kinds = Counter(o.output_type for c in _code_cells(executed) for o in c.outputs)
     assert kinds["error"] == 0
@@ -77,6 +78,7 @@ def test_runs_headless_without_errors(executed: nbformat.NotebookNode) -> None:
     assert "config   defaults" in params
 
 
+@pytest.mark.slow
 def test_ate_table_has_a_row_per_run(executed: nbformat.NotebookNode) -> None:
     (table,) = _data(_tagged(executed, "ate-table"), "text/markdown")
     rows = [ln for ln in table.splitlines() if ln.startswith("| ") and "ATE" not in ln]
@@ -86,6 +88,7 @@ def test_ate_table_has_a_row_per_run(executed: nbformat.NotebookNode) -> None:
         assert 0 < ate_cm < 10, row  # the office flight localizes to about a centimetre
 
 
+@pytest.mark.slow
 def test_sweep_plots_ate_against_the_values(executed: nbformat.NotebookNode) -> None:
     cell = _tagged(executed, "sweep")
     assert len(_data(cell, "image/png")) == 1
@@ -94,6 +97,7 @@ def test_sweep_plots_ate_against_the_values(executed: nbformat.NotebookNode) -> 
     assert len(rows) == 6
 
 
+@pytest.mark.slow
 def test_one_inline_viewer_per_run(executed: nbformat.NotebookNode) -> None:
     cell = _tagged(executed, "recordings")
     names = _data(cell, "text/markdown")
@@ -102,6 +106,7 @@ def test_one_inline_viewer_per_run(executed: nbformat.NotebookNode) -> None:
     assert len(widgets) >= 4
 
 
+@pytest.mark.slow
 def test_record_replay_in_memory(office, tmp_path: Path) -> None:
     cfg = load_config()
     fp = frontend_pass(office.flight, office.map, cfg)

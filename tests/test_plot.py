@@ -75,6 +75,7 @@ def _scatter(ax: Axes, prefix: str) -> np.ndarray:
     return np.asarray(points.get_offsets())
 
 
+@pytest.mark.slow
 def test_plot_result_writes_the_pngs(fused: Path, office, tmp_path: Path) -> None:
     paths = plot_result(fused, tmp_path / "plots", office.flight, office.map)
     assert {p.name for p in paths} == PNGS
@@ -85,12 +86,14 @@ def test_plot_result_writes_the_pngs(fused: Path, office, tmp_path: Path) -> Non
         assert path.stat().st_size > 20_000  # drawn, not blank
 
 
+@pytest.mark.slow
 def test_without_groundtruth_and_map_only_the_trajectory(fused: Path) -> None:
     paths = plot_result(fused)
     assert {p.name for p in paths} == {"top_view.png", "position.png"}
     assert all(p.parent == fused / "plots" and p.is_file() for p in paths)
 
 
+@pytest.mark.slow
 def test_top_view_draws_the_run_the_truth_the_fixes_and_the_landmarks(
     result: RunResult, office
 ) -> None:
@@ -113,6 +116,7 @@ def test_top_view_draws_the_run_the_truth_the_fixes_and_the_landmarks(
     assert ax.get_xlabel() == "x [m]" and ax.get_legend() is not None
 
 
+@pytest.mark.slow
 def test_position_per_axis_is_the_trajectory_over_time(result: RunResult, office) -> None:
     run, gt = track_of_result(result), read_groundtruth(office.flight)
     axes = Figure().subplots(3, 1)
@@ -126,6 +130,7 @@ def test_position_per_axis_is_the_trajectory_over_time(result: RunResult, office
         assert ax.get_ylabel() == f"{'xyz'[i]} [m]"
 
 
+@pytest.mark.slow
 def test_error_over_time_is_the_ate_of_the_run(result: RunResult, office) -> None:
     run, gt = track_of_result(result), read_groundtruth(office.flight)
     t, err = position_error(run.trajectory, gt)
@@ -169,6 +174,7 @@ def test_a_gap_breaks_the_line() -> None:
     assert len(x) == 21 and np.isnan(x[10]) and np.isfinite(np.delete(x, 10)).all()
 
 
+@pytest.mark.slow
 def test_semantic_and_never_initialised_runs(result: RunResult, office) -> None:
     gt, smap = read_groundtruth(office.flight), _map(office)
     metrics = {k: v for k, v in result.metrics.items() if k != "fused"}
@@ -213,6 +219,7 @@ def test_sweep_figure_and_table() -> None:
     assert "no ground truth" in lines[3] and "no common times" in lines[4]
 
 
+@pytest.mark.slow
 def test_cli_plot(fused: Path, office, tmp_path: Path) -> None:
     runner = CliRunner()
     out = tmp_path / "cli"
@@ -226,6 +233,7 @@ def test_cli_plot(fused: Path, office, tmp_path: Path) -> None:
     assert "not a result folder" in bad.output and "Traceback" not in bad.output
 
 
+@pytest.mark.slow
 def test_not_a_result_folder(tmp_path: Path, office) -> None:
     with pytest.raises(InputError, match="result folder not found"):
         plot_result(tmp_path / "absent")
