@@ -56,6 +56,7 @@ def section(office, tmp_path_factory) -> dict:
     return speed_section(work, True, shared, flight=(office.flight, office.map), sizes=TINY)
 
 
+@pytest.mark.slow
 def test_section_is_json_and_stamped(section: dict) -> None:
     assert set(section) >= {
         "stages",
@@ -73,6 +74,7 @@ def test_section_is_json_and_stamped(section: dict) -> None:
     assert section["machine"]["cores"] >= 1
 
 
+@pytest.mark.slow
 def test_stage_table_has_every_stage(section: dict) -> None:
     st = section["stages"]
     assert st["frames"] > 0 and st["image_size"] == [320, 240]
@@ -90,6 +92,7 @@ def test_stage_table_has_every_stage(section: dict) -> None:
     assert all(st["stages"][s]["max_ms"] <= total + 1e-9 for s in ("lift", "match"))
 
 
+@pytest.mark.slow
 def test_detector_timing_on_real_images(section: dict) -> None:
     det = section["stages"]["stages"]["detector"]
     if "skipped" in det:
@@ -98,6 +101,7 @@ def test_detector_timing_on_real_images(section: dict) -> None:
     assert det["input_size"] == [352, 352] and det["image_size"] == [640, 480]
 
 
+@pytest.mark.slow
 def test_end_to_end_runs(section: dict) -> None:
     e2e = section["end_to_end"]
     assert e2e["image_size"] == [320, 240]
@@ -110,6 +114,7 @@ def test_end_to_end_runs(section: dict) -> None:
     assert "skipped" in run or "error" in run or run["frames"] == e2e["frames"]
 
 
+@pytest.mark.slow
 def test_map_size_curve(section: dict) -> None:
     m = section["matching"]
     assert m["sizes"] == sorted(TINY.map_sizes)
@@ -146,6 +151,7 @@ def test_matching_finds_the_true_landmarks() -> None:
         assert np.all(case.landmarks[pairs[:, 0]] == pairs[:, 1])
 
 
+@pytest.mark.slow
 def test_update_scaling_has_three_estimators_at_checkpoints(section: dict) -> None:
     u = section["update_scaling"]
     assert u["checkpoints"] == list(TINY.checkpoints)
@@ -170,6 +176,7 @@ def test_batch_is_capped_by_its_budget() -> None:
     assert all("skipped" in r for r in out[1:])
 
 
+@pytest.mark.slow
 def test_memory_subprocess_returns_positive_numbers(section: dict) -> None:
     mem = section["memory"]
     half, full = mem["runs"]
@@ -180,6 +187,7 @@ def test_memory_subprocess_returns_positive_numbers(section: dict) -> None:
         assert r["tracemalloc_peak_mb"] > 0 and r["ru_maxrss_mb"] > 0
 
 
+@pytest.mark.slow
 def test_goals_follow_the_measurements(section: dict) -> None:
     by_goal = {g["goal"]: g for g in section["goals"]}
     replayed = by_goal["end to end, detections replayed, frames/s"]
@@ -189,6 +197,7 @@ def test_goals_follow_the_measurements(section: dict) -> None:
     assert len(matching) == 2 and all(g["value"] is None and g["met"] is None for g in matching)
 
 
+@pytest.mark.slow
 def test_markdown_has_the_tables(section: dict) -> None:
     md = speed_markdown(section)
     assert md.startswith("## Speed and scaling")
@@ -205,6 +214,7 @@ def test_markdown_has_the_tables(section: dict) -> None:
     assert "met" in md
 
 
+@pytest.mark.slow
 def test_plots_are_png_files(section: dict, tmp_path: Path) -> None:
     paths = speed_plots(section, tmp_path / "plots")
     assert len(paths) == 2

@@ -8,6 +8,7 @@ from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from fusion.cli import app
@@ -25,6 +26,7 @@ SHIPPED_NAMES = (
 )
 
 
+@pytest.mark.slow
 def test_map_then_run_without_detections_or_model(tum_desk: Path, tmp_path: Path) -> None:
     assert not (tum_desk / "detections.txt").exists()
     before = sorted(p.name for p in tum_desk.iterdir())

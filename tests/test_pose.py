@@ -117,8 +117,7 @@ def test_ransac_with_40_percent_outliers(with_cov: bool):
         dt, dr = pose_error(res.T, T)
         worst_t, worst_r = max(worst_t, dt), max(worst_r, dr)
         assert 0.001 < res.rmse < 0.006
-    print(f"worst error over 30 trials: {worst_t * 1000:.2f} mm, {worst_r:.3f} deg")
-    assert worst_t < 0.01 and worst_r < 0.5
+    assert worst_t < 0.01 and worst_r < 0.5, (worst_t, worst_r)  # over 30 trials (m, deg)
 
 
 def test_ransac_samples_when_triplets_are_many():
@@ -220,8 +219,7 @@ def test_covariance_matches_monte_carlo(with_cov: bool):
     right_cov = np.cov(np.array(right).T)
     cov = np.mean(reported, axis=0)
     ratio = covariance_ratio(right_cov, cov)
-    print(f"eigenvalues of reported^-1 empirical: {np.round(ratio, 3)}")
-    assert np.all((ratio > 0.8) & (ratio < 1.2))
+    assert np.all((ratio > 0.8) & (ratio < 1.2)), ratio
     assert np.all(np.abs(np.mean(right, axis=0)) < 3 * np.sqrt(np.diag(cov) / len(right)) + 1e-4)
     # The test can tell conventions apart: left perturbation or [trans, rot] order would fail.
     swap = np.r_[3:6, 0:3]

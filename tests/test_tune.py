@@ -115,6 +115,7 @@ def test_pruning_thresholds_follow_the_median_rule():
     assert not stop(0, [9.0]) and stop(1, [9.0, 5.0]) and not stop(1, [1.5, 5.0])
 
 
+@pytest.mark.slow
 def test_local_run_is_reproducible_and_its_best_config_replays(passes, tmp_path: Path):
     search = space(SMALL)
     first = tune_passes(passes, search, CFG, 6, seed=5)
@@ -139,6 +140,7 @@ def test_local_run_is_reproducible_and_its_best_config_replays(passes, tmp_path:
     assert sum(s.objective for s in scores) / 2 == pytest.approx(best.objective, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_a_clearly_bad_trial_is_pruned_after_its_first_sequence(passes):
     """A prior scale of 1000 all but ignores the fixes: pruned once the default has completed."""
     bad = space(
@@ -155,6 +157,7 @@ def test_a_clearly_bad_trial_is_pruned_after_its_first_sequence(passes):
     assert result.best is not None and result.best.params["fusion.prior_scale"] == 3.0
 
 
+@pytest.mark.slow
 def test_a_trial_that_never_initialises_is_penalised(passes):
     never = space(
         {"fusion.init.fixes": {"type": "categorical", "choices": [3, 1000]}}, enabled=False
@@ -168,6 +171,7 @@ def test_a_trial_that_never_initialises_is_penalised(passes):
     assert result.best is not None and result.best.params["fusion.init.fixes"] == 3
 
 
+@pytest.mark.slow
 def test_a_failing_trial_is_recorded_and_the_study_goes_on(passes, monkeypatch):
     def flaky(run: FrontendPass, fusion):
         if fusion.robust_loss == "huber":
@@ -183,6 +187,7 @@ def test_a_failing_trial_is_recorded_and_the_study_goes_on(passes, monkeypatch):
     assert "RuntimeError: diverged" in format_table(result)
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(pairs, tmp_path: Path):
     (first, map_path), (second, _) = pairs
     space_file = tmp_path / "space.yaml"
@@ -199,6 +204,7 @@ def test_cli_end_to_end(pairs, tmp_path: Path):
     assert load_config(out / "best.yaml").output.record is False  # the full config, --set kept
 
 
+@pytest.mark.slow
 def test_cli_errors_are_one_line(pairs, tmp_path: Path):
     (first, map_path), _ = pairs
     bad = tmp_path / "space.yaml"
@@ -217,6 +223,7 @@ def test_cli_errors_are_one_line(pairs, tmp_path: Path):
         assert result.output.startswith("error: ") and result.output.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_ray_runs_one_trial_per_task(passes):
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install semfuse[ray])")
     search = space(SMALL)
