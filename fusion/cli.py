@@ -369,15 +369,35 @@ def bench_command(
         list[str] | None,
         typer.Option(help="Only these: accuracy, construction_site, real, speed (repeatable)."),
     ] = None,
+    shared_data: Annotated[
+        Path | None,
+        typer.Option(
+            file_okay=False,
+            help="Folder of the real TUM slices (the FastestDet model is looked for in "
+            "models/fastestdet/ beside it) for the real section and the detector timings. "
+            "Default: ../shared/data from the top level of the git checkout the current "
+            "directory is in, else ./shared/data; when absent, those parts are skipped with "
+            "a note.",
+        ),
+    ] = None,
 ) -> None:
-    """Run the benchmark suite: accuracy and robustness tables, real data, speed and scaling."""
-    from fusion.bench.suite import SECTIONS, run_bench
+    """Run the benchmark suite: accuracy and robustness tables, real data, speed and scaling.
+
+    Needs no source checkout: results are stamped with the commit of the checkout the current
+    directory is in ("not a checkout" otherwise)."""
+    from fusion.bench.suite import SECTIONS, default_shared_data, run_bench
 
     chosen = tuple(section or SECTIONS)
     unknown = [s for s in chosen if s not in SECTIONS]
     if unknown:
         raise typer.BadParameter(f"unknown section {unknown[0]!r}", param_hint="--section")
-    run_bench(output, quick, work=work, sections=chosen, progress=typer.echo)
+    if shared_data is None:
+        shared_data = default_shared_data()
+    elif not shared_data.is_dir():
+        raise typer.BadParameter(f"{shared_data}: no such folder", param_hint="--shared-data")
+    run_bench(
+        output, quick, shared_data=shared_data, work=work, sections=chosen, progress=typer.echo
+    )
     typer.echo(f"wrote {output / 'results.md'} and {output / 'results.json'}")
 
 

@@ -13,10 +13,12 @@ from semantic.errors import ConfigError
 from semantic.frontend_config import FrontendConfig, MappingConfig
 from semantic.io import SequenceReader, open_sequence
 from semantic.io.rosbag_config import BagTopics
+from semantic.resources import config_path
 from semantic.sim.config import SimulationConfig
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
-DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+# Every setting with its unit, written from the models by fusion/defaults.py; shipped in the
+# package (semantic.configs), in a checkout the repository's configs/default.yaml.
+DEFAULT_CONFIG = config_path("default.yaml")
 
 
 class ReaderConfig(StrictModel):

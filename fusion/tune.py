@@ -38,13 +38,14 @@ from optuna.trial import FrozenTrial, Trial, TrialState
 from pydantic import BaseModel, Field, model_validator
 from tqdm import tqdm
 
-from fusion.config import CONFIG_DIR, Config
+from fusion.config import Config
 from fusion.estimator.config import FusionConfig
 from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
 from semantic.config import StrictModel, dump_yaml, load_yaml_model, validate
 from semantic.errors import ConfigError, InputError, SemfuseError
+from semantic.resources import config_path
 
-DEFAULT_SPACE = CONFIG_DIR / "tune" / "space.yaml"
+DEFAULT_SPACE = config_path("tune", "space.yaml")  # shipped: configs/tune/space.yaml
 PENALTY_M = 100.0  # objective of a sequence without a usable estimate: worse than any indoor error
 STUDY_NAME = "semfuse-tune"  # the study's name in a persistent storage (resumed when it exists)
 

@@ -33,18 +33,27 @@ PAPER_REAL = "~10 cm mean error in a real room"
 GOALS = {"office_ate_m": 0.03, "office_ate_50pct_false_m": 0.10}
 
 
-def stamp(repo: Path) -> dict:
-    commit = subprocess.run(
-        ["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
+def stamp(cwd: Path | None = None) -> dict:
+    """Date, machine, versions and the commit of the git checkout ``cwd`` (default: the current
+    directory) is in, "+changes" when tracked files differ; "not a checkout" outside one (or
+    without git). The installed package's own location plays no part."""
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(
+                ["git", *args], cwd=cwd, capture_output=True, text=True, check=False
+            )
+        except OSError:  # no git, or cwd gone
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("rev-parse", "--short", "HEAD")
+    if commit:
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+        commit += "+changes" if dirty else ""
     return {
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit + ("+changes" if dirty else "") if commit else "unknown",
+        "commit": commit or "not a checkout",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
         "python": platform.python_version(),
         "versions": {"semfuse": __version__} | {p: version(p) for p in PACKAGES},

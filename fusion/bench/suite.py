@@ -3,12 +3,18 @@
 results.json is rewritten after every section, so a suite that fails late keeps the sections
 it finished. The simulated sequences go to a work folder (a temporary one unless given) and
 are reused when it is given again.
+
+Nothing here depends on where the package is installed: the real data comes from the
+``shared_data`` folder given (``semfuse bench --shared-data``, by default
+:func:`default_shared_data`) and the stamp names the commit of the checkout the current
+directory is in, if any.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+import subprocess
 import tempfile
 import time
 from collections.abc import Callable
@@ -19,9 +25,26 @@ from fusion.bench.accuracy import accuracy_section, site_with_known_start
 from fusion.bench.data import flight, world_map
 from fusion.bench.real import real_section
 
-REPO = Path(__file__).resolve().parents[2]
-SHARED_DATA = REPO.parent / "shared" / "data"
 SECTIONS = ("accuracy", "construction_site", "real", "speed")
+
+
+def default_shared_data(cwd: Path | None = None) -> Path:
+    """Where the real TUM slices are by default: ``shared/data`` beside the top level of the
+    git checkout that ``cwd`` (the current directory) is in, else ``./shared/data``."""
+    cwd = Path.cwd() if cwd is None else Path(cwd)
+    try:
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+    except OSError:  # no git at all
+        top = None
+    if top is not None and top.returncode == 0 and top.stdout.strip():
+        return Path(top.stdout.strip()).parent / "shared" / "data"
+    return cwd / "shared" / "data"
 
 
 def _write(out_dir: Path, results: dict) -> None:
@@ -61,17 +84,21 @@ def markdown(results: dict) -> str:
 def run_bench(
     out_dir: Path,
     quick: bool = False,
-    shared_data: Path | None = SHARED_DATA,
+    shared_data: Path | None = None,
     work: Path | None = None,
     sections: tuple[str, ...] = SECTIONS,
     progress: Callable[[str], None] = print,
 ) -> dict:
-    """Run the suite's ``sections`` and write ``out_dir``/results.{json,md} and plots."""
+    """Run the suite's ``sections`` and write ``out_dir``/results.{json,md} and plots.
+
+    ``shared_data``: the folder of the real TUM slices (``../shared/data``; the FastestDet
+    model is looked for in ``models/`` beside it); None or absent: the real section and the
+    detector timings are skipped with a note."""
     out_dir.mkdir(parents=True, exist_ok=True)
     keep = work is not None
     work = Path(work) if work is not None else Path(tempfile.mkdtemp(prefix="semfuse-bench-"))
     work.mkdir(parents=True, exist_ok=True)
-    results: dict = {"quick": quick, "stamp": report.stamp(REPO), "seconds": {}}
+    results: dict = {"quick": quick, "stamp": report.stamp(), "seconds": {}}
     plots: list[Path] = []
     try:
         for section in sections:

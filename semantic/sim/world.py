@@ -14,6 +14,7 @@ from pydantic import Field, model_validator
 
 from semantic.config import StrictModel, load_yaml_model
 from semantic.errors import ConfigError
+from semantic.resources import config_path, shipped_names
 
 # A primitive: (shape, material, centre (fx, fy, fz), size (fx, fy, fz)) in fractions of the
 # object's bounding box, origin at the bottom centre; cylinders stand along z with diameter = sx.
@@ -235,17 +236,13 @@ def _room_primitives(room: RoomSpec) -> list[Primitive]:
     ]
 
 
-def worlds_dir() -> Path:
-    return Path(__file__).resolve().parents[2] / "configs" / "worlds"
-
-
 def load_world(name_or_path: str | Path) -> World:
-    """A world by name (``configs/worlds/NAME.yaml``) or by path to a YAML file."""
+    """A shipped world by name (``configs/worlds/NAME.yaml``) or a YAML file by path."""
     path = Path(name_or_path)
     if path.suffix not in (".yaml", ".yml"):
-        path = worlds_dir() / f"{name_or_path}.yaml"
+        path = config_path("worlds", f"{name_or_path}.yaml")
         if not path.is_file():
-            known = ", ".join(sorted(p.stem for p in worlds_dir().glob("*.yaml")))
+            known = ", ".join(shipped_names("worlds"))
             raise ConfigError(path, "-", f"no world named {name_or_path!r} (known: {known})")
     spec = load_yaml_model(WorldSpec, path)
     for i, obj in enumerate(spec.objects):
