@@ -186,21 +186,22 @@ def run(
         overrides.append(f"fusion.estimator={estimator}")
     summary = run_sequence(sequence, map_path, _config(config, overrides), mode, output)
     line = f"{summary.localized}/{summary.frames} frames localized"
-    reasons = summary.metrics.get("not_localized_reasons", {})
-    if reasons:  # the main ones first, so a run that localizes nothing says why
-        ranked = sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))
+    metrics = summary.metrics
+    if metrics.not_localized_reasons:  # the main ones first: a run that localizes nothing says why
+        ranked = sorted(metrics.not_localized_reasons.items(), key=lambda kv: (-kv[1], kv[0]))
         line += " (not localized: " + ", ".join(f"{k}: {n}" for k, n in ranked) + ")"
-    sem = summary.metrics.get("semantic", {})
-    if "position_median_m" in sem:
+    sem = metrics.semantic
+    if sem is not None and sem.position_median_m is not None:
         line += (
-            f", median error {100 * sem['position_median_m']:.1f} cm / "
-            f"{sem['rotation_median_deg']:.2f} deg, wrong fixes {sem['wrong_fixes']}"
+            f", median error {100 * sem.position_median_m:.1f} cm / "
+            f"{sem.rotation_median_deg:.2f} deg, wrong fixes {sem.wrong_fixes}"
         )
-    fused = summary.metrics.get("fused", {})
-    if "position_rmse_m" in fused:
+    fused = metrics.fused
+    if fused is not None and fused.position_rmse_m is not None:
+        update = fused.update_ms.median if fused.update_ms is not None else float("nan")
         line += (
-            f"\nfused: {fused['frames_with_estimate']}/{fused['frames']} frames, position RMSE "
-            f"{100 * fused['position_rmse_m']:.1f} cm, update {fused['update_ms']['median']:.2f} ms"
+            f"\nfused: {fused.frames_with_estimate}/{fused.frames} frames, position RMSE "
+            f"{100 * fused.position_rmse_m:.1f} cm, update {update:.2f} ms"
         )
     typer.echo(f"{line}\nresults in {summary.folder}")
 

@@ -30,7 +30,8 @@ from semantic.io.trajectory import Trajectory, read_tum_trajectory
 from semantic.semantic_map import SemanticMap
 
 if TYPE_CHECKING:
-    from fusion.pipeline.replay import FrontendPass, Replay
+    from fusion.pipeline.metrics import Evaluation
+    from fusion.pipeline.replay import Replay
 
 DPI = 120
 RUN_COLOURS = ("tab:blue", "tab:purple", "tab:cyan", "tab:brown", "tab:pink", "tab:olive")
@@ -60,7 +61,7 @@ def track_of_result(result: RunResult, name: str | None = None) -> RunTrack:
     """A result folder's run: the fused estimates (fused runs; none if it never initialised)
     or the fixes (semantic runs)."""
     fixes = Trajectory(result.fixes.t, result.fixes.poses)
-    if result.fused is None and "fused" not in result.metrics:
+    if result.fused is None and result.metrics.fused is None:
         return RunTrack(name or "semantic fixes", fixes, None, fixes, result.fixes.accepted)
     estimator = (result.config.get("fusion") or {}).get("estimator", "fused")
     if result.fused is None:  # estimates.txt is only written from the first estimate on
@@ -73,19 +74,21 @@ def track_of_result(result: RunResult, name: str | None = None) -> RunTrack:
     )
 
 
-def track_of_replay(run: FrontendPass, replay: Replay, name: str) -> RunTrack:
+def track_of_replay(replay: Replay, name: str) -> RunTrack:
     """A replayed estimator configuration over a front-end pass (the fixes are the front-end's,
     accepted or rejected by this replay's estimator)."""
-    status = [e.status.value for e in replay.estimates if e.T_world_camera is not None]
-    pairs = [
-        (r.timestamp, r.T_world_camera, bool(e.fix_accepted))
-        for r, e in zip(run.results, replay.estimates, strict=True)
-        if r.localized
+    steps = replay.steps
+    status = [
+        s.estimate.status.value
+        for s in steps
+        if s.estimate is not None and s.estimate.T_world_camera is not None
     ]
+    fixed = [s for s in steps if s.result.localized]
     fixes = Trajectory(
-        np.array([t for t, _, _ in pairs]), np.array([T for _, T, _ in pairs]).reshape(-1, 4, 4)
+        np.array([s.timestamp for s in fixed]),
+        np.array([s.result.T_world_camera for s in fixed]).reshape(-1, 4, 4),
     )
-    accepted = np.array([a for _, _, a in pairs], dtype=bool)
+    accepted = np.array([s.accepted for s in fixed], dtype=bool)
     return RunTrack(name, replay.trajectory, np.array(status, dtype=str), fixes, accepted)
 
 
@@ -355,37 +358,35 @@ def sweep_figure(
 # --- tables ----------------------------------------------------------------------------
 
 
-def ate_rmse(evaluation: Mapping | None) -> float:
-    """ATE position RMSE (m) of an :func:`fusion.evaluation.evaluate` result; NaN without one."""
-    if not evaluation or "ate" not in evaluation:
+def ate_rmse(evaluation: Evaluation | None) -> float:
+    """ATE position RMSE (m) of a run's evaluation; NaN without one."""
+    if evaluation is None or evaluation.ate is None:
         return float("nan")
-    return float(evaluation["ate"]["position_m"]["rmse"])
+    return evaluation.ate.position_m.rmse
 
 
-def evaluation_table(evaluations: Mapping[str, Mapping | None]) -> str:
-    """A Markdown table of ATE and RPE, one row per run (``evaluate`` results by run name;
-    None: no ground truth, ``{"error": ...}``: could not be compared)."""
+def evaluation_table(evaluations: Mapping[str, Evaluation | None]) -> str:
+    """A Markdown table of ATE and RPE, one row per run (evaluations by run name; None: no
+    ground truth; one with an ``error``: could not be compared)."""
     head = (
         "| run | ATE RMSE [cm] | ATE median [cm] | ATE max [cm] | ATE rot RMSE [deg] "
         "| RPE trans RMSE [cm] | RPE rot RMSE [deg] | matched / gt | within 10 cm |"
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for name, ev in evaluations.items():
-        if not ev or "ate" not in ev:
-            why = "no ground truth" if not ev else str(ev.get("error", "no evaluation"))
+        if ev is None or ev.ate is None:
+            why = "no ground truth" if ev is None else (ev.error or "no evaluation")
             lines.append(f"| {name} | {why} |" + " |" * 7)
             continue
-        pos, rot, rpe = ev["ate"]["position_m"], ev["ate"]["rotation_deg"], ev.get("rpe")
+        pos, rot, rpe = ev.ate.position_m, ev.ate.rotation_deg, ev.rpe
         rpe_cells = (
-            f"{100 * rpe['translation_m']['rmse']:.2f} | {rpe['rotation_deg']['rmse']:.3f}"
-            if rpe
-            else "- | -"
+            f"{100 * rpe.translation_m.rmse:.2f} | {rpe.rotation_deg.rmse:.3f}" if rpe else "- | -"
         )
-        recall = ev["recall"]["fractions"][0] if ev.get("recall") else float("nan")
+        recall = ev.recall.fractions[0] if ev.recall is not None else float("nan")
         lines.append(
-            f"| {name} | {100 * pos['rmse']:.2f} | {100 * pos['median']:.2f} | "
-            f"{100 * pos['max']:.2f} | {rot['rmse']:.3f} | {rpe_cells} | "
-            f"{ev['matched']} / {ev['gt_frames']} | {recall:.1%} |"
+            f"| {name} | {100 * pos.rmse:.2f} | {100 * pos.median:.2f} | "
+            f"{100 * pos.max:.2f} | {rot.rmse:.3f} | {rpe_cells} | "
+            f"{ev.matched} / {ev.gt_frames} | {recall:.1%} |"
         )
     return "\n".join(lines)
 
@@ -422,7 +423,7 @@ def plot_result(
     smap = SemanticMap.load(map_path) if map_path is not None else None
     run = track_of_result(result)
     name = result_dir.resolve().name
-    ate = ate_rmse(result.metrics.get("evaluation"))
+    ate = ate_rmse(result.metrics.evaluation)
     subtitle = f"{name}: {run.name}" + (f", ATE {100 * ate:.2f} cm" if np.isfinite(ate) else "")
     figures = {
         "top_view": top_view_figure([run], gt, smap, f"top view - {subtitle}"),

@@ -5,8 +5,8 @@ global recording, no viewer, no network), so a notebook can hold several runs at
 file the stream keeps its data in memory until a sink is attached, e.g. an inline notebook
 viewer (``stream.notebook_show()``) or a file (``stream.save(path)``). The recording carries a
 blueprint: a 3D view of ``world``, the camera image with its detection boxes, the metric time
-series and the estimator's status events. :func:`record_replay` records an estimator replay
-(:mod:`fusion.pipeline.replay`) that way, one stream per run.
+series and the estimator's status events. It takes arrays and core types only; what a run's
+step logs is :class:`fusion.pipeline.observers.Recording`'s business.
 
 Entity paths (all poses are ``T_world_camera``, world frame z up, camera optical frame):
 
@@ -33,7 +33,7 @@ import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Self
+from typing import Self
 
 import cv2
 import numpy as np
@@ -44,9 +44,6 @@ from scipy.spatial.transform import Rotation
 from fusion.estimator.base import Status
 from semantic.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
-
-if TYPE_CHECKING:
-    from fusion.pipeline.replay import FrontendPass, Replay
 
 TIMELINE = "time"
 EPOCH_THRESHOLD_S = 1e8  # times above this are Unix epoch seconds (TUM), below: sim seconds
@@ -417,44 +414,3 @@ def _ellipsoid(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if np.linalg.det(v) < 0:
         v[:, 0] = -v[:, 0]
     return _SIGMA * np.sqrt(np.clip(w, 0.0, None)), Rotation.from_matrix(v).as_quat()
-
-
-def record_replay(
-    run: FrontendPass,
-    replay: Replay,
-    smap: SemanticMap | None,
-    name: str,
-    application_id: str = "semfuse",
-) -> rr.RecordingStream:
-    """An in-memory recording of one estimator replay over a front-end pass: the map, the
-    ground truth, the fused trajectory by status with its uncertainty, the fixes accepted and
-    rejected, and the metric series (position error, inliers, update time, innovation).
-
-    No camera images (a front-end pass keeps none). Show it inline with
-    ``rec.notebook_show()`` or write it with ``rec.save(path)``; both get everything logged.
-    """
-    recorder = RunRecorder(
-        None, application_id=application_id, recording_name=name, camera_view=False
-    )
-    if smap is not None:
-        recorder.log_map(smap)
-    if run.groundtruth is not None and len(run.groundtruth):
-        recorder.log_groundtruth(run.groundtruth.t, run.groundtruth.poses)
-    gt = run.groundtruth_at_frames
-    for k, (result, estimate) in enumerate(zip(run.results, replay.estimates, strict=True)):
-        t = estimate.timestamp
-        T = estimate.T_world_camera
-        if T is not None:
-            recorder.log_estimate(t, T, estimate.status.value, estimate.covariance)
-        if result.localized:
-            recorder.log_semantic(t, result.T_world_camera, bool(estimate.fix_accepted))
-        values: dict[str, float | None] = {
-            "inliers": float(result.n_inliers) if result.localized else None,
-            "update_ms": 1e3 * estimate.update_seconds,
-            "innovation": estimate.innovation,
-        }
-        if T is not None and gt is not None and gt[1][k]:
-            values["position_error_m"] = float(np.linalg.norm(T[:3, 3] - gt[0][k][:3, 3]))
-        recorder.log_scalars(t, values)
-    recorder.close()
-    return recorder.stream

@@ -254,16 +254,16 @@ class SequenceScore:
 
 def score_replay(name: str, run: Replay, rpe_weight: float) -> SequenceScore:
     """The objective of one replay; a penalty (with the reason) when it cannot be evaluated."""
-    evaluation = run.metrics.get("evaluation")
+    evaluation = run.metrics.evaluation
     if evaluation is None:
         poses = sum(e.T_world_camera is not None for e in run.estimates)
         return _penalty(name, f"{poses} poses estimated (the estimator did not initialise)")
-    if "error" in evaluation:
-        return _penalty(name, evaluation["error"])
-    if evaluation["rpe"] is None:
+    if evaluation.ate is None:
+        return _penalty(name, evaluation.error or "not evaluated")
+    if evaluation.rpe is None:
         return _penalty(name, "estimate shorter than the RPE interval")
-    ate = evaluation["ate"]["position_m"]["rmse"]
-    rpe = evaluation["rpe"]["translation_m"]["rmse"]
+    ate = evaluation.ate.position_m.rmse
+    rpe = evaluation.rpe.translation_m.rmse
     objective = ate + rpe_weight * rpe
     if not math.isfinite(objective):
         return _penalty(name, "non-finite error")

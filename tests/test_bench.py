@@ -18,22 +18,29 @@ from fusion.bench.accuracy import (
 )
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
-from fusion.estimator.base import Estimate, Status
+from fusion.estimator.base import Estimate, FrameInput, Status
 from fusion.estimator.config import FalseFixes
+from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import Replay, frontend_pass
+from fusion.pipeline.step import FrameStep
 from semantic.detect import NoisyDetector
+from semantic.frontend import FrontendOutput
 from semantic.io import Trajectory
+from semantic.measurement import NotLocalized
 from semantic.types import Detection
 
 
 def _replay_at(t: np.ndarray, x: np.ndarray) -> Replay:
     poses = np.tile(np.eye(4), (len(t), 1, 1))
     poses[:, 0, 3] = x
-    estimates = [
-        Estimate(ti, Status.FUSED, T, np.eye(6), None, None, 0.0)
-        for ti, T in zip(t, poses, strict=True)
-    ]
-    return Replay(estimates, {}, [], None)
+    steps = []
+    for k, (ti, T) in enumerate(zip(t, poses, strict=True)):
+        sensors = FrameInput(ti, None, None, None, None)
+        output = FrontendOutput([], NotLocalized(ti, "no objects", 0), None, 0.0)
+        estimate = Estimate(ti, Status.FUSED, T, np.eye(6), None, None, 0.0)
+        steps.append(FrameStep(k, None, output, sensors, sensors, estimate))
+    metrics = RunMetrics(frames=len(t), localized=0, timing_ms={}, not_localized_reasons={})
+    return Replay(steps, metrics, [], None)
 
 
 def test_summary_is_median_and_range_over_seeds():

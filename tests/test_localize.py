@@ -15,6 +15,7 @@ from fusion.config import load_config
 from fusion.estimator.config import FalseFixes
 from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
+from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import frontend_pass, replay
 from fusion.pipeline.results import read_result
 from semantic.semantic_map import SemanticMap
@@ -35,19 +36,20 @@ def test_office_map_holds_each_object_once(office):
 def test_office_flight_is_localized_accurately(office, tmp_path: Path):
     _, flight, smap_path = office
     summary = run_semantic(flight, smap_path, load_config(), tmp_path / "results", progress=False)
-    sem = summary.metrics["semantic"]
-    assert sem["localized_fraction"] >= 0.5, sem
-    assert sem["position_median_m"] < 0.05 and sem["rotation_median_deg"] < 1.0, sem
-    assert sem["wrong_fix_fraction"] <= 0.02, sem
+    sem = summary.metrics.semantic
+    assert sem.localized_fraction >= 0.5, sem
+    assert sem.position_median_m < 0.05 and sem.rotation_median_deg < 1.0, sem
+    assert sem.wrong_fix_fraction <= 0.02, sem
     folder = summary.folder
     assert (tmp_path / "results" / "latest").resolve() == folder.resolve()
     for name in ("trajectory.txt", "measurements.txt", "config.yaml", "metrics.json"):
         assert (folder / name).is_file()
     rows = [ln for ln in (folder / "trajectory.txt").read_text().splitlines() if ln[0] != "#"]
-    assert len(rows) == sem["localized"]
+    assert len(rows) == sem.localized
     lines = [ln for ln in (folder / "measurements.txt").read_text().splitlines() if ln[0] != "#"]
     assert len(lines) == summary.frames
-    assert json.loads((folder / "metrics.json").read_text())["semantic"] == sem
+    saved = json.loads((folder / "metrics.json").read_text())
+    assert saved == summary.metrics.to_json() and RunMetrics.from_json(saved) == summary.metrics
 
 
 def test_construction_site_says_not_localized(tmp_path: Path):
@@ -60,9 +62,9 @@ def test_construction_site_says_not_localized(tmp_path: Path):
         assert "no landmark" in str(exc)
         return
     summary = run_semantic(flight, smap_path, load_config(), tmp_path / "r", progress=False)
-    sem = summary.metrics["semantic"]
-    assert sem.get("wrong_fixes", 0) <= max(1, int(0.01 * sem["frames"]))
-    assert summary.metrics["not_localized_reasons"]
+    sem = summary.metrics.semantic
+    assert (sem.wrong_fixes or 0) <= max(1, int(0.01 * sem.frames))
+    assert summary.metrics.not_localized_reasons
 
 
 def test_cli_map_and_run(office, tmp_path: Path):
@@ -114,7 +116,7 @@ def test_real_cabinet_keyframes(shared_data: Path, tmp_path: Path):
     assert smap.classes.tolist() == ["cabinet"]
     summary = run_semantic(odd, tmp_path / "cabinet.npz", cfg, tmp_path / "r", progress=False)
     assert summary.localized == 0
-    assert set(summary.metrics["not_localized_reasons"]) == {"too few objects"}
+    assert set(summary.metrics.not_localized_reasons) == {"too few objects"}
     assert np.isfinite(smap.positions).all()
 
 
@@ -123,25 +125,24 @@ def test_office_flight_fused(office, tmp_path: Path, estimator: str):
     _, flight, smap_path = office
     cfg = load_config(None, [f"fusion.estimator={estimator}"])
     summary = run_sequence(flight, smap_path, cfg, "fused", tmp_path / "results", progress=False)
-    fused = summary.metrics["fused"]
-    ev = summary.metrics["evaluation"]
-    assert ev["ate"]["position_m"]["rmse"] < 0.05, ev["ate"]
-    assert fused["status"].get("not_initialised", 0) < 0.2 * fused["frames"]
+    fused = summary.metrics.fused
+    ev = summary.metrics.evaluation
+    assert ev.ate.position_m.rmse < 0.05, ev.ate
+    assert fused.status.get("not_initialised", 0) < 0.2 * fused.frames
     # every frame after initialisation has an estimate
-    assert fused["frames_with_estimate"] == fused["frames"] - fused["status"].get(
-        "not_initialised", 0
-    )
+    assert fused.frames_with_estimate == fused.frames - fused.status.get("not_initialised", 0)
     rows = (summary.folder / "trajectory.txt").read_text().splitlines()
-    assert len([r for r in rows if r[0] != "#"]) == fused["frames_with_estimate"]
+    assert len([r for r in rows if r[0] != "#"]) == fused.frames_with_estimate
     assert (summary.folder / "run.rrd").stat().st_size > 10_000
     result = read_result(summary.folder)
-    assert len(result.fused.t) == fused["frames_with_estimate"]
+    assert len(result.fused.t) == fused.frames_with_estimate
     np.testing.assert_allclose(result.fused.poses, result.trajectory.poses, atol=1e-8)
     assert set(result.fused.status) <= {"fused", "imu_range_only"}
     assert np.isfinite(result.fused.covariance).all()
     sd = np.sqrt(np.diagonal(result.fused.covariance, axis1=1, axis2=2))
     assert (sd[:, 3:] < 0.1).all()  # position sigma under 10 cm throughout
-    assert result.fixes.accepted.sum() == fused["fixes_accepted"]
+    assert result.fixes.accepted.sum() == fused.fixes_accepted
+    assert result.metrics == summary.metrics  # read back typed, as written
     assert len(result.fixes.t_all) == summary.frames
 
 
@@ -152,10 +153,10 @@ def test_replay_matches_a_semantic_run(office, tmp_path: Path):
     live = run_sequence(office.flight, office.map, cfg, "semantic", tmp_path, progress=False)
     fp = frontend_pass(office.flight, office.map, cfg)
     assert sum(r.localized for r in fp.results) == live.localized
-    assert fp.semantic_metrics["semantic"] == live.metrics["semantic"]
+    assert fp.semantic_metrics.semantic == live.metrics.semantic
     clean = replay(fp, cfg.fusion)
-    assert clean.metrics["evaluation"]["ate"]["position_m"]["rmse"] < 0.05
-    assert len(clean.trajectory) == clean.metrics["frames_with_estimate"]
+    assert clean.metrics.evaluation.ate.position_m.rmse < 0.05
+    assert len(clean.trajectory) == clean.metrics.fused.frames_with_estimate
     noisy = replay(fp, cfg.fusion.model_copy(update={"false_fixes": FalseFixes(rate=0.5, seed=3)}))
     assert 0.3 * live.localized < len(noisy.injected) < 0.7 * live.localized
 

@@ -13,8 +13,7 @@ from nbclient import NotebookClient
 from rerun.chunk import RrdReader
 
 from fusion.config import load_config
-from fusion.pipeline.replay import frontend_pass, replay
-from fusion.recording import record_replay
+from fusion.pipeline.replay import frontend_pass, record_replay, replay
 from semantic.semantic_map import SemanticMap
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "tune_noise.ipynb"
@@ -139,6 +138,11 @@ def test_record_replay_in_memory(office, tmp_path: Path) -> None:
     assert rows["world/fused"] == with_pose - 1  # a segment between consecutive estimates
     assert rows["world/fixes/accepted"] == sum(accepted)
     assert rows["world/fixes/rejected"] == len(accepted) - sum(accepted)
-    assert rows["metrics/position_error_m"] == with_pose
+    # The error of the estimate, or before initialisation of the fix (as a live run logs it).
+    located = sum(
+        e.T_world_camera is not None or r.localized
+        for r, e in zip(fp.results, run.estimates, strict=True)
+    )
+    assert rows["metrics/position_error_m"] == located
     assert rows["metrics/update_ms"] == len(run.estimates)
     assert not any(e.startswith("world/camera/image") for e in rows)

@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 from fusion.cli import app
 from fusion.config import load_config
 from fusion.pipeline.localize import run_sequence
+from fusion.pipeline.metrics import Evaluation
 from fusion.pipeline.results import RunResult, read_result
 from fusion.plot import (
     RunTrack,
@@ -134,7 +135,7 @@ def test_position_per_axis_is_the_trajectory_over_time(result: RunResult, office
 def test_error_over_time_is_the_ate_of_the_run(result: RunResult, office) -> None:
     run, gt = track_of_result(result), read_groundtruth(office.flight)
     t, err = position_error(run.trajectory, gt)
-    ate = ate_rmse(result.metrics["evaluation"])
+    ate = ate_rmse(result.metrics.evaluation)
     assert np.sqrt(np.mean(err**2)) == pytest.approx(ate, rel=1e-4)
     ax = Figure().add_subplot()
     draw_error(ax, [run], gt)
@@ -177,7 +178,7 @@ def test_a_gap_breaks_the_line() -> None:
 @pytest.mark.slow
 def test_semantic_and_never_initialised_runs(result: RunResult, office) -> None:
     gt, smap = read_groundtruth(office.flight), _map(office)
-    metrics = {k: v for k, v in result.metrics.items() if k != "fused"}
+    metrics = result.metrics.model_copy(update={"fused": None})
     semantic = track_of_result(replace(result, fused=None, metrics=metrics))
     assert semantic.name == "semantic fixes" and semantic.status is None
     np.testing.assert_array_equal(semantic.trajectory.t, result.fixes.t)
@@ -205,14 +206,23 @@ def test_sweep_figure_and_table() -> None:
     assert ax.get_xscale() == "log" and ax.get_xlabel() == "range_sigma [m]"
 
     stats = {"rmse": 0.0123, "mean": 0.01, "median": 0.011, "std": 0.001, "max": 0.05}
-    ev = {
-        "ate": {"poses": 9, "position_m": stats, "rotation_deg": stats},
-        "rpe": None,
-        "recall": {"fractions": [0.9, 1.0]},
-        "matched": 9,
-        "gt_frames": 10,
-    }
-    table = evaluation_table({"a": ev, "b": None, "c": {"error": "no common times"}})
+    ev = Evaluation.model_validate(
+        {
+            "ate": {"poses": 9, "position_m": stats, "rotation_deg": stats},
+            "rpe": None,
+            "recall": {
+                "frames": 10,
+                "with_estimate": 9,
+                "thresholds_m": [0.1, 0.25],
+                "fractions": [0.9, 1.0],
+            },
+            "matched": 9,
+            "gt_frames": 10,
+            "aligned": False,
+        }
+    )
+    failed = Evaluation(error="no common times")
+    table = evaluation_table({"a": ev, "b": None, "c": failed})
     lines = table.splitlines()
     assert len(lines) == 5 and all(ln.count("|") == lines[0].count("|") for ln in lines)
     assert "| a | 1.23 | 1.10 | 5.00 |" in lines[2] and "9 / 10 | 90.0% |" in lines[2]

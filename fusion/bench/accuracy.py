@@ -14,15 +14,11 @@ import numpy as np
 from fusion.bench.data import flight, world_map
 from fusion.config import Config, load_config
 from fusion.estimator.config import FalseFixes, FusionConfig
-from fusion.evaluation import EvaluationError, evaluate
 from fusion.metrics import pose_errors
-from fusion.pipeline.localize import (
-    FalseFixInjector,
-    fixes_evaluation,
-    fused_trajectory,
-    make_estimator,
-)
+from fusion.pipeline.localize import make_estimator
+from fusion.pipeline.metrics import Evaluation, trajectory, trajectory_evaluation
 from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
+from fusion.pipeline.step import FalseFixInjector
 from fusion.synthetic import synthetic_run
 from semantic.detect import NoisyDetector
 from semantic.io import Trajectory
@@ -38,23 +34,17 @@ DETECTOR_NOISE = (  # miss rate, false positives per frame, corner jitter (fract
 RECOVERY_ERROR = 0.25  # m: "recovered" after a kidnap once the error stays below this
 
 
-def _scores(evaluation: dict | None) -> dict:
+def _scores(evaluation: Evaluation | None) -> dict:
     """The figures a table shows, from an evaluation (None where there is nothing to score)."""
-    if not evaluation or "ate" not in evaluation:
+    if evaluation is None or evaluation.ate is None or evaluation.recall is None:
         return {"ate_m": None, "ate_deg": None, "rpe_m": None, "rpe_deg": None, "recall": None}
-    rpe = evaluation.get("rpe") or {}
+    rpe, recall = evaluation.rpe, evaluation.recall
     return {
-        "ate_m": evaluation["ate"]["position_m"]["rmse"],
-        "ate_deg": evaluation["ate"]["rotation_deg"]["rmse"],
-        "rpe_m": (rpe.get("translation_m") or {}).get("rmse"),
-        "rpe_deg": (rpe.get("rotation_deg") or {}).get("rmse"),
-        "recall": dict(
-            zip(
-                (f"{x:g}" for x in evaluation["recall"]["thresholds_m"]),
-                evaluation["recall"]["fractions"],
-                strict=True,
-            )
-        ),
+        "ate_m": evaluation.ate.position_m.rmse,
+        "ate_deg": evaluation.ate.rotation_deg.rmse,
+        "rpe_m": rpe.translation_m.rmse if rpe is not None else None,
+        "rpe_deg": rpe.rotation_deg.rmse if rpe is not None else None,
+        "recall": dict(zip((f"{x:g}" for x in recall.thresholds_m), recall.fractions, strict=True)),
     }
 
 
@@ -64,11 +54,12 @@ def semantic_scores(fp: FrontendPass, false_fixes: FalseFixes | None = None) -> 
     if false_fixes is not None and false_fixes.rate:
         inject = FalseFixInjector(false_fixes)
         results = [inject(r) if r.localized else r for r in results]
-    sem = fp.semantic_metrics.get("semantic", {})
-    out = _scores(fixes_evaluation(results, fp.groundtruth))
+    sem = fp.semantic_metrics.semantic
+    fixes = trajectory([(r.timestamp, r.T_world_camera) for r in results if r.localized])
+    out = _scores(trajectory_evaluation(fixes, fp.groundtruth))
     out.update(
-        localized=sem.get("localized_fraction"),
-        wrong_fix_rate=sem.get("wrong_fix_fraction"),
+        localized=sem.localized_fraction if sem is not None else None,
+        wrong_fix_rate=sem.wrong_fix_fraction if sem is not None else None,
     )
     return out
 
@@ -76,13 +67,14 @@ def semantic_scores(fp: FrontendPass, false_fixes: FalseFixes | None = None) -> 
 def fused_scores(fp: FrontendPass, fusion: FusionConfig) -> dict[str, dict]:
     """iSAM2 online and smoothed (or the EKF) over the pass, keyed by estimator name."""
     run = replay(fp, fusion)
-    frames = max(run.metrics["frames"], 1)
-    online = _scores(run.metrics["evaluation"])
-    online["with_estimate"] = run.metrics.get("frames_with_estimate", 0) / frames
-    online["update_ms"] = run.metrics.get("update_ms")
+    fused = run.metrics.fused
+    assert fused is not None  # a replay always runs an estimator
+    online = _scores(run.metrics.evaluation)
+    online["with_estimate"] = (fused.frames_with_estimate or 0) / max(fused.frames, 1)
+    online["update_ms"] = fused.update_ms.model_dump() if fused.update_ms is not None else None
     if fusion.estimator == "ekf":
         return {"ekf": online}
-    smoothed = _scores(run.metrics["smoothed_evaluation"])
+    smoothed = _scores(run.metrics.smoothed_evaluation)
     smoothed["with_estimate"] = online["with_estimate"]
     return {"isam2": online, "isam2_smoothed": smoothed}
 
@@ -156,11 +148,13 @@ def long_run(duration: float, seed: int = 7) -> dict:
     truth = Trajectory(np.array([f.timestamp for f in data.inputs]), data.truth)
     for name in ("isam2", "ekf"):
         est = make_estimator(Config(fusion=FusionConfig(estimator=name)), data.calibration)
-        traj = fused_trajectory([est.process(frame) for frame in data.inputs])
-        try:
-            ev = evaluate(traj, truth)
-        except EvaluationError as exc:
-            out[name] = {"error": str(exc)}
+        estimates = [est.process(frame) for frame in data.inputs]
+        traj = trajectory(
+            [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
+        )
+        ev = trajectory_evaluation(traj, truth)
+        if ev is None or ev.ate is None:
+            out[name] = {"error": ev.error if ev is not None else "too few poses"}
             continue
         T_gt, _ = truth.interpolate(traj.t, 0.05)
         err = np.linalg.norm(traj.poses[:, :3, 3] - T_gt[:, :3, 3], axis=1)
@@ -263,7 +257,7 @@ def scenarios(work: Path, office: Path, fp: FrontendPass, duration: float, quick
         t_kid = kid_fp.inputs[0].timestamp + kidnap_at
         kidnap[name] = {
             "recovery_s": kidnap_recovery(run, kid_fp.groundtruth, t_kid),
-            "events": run.metrics["events"][:6],
+            "events": run.metrics.fused.events[:6],
         }
     return {
         "aggressive": aggressive,
@@ -294,5 +288,5 @@ def site_with_known_start(work: Path, quick: bool) -> dict:
             sd = float(np.sqrt(np.trace(e.covariance[3:, 3:])))
             err = float(np.linalg.norm(e.T_world_camera[:3, 3] - gt[k][:3, 3]))
             rows.append((e.timestamp - fp.inputs[0].timestamp, e.status.value, err, sd))
-        out[name] = {"status": run.metrics["status"], "samples": rows}
+        out[name] = {"status": run.metrics.fused.status, "samples": rows}
     return out

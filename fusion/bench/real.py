@@ -12,6 +12,7 @@ import numpy as np
 from fusion.config import load_config
 from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
+from fusion.pipeline.metrics import RunMetrics
 from semantic.io.textfile import read_table
 
 CABINET = "tum_fr3_cabinet_kf"
@@ -94,49 +95,51 @@ def cabinet(shared_data: Path, work: Path) -> dict:
         "landmarks": smap.classes.tolist(),
         "frames": summary.frames,
         "localized": summary.localized,
-        "not_localized_reasons": summary.metrics["not_localized_reasons"],
+        "not_localized_reasons": summary.metrics.not_localized_reasons,
         "note": "the slice shows one object per frame; the method needs three",
     }
 
 
-def _frontend_figures(metrics: dict) -> dict:
-    sem = metrics.get("semantic", {})
+def _frontend_figures(metrics: RunMetrics) -> dict:
+    sem = metrics.semantic
+    loop = metrics.frame_loop
     return {
-        "frames": metrics["frames"],
-        "localized": sem.get("localized_fraction", 0.0),
-        "wrong": sem.get("wrong_fix_fraction_of_frames"),
-        "median_m": sem.get("position_median_m"),
-        "median_deg": sem.get("rotation_median_deg"),
-        "rmse_m": sem.get("position_rmse_m"),
-        "rmse_deg": sem.get("rotation_rmse_deg"),
-        "not_localized_reasons": metrics["not_localized_reasons"],
-        "stages_ms": {k: v["median"] for k, v in metrics["timing_ms"].items()},
-        "frames_per_second": metrics["frame_loop"]["frames_per_second"],
+        "frames": metrics.frames,
+        "localized": sem.localized_fraction if sem is not None else 0.0,
+        "wrong": sem.wrong_fix_fraction_of_frames if sem is not None else None,
+        "median_m": sem.position_median_m if sem is not None else None,
+        "median_deg": sem.rotation_median_deg if sem is not None else None,
+        "rmse_m": sem.position_rmse_m if sem is not None else None,
+        "rmse_deg": sem.rotation_rmse_deg if sem is not None else None,
+        "not_localized_reasons": metrics.not_localized_reasons,
+        "stages_ms": {k: v.median for k, v in metrics.timing_ms.items()},
+        "frames_per_second": loop.frames_per_second if loop is not None else None,
     }
 
 
-def _fused_figures(metrics: dict) -> dict:
-    fused = metrics["fused"]
-    ate = (metrics.get("evaluation") or {}).get("ate", {})
-    status = fused["status"]
-    after_init = fused["frames"] - status.get("not_initialised", 0)
+def _fused_figures(metrics: RunMetrics) -> dict:
+    fused = metrics.fused
+    assert fused is not None  # a fused run's
+    ate = metrics.evaluation.ate if metrics.evaluation is not None else None
+    after_init = fused.frames - fused.status.get("not_initialised", 0)
+    loop = metrics.frame_loop
     out = {
-        "coverage": fused.get("frames_with_estimate", 0) / max(fused["frames"], 1),
-        "estimate_after_init": fused.get("frames_with_estimate", 0) == after_init,
-        "ate_m": ate.get("position_m", {}).get("rmse"),
-        "median_m": ate.get("position_m", {}).get("median"),
-        "rotation_deg": ate.get("rotation_deg", {}).get("rmse"),
-        "rotation_median_deg": ate.get("rotation_deg", {}).get("median"),
-        "status": status,
-        "fixes_rejected": fused["fixes_rejected"],
-        "update_ms": fused.get("update_ms", {}).get("median"),
-        "frames_per_second": metrics["frame_loop"]["frames_per_second"],
+        "coverage": (fused.frames_with_estimate or 0) / max(fused.frames, 1),
+        "estimate_after_init": fused.frames_with_estimate == after_init,
+        "ate_m": ate.position_m.rmse if ate is not None else None,
+        "median_m": ate.position_m.median if ate is not None else None,
+        "rotation_deg": ate.rotation_deg.rmse if ate is not None else None,
+        "rotation_median_deg": ate.rotation_deg.median if ate is not None else None,
+        "status": fused.status,
+        "fixes_rejected": fused.fixes_rejected,
+        "update_ms": fused.update_ms.median if fused.update_ms is not None else None,
+        "frames_per_second": loop.frames_per_second if loop is not None else None,
     }
-    smoothed = (metrics.get("smoothed_evaluation") or {}).get("ate")
-    if smoothed:
-        out["smoothed_ate_m"] = smoothed["position_m"]["rmse"]
-        out["smoothed_median_m"] = smoothed["position_m"]["median"]
-        out["smoothed_rotation_deg"] = smoothed["rotation_deg"]["rmse"]
+    smoothed = metrics.smoothed_evaluation.ate if metrics.smoothed_evaluation else None
+    if smoothed is not None:
+        out["smoothed_ate_m"] = smoothed.position_m.rmse
+        out["smoothed_median_m"] = smoothed.position_m.median
+        out["smoothed_rotation_deg"] = smoothed.rotation_deg.rmse
     return out
 
 

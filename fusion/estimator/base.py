@@ -54,6 +54,13 @@ class Estimate:
 class Estimator(Protocol):
     """Fed one FrameInput per camera frame, in time order."""
 
+    odometry_rejected: int  # odometry steps beyond the gate so far
+
     def __init__(self, calibration: Calibration, config: object) -> None: ...
 
     def process(self, frame: FrameInput) -> Estimate: ...
+
+    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Times (N,) and camera poses (N, 4, 4) of every estimated frame as revised by later
+        data (a smoother's), or None (a filter revises nothing)."""
+        ...

@@ -4,36 +4,31 @@ The fusion settings do not change what the front-end sees, so a sequence's fixes
 once (:func:`frontend_pass`) and every estimator configuration is replayed over them
 (:func:`replay`) in a fraction of the time of a full run. The front-end runs without the
 estimator's predicted pose, as in ``semfuse run --mode semantic``; a live fused run may match a
-few more frames because the prediction narrows the candidates.
+few more frames because the prediction narrows the candidates. Both are the per-frame step of
+:mod:`fusion.pipeline.step`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import rerun as rr
 from tqdm import tqdm
 
 from fusion.config import Config
 from fusion.estimator.base import Estimate, FrameInput
 from fusion.estimator.config import FusionConfig
-from fusion.estimator.gating import known_start
+from fusion.pipeline import step as per_frame
 from fusion.pipeline.detectors import detector_for
-from fusion.pipeline.localize import (
-    FalseFixInjector,
-    accepted_odometry,
-    estimates_evaluation,
-    fused_metrics,
-    fused_trajectory,
-    make_estimator,
-    semantic_metrics,
-    smoothed_output,
-    start_frame,
-)
+from fusion.pipeline.localize import make_estimator
+from fusion.pipeline.metrics import RunMetrics, output_trajectory, run_metrics, smoothed_output
+from fusion.pipeline.observers import Recording
+from fusion.pipeline.step import FrameStep, Fusion
 from semantic.detect import Detector
-from semantic.frontend import FrontEnd
+from semantic.frontend import FrontEnd, FrontendOutput
 from semantic.io import SequenceReader, Trajectory
 from semantic.io.prefetch import prefetched
 from semantic.measurement import FrameResult
@@ -43,32 +38,45 @@ from semantic.types import Calibration
 
 @dataclass
 class FrontendPass:
-    """A sequence's sensor data and front-end fixes, frame by frame (held in memory)."""
+    """A sequence's sensor data and front-end output, frame by frame (held in memory)."""
 
     name: str
     calibration: Calibration
     inputs: list[FrameInput]  # fix: the front-end's fix (None where not localized)
-    results: list[FrameResult]
+    outputs: list[FrontendOutput]
     groundtruth: Trajectory | None
     groundtruth_at_frames: tuple[np.ndarray, np.ndarray] | None  # (N, 4, 4) poses, (N,) valid
 
     @property
-    def semantic_metrics(self) -> dict:
-        return semantic_metrics(self.results, self.groundtruth_at_frames)
+    def results(self) -> list[FrameResult]:
+        return [o.result for o in self.outputs]
+
+    @property
+    def semantic_metrics(self) -> RunMetrics:
+        """The front-end's figures on their own (as a semantic-only run's)."""
+        steps = [
+            FrameStep(k, None, o, i, i, None)
+            for k, (i, o) in enumerate(zip(self.inputs, self.outputs, strict=True))
+        ]
+        return run_metrics(steps, self.groundtruth, self.groundtruth_at_frames, None)
 
 
 @dataclass
 class Replay:
     """One estimator configuration over a front-end pass."""
 
-    estimates: list[Estimate]
-    metrics: dict  # fused_metrics plus "evaluation" (ATE, RPE, recall; None without truth)
+    steps: list[FrameStep]
+    metrics: RunMetrics  # the fused figures and "evaluation" (None without ground truth)
     injected: list[float]  # times of the false fixes put in place of real ones
     smoothed: Trajectory | None  # iSAM2's revised past poses (None: a filter)
 
     @property
+    def estimates(self) -> list[Estimate]:
+        return [s.estimate for s in self.steps if s.estimate is not None]
+
+    @property
     def trajectory(self) -> Trajectory:
-        return fused_trajectory(self.estimates)
+        return output_trajectory(self.steps)
 
 
 def frontend_pass(
@@ -87,48 +95,60 @@ def frontend_pass(
     if wrap_detector is not None:
         detector = wrap_detector(detector, sequence)
     frontend = FrontEnd(SemanticMap.load(map_path), sequence.calibration, cfg.frontend, detector)
-    inputs, results = [], []
-    for detected in tqdm(
-        prefetched(map(frontend.detect, sequence)),
-        total=len(sequence),
-        desc="front-end",
-        unit="frame",
-        disable=not progress,
-    ):
-        frame = detected.frame
-        output = frontend.process(detected)
-        result = output.result
-        results.append(result)
-        fix = result if result.localized else None
-        odometry = accepted_odometry(output.odometry)
-        inputs.append(
-            FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, False, odometry)
+    steps = list(
+        tqdm(
+            per_frame.track(
+                prefetched(map(frontend.detect, sequence)),
+                frontend,
+                Fusion(None, cfg.fusion, None),
+            ),
+            total=len(sequence),
+            desc="front-end",
+            unit="frame",
+            disable=not progress,
         )
+    )
     return FrontendPass(
         sequence.name,
         sequence.calibration,
-        inputs,
-        results,
+        [s.sensors for s in steps],
+        [s.output for s in steps],
         sequence.groundtruth,
         sequence.groundtruth_at_frames,
     )
 
 
-def replay(run: FrontendPass, fusion: FusionConfig) -> Replay:
+def replay(
+    run: FrontendPass, fusion: FusionConfig, observers: Sequence[per_frame.Observer] = ()
+) -> Replay:
     """Run the configured estimator over the pass's inputs (false fixes injected if set)."""
     estimator = make_estimator(Config(fusion=fusion), run.calibration)
-    injector = FalseFixInjector(fusion.false_fixes) if fusion.false_fixes.rate else None
-    start = start_frame(fusion.init, run.groundtruth_at_frames)
-    estimates = []
-    for k, frame in enumerate(run.inputs):
-        if start is not None and k == start[0]:
-            fix = known_start(frame.timestamp, start[1], fusion.init)
-            frame = replace(frame, fix=fix, start=True)
-        elif frame.fix is not None and injector is not None:
-            frame = replace(frame, fix=injector(frame.fix))
-        estimates.append(estimator.process(frame))
-    metrics = fused_metrics(estimates, run.groundtruth_at_frames)
-    metrics["evaluation"] = estimates_evaluation(estimates, run.groundtruth)
-    smoothed, metrics["smoothed_evaluation"] = smoothed_output(estimator, run.groundtruth)
-    injected = injector.injected if injector is not None else []
-    return Replay(estimates, metrics, injected, smoothed)
+    step = Fusion(estimator, fusion, run.groundtruth_at_frames)
+    steps = per_frame.replay(run.inputs, run.outputs, step, observers)
+    smoothed, smoothed_eval = smoothed_output(estimator, run.groundtruth)
+    injected = step.injector.injected if step.injector is not None else []
+    metrics = run_metrics(
+        steps,
+        run.groundtruth,
+        run.groundtruth_at_frames,
+        estimator,
+        smoothed_eval,
+        len(injected) if step.injector is not None else None,
+    )
+    return Replay(steps, metrics, injected, smoothed)
+
+
+def record_replay(
+    run: FrontendPass, result: Replay, smap: SemanticMap | None, name: str
+) -> rr.RecordingStream:
+    """An in-memory recording of one estimator replay over a front-end pass: the map, the
+    ground truth, the fused trajectory by status with its uncertainty, the fixes accepted and
+    rejected, and the metric series (no camera images: a pass keeps none). Show it inline
+    with ``stream.notebook_show()`` or write it with ``stream.save(path)``."""
+    camera = run.calibration.camera
+    with Recording(
+        None, name, camera, smap, run.groundtruth, run.groundtruth_at_frames, camera_view=False
+    ) as recording:
+        for step in result.steps:
+            recording.on_step(step)
+    return recording.stream

@@ -14,9 +14,11 @@ from types import TracebackType
 from typing import TextIO
 
 import numpy as np
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from fusion.estimator.base import Estimate
+from fusion.pipeline.metrics import RunMetrics
+from fusion.pipeline.step import FrameStep
 from semantic.config import dump_yaml, read_yaml
 from semantic.errors import InputError
 from semantic.geometry import poses_from_tum, poses_to_tum
@@ -118,6 +120,16 @@ class ResultWriter:
         )
         self._estimates.flush()
 
+    def on_step(self, step: FrameStep) -> None:
+        """A step as observer: its estimate, its fix (as the estimator judged it: an injected
+        false one in place of the front-end's) and the run's output pose of the frame."""
+        if step.estimate is not None:
+            self.estimate(step.estimate)
+        fed = step.fed.fix if step.fed.fix is not None and not step.fed.start else None
+        self.measurement(fed if fed is not None else step.result, step.accepted)
+        if step.pose is not None:
+            self.pose(step.timestamp, step.pose)
+
     def metrics(self, values: dict) -> None:
         path = self.folder / "metrics.json"
         path.write_text(json.dumps(values, indent=2, sort_keys=True) + "\n", encoding="utf-8")
@@ -171,7 +183,7 @@ class RunResult:
     trajectory: Trajectory
     fixes: FixTrack
     fused: FusedTrack | None  # None: a semantic-only run
-    metrics: dict
+    metrics: RunMetrics
     config: dict
 
 
@@ -222,6 +234,12 @@ def read_result(folder: Path) -> RunResult:
         raise InputError(metrics_path, "file not found") from None
     except json.JSONDecodeError as exc:
         raise InputError(metrics_path, f"not JSON ({exc.msg})", exc.lineno) from None
+    try:
+        metrics = RunMetrics.from_json(metrics)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise InputError(metrics_path, f"not a run's metrics ({where}: {first['msg']})") from None
     estimates = folder / "estimates.txt"
     return RunResult(
         folder,

@@ -34,8 +34,11 @@ def _timed_run(flight: Path, map_path: Path, overrides: list[str], results: Path
         "wall_s": wall,
         "fps": summary.frames / wall,
         "record": cfg.output.record,
-        "not_localized_reasons": summary.metrics.get("not_localized_reasons", {}),
-        "timing_ms": summary.metrics.get("timing_ms", {}),  # the run's own front-end stages
+        "not_localized_reasons": summary.metrics.not_localized_reasons,
+        # the run's own front-end stages
+        "timing_ms": {
+            k: v.model_dump(exclude_none=True) for k, v in summary.metrics.timing_ms.items()
+        },
     }
 
 

@@ -4,23 +4,23 @@ the estimators' updates and logging), and FastestDet on the real TUM frames."""
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 
 from fusion.bench.speed.common import DESK, MB, shared_paths, summary_ms
 from fusion.config import Config, load_config
-from fusion.estimator.base import FrameInput
 from fusion.estimator.config import FusionConfig
-from fusion.estimator.gating import known_start
 from fusion.pipeline.detectors import detector_for
-from fusion.pipeline.localize import accepted_odometry, make_estimator, record_frame, start_frame
+from fusion.pipeline.localize import make_estimator
+from fusion.pipeline.observers import Recording
 from fusion.pipeline.replay import FrontendPass, replay
-from fusion.recording import RunRecorder
+from fusion.pipeline.step import FrameStep, Fusion, Observer, track
 from semantic.detect import create_detector
-from semantic.frontend import FrontEnd
+from semantic.frontend import Detected, FrontEnd
 from semantic.semantic_map import SemanticMap
+from semantic.types import Frame
 
 FRONTEND_STAGES = ("lift", "describe", "graph", "match", "pose", "icp")  # StageTimer names
 STAGES = (
@@ -75,74 +75,93 @@ def fastestdet_timing(shared: Path | None, repeats: int = 5) -> dict:
     }
 
 
+class _StageLog:
+    """Observer: each step's detector, front-end stage and odometry times."""
+
+    def __init__(self, log: dict[str, list[float]]) -> None:
+        self.log = log
+
+    def on_step(self, step: FrameStep) -> None:
+        output, timings = step.output, step.result.timings
+        self.log["detector_replay"].append(output.detector_seconds)
+        for stage, seconds in timings.items():
+            self.log.setdefault(stage, []).append(seconds)
+        if output.odometry is not None:
+            self.log.setdefault("odometry", []).append(output.odometry.seconds)
+        self.log["frontend_total"].append(sum(timings.values()))
+
+
+class _Timed:
+    """Observer: another observer's time per step, into ``log[name]``."""
+
+    def __init__(self, observer: Observer, log: dict[str, list[float]], name: str) -> None:
+        self.observer, self.log, self.name = observer, log, name
+
+    def on_step(self, step: FrameStep) -> None:
+        started = time.perf_counter()
+        self.observer.on_step(step)
+        self.log[self.name].append(time.perf_counter() - started)
+
+
+def _timed_frames(
+    frames: Iterator[Frame], frontend: FrontEnd, log: dict[str, list[float]]
+) -> Iterator[Detected]:
+    """The sequence's frames, each read (timed as "decode") then detected, in this thread."""
+    while True:
+        started = time.perf_counter()
+        frame = next(frames, None)
+        if frame is None:
+            return
+        log["decode"].append(time.perf_counter() - started)
+        yield frontend.detect(frame)
+
+
 def _instrumented_pass(
     flight: Path, map_path: Path, cfg: Config, rrd: Path, log: dict[str, list[float]]
 ) -> tuple[FrontendPass, dict]:
-    """Run the flight frame by frame as ``run_sequence`` does (fused, iSAM2 prior gating the
-    matcher), timing reading, detection, the front-end's stages and the recorder's calls."""
+    """Run the flight frame by frame as ``run_sequence`` does (the per-frame step, iSAM2's
+    prediction gating the matcher), in one thread, timing reading, detection, the front-end's
+    stages and the recording."""
     sequence = cfg.reader.open(flight)
     smap = SemanticMap.load(map_path)
     detector = detector_for(sequence, cfg.frontend.detector)
     frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
-    estimator = make_estimator(cfg, sequence.calibration)
     gt = sequence.groundtruth_at_frames
-    start = start_frame(cfg.fusion.init, gt)
+    fusion = Fusion(make_estimator(cfg, sequence.calibration), cfg.fusion, gt)
     setup = time.perf_counter()
-    recorder = RunRecorder(
-        rrd, recording_name=f"{sequence.name} (speed)", image_every=cfg.output.image_every
+    recording = Recording(
+        rrd,
+        f"{sequence.name} (speed)",
+        sequence.calibration.camera,
+        smap,
+        sequence.groundtruth,
+        gt,
+        cfg.output.image_every,
     )
-    recorder.log_map(smap)
-    if sequence.groundtruth is not None:
-        recorder.log_groundtruth(sequence.groundtruth.t, sequence.groundtruth.poses)
     extra = {"logging_setup_ms": 1e3 * (time.perf_counter() - setup)}
-    inputs, results, prior = [], [], None
-    frames = iter(sequence)
+    observers = (_StageLog(log), _Timed(recording, log, "logging"))
     loop_start = time.perf_counter()
-    for _ in range(len(sequence)):
-        t0 = time.perf_counter()
-        frame = next(frames)
-        t1 = time.perf_counter()
-        output = frontend.process(frontend.detect(frame), prior)
-        detections, result = output.detections, output.result
-        log["decode"].append(t1 - t0)
-        log["detector_replay"].append(output.detector_seconds)
-        results.append(result)
-        for stage, seconds in result.timings.items():
-            log.setdefault(stage, []).append(seconds)
-        if output.odometry is not None:
-            log.setdefault("odometry", []).append(output.odometry.seconds)
-        log["frontend_total"].append(sum(result.timings.values()))
-        fix = result if result.localized else None
-        odometry = accepted_odometry(output.odometry)
-        inputs.append(
-            FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, False, odometry)
-        )
-        is_start = start is not None and frame.index == start[0]
-        if is_start:
-            fix = known_start(frame.timestamp, start[1], cfg.fusion.init)
-        estimate = estimator.process(replace(inputs[-1], fix=fix, start=is_start))
-        prior = estimate.T_world_camera
-        accepted = bool(estimate.fix_accepted)
-        t3 = time.perf_counter()
-        record_frame(
-            recorder, frame, detections, result, estimate, accepted, sequence.calibration, gt
-        )
-        log["logging"].append(time.perf_counter() - t3)
+    steps = list(track(_timed_frames(iter(sequence), frontend, log), frontend, fusion, observers))
     t4 = time.perf_counter()
     extra["loop_s"] = t4 - loop_start  # every frame's work, without set-up and metrics
-    recorder.close()
+    recording.close()
     extra["logging_close_ms"] = 1e3 * (time.perf_counter() - t4)
     extra["rrd_mb"] = rrd.stat().st_size / MB
     cam = sequence.calibration.camera
     extra.update(
         flight=sequence.name,
-        frames=len(results),
-        localized=int(sum(r.localized for r in results)),
+        frames=len(steps),
+        localized=int(sum(s.result.localized for s in steps)),
         image_size=[cam.width, cam.height],
         image_formats=[_image_format(flight / "rgb"), _image_format(flight / "depth")],
     )
     fp = FrontendPass(
-        sequence.name, sequence.calibration, inputs, results, sequence.groundtruth, gt
+        sequence.name,
+        sequence.calibration,
+        [s.sensors for s in steps],
+        [s.output for s in steps],
+        sequence.groundtruth,
+        gt,
     )
     return fp, extra
 
@@ -180,7 +199,7 @@ def stage_timing(
         "stages": {stage: stages[stage] for stage in order},
         "decode_what": "reading the next frame from the sequence (colour {} + depth {} "
         "decoded, IMU and rangefinder slices)".format(*extra["image_formats"]),
-        "logging_method": "the recorder calls of fusion.pipeline.localize.record_frame timed "
+        "logging_method": "the recording of each step (fusion.pipeline.observers.Recording) timed "
         "directly per frame (main-thread cost; rerun encodes and writes on its own thread, "
         "which the end-to-end run with recording includes)",
         "estimator_method": "Estimate.update_seconds, iSAM2 and EKF replayed over the same "

@@ -1,0 +1,263 @@
+"""A run's figures, built once from its steps, typed, and written as ``metrics.json``.
+
+The same :func:`run_metrics` serves a live run, a replay and the benchmarks; readers of a result
+folder get the same :class:`RunMetrics` back (:meth:`RunMetrics.from_json`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from fusion.estimator.base import Estimator
+from fusion.evaluation import EvaluationError, evaluate
+from fusion.metrics import fix_metrics, pose_errors
+from fusion.pipeline.step import FrameStep
+from semantic.io import Trajectory
+
+
+class _Record(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Stats(_Record):
+    rmse: float
+    mean: float
+    median: float
+    std: float
+    max: float
+
+
+class Ate(_Record):
+    poses: int
+    position_m: Stats
+    rotation_deg: Stats
+    alignment: list[list[float]] | None = None  # (4, 4) applied to the estimate first
+
+
+class Rpe(_Record):
+    delta_s: float
+    pairs: int
+    translation_m: Stats
+    rotation_deg: Stats
+
+
+class Recall(_Record):
+    frames: int
+    with_estimate: int
+    thresholds_m: list[float]
+    fractions: list[float]
+
+
+class Evaluation(_Record):
+    """:func:`fusion.evaluation.evaluate`'s figures; ``error`` alone when the trajectories
+    could not be compared."""
+
+    ate: Ate | None = None
+    rpe: Rpe | None = None
+    recall: Recall | None = None
+    matched: int | None = None
+    gt_frames: int | None = None
+    aligned: bool | None = None
+    error: str | None = None
+
+
+class FixQuality(_Record):
+    """The front-end's fixes against ground truth (:func:`fusion.metrics.fix_metrics`)."""
+
+    frames: int
+    localized: int
+    localized_fraction: float
+    position_median_m: float | None = None
+    position_rmse_m: float | None = None
+    rotation_median_deg: float | None = None
+    rotation_rmse_deg: float | None = None
+    wrong_fixes: int | None = None
+    wrong_fix_fraction: float | None = None
+    wrong_fix_fraction_of_frames: float | None = None
+    correct_position_rmse_m: float | None = None
+    correct_rotation_rmse_deg: float | None = None
+
+
+class Timing(_Record):
+    median: float
+    p95: float
+    max: float | None = None
+
+
+class FrameLoop(_Record):
+    seconds: float
+    frames_per_second: float | None
+
+
+class FusedQuality(_Record):
+    """The estimator's output: status counts, events, update time, errors against truth."""
+
+    frames: int
+    status: dict[str, int]
+    events: list[str]
+    update_ms: Timing | None = None
+    fixes_accepted: int
+    fixes_rejected: int
+    frames_with_estimate: int | None = None
+    frames_with_groundtruth: int | None = None
+    position_rmse_m: float | None = None
+    position_median_m: float | None = None
+    position_max_m: float | None = None
+    rotation_rmse_deg: float | None = None
+    false_fixes_injected: int | None = None
+
+
+class RunMetrics(_Record):
+    frames: int
+    localized: int
+    semantic: FixQuality | None = None  # with ground truth
+    timing_ms: dict[str, Timing]
+    not_localized_reasons: dict[str, int]
+    frame_loop: FrameLoop | None = None  # a live run's
+    evaluation: Evaluation | None = None
+    smoothed_evaluation: Evaluation | None = None
+    fused: FusedQuality | None = None  # with an estimator
+
+    def to_json(self) -> dict[str, Any]:
+        """The metrics.json content: absent figures left out, the evaluations null."""
+        out = self.model_dump(mode="json", exclude_none=True)
+        for key in ("evaluation", "smoothed_evaluation"):
+            out.setdefault(key, None)
+        return out
+
+    @classmethod
+    def from_json(cls, data: Any) -> RunMetrics:
+        return cls.model_validate(data)
+
+
+def trajectory(rows: Sequence[tuple[float, np.ndarray]]) -> Trajectory:
+    """A trajectory of (time, (4, 4) pose) rows."""
+    return Trajectory(
+        np.array([t for t, _ in rows]), np.array([T for _, T in rows]).reshape(-1, 4, 4)
+    )
+
+
+def output_trajectory(steps: Sequence[FrameStep]) -> Trajectory:
+    """The run's output: every estimated frame (fused), or every fix (semantic)."""
+    return trajectory([(s.timestamp, s.pose) for s in steps if s.pose is not None])
+
+
+def trajectory_evaluation(est: Trajectory, groundtruth: Trajectory | None) -> Evaluation | None:
+    """ATE, RPE(1 s) and recall of an estimated trajectory against the ground truth."""
+    if groundtruth is None or len(est) < 2:
+        return None
+    try:
+        return Evaluation.model_validate(evaluate(est, groundtruth))
+    except EvaluationError as exc:
+        return Evaluation(error=str(exc))
+
+
+def smoothed_output(
+    estimator: Estimator | None, groundtruth: Trajectory | None
+) -> tuple[Trajectory | None, Evaluation | None]:
+    """The smoothed trajectory of an estimator that revises past poses (iSAM2; None for a
+    filter), and its evaluation."""
+    smoothed = estimator.smoothed_trajectory() if estimator is not None else None
+    if smoothed is None:
+        return None, None
+    traj = Trajectory(*smoothed)
+    return traj, trajectory_evaluation(traj, groundtruth)
+
+
+def _timing(seconds: Sequence[float], with_max: bool = False) -> Timing:
+    ms = 1e3 * np.asarray(seconds, dtype=np.float64)
+    return Timing(
+        median=float(np.median(ms)),
+        p95=float(np.percentile(ms, 95)),
+        max=float(ms.max()) if with_max else None,
+    )
+
+
+def _fix_quality(
+    steps: Sequence[FrameStep], gt: tuple[np.ndarray, np.ndarray] | None
+) -> FixQuality | None:
+    if gt is None or not steps:
+        return None
+    poses, valid = gt
+    idx = [s.index for s in steps if valid[s.index]]
+    fixes = [k for k in idx if steps[k].result.localized]
+    T_fix = np.array([steps[k].result.T_world_camera for k in fixes]).reshape(-1, 4, 4)
+    return FixQuality(**fix_metrics(T_fix, poses[fixes], len(idx)))
+
+
+def _stage_times(steps: Sequence[FrameStep]) -> dict[str, Timing]:
+    stages: dict[str, list[float]] = {}
+    for s in steps:
+        for stage, seconds in s.result.timings.items():
+            stages.setdefault(stage, []).append(seconds)
+    out = {stage: _timing(v) for stage, v in stages.items()}
+    if steps:
+        out["frontend_total"] = _timing([sum(s.result.timings.values()) for s in steps])
+    return out
+
+
+def _reasons(steps: Sequence[FrameStep]) -> dict[str, int]:
+    reasons: dict[str, int] = {}
+    for s in steps:
+        if not s.result.localized:
+            key = s.result.reason.split(" (")[0].split(":")[0]
+            reasons[key] = reasons.get(key, 0) + 1
+    return reasons
+
+
+def _fused_quality(
+    steps: Sequence[FrameStep], gt: tuple[np.ndarray, np.ndarray] | None, injected: int | None
+) -> FusedQuality:
+    estimates = [s.estimate for s in steps if s.estimate is not None]
+    status = [e.status.value for e in estimates]
+    accepted = [e.fix_accepted for e in estimates if e.fix_accepted is not None]
+    figures: dict[str, Any] = {
+        "frames": len(estimates),
+        "status": {s: status.count(s) for s in sorted(set(status))},
+        "events": [f"{e.timestamp:.3f} {e.event}" for e in estimates if e.event],
+        "update_ms": _timing([e.update_seconds for e in estimates], True) if estimates else None,
+        "fixes_accepted": int(sum(accepted)),
+        "fixes_rejected": int(len(accepted) - sum(accepted)),
+        "false_fixes_injected": injected,
+    }
+    if gt is not None:
+        poses, valid = gt
+        idx = [s.index for s in steps if valid[s.index] and s.pose is not None]
+        figures["frames_with_estimate"] = len(idx)
+        figures["frames_with_groundtruth"] = int(valid.sum())
+        if idx:
+            pos, rot = pose_errors(np.array([steps[k].pose for k in idx]), poses[idx])
+            figures.update(
+                position_rmse_m=float(np.sqrt(np.mean(pos**2))),
+                position_median_m=float(np.median(pos)),
+                position_max_m=float(pos.max()),
+                rotation_rmse_deg=float(np.sqrt(np.mean(rot**2))),
+            )
+    return FusedQuality(**figures)
+
+
+def run_metrics(
+    steps: Sequence[FrameStep],
+    groundtruth: Trajectory | None,
+    groundtruth_at_frames: tuple[np.ndarray, np.ndarray] | None,
+    estimator: Estimator | None,
+    smoothed_evaluation: Evaluation | None = None,
+    injected: int | None = None,
+    frame_loop: FrameLoop | None = None,
+) -> RunMetrics:
+    """Every figure of a run from its steps, in frame order (index k is frame k)."""
+    return RunMetrics(
+        frames=len(steps),
+        localized=sum(s.result.localized for s in steps),
+        semantic=_fix_quality(steps, groundtruth_at_frames),
+        timing_ms=_stage_times(steps),
+        not_localized_reasons=_reasons(steps),
+        frame_loop=frame_loop,
+        evaluation=trajectory_evaluation(output_trajectory(steps), groundtruth),
+        smoothed_evaluation=smoothed_evaluation,
+        fused=_fused_quality(steps, groundtruth_at_frames, injected) if estimator else None,
+    )
