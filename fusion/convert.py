@@ -35,7 +35,7 @@ def write_sequence(sequence: SequenceReader, folder: Path) -> Path:
     with SequenceWriter(folder, cal, FrameEncoder(cal.camera.depth_scale, "png")) as out:
         for frame in sequence:
             out.add_frame(
-                frame.timestamp, frame.color, frame.depth, frame.detections, frame.T_world_camera
+                frame.timestamp, frame.color, frame.depth, frame.detections, frame.groundtruth
             )
         if sequence.detections is not None:
             out.ensure_lists(("detections.txt",))

@@ -160,4 +160,5 @@ class Frame:
     imu: ImuSamples | None = None
     accel: AccelSamples | None = None
     ranges: RangeSamples | None = None
-    T_world_camera: np.ndarray | None = None  # (4, 4) ground truth at the frame time, if known
+    # (4, 4) the true T_world_camera at the frame time, if known (estimates are not kept here)
+    groundtruth: np.ndarray | None = None

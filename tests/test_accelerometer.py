@@ -47,8 +47,8 @@ def rpy_pairs(tum_rpy: Path) -> UpPairs:
     rows = []
     previous = None
     for frame in open_sequence(tum_rpy):
-        if previous is not None and frame.T_world_camera is not None and len(frame.accel):
-            up = frame.T_world_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        if previous is not None and frame.groundtruth is not None and len(frame.accel):
+            up = frame.groundtruth[:3, :3].T @ np.array([0.0, 0.0, 1.0])
             rows.append((previous, frame.timestamp, frame.accel.accel.mean(axis=0), up))
         previous = frame.timestamp
     since, t, f, up = zip(*rows, strict=True)

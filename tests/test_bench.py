@@ -88,6 +88,7 @@ def test_noisy_detector_rates():
     assert np.std(shifts) == pytest.approx(0.05, abs=0.01)
 
 
+@pytest.mark.slow
 def test_semantic_scores_with_false_fixes(office):
     fp = frontend_pass(office.flight, office.map, load_config())
     clean = semantic_scores(fp)

@@ -148,13 +148,13 @@ def test_converges_on_real_tum_frames(tum_desk: Path):
     residual = ResidualModel(seq.calibration.depth_noise, target=0.01)
     for a in (0, 3, 7):
         fa, fb = seq.frame(a), seq.frame(a + 1)
-        assert fa.T_world_camera is not None and fb.T_world_camera is not None
-        target = make_target(world_cloud(fa.depth, fa.T_world_camera, cam), cfg)
+        assert fa.groundtruth is not None and fb.groundtruth is not None
+        target = make_target(world_cloud(fa.depth, fa.groundtruth, cam), cfg)
         source = depth_to_cloud(fb.depth, cam, cfg.pixel_stride, cfg.max_depth)
-        from_truth = refine(source, target, fb.T_world_camera, residual, cfg)
+        from_truth = refine(source, target, fb.groundtruth, residual, cfg)
         for dT in PERTURBATIONS:
-            res = refine(source, target, fb.T_world_camera @ dT, residual, cfg)
-            dt, dr = pose_error(res.T, fb.T_world_camera)
+            res = refine(source, target, fb.groundtruth @ dT, residual, cfg)
+            dt, dr = pose_error(res.T, fb.groundtruth)
             assert res.accepted, res.reason
             assert dt < 0.03 and dr < 1.5
             # The same optimum from 5 cm / 3 deg away as from the truth.

@@ -235,7 +235,7 @@ def test_round_trip_poses_detections_calibration(synthetic: Synthetic) -> None:
     assert gt_valid.all()  # frames 0.25 s apart > 0.1 s max gap: only exact times are valid
     for k, f in enumerate(seq):
         # written with 9 decimals: translation to 5e-10, quaternion components to 5e-10
-        T = f.T_world_camera
+        T = f.groundtruth
         assert T is not None
         np.testing.assert_allclose(T[:3, 3], synthetic.poses[k][:3, 3], rtol=0, atol=1e-9)
         R_err = T[:3, :3].T @ synthetic.poses[k][:3, :3]
@@ -296,7 +296,7 @@ def test_sequence_without_optional_files(synthetic: Synthetic) -> None:
     assert seq.groundtruth_at_frames is None
     f = next(iter(seq))
     assert f.imu is None and f.accel is None and f.ranges is None
-    assert f.detections is None and f.T_world_camera is None
+    assert f.detections is None and f.groundtruth is None
 
 
 def test_empty_lists_read_as_no_samples(tmp_path: Path) -> None:
@@ -308,7 +308,7 @@ def test_empty_lists_read_as_no_samples(tmp_path: Path) -> None:
         writer.add_frame(5.0, rng.integers(0, 255, (H, W, 3), np.uint8), np.ones((H, W)))
     seq = open_sequence(tmp_path / "seq")
     f = next(iter(seq))
-    assert f.detections == [] and f.T_world_camera is None
+    assert f.detections == [] and f.groundtruth is None
     assert len(f.imu) == 0 and f.imu.gyro.shape == (0, 3) and len(f.ranges) == 0
     assert len(seq.groundtruth) == 0 and not seq.groundtruth_at_frames[1].any()
 
@@ -386,10 +386,10 @@ def test_desk_groundtruth_interpolated_like_manual_slerp(tum_desk: Path) -> None
         u = (f.timestamp - t0) / (t1 - t0)
         position = (1 - u) * values[k, :3] + u * values[k + 1, :3]
         R = quat_to_matrix(slerp(values[k, 3:], values[k + 1, 3:], u))
-        assert f.T_world_camera is not None
-        np.testing.assert_allclose(f.T_world_camera[:3, 3], position, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(f.T_world_camera[:3, :3], R, rtol=0, atol=1e-6)
-        np.testing.assert_array_equal(f.T_world_camera[3], [0, 0, 0, 1])
+        assert f.groundtruth is not None
+        np.testing.assert_allclose(f.groundtruth[:3, 3], position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(f.groundtruth[:3, :3], R, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(f.groundtruth[3], [0, 0, 0, 1])
 
 
 def test_cabinet_detections_and_keyframe_groundtruth(tum_cabinet: Path) -> None:
@@ -414,9 +414,9 @@ def test_cabinet_detections_and_keyframe_groundtruth(tum_cabinet: Path) -> None:
         n_boxes += len(f.detections)
         # keyframes are ~0.67 s apart, more than the 0.1 s gap: exact times still count
         row = gt[f.timestamp]
-        assert f.T_world_camera is not None
-        np.testing.assert_allclose(f.T_world_camera[:3, 3], row[:3], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(f.T_world_camera[:3, :3], quat_to_matrix(row[3:]), atol=1e-9)
+        assert f.groundtruth is not None
+        np.testing.assert_allclose(f.groundtruth[:3, 3], row[:3], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f.groundtruth[:3, :3], quat_to_matrix(row[3:]), atol=1e-9)
     assert n_boxes == sum(len(v) for v in dets.values()) > 0
     # between keyframes the gap is too large: not interpolated
     mid = (seq.timestamps[:-1] + seq.timestamps[1:]) / 2

@@ -213,7 +213,7 @@ def test_real_cabinet_depth_is_plausible(tum_cabinet: Path):
     for frame in seq:
         for o in lift_detections(frame.detections or [], frame.depth, camera):
             assert 0.9 <= o.position[2] <= 4.0
-            T = frame.T_world_camera
+            T = frame.groundtruth
             world.append(T[:3, :3] @ o.position + T[:3, 3])
     world = np.array(world)
     assert len(world) > 40

@@ -103,7 +103,7 @@ def _same_frame(a: Frame, b: Frame, depth_atol: float, color_exact: bool) -> Non
     np.testing.assert_array_equal(a.imu.accel, b.imu.accel)
     np.testing.assert_array_equal(a.ranges.t, b.ranges.t)
     np.testing.assert_allclose(a.ranges.range, b.ranges.range, atol=1e-6)
-    np.testing.assert_allclose(a.T_world_camera, b.T_world_camera, atol=1e-8)
+    np.testing.assert_allclose(a.groundtruth, b.groundtruth, atol=1e-8)
     assert [d.class_name for d in a.detections] == [d.class_name for d in b.detections]
     assert [d.score for d in a.detections] == [d.score for d in b.detections]
     for da, db in zip(a.detections, b.detections, strict=True):
@@ -265,6 +265,7 @@ def test_cli_info_convert_export(plain_bag: Path, source: TumSequence, tmp_path:
     assert result.exit_code == 2 and "sqlite3, mcap" in result.output
 
 
+@pytest.mark.slow
 def test_run_on_a_bag_then_export_the_result(office: Office, tmp_path: Path):
     source = TumSequence(office.flight)
     bag = write_sequence_bag(source, tmp_path / "office_bag", "mcap")

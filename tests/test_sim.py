@@ -227,11 +227,11 @@ def test_simulation_is_deterministic_and_readable(tmp_path: Path):
     seq = open_sequence(tmp_path / "a")
     frames = list(seq)
     assert len(frames) == 11
-    assert all(f.T_world_camera is not None and f.imu is not None for f in frames)
+    assert all(f.groundtruth is not None and f.imu is not None for f in frames)
     assert sum(len(f.imu) for f in frames) == 201  # 200 Hz over 1 s, both ends
     assert frames[0].color.shape == (120, 160, 3)
     # Rangefinder at 50 Hz sees the floor about one altitude away.
-    altitude = np.array([f.T_world_camera[2, 3] for f in frames]).mean()
+    altitude = np.array([f.groundtruth[2, 3] for f in frames]).mean()
     ranges = np.concatenate([f.ranges.range for f in frames])
     assert len(ranges) > 40
     assert abs(np.median(ranges) - altitude) < 0.2

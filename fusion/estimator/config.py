@@ -171,7 +171,12 @@ class FusionConfig(StrictModel):
         0.5, gt=0, description="readings this far from prediction: unused (m)"
     )
     keyframe_interval: float = Field(0.1, gt=0, description="time between estimator states (s)")
-    lag: float = Field(3.0, gt=0, description="fixed-lag window of the smoother (s)")
+    restart_interval: float = Field(
+        3.0,
+        gt=0,
+        description="the graph restarts from its latest state's joint marginal this often, so "
+        "its cost stays bounded; past poses are revised within it (s)",
+    )
     initial_velocity_sigma: float = Field(
         0.5, gt=0, description="prior std of the first velocity (m/s)"
     )

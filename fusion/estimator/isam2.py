@@ -2,9 +2,10 @@
 bias) with preintegrated IMU factors, rangefinder factors, robust semantic pose priors and the
 front-end's frame-to-frame odometry as between-factors.
 
-Cost stays bounded: every ``lag`` seconds the graph is restarted from the joint marginal of
-its latest state (periodic marginalisation), so neither update time nor memory grows with the
-run. Any numerical failure restarts it around the last good state instead of ending the run.
+Cost stays bounded: every ``restart_interval`` seconds the graph is restarted from the joint
+marginal of its latest state (periodic marginalisation, not a fixed-lag window), so neither
+update time nor memory grows with the run. Any numerical failure restarts it around the last
+good state instead of ending the run.
 Each frame's pose is output at once; :meth:`Isam2Estimator.smoothed_trajectory` gives the same
 frames as revised by the later data of their window.
 """
@@ -491,7 +492,7 @@ class Isam2Estimator:
     def _marginalise_if_due(self) -> None:
         """Periodic marginalisation: bounded cost and memory."""
         j = self._kf.index
-        if (j - self._restart_index) * self.cfg.keyframe_interval < self.cfg.lag:
+        if (j - self._restart_index) * self.cfg.keyframe_interval < self.cfg.restart_interval:
             return
         keys = [X(j), V(j)] + ([B(j)] if self._pim is not None else [])
         marginal = self._isam.jointMarginalInformation(gtsam.KeyVector(keys))
@@ -593,8 +594,8 @@ class Isam2Estimator:
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """Times (N,) and camera poses (N, 4, 4) of every frame with an estimate, smoothed:
         each frame hangs off its keyframe as estimated at the end of the keyframe's window
-        (up to ``lag`` s of later data), so past poses gain from later fixes, as a filter's
-        cannot. Frames whose window failed keep their online pose."""
+        (up to ``restart_interval`` s of later data), so past poses gain from later fixes, as
+        a filter's cannot. Frames whose window failed keep their online pose."""
         self._harvest()
         t = np.array([link.t for link in self._links])
         poses = np.empty((len(self._links), 4, 4))

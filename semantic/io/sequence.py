@@ -150,5 +150,5 @@ class FrameSequence(ABC, Generic[Source]):
             imu=None if self.imu is None else slice_samples(self.imu, since, t),
             accel=None if self.accel is None else slice_samples(self.accel, since, t),
             ranges=None if self.ranges is None else slice_samples(self.ranges, since, t),
-            T_world_camera=gt,
+            groundtruth=gt,
         )
