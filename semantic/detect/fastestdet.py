@@ -14,8 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from semantic.detect.base import ModelFormatError, format_shape
-from semantic.detect.names import resolve_class_names
+from semantic.detect.network import OnnxDetector
 from semantic.detect.nms import nms_classwise
 from semantic.detect.onnx_model import OnnxModel
 from semantic.types import Detection
@@ -34,11 +33,17 @@ def fits_fastestdet_layout(shape: Sequence[int | None]) -> bool:
     )
 
 
-class FastestDetDetector:
+class FastestDetDetector(OnnxDetector):
     """Per grid cell [obj, dx, dy, w, h, C class scores], score obj^0.6 * max(cls)^0.4.
 
     Not thread-safe: the input buffers are reused from frame to frame.
     """
+
+    layout = "the FastestDet layout 1x(5+C)xHxW"
+    box_channels = 5
+    default_input_size = DEFAULT_INPUT_SIZE
+    names_file = NAMES_FILE
+    fits = staticmethod(fits_fastestdet_layout)
 
     def __init__(
         self,
@@ -48,32 +53,14 @@ class FastestDetDetector:
         iou_threshold: float = 0.45,
         max_detections: int = 100,
     ) -> None:
-        in_h, in_w = model.input_hw
-        self.input_hw = (in_h or DEFAULT_INPUT_SIZE, in_w or DEFAULT_INPUT_SIZE)
-        shape = model.output_shape
-        if fits_fastestdet_layout(shape) and None in shape[1:]:
-            shape = model.probe_output_shape(self.input_hw)
-        if not fits_fastestdet_layout(shape):
-            raise ModelFormatError(
-                model.path,
-                f"output shape {format_shape(shape)} is not the FastestDet layout 1x(5+C)xHxW",
-                shape,
-            )
-        self.class_names = resolve_class_names(
-            model, names_path, shape[1] - 5, default_names_file=model.path.parent / NAMES_FILE
-        )
-        self.conf_threshold = conf_threshold
-        self.iou_threshold = iou_threshold
-        self.max_detections = max_detections
-        self._model = model
-        grid_h, grid_w = shape[2], shape[3]
+        super().__init__(model, names_path, conf_threshold, iou_threshold, max_detections)
+        grid_h, grid_w = self.output_shape[2], self.output_shape[3]
         rows, cols = np.mgrid[0:grid_h, 0:grid_w]
         # cell k of the flattened grid is row k // W, column k % W
         self._cell_col = cols.ravel().astype(np.float64)
         self._cell_row = rows.ravel().astype(np.float64)
         self._grid_hw = (grid_h, grid_w)
         self._resized = np.empty((*self.input_hw, 3), dtype=np.uint8)
-        self._blob = np.empty((1, 3, *self.input_hw), dtype=np.float32)
 
     def detect(self, color_bgr: np.ndarray, timestamp: float) -> list[Detection]:
         in_h, in_w = self.input_hw

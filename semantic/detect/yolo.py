@@ -9,8 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from semantic.detect.base import ModelFormatError, format_shape
-from semantic.detect.names import resolve_class_names
+from semantic.detect.network import OnnxDetector
 from semantic.detect.nms import nms_classwise
 from semantic.detect.onnx_model import OnnxModel
 from semantic.types import Detection
@@ -57,11 +56,16 @@ class Letterbox:
         return out
 
 
-class YoloDetector:
+class YoloDetector(OnnxDetector):
     """Anchor-free YOLOv8/YOLO11 detection head decoded on the CPU.
 
     Not thread-safe: the input buffers are reused from frame to frame.
     """
+
+    layout = "the YOLOv8/YOLO11 layout 1x(4+C)xN"
+    box_channels = 4
+    default_input_size = 640
+    fits = staticmethod(fits_yolo_layout)
 
     def __init__(
         self,
@@ -70,26 +74,9 @@ class YoloDetector:
         conf_threshold: float = 0.25,
         iou_threshold: float = 0.45,
         max_detections: int = 100,
-        default_input_size: int = 640,
     ) -> None:
-        in_h, in_w = model.input_hw
-        self.input_hw = (in_h or default_input_size, in_w or default_input_size)
-        shape = model.output_shape
-        if fits_yolo_layout(shape) and shape[1] is None:
-            shape = model.probe_output_shape(self.input_hw)
-        if not fits_yolo_layout(shape):
-            raise ModelFormatError(
-                model.path,
-                f"output shape {format_shape(shape)} is not the YOLOv8/YOLO11 layout 1x(4+C)xN",
-                shape,
-            )
-        self.class_names = resolve_class_names(model, names_path, shape[1] - 4)
-        self.conf_threshold = conf_threshold
-        self.iou_threshold = iou_threshold
-        self.max_detections = max_detections
-        self._model = model
+        super().__init__(model, names_path, conf_threshold, iou_threshold, max_detections)
         self._canvas = np.full((*self.input_hw, 3), PAD_VALUE, dtype=np.uint8)
-        self._blob = np.empty((1, 3, *self.input_hw), dtype=np.float32)
         self._letterbox: tuple[tuple[int, int], Letterbox] | None = None  # (image_hw, fit)
 
     def detect(self, color_bgr: np.ndarray, timestamp: float) -> list[Detection]:
