@@ -287,6 +287,7 @@ def tune_command(
 
     from fusion.tune import (
         DEFAULT_SPACE,
+        TuneOptions,
         format_table,
         load_space,
         sequence_pairs,
@@ -296,9 +297,17 @@ def tune_command(
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # the table says it all
     pairs = sequence_pairs(sequences, map_path)
-    search = load_space(space or DEFAULT_SPACE)
-    cfg = _config(config, set_)
-    result = tune(pairs, search, cfg, trials, rpe_weight, seed, ray, storage, progress=True)
+    options = TuneOptions(
+        space=load_space(space or DEFAULT_SPACE),
+        config=_config(config, set_),
+        trials=trials,
+        rpe_weight=rpe_weight,
+        seed=seed,
+        ray_address=ray,
+        storage=storage,
+        progress=True,
+    )
+    result = tune(pairs, options)
     written = write_results(result, output)
     typer.echo(format_table(result))
     if result.best is None:

@@ -13,7 +13,7 @@ import yaml
 from conftest import simulated
 from typer.testing import CliRunner
 
-import fusion.tune as tune_module
+import fusion.tune.objective as objective_module
 from fusion.cli import app
 from fusion.config import load_config
 from fusion.pipeline.replay import FrontendPass, replay
@@ -23,6 +23,7 @@ from fusion.tune import (
     Pruning,
     SearchSpace,
     StopAbove,
+    TuneOptions,
     TuneResult,
     evaluate_trial,
     format_table,
@@ -32,7 +33,7 @@ from fusion.tune import (
     tune_passes,
     write_results,
 )
-from semantic.errors import ConfigError
+from semantic.errors import ConfigError, SemfuseError
 
 CFG = load_config(None, ["output.record=false"])
 SMALL = {
@@ -44,6 +45,10 @@ SMALL = {
 
 def space(parameters: dict, **pruning) -> SearchSpace:
     return SearchSpace.model_validate({"parameters": parameters, "pruning": pruning})
+
+
+def options(search: SearchSpace, trials: int, **kwargs) -> TuneOptions:
+    return TuneOptions(search, CFG, trials, **kwargs)
 
 
 def states(result: TuneResult) -> list[str]:
@@ -92,6 +97,16 @@ def test_default_space_covers_the_defaults():
     assert shipped.baseline(CFG.fusion).keys() == shipped.parameters.keys()
 
 
+def test_options_are_checked_when_made():
+    """Bad options fail before the expensive front-end passes, for tune and tune_passes alike."""
+    for trials, rpe_weight in ((0, 1.0), (1, -0.5)):
+        with pytest.raises(SemfuseError, match="trials >= 1 and rpe_weight >= 0"):
+            options(space(SMALL), trials, rpe_weight=rpe_weight)
+    unknown = space({"fusion.prior_scal": {"type": "float", "low": 1, "high": 2}})
+    with pytest.raises(ConfigError, match="^search space: parameters.fusion.prior_scal"):
+        options(unknown, 1)
+
+
 def test_importing_tune_does_not_import_ray():
     code = "import sys, fusion.tune; print('ray' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -118,8 +133,8 @@ def test_pruning_thresholds_follow_the_median_rule():
 @pytest.mark.slow
 def test_local_run_is_reproducible_and_its_best_config_replays(passes, tmp_path: Path):
     search = space(SMALL)
-    first = tune_passes(passes, search, CFG, 6, seed=5)
-    again = tune_passes(passes, search, CFG, 6, seed=5)
+    first = tune_passes(passes, options(search, 6, seed=5))
+    again = tune_passes(passes, options(search, 6, seed=5))
     assert [(t.params, t.objective, t.state) for t in first.trials] == [
         (t.params, t.objective, t.state) for t in again.trials
     ]
@@ -147,7 +162,7 @@ def test_a_clearly_bad_trial_is_pruned_after_its_first_sequence(passes):
         {"fusion.prior_scale": {"type": "categorical", "choices": [3.0, 1000.0]}},
         startup_trials=1,
     )
-    result = tune_passes(passes, bad, CFG, 8, seed=0)
+    result = tune_passes(passes, options(bad, 8, seed=0))
     by_value = {
         v: [t for t in result.trials if t.params["fusion.prior_scale"] == v] for v in (3.0, 1000.0)
     }
@@ -162,7 +177,7 @@ def test_a_trial_that_never_initialises_is_penalised(passes):
     never = space(
         {"fusion.init.fixes": {"type": "categorical", "choices": [3, 1000]}}, enabled=False
     )
-    result = tune_passes(passes, never, CFG, 4, seed=1)
+    result = tune_passes(passes, options(never, 4, seed=1))
     stuck = [t for t in result.trials if t.params["fusion.init.fixes"] == 1000]
     assert stuck, "the seed should sample the value that never initialises"
     for t in stuck:
@@ -178,8 +193,8 @@ def test_a_failing_trial_is_recorded_and_the_study_goes_on(passes, monkeypatch):
             raise RuntimeError("diverged")
         return replay(run, fusion)
 
-    monkeypatch.setattr(tune_module, "replay", flaky)
-    result = tune_passes(passes, space(SMALL, enabled=False), CFG, 6, seed=5)
+    monkeypatch.setattr(objective_module, "replay", flaky)
+    result = tune_passes(passes, options(space(SMALL, enabled=False), 6, seed=5))
     failed = [t for t in result.trials if t.state == "FAIL"]
     assert failed and len(failed) < len(result.trials)
     assert all(t.params["fusion.robust_loss"] == "huber" for t in failed)
@@ -235,7 +250,7 @@ def test_ray_runs_one_trial_per_task(passes):
     )
     ray.init(num_cpus=2, include_dashboard=False)
     try:
-        result = tune_passes(passes, search, CFG, 4, seed=5, ray_address="auto")
+        result = tune_passes(passes, options(search, 4, seed=5, ray_address="auto"))
         assert ray.is_initialized()  # a connection made by the caller is left open
     finally:
         ray.shutdown()
