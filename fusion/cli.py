@@ -133,7 +133,7 @@ def info(
 ) -> None:
     """Summarise a sequence (frames, rates, time span, sensors, calibration) or a map."""
     if path.suffix == ".npz":
-        from semantic.semantic_map import SemanticMap
+        from semantic.mapping.semantic_map import SemanticMap
 
         typer.echo(SemanticMap.load(path).summary())
         return

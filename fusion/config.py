@@ -10,7 +10,7 @@ from pydantic import Field
 from fusion.estimator.config import FusionConfig
 from semantic.config import StrictModel, apply_overrides, read_yaml, validate
 from semantic.errors import ConfigError
-from semantic.frontend_config import FrontendConfig, MappingConfig
+from semantic.frontend.config import FrontendConfig, MappingConfig
 from semantic.io import SequenceReader, open_sequence
 from semantic.io.rosbag_config import BagTopics
 from semantic.resources import config_path

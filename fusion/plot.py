@@ -27,7 +27,7 @@ from fusion.pipeline.results import RunResult, read_result
 from fusion.recording import class_colour
 from semantic.errors import InputError
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 
 if TYPE_CHECKING:
     from fusion.pipeline.metrics import Evaluation

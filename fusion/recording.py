@@ -42,7 +42,7 @@ import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from fusion.estimator.base import Status
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
 
 TIMELINE = "time"

@@ -18,15 +18,15 @@ from fusion.bench.accuracy import (
 )
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
-from fusion.estimator.base import Estimate, FrameInput, Status
+from fusion.estimator.base import Estimate, Status
 from fusion.estimator.config import FalseFixes
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import Replay, frontend_pass
 from fusion.pipeline.step import FrameStep
 from semantic.detect import NoisyDetector
-from semantic.frontend import FrontendOutput
+from semantic.frontend.measurement import FrameInput, NotLocalized
+from semantic.frontend.step import FrontendOutput
 from semantic.io import Trajectory
-from semantic.measurement import NotLocalized
 from semantic.types import Detection
 
 

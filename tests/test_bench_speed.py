@@ -24,8 +24,8 @@ from fusion.bench.speed import (
     synthetic_building,
 )
 from fusion.estimator.config import FusionConfig
-from fusion.synthetic import synthetic_run
-from semantic.match import MatchConfig
+from semantic.frontend.match import MatchConfig
+from semantic.sim.synthetic import synthetic_run
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TINY = SpeedSizes(

@@ -12,9 +12,9 @@ import pytest
 from typer.testing import CliRunner
 
 from fusion.cli import app
-from semantic.frontend_config import FrontendConfig
-from semantic.localizer import ObjectGraphBuilder, StageTimer
-from semantic.semantic_map import SemanticMap
+from semantic.frontend.config import FrontendConfig
+from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, CameraIntrinsics, Detection, Frame
 
 runner = CliRunner()

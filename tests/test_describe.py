@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from semantic.config import validate
-from semantic.describe import Describer, DescriptorConfig, match_count, similarity
 from semantic.errors import ConfigError
+from semantic.frontend.describe import Describer, DescriptorConfig, match_count, similarity
 from semantic.geometry import invert, look_at
 from semantic.sim.config import CameraSim
 from semantic.sim.detections import visible_boxes

@@ -11,7 +11,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from fusion.estimator.base import Estimate, FrameInput, Status
+from fusion.estimator.base import Estimate, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import (
     CLONE_POS,
@@ -29,9 +29,9 @@ from fusion.estimator.ekf import (
     so3_exp,
 )
 from fusion.estimator.gating import pose_residual
+from semantic.frontend.measurement import FrameInput, PoseFix
+from semantic.frontend.odometry import OdometryStep
 from semantic.geometry import invert, make_pose
-from semantic.measurement import PoseFix
-from semantic.odometry import OdometryStep
 from semantic.sim.config import SimulationConfig, TrajectorySim
 from semantic.sim.sensors import imu_measurements
 from semantic.sim.simulate import build_trajectory, calibration_for

@@ -13,8 +13,7 @@ from pydantic import ValidationError
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from semantic.geometry import invert, look_at, make_pose, rotation_angle
-from semantic.icp import (
+from semantic.frontend.icp import (
     IcpConfig,
     ResidualModel,
     associate,
@@ -24,6 +23,7 @@ from semantic.icp import (
     refine,
     voxel_downsample,
 )
+from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.io import open_sequence
 from semantic.sim.config import DepthSim
 from semantic.sim.renderer import Renderer

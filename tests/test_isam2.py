@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import V, X
 
-from fusion.estimator.base import FrameInput, Status
+from fusion.estimator.base import Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain, _constant_velocity_factor
-from fusion.metrics import pose_errors
-from fusion.synthetic import SyntheticRun, synthetic_run
+from fusion.evaluation import pose_errors
+from semantic.frontend.measurement import FrameInput, PoseFix
+from semantic.frontend.odometry import OdometryStep
 from semantic.geometry import invert, make_pose
-from semantic.measurement import PoseFix
-from semantic.odometry import OdometryStep
+from semantic.sim.synthetic import SyntheticRun, synthetic_run
 from semantic.types import AccelSamples, Calibration
 
 

@@ -10,10 +10,10 @@ import pytest
 
 from semantic.config import validate
 from semantic.errors import ConfigError
+from semantic.frontend.lift import LiftConfig, lift_detections
 from semantic.geometry import invert, look_at
 from semantic.io import open_sequence
 from semantic.io.calibration import TUM_CAMERAS
-from semantic.lift import LiftConfig, lift_detections
 from semantic.sim.config import DepthSim
 from semantic.sim.detections import visible_boxes
 from semantic.sim.renderer import RenderedView, Renderer

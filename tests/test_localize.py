@@ -18,7 +18,7 @@ from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import frontend_pass, replay
 from fusion.pipeline.results import read_result
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.sim.evaluate import map_quality
 from semantic.sim.world import load_world
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from semantic.errors import InputError
-from semantic.mapping import MapBuilder, MappingConfig
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.builder import MapBuilder, MappingConfig
+from semantic.mapping.semantic_map import SemanticMap
 
 OBJECTS = np.array([[1.0, 0.0, 0.5], [1.0, 0.8, 0.5], [3.0, 2.0, 1.0]])
 CLASSES = ["chair", "chair", "plant"]

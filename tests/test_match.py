@@ -7,8 +7,8 @@ import itertools
 import numpy as np
 import pytest
 
-from semantic.graph import ObjectGraph, camera_height, gravity_in_camera
-from semantic.match import (
+from semantic.frontend.graph import ObjectGraph, camera_height, gravity_in_camera
+from semantic.frontend.match import (
     Candidates,
     MatchConfig,
     _grow_from_seeds,
@@ -19,7 +19,7 @@ from semantic.match import (
     pool_similarity,
     rank_candidates,
 )
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 
 
 def make_map(classes: list[str], positions: np.ndarray, sigma: float = 0.02) -> SemanticMap:

@@ -14,7 +14,7 @@ from rerun.chunk import RrdReader
 
 from fusion.config import load_config
 from fusion.pipeline.replay import frontend_pass, record_replay, replay
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "tune_noise.ipynb"
 TIMEOUT_S = 120  # per cell

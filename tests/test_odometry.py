@@ -14,14 +14,14 @@ from scipy.spatial.transform import Rotation
 
 from fusion.estimator.config import FusionConfig
 from semantic.detect.replay import ReplayDetector
-from semantic.frontend import FrontEnd
-from semantic.frontend_config import FrontendConfig
+from semantic.frontend.config import FrontendConfig
+from semantic.frontend.icp import vertex_map
+from semantic.frontend.measurement import NotLocalized, PoseFix
+from semantic.frontend.odometry import DepthOdometry, OdometryConfig, _project
+from semantic.frontend.step import FrontEnd
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
-from semantic.icp import vertex_map
 from semantic.io import open_sequence
-from semantic.measurement import NotLocalized, PoseFix
-from semantic.odometry import DepthOdometry, OdometryConfig, _project
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.sim.config import DepthSim
 from semantic.sim.renderer import Renderer
 from semantic.sim.sensors import NoiseBank, depth_image

@@ -39,7 +39,7 @@ from fusion.plot import (
 )
 from semantic.errors import InputError
 from semantic.io.trajectory import Trajectory
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 
 PNGS = {"top_view.png", "position.png", "error.png", "error_distribution.png"}
 

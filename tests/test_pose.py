@@ -8,14 +8,14 @@ import pytest
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from semantic.geometry import invert, make_pose, rotation_angle
-from semantic.pose import (
+from semantic.frontend.pose import (
     PoseConfig,
     PoseFailure,
     PoseHypothesis,
     ransac_rigid,
     weighted_rigid_transform,
 )
+from semantic.geometry import invert, make_pose, rotation_angle
 
 
 def random_pose(rng: np.random.Generator) -> np.ndarray:

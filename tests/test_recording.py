@@ -10,7 +10,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from fusion.recording import MAX_CLOUD_POINTS, RunRecorder, class_colour
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
 
 N_FRAMES = 50

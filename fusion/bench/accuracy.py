@@ -14,14 +14,14 @@ import numpy as np
 from fusion.bench.data import flight, world_map
 from fusion.config import Config, load_config
 from fusion.estimator.config import FalseFixes, FusionConfig
-from fusion.metrics import pose_errors
+from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import make_estimator
 from fusion.pipeline.metrics import Evaluation, trajectory, trajectory_evaluation
 from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
 from fusion.pipeline.step import FalseFixInjector
-from fusion.synthetic import synthetic_run
 from semantic.detect import NoisyDetector
 from semantic.io import Trajectory
+from semantic.sim.synthetic import synthetic_run
 
 WORLDS = ("office", "living_room", "construction_site")
 ESTIMATORS = ("semantic", "ekf", "isam2", "isam2_smoothed")

@@ -1,4 +1,5 @@
-"""What every estimator takes per camera frame and gives back, and the interface they share."""
+"""What every estimator gives back per camera frame (it takes a
+:class:`semantic.frontend.measurement.FrameInput`), and the interface they share."""
 
 from __future__ import annotations
 
@@ -8,28 +9,14 @@ from typing import Protocol
 
 import numpy as np
 
-from semantic.measurement import PoseFix
-from semantic.odometry import OdometryStep
-from semantic.types import AccelSamples, Calibration, ImuSamples, RangeSamples
+from semantic.frontend.measurement import FrameInput
+from semantic.types import Calibration
 
 
 class Status(StrEnum):
     FUSED = "fused"  # a semantic fix was accepted at or shortly before this frame
     DEAD_RECKONING = "imu_range_only"  # propagating on IMU and rangefinder since the last fix
     NOT_INITIALISED = "not_initialised"  # no trustworthy fix yet: no pose output
-
-
-@dataclass(frozen=True)
-class FrameInput:
-    """Everything that arrived since the previous camera frame, plus this frame's fix."""
-
-    timestamp: float
-    imu: ImuSamples | None  # body frame, previous frame < t <= timestamp
-    accel: AccelSamples | None  # accelerometer-only sequences (TUM), camera frame
-    ranges: RangeSamples | None
-    fix: PoseFix | None  # the front-end's fix of this frame (None: not localized)
-    start: bool = False  # the fix is a known start pose (a surveyed pad): initialise from it
-    odometry: OdometryStep | None = None  # accepted camera motion since the previous frame
 
 
 @dataclass(frozen=True)

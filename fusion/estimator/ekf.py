@@ -24,7 +24,7 @@ import gtsam
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from fusion.estimator.base import Estimate, FrameInput, Status
+from fusion.estimator.base import Estimate, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.factors import (
     body_to_camera_covariance,
@@ -37,9 +37,9 @@ from fusion.estimator.factors import (
 )
 from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
 from semantic.errors import ConfigError
+from semantic.frontend.measurement import FrameInput, PoseFix
+from semantic.frontend.odometry import OdometryStep
 from semantic.geometry import invert, make_pose, skew
-from semantic.measurement import PoseFix
-from semantic.odometry import OdometryStep
 from semantic.types import AccelSamples, Calibration, ImuSamples, RangeSamples
 
 # Error-state blocks; the filter's state adds the clone of the previous frame's pose error.

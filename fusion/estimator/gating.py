@@ -10,8 +10,8 @@ import gtsam
 import numpy as np
 
 from fusion.estimator.config import FusionConfig, GateConfig, InitConfig
+from semantic.frontend.measurement import PoseFix
 from semantic.geometry import invert, rotation_angle
-from semantic.measurement import PoseFix
 
 
 def pose_residual(T_pred: np.ndarray, T_meas: np.ndarray) -> np.ndarray:

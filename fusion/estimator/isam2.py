@@ -20,7 +20,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
-from fusion.estimator.base import Estimate, FrameInput, Status
+from fusion.estimator.base import Estimate, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.factors import (
     attitude_factor,
@@ -35,8 +35,8 @@ from fusion.estimator.factors import (
     tilt_cos,
 )
 from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
+from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
-from semantic.measurement import PoseFix
 from semantic.types import Calibration
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from semantic.detect import Detector, ReplayDetector, create_detector
 from semantic.errors import ConfigError
-from semantic.frontend_config import DetectorConfig
+from semantic.frontend.config import DetectorConfig
 from semantic.io import SequenceReader
 
 

@@ -16,10 +16,10 @@ from fusion.pipeline.observers import NoRecording, Recording
 from fusion.pipeline.results import ResultWriter, make_result_folder
 from fusion.pipeline.step import FrameStep, Fusion, track
 from semantic.errors import ConfigError
-from semantic.frontend import FrontEnd
+from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
 from semantic.io.prefetch import prefetched
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration
 
 

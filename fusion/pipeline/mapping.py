@@ -12,13 +12,13 @@ from tqdm import tqdm
 from fusion.config import Config
 from fusion.pipeline.detectors import detector_for
 from semantic.config import dump_yaml
-from semantic.describe import DESCRIPTOR_BYTES
 from semantic.errors import InputError
-from semantic.icp import depth_to_cloud, fit_residual_model, make_target, voxel_downsample
+from semantic.frontend.describe import DESCRIPTOR_BYTES
+from semantic.frontend.icp import depth_to_cloud, fit_residual_model, make_target, voxel_downsample
+from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory
-from semantic.localizer import ObjectGraphBuilder, StageTimer
-from semantic.mapping import MapBuilder
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.builder import MapBuilder
+from semantic.mapping.semantic_map import SemanticMap
 
 _CHECK_VIEWS = 30  # mapping frames, not keyframes, that measure the clouds' residuals
 

@@ -13,8 +13,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from fusion.estimator.base import Estimator
-from fusion.evaluation import EvaluationError, evaluate
-from fusion.metrics import fix_metrics, pose_errors
+from fusion.evaluation import EvaluationError, evaluate, fix_metrics, pose_errors
 from fusion.pipeline.step import FrameStep
 from semantic.io import Trajectory
 
@@ -66,7 +65,7 @@ class Evaluation(_Record):
 
 
 class FixQuality(_Record):
-    """The front-end's fixes against ground truth (:func:`fusion.metrics.fix_metrics`)."""
+    """The front-end's fixes against ground truth (:func:`fusion.evaluation.fix_metrics`)."""
 
     frames: int
     localized: int

@@ -16,7 +16,7 @@ import rerun as rr
 from fusion.pipeline.step import FrameStep
 from fusion.recording import RunRecorder
 from semantic.io import Trajectory
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics
 
 

@@ -19,7 +19,7 @@ import rerun as rr
 from tqdm import tqdm
 
 from fusion.config import Config
-from fusion.estimator.base import Estimate, FrameInput
+from fusion.estimator.base import Estimate
 from fusion.estimator.config import FusionConfig
 from fusion.pipeline import step as per_frame
 from fusion.pipeline.detectors import detector_for
@@ -28,11 +28,11 @@ from fusion.pipeline.metrics import RunMetrics, output_trajectory, run_metrics, 
 from fusion.pipeline.observers import Recording
 from fusion.pipeline.step import FrameStep, Fusion
 from semantic.detect import Detector
-from semantic.frontend import FrontEnd, FrontendOutput
+from semantic.frontend.measurement import FrameInput, FrameResult
+from semantic.frontend.step import FrontEnd, FrontendOutput
 from semantic.io import SequenceReader, Trajectory
 from semantic.io.prefetch import prefetched
-from semantic.measurement import FrameResult
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration
 
 

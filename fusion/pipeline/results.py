@@ -21,10 +21,10 @@ from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.step import FrameStep
 from semantic.config import dump_yaml, read_yaml
 from semantic.errors import InputError
+from semantic.frontend.measurement import FrameResult
 from semantic.geometry import poses_from_tum, poses_to_tum
 from semantic.io.textfile import read_table, timestamps
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
-from semantic.measurement import FrameResult
 
 
 def make_result_folder(root: Path, sequence_name: str) -> Path:

@@ -14,13 +14,13 @@ from typing import Protocol
 import gtsam
 import numpy as np
 
-from fusion.estimator.base import Estimate, Estimator, FrameInput
+from fusion.estimator.base import Estimate, Estimator
 from fusion.estimator.config import FalseFixes, FusionConfig, InitConfig
 from fusion.estimator.gating import known_start
 from semantic.errors import ConfigError
-from semantic.frontend import Detected, FrontEnd, FrontendOutput
-from semantic.measurement import FrameResult, PoseFix
-from semantic.odometry import OdometryStep
+from semantic.frontend.measurement import FrameInput, FrameResult, PoseFix
+from semantic.frontend.odometry import OdometryStep
+from semantic.frontend.step import Detected, FrontEnd, FrontendOutput
 from semantic.types import Frame
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.sim.world import World, WorldObject
 
 

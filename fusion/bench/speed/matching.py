@@ -12,8 +12,8 @@ import gtsam
 import numpy as np
 
 from fusion.bench.speed.common import SpeedSizes, summary_ms
-from semantic.graph import ObjectGraph
-from semantic.match import (
+from semantic.frontend.graph import ObjectGraph
+from semantic.frontend.match import (
     MatchConfig,
     candidate_pools,
     compatibility,
@@ -21,7 +21,7 @@ from semantic.match import (
     pool_similarity,
     rank_candidates,
 )
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.sim.world import load_world
 
 

@@ -11,7 +11,7 @@ import tracemalloc
 from fusion.bench.speed.common import MB
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.isam2 import Isam2Estimator
-from fusion.synthetic import synthetic_run
+from semantic.sim.synthetic import synthetic_run
 
 
 def _ru_maxrss_mb() -> float:
@@ -83,7 +83,7 @@ def peak_memory(minutes: float = 10.0) -> dict:
     full, half = memory_subprocess(60.0 * minutes), memory_subprocess(30.0 * minutes)
     return {
         "estimator": "isam2",
-        "input": "fusion.synthetic.synthetic_run (30 Hz frames, 200 Hz IMU, fixes every 0.1 s)",
+        "input": "semantic.sim.synthetic.synthetic_run (30 Hz frames, 200 Hz IMU, fixes 10 Hz)",
         "runs": [half, full],
         "growth_mb_full_minus_half": full["maxrss_mb"] - half["maxrss_mb"],
         "tracemalloc_full_over_half": full["tracemalloc_peak_mb"] / half["tracemalloc_peak_mb"],

@@ -11,12 +11,12 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from fusion.bench.speed.common import summary_ms
-from fusion.estimator.base import FrameInput
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
 from fusion.estimator.factors import pose_prior_factor
 from fusion.estimator.isam2 import Isam2Estimator
-from fusion.synthetic import SyntheticRun, synthetic_run
+from semantic.frontend.measurement import FrameInput
+from semantic.sim.synthetic import SyntheticRun, synthetic_run
 from semantic.types import Calibration
 
 

@@ -18,8 +18,8 @@ from fusion.pipeline.observers import Recording
 from fusion.pipeline.replay import FrontendPass, replay
 from fusion.pipeline.step import FrameStep, Fusion, Observer, track
 from semantic.detect import create_detector
-from semantic.frontend import Detected, FrontEnd
-from semantic.semantic_map import SemanticMap
+from semantic.frontend.step import Detected, FrontEnd
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Frame
 
 FRONTEND_STAGES = ("lift", "describe", "graph", "match", "pose", "icp")  # StageTimer names

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from semantic.detect import Detector
-from semantic.frontend_config import FrontendConfig
-from semantic.localizer import SemanticLocalizer
-from semantic.measurement import FrameResult
-from semantic.odometry import DepthOdometry, OdometryStep
-from semantic.semantic_map import SemanticMap
+from semantic.frontend.config import FrontendConfig
+from semantic.frontend.localizer import SemanticLocalizer
+from semantic.frontend.measurement import FrameResult
+from semantic.frontend.odometry import DepthOdometry, OdometryStep
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
 

@@ -29,7 +29,7 @@ from scipy.optimize import nnls
 from scipy.spatial import cKDTree
 
 from semantic.config import StrictModel
-from semantic.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
+from semantic.frontend.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
 from semantic.types import CameraIntrinsics, DepthNoise
 
 _MAX_GRID_CELLS = 1 << 24  # lookup grid cap (64 MB of int32); coarser cells beyond it

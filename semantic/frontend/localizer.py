@@ -14,12 +14,12 @@ from functools import partial
 import cv2
 import numpy as np
 
-from semantic.describe import Describer, similarity
-from semantic.frontend_config import FrontendConfig
-from semantic.graph import ObjectGraph, camera_height, gravity_in_camera
-from semantic.icp import IcpResult, ResidualModel, depth_to_cloud, make_target, refine
-from semantic.lift import ObjectObservation, lift_detections
-from semantic.match import (
+from semantic.frontend.config import FrontendConfig
+from semantic.frontend.describe import Describer, similarity
+from semantic.frontend.graph import ObjectGraph, camera_height, gravity_in_camera
+from semantic.frontend.icp import IcpResult, ResidualModel, depth_to_cloud, make_target, refine
+from semantic.frontend.lift import ObjectObservation, lift_detections
+from semantic.frontend.match import (
     Candidates,
     candidate_pools,
     compatibility,
@@ -28,9 +28,9 @@ from semantic.match import (
     pool_similarity,
     rank_candidates,
 )
-from semantic.measurement import FrameResult, NotLocalized, PoseFix
-from semantic.pose import PoseFailure, ransac_rigid
-from semantic.semantic_map import SemanticMap
+from semantic.frontend.measurement import FrameResult, NotLocalized, PoseFix
+from semantic.frontend.pose import PoseFailure, ransac_rigid
+from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
 

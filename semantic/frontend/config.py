@@ -8,13 +8,13 @@ from typing import Literal
 from pydantic import Field
 
 from semantic.config import StrictModel
-from semantic.describe import DescriptorConfig
-from semantic.icp import IcpConfig
-from semantic.lift import LiftConfig
-from semantic.mapping import MappingConfig
-from semantic.match import MatchConfig
-from semantic.odometry import OdometryConfig
-from semantic.pose import PoseConfig
+from semantic.frontend.describe import DescriptorConfig
+from semantic.frontend.icp import IcpConfig
+from semantic.frontend.lift import LiftConfig
+from semantic.frontend.match import MatchConfig
+from semantic.frontend.odometry import OdometryConfig
+from semantic.frontend.pose import PoseConfig
+from semantic.mapping.builder import MappingConfig
 
 # COCO classes that move (both spellings: Ultralytics YOLO's and FastestDet's coco.names):
 # landmarks must stay put, so they are neither mapped nor used to localize

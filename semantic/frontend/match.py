@@ -16,8 +16,8 @@ import numpy as np
 from pydantic import Field
 
 from semantic.config import StrictModel
-from semantic.graph import ObjectGraph
-from semantic.semantic_map import SemanticMap
+from semantic.frontend.graph import ObjectGraph
+from semantic.mapping.semantic_map import SemanticMap
 
 # (frame descriptors (M, D), candidate landmarks' descriptor sets) -> (K,) scores in [0, 1]
 PoolSimilarity = Callable[[np.ndarray, list[np.ndarray]], np.ndarray]

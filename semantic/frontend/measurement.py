@@ -1,10 +1,14 @@
-"""What the front-end says about a frame: a pose fix with its covariance, or why there is none."""
+"""What the front-end says about a frame (a pose fix with its covariance, or why there is none),
+and everything an estimator is given per frame."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from semantic.frontend.odometry import OdometryStep
+from semantic.types import AccelSamples, ImuSamples, RangeSamples
 
 
 @dataclass(frozen=True)
@@ -42,3 +46,16 @@ class NotLocalized:
 
 
 FrameResult = PoseFix | NotLocalized
+
+
+@dataclass(frozen=True)
+class FrameInput:
+    """Everything that arrived since the previous camera frame, plus this frame's fix."""
+
+    timestamp: float
+    imu: ImuSamples | None  # body frame, previous frame < t <= timestamp
+    accel: AccelSamples | None  # accelerometer-only sequences (TUM), camera frame
+    ranges: RangeSamples | None
+    fix: PoseFix | None  # the front-end's fix of this frame (None: not localized)
+    start: bool = False  # the fix is a known start pose (a surveyed pad): initialise from it
+    odometry: OdometryStep | None = None  # accepted camera motion since the previous frame

@@ -15,7 +15,7 @@ from pydantic import Field
 
 from semantic.config import StrictModel
 from semantic.geometry import rotation_angle
-from semantic.semantic_map import SemanticMap
+from semantic.mapping.semantic_map import SemanticMap
 
 Similarity = Callable[[np.ndarray, np.ndarray], float]
 

@@ -20,8 +20,8 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from semantic.config import StrictModel
-from semantic.icp import vertex_map
-from semantic.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
+from semantic.frontend.icp import vertex_map
+from semantic.frontend.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
 from semantic.types import CameraIntrinsics, DepthNoise
 
 _MIN_PAIRS = 100  # fewer cannot pin six degrees of freedom against noise and outliers

@@ -11,8 +11,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from fusion.estimator.base import FrameInput
-from semantic.measurement import PoseFix
+from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.sim.config import SimulationConfig
 from semantic.sim.sensors import imu_measurements, range_measurements
 from semantic.sim.simulate import build_trajectory, calibration_for
