@@ -221,6 +221,7 @@ fusion:
   range_gate: 0.5  # readings this far from prediction: unused (m)
   keyframe_interval: 0.1  # time between estimator states (s)
   restart_interval: 3.0  # the graph restarts from its latest state's joint marginal this often, so its cost stays bounded; past poses are revised within it (s)
+  dead_reckoning_window: 60.0  # without an accepted fix since the last restart, the graph restarts only after this long: a marginal taken while dead reckoning loses the growth of the uncertainty of what nothing observes (yaw, position) (s)
   initial_velocity_sigma: 0.5  # prior std of the first velocity (m/s)
   initial_gyro_bias_sigma: 0.01  # prior std of gyro bias (rad/s)
   initial_accel_bias_sigma: 0.1  # prior std of accel bias (m/s^2)

@@ -177,6 +177,13 @@ class FusionConfig(StrictModel):
         description="the graph restarts from its latest state's joint marginal this often, so "
         "its cost stays bounded; past poses are revised within it (s)",
     )
+    dead_reckoning_window: float = Field(
+        60.0,
+        gt=0,
+        description="without an accepted fix since the last restart, the graph restarts only "
+        "after this long: a marginal taken while dead reckoning loses the growth of the "
+        "uncertainty of what nothing observes (yaw, position) (s)",
+    )
     initial_velocity_sigma: float = Field(
         0.5, gt=0, description="prior std of the first velocity (m/s)"
     )

@@ -4,7 +4,9 @@ front-end's frame-to-frame odometry as between-factors.
 
 Cost stays bounded: every ``restart_interval`` seconds the graph is restarted from the joint
 marginal of its latest state (periodic marginalisation, not a fixed-lag window), so neither
-update time nor memory grows with the run. Any numerical failure restarts it around the last
+update time nor memory grows with the run; while dead reckoning it waits (up to
+``dead_reckoning_window``), since a marginal of unobserved yaw and position, linearized once,
+would stop their uncertainty growing as the IMU factors after it are relinearized. Any numerical failure restarts it around the last
 good state instead of ending the run.
 Each frame's pose is output at once; :meth:`Isam2Estimator.smoothed_trajectory` gives the same
 frames as revised by the later data of their window.
@@ -103,6 +105,7 @@ class Isam2Estimator:
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
         self._restart_index = 0
+        self._restart_t = -np.inf
         self._epoch = 0
         self._isam_epoch = 0
         self._smoothed: dict[tuple[int, int], np.ndarray] = {}
@@ -394,6 +397,7 @@ class Isam2Estimator:
         self._isam = gtsam.ISAM2(params)
         self._isam_epoch = self._epoch
         self._restart_index = kf.index
+        self._restart_t = kf.t
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         k = kf.index
@@ -492,7 +496,10 @@ class Isam2Estimator:
     def _marginalise_if_due(self) -> None:
         """Periodic marginalisation: bounded cost and memory."""
         j = self._kf.index
-        if (j - self._restart_index) * self.cfg.keyframe_interval < self.cfg.restart_interval:
+        window = (j - self._restart_index) * self.cfg.keyframe_interval
+        if window < self.cfg.restart_interval:
+            return
+        if self._last_accepted < self._restart_t and window < self.cfg.dead_reckoning_window:
             return
         keys = [X(j), V(j)] + ([B(j)] if self._pim is not None else [])
         marginal = self._isam.jointMarginalInformation(gtsam.KeyVector(keys))
