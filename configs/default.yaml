@@ -112,6 +112,7 @@ frontend:
     max_candidates: 4  # candidate landmarks per object
     track_radius: 0.6  # with a predicted pose: gate around each object's prediction (m)
     track_growth: 3.0  # growth of that gate with the prediction's age (m/s)
+    ambiguity_ratio: 2.0  # a frame too sparse for a pose gives an object to the estimator only when every other same-class landmark in the gate is this many times farther (-)
     edge_sigmas: 3.0  # edge tolerance in standard deviations
     edge_floor: 0.08  # smallest edge tolerance (m)
     height_floor: 0.08  # smallest relative-height tolerance (m)
@@ -194,6 +195,9 @@ fusion:
   prior_scale: 3.0  # multiplies front-end fix std devs: ICP's are optimistic (-)
   odometry_scale: 20.0  # multiplies odometry std devs: its information counts a thousand neighbouring residuals as independent, and consecutive frames' errors are alike, so a keyframe's chain of them is off more than their independent sum says; on Kinect frames single steps are off about ten times the std they report (-)
   odometry_gate: 22.46  # accept a keyframe's odometry below this squared Mahalanobis distance to the motion predicted without it (6 dof, 0.999) (-)
+  use_objects: false  # a frame without an accepted fix contributes its objects associated with map landmarks one by one (off by default: lifted centres stray 10-40 cm from their landmarks on large objects, so alone they do not yet beat dead reckoning)
+  object_gate: 11.34  # chi-square gate of one object (3 dof; 11.34: 99 %)
+  object_floor: 0.05  # std added to each object's position: a lifted centre is on the surface the camera sees, the landmark averages several views (m)
   fix_floor_pos: 0.0  # std added to fix positions (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)
   robust_loss: cauchy  # robust loss of semantic priors

@@ -155,6 +155,21 @@ class FusionConfig(StrictModel):
         description="accept a keyframe's odometry below this squared Mahalanobis distance to "
         "the motion predicted without it (6 dof, 0.999) (-)",
     )
+    use_objects: bool = Field(
+        False,
+        description="a frame without an accepted fix contributes its objects associated with "
+        "map landmarks one by one (off by default: lifted centres stray 10-40 cm from their "
+        "landmarks on large objects, so alone they do not yet beat dead reckoning)",
+    )
+    object_gate: float = Field(
+        11.34, gt=0, description="chi-square gate of one object (3 dof; 11.34: 99 %)"
+    )
+    object_floor: float = Field(
+        0.05,
+        ge=0,
+        description="std added to each object's position: a lifted centre is on the surface "
+        "the camera sees, the landmark averages several views (m)",
+    )
     fix_floor_pos: float = Field(0.0, ge=0, description="std added to fix positions (m)")
     fix_floor_rot_deg: float = Field(0.0, ge=0, description="std added to fix rotations (deg)")
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(

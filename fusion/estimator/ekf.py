@@ -36,8 +36,9 @@ from fusion.estimator.factors import (
     tilt_cos,
 )
 from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
+from fusion.estimator.objects import gate_objects, predicted_in_body
 from semantic.errors import ConfigError
-from semantic.frontend.measurement import FrameInput, PoseFix
+from semantic.frontend.measurement import FrameInput, ObjectMatches, PoseFix
 from semantic.frontend.odometry import OdometryStep
 from semantic.geometry import invert, make_pose, skew
 from semantic.types import AccelSamples, Calibration, ImuSamples, RangeSamples
@@ -239,6 +240,8 @@ class EkfEstimator:
                     accepted, d2, event = self._fix_update(frame.fix, frame.timestamp)
                     if event:
                         events.append(event)
+                if not accepted and frame.objects is not None and self.config.use_objects:
+                    self._object_update(frame.objects, frame.timestamp)
             except np.linalg.LinAlgError:
                 self._kf.P[:] = np.nan  # handled as any other numerical failure below
             if not self._healthy():
@@ -449,6 +452,28 @@ class EkfEstimator:
             self.odometry_rejected += 1
             return
         self._correct(y, H, 0.5 * (cov + cov.T))
+
+    def _object_update(self, objects: ObjectMatches, t: float) -> None:
+        """Each object that passes its gate (tested against the state before any of them),
+        as a landmark seen in the body frame."""
+        s = self._state
+        assert s is not None
+        J = body_pose_jacobian(s.R)
+        gated = gate_objects(
+            objects,
+            s.T_world_body,
+            J @ self.P @ J.T,
+            self._T_bc,
+            self.config.object_gate,
+            self.config.object_floor,
+        )
+        for obj in gated:
+            predicted, H = predicted_in_body(self._state.T_world_body, obj.world)
+            self._correct(
+                obj.body - predicted, H @ body_pose_jacobian(self._state.R), obj.covariance
+            )
+        if gated:
+            self._last_accepted = t
 
     def _range_update(self, r: float) -> None:
         spec = self.calibration.rangefinder

@@ -1,13 +1,14 @@
 """The fused estimator: a GTSAM iSAM2 factor graph over keyframe states (pose, velocity, IMU
-bias) with preintegrated IMU factors, rangefinder factors, robust semantic pose priors and the
-front-end's frame-to-frame odometry as between-factors.
+bias) with preintegrated IMU factors, rangefinder factors, robust semantic pose priors, single
+matched objects as known-landmark factors where a frame has no fix, and the front-end's
+frame-to-frame odometry as between-factors.
 
 Cost stays bounded: every ``restart_interval`` seconds the graph is restarted from the joint
 marginal of its latest state (periodic marginalisation, not a fixed-lag window), so neither
 update time nor memory grows with the run; while dead reckoning it waits (up to
 ``dead_reckoning_window``), since a marginal of unobserved yaw and position, linearized once,
-would stop their uncertainty growing as the IMU factors after it are relinearized. Any numerical failure restarts it around the last
-good state instead of ending the run.
+would stop their uncertainty growing as the IMU factors after it are relinearized. Any
+numerical failure restarts it around the last good state instead of ending the run.
 Each frame's pose is output at once; :meth:`Isam2Estimator.smoothed_trajectory` gives the same
 frames as revised by the later data of their window.
 """
@@ -37,6 +38,7 @@ from fusion.estimator.factors import (
     tilt_cos,
 )
 from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
+from fusion.estimator.objects import ObjectObservation, gate_objects
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
 from semantic.types import Calibration
@@ -177,11 +179,12 @@ class Isam2Estimator:
                 self._initialise(frame.fix, frame, velocity, keep_bias=True)
                 self.initializer.reset()
                 return self._estimate(frame.timestamp, True, d2, started, "re-localized")
+        objects = [] if accepted else self._gated_objects(frame)
         due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
-        if accepted or due or self._params is None:
+        if accepted or objects or due or self._params is None:
             fix = frame.fix if accepted else None
-            event = self._guarded(lambda: self._add_keyframe(frame.timestamp, fix))
-            if accepted:
+            event = self._guarded(lambda: self._add_keyframe(frame.timestamp, fix, objects))
+            if accepted or objects:
                 self._last_accepted = frame.timestamp
         return self._estimate(frame.timestamp, accepted, d2, started, event)
 
@@ -337,6 +340,19 @@ class Isam2Estimator:
     def _fix_covariance(self, fix: PoseFix) -> np.ndarray:
         return fix_covariance(fix, self.cfg)
 
+    def _gated_objects(self, frame: FrameInput) -> list[ObjectObservation]:
+        """The frame's single objects that pass their gate around the prediction."""
+        if frame.objects is None or not len(frame.objects) or not self.cfg.use_objects:
+            return []
+        return gate_objects(
+            frame.objects,
+            self._predicted_state(frame.timestamp).pose().matrix(),
+            self._predicted_body_covariance(frame.timestamp),
+            self.T_body_camera,
+            self.cfg.object_gate,
+            self.cfg.object_floor,
+        )
+
     # -- graph ----------------------------------------------------------------------------
 
     def _initialise(
@@ -437,9 +453,11 @@ class Isam2Estimator:
             else None
         )
 
-    def _add_keyframe(self, t: float, fix: PoseFix | None) -> None:
+    def _add_keyframe(
+        self, t: float, fix: PoseFix | None, objects: list[ObjectObservation] = ()
+    ) -> None:
         """A new state at ``t``: IMU (or motion model) and rangefinder factors, and the
-        accepted fix as a robust prior on it."""
+        accepted fix as a robust prior on it, or the gated objects as landmark factors."""
         kf = self._kf
         i, j = kf.index, kf.index + 1
         graph = gtsam.NonlinearFactorGraph()
@@ -471,6 +489,13 @@ class Isam2Estimator:
             graph.add(
                 pose_prior_factor(
                     X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold
+                )
+            )
+        for obj in objects:
+            noise = gtsam.noiseModel.Gaussian.Covariance(obj.covariance)
+            graph.add(
+                gtsam.KnownLandmarkFactorPose3(
+                    X(j), obj.world, obj.body, robust("huber", self.cfg.robust_threshold, noise)
                 )
             )
         self._isam.update(graph, values)

@@ -78,9 +78,13 @@ def accepted_odometry(step: OdometryStep | None) -> OdometryStep | None:
 def sensor_input(frame: Frame, output: FrontendOutput) -> FrameInput:
     """The estimator's input for a frame: its IMU, accelerometer and range samples, the fix
     (when localized) and the accepted odometry."""
-    fix = output.result if output.result.localized else None
+    result = output.result
+    fix = result if result.localized else None
+    objects = None if result.localized else result.objects
     odometry = accepted_odometry(output.odometry)
-    return FrameInput(frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, False, odometry)
+    return FrameInput(
+        frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, False, odometry, objects
+    )
 
 
 def start_frame(

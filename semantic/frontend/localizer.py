@@ -24,11 +24,12 @@ from semantic.frontend.match import (
     candidate_pools,
     compatibility,
     consistent_set,
+    nearest_landmarks,
     nodes_needing_descriptors,
     pool_similarity,
     rank_candidates,
 )
-from semantic.frontend.measurement import FrameResult, NotLocalized, PoseFix
+from semantic.frontend.measurement import FrameResult, NotLocalized, ObjectMatches, PoseFix
 from semantic.frontend.pose import PoseFailure, ransac_rigid
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
@@ -184,7 +185,38 @@ class SemanticLocalizer:
         result = self._localize_graph(frame, graph, prior, timer)
         if result.localized:
             self._last_fix = result
+        elif len(graph):
+            result = replace(result, objects=self._associate(graph, prior, frame.timestamp))
         return result
+
+    def _recent_prior(self, t: float) -> tuple[np.ndarray | None, float]:
+        """A recent fix of this localizer as the prior, and its age (s), when within the
+        tracking timeout."""
+        if self._last_fix is None:
+            return None, 0.0
+        age = t - self._last_fix.timestamp
+        if age > self.cfg.tracking_timeout:
+            return None, 0.0
+        return self._last_fix.T_world_camera, age
+
+    def _associate(
+        self, graph: ObjectGraph, prior: np.ndarray | None, t: float
+    ) -> ObjectMatches | None:
+        """A frame without a fix: its objects associated with landmarks from the prior, for
+        an estimator to use one by one (None: no prior)."""
+        age = 0.0
+        if prior is None:
+            prior, age = self._recent_prior(t)
+        if prior is None:
+            return None
+        nodes, marks = nearest_landmarks(graph, self.map, self.cfg.matching, prior, age)
+        return ObjectMatches(
+            graph.positions[nodes],
+            graph.covariances[nodes],
+            marks,
+            self.map.positions[marks],
+            self.map.covariances[marks],
+        )
 
     def _localize_graph(
         self, frame: Frame, graph: ObjectGraph, prior: np.ndarray | None, timer: StageTimer
@@ -197,10 +229,8 @@ class SemanticLocalizer:
         if n < self.cfg.min_objects:
             return fail(f"too few objects ({n} < {self.cfg.min_objects})")
         age = 0.0
-        if prior is None and self._last_fix is not None:
-            age = t - self._last_fix.timestamp
-            if age <= self.cfg.tracking_timeout:
-                prior = self._last_fix.T_world_camera
+        if prior is None:
+            prior, age = self._recent_prior(t)
         graph, cands, chosen = self._match(frame, graph, prior, age, timer)
         if len(chosen) < 3 and prior is not None:  # lost track: match against the whole map
             graph, cands, chosen = self._match(frame, graph, None, 0.0, timer)

@@ -69,6 +69,12 @@ class MatchConfig(StrictModel):
     track_growth: float = Field(
         3.0, ge=0, description="growth of that gate with the prediction's age (m/s)"
     )
+    ambiguity_ratio: float = Field(
+        2.0,
+        ge=1,
+        description="a frame too sparse for a pose gives an object to the estimator only when "
+        "every other same-class landmark in the gate is this many times farther (-)",
+    )
     edge_sigmas: float = Field(3.0, gt=0, description="edge tolerance in standard deviations")
     edge_floor: float = Field(0.08, ge=0, description="smallest edge tolerance (m)")
     height_floor: float = Field(0.08, ge=0, description="smallest relative-height tolerance (m)")
@@ -116,6 +122,34 @@ def candidate_pools(
     return [
         smap.near(str(name), q, radius) for name, q in zip(graph.classes, predicted, strict=True)
     ]
+
+
+def nearest_landmarks(
+    graph: ObjectGraph,
+    smap: SemanticMap,
+    cfg: MatchConfig,
+    prior: np.ndarray,
+    prior_age: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes (K,) and the landmark (K,) each is, from a predicted pose ``prior`` (4, 4)
+    alone: the same-class landmark nearest the node's predicted world position inside the
+    tracking gate, kept only when unambiguous (any other candidate at least
+    ``ambiguity_ratio`` times farther) and not claimed by two nodes."""
+    pools = candidate_pools(graph, smap, cfg, prior, prior_age)
+    predicted = graph.positions @ prior[:3, :3].T + prior[:3, 3]
+    nodes, marks = [], []
+    for i, pool in enumerate(pools):
+        if not len(pool):
+            continue
+        d = np.linalg.norm(smap.positions[pool] - predicted[i], axis=1)
+        order = np.argsort(d)
+        if len(pool) > 1 and d[order[1]] < cfg.ambiguity_ratio * d[order[0]]:
+            continue
+        nodes.append(i)
+        marks.append(int(pool[order[0]]))
+    marks_arr = np.array(marks, dtype=np.int64)
+    unique = np.array([np.sum(marks_arr == m) == 1 for m in marks_arr], dtype=bool)
+    return np.array(nodes, dtype=np.int64)[unique], marks_arr[unique]
 
 
 def nodes_needing_descriptors(pools: list[np.ndarray], cfg: MatchConfig) -> list[int]:

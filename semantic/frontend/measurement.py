@@ -12,6 +12,21 @@ from semantic.types import AccelSamples, ImuSamples, RangeSamples
 
 
 @dataclass(frozen=True)
+class ObjectMatches:
+    """Objects of a frame associated with map landmarks from a predicted pose, one row each:
+    what an estimator can use when there are too few for a pose of their own."""
+
+    positions: np.ndarray  # (K, 3) lifted centres, camera frame
+    covariances: np.ndarray  # (K, 3, 3) their covariances, camera frame
+    landmarks: np.ndarray  # (K,) map landmark indices
+    landmark_positions: np.ndarray  # (K, 3) world frame
+    landmark_covariances: np.ndarray  # (K, 3, 3) world frame
+
+    def __len__(self) -> int:
+        return len(self.landmarks)
+
+
+@dataclass(frozen=True)
 class PoseFix:
     """The camera pose in the map from matched objects (refined by ICP when it passed).
 
@@ -41,6 +56,7 @@ class NotLocalized:
     reason: str
     n_objects: int
     timings: dict[str, float] = field(default_factory=dict)
+    objects: ObjectMatches | None = None  # associated from the prior, when there was one
 
     localized = False
 
@@ -59,3 +75,4 @@ class FrameInput:
     fix: PoseFix | None  # the front-end's fix of this frame (None: not localized)
     start: bool = False  # the fix is a known start pose (a surveyed pad): initialise from it
     odometry: OdometryStep | None = None  # accepted camera motion since the previous frame
+    objects: ObjectMatches | None = None  # landmark observations of a frame without a fix
