@@ -115,6 +115,7 @@ frontend:
     ambiguity_ratio: 2.0  # a frame too sparse for a pose gives an object to the estimator only when every other same-class landmark in the gate is this many times farther (-)
     edge_sigmas: 3.0  # edge tolerance in standard deviations
     edge_floor: 0.08  # smallest edge tolerance (m)
+    surface_fraction: 0.25  # a lifted centre lies on the surface the camera sees, the landmark's on the average of the mapping views: for poses, an std along the ray of this fraction of the box's width in metres (-)
     height_floor: 0.08  # smallest relative-height tolerance (m)
     seeds: 8  # seeds the consistent set is grown from
     index_min_landmarks: 64  # classes with more landmarks are searched by descriptor index
@@ -128,6 +129,8 @@ frontend:
     collinearity_ratio: 0.05  # 2nd/1st singular value of centred points below which they count as a line (-)
     sigma_floor: 0.002  # smallest point noise std assumed without covariances (m)
     seed: 0  # random seed when the caller passes no generator (-)
+    gravity_sigma_deg: 2.0  # std of the IMU's down direction for two-object poses (deg)
+    min_horizontal_separation: 0.3  # two objects closer than this in the horizontal plane give no heading: a vertical pair is rejected (m)
   icp:
     pixel_stride: 5  # depth pixels averaged into one point per n x n block (px)
     max_depth: 4.0  # farther depth is ignored (m)
@@ -158,6 +161,8 @@ frontend:
     degenerate_sigma: 10.0  # std reported along free directions (m; rotation: m at range)
   use_icp: true  # refine semantic poses by ICP against map clouds
   use_odometry: true  # frame-to-frame depth odometry, for tracking and fusion
+  map_tracking: true  # a frame without a semantic fix is aligned to the map's clouds from the predicted pose (ICP); accepted, it is a fix that needs no object, with the directions the geometry leaves free inflated
+  two_object_poses: true  # with gravity from an IMU, two matched objects give a pose (roll and pitch from gravity, heading from the pair), refined by ICP like any other
   min_objects: 3  # frames with fewer lifted objects are skipped
   range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)
   border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
@@ -198,7 +203,7 @@ fusion:
   use_objects: false  # a frame without an accepted fix contributes its objects associated with map landmarks one by one (off by default: lifted centres stray 10-40 cm from their landmarks on large objects, so alone they do not yet beat dead reckoning)
   object_gate: 11.34  # chi-square gate of one object (3 dof; 11.34: 99 %)
   object_floor: 0.05  # std added to each object's position: a lifted centre is on the surface the camera sees, the landmark averages several views (m)
-  fix_floor_pos: 0.0  # std added to fix positions (m)
+  fix_floor_pos: 0.01  # std added to fix positions: the map's own error, which successive fixes share and no number of them averages away (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)
   robust_loss: cauchy  # robust loss of semantic priors
   robust_threshold: 2.5  # robust loss scale (std devs)
@@ -215,6 +220,8 @@ fusion:
     max_speed: 3.0  # motion allowed between them (m/s)
     max_rate_deg: 500.0  # rotation allowed between them (deg/s)
     tolerance: 0.15  # position slack on top of the motion (m)
+    precise_sigma: 0.05  # fixes whose position std is above this (objects alone, ICP holding only some directions) initialise only after the patience below (m)
+    patience: 1.5  # how long after the first fix coarse ones may initialise: the wait for a precise fix, whose error would otherwise take seconds to leave the estimate (s)
     start_from_groundtruth: false  # start at the ground truth's first pose (a surveyed take-off pad) instead of waiting for consistent fixes
     start_sigma_pos: 0.02  # std of that start position (m)
     start_sigma_rot_deg: 1.0  # std of its rotation (deg)

@@ -49,7 +49,7 @@ FIX_SIGMA_POS = 0.02  # m
 FIX_SIGMA_ROT = np.deg2rad(0.5)
 FIX_COV = np.diag([FIX_SIGMA_ROT**2] * 3 + [FIX_SIGMA_POS**2] * 3)
 # The synthetic fixes' covariance is honest: do not inflate it as for ICP's.
-CONFIG = FusionConfig(estimator="ekf", prior_scale=1.0)
+CONFIG = FusionConfig(estimator="ekf", prior_scale=1.0, fix_floor_pos=0.0)  # fixes as given
 
 
 @pytest.fixture(scope="module")

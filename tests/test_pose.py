@@ -13,6 +13,7 @@ from semantic.frontend.pose import (
     PoseFailure,
     PoseHypothesis,
     ransac_rigid,
+    two_point_pose,
     weighted_rigid_transform,
 )
 from semantic.geometry import invert, make_pose, rotation_angle
@@ -226,3 +227,37 @@ def test_covariance_matches_monte_carlo(with_cov: bool):
     for wrong in (np.cov(np.array(left).T), right_cov[np.ix_(swap, swap)]):
         ratio = covariance_ratio(wrong, cov)
         assert ratio.min() < 0.5 or ratio.max() > 2.0
+
+
+def _pair_scene(rng: np.random.Generator, vertical: bool = False):
+    T = gtsam.Pose3(gtsam.Rot3.Ypr(1.1, 0.15, -0.1), np.array([2.0, 1.0, 1.5])).matrix()
+    world = np.array([[4.0, 2.0, 0.5], [4.0, 2.0, 1.4] if vertical else [3.5, -0.5, 0.2]])
+    camera = (world - T[:3, 3]) @ T[:3, :3]
+    cov = np.repeat((np.eye(3) * 0.01**2)[None], 2, axis=0)
+    down = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+    return T, camera + rng.normal(0, 0.01, (2, 3)), world, cov, down
+
+
+def test_two_points_and_gravity_give_the_pose_with_a_covariance_that_covers_it():
+    rng = np.random.default_rng(3)
+    nees = []
+    for _ in range(200):
+        T, camera, world, cov, down = _pair_scene(rng)
+        noisy_down = down + rng.normal(0, np.deg2rad(2.0) / np.sqrt(2), 3)
+        hyp = two_point_pose(camera, world, cov, cov * 0.0 + 1e-8 * np.eye(3), noisy_down)
+        assert not isinstance(hyp, PoseFailure), hyp
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(T).between(gtsam.Pose3(hyp.T)))
+        nees.append(xi @ np.linalg.solve(hyp.covariance, xi))
+    assert 3.0 < np.mean(nees) < 9.0  # 6 dof; the closed form is not the least-squares optimum
+
+
+def test_a_vertical_pair_gives_no_heading():
+    T, camera, world, cov, down = _pair_scene(np.random.default_rng(0), vertical=True)
+    result = two_point_pose(camera, world, cov, cov, down)
+    assert isinstance(result, PoseFailure) and "no heading" in result.reason
+
+
+def test_a_pair_that_does_not_fit_one_motion_is_rejected():
+    T, camera, world, cov, down = _pair_scene(np.random.default_rng(0))
+    result = two_point_pose(camera, world + [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]], cov, cov, down)
+    assert isinstance(result, PoseFailure) and "disagree" in result.reason

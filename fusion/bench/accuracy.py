@@ -13,6 +13,7 @@ import numpy as np
 
 from fusion.bench.data import flight, world_map
 from fusion.config import Config, load_config
+from fusion.consistency import position_consistency
 from fusion.estimator.config import FalseFixes, FusionConfig
 from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import make_estimator
@@ -23,7 +24,7 @@ from semantic.detect import NoisyDetector
 from semantic.io import Trajectory
 from semantic.sim.synthetic import synthetic_run
 
-WORLDS = ("office", "living_room", "construction_site")
+WORLDS = ("office", "living_room", "sparse_lab", "construction_site")
 ESTIMATORS = ("semantic", "ekf", "isam2", "isam2_smoothed")
 FALSE_RATES = (0.0, 0.1, 0.3, 0.5, 0.7)
 DETECTOR_NOISE = (  # miss rate, false positives per frame, corner jitter (fraction of size)
@@ -64,12 +65,35 @@ def semantic_scores(fp: FrontendPass, false_fixes: FalseFixes | None = None) -> 
     return out
 
 
+def consistency_scores(run: Replay, fp: FrontendPass) -> dict:
+    """Seconds from the first frame to the first estimate, and whether the reported
+    covariance covers the error: mean position NEES and the share of frames inside 3 sigma."""
+    if fp.groundtruth_at_frames is None:
+        return {}
+    gt, ok = fp.groundtruth_at_frames
+    idx = [
+        k for k, s in enumerate(run.steps) if s.estimate and s.estimate.T_world_camera is not None
+    ]
+    if not idx:
+        return {}
+    out = {"init_s": run.steps[idx[0]].estimate.timestamp - fp.inputs[0].timestamp}
+    idx = [k for k in idx if ok[k]]
+    if idx:
+        c = position_consistency(
+            np.array([run.steps[k].estimate.T_world_camera for k in idx]),
+            np.array([run.steps[k].estimate.covariance for k in idx]),
+            gt[idx],
+        )
+        out |= {"nees": c.mean_nees, "within_3sigma": c.within_3sigma_fraction}
+    return out
+
+
 def fused_scores(fp: FrontendPass, fusion: FusionConfig) -> dict[str, dict]:
     """iSAM2 online and smoothed (or the EKF) over the pass, keyed by estimator name."""
     run = replay(fp, fusion)
     fused = run.metrics.fused
     assert fused is not None  # a replay always runs an estimator
-    online = _scores(run.metrics.evaluation)
+    online = _scores(run.metrics.evaluation) | consistency_scores(run, fp)
     online["with_estimate"] = (fused.frames_with_estimate or 0) / max(fused.frames, 1)
     online["update_ms"] = fused.update_ms.model_dump() if fused.update_ms is not None else None
     if fusion.estimator == "ekf":
@@ -91,7 +115,17 @@ def summarise(runs: list[dict[str, dict]]) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for name in runs[0]:
         fields: dict[str, dict] = {}
-        for key in ("ate_m", "ate_deg", "rpe_m", "rpe_deg", "localized", "wrong_fix_rate"):
+        for key in (
+            "ate_m",
+            "ate_deg",
+            "rpe_m",
+            "rpe_deg",
+            "localized",
+            "wrong_fix_rate",
+            "init_s",
+            "nees",
+            "within_3sigma",
+        ):
             values = [r[name].get(key) for r in runs if r[name].get(key) is not None]
             if values:
                 fields[key] = {
@@ -280,6 +314,7 @@ def site_with_known_start(work: Path, quick: bool) -> dict:
     gt, ok = fp.groundtruth_at_frames
     for name in ("isam2", "ekf"):
         run = replay(fp, cfg.model_copy(update={"estimator": name}))
+        whole = _scores(run.metrics.evaluation) | consistency_scores(run, fp)
         rows = []
         for k in range(0, len(run.estimates), 30):
             e = run.estimates[k]
@@ -288,5 +323,5 @@ def site_with_known_start(work: Path, quick: bool) -> dict:
             sd = float(np.sqrt(np.trace(e.covariance[3:, 3:])))
             err = float(np.linalg.norm(e.T_world_camera[:3, 3] - gt[k][:3, 3]))
             rows.append((e.timestamp - fp.inputs[0].timestamp, e.status.value, err, sd))
-        out[name] = {"status": run.metrics.fused.status, "samples": rows}
+        out[name] = {"status": run.metrics.fused.status, "samples": rows, "whole": whole}
     return out

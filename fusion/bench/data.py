@@ -13,7 +13,12 @@ from fusion.pipeline.mapping import map_sequence
 from semantic.errors import SemfuseError
 from semantic.sim.simulate import simulate
 
-MAPPING_SECONDS = {"office": 60.0, "living_room": 50.0, "construction_site": 40.0}
+MAPPING_SECONDS = {
+    "office": 60.0,
+    "living_room": 50.0,
+    "sparse_lab": 60.0,
+    "construction_site": 40.0,
+}
 MAPPING_FPS = 10.0
 
 

@@ -29,6 +29,10 @@ PAPER = {
     "living_room": "0.95 m ATE, 70 % local accuracy",
     "construction_site": "failed (too few objects)",
 }
+# Issue 12's targets for the sparse world and every run's covariance.
+SPARSE_GOALS = {"init_s": 2.0, "ate_m": 0.05, "ate_deg": 1.0}
+NEES_RANGE = (0.5, 6.0)
+WITHIN_3SIGMA_MIN = 0.95
 PAPER_REAL = "~10 cm mean error in a real room"
 GOALS = {"office_ate_m": 0.03, "office_ate_50pct_false_m": 0.10}
 
@@ -120,6 +124,7 @@ def accuracy_markdown(acc: dict) -> list[str]:
             md += [f"Not mapped: {data['map_error']}", ""]
             continue
         md += estimator_table(data["summary"], PAPER.get(world)) + [""]
+        md += consistency_table(data["summary"]) + [""]
     md += ["### Office: with and without each part", ""]
     for label, summary in acc["office_variants"].items():
         md += [f"**{label}**", ""] + estimator_table(summary) + [""]
@@ -208,6 +213,61 @@ def goals_markdown(acc: dict) -> list[str]:
     return md + [""]
 
 
+def consistency_table(summary: dict) -> list[str]:
+    """Time to the first estimate, and whether each estimator's covariance covers its error."""
+    lines = [
+        "| estimator | first estimate after (s) | mean position NEES (3 ideal) | within 3 sigma |",
+        "|---|---|---|---|",
+    ]
+    for name in ("ekf", "isam2"):
+        f = summary.get(name, {})
+        if "nees" not in f:
+            continue
+        lines.append(
+            f"| {ESTIMATOR_LABELS[name]} | {_cell(f, 'init_s')} | {_cell(f, 'nees')} | "
+            f"{_cell(f, 'within_3sigma', 100, 0)} % |"
+        )
+    return lines
+
+
+def sparse_goals_markdown(acc: dict) -> list[str]:
+    """The sparse world's targets (issue 12), met or not, from the median over seeds."""
+    f = acc["worlds"].get("sparse_lab", {}).get("summary", {}).get("isam2", {})
+    if not f:
+        return []
+    med = {k: f[k]["median"] for k in ("init_s", "ate_m", "ate_deg", "nees", "within_3sigma")}
+    checks = [
+        (
+            f"initialised within {SPARSE_GOALS['init_s']:g} s",
+            f"{med['init_s']:.2f} s",
+            med["init_s"] <= SPARSE_GOALS["init_s"],
+        ),
+        (
+            f"ATE <= {100 * SPARSE_GOALS['ate_m']:g} cm",
+            f"{_cm(med['ate_m'])} cm",
+            med["ate_m"] <= SPARSE_GOALS["ate_m"],
+        ),
+        (
+            f"rotation <= {SPARSE_GOALS['ate_deg']:g} deg",
+            f"{med['ate_deg']:.2f} deg",
+            med["ate_deg"] <= SPARSE_GOALS["ate_deg"],
+        ),
+        (
+            f"mean NEES in {NEES_RANGE[0]:g}-{NEES_RANGE[1]:g}",
+            f"{med['nees']:.2f}",
+            NEES_RANGE[0] <= med["nees"] <= NEES_RANGE[1],
+        ),
+        (
+            f"within 3 sigma >= {100 * WITHIN_3SIGMA_MIN:.0f} %",
+            f"{100 * med['within_3sigma']:.0f} %",
+            med["within_3sigma"] >= WITHIN_3SIGMA_MIN,
+        ),
+    ]
+    md = ["| sparse lab, iSAM2 | measured | |", "|---|---|---|"]
+    md += [f"| {goal} | {value} | {'met' if ok else 'not met'} |" for goal, value, ok in checks]
+    return md + [""]
+
+
 def site_markdown(site: dict) -> list[str]:
     md = ["## Construction site from a known start", ""]
     if "map_error" in site:
@@ -223,6 +283,16 @@ def site_markdown(site: dict) -> list[str]:
     for a, b in zip(site["isam2"]["samples"], site["ekf"]["samples"], strict=False):
         md.append(
             f"| {a[0]:.1f} | {a[1]}, {a[2]:.2f}, {a[3]:.2f} | {b[1]}, {b[2]:.2f}, {b[3]:.2f} |"
+        )
+    md += ["", "Over the whole run:", "", "| estimator | ATE (m) | mean NEES | within 3 sigma |"]
+    md.append("|---|---|---|---|")
+    for name in ("isam2", "ekf"):
+        w = site[name].get("whole", {})
+        if w.get("ate_m") is None:
+            continue
+        md.append(
+            f"| {ESTIMATOR_LABELS[name]} | {w['ate_m']:.2f} | {w.get('nees', float('nan')):.2f} | "
+            f"{100 * w.get('within_3sigma', float('nan')):.0f} % |"
         )
     return md + [""]
 

@@ -69,6 +69,7 @@ def markdown(results: dict) -> str:
     ]
     if "accuracy" in results:
         md += report.goals_markdown(results["accuracy"])
+        md += report.sparse_goals_markdown(results["accuracy"])
         md += report.accuracy_markdown(results["accuracy"])
     if "construction_site" in results:
         md += report.site_markdown(results["construction_site"])

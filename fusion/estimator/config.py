@@ -52,6 +52,18 @@ class InitConfig(StrictModel):
     max_speed: float = Field(3.0, gt=0, description="motion allowed between them (m/s)")
     max_rate_deg: float = Field(500.0, gt=0, description="rotation allowed between them (deg/s)")
     tolerance: float = Field(0.15, ge=0, description="position slack on top of the motion (m)")
+    precise_sigma: float = Field(
+        0.05,
+        gt=0,
+        description="fixes whose position std is above this (objects alone, ICP holding only "
+        "some directions) initialise only after the patience below (m)",
+    )
+    patience: float = Field(
+        1.5,
+        ge=0,
+        description="how long after the first fix coarse ones may initialise: the wait for a "
+        "precise fix, whose error would otherwise take seconds to leave the estimate (s)",
+    )
     start_from_groundtruth: bool = Field(
         False,
         description="start at the ground truth's first pose (a surveyed take-off pad) "
@@ -170,7 +182,12 @@ class FusionConfig(StrictModel):
         description="std added to each object's position: a lifted centre is on the surface "
         "the camera sees, the landmark averages several views (m)",
     )
-    fix_floor_pos: float = Field(0.0, ge=0, description="std added to fix positions (m)")
+    fix_floor_pos: float = Field(
+        0.01,
+        ge=0,
+        description="std added to fix positions: the map's own error, which successive fixes "
+        "share and no number of them averages away (m)",
+    )
     fix_floor_rot_deg: float = Field(0.0, ge=0, description="std added to fix rotations (deg)")
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"

@@ -35,7 +35,13 @@ from fusion.estimator.factors import (
     predicted_range_jacobian,
     tilt_cos,
 )
-from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
+from fusion.estimator.gating import (
+    FixGate,
+    FixInitializer,
+    fix_covariance,
+    pose_residual,
+    started_back,
+)
 from fusion.estimator.objects import gate_objects, predicted_in_body
 from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, ObjectMatches, PoseFix
@@ -223,13 +229,18 @@ class EkfEstimator:
         d2: float | None = None
         if self._state is None:
             self._hold_last_imu(frame.imu)
-            if frame.fix is not None:
-                chosen = frame.fix if frame.start else self._initializer.add(frame.fix)
-                if chosen is not None:
-                    self._initialise(chosen, frame.timestamp, keep_biases=False)
-                    self._last_accepted = frame.timestamp
-                    accepted = True
-                    events.append("initialised")
+            frames = self._initializer.offer(frame)
+            if frames is not None:
+                first = frames[0]
+                self._hold_last_imu(first.imu)
+                self._initialise(first.fix, first.timestamp, keep_biases=False)
+                self._last_accepted = first.timestamp
+                if len(frames) > 1:  # started from a fix some frames back: catch up
+                    for later in frames[1:]:
+                        estimate = self.process(later)
+                    return replace(estimate, event=started_back(first, frame))
+                accepted = True
+                events.append("initialised")
         else:
             try:
                 self._propagate(frame)

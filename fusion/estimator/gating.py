@@ -10,7 +10,7 @@ import gtsam
 import numpy as np
 
 from fusion.estimator.config import FusionConfig, GateConfig, InitConfig
-from semantic.frontend.measurement import PoseFix
+from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert, rotation_angle
 
 
@@ -81,11 +81,21 @@ class FixGate:
 
 
 class FixInitializer:
-    """Waits for ``fixes`` mutually consistent fixes (motion-bounded) before trusting one."""
+    """Waits for ``fixes`` mutually consistent fixes (motion-bounded) before trusting one.
+
+    At start-up (:meth:`offer`) it waits ``patience`` seconds after the first fix for precise
+    ones (position std at most ``precise_sigma``): objects alone put a pose decimetres off,
+    and that error would stay in the estimate until a precise fix comes. When none has come
+    by then, the last consistent coarse set serves, and the frames since its fix are handed
+    back to catch up on.
+    """
 
     def __init__(self, cfg: InitConfig) -> None:
         self.cfg = cfg
         self._fixes: deque[PoseFix] = deque()
+        self._frames: deque[FrameInput] = deque()  # since the window's oldest fix
+        self._first: float | None = None
+        self._held: PoseFix | None = None  # consistent but coarse, waiting for patience
 
     def add(self, fix: PoseFix) -> PoseFix | None:
         """The fix to initialise from, once the last ``fixes`` agree; else None."""
@@ -105,11 +115,55 @@ class FixInitializer:
                 return None
             if turned > self.cfg.max_rate_deg * dt + 5.0:
                 return None
-        self._fixes.clear()
         return recent[-1]
+
+    def offer(self, frame: FrameInput) -> list[FrameInput] | None:
+        """Start-up: None while waiting; else the frames to start from, the first carrying
+        the fix to initialise from, the others (if any) later ones to process as usual."""
+        if frame.start and frame.fix is not None:
+            self.reset()
+            return [frame]
+        self._frames.append(frame)
+        while self._frames and frame.timestamp - self._frames[0].timestamp > self.cfg.window:
+            self._frames.popleft()
+        if frame.fix is not None:
+            if self._first is None:
+                self._first = frame.timestamp
+            chosen = self.add(frame.fix)
+            if chosen is not None:
+                recent = list(self._fixes)[-self.cfg.fixes :]
+                if self._patient(frame.timestamp) or all(self._precise(f) for f in recent):
+                    self.reset()
+                    return [frame]
+                self._held = chosen
+        if self._held is not None and self._patient(frame.timestamp):
+            held, frames = (
+                self._held,
+                [f for f in self._frames if f.timestamp >= self._held.timestamp],
+            )
+            self.reset()
+            if frames and frames[0].fix is held:
+                return frames
+        return None
+
+    def _patient(self, t: float) -> bool:
+        """The wait for precise fixes is over."""
+        return self._first is not None and t - self._first >= self.cfg.patience
+
+    def _precise(self, fix: PoseFix) -> bool:
+        sigma = np.sqrt(np.linalg.eigvalsh(fix.covariance[3:, 3:])[-1])
+        return bool(sigma <= self.cfg.precise_sigma)
 
     def reset(self) -> None:
         self._fixes.clear()
+        self._frames.clear()
+        self._first = None
+        self._held = None
+
+
+def started_back(first: FrameInput, now: FrameInput) -> str:
+    """The event of a start from the fix of an earlier frame, caught up to ``now``."""
+    return f"initialised (from the fix {now.timestamp - first.timestamp:.2f} s back)"
 
 
 def fix_covariance(fix: PoseFix, cfg: FusionConfig) -> np.ndarray:

@@ -37,7 +37,13 @@ from fusion.estimator.factors import (
     robust,
     tilt_cos,
 )
-from fusion.estimator.gating import FixGate, FixInitializer, fix_covariance, pose_residual
+from fusion.estimator.gating import (
+    FixGate,
+    FixInitializer,
+    fix_covariance,
+    pose_residual,
+    started_back,
+)
 from fusion.estimator.objects import ObjectObservation, gate_objects
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
@@ -145,10 +151,8 @@ class Isam2Estimator:
         if frame.accel is not None and len(frame.accel):
             self._pending_accel.append(frame.accel.accel.mean(axis=0))
         if self._kf is None:
-            start = frame.fix if frame.start else None
-            if start is None and frame.fix is not None:
-                start = self.initializer.add(frame.fix)
-            if start is None:
+            frames = self.initializer.offer(frame)
+            if frames is None:
                 self._discard_sensors(frame)
                 return Estimate(
                     frame.timestamp,
@@ -159,7 +163,12 @@ class Isam2Estimator:
                     None,
                     time.perf_counter() - started,
                 )
-            self._initialise(start, frame)
+            first = frames[0]
+            self._initialise(first.fix, first)
+            if len(frames) > 1:  # started from a fix some frames back: catch up
+                for later in frames[1:]:
+                    estimate = self.process(later)
+                return replace(estimate, event=started_back(first, frame))
             return self._estimate(frame.timestamp, True, None, started, "initialised")
         self._integrate(frame)
         self._chain(frame)

@@ -82,6 +82,17 @@ class FrontendConfig(StrictModel):
     use_odometry: bool = Field(
         True, description="frame-to-frame depth odometry, for tracking and fusion"
     )
+    map_tracking: bool = Field(
+        True,
+        description="a frame without a semantic fix is aligned to the map's clouds from the "
+        "predicted pose (ICP); accepted, it is a fix that needs no object, with the "
+        "directions the geometry leaves free inflated",
+    )
+    two_object_poses: bool = Field(
+        True,
+        description="with gravity from an IMU, two matched objects give a pose (roll and "
+        "pitch from gravity, heading from the pair), refined by ICP like any other",
+    )
     min_objects: int = Field(3, ge=3, description="frames with fewer lifted objects are skipped")
     range_tolerance: float = Field(
         0.15, gt=0, description="a pose this far below the rangefinder's height is rejected (m)"

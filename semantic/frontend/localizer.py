@@ -30,7 +30,7 @@ from semantic.frontend.match import (
     rank_candidates,
 )
 from semantic.frontend.measurement import FrameResult, NotLocalized, ObjectMatches, PoseFix
-from semantic.frontend.pose import PoseFailure, ransac_rigid
+from semantic.frontend.pose import PoseFailure, PoseHypothesis, ransac_rigid, two_point_pose
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
@@ -183,11 +183,57 @@ class SemanticLocalizer:
         timer = StageTimer()
         graph = self.graphs.build(frame, detections, timer, describe=False)
         result = self._localize_graph(frame, graph, prior, timer)
+        if not result.localized:
+            result = self._track_map(frame, result, prior, timer)
         if result.localized:
             self._last_fix = result
         elif len(graph):
             result = replace(result, objects=self._associate(graph, prior, frame.timestamp))
         return result
+
+    def _track_map(
+        self,
+        frame: Frame,
+        failed: NotLocalized,
+        prior: np.ndarray | None,
+        timer: StageTimer,
+    ) -> FrameResult:
+        """Map-ICP tracking: the frame aligned to the map's clouds from the prior (given, or
+        a recent fix); a fix without objects when ICP accepts it with every direction held by
+        the geometry, else ``failed`` with ICP's reason added."""
+        if prior is None:
+            prior, _ = self._recent_prior(frame.timestamp)
+        if prior is None or self._target is None or not self.cfg.map_tracking:
+            return failed
+        icp_cfg = self.cfg.icp
+        with timer("icp"):
+            cloud = depth_to_cloud(
+                frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
+            )
+            icp = refine(cloud, self._target, prior, self._residual, icp_cfg)
+        if icp.accepted and icp.weak_directions:
+            # A fix only in the directions the geometry holds would count as a wrong fix
+            # along the others, where the prior's drift stays in it.
+            icp = replace(
+                icp, accepted=False, reason=f"{icp.weak_directions} direction(s) left free"
+            )
+        if not icp.accepted:
+            return replace(
+                failed, reason=f"{failed.reason}; map tracking: {icp.reason}", timings=timer.times
+            )
+        return PoseFix(
+            timestamp=frame.timestamp,
+            T_world_camera=icp.T,
+            covariance=icp.covariance,
+            n_objects=failed.n_objects,
+            n_inliers=0,
+            correspondences=np.zeros((0, 2), np.int64),
+            T_semantic=prior,
+            icp_fitness=icp.fitness,
+            icp_rmse=icp.rmse,
+            timings=dict(timer.times),
+            source="map",
+        )
 
     def _recent_prior(self, t: float) -> tuple[np.ndarray | None, float]:
         """A recent fix of this localizer as the prior, and its age (s), when within the
@@ -212,7 +258,7 @@ class SemanticLocalizer:
         nodes, marks = nearest_landmarks(graph, self.map, self.cfg.matching, prior, age)
         return ObjectMatches(
             graph.positions[nodes],
-            graph.covariances[nodes],
+            self._centre_covariance(graph, nodes),
             marks,
             self.map.positions[marks],
             self.map.covariances[marks],
@@ -226,36 +272,38 @@ class SemanticLocalizer:
         def fail(reason: str) -> NotLocalized:
             return NotLocalized(t, reason, n, dict(timer.times))
 
-        if n < self.cfg.min_objects:
-            return fail(f"too few objects ({n} < {self.cfg.min_objects})")
+        pairs = self.cfg.two_object_poses and graph.gravity is not None
+        if n < (2 if pairs else self.cfg.min_objects):
+            return fail(f"too few objects ({n} < {2 if pairs else self.cfg.min_objects})")
         age = 0.0
         if prior is None:
             prior, age = self._recent_prior(t)
         graph, cands, chosen = self._match(frame, graph, prior, age, timer)
         if len(chosen) < 3 and prior is not None:  # lost track: match against the whole map
             graph, cands, chosen = self._match(frame, graph, None, 0.0, timer)
-        if len(chosen) < 3:
+        if len(chosen) < (2 if pairs else 3):
             return fail(f"no consistent set ({len(chosen)} of {len(cands)} candidates)")
         nodes, marks = cands.node[chosen], cands.landmark[chosen]
         with timer("pose"):
-            # The same floor the edge test allows: surface centres stray from landmark
-            # centres by more than the sensor noise says.
-            floor = np.eye(3) * (self.cfg.matching.edge_floor / 2.0) ** 2
-            hyp = ransac_rigid(
-                graph.positions[nodes],
-                self.map.positions[marks],
-                graph.covariances[nodes] + floor,
-                self.map.covariances[marks],
-                self.cfg.pose,
-                self._rng,
-            )
+            src_cov = self._centre_covariance(graph, nodes)
+            if len(chosen) == 2:
+                hyp = self._pair_pose(graph, cands, chosen, src_cov)
+            else:
+                hyp = ransac_rigid(
+                    graph.positions[nodes],
+                    self.map.positions[marks],
+                    src_cov,
+                    self.map.covariances[marks],
+                    self.cfg.pose,
+                    self._rng,
+                )
         if isinstance(hyp, PoseFailure):
             return fail(f"pose rejected: {hyp.reason}")
         T, cov = hyp.T, hyp.covariance
         fitness = rmse = None
         if self._target is not None:
             with timer("icp"):
-                icp = self._refine(frame, T, prior)
+                icp = self._refine(frame, T, cov, prior)
             if not icp.accepted:
                 return fail(f"ICP rejected: {icp.reason}")
             T, cov, fitness, rmse = icp.T, icp.covariance, icp.fitness, icp.rmse
@@ -278,7 +326,50 @@ class SemanticLocalizer:
             timings=dict(timer.times),
         )
 
-    def _refine(self, frame: Frame, T_semantic: np.ndarray, prior: np.ndarray | None) -> IcpResult:
+    def _centre_covariance(self, graph: ObjectGraph, nodes: np.ndarray) -> np.ndarray:
+        """(K, 3, 3) covariances of the nodes' positions as measurements of their landmarks:
+        the lift's, the floor the edge test allows, and the surface's offset from the
+        landmark along the ray (a fraction of the box's width in metres)."""
+        cfg = self.cfg.matching
+        p = graph.positions[nodes]
+        ray = p / np.linalg.norm(p, axis=1, keepdims=True)
+        width = (
+            (graph.boxes[nodes, 2] - graph.boxes[nodes, 0]) * p[:, 2] / self.calibration.camera.fx
+        )
+        along = (cfg.surface_fraction * width) ** 2
+        return (
+            graph.covariances[nodes]
+            + np.eye(3) * (cfg.edge_floor / 2.0) ** 2
+            + along[:, None, None] * ray[:, :, None] * ray[:, None, :]
+        )
+
+    def _pair_pose(
+        self, graph: ObjectGraph, cands: Candidates, chosen: np.ndarray, src_cov: np.ndarray
+    ) -> PoseHypothesis | PoseFailure:
+        """Two matched objects and gravity. Ambiguous when another landmark pair among the
+        candidates fits the same two objects as well (a symmetric layout)."""
+        compatible = compatibility(graph, self.map, cands, self.cfg.matching)
+        a, b = cands.node[chosen]
+        fits = int(compatible[np.ix_(cands.node == a, cands.node == b)].sum())
+        if fits > 1:
+            return PoseFailure(f"two objects fit {fits} landmark pairs: ambiguous")
+        nodes, marks = cands.node[chosen], cands.landmark[chosen]
+        return two_point_pose(
+            graph.positions[nodes],
+            self.map.positions[marks],
+            src_cov,
+            self.map.covariances[marks],
+            graph.gravity,
+            self.cfg.pose,
+        )
+
+    def _refine(
+        self,
+        frame: Frame,
+        T_semantic: np.ndarray,
+        cov_semantic: np.ndarray,
+        prior: np.ndarray | None,
+    ) -> IcpResult:
         """ICP against the map from the semantic pose and, when there is one, from the prior.
 
         Object centres of a real detector's boxes put the semantic pose 10-40 cm and up to
@@ -286,9 +377,11 @@ class SemanticLocalizer:
         that fits as well as any single measure tells, and the matched objects, that far
         off themselves, cannot tell either. The prior (a recent pose) is usually inside the
         right one: of the two results the one whose residuals over all source points are
-        lower wins. Directions the geometry leaves free keep their seed's value, so from the
-        semantic pose they are no fix at all: such a result is rejected (from the prior it
-        stands, with those directions' covariance inflated).
+        lower wins. Directions the geometry leaves free keep their seed's value: from the
+        semantic pose they are the objects' measurement, so its information is added to
+        ICP's (an empty hall's floor holds height, roll and pitch; the objects the rest);
+        from the prior they would be the prior again, no measurement: such a result is not
+        used.
         """
         icp_cfg = self.cfg.icp
         cloud = depth_to_cloud(
@@ -296,15 +389,12 @@ class SemanticLocalizer:
         )
         best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
         if best.accepted and best.weak_directions:
-            best = replace(
-                best,
-                accepted=False,
-                reason=f"{best.weak_directions} direction(s) free of the map's geometry, "
-                "left where the semantic pose put them",
-            )
+            information = np.linalg.inv(best.covariance) + np.linalg.inv(cov_semantic)
+            best = replace(best, covariance=np.linalg.inv(0.5 * (information + information.T)))
         if prior is not None:
             tracked = refine(cloud, self._target, prior, self._residual, icp_cfg)
-            if tracked.accepted and (not best.accepted or tracked.cost < best.cost):
+            held = tracked.accepted and not tracked.weak_directions
+            if held and (not best.accepted or tracked.cost < best.cost):
                 best = tracked
         return best
 

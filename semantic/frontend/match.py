@@ -77,6 +77,13 @@ class MatchConfig(StrictModel):
     )
     edge_sigmas: float = Field(3.0, gt=0, description="edge tolerance in standard deviations")
     edge_floor: float = Field(0.08, ge=0, description="smallest edge tolerance (m)")
+    surface_fraction: float = Field(
+        0.25,
+        ge=0,
+        description="a lifted centre lies on the surface the camera sees, the landmark's on "
+        "the average of the mapping views: for poses, an std along the ray of this fraction "
+        "of the box's width in metres (-)",
+    )
     height_floor: float = Field(0.08, ge=0, description="smallest relative-height tolerance (m)")
     seeds: int = Field(8, ge=1, description="seeds the consistent set is grown from")
     index_min_landmarks: int = Field(

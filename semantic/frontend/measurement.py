@@ -28,7 +28,9 @@ class ObjectMatches:
 
 @dataclass(frozen=True)
 class PoseFix:
-    """The camera pose in the map from matched objects (refined by ICP when it passed).
+    """The camera pose in the map from matched objects (refined by ICP when it passed), or,
+    with ``source`` "map", from ICP against the map's clouds seeded by a predicted pose alone
+    (map-ICP tracking: no object needed, ``correspondences`` empty).
 
     ``covariance`` is 6x6 in GTSAM's order [rotation, translation] for a right perturbation
     ``T = T_world_camera * Exp(xi)``.
@@ -44,6 +46,7 @@ class PoseFix:
     icp_fitness: float | None
     icp_rmse: float | None
     timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds
+    source: str = "objects"  # "objects" or "map" (map-ICP tracking)
 
     localized = True
 

@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field
 
 from semantic.config import StrictModel
-from semantic.geometry import make_pose
+from semantic.geometry import make_pose, skew
 
 _MAX_REFITS = 3  # inlier set re-classified after each refit; it settles in one or two
 _GN_ITERATIONS = 5  # Gauss-Newton steps from the Kabsch start; it converges in one to three
@@ -46,6 +46,15 @@ class PoseConfig(StrictModel):
         0.002, gt=0, description="smallest point noise std assumed without covariances (m)"
     )
     seed: int = Field(0, ge=0, description="random seed when the caller passes no generator (-)")
+    gravity_sigma_deg: float = Field(
+        2.0, gt=0, description="std of the IMU's down direction for two-object poses (deg)"
+    )
+    min_horizontal_separation: float = Field(
+        0.3,
+        gt=0,
+        description="two objects closer than this in the horizontal plane give no heading: "
+        "a vertical pair is rejected (m)",
+    )
 
 
 @dataclass(frozen=True)
@@ -183,6 +192,80 @@ def ransac_rigid(
         sigma2 = max(float(np.sum(r**2)) / max(3 * m - 6, 1), cfg.sigma_floor**2)
         H, _ = _normal_equations(T, p, q, np.broadcast_to(np.eye(3) / sigma2, (m, 3, 3)))
     return PoseHypothesis(T=T, inliers=inliers, rmse=rmse, covariance=_symmetric_inverse(H))
+
+
+def two_point_pose(
+    src: np.ndarray,
+    dst: np.ndarray,
+    src_cov: np.ndarray,
+    dst_cov: np.ndarray,
+    down: np.ndarray,
+    cfg: PoseConfig | None = None,
+) -> PoseHypothesis | PoseFailure:
+    """T_dst_src from two points (2, 3) each, with covariances (2, 3, 3), and gravity: ``down``
+    (3,) the unit down direction in the source (camera) frame, world down being -z.
+
+    Gravity fixes roll and pitch; the pair's horizontal direction the heading; the points
+    the translation; Gauss-Newton then weighs both points and the down direction. Both points
+    must agree with the result (chi-square), and a pair that is nearly vertical gives no
+    heading and is rejected. Covariance from the points' and the down direction's information
+    (rank 2: a rotation about the vertical leaves it unchanged).
+    """
+    cfg = cfg or PoseConfig()
+    down = np.asarray(down, float) / np.linalg.norm(down)
+    # The rotation taking the camera's down direction to world down, then the heading.
+    R_tilt = _align(down, np.array([0.0, 0.0, -1.0]))
+    d_src = R_tilt @ (src[1] - src[0])
+    d_dst = dst[1] - dst[0]
+    horizontal = min(np.hypot(*d_src[:2]), np.hypot(*d_dst[:2]))
+    if horizontal < cfg.min_horizontal_separation:
+        return PoseFailure(
+            f"two objects {horizontal:.2f} m apart horizontally < "
+            f"{cfg.min_horizontal_separation} m: no heading"
+        )
+    yaw = np.arctan2(d_dst[1], d_dst[0]) - np.arctan2(d_src[1], d_src[0])
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ R_tilt
+    T = make_pose(R, np.mean(dst - src @ R.T, axis=0))
+    # Least squares from there over all six directions: the points and the down direction.
+    sigma_down = np.deg2rad(cfg.gravity_sigma_deg)
+    world_down = np.array([0.0, 0.0, -1.0])
+    for _ in range(_GN_ITERATIONS):
+        W = _combined_information(T[:3, :3], src_cov, dst_cov)
+        H, g = _normal_equations(T, src, dst, W)
+        predicted = T[:3, :3].T @ world_down  # moves by [R^T e]x dtheta for T Exp(xi)
+        J = np.zeros((3, 6))
+        J[:, :3] = skew(predicted)
+        H += J.T @ J / sigma_down**2
+        g += J.T @ (predicted - down) / sigma_down**2
+        step = -np.linalg.solve(H, g)
+        T = T @ gtsam.Pose3.Expmap(step).matrix()
+        if np.max(np.abs(step)) < _GN_TOLERANCE:
+            break
+    r = src @ T[:3, :3].T + T[:3, 3] - dst
+    d2 = np.einsum("mi,mij,mj->m", r, _combined_information(T[:3, :3], src_cov, dst_cov), r)
+    # The down direction is a measurement too: a fit that tilts the camera away from it is
+    # two objects whose height difference the map does not share.
+    d2 = np.append(d2, np.sum((T[:3, :3].T @ world_down - down) ** 2) / sigma_down**2)
+    if np.any(d2 > cfg.chi2_threshold):
+        return PoseFailure(
+            f"two objects disagree with one motion (squared Mahalanobis {d2.max():.1f} > "
+            f"{cfg.chi2_threshold})"
+        )
+    rmse = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
+    return PoseHypothesis(T, np.ones(2, bool), rmse, _symmetric_inverse(H))
+
+
+def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3, 3) taking unit vector ``a`` to unit vector ``b``."""
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1.0 + 1e-12:  # opposite: a half turn about any axis normal to a
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    K = skew(v)
+    return np.eye(3) + K + K @ K / (1.0 + c)
 
 
 def _triplets(n: int, max_count: int, rng: np.random.Generator) -> np.ndarray:

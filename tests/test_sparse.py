@@ -1,0 +1,90 @@
+"""A sparse world, about two objects in view: initialised quickly, tracked to centimetres
+by map-ICP tracking and single objects, with a covariance that covers the error. Checked in
+the repository's sparse lab and in a sparse hall written here, which the project never saw."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+import yaml
+
+from fusion.config import load_config
+from fusion.consistency import position_consistency
+from fusion.evaluation import pose_errors
+from fusion.pipeline.localize import run_sequence
+from fusion.pipeline.mapping import map_sequence
+from fusion.pipeline.results import read_estimates
+from semantic.io import read_tum_trajectory
+from semantic.sim.simulate import simulate
+from tests.conftest import HALF
+
+# A hall the repository does not hold: other size, classes and spacing, objects on two
+# walls and one island, flown higher.
+UNSEEN = {
+    "name": "unseen_hall",
+    "seed": 77,
+    "room": {"size": [12.0, 7.0, 3.5], "floor_material": "concrete"},
+    "free_area": {"center": [6.0, 3.5], "radii": [2.5, 1.2], "height": [1.4, 2.0]},
+    "objects": [
+        {"class": "barrel", "position": [1.0, 0.5, 0.0]},
+        {"class": "pallet", "position": [3.5, 0.6, 0.0], "yaw": 10},
+        {"class": "cabinet", "position": [6.5, 0.3, 0.0]},
+        {"class": "box", "position": [9.0, 0.4, 0.0], "yaw": 30},
+        {"class": "barrel", "position": [11.4, 1.5, 0.0]},
+        {"class": "bookshelf", "position": [11.75, 4.5, 0.0], "yaw": 90},
+        {"class": "printer", "position": [9.5, 6.6, 0.0], "yaw": 180},
+        {"class": "plant", "position": [6.0, 6.6, 0.0]},
+        {"class": "pallet", "position": [2.5, 6.4, 0.0], "yaw": -20},
+        {"class": "bin", "position": [0.4, 4.0, 0.0]},
+    ],
+}
+
+
+class Sparse(NamedTuple):
+    flight: Path
+    map: Path
+
+
+@pytest.fixture(scope="module", params=["sparse_lab", "unseen_hall"])
+def sparse(request, tmp_path_factory) -> Sparse:
+    """A world's 60 s mapping run, its map and a 12 s flight, half-size images, made once."""
+    tmp = tmp_path_factory.mktemp(request.param)
+    source = request.param
+    if source == "unseen_hall":
+        source = tmp / "unseen_hall.yaml"
+        source.write_text(yaml.safe_dump(UNSEEN))
+    mapping_cfg = load_config(None, [*HALF, "simulation.camera.fps=10"])
+    simulate(source, tmp / "mapping", "mapping", 60.0, 1, mapping_cfg.simulation, False)
+    simulate(source, tmp / "flight", "flight", 12.0, 2, load_config(None, HALF).simulation, False)
+    map_sequence(tmp / "mapping", tmp / "map.npz", load_config(), progress=False)
+    return Sparse(tmp / "flight", tmp / "map.npz")
+
+
+@pytest.mark.slow
+def test_sparse_worlds_show_about_two_boxes_a_frame(sparse: Sparse):
+    detections = np.loadtxt(sparse.flight / "detections.txt", usecols=0, comments="#")
+    _, per_frame = np.unique(detections, return_counts=True)
+    assert np.median(per_frame) <= 2.5  # false boxes included
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator", ["isam2", "ekf"])
+def test_sparse_world_flight_meets_the_targets(sparse: Sparse, estimator: str, tmp_path: Path):
+    cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}"])
+    run = run_sequence(sparse.flight, sparse.map, cfg, "fused", tmp_path, False)
+
+    truth = read_tum_trajectory(sparse.flight / "groundtruth.txt")
+    track = read_estimates(run.folder / "estimates.txt")
+    frames = np.loadtxt(sparse.flight / "rgb.txt", usecols=0, comments="#")
+    assert track.t[0] - frames[0] <= 2.0  # initialised within 2 s
+    assert len(track.t) == np.sum(frames >= track.t[0])  # then an estimate for every frame
+    T_true, ok = truth.interpolate(track.t, 0.05)
+    pos, rot = pose_errors(track.poses[ok], T_true[ok])
+    assert np.sqrt(np.mean(pos**2)) <= 0.05
+    assert np.sqrt(np.mean(rot**2)) <= 1.0
+    c = position_consistency(track.poses[ok], track.covariance[ok], T_true[ok])
+    assert 0.5 <= c.mean_nees <= 6.0
+    assert c.within_3sigma_fraction >= 0.95
