@@ -239,4 +239,4 @@ fusion:
     ekf_gate: 11.34  # EKF: squared Mahalanobis distance beyond which a tilt is skipped, not fused: a wrong sign convention (3 dof, 0.99) (-)
 output:
   record: true  # write run.rrd (rerun) into the result folder
-  image_every: 10  # camera image logged every n-th frame
+  image_every: 1  # colour and depth images recorded every n-th frame (long runs: 5-10)

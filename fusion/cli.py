@@ -18,7 +18,7 @@ import typer
 
 from fusion.config import Config, load_config
 from semantic import __version__
-from semantic.errors import SemfuseError
+from semantic.errors import ConfigError, SemfuseError
 
 app = typer.Typer(
     help="Semantic indoor localization of drones: simulate, inspect, map, localize.",
@@ -175,16 +175,32 @@ def run(
     output: Annotated[
         Path, typer.Option("--output", "-o", help="Folder that receives the result folders.")
     ] = Path("results"),
+    rerun: Annotated[
+        str,
+        typer.Option(
+            help="The recording: 'save' (run.rrd in the result folder), 'spawn' (also to a "
+            "viewer started for the run) or 'connect' (also to a running viewer, see --url)."
+        ),
+    ] = "save",
+    url: Annotated[
+        str | None,
+        typer.Option(help="With --rerun connect: the viewer's URL (default: rerun's local one)."),
+    ] = None,
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
     """Localize a sequence against a map; writes results/<sequence>_<time>/ and results/latest."""
     from fusion.pipeline.localize import run_sequence
+    from fusion.recording import Viewer
 
+    if rerun not in ("save", "spawn", "connect"):
+        raise ConfigError("--rerun", "rerun", f"{rerun!r} is not 'save', 'spawn' or 'connect'")
+    viewer = None if rerun == "save" else Viewer(rerun, url)  # type: ignore[arg-type]
     overrides = list(set_ or [])
     if estimator is not None:
         overrides.append(f"fusion.estimator={estimator}")
-    summary = run_sequence(sequence, map_path, _config(config, overrides), mode, output)
+    cfg = _config(config, overrides)
+    summary = run_sequence(sequence, map_path, cfg, mode, output, viewer=viewer)
     line = f"{summary.localized}/{summary.frames} frames localized"
     metrics = summary.metrics
     if metrics.not_localized_reasons:  # the main ones first: a run that localizes nothing says why

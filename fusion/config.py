@@ -42,7 +42,9 @@ class ReaderConfig(StrictModel):
 
 class OutputConfig(StrictModel):
     record: bool = Field(True, description="write run.rrd (rerun) into the result folder")
-    image_every: int = Field(10, ge=1, description="camera image logged every n-th frame")
+    image_every: int = Field(
+        1, ge=1, description="colour and depth images recorded every n-th frame (long runs: 5-10)"
+    )
 
 
 class Config(StrictModel):

@@ -1,28 +1,39 @@
-"""Rerun recording of a run: map, trajectories, camera, detections and metrics in one ``.rrd``.
+"""Rerun recording of a run: what each frame saw, matched and concluded, in one ``.rrd``.
 
-Each :class:`RunRecorder` owns an explicit ``rr.RecordingStream`` writing to its own file (no
-global recording, no viewer, no network), so a notebook can hold several runs at once; without a
-file the stream keeps its data in memory until a sink is attached, e.g. an inline notebook
-viewer (``stream.notebook_show()``) or a file (``stream.save(path)``). The recording carries a
-blueprint: a 3D view of ``world``, the camera image with its detection boxes, the metric time
-series and the estimator's status events. It takes arrays and core types only; what a run's
-step logs is :class:`fusion.pipeline.observers.Recording`'s business.
+Each :class:`RunRecorder` owns an explicit ``rr.RecordingStream`` (no global recording) writing
+to its own file, to a live viewer besides (spawned, or one at a URL: :class:`Viewer`), or, with
+neither, into memory until a sink is attached, e.g. an inline notebook viewer
+(``stream.notebook_show()``); so a notebook can hold several runs at once. The recording carries
+a blueprint: a 3D view of ``world``, the camera's colour and depth images, the frame's status
+text, the metric time series and the status events, with the entity tree, selection and time
+panels open. It takes arrays and core types only; what a run's step logs is
+:class:`fusion.pipeline.observers.Recording`'s business.
 
+Timelines: ``time`` (seconds; TUM's epoch times as timestamps) and ``frame`` (the frame index).
 Entity paths (all poses are ``T_world_camera``, world frame z up, camera optical frame):
 
 - ``world``: the annotation context (class id, name and colour of every class seen)
 - ``world/map/landmarks``, ``world/map/cloud``: the semantic map (static)
 - ``world/groundtruth``: the ground-truth trajectory (static line strip)
 - ``world/fused``: fused trajectory, one two-point segment per frame coloured by status
-- ``world/camera``: current estimated camera pose (transform + axes);
-  ``world/camera/uncertainty``: its 3-sigma position ellipsoid
-- ``world/camera/image``: pinhole and JPEG image; ``world/camera/image/detections``: boxes
+- ``world/camera``: the frame's camera pose (transform + axes);
+  ``world/camera/uncertainty``: the estimate's 3-sigma position ellipsoid
+- ``world/camera/objects``: the frame's lifted objects (camera frame) and
+  ``world/camera/objects/uncertainty`` their 3-sigma ellipsoids
+- ``world/matches/accepted``, ``world/matches/rejected``: a line from each matched object to
+  its map landmark, in the set of the fix the estimator took or refused
+- ``world/camera/image``: pinhole and JPEG colour image; ``.../detections``: boxes;
+  ``.../landmarks``: the map's landmarks projected into the view; ``.../depth``: the depth
+  image (16-bit PNG, millimetres)
 - ``world/fixes/accepted``, ``world/fixes/rejected``: semantic fix positions;
   ``world/fixes/trajectory``: the semantic-only trajectory (segments between fixes)
+- ``status``: the frame's status and, without a fix, why (a text document per frame)
 - ``metrics/<name>``: scalar time series; ``events``: status changes as text
 
 Per-frame data is logged as small per-frame pieces (segments, points) and the blueprint shows
 the trajectory and fix entities over all past time, so the file grows linearly with the run.
+Rows are batched into chunks of up to a second or 8 MiB, so the file needs no
+``rerun rrd optimize``.
 """
 
 from __future__ import annotations
@@ -30,10 +41,12 @@ from __future__ import annotations
 import colorsys
 import math
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import timedelta
 from pathlib import Path
 from types import TracebackType
-from typing import Self
+from typing import Literal, Self
 
 import cv2
 import numpy as np
@@ -46,11 +59,17 @@ from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
 
 TIMELINE = "time"
+FRAME_TIMELINE = "frame"
 EPOCH_THRESHOLD_S = 1e8  # times above this are Unix epoch seconds (TUM), below: sim seconds
 MAX_CLOUD_POINTS = 50_000
 JPEG_QUALITY = 80
 BLUEPRINT_METRICS = ("position_error_m", "inliers", "update_ms", "innovation")
 """Metrics with a plot of their own in the blueprint; any other metric goes to "other"."""
+# A chunk per entity per second (or 8 MiB) of logging: few, large chunks, still live enough.
+BATCHING = rr.ChunkBatcherConfig(
+    flush_tick=timedelta(seconds=1.0), flush_num_bytes=8 << 20, flush_num_rows=10_000
+)
+MIN_LANDMARK_DEPTH = 0.1  # m: landmarks nearer the camera than this are not projected
 
 _HISTORY_ENTITIES = (
     "world/fused",
@@ -71,6 +90,15 @@ _CLOUD_COLOUR = (128, 128, 128)
 _SIGMA = 3.0  # ellipsoid half-axes in standard deviations
 
 
+@dataclass(frozen=True)
+class Viewer:
+    """A live viewer the recording streams to besides its file: one started for the run
+    (``spawn``) or one already running at ``url`` (``connect``; None: rerun's default)."""
+
+    mode: Literal["spawn", "connect"]
+    url: str | None = None
+
+
 def class_colour(name: str) -> tuple[int, int, int]:
     """A colour (RGB, 0..255) for a class name, the same in every process and run."""
     hue = (zlib.crc32(name.encode()) % 3600) / 3600.0
@@ -80,9 +108,14 @@ def class_colour(name: str) -> tuple[int, int, int]:
 
 def _blueprint(camera_view: bool = True) -> rrb.Blueprint:
     history = rrb.VisibleTimeRanges(
-        timeline=TIMELINE,
-        start=rrb.TimeRangeBoundary.infinite(),
-        end=rrb.TimeRangeBoundary.cursor_relative(),
+        [
+            rrb.VisibleTimeRange(
+                timeline,
+                start=rrb.TimeRangeBoundary.infinite(),
+                end=rrb.TimeRangeBoundary.cursor_relative(),
+            )
+            for timeline in (TIMELINE, FRAME_TIMELINE)
+        ]
     )
     metric_views = [
         rrb.TimeSeriesView(origin=f"metrics/{name}", name=name) for name in BLUEPRINT_METRICS
@@ -90,16 +123,22 @@ def _blueprint(camera_view: bool = True) -> rrb.Blueprint:
     others = ["+ metrics/**", *(f"- metrics/{name}" for name in BLUEPRINT_METRICS)]
     metric_views.append(rrb.TimeSeriesView(origin="metrics", contents=others, name="other"))
     metrics_grid = rrb.Grid(*metric_views, grid_columns=2)
+    status = rrb.TextDocumentView(origin="status", name="status")
     events = rrb.TextLogView(origin="events", name="events")
     if camera_view:
-        side = rrb.Vertical(
-            rrb.Spatial2DView(origin="world/camera/image", name="camera"),
-            metrics_grid,
-            events,
-            row_shares=[3, 4, 1],
+        images = rrb.Horizontal(
+            rrb.Spatial2DView(
+                origin="world/camera/image",
+                contents=["+ $origin/**", "- $origin/depth"],
+                name="camera",
+            ),
+            rrb.Spatial2DView(
+                origin="world/camera/image", contents=["+ $origin/depth"], name="depth"
+            ),
         )
+        side = rrb.Vertical(images, status, metrics_grid, events, row_shares=[3, 1, 4, 1])
     else:
-        side = rrb.Vertical(metrics_grid, events, row_shares=[6, 1])
+        side = rrb.Vertical(status, metrics_grid, events, row_shares=[1, 6, 1])
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(
@@ -110,17 +149,21 @@ def _blueprint(camera_view: bool = True) -> rrb.Blueprint:
             side,
             column_shares=[3, 2],
         ),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="expanded"),
+        rrb.SelectionPanel(state="expanded"),
+        rrb.TimePanel(state="expanded", timeline=TIMELINE),
     )
 
 
 class RunRecorder:
-    """Writes one run to an ``.rrd`` file (or to memory); use as a context manager or call
-    :meth:`close`.
+    """Writes one run to an ``.rrd`` file, a live viewer or memory; use as a context manager
+    or call :meth:`close`.
 
-    All ``t`` are seconds on the ``time`` timeline: epoch-like values (TUM, ~1.3e9 s) are logged
-    as timestamps, smaller ones (simulation, from 1000 s) as durations. The choice is made at the
-    first timed call and kept for the whole recording (rerun cannot change a timeline's type).
+    Each frame starts with :meth:`begin_frame`, which sets both timelines and the camera pose
+    the frame's other calls draw with. ``time`` is in seconds: epoch-like values (TUM, ~1.3e9
+    s) are logged as timestamps, smaller ones (simulation, from 1000 s) as durations. The
+    choice is made at the first frame and kept for the whole recording (rerun cannot change a
+    timeline's type).
     """
 
     def __init__(
@@ -128,24 +171,32 @@ class RunRecorder:
         path: Path | None,
         application_id: str = "semfuse",
         recording_name: str | None = None,
-        image_every: int = 10,
+        image_every: int = 1,
         camera_view: bool = True,
+        viewer: Viewer | None = None,
     ) -> None:
-        """Open ``path`` for writing and send the blueprint; images go in every ``image_every``-th
-        :meth:`log_frame` call (the first one included).
+        """Open ``path`` for writing (and ``viewer``, when given) and send the blueprint; the
+        images go in every ``image_every``-th :meth:`log_frame` call (the first one included).
 
-        ``path`` None: no file; :attr:`stream` buffers everything in memory until a sink is
-        attached (``notebook_show``, ``save``, ``memory_recording``). ``camera_view`` False
-        leaves the camera image out of the blueprint (for runs recorded without images).
+        ``path`` and ``viewer`` None: :attr:`stream` buffers everything in memory until a sink
+        is attached (``notebook_show``, ``save``, ``memory_recording``). ``camera_view`` False
+        leaves the camera images out of the blueprint (for runs recorded without images).
         """
         if image_every < 1:
             raise ValueError(f"image_every must be >= 1, got {image_every}")
         self.path = Path(path) if path is not None else None
         self.image_every = image_every
-        self._stream = rr.RecordingStream(application_id)
+        self._stream = rr.RecordingStream(application_id, batcher_config=BATCHING)
+        sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.path is not None:
-            self._stream.save(self.path)  # before any logging, or the data stays in memory
-        # only our "time" timeline: log_time/log_tick would bloat rows and become the default
+            sinks.append(rr.FileSink(str(self.path)))
+        if viewer is not None:
+            if viewer.mode == "spawn":
+                rr.spawn(connect=False, hide_welcome_screen=True)
+            sinks.append(rr.GrpcSink(viewer.url))
+        if sinks:  # before any logging, or the data stays in memory
+            self._stream.set_sinks(*sinks)
+        # only our timelines: log_time/log_tick would bloat rows and become the default
         self._stream.set_log_time_enabled(False)
         self._stream.set_log_tick_enabled(False)
         if recording_name is not None:
@@ -154,11 +205,15 @@ class RunRecorder:
         self._stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._log_styles()
         self._class_ids: dict[str, int] = {}
+        self._landmarks: np.ndarray | None = None  # (M, 3) the map's
+        self._landmark_ids: list[int] = []
         self._epoch_time: bool | None = None
+        self._frame: tuple[int, float] | None = None
+        self._pose: np.ndarray | None = None  # (4, 4) the current frame's camera
         self._last_fused: np.ndarray | None = None  # (3,)
         self._last_fix: np.ndarray | None = None  # (3,)
         self._last_status: str | None = None
-        self._has_ellipsoid = False
+        self._shown: set[str] = set()  # per-frame entities holding something to clear
         self._camera: CameraIntrinsics | None = None
         self._frame_calls = 0
         self._metric_paths: dict[str, str] = {}
@@ -181,8 +236,8 @@ class RunRecorder:
         return self._stream
 
     def close(self) -> None:
-        """Flush everything and finalise the file (footer included); idempotent. Without a file
-        the data stays in the stream's memory buffer."""
+        """Flush everything and finalise the file (footer included); idempotent. Without a
+        sink the data stays in the stream's memory buffer."""
         if self._closed:
             return
         self._closed = True
@@ -194,8 +249,11 @@ class RunRecorder:
 
     def log_map(self, smap: SemanticMap) -> None:
         """Landmarks as points coloured and labelled by class, and the keyframe clouds (grey,
-        at most ``MAX_CLOUD_POINTS`` by a regular stride), both static."""
+        at most ``MAX_CLOUD_POINTS`` by a regular stride), both static. The landmarks are
+        what matches point to and what :meth:`log_frame` projects into the image."""
         ids = self._ids([str(c) for c in smap.classes])
+        self._landmarks = np.asarray(smap.positions, dtype=np.float64).reshape(-1, 3)
+        self._landmark_ids = ids
         self._stream.log(
             "world/map/landmarks",
             rr.Points3D(smap.positions, class_ids=ids, radii=0.05),
@@ -226,82 +284,120 @@ class RunRecorder:
 
     # --- per frame ------------------------------------------------------------------------
 
+    def begin_frame(self, index: int, t: float, T_world_camera: np.ndarray | None) -> None:
+        """Start frame ``index`` at ``t`` (s): the ``frame`` and ``time`` timelines of every
+        call until the next frame, and the camera pose (4, 4) they draw with (None: the
+        camera stays where it was; nothing is placed by it)."""
+        if self._epoch_time is None:
+            self._epoch_time = t >= EPOCH_THRESHOLD_S
+        self._frame = (index, t)
+        self._pose = None if T_world_camera is None else np.asarray(T_world_camera, np.float64)
+        if self._pose is not None:
+            self._log(
+                "world/camera",
+                rr.Transform3D(translation=self._pose[:3, 3], mat3x3=self._pose[:3, :3]),
+            )
+
     def log_estimate(
-        self,
-        t: float,
-        T_world_camera: np.ndarray,
-        status: str,
-        covariance: np.ndarray | None,
+        self, T_world_camera: np.ndarray, status: str, covariance: np.ndarray | None
     ) -> None:
-        """The estimate at ``t``: pose (4, 4), status (a :class:`Status` value) and marginal
+        """The frame's estimate: pose (4, 4), status (a :class:`Status` value) and marginal
         covariance (6, 6) in GTSAM's [rotation, translation] order for a right perturbation.
 
-        Logs the camera transform, a trajectory segment from the previous estimate coloured by
-        status, the 3-sigma position ellipsoid (in the camera frame, where the translation block
-        of a right-perturbation covariance lives) and a text event when the status changes.
+        Logs a trajectory segment from the previous estimate coloured by status, the 3-sigma
+        position ellipsoid (in the camera frame, where the translation block of a
+        right-perturbation covariance lives) and a text event when the status changes.
         """
-        self._set_time(t)
         position = np.asarray(T_world_camera[:3, 3], dtype=np.float64)
-        self._stream.log(
-            "world/camera",
-            rr.Transform3D(translation=position, mat3x3=T_world_camera[:3, :3]),
-        )
         if self._last_fused is not None:
             colour = _STATUS_COLOURS.get(status, _STATUS_COLOURS[Status.NOT_INITIALISED])
-            self._stream.log(
+            self._log(
                 "world/fused",
                 rr.LineStrips3D(np.stack([self._last_fused, position])[None], colors=colour),
             )
         self._last_fused = position
+        ellipsoid = None
         if covariance is not None and np.isfinite(covariance).all():
             half_sizes, quaternion = _ellipsoid(np.asarray(covariance)[3:, 3:])
-            self._stream.log(
-                "world/camera/uncertainty",
-                rr.Ellipsoids3D(half_sizes=half_sizes[None], quaternions=quaternion[None]),
-            )
-            self._has_ellipsoid = True
-        elif self._has_ellipsoid:
-            self._stream.log("world/camera/uncertainty", rr.Ellipsoids3D.cleared())
-            self._has_ellipsoid = False
+            ellipsoid = rr.Ellipsoids3D(half_sizes=half_sizes[None], quaternions=quaternion[None])
+        self._show("world/camera/uncertainty", ellipsoid, rr.Ellipsoids3D.cleared)
         if status != self._last_status:
             level = rr.TextLogLevel.INFO if status == Status.FUSED else rr.TextLogLevel.WARN
-            self._stream.log("events", rr.TextLog(f"status: {status}", level=level))
+            self._log("events", rr.TextLog(f"status: {status}", level=level))
             self._last_status = status
 
-    def log_semantic(self, t: float, T_world_camera: np.ndarray, accepted: bool) -> None:
-        """A semantic fix (4, 4) at ``t``: its position as a point under ``world/fixes/accepted``
-        (green) or ``world/fixes/rejected`` (red), and a segment of the semantic-only trajectory
-        from the previous fix."""
-        self._set_time(t)
+    def log_status(self, text: str) -> None:
+        """The frame's status in words (and, without a fix, why), shown at the frame's time."""
+        self._log("status", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
+
+    def log_semantic(self, T_world_camera: np.ndarray, accepted: bool) -> None:
+        """The frame's semantic fix (4, 4): its position as a point under
+        ``world/fixes/accepted`` (green) or ``world/fixes/rejected`` (red), and a segment of
+        the semantic-only trajectory from the previous fix."""
         position = np.asarray(T_world_camera[:3, 3], dtype=np.float64)
         kind = "accepted" if accepted else "rejected"
-        self._stream.log(f"world/fixes/{kind}", rr.Points3D(position[None]))
+        self._log(f"world/fixes/{kind}", rr.Points3D(position[None]))
         if self._last_fix is not None:
-            self._stream.log(
+            self._log(
                 "world/fixes/trajectory",
                 rr.LineStrips3D(np.stack([self._last_fix, position])[None]),
             )
         self._last_fix = position
 
+    def log_objects(
+        self,
+        positions: np.ndarray,
+        covariances: np.ndarray,
+        classes: Sequence[str],
+        matches: np.ndarray,
+        accepted: bool,
+    ) -> None:
+        """The frame's lifted objects: positions (N, 3) and covariances (N, 3, 3) in the
+        camera frame, with their classes, as points and 3-sigma ellipsoids under the camera;
+        ``matches`` (K, 2) object index, map landmark index: a line from each matched object
+        (placed by the frame's pose) to its landmark under ``world/matches/accepted`` or
+        ``world/matches/rejected``, after whether the estimator took the fix."""
+        positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        ids = self._ids(list(classes))
+        points = None
+        ellipsoids = None
+        if len(positions):
+            points = rr.Points3D(positions, class_ids=ids, labels=list(classes))
+            axes = [_ellipsoid(c) for c in np.asarray(covariances).reshape(-1, 3, 3)]
+            ellipsoids = rr.Ellipsoids3D(
+                centers=positions,
+                half_sizes=[a for a, _ in axes],
+                quaternions=[q for _, q in axes],
+                class_ids=ids,
+            )
+        self._show("world/camera/objects", points, rr.Points3D.cleared)
+        self._show("world/camera/objects/uncertainty", ellipsoids, rr.Ellipsoids3D.cleared)
+        lines = None
+        matches = np.asarray(matches, dtype=np.int64).reshape(-1, 2)
+        if len(matches) and self._pose is not None and self._landmarks is not None:
+            starts = positions[matches[:, 0]] @ self._pose[:3, :3].T + self._pose[:3, 3]
+            ends = self._landmarks[matches[:, 1]]
+            lines = rr.LineStrips3D(np.stack([starts, ends], axis=1))
+        kind, other = ("accepted", "rejected") if accepted else ("rejected", "accepted")
+        self._show(f"world/matches/{kind}", lines, rr.LineStrips3D.cleared)
+        self._show(f"world/matches/{other}", None, rr.LineStrips3D.cleared)
+
     def log_frame(
         self,
-        t: float,
         color_bgr: np.ndarray,
+        depth: np.ndarray | None,
         detections: Sequence[Detection],
         camera: CameraIntrinsics,
-        T_world_camera: np.ndarray | None,
     ) -> None:
-        """Every ``image_every``-th call: the colour image (H, W, 3) uint8 BGR as a JPEG under the
-        pinhole ``world/camera/image``, and the detection boxes with class labels and scores.
-
-        ``T_world_camera`` (4, 4) places the camera for this image; None keeps the latest pose
-        from :meth:`log_estimate`. Other calls return at once.
-        """
+        """Every ``image_every``-th call: the colour image (H, W, 3) uint8 BGR as a JPEG under
+        the pinhole ``world/camera/image``, the depth image (H, W) float32 metres as a 16-bit
+        PNG (when given), the detection boxes with class labels and scores, and the map's
+        landmarks in front of the camera projected by the frame's pose. Other calls return
+        at once."""
         call = self._frame_calls
         self._frame_calls += 1
         if call % self.image_every:
             return
-        self._set_time(t)
         if camera != self._camera:
             self._stream.log(
                 "world/camera/image",
@@ -314,21 +410,19 @@ class RunRecorder:
                 static=True,
             )
             self._camera = camera
-        if T_world_camera is not None:
-            self._stream.log(
-                "world/camera",
-                rr.Transform3D(translation=T_world_camera[:3, 3], mat3x3=T_world_camera[:3, :3]),
+        jpeg = _encoded(".jpg", color_bgr, JPEG_QUALITY)
+        self._log("world/camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+        if depth is not None:
+            millimetres = np.clip(np.nan_to_num(depth) * 1e3, 0, 65535).astype(np.uint16)
+            self._log(
+                "world/camera/image/depth",
+                rr.EncodedDepthImage(
+                    _encoded(".png", millimetres), media_type=rr.MediaType.PNG, meter=1000.0
+                ),
             )
-        ok, jpeg = cv2.imencode(".jpg", color_bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        if not ok:
-            raise ValueError(f"cannot JPEG-encode an image of shape {color_bgr.shape}")
-        self._stream.log(
-            "world/camera/image",
-            rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"),
-        )
         names = [d.class_name for d in detections]
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
-        self._stream.log(
+        self._log(
             "world/camera/image/detections",
             rr.Boxes2D(
                 array=boxes,
@@ -337,20 +431,65 @@ class RunRecorder:
                 labels=[f"{d.class_name} {d.score:.2f}" for d in detections],
             ),
         )
+        self._show("world/camera/image/landmarks", self._projected(camera), rr.Points2D.cleared)
 
-    def log_scalars(self, t: float, values: Mapping[str, float | None]) -> None:
-        """One sample per metric at ``t`` under ``metrics/<name>`` (e.g. position_error_m,
-        inliers, update_ms, innovation); None and non-finite values are skipped (a plot gap)."""
-        self._set_time(t)
+    def log_scalars(self, values: Mapping[str, float | None]) -> None:
+        """One sample per metric under ``metrics/<name>`` (e.g. position_error_m, inliers,
+        update_ms, innovation); None and non-finite values are skipped (a plot gap)."""
         for name, value in values.items():
             if value is None or not math.isfinite(value):
                 continue
             path = self._metric_paths.get(name)
             if path is None:
                 path = self._metric_paths[name] = f"metrics/{rr.escape_entity_path_part(name)}"
-            self._stream.log(path, rr.Scalars(float(value)))
+            self._log(path, rr.Scalars(float(value)))
 
     # --- helpers --------------------------------------------------------------------------
+
+    def _projected(self, camera: CameraIntrinsics) -> rr.Points2D | None:
+        """The map's landmarks in front of the frame's camera and inside its image, as pixels
+        labelled by class; None without a pose, a map or any landmark in view."""
+        if self._pose is None or self._landmarks is None:
+            return None
+        R, p = self._pose[:3, :3], self._pose[:3, 3]
+        in_camera = (self._landmarks - p) @ R  # R^T (x - p), row-wise
+        z = in_camera[:, 2]
+        front = z > MIN_LANDMARK_DEPTH
+        uv = np.full((len(z), 2), -1.0)
+        uv[front] = (in_camera[front, :2] / z[front, None]) * [camera.fx, camera.fy] + [
+            camera.cx,
+            camera.cy,
+        ]
+        inside = front & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width)
+        inside &= (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+        if not inside.any():
+            return None
+        ids = [self._landmark_ids[i] for i in np.flatnonzero(inside)]
+        return rr.Points2D(uv[inside], class_ids=ids, radii=rr.Radius.ui_points(6.0))
+
+    def _log(self, path: str, archetype: rr.AsComponents) -> None:
+        """Log at the current frame (rerun keeps time per thread, so it is set on every call)."""
+        if self._frame is None:
+            raise RuntimeError("begin_frame() first: per-frame data needs the frame's time")
+        index, t = self._frame
+        self._stream.set_time(FRAME_TIMELINE, sequence=index)
+        if self._epoch_time:
+            self._stream.set_time(TIMELINE, timestamp=t)
+        else:
+            self._stream.set_time(TIMELINE, duration=t)
+        self._stream.log(path, archetype)
+
+    def _show(
+        self, path: str, archetype: rr.AsComponents | None, cleared: Callable[[], rr.AsComponents]
+    ) -> None:
+        """Log ``archetype`` at ``path``, or with None clear what the path shows (once): a
+        per-frame entity must not keep showing an earlier frame's content."""
+        if archetype is not None:
+            self._log(path, archetype)
+            self._shown.add(path)
+        elif path in self._shown:
+            self._log(path, cleared())
+            self._shown.discard(path)
 
     def _log_styles(self) -> None:
         """Static colours, sizes and axes of the per-frame entities, so that per-frame rows
@@ -363,30 +502,28 @@ class RunRecorder:
             rr.Ellipsoids3D.from_fields(colors=_STATUS_COLOURS[Status.FUSED], line_radii=0.003),
             static=True,
         )
+        log("world/camera/objects", rr.Points3D.from_fields(radii=0.04), static=True)
         log(
-            "world/fixes/accepted",
-            rr.Points3D.from_fields(colors=_ACCEPTED_COLOUR, radii=0.03),
+            "world/camera/objects/uncertainty",
+            rr.Ellipsoids3D.from_fields(line_radii=0.002),
             static=True,
         )
-        log(
-            "world/fixes/rejected",
-            rr.Points3D.from_fields(colors=_REJECTED_COLOUR, radii=0.03),
-            static=True,
-        )
+        for kind, colour in (("accepted", _ACCEPTED_COLOUR), ("rejected", _REJECTED_COLOUR)):
+            log(
+                f"world/fixes/{kind}",
+                rr.Points3D.from_fields(colors=colour, radii=0.03),
+                static=True,
+            )
+            log(
+                f"world/matches/{kind}",
+                rr.LineStrips3D.from_fields(colors=colour, radii=0.005),
+                static=True,
+            )
         log(
             "world/fixes/trajectory",
             rr.LineStrips3D.from_fields(colors=_SEMANTIC_COLOUR, radii=0.005),
             static=True,
         )
-
-    def _set_time(self, t: float) -> None:
-        """Set the ``time`` timeline (rerun keeps it per thread, so it is set on every call)."""
-        if self._epoch_time is None:
-            self._epoch_time = t >= EPOCH_THRESHOLD_S
-        if self._epoch_time:
-            self._stream.set_time(TIMELINE, timestamp=t)
-        else:
-            self._stream.set_time(TIMELINE, duration=t)
 
     def _ids(self, names: Sequence[str]) -> list[int]:
         """Class ids for ``names``; new classes are added to the (static) annotation context."""
@@ -405,6 +542,15 @@ class RunRecorder:
                 static=True,
             )
         return [self._class_ids[n] for n in names]
+
+
+def _encoded(extension: str, image: np.ndarray, jpeg_quality: int | None = None) -> bytes:
+    """``image`` compressed by OpenCV (".jpg" at ``jpeg_quality``, or lossless ".png")."""
+    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if jpeg_quality is not None else []
+    ok, data = cv2.imencode(extension, image, params)
+    if not ok:
+        raise ValueError(f"cannot encode an image of shape {image.shape} as {extension}")
+    return data.tobytes()
 
 
 def _ellipsoid(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

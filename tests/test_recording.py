@@ -5,16 +5,18 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from fusion.recording import MAX_CLOUD_POINTS, RunRecorder, class_colour
+from fusion.recording import MAX_CLOUD_POINTS, RunRecorder, Viewer, class_colour
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
 
 N_FRAMES = 50
 CAMERA = CameraIntrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=32.0, cy=24.0)
+OBJECTS = np.array([[0.1, 0.0, 1.5], [-0.2, 0.1, 2.0]])  # camera frame
 DETECTIONS = [
     Detection("chair", 0.9, np.array([2.0, 3.0, 20.0, 30.0])),
     Detection("monitor", 0.7, np.array([30.0, 5.0, 60.0, 25.0])),
@@ -22,12 +24,13 @@ DETECTIONS = [
 
 
 def _tiny_map(n_cloud: int) -> SemanticMap:
-    """Three landmarks (two classes) and two keyframes sharing ``n_cloud`` cloud points."""
+    """Three landmarks (two classes; the table above the camera, which looks up) and two
+    keyframes sharing ``n_cloud`` cloud points."""
     classes = np.array(["chair", "chair", "table"])
     half = n_cloud // 2
     return SemanticMap(
         classes=classes,
-        positions=np.array([[1.0, 0.0, 0.5], [2.0, 1.0, 0.5], [0.0, 2.0, 0.8]]),
+        positions=np.array([[1.0, 0.0, 0.5], [2.0, 1.0, 0.5], [1.2, 0.1, 3.0]]),
         covariances=np.tile(np.eye(3) * 1e-3, (3, 1, 1)),
         observations=np.array([5, 3, 4]),
         descriptors=np.zeros((3, 8), dtype=np.uint8),
@@ -49,20 +52,31 @@ def _pose(i: int) -> np.ndarray:
 
 def _record(rec: RunRecorder, t0: float, n: int, extra_metric: str) -> None:
     """``n`` frames at 30 Hz from ``t0``: fixes every 5th frame, accepted every 15th, dead
-    reckoning from frame 30, no covariance from frame 45."""
+    reckoning from frame 30, no covariance from frame 45; two lifted objects per frame, the
+    first matched to landmark 0 on fix frames."""
     rng = np.random.default_rng(1)
     for i in range(n):
         t = t0 + i / 30.0
         T = _pose(i)
         has_fix = i % 5 == 0
         covariance = np.eye(6) * 1e-3 if i < 45 else None
-        rec.log_estimate(t, T, "fused" if i < 30 else "imu_range_only", covariance)
+        rec.begin_frame(i, t, T)
+        rec.log_estimate(T, "fused" if i < 30 else "imu_range_only", covariance)
+        rec.log_status(f"frame {i}" + ("" if has_fix else ": no fix, too few objects"))
         if has_fix:
-            rec.log_semantic(t, T, accepted=i % 15 == 0)
+            rec.log_semantic(T, accepted=i % 15 == 0)
         image = rng.integers(0, 256, (CAMERA.height, CAMERA.width, 3), dtype=np.uint8)
-        rec.log_frame(t, image, DETECTIONS, CAMERA, T if i == 0 else None)
+        depth = np.full((CAMERA.height, CAMERA.width), 1.5, np.float32)
+        rec.log_frame(image, depth, DETECTIONS, CAMERA)
+        matches = np.array([[0, 0]]) if has_fix else np.zeros((0, 2), int)
+        rec.log_objects(
+            OBJECTS,
+            np.tile(np.eye(3) * 1e-2, (2, 1, 1)),
+            ["chair", "monitor"],
+            matches,
+            i % 15 == 0,
+        )
         rec.log_scalars(
-            t,
             {
                 "position_error_m": 0.01 * i,
                 "update_ms": 2.0,
@@ -106,6 +120,14 @@ class _Contents:
             b[column].to_pylist()[-1] for b in self.static[entity] if column in b.schema.names
         ]
         return value
+
+    def static_or_first(self, entity: str, column: str) -> list:
+        """A column's instances, static or of the first row that has it."""
+        for batches in (self.static.get(entity, []), self.temporal.get(entity, [])):
+            for b in batches:
+                if column in b.schema.names:
+                    return b[column].to_pylist()[0]
+        raise KeyError(f"{entity}: no {column}")
 
     def times(self, entity: str) -> list:
         return sorted(t for b in self.temporal[entity] for t in b["time"].to_pylist())
@@ -177,13 +199,60 @@ def test_per_frame_counts(sim_run: _Contents) -> None:
     np.testing.assert_allclose(fused[-1][0][1], _pose(N_FRAMES - 1)[:3, 3], atol=1e-6)
     colours = {c for (c,) in sim_run.rows("world/fused", "LineStrips3D:colors")}
     assert len(colours) == 2  # fused and dead-reckoning segments
-    # one pose per estimate, plus the pose given with the first image (same time)
-    assert len(sim_run.rows("world/camera", "Transform3D:translation")) == N_FRAMES + 1
+    assert len(sim_run.rows("world/camera", "Transform3D:translation")) == N_FRAMES
     ellipsoids = sim_run.rows("world/camera/uncertainty", "Ellipsoids3D:half_sizes")
     assert [len(e) for e in ellipsoids] == [1] * 45 + [0]  # cleared once the covariance is gone
     np.testing.assert_allclose(ellipsoids[0][0], [3.0 * np.sqrt(1e-3)] * 3, rtol=1e-5)
     events = sim_run.rows("events", "TextLog:text")
     assert events == [["status: fused"], ["status: imu_range_only"]]
+    status = sim_run.rows("status", "TextDocument:text")
+    assert len(status) == N_FRAMES
+    assert status[1] == ["frame 1: no fix, too few objects"]
+
+
+def test_what_explains_a_frame(sim_run: _Contents) -> None:
+    depth = sim_run.rows("world/camera/image/depth", "EncodedDepthImage:blob")
+    assert len(depth) == N_FRAMES // 10  # at the images' stride
+    (meter,) = sim_run.static_or_first("world/camera/image/depth", "EncodedDepthImage:meter")
+    assert meter == 1000.0
+    png = np.frombuffer(bytes(depth[0][0]), np.uint8)
+    assert (cv2.imdecode(png, cv2.IMREAD_UNCHANGED) == 1500).all()  # millimetres
+
+    objects = sim_run.rows("world/camera/objects", "Points3D:positions")
+    assert len(objects) == N_FRAMES
+    np.testing.assert_allclose(objects[0], OBJECTS, atol=1e-6)  # camera frame, under the pose
+    ellipsoids = sim_run.rows("world/camera/objects/uncertainty", "Ellipsoids3D:half_sizes")
+    np.testing.assert_allclose(ellipsoids[0], np.full((2, 3), 0.3), rtol=1e-5)
+
+    # a line from the matched object, placed by the frame's pose, to its landmark; the other
+    # set is cleared when a fix of the other kind follows
+    accepted = sim_run.rows("world/matches/accepted", "LineStrips3D:strips")
+    rejected = sim_run.rows("world/matches/rejected", "LineStrips3D:strips")
+    start = _pose(0)[:3, :3] @ OBJECTS[0] + _pose(0)[:3, 3]
+    np.testing.assert_allclose(accepted[0][0], [start, [1.0, 0.0, 0.5]], atol=1e-6)
+    assert sum(1 for a in accepted if a) == 4 and sum(1 for r in rejected if r) == 6
+    assert sum(1 for r in rejected if not r) >= 1  # cleared
+
+    # landmarks in front of the camera and inside the image, projected: at frame 0 the table
+    # (0.2, 0.1, 2.0) m from the camera, which looks up; the chairs are behind it
+    projected = sim_run.rows("world/camera/image/landmarks", "Points2D:positions")
+    np.testing.assert_allclose(projected[0], [[32.0 + 50 * 0.1, 24.0 + 50 * 0.05]], atol=1e-4)
+    ids = sim_run.rows("world/camera/image/landmarks", "Points2D:class_ids")
+    map_ids = sim_run.static_value("world/map/landmarks", "Points3D:class_ids")
+    assert ids[0] == [map_ids[2]]
+
+
+def test_frame_and_time_timelines(sim_run: _Contents) -> None:
+    for entity in ("world/camera", "status", "world/camera/objects", "metrics/update_ms"):
+        frames = sorted(f for b in sim_run.temporal[entity] for f in b["frame"].to_pylist())
+        assert frames == list(range(N_FRAMES)), entity
+        assert len(sim_run.times(entity)) == N_FRAMES
+
+
+def test_chunks_are_batched(sim_run: _Contents) -> None:
+    """Rows are batched: one chunk per entity for a run this short, not one per row."""
+    for entity, chunks in sim_run.temporal.items():
+        assert len(chunks) <= 2, entity
 
 
 def test_sim_times_are_durations(sim_run: _Contents) -> None:
@@ -210,6 +279,17 @@ def test_blueprint_is_in_the_file(sim_run: _Contents) -> None:
         and b.schema.metadata[b"rerun:entity_path"].decode().endswith("/world/fused/visualizers")
     ]
     assert len(history) == 1
+    # the entity tree, selection and time panels stay open (3: PanelState.Expanded)
+    states = {
+        b.schema.metadata[b"rerun:entity_path"].decode(): b[column].to_pylist()
+        for b in sim_run.blueprint_batches
+        for column in ("PanelBlueprint:state", "TimePanelBlueprint:state")
+        if column in b.schema.names
+    }
+    expanded = [[3]]
+    assert states == dict.fromkeys(
+        ("/blueprint_panel", "/selection_panel", "/time_panel"), expanded
+    )
 
 
 def test_two_recorders_at_once_keep_their_own_data(tmp_path: Path) -> None:
@@ -218,9 +298,11 @@ def test_two_recorders_at_once_keep_their_own_data(tmp_path: Path) -> None:
     with RunRecorder(path_a, recording_name="a") as rec_a:
         rec_b = RunRecorder(path_b, recording_name="b", image_every=5)
         for i in range(20):  # interleaved, as two runs stepped side by side
-            rec_a.log_scalars(1000.0 + i, {"only_a": float(i)})
-            rec_b.log_scalars(tum_t0 + i, {"only_b": -float(i)})
-            rec_b.log_frame(tum_t0 + i, np.zeros((48, 64, 3), np.uint8), [], CAMERA, None)
+            rec_a.begin_frame(i, 1000.0 + i, None)
+            rec_a.log_scalars({"only_a": float(i)})
+            rec_b.begin_frame(i, tum_t0 + i, None)
+            rec_b.log_scalars({"only_b": -float(i)})
+            rec_b.log_frame(np.zeros((48, 64, 3), np.uint8), None, [], CAMERA)
         rec_b.close()
         rec_b.close()  # idempotent
     a, b = _Contents(path_a), _Contents(path_b)
@@ -245,5 +327,47 @@ def test_two_recorders_at_once_keep_their_own_data(tmp_path: Path) -> None:
 def test_rejects_bad_arguments(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="image_every"):
         RunRecorder(tmp_path / "x.rrd", image_every=0)
-    with RunRecorder(tmp_path / "y.rrd") as rec, pytest.raises(ValueError, match="poses"):
-        rec.log_groundtruth(np.arange(3.0), np.zeros((3, 3, 4)))
+    with RunRecorder(tmp_path / "y.rrd") as rec:
+        with pytest.raises(ValueError, match="poses"):
+            rec.log_groundtruth(np.arange(3.0), np.zeros((3, 3, 4)))
+        with pytest.raises(RuntimeError, match="begin_frame"):
+            rec.log_scalars({"x": 1.0})
+
+
+def test_connect_streams_to_a_viewer_and_keeps_the_file(tmp_path: Path) -> None:
+    """``Viewer("connect", url)``: the run goes to the viewer at ``url`` and to its file."""
+    import rerun as rr
+
+    server = rr.RecordingStream("viewer stand-in")
+    url = server.serve_grpc()  # a gRPC server as a viewer would host, in this process
+    path = tmp_path / "live.rrd"
+    with RunRecorder(path, recording_name="live", viewer=Viewer("connect", url)) as rec:
+        rec.begin_frame(0, 1000.0, np.eye(4))
+        rec.log_scalars({"x": 1.0})
+    contents = _Contents(path)
+    assert contents.rows("metrics/x", "Scalars:scalars") == [[1.0]]
+    server.disconnect()
+
+
+@pytest.mark.slow
+def test_a_run_records_what_explains_each_frame(office, tmp_path: Path) -> None:
+    """A fused office run's run.rrd read back: images, depth, objects, matches, status."""
+    from fusion.config import load_config
+    from fusion.pipeline.localize import run_sequence
+
+    cfg = load_config(None, ["output.image_every=2"])
+    summary = run_sequence(office.flight, office.map, cfg, "fused", tmp_path, progress=False)
+    run = _Contents(summary.folder / "run.rrd")
+    n = summary.frames
+    assert len(run.rows("world/camera/image", "EncodedImage:blob")) == (n + 1) // 2
+    assert len(run.rows("world/camera/image/depth", "EncodedDepthImage:blob")) == (n + 1) // 2
+    objects = run.rows("world/camera/objects", "Points3D:positions")
+    assert sum(1 for o in objects if o) >= 0.5 * n
+    lines = run.rows("world/matches/accepted", "LineStrips3D:strips")
+    assert sum(1 for x in lines if x) >= 0.5 * summary.localized
+    assert run.rows("world/camera/image/landmarks", "Points2D:positions")
+    status = [text for (text,) in run.rows("status", "TextDocument:text")]
+    assert len(status) == n and all(text.startswith("**frame ") for text in status)
+    assert any("fix:" in text and "accepted" in text for text in status)
+    frames = sorted(f for b in run.temporal["status"] for f in b["frame"].to_pylist())
+    assert frames == list(range(n))

@@ -15,6 +15,7 @@ from fusion.pipeline.metrics import FrameLoop, RunMetrics, run_metrics, smoothed
 from fusion.pipeline.observers import NoRecording, Recording
 from fusion.pipeline.results import ResultWriter, make_result_folder
 from fusion.pipeline.step import FrameStep, Fusion, track
+from fusion.recording import Viewer
 from semantic.errors import ConfigError
 from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
@@ -48,6 +49,7 @@ def run_sequence(
     mode: str = "fused",
     results_root: Path = Path("results"),
     progress: bool = True,
+    viewer: Viewer | None = None,
 ) -> RunSummary:
     """Localize every frame of a sequence against a map and write a result folder.
 
@@ -55,7 +57,8 @@ def run_sequence(
     frames). "fused": fixes, IMU and rangefinder through the configured estimator
     (trajectory.txt holds every frame after initialisation). measurements.txt lists every
     frame's fix and whether it was accepted. Lines are flushed as they are made, and the
-    metrics of the frames done so far are written even if the run fails.
+    metrics of the frames done so far are written even if the run fails. When recording, run.rrd
+    goes into the folder and, with ``viewer``, to a live viewer as well.
     """
     if mode not in ("semantic", "fused"):
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
@@ -76,6 +79,8 @@ def run_sequence(
             sequence.groundtruth,
             gt,
             cfg.output.image_every,
+            viewer=viewer,
+            objects=frontend.localizer.graphs,
         )
         if cfg.output.record
         else NoRecording()

@@ -14,16 +14,35 @@ import numpy as np
 import rerun as rr
 
 from fusion.pipeline.step import FrameStep
-from fusion.recording import RunRecorder
+from fusion.recording import RunRecorder, Viewer
+from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
 from semantic.io import Trajectory
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics
 
 
+def status_text(step: FrameStep) -> str:
+    """What the frame came to, in words: the estimate's status, the fix and its fate, or why
+    there is none."""
+    result, estimate = step.result, step.estimate
+    lines = [f"**frame {step.index}** at {step.timestamp:.3f} s"]
+    if estimate is not None:
+        event = f" ({estimate.event})" if estimate.event else ""
+        lines.append(f"- estimate: {estimate.status.value}{event}")
+    if result.localized:
+        fate = "accepted" if step.accepted else "rejected by the estimator"
+        lines.append(f"- fix: {result.n_inliers} inliers of {result.n_objects} objects, {fate}")
+    else:
+        lines.append(f"- no fix: {result.reason}")
+    return "\n".join(lines)
+
+
 class Recording:
-    """Records every step: the estimate with its status and uncertainty, the fix accepted or
-    rejected, the camera image with its boxes (every ``image_every``-th frame, when the step
-    has images) and the metric series."""
+    """Records every step: the camera pose, the estimate with its status and uncertainty, the
+    status in words, the fix accepted or rejected, and, when the step has images, the colour
+    and depth images with the boxes (every ``image_every``-th frame), the lifted objects and
+    their matches to the map (when ``objects``, the front-end's graph builder, is given: the
+    objects are lifted again from the frame, as the localizer did), and the metric series."""
 
     def __init__(
         self,
@@ -33,14 +52,21 @@ class Recording:
         smap: SemanticMap | None,
         groundtruth: Trajectory | None,
         groundtruth_at_frames: tuple[np.ndarray, np.ndarray] | None,
-        image_every: int = 10,
+        image_every: int = 1,
         camera_view: bool = True,
+        viewer: Viewer | None = None,
+        objects: ObjectGraphBuilder | None = None,
     ) -> None:
         self.recorder = RunRecorder(
-            path, recording_name=name, image_every=image_every, camera_view=camera_view
+            path,
+            recording_name=name,
+            image_every=image_every,
+            camera_view=camera_view,
+            viewer=viewer,
         )
         self.camera = camera
         self.truth = groundtruth_at_frames
+        self.objects = objects
         if smap is not None:
             self.recorder.log_map(smap)
         if groundtruth is not None and len(groundtruth):
@@ -51,16 +77,25 @@ class Recording:
         return self.recorder.stream
 
     def on_step(self, step: FrameStep) -> None:
-        rec, t, result, estimate = self.recorder, step.timestamp, step.result, step.estimate
-        T = None
+        rec, result, estimate = self.recorder, step.result, step.estimate
+        T = step.pose
+        if T is None and result.localized:  # not yet initialised: the fix places the camera
+            T = result.T_world_camera
+        rec.begin_frame(step.index, step.timestamp, T)
         if estimate is not None and estimate.T_world_camera is not None:
-            T = estimate.T_world_camera
-            rec.log_estimate(t, T, estimate.status.value, estimate.covariance)
+            rec.log_estimate(estimate.T_world_camera, estimate.status.value, estimate.covariance)
+        rec.log_status(status_text(step))
         if result.localized:
-            rec.log_semantic(t, result.T_world_camera, step.accepted)
-            T = T if T is not None else result.T_world_camera
+            rec.log_semantic(result.T_world_camera, step.accepted)
         if step.frame is not None:
-            rec.log_frame(t, step.frame.color, step.output.detections, self.camera, T)
+            frame, detections = step.frame, step.output.detections
+            rec.log_frame(frame.color, frame.depth, detections, self.camera)
+            if self.objects is not None:
+                graph = self.objects.build(frame, detections, StageTimer(), describe=False)
+                matches = result.correspondences if result.localized else np.zeros((0, 2))
+                rec.log_objects(
+                    graph.positions, graph.covariances, list(graph.classes), matches, step.accepted
+                )
         values: dict[str, float | None] = {
             "inliers": float(result.n_inliers) if result.localized else None,
             "update_ms": 1e3 * estimate.update_seconds if estimate is not None else None,
@@ -70,7 +105,7 @@ class Recording:
         if T is not None and self.truth is not None and self.truth[1][step.index]:
             truth = self.truth[0][step.index]
             values["position_error_m"] = float(np.linalg.norm(T[:3, 3] - truth[:3, 3]))
-        rec.log_scalars(t, values)
+        rec.log_scalars(values)
 
     def close(self) -> None:
         self.recorder.close()

@@ -151,7 +151,9 @@ def load_calibration(folder: Path, camera: str | None = None) -> Calibration:
     key = _tum_key(folder.resolve().name)
     if key is None:
         raise CalibrationError(
-            path, "not found, and the folder name names no TUM camera (give --camera freiburgN)"
+            path,
+            "not found, and the folder name names no TUM camera "
+            "(give --set reader.camera=freiburgN)",
         )
     return _tum_calibration(key)
 
