@@ -32,8 +32,8 @@ Entity paths (all poses are ``T_world_camera``, world frame z up, camera optical
 
 Per-frame data is logged as small per-frame pieces (segments, points) and the blueprint shows
 the trajectory and fix entities over all past time, so the file grows linearly with the run.
-Rows are batched into chunks of up to a second or 8 MiB, so the file needs no
-``rerun rrd optimize``.
+Rows are batched into large chunks (up to 10 s or 64 MiB; half a second with a live viewer),
+so the file needs no ``rerun rrd optimize``.
 """
 
 from __future__ import annotations
@@ -65,9 +65,13 @@ MAX_CLOUD_POINTS = 50_000
 JPEG_QUALITY = 80
 BLUEPRINT_METRICS = ("position_error_m", "inliers", "update_ms", "innovation")
 """Metrics with a plot of their own in the blueprint; any other metric goes to "other"."""
-# A chunk per entity per second (or 8 MiB) of logging: few, large chunks, still live enough.
-BATCHING = rr.ChunkBatcherConfig(
-    flush_tick=timedelta(seconds=1.0), flush_num_bytes=8 << 20, flush_num_rows=10_000
+# Rows are batched into a chunk per entity at each flush: to a file, seldom (large chunks, so
+# the file needs no `rerun rrd optimize`); to a live viewer, often enough to follow the run.
+FILE_BATCHING = rr.ChunkBatcherConfig(
+    flush_tick=timedelta(seconds=10.0), flush_num_bytes=64 << 20, flush_num_rows=100_000
+)
+LIVE_BATCHING = rr.ChunkBatcherConfig(
+    flush_tick=timedelta(seconds=0.5), flush_num_bytes=8 << 20, flush_num_rows=10_000
 )
 MIN_LANDMARK_DEPTH = 0.1  # m: landmarks nearer the camera than this are not projected
 
@@ -186,7 +190,8 @@ class RunRecorder:
             raise ValueError(f"image_every must be >= 1, got {image_every}")
         self.path = Path(path) if path is not None else None
         self.image_every = image_every
-        self._stream = rr.RecordingStream(application_id, batcher_config=BATCHING)
+        batching = FILE_BATCHING if viewer is None else LIVE_BATCHING
+        self._stream = rr.RecordingStream(application_id, batcher_config=batching)
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.path is not None:
             sinks.append(rr.FileSink(str(self.path)))

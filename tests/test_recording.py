@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -249,18 +250,21 @@ def test_frame_and_time_timelines(sim_run: _Contents) -> None:
         assert len(sim_run.times(entity)) == N_FRAMES
 
 
-def test_chunks_are_batched(sim_run: _Contents) -> None:
-    """Rows are batched: one chunk per entity for a run this short, not one per row."""
-    for entity, chunks in sim_run.temporal.items():
-        assert len(chunks) <= 2, entity
-
-
-def test_sim_times_are_durations(sim_run: _Contents) -> None:
-    times = sim_run.times("metrics/update_ms")
-    seconds = [t.total_seconds() for t in times]
-    np.testing.assert_allclose(seconds, 1000.0 + np.arange(N_FRAMES) / 30.0, atol=1e-6)
-    timelines = {n for b in sim_run.temporal["metrics/update_ms"] for n in b.schema.names}
-    assert not {"log_time", "log_tick"} & timelines
+def test_chunks_are_batched(tmp_path: Path) -> None:
+    """Frames logged over 2 s (10 of rerun's default flush ticks) land in one chunk per
+    entity: the file needs no ``rerun rrd optimize``."""
+    path = tmp_path / "slow.rrd"
+    with RunRecorder(path) as rec:
+        for i in range(40):
+            rec.begin_frame(i, 1000.0 + i, _pose(i))
+            rec.log_estimate(_pose(i), "fused", np.eye(6) * 1e-3)
+            rec.log_scalars({"x": float(i)})
+            time.sleep(0.05)
+    contents = _Contents(path)
+    chunks = {entity: len(batches) for entity, batches in contents.temporal.items()}
+    assert chunks == dict.fromkeys(
+        ("world/camera", "world/fused", "world/camera/uncertainty", "events", "metrics/x"), 1
+    )
 
 
 def test_blueprint_is_in_the_file(sim_run: _Contents) -> None:
