@@ -3,7 +3,7 @@ reader:
   max_association_dt: 0.02  # colour/depth pairing tolerance (s)
   groundtruth_max_gap: 0.1  # longest ground-truth gap interpolated across (s)
   camera: null  # force TUM intrinsics instead of calibration.yaml / the folder name
-  bag:  # ROS 2 bag topics (null: guessed by type)
+  bag:  # ROS bag topics (null: guessed by type)
     color: null  # colour images: Image or CompressedImage
     depth: null  # depth on colour: Image 16UC1/mono16 mm, 32FC1 m, compressedDepth
     camera_info: null  # CameraInfo of the colour camera
@@ -240,3 +240,8 @@ fusion:
 output:
   record: true  # write run.rrd (rerun) into the result folder
   image_every: 1  # colour and depth images recorded every n-th frame (long runs: 5-10)
+  frames:  # TF frame names of result bags (REP 105)
+    map: map  # fixed world frame the map's poses are in
+    odom: odom  # odometry frame (one global estimator: map = odom)
+    base_link: base_link  # the body (IMU) frame
+    camera: camera_color_optical_frame  # the camera's optical frame

@@ -126,7 +126,7 @@ def simulate(
 @one_line_errors
 def info(
     path: Annotated[
-        Path, typer.Argument(help="A sequence folder, a ROS 2 bag, or a semantic map (.npz).")
+        Path, typer.Argument(help="A sequence folder, a ROS bag, or a semantic map (.npz).")
     ],
     config: ConfigOption = None,
     set_: SetOption = None,
@@ -164,7 +164,7 @@ def map_command(
 @app.command()
 @one_line_errors
 def run(
-    sequence: Annotated[Path, typer.Argument(help="A sequence folder or ROS 2 bag to localize.")],
+    sequence: Annotated[Path, typer.Argument(help="A sequence folder or ROS bag to localize.")],
     map_path: Annotated[Path, typer.Option("--map", "-m", help="Semantic map (.npz).")],
     mode: Annotated[
         str, typer.Option(help="'fused' (estimator) or 'semantic' (front-end fixes only).")
@@ -334,12 +334,12 @@ def tune_command(
 @app.command()
 @one_line_errors
 def convert(
-    bag: Annotated[Path, typer.Argument(help="A ROS 2 bag: folder, .db3 or .mcap.")],
+    bag: Annotated[Path, typer.Argument(help="A ROS bag: ROS 2 folder, .db3, .mcap; ROS 1 .bag.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Sequence folder to write.")],
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
-    """Convert a ROS 2 bag into the sequence format (topics from reader.bag, else guessed)."""
+    """Convert a ROS 2 or ROS 1 bag into the sequence format (topics: reader.bag, or guessed)."""
     from fusion.convert import convert_bag
 
     folder = convert_bag(bag, output, _config(config, set_).reader)
@@ -351,30 +351,46 @@ def convert(
 def export(
     folder: Annotated[Path, typer.Argument(help="A result folder, or a sequence to export.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Bag folder to write.")],
-    storage: Annotated[str, typer.Option(help="'sqlite3' or 'mcap'.")] = "sqlite3",
+    storage: Annotated[
+        str, typer.Option(help="'sqlite3' or 'mcap' (ROS 2), or 'ros1' (a ROS 1 .bag).")
+    ] = "sqlite3",
     image_encoding: Annotated[
         str, typer.Option(help="Sequences: colour as bgr8, rgb8, jpeg or png.")
     ] = "bgr8",
     depth_encoding: Annotated[
         str, typer.Option(help="Sequences: depth as 16UC1, mono16, 32FC1 or compressedDepth.")
     ] = "16UC1",
+    sequence: Annotated[
+        Path | None,
+        typer.Option(help="Results: the sequence run, whose camera mount places base_link."),
+    ] = None,
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
-    """Write a ROS 2 bag: a run's results (nav_msgs/Path, PoseWithCovarianceStamped) for RViz,
-    or a sequence (images, CameraInfo, Imu, Range, ground truth, detections)."""
+    """Write a ROS bag: a run's results (nav_msgs/Path, PoseWithCovarianceStamped; REP 105's
+    /tf and nav_msgs/Odometry, frames in output.frames) for RViz, or a sequence (images,
+    CameraInfo, Imu, Range, ground truth, detections)."""
     from fusion.convert import export_folder
 
     choices = {
-        "--storage": (storage, ("sqlite3", "mcap")),
+        "--storage": (storage, ("sqlite3", "mcap", "ros1")),
         "--image-encoding": (image_encoding, ("bgr8", "rgb8", "jpeg", "png")),
         "--depth-encoding": (depth_encoding, ("16UC1", "mono16", "32FC1", "compressedDepth")),
     }
     for hint, (value, allowed) in choices.items():
         if value not in allowed:
             raise typer.BadParameter(f"must be one of {', '.join(allowed)}", param_hint=hint)
-    reader = _config(config, set_).reader
-    bag = export_folder(folder, output, storage, image_encoding, depth_encoding, reader)  # type: ignore[arg-type]
+    cfg = _config(config, set_)
+    bag = export_folder(
+        folder,
+        output,
+        storage,  # type: ignore[arg-type]
+        image_encoding,  # type: ignore[arg-type]
+        depth_encoding,  # type: ignore[arg-type]
+        cfg.reader,
+        cfg.output.frames,
+        sequence,
+    )
     typer.echo(f"wrote {bag}")
 
 

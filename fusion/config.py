@@ -12,7 +12,7 @@ from semantic.config import StrictModel, apply_overrides, read_yaml, validate
 from semantic.errors import ConfigError
 from semantic.frontend.config import FrontendConfig, MappingConfig
 from semantic.io import SequenceReader, open_sequence
-from semantic.io.rosbag_config import BagTopics
+from semantic.io.rosbag_config import BagTopics, RosFrames
 from semantic.resources import config_path
 from semantic.sim.config import SimulationConfig
 
@@ -31,7 +31,7 @@ class ReaderConfig(StrictModel):
     camera: Literal["freiburg1", "freiburg2", "freiburg3"] | None = Field(
         None, description="force TUM intrinsics instead of calibration.yaml / the folder name"
     )
-    bag: BagTopics = Field(BagTopics(), description="ROS 2 bag topics (null: guessed by type)")
+    bag: BagTopics = Field(BagTopics(), description="ROS bag topics (null: guessed by type)")
 
     def open(self, path: Path) -> SequenceReader:
         """The sequence at ``path`` (TUM folder or ROS 2 bag) read with these settings."""
@@ -45,6 +45,7 @@ class OutputConfig(StrictModel):
     image_every: int = Field(
         1, ge=1, description="colour and depth images recorded every n-th frame (long runs: 5-10)"
     )
+    frames: RosFrames = Field(RosFrames(), description="TF frame names of result bags (REP 105)")
 
 
 class Config(StrictModel):

@@ -1,4 +1,4 @@
-"""ROS 2 bags to and from semfuse's folders: the library side of ``convert`` and ``export``."""
+"""ROS bags to and from semfuse's folders: the library side of ``convert`` and ``export``."""
 
 from __future__ import annotations
 
@@ -9,13 +9,17 @@ import numpy as np
 from fusion.config import ReaderConfig
 from fusion.pipeline.results import read_result
 from semantic.errors import InputError
+from semantic.geometry import invert
 from semantic.io import SequenceReader, SequenceWriter, Trajectory
 from semantic.io.rosbag import RosbagSequence
+from semantic.io.rosbag_config import RosFrames
 from semantic.io.rosbag_writer import (
+    BodyOdometry,
     ColorEncoding,
     DepthEncoding,
     PoseTopic,
     Storage,
+    body_covariance,
     write_pose_bag,
     write_sequence_bag,
 )
@@ -47,7 +51,7 @@ def write_sequence(sequence: SequenceReader, folder: Path) -> Path:
 
 
 def convert_bag(bag: Path, out_dir: Path, reader: ReaderConfig | None = None) -> Path:
-    """Write a ROS 2 bag as a sequence folder ``out_dir``; returns it.
+    """Write a ROS 2 or ROS 1 bag as a sequence folder ``out_dir``; returns it.
 
     Ground truth is written at the frame times (interpolated, as ``reader`` allows).
     """
@@ -58,25 +62,40 @@ def convert_bag(bag: Path, out_dir: Path, reader: ReaderConfig | None = None) ->
     return write_sequence(sequence, out_dir)
 
 
-def write_result_bag(result_folder: Path, out: Path, storage: Storage = "sqlite3") -> Path:
+def write_result_bag(
+    result_folder: Path,
+    out: Path,
+    storage: Storage = "sqlite3",
+    frames: RosFrames | None = None,
+    T_body_camera: np.ndarray | None = None,
+) -> Path:
     """Write a run's result folder as a bag for RViz; returns ``out``.
 
     /semfuse/path: nav_msgs/Path of trajectory.txt (one message, at the last pose);
     /semfuse/pose: PoseWithCovarianceStamped per fused estimate, covariance in ROS order and
     frame; /semfuse/fixes and /semfuse/fixes_rejected: the semantic fixes the estimator took
-    or refused (a semantic-only run: every fix is taken) as PoseStamped. All poses are of the
-    camera optical frame in ``world``.
+    or refused (a semantic-only run: every fix is taken) as PoseStamped. These poses are of
+    the camera optical frame in the map frame. A fused run adds REP 105's frames: the body's
+    pose (camera pose and ``T_body_camera``; None: identity, base_link is the camera) on /tf
+    and as nav_msgs/Odometry on /odometry/filtered, with its covariance.
     """
     result = read_result(result_folder)
     fixes = result.fixes
     topics = []
+    odometry = None
     if result.fused is not None:
         fused = result.fused
         topics.append(PoseTopic(POSE_TOPIC, Trajectory(fused.t, fused.poses), fused.covariance))
+        mount = np.eye(4) if T_body_camera is None else T_body_camera
+        odometry = BodyOdometry(
+            Trajectory(fused.t, fused.poses @ invert(mount)),
+            np.array([body_covariance(mount, c) for c in fused.covariance]).reshape(-1, 6, 6),
+            mount,
+        )
     for topic, keep in ((FIXES_TOPIC, fixes.accepted), (REJECTED_FIXES_TOPIC, ~fixes.accepted)):
         if np.any(keep):
             topics.append(PoseTopic(topic, Trajectory(fixes.t[keep], fixes.poses[keep])))
-    return write_pose_bag(out, result.trajectory, topics, storage)
+    return write_pose_bag(out, result.trajectory, topics, storage, frames, odometry)
 
 
 def export_folder(
@@ -86,10 +105,14 @@ def export_folder(
     image_encoding: ColorEncoding = "bgr8",
     depth_encoding: DepthEncoding = "16UC1",
     reader: ReaderConfig | None = None,
+    frames: RosFrames | None = None,
+    sequence: Path | None = None,
 ) -> Path:
-    """A result folder (it has metrics.json) as a result bag, any other sequence as a bag."""
-    if (Path(folder) / "metrics.json").is_file():
-        return write_result_bag(folder, out, storage)
+    """A result folder (it has metrics.json) as a result bag, its body placed by the mount of
+    ``sequence``'s calibration (None: base_link is the camera); any other sequence as a bag."""
     reader = reader or ReaderConfig()
+    if (Path(folder) / "metrics.json").is_file():
+        mount = None if sequence is None else reader.open(sequence).calibration.T_body_camera
+        return write_result_bag(folder, out, storage, frames, mount)
     sequence = reader.open(folder)
     return write_sequence_bag(sequence, out, storage, image_encoding, depth_encoding)

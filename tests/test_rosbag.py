@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from conftest import Office, simulated
 from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Reader as Ros1Reader
 from rosbags.rosbag2 import Writer
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
@@ -24,9 +25,17 @@ from fusion.cli import app
 from fusion.convert import convert_bag
 from fusion.pipeline.results import read_result
 from semantic.errors import InputError
-from semantic.io import BagTopics, TumSequence, open_sequence
+from semantic.io import BagTopics, Trajectory, TumSequence, open_sequence
 from semantic.io.rosbag import RosbagSequence, humble_typestore, list_topics
-from semantic.io.rosbag_writer import ros_pose_covariance, write_sequence_bag
+from semantic.io.rosbag.bag import open_bag
+from semantic.io.rosbag_config import RosFrames
+from semantic.io.rosbag_writer import (
+    BodyOdometry,
+    body_covariance,
+    ros_pose_covariance,
+    write_pose_bag,
+    write_sequence_bag,
+)
 from semantic.types import Calibration, Frame
 
 runner = CliRunner()
@@ -137,6 +146,36 @@ def test_bag_reads_back_as_the_sequence(bag: tuple[Path, str], source: TumSequen
         _same_frame(a, b, 0.5e-3 + 1e-6 if depth_16bit else 0.0, exact)
 
 
+def test_ros1_bag_reads_back_frame_for_frame(source: TumSequence, tmp_path: Path):
+    """A flight written as a ROS 1 bag (Noetic types, in a folder of its own) reads back as
+    the sequence, from the folder or the .bag file; calibration from CameraInfo as well."""
+    out = write_sequence_bag(source, tmp_path / "flight_ros1", "ros1")
+    (bag_file,) = out.glob("*.bag")
+    with Ros1Reader(bag_file) as raw:  # a genuine ROS 1 bag, Noetic's types
+        types = {c.topic: c.msgtype for c in raw.connections}
+    assert types["/camera/color/camera_info"] == "sensor_msgs/msg/CameraInfo"
+    assert "/detections" not in types  # ROS 1's vision_msgs name classes by number
+    for path in (out, bag_file):
+        seq = open_sequence(path)
+        assert isinstance(seq, RosbagSequence) and len(seq) == len(source) == 31
+        _same_calibration(source.calibration, seq.calibration)
+        np.testing.assert_allclose(seq.groundtruth.poses, source.groundtruth.poses, atol=1e-9)
+        for a, b in zip(source, seq, strict=True):
+            assert b.detections is None
+            _same_frame(
+                dataclasses.replace(a, detections=[]),
+                dataclasses.replace(b, detections=[]),
+                0.5e-3 + 1e-6,
+                True,
+            )
+    bare = tmp_path / "bare.bag"
+    shutil.copy(bag_file, bare)  # no calibration.yaml beside it: CameraInfo's D, K
+    seq = open_sequence(bare)
+    assert any("no IMU noise model" in n for n in seq.notes)
+    for name in ("width", "height", "fx", "fy", "cx", "cy", "distortion"):
+        assert getattr(seq.calibration.camera, name) == getattr(source.calibration.camera, name)
+
+
 def test_frame_by_index_matches_iteration(plain_bag: Path):
     seq = RosbagSequence(plain_bag)
     frames = list(seq)
@@ -229,6 +268,52 @@ def test_ros_covariance_is_a_world_frame_perturbation():
         np.testing.assert_allclose(ros, np.outer(delta, delta), atol=1e-20)
 
 
+def test_body_covariance_is_the_body_perturbation():
+    rng = np.random.default_rng(1)
+    T_wc = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.2, 0.4, -1.0), np.array([0.5, 1.0, 1.5]))
+    T_bc = gtsam.Pose3(gtsam.Rot3.RzRyRx(-1.57, 0.0, -1.57), np.array([0.1, 0.02, -0.05]))
+    for _ in range(5):
+        xi = rng.normal(size=6) * 1e-7  # the camera's right perturbation
+        moved_body = T_wc.compose(gtsam.Pose3.Expmap(xi)).compose(T_bc.inverse())
+        xi_body = gtsam.Pose3.Logmap(T_wc.compose(T_bc.inverse()).between(moved_body))
+        body = body_covariance(T_bc.matrix(), np.outer(xi, xi))
+        np.testing.assert_allclose(body, np.outer(xi_body, xi_body), atol=1e-20)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "ros1"])
+def test_rep105_tree_and_odometry(tmp_path: Path, storage: str):
+    """map -> odom -> base_link -> camera: static map -> odom and mount, odom -> base_link
+    per pose on /tf, nav_msgs/Odometry of the body with its covariance; names as configured."""
+    n = 5
+    t = 100.0 + 0.1 * np.arange(n)
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 0, 3] = np.arange(n)
+    covariance = np.tile(np.diag([1e-4, 2e-4, 3e-4, 1e-2, 2e-2, 3e-2]), (n, 1, 1))
+    mount = np.eye(4)
+    mount[:3, 3] = [0.1, 0.0, -0.05]
+    frames = RosFrames(map="world_map", odom="odom_frame", base_link="body", camera="cam")
+    odometry = BodyOdometry(Trajectory(t, poses), covariance, mount)
+    out = write_pose_bag(tmp_path / "rep105", Trajectory(t, poses), [], storage, frames, odometry)
+    messages: dict[str, list] = {}
+    with open_bag(out) as reader:  # a ROS 2 folder, or a folder holding the ROS 1 .bag
+        for conn, _, raw in reader.messages():
+            messages.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    (static,) = messages["/tf_static"]
+    links = {(x.header.frame_id, x.child_frame_id): x.transform for x in static.transforms}
+    assert set(links) == {("world_map", "odom_frame"), ("body", "cam")}
+    assert links[("body", "cam")].translation.x == pytest.approx(0.1)
+    tf = [x for msg in messages["/tf"] for x in msg.transforms]
+    assert [(x.header.frame_id, x.child_frame_id) for x in tf] == [("odom_frame", "body")] * n
+    assert [x.transform.translation.x for x in tf] == list(range(n))
+    odom = messages["/odometry/filtered"]
+    assert [(o.header.frame_id, o.child_frame_id) for o in odom] == [("odom_frame", "body")] * n
+    expected = ros_pose_covariance(poses[2], covariance[2])
+    np.testing.assert_allclose(odom[2].pose.covariance.reshape(6, 6), expected)
+    assert odom[2].twist.covariance[0] == -1.0  # the twist is unknown
+    (path,) = messages["/semfuse/path"]
+    assert path.header.frame_id == "world_map"
+
+
 # -- the command line ----------------------------------------------------------------------
 
 
@@ -262,7 +347,7 @@ def test_cli_info_convert_export(plain_bag: Path, source: TumSequence, tmp_path:
     result = runner.invoke(
         app, ["export", str(source.path), "-o", str(tmp_path / "x"), "--storage", "zip"]
     )
-    assert result.exit_code == 2 and "sqlite3, mcap" in result.output
+    assert result.exit_code == 2 and "sqlite3, mcap, ros1" in result.output
 
 
 @pytest.mark.slow
@@ -287,7 +372,7 @@ def test_run_on_a_bag_then_export_the_result(office: Office, tmp_path: Path):
         for conn, _, raw in reader.messages():
             messages.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
     (path,) = messages["/semfuse/path"]
-    assert len(path.poses) == len(run.trajectory) and path.header.frame_id == "world"
+    assert len(path.poses) == len(run.trajectory) and path.header.frame_id == "map"
     poses = messages["/semfuse/pose"]
     assert len(poses) == len(run.fused.t)
     k = len(poses) // 2
@@ -298,6 +383,23 @@ def test_run_on_a_bag_then_export_the_result(office: Office, tmp_path: Path):
     accepted = int(run.fixes.accepted.sum())
     assert len(messages["/semfuse/fixes"]) == accepted
     assert len(messages.get("/semfuse/fixes_rejected", [])) == len(run.fixes.t) - accepted
+
+    # ROS 1, REP 105: the body placed by the sequence's camera mount
+    out = tmp_path / "result_ros1"
+    args = ["export", str(run.folder), "-o", str(out), "--storage", "ros1", "--sequence", str(bag)]
+    result = runner.invoke(app, [*args, "--set", "output.frames.odom=odom_1"])
+    assert result.exit_code == 0, result.output
+    with open_bag(out) as reader:
+        odometry = [
+            reader.deserialize(raw, conn.msgtype)
+            for conn, _, raw in reader.messages()
+            if conn.topic == "/odometry/filtered"
+        ]
+    assert len(odometry) == len(run.fused.t)
+    assert (odometry[k].header.frame_id, odometry[k].child_frame_id) == ("odom_1", "base_link")
+    T_body = run.fused.poses[k] @ np.linalg.inv(source.calibration.T_body_camera)
+    p = odometry[k].pose.pose.position
+    np.testing.assert_allclose([p.x, p.y, p.z], T_body[:3, 3], atol=1e-9)
 
 
 # -- bad bags ------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from semantic.io.tum import TumSequence
 from semantic.io.writer import SequenceWriter
 from semantic.types import AccelSamples, Calibration, Detection, Frame, ImuSamples, RangeSamples
 
-BAG_SUFFIXES = (".db3", ".mcap")
+BAG_SUFFIXES = (".db3", ".mcap", ".bag")  # ROS 2 storages, ROS 1
 
 
 class SequenceReader(Protocol):
@@ -49,7 +49,8 @@ class SequenceReader(Protocol):
 
 
 def is_rosbag(path: Path) -> bool:
-    """A ROS 2 bag: a .db3/.mcap file, or a folder holding metadata.yaml or such files."""
+    """A ROS bag: a .db3/.mcap (ROS 2) or .bag (ROS 1) file, or a folder holding
+    metadata.yaml or such files."""
     path = Path(path)
     if path.is_dir():
         return (path / "metadata.yaml").is_file() or any(
@@ -65,8 +66,8 @@ def open_sequence(
     camera: str | None = None,
     topics: BagTopics | None = None,
 ) -> SequenceReader:
-    """Open a sequence by its format: a ROS 2 bag (``topics`` names its topics, else they are
-    guessed from message types) or the TUM RGB-D folder layout."""
+    """Open a sequence by its format: a ROS 2 or ROS 1 bag (``topics`` names its topics, else
+    they are guessed from message types) or the TUM RGB-D folder layout."""
     if is_rosbag(path):
         # rosbags is imported only for bags
         from semantic.io.rosbag import RosbagSequence

@@ -1,4 +1,5 @@
-"""Which topics of a ROS 2 bag play which part (kept apart from the reader: no rosbags import)."""
+"""Which topics of a bag play which part, and the frames a result bag names (kept apart from
+the reader and writer: no rosbags import)."""
 
 from __future__ import annotations
 
@@ -24,3 +25,12 @@ class BagTopics(StrictModel):
         None, description="frame the ground truth is of (null: Odometry child, else IMU frame)"
     )
     detections: str | None = Field(None, description="vision_msgs/Detection2DArray to replay")
+
+
+class RosFrames(StrictModel):
+    """The TF frame names of a result bag (REP 105: map -> odom -> base_link)."""
+
+    map: str = Field("map", description="fixed world frame the map's poses are in")
+    odom: str = Field("odom", description="odometry frame (one global estimator: map = odom)")
+    base_link: str = Field("base_link", description="the body (IMU) frame")
+    camera: str = Field("camera_color_optical_frame", description="the camera's optical frame")

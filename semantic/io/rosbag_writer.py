@@ -1,8 +1,10 @@
-"""Writers of ROS 2 bags (sqlite3 or mcap, Humble message types) through rosbags.
+"""Writers of ROS bags through rosbags: ROS 2 (sqlite3 or mcap, Humble message types) or ROS 1
+(a .bag file, Noetic message types).
 
 ``write_sequence_bag`` exports a sequence (recorded or simulated) as a camera driver, an IMU,
 a rangefinder and a motion-capture system would have recorded it; ``write_pose_bag`` writes
-estimated poses (nav_msgs/Path, PoseWithCovarianceStamped, PoseStamped) to replay in RViz.
+estimated poses (nav_msgs/Path, PoseWithCovarianceStamped, PoseStamped) to replay in RViz and,
+given the body's odometry, REP 105's map -> odom -> base_link on /tf with nav_msgs/Odometry.
 Messages are written in time order, images one frame at a time.
 """
 
@@ -17,10 +19,12 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag1 import WriterError as Ros1WriterError
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
 from semantic.errors import InputError
-from semantic.geometry import invert, poses_to_tum
+from semantic.geometry import invert, poses_to_tum, skew
 from semantic.io.calibration import save_calibration
 from semantic.io.rosbag.bag import one_line
 from semantic.io.rosbag.images import DEPTH_MM
@@ -30,19 +34,22 @@ from semantic.io.rosbag.typestore import (
     DETECTIONS,
     IMAGE,
     IMU,
+    ODOMETRY,
     POSE_STAMPED,
     RANGE,
     TF,
     TF_STATIC,
     humble_typestore,
+    noetic_typestore,
 )
+from semantic.io.rosbag_config import RosFrames
 from semantic.io.trajectory import Trajectory
 from semantic.types import Calibration, Detection, Frame
 
 if TYPE_CHECKING:
     from semantic.io import SequenceReader
 
-Storage = Literal["sqlite3", "mcap"]
+Storage = Literal["sqlite3", "mcap", "ros1"]
 ColorEncoding = Literal["bgr8", "rgb8", "jpeg", "png"]
 DepthEncoding = Literal["16UC1", "mono16", "32FC1", "compressedDepth"]
 
@@ -60,24 +67,34 @@ RANGE_TOPIC = "/rangefinder/range"
 GROUNDTRUTH_TOPIC = "/groundtruth/pose"
 DETECTIONS_TOPIC = "/detections"
 
-_STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+_STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP, "ros1": None}
+ODOMETRY_TOPIC = "/odometry/filtered"  # robot_localization's name for the fused odometry
 _COLOR_ENCODINGS = ("bgr8", "rgb8", "jpeg", "png")
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 _DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1", "compressedDepth")
 
 
 class _Messages:
-    """Builds Humble messages from the project's types (times in s, poses 4x4)."""
+    """Builds Humble (or, ``ros1``, Noetic) messages from the project's types (times in s,
+    poses 4x4)."""
 
-    def __init__(self) -> None:
-        self.store = humble_typestore()
+    def __init__(self, ros1: bool = False) -> None:
+        self.ros1 = ros1
+        self.store = noetic_typestore() if ros1 else humble_typestore()
         self.T = self.store.types
+
+    def serialize(self, msg: Any, msgtype: str) -> bytes:
+        if self.ros1:
+            return self.store.serialize_ros1(msg, msgtype)
+        return self.store.serialize_cdr(msg, msgtype)
 
     def time(self, t: float) -> Any:
         ns = round(t * 1e9)
         return self.T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
 
     def header(self, t: float, frame: str) -> Any:
+        if self.ros1:  # ROS 1 headers carry a sequence number
+            return self.T["std_msgs/msg/Header"](seq=0, stamp=self.time(t), frame_id=frame)
         return self.T["std_msgs/msg/Header"](stamp=self.time(t), frame_id=frame)
 
     def pose(self, T_a_b: np.ndarray) -> Any:
@@ -125,15 +142,20 @@ class _Messages:
 
     def camera_info(self, t: float, frame: str, calibration: Calibration) -> Any:
         c = calibration.camera
+        matrices = {
+            "d": np.array(c.distortion, dtype=np.float64),
+            "k": c.K.ravel(),
+            "r": np.eye(3).ravel(),
+            "p": np.hstack([c.K, np.zeros((3, 1))]).ravel(),
+        }
+        if self.ros1:  # ROS 1 spells them D, K, R, P
+            matrices = {name.upper(): value for name, value in matrices.items()}
         return self.T[CAMERA_INFO](
             header=self.header(t, frame),
             height=c.height,
             width=c.width,
             distortion_model="plumb_bob",
-            d=np.array(c.distortion, dtype=np.float64),
-            k=c.K.ravel(),
-            r=np.eye(3).ravel(),
-            p=np.hstack([c.K, np.zeros((3, 1))]).ravel(),
+            **matrices,
             binning_x=0,
             binning_y=0,
             roi=self.T["sensor_msgs/msg/RegionOfInterest"](
@@ -236,17 +258,25 @@ def _stream(stream: int, items: Iterable[tuple[float, str, Any]]) -> Iterator[_I
 
 
 class _BagOut:
-    """A rosbags Writer with connections by key; errors name the bag."""
+    """A rosbags Writer with connections by key; errors name the bag. A ROS 2 bag is the
+    folder ``out``; a ROS 1 bag the file ``out/<name>.bag``, so that both keep their
+    calibration.yaml in a folder of their own."""
 
     def __init__(self, out: Path, storage: str) -> None:
         if storage not in _STORAGES:
             raise ValueError(f"storage must be one of {', '.join(_STORAGES)}, got {storage!r}")
         self.out = Path(out)
-        self.m = _Messages()
+        self.m = _Messages(ros1=storage == "ros1")
         try:
-            self.writer = Writer(self.out, version=9, storage_plugin=_STORAGES[storage])
+            if self.m.ros1:
+                if self.out.exists():
+                    raise Ros1WriterError(f"{self.out} exists")
+                self.out.mkdir(parents=True)
+                self.writer: Writer | Ros1Writer = Ros1Writer(self.out / f"{self.out.name}.bag")
+            else:
+                self.writer = Writer(self.out, version=9, storage_plugin=_STORAGES[storage])
             self.writer.open()
-        except WriterError as exc:
+        except (WriterError, Ros1WriterError) as exc:
             raise InputError(self.out, f"cannot write the bag ({one_line(exc)})") from None
         self.connections: dict[str, Any] = {}
 
@@ -256,7 +286,7 @@ class _BagOut:
     def write(self, items: Iterable[_Item]) -> None:
         for ns, _, _, key, msg in items:
             conn = self.connections[key]
-            self.writer.write(conn, ns, self.m.store.serialize_cdr(msg, conn.msgtype))
+            self.writer.write(conn, ns, self.m.serialize(msg, conn.msgtype))
 
     def close(self) -> None:
         self.writer.close()
@@ -269,7 +299,8 @@ def write_sequence_bag(
     image_encoding: ColorEncoding = "bgr8",
     depth_encoding: DepthEncoding = "16UC1",
 ) -> Path:
-    """Write a sequence as a ROS 2 bag folder ``out``; returns it.
+    """Write a sequence as a bag folder ``out`` (ROS 2, or with ``storage`` "ros1" a folder
+    holding one ROS 1 .bag file); returns it.
 
     Colour as Image (bgr8, rgb8) or CompressedImage (jpeg, png); depth as Image (16UC1 or
     mono16 in mm, 32FC1 in m with NaN for none) or compressedDepth PNG, registered to colour;
@@ -277,7 +308,8 @@ def write_sequence_bag(
     PoseStamped of the body in ``world``; detections as vision_msgs/Detection2DArray; the
     camera and rangefinder mounts on /tf_static. IMU noise densities and gravity have no ROS
     message: they go into ``calibration.yaml`` beside the bag's files, which ROS ignores.
-    Accelerometer-only data (TUM's accelerometer.txt) is not written.
+    Accelerometer-only data (TUM's accelerometer.txt) is not written, nor are detections to a
+    ROS 1 bag (ROS 1's vision_msgs name classes by number, not by name).
     """
     if image_encoding not in _COLOR_ENCODINGS:
         raise ValueError(f"image_encoding must be one of {', '.join(_COLOR_ENCODINGS)}")
@@ -321,7 +353,8 @@ def _camera_messages(
     )
     bag.add("camera_info", CAMERA_INFO_TOPIC, CAMERA_INFO)
     bag.add("tf_static", TF_STATIC, TF)
-    if sequence.detections is not None:
+    detections = sequence.detections is not None and not m.ros1
+    if detections:
         bag.add("detections", DETECTIONS_TOPIC, DETECTIONS)
 
     def items() -> Iterator[tuple[float, str, Any]]:
@@ -332,7 +365,7 @@ def _camera_messages(
             yield t, "color", _color_message(m, frame, image_encoding)
             yield t, "depth", _depth_message(m, frame, depth_encoding)
             yield t, "camera_info", m.camera_info(t, CAMERA_FRAME, cal)
-            if frame.detections is not None:
+            if detections and frame.detections is not None:
                 yield t, "detections", m.detections(t, frame.detections)
 
     return items()
@@ -397,6 +430,27 @@ def ros_pose_covariance(T_world_camera: np.ndarray, covariance: np.ndarray) -> n
     return J @ covariance @ J.T
 
 
+def body_covariance(T_body_camera: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """(6, 6) a camera pose's GTSAM covariance (right perturbation, [rotation, translation])
+    as the body's: T_wc Exp(xi) T_cb = T_wb Exp(Ad(T_bc) xi)."""
+    R, p = T_body_camera[:3, :3], T_body_camera[:3, 3]
+    adjoint = np.zeros((6, 6))
+    adjoint[:3, :3] = R
+    adjoint[3:, 3:] = R
+    adjoint[3:, :3] = skew(p) @ R
+    return adjoint @ covariance @ adjoint.T
+
+
+def _ros_covariance(T: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """(36,) the ROS covariance of a pose; a NaN one is published as unknown (covariance[0] =
+    -1, as REP 145 does for Imu)."""
+    if np.isfinite(covariance).all():
+        return ros_pose_covariance(T, covariance).ravel()
+    unknown = np.zeros(36)
+    unknown[0] = -1.0
+    return unknown
+
+
 @dataclass(frozen=True)
 class PoseTopic:
     """Poses to publish on one topic: t (N,), T_world_camera (N, 4, 4); with ``covariance``
@@ -407,15 +461,33 @@ class PoseTopic:
     covariance: np.ndarray | None = None
 
 
+@dataclass(frozen=True)
+class BodyOdometry:
+    """The body's fused poses for REP 105: ``track`` T_map_base_link (N, 4, 4), ``covariance``
+    (N, 6, 6) in GTSAM order for a right perturbation of the body, and the camera's mount."""
+
+    track: Trajectory
+    covariance: np.ndarray
+    T_body_camera: np.ndarray
+
+
 def write_pose_bag(
-    out: Path, path: Trajectory, poses: list[PoseTopic], storage: Storage = "sqlite3"
+    out: Path,
+    path: Trajectory,
+    poses: list[PoseTopic],
+    storage: Storage = "sqlite3",
+    frames: RosFrames | None = None,
+    odometry: BodyOdometry | None = None,
 ) -> Path:
     """Write estimated camera poses as a bag for RViz; returns ``out``.
 
     ``path`` becomes one nav_msgs/Path on /semfuse/path, stamped with its last pose; each
-    PoseTopic becomes one message per pose. Everything is in the ``world`` frame; a NaN
-    covariance is published as unknown (covariance[0] = -1, as REP 145 does for Imu).
+    PoseTopic becomes one message per pose; all in the map frame. With ``odometry``, REP 105's
+    tree as well: map -> odom (identity: one global estimator) and base_link -> camera on
+    /tf_static, odom -> base_link per pose on /tf, and nav_msgs/Odometry on
+    /odometry/filtered (pose and covariance of the body in odom; the twist unknown).
     """
+    frames = frames or RosFrames()
     bag = _BagOut(out, storage)
     m = bag.m
     sources: list[Iterable[tuple[float, str, Any]]] = []
@@ -423,39 +495,75 @@ def write_pose_bag(
         if len(path):
             bag.add("path", "/semfuse/path", "nav_msgs/msg/Path")
             stamped = [
-                m.pose_stamped(t, WORLD_FRAME, T) for t, T in zip(path.t, path.poses, strict=True)
+                m.pose_stamped(t, frames.map, T) for t, T in zip(path.t, path.poses, strict=True)
             ]
             msg = m.T["nav_msgs/msg/Path"](
-                header=m.header(float(path.t[-1]), WORLD_FRAME), poses=stamped
+                header=m.header(float(path.t[-1]), frames.map), poses=stamped
             )
             sources.append([(float(path.t[-1]), "path", msg)])
         for k, topic in enumerate(poses):
             key = f"poses{k}"
             with_cov = topic.covariance is not None
             bag.add(key, topic.topic, POSE_WITH_COVARIANCE if with_cov else POSE_STAMPED)
-            sources.append(_pose_items(m, key, topic))
+            sources.append(_pose_items(m, key, topic, frames.map))
+        if odometry is not None and len(odometry.track):
+            sources.extend(_odometry_items(bag, odometry, frames))
         bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
     finally:
         bag.close()
     return bag.out
 
 
-def _pose_items(m: _Messages, key: str, topic: PoseTopic) -> Iterator[tuple[float, str, Any]]:
+def _pose_items(
+    m: _Messages, key: str, topic: PoseTopic, frame: str
+) -> Iterator[tuple[float, str, Any]]:
     for k, (t, T) in enumerate(zip(topic.track.t, topic.track.poses, strict=True)):
         if topic.covariance is None:
-            yield t, key, m.pose_stamped(t, WORLD_FRAME, T)
+            yield t, key, m.pose_stamped(t, frame, T)
             continue
-        cov = topic.covariance[k]
-        if np.isfinite(cov).all():
-            ros = ros_pose_covariance(T, cov).ravel()
-        else:
-            ros = np.zeros(36)
-            ros[0] = -1.0
-        yield (
-            t,
-            key,
-            m.T[POSE_WITH_COVARIANCE](
-                header=m.header(t, WORLD_FRAME),
-                pose=m.T["geometry_msgs/msg/PoseWithCovariance"](pose=m.pose(T), covariance=ros),
-            ),
+        pose = m.T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=m.pose(T), covariance=_ros_covariance(T, topic.covariance[k])
         )
+        yield t, key, m.T[POSE_WITH_COVARIANCE](header=m.header(t, frame), pose=pose)
+
+
+def _odometry_items(
+    bag: _BagOut, odometry: BodyOdometry, frames: RosFrames
+) -> list[Iterable[tuple[float, str, Any]]]:
+    """Adds /tf_static, /tf and /odometry/filtered; their message streams."""
+    m, track = bag.m, odometry.track
+    bag.add("tf_static", TF_STATIC, TF)
+    bag.add("tf", "/tf", TF)
+    bag.add("odometry", ODOMETRY_TOPIC, ODOMETRY)
+    t0 = float(track.t[0])
+    static = m.T[TF](
+        transforms=[
+            m.transform(t0, frames.map, frames.odom, np.eye(4)),
+            m.transform(t0, frames.base_link, frames.camera, odometry.T_body_camera),
+        ]
+    )
+    unknown_twist = np.zeros(36)
+    unknown_twist[0] = -1.0
+    zero = m.vector(np.zeros(3))
+    twist = m.T["geometry_msgs/msg/TwistWithCovariance"](
+        twist=m.T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=unknown_twist
+    )
+
+    def moving() -> Iterator[tuple[float, str, Any]]:
+        for t, T, cov in zip(track.t, track.poses, odometry.covariance, strict=True):
+            yield t, "tf", m.T[TF](transforms=[m.transform(t, frames.odom, frames.base_link, T)])
+            pose = m.T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=m.pose(T), covariance=_ros_covariance(T, cov)
+            )
+            yield (
+                t,
+                "odometry",
+                m.T[ODOMETRY](
+                    header=m.header(t, frames.odom),
+                    child_frame_id=frames.base_link,
+                    pose=pose,
+                    twist=twist,
+                ),
+            )
+
+    return [[(t0, "tf_static", static)], moving()]

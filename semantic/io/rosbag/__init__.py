@@ -1,4 +1,6 @@
-"""Reader of ROS 2 bags (sqlite3 ``.db3`` or ``.mcap``) through rosbags: no ROS installation.
+"""Reader of ROS 2 bags (sqlite3 ``.db3`` or ``.mcap``) and ROS 1 bags (``.bag``) through
+rosbags: no ROS installation. ROS 1 messages read as their ROS 2 counterparts (rosbags maps the
+names; CameraInfo's capitalised matrices are read as well).
 
 What a bag is taken to mean:
 

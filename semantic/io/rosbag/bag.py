@@ -33,26 +33,33 @@ def one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def _check_layout(path: Path) -> None:
+def _check_layout(path: Path) -> Path:
+    """What AnyReader opens: the path, or the one ROS 1 .bag file of a folder."""
     if not path.exists():
         raise InputError(path, "bag not found")
     if path.is_dir() and not (path / "metadata.yaml").is_file():
+        ros1 = sorted(path.glob("*.bag"))
+        if len(ros1) == 1:
+            return ros1[0]
         raise InputError(
             path / "metadata.yaml",
             "not found: a ROS 2 bag folder needs it (rebuild it with `ros2 bag reindex`, or "
-            "open the .db3/.mcap file itself)",
+            "open the .db3/.mcap/.bag file itself)",
         )
+    return path
 
 
 @contextmanager
 def open_bag(path: Path) -> Iterator[AnyReader]:
-    """The bag open for reading (a folder with metadata.yaml or a .db3/.mcap file)."""
-    _check_layout(path)
+    """The bag open for reading: a ROS 2 folder with metadata.yaml, a .db3/.mcap file, a ROS 1
+    .bag file or a folder holding one."""
+    bag = _check_layout(path)
     try:
-        reader = AnyReader([path], default_typestore=humble_typestore())
+        reader = AnyReader([bag], default_typestore=humble_typestore())
         reader.open()
     except BAG_ERRORS as exc:
-        raise InputError(path, f"not a readable ROS 2 bag ({one_line(exc)})") from None
+        kind = "ROS 1" if bag.suffix == ".bag" else "ROS 2"
+        raise InputError(path, f"not a readable {kind} bag ({one_line(exc)})") from None
     try:
         yield reader
     finally:

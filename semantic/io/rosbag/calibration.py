@@ -75,15 +75,20 @@ def _static(scan: Scan, a: str, b: str, what: str, notes: list[str]) -> np.ndarr
 def _intrinsics(msg: Any, path: Path, topic: str) -> CameraIntrinsics:
     where = f"topic {topic} (reader.bag.camera_info)"
     model = msg.distortion_model
-    d = [float(v) for v in msg.d]
+    d = [float(v) for v in _field(msg, "d")]
     if model not in ("", "plumb_bob", "rational_polynomial") or any(d[5:]):
         raise InputError(
             path,
             f"{where}: distortion {model!r} with {len(d)} coefficients is not supported "
             "(plumb_bob k1 k2 p1 p2 k3)",
         )
-    k = [float(v) for v in msg.k]
+    k = [float(v) for v in _field(msg, "k")]
     if msg.width <= 0 or msg.height <= 0 or k[0] <= 0 or k[4] <= 0:
         raise InputError(path, f"{where}: no calibration (size {msg.width}x{msg.height}, K {k})")
     distortion = tuple((d + [0.0] * 5)[:5])
     return CameraIntrinsics(msg.width, msg.height, k[0], k[4], k[2], k[5], distortion, DEPTH_MM)
+
+
+def _field(camera_info: Any, name: str) -> Any:
+    """A CameraInfo matrix by its ROS 2 name (``k``); ROS 1 spells them in capitals (``K``)."""
+    return getattr(camera_info, name if hasattr(camera_info, name) else name.upper())

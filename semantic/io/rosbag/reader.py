@@ -23,9 +23,10 @@ from semantic.io.sequence import FrameSequence
 
 
 class RosbagSequence(FrameSequence[AnyReader]):
-    """A ROS 2 bag read as a sequence; images are decoded only when their frame is yielded.
+    """A ROS bag read as a sequence; images are decoded only when their frame is yielded.
 
-    ``path`` is a bag folder (with metadata.yaml) or a single .db3/.mcap file. Options as
+    ``path`` is a ROS 2 bag folder (with metadata.yaml), a single .db3/.mcap file, or a ROS 1
+    .bag file (or a folder holding one). Options as
     TumSequence's; ``topics`` names topics instead of guessing them from message types.
     """
 

@@ -1,4 +1,5 @@
-"""The message types a bag is read and written with: ROS 2 Humble's, plus vision_msgs."""
+"""The message types a bag is read and written with: ROS 2 Humble's, plus vision_msgs; ROS 1
+Noetic's for ROS 1 bags."""
 
 from __future__ import annotations
 
@@ -43,4 +44,13 @@ def humble_typestore() -> Typestore:
     store = get_typestore(Stores.ROS2_HUMBLE)
     for name, text in VISION_MSGS.items():
         store.register(get_types_from_msg(text, name))
+    return store
+
+
+@cache
+def noetic_typestore() -> Typestore:
+    """ROS 1 Noetic's message types (rosbags names them as ROS 2 does: sensor_msgs/msg/Image),
+    plus tf2_msgs' TFMessage, which rosbags' Noetic store lacks."""
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms\n", TF))
     return store
