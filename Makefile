@@ -44,7 +44,7 @@ demo: setup
 	$(VENV)/bin/semfuse info $(DEMO)/office_flight
 	$(VENV)/bin/semfuse map $(DEMO)/office_mapping -o $(DEMO)/office_map.npz
 	$(VENV)/bin/semfuse run $(DEMO)/office_flight --map $(DEMO)/office_map.npz -o $(DEMO)/results
-	$(VENV)/bin/semfuse eval $(DEMO)/results/latest/trajectory.txt $(DEMO)/office_flight/groundtruth.txt
+	$(VENV)/bin/semfuse eval $(DEMO)/office_flight/groundtruth.txt $(DEMO)/results/latest/trajectory.txt
 	@echo "open the recording with: rerun $(DEMO)/results/latest/run.rrd"
 
 test: dev

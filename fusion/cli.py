@@ -225,21 +225,45 @@ def run(
 @app.command("eval")
 @one_line_errors
 def eval_command(
-    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory (TUM format).")],
-    groundtruth: Annotated[Path, typer.Argument(help="Ground-truth trajectory (TUM format).")],
-    align: Annotated[bool, typer.Option(help="SE(3)-align the estimate first (Umeyama).")] = False,
-    delta: Annotated[float, typer.Option(help="RPE interval (s).")] = 1.0,
+    groundtruth: Annotated[
+        Path, typer.Argument(help="Reference (ground-truth) trajectory, TUM format.")
+    ],
+    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM format.")],
+    align: Annotated[
+        bool, typer.Option("--align", "-a", help="SE(3)-align the estimate first (Umeyama).")
+    ] = False,
+    correct_scale: Annotated[
+        bool,
+        typer.Option(
+            "--correct-scale", "-s", help="Correct the scale; with --align: Sim(3) alignment."
+        ),
+    ] = False,
+    delta: Annotated[float, typer.Option(help="RPE interval, in --delta-unit.")] = 1.0,
+    delta_unit: Annotated[
+        str, typer.Option(help="RPE interval unit: f (frames), m (metres of path), s (seconds).")
+    ] = "s",
     max_dt: Annotated[float, typer.Option(help="Timestamp association tolerance (s).")] = 0.02,
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the figures to this JSON file.")
     ] = None,
 ) -> None:
-    """ATE, RPE over a fixed interval and recall of an estimate against ground truth."""
+    """ATE, RPE and recall of an estimate against the reference, evo's way (reference first,
+    as evo_ape tum REF EST; the same figures)."""
     import json
 
-    from fusion.evaluation import evaluate_files, format_report
+    from fusion.evaluation import DELTA_UNITS, evaluate_files, format_report
 
-    result = evaluate_files(estimate, groundtruth, align=align, delta=delta, max_dt=max_dt)
+    if delta_unit not in DELTA_UNITS:
+        raise typer.BadParameter("must be one of f, m, s", param_hint="--delta-unit")
+    result = evaluate_files(
+        groundtruth,
+        estimate,
+        align=align,
+        delta=delta,
+        delta_unit=delta_unit,  # type: ignore[arg-type]
+        correct_scale=correct_scale,
+        max_dt=max_dt,
+    )
     typer.echo(format_report(result))
     if json_out is not None:
         json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")

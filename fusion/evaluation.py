@@ -1,4 +1,4 @@
-"""Trajectory accuracy against ground truth: ATE, RPE over a time interval, and recall.
+"""Trajectory accuracy against ground truth: ATE, RPE over an interval, and recall.
 
 The definitions follow evo (github.com/MichaelGrupp/evo) so that numbers can be compared with
 published results; evo is GPL-3 and is only used by the tests to cross-check, never imported here.
@@ -13,12 +13,13 @@ published results; evo is GPL-3 and is only used by the tests to cross-check, ne
   rotation error, the angle of ``R_gt^T R_est`` (evo ``PoseRelation.rotation_angle_deg``).
   Without alignment the estimate's frame is taken to be the ground truth's (the map frame is the
   world frame); with it, the estimate is first moved by the Umeyama fit of its positions onto the
-  ground truth's (evo ``traj.align``).
-- RPE: ``E = (gt_i^-1 gt_j)^-1 (est_i^-1 est_j)`` over pairs ``delta`` seconds apart, taken as
-  evo takes its consecutive (``all_pairs=False``) pairs for a path-length delta: the first
-  associated pose is an anchor, the next anchor is the first pose at least ``delta`` seconds after
-  the previous one, and each pair joins two successive anchors. (evo 1.38 refuses
-  ``delta_unit=Unit.seconds``; this is its path rule with time in place of distance.) Pairs
+  ground truth's: SE(3), or Sim(3) with scale correction (evo ``traj.align``, ``-a`` / ``-as``);
+  scale correction alone scales the estimate by the Sim(3) fit's scale (evo ``-s``).
+- RPE: ``E = (gt_i^-1 gt_j)^-1 (est_i^-1 est_j)`` over evo's consecutive (``all_pairs=False``)
+  pairs of associated poses ``delta`` apart, in a unit as evo's ``--delta_unit``: ``f`` frames
+  (every ``delta``-th pose), ``m`` metres of the estimate's path (a pose is the next anchor
+  once the path since the previous one reaches ``delta``), or ``s`` seconds, evo's path rule
+  with time in place of distance (evo 1.38 refuses ``Unit.seconds``); in seconds, pairs
   stretching past ``delta * (1 + rel_tol)`` span a gap in the estimate and are left out.
 - Recall: of all ground-truth frames, the fraction whose nearest estimate within ``max_dt`` has a
   position error below each threshold; a frame without an estimate that close is a miss.
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -39,6 +40,8 @@ from semantic.io.trajectory import Trajectory, read_tum_trajectory
 MAX_DT = 0.02  # s, largest time difference of two associated poses
 THRESHOLDS = (0.10, 0.25)  # m, position errors for recall
 REL_TOL = 0.5  # RPE pairs longer than delta * (1 + REL_TOL) straddle a gap and are dropped
+DeltaUnit = Literal["f", "m", "s"]  # RPE delta in frames, metres of path, seconds
+DELTA_UNITS: dict[str, str] = {"f": "frames", "m": "m", "s": "s"}
 
 
 class EvaluationError(SemfuseError):
@@ -173,14 +176,16 @@ def ate(
     """Absolute trajectory error of the associated poses.
 
     Returns ``{"poses": K, "position_m": stats, "rotation_deg": stats}`` with stats as
-    ``{"rmse", "mean", "median", "std", "max"}``; with ``align`` also ``"alignment"``, the
-    (4, 4) similarity (nested lists) that was applied to the estimate first (scaled only with
-    ``with_scale``).
+    ``{"rmse", "mean", "median", "std", "max"}``; with ``align`` or ``with_scale`` also
+    ``"alignment"``, the (4, 4) similarity (nested lists) applied to the estimate first: the
+    SE(3) fit, the Sim(3) fit (both), or the Sim(3) fit's scale alone (``with_scale`` only).
     """
     t, T_est, T_gt = _matched(est, gt, max_dt, interpolate_gap)
     out: dict[str, Any] = {"poses": len(t)}
-    if align:
+    if align or with_scale:
         T = align_se3(T_est[:, :3, 3], T_gt[:, :3, 3], with_scale)
+        if not align:  # the fit's scale alone, about the origin (evo's correct_only_scale)
+            T = np.diag([*[np.cbrt(np.linalg.det(T[:3, :3]))] * 3, 1.0])
         T_est = transform_trajectory(Trajectory(t, T_est), T).poses
         out["alignment"] = T.tolist()
     pos, rot = pose_errors(T_est, T_gt)
@@ -201,15 +206,57 @@ def rpe_pairs(t: np.ndarray, delta: float, rel_tol: float = REL_TOL) -> np.ndarr
     for k in range(1, len(t)):
         if t[k] - t[anchors[-1]] >= delta:
             anchors.append(k)
-    pairs = np.array(list(zip(anchors, anchors[1:], strict=False)), dtype=np.int64).reshape(-1, 2)
+    pairs = _successive(anchors)
     return pairs[t[pairs[:, 1]] - t[pairs[:, 0]] <= delta * (1.0 + rel_tol)]
 
 
+def _successive(anchors: Sequence[int] | np.ndarray) -> np.ndarray:
+    """(K, 2) pairs of successive anchors."""
+    anchors = [int(a) for a in anchors]
+    return np.array(list(zip(anchors, anchors[1:], strict=False)), dtype=np.int64).reshape(-1, 2)
+
+
+def _path_pairs(positions: np.ndarray, delta: float) -> np.ndarray:
+    """(K, 2) pairs joining anchors ``delta`` metres of path apart
+    (``evo.core.filters.filter_pairs_by_path``)."""
+    anchors, path = [0], 0.0
+    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+    for k, step in enumerate(steps, start=1):
+        path += float(step)
+        if path >= delta:
+            anchors.append(k)
+            path = 0.0
+    return _successive(anchors)
+
+
+def delta_pairs(
+    t: np.ndarray, positions: np.ndarray, delta: float, unit: DeltaUnit, rel_tol: float
+) -> np.ndarray:
+    """RPE pairs of associated poses (times (K,), the estimate's positions (K, 3), whose path
+    evo measures) ``delta`` apart in ``unit`` (see the module docstring)."""
+    if unit not in DELTA_UNITS:
+        raise EvaluationError(f"RPE delta unit must be f, m or s, got {unit!r}")
+    if delta <= 0:
+        raise EvaluationError(f"RPE delta must be positive, got {delta} {DELTA_UNITS[unit]}")
+    if unit == "s":
+        return rpe_pairs(t, delta, rel_tol)
+    if unit == "m":
+        return _path_pairs(positions, delta) if len(t) else _successive([])
+    if delta != int(delta):
+        raise EvaluationError(f"RPE delta in frames must be a whole number, got {delta}")
+    return _successive(np.arange(0, len(t), int(delta)))
+
+
 def _rpe_of(
-    t: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray, delta: float, rel_tol: float
+    t: np.ndarray,
+    T_est: np.ndarray,
+    T_gt: np.ndarray,
+    delta: float,
+    unit: DeltaUnit,
+    rel_tol: float,
 ) -> dict[str, Any] | None:
     """RPE of associated times (K,) and poses (K, 4, 4); None when no pair is ``delta`` apart."""
-    pairs = rpe_pairs(t, delta, rel_tol)
+    pairs = delta_pairs(t, T_est[:, :3, 3], delta, unit, rel_tol)
     if len(pairs) == 0:
         return None
     i, j = pairs[:, 0], pairs[:, 1]
@@ -217,7 +264,8 @@ def _rpe_of(
     est_rel = invert(T_est[i]) @ T_est[j]
     E = invert(gt_rel) @ est_rel
     return {
-        "delta_s": float(delta),
+        "delta": float(delta),
+        "delta_unit": unit,
         "pairs": len(pairs),
         "translation_m": _stats(np.linalg.norm(E[:, :3, 3], axis=1)),
         "rotation_deg": _stats(np.rad2deg(rotation_angle(E[:, :3, :3]))),
@@ -229,21 +277,24 @@ def rpe(
     gt: Trajectory,
     delta: float = 1.0,
     *,
+    delta_unit: DeltaUnit = "s",
     rel_tol: float = REL_TOL,
     max_dt: float = MAX_DT,
     interpolate_gap: float | None = None,
 ) -> dict[str, Any]:
-    """Relative pose error over ``delta`` seconds of the associated poses (see ``rpe_pairs``).
+    """Relative pose error over ``delta`` (``delta_unit``: frames, metres or seconds) of the
+    associated poses.
 
-    Returns ``{"delta_s", "pairs": K, "translation_m": stats, "rotation_deg": stats}``, the
-    norm of the translation and the angle of the rotation of each error pose ``E``. Unchanged by
-    a rigid motion of the whole estimate, so it needs no alignment.
+    Returns ``{"delta", "delta_unit", "pairs": K, "translation_m": stats, "rotation_deg":
+    stats}``, the norm of the translation and the angle of the rotation of each error pose
+    ``E``. Unchanged by a rigid motion of the whole estimate, so it needs no alignment.
     """
-    result = _rpe_of(*_matched(est, gt, max_dt, interpolate_gap), delta, rel_tol)
+    matched = _matched(est, gt, max_dt, interpolate_gap)
+    result = _rpe_of(*matched, delta, delta_unit, rel_tol)
     if result is None:
         raise EvaluationError(
-            f"no two associated poses are {delta} s apart (estimate {_span(est)}); "
-            "use a smaller delta"
+            f"no two associated poses are {delta:g} {DELTA_UNITS[delta_unit]} apart "
+            f"(estimate {_span(est)}); use a smaller delta"
         )
     return result
 
@@ -278,20 +329,27 @@ def evaluate(
     align: bool = False,
     delta: float = 1.0,
     *,
+    delta_unit: DeltaUnit = "s",
+    correct_scale: bool = False,
     max_dt: float = MAX_DT,
     interpolate_gap: float | None = None,
     thresholds: Sequence[float] = THRESHOLDS,
 ) -> dict[str, Any]:
     """ATE, RPE and recall in one JSON-ready dict (plain floats, ints, lists and None).
 
-    Keys: ``"ate"`` (see ``ate``), ``"rpe"`` (see ``rpe``; None when the associated poses span
-    less than ``delta``), ``"recall"`` (see ``recall``, of the aligned estimate when ``align``),
-    ``"matched"`` (associated poses), ``"gt_frames"`` and ``"aligned"``.
+    ``align``: SE(3) alignment first, Sim(3) with ``correct_scale``; ``correct_scale`` alone
+    corrects the scale only (evo's ``-a``, ``-as``, ``-s``). Keys: ``"ate"`` (see ``ate``),
+    ``"rpe"`` (see ``rpe``; None when no associated poses are ``delta`` apart), ``"recall"``
+    (see ``recall``, of the aligned estimate), ``"matched"`` (associated poses),
+    ``"gt_frames"``, ``"aligned"`` and ``"scale_corrected"``.
     """
-    ate_result = ate(est, gt, align, max_dt=max_dt, interpolate_gap=interpolate_gap)
-    if align:
+    ate_result = ate(
+        est, gt, align, with_scale=correct_scale, max_dt=max_dt, interpolate_gap=interpolate_gap
+    )
+    if "alignment" in ate_result:
         est = transform_trajectory(est, np.array(ate_result["alignment"]))
-    rpe_result = _rpe_of(*_matched(est, gt, max_dt, interpolate_gap), delta, REL_TOL)
+    matched = _matched(est, gt, max_dt, interpolate_gap)
+    rpe_result = _rpe_of(*matched, delta, delta_unit, REL_TOL)
     return {
         "ate": ate_result,
         "rpe": rpe_result,
@@ -299,32 +357,37 @@ def evaluate(
         "matched": ate_result["poses"],
         "gt_frames": len(gt),
         "aligned": bool(align),
+        "scale_corrected": bool(correct_scale),
     }
 
 
 def evaluate_files(
-    est_path: Path,
     gt_path: Path,
+    est_path: Path,
     align: bool = False,
     delta: float = 1.0,
     *,
+    delta_unit: DeltaUnit = "s",
+    correct_scale: bool = False,
     max_dt: float = MAX_DT,
     interpolate_gap: float | None = None,
     thresholds: Sequence[float] = THRESHOLDS,
 ) -> dict[str, Any]:
-    """``evaluate`` of two TUM trajectory files (estimate, ground truth).
+    """``evaluate`` of two TUM trajectory files, the reference first (as evo takes them).
 
     Raises InputError (naming file and line) for an unreadable file and EvaluationError naming
     both files when they cannot be compared.
     """
-    est = read_tum_trajectory(Path(est_path))
     gt = read_tum_trajectory(Path(gt_path))
+    est = read_tum_trajectory(Path(est_path))
     try:
         return evaluate(
             est,
             gt,
             align,
             delta,
+            delta_unit=delta_unit,
+            correct_scale=correct_scale,
             max_dt=max_dt,
             interpolate_gap=interpolate_gap,
             thresholds=thresholds,
@@ -338,7 +401,8 @@ def format_report(result: dict[str, Any]) -> str:
     head = f"{'':22}" + "".join(f"{k:>9}" for k in ("rmse", "mean", "median", "std", "max"))
     lines = [
         f"matched {result['matched']} poses of {result['gt_frames']} ground-truth frames"
-        + (", estimate aligned (SE(3))" if result["aligned"] else ", not aligned"),
+        + ", "
+        + _alignment_text(result["aligned"], result.get("scale_corrected", False)),
         head,
     ]
 
@@ -355,9 +419,10 @@ def format_report(result: dict[str, Any]) -> str:
     if r is None:
         lines.append("RPE: no associated poses far enough apart for the delta")
     else:
+        unit = DELTA_UNITS[r["delta_unit"]]
         lines += [
-            row(f"RPE {r['delta_s']:g} s trans [m]", r["translation_m"]),
-            row(f"RPE {r['delta_s']:g} s rot [deg]", r["rotation_deg"]),
+            row(f"RPE {r['delta']:g} {unit} trans [m]", r["translation_m"]),
+            row(f"RPE {r['delta']:g} {unit} rot [deg]", r["rotation_deg"]),
             f"RPE pairs: {r['pairs']}",
         ]
     rec = result["recall"]
@@ -370,6 +435,12 @@ def format_report(result: dict[str, Any]) -> str:
         + f" (of {rec['frames']} frames, {rec['with_estimate']} with an estimate)"
     )
     return "\n".join(lines)
+
+
+def _alignment_text(aligned: bool, scale_corrected: bool) -> str:
+    if aligned:
+        return "estimate aligned (Sim(3))" if scale_corrected else "estimate aligned (SE(3))"
+    return "estimate scale-corrected" if scale_corrected else "not aligned"
 
 
 def pose_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

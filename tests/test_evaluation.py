@@ -14,7 +14,9 @@ from typing import Any
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from typer.testing import CliRunner
 
+from fusion.cli import app
 from fusion.evaluation import (
     EvaluationError,
     align_se3,
@@ -177,6 +179,64 @@ def test_rpe_matches_evo(
     assert mine["pairs"] == len(pairs) == 26
 
 
+@pytest.mark.parametrize(("delta", "unit"), [(1, "f"), (10, "f"), (0.1, "m"), (0.5, "m")])
+def test_rpe_in_frames_and_metres_matches_evo(
+    ours: tuple[Trajectory, Trajectory],
+    evo: SimpleNamespace,
+    evo_synced: Any,
+    delta: float,
+    unit: str,
+) -> None:
+    est, gt = ours
+    mine = rpe(est, gt, delta, delta_unit=unit, max_dt=MAX_DT)  # type: ignore[arg-type]
+    PR = evo.metrics.PoseRelation
+    evo_unit = evo.Unit.frames if unit == "f" else evo.Unit.meters
+    for relation, key in (
+        (PR.translation_part, "translation_m"),
+        (PR.rotation_angle_deg, "rotation_deg"),
+    ):
+        metric = evo.metrics.RPE(relation, delta, evo_unit, all_pairs=False)
+        theirs = _evo_stats(metric, evo_synced)
+        assert _max_diff(mine[key], theirs) < TOL, key
+    assert mine["pairs"] == len(metric.delta_ids)
+    assert (mine["delta"], mine["delta_unit"]) == (delta, unit)
+
+
+@pytest.mark.parametrize("flags", [["-a"], ["-a", "-s"], ["-s"]], ids=["se3", "sim3", "scale"])
+def test_cli_eval_equals_evo(
+    evo: SimpleNamespace, evo_synced: Any, tmp_path: Path, flags: list[str]
+) -> None:
+    """``semfuse eval REF EST`` with evo's alignment flags gives evo_ape's and evo_rpe's
+    figures (RPE over 10 frames)."""
+    out = tmp_path / "eval.json"
+    args = ["eval", str(GT_FILE), str(EST_FILE), *flags, "--delta", "10", "--delta-unit", "f"]
+    result = CliRunner().invoke(app, [*args, "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    mine = json.loads(out.read_text())
+    ref, est = (copy.deepcopy(x) for x in evo_synced)
+    align, scale = "-a" in flags, "-s" in flags
+    est.align(ref, correct_scale=align and scale, correct_only_scale=scale and not align)
+    PR = evo.metrics.PoseRelation
+    ape = _evo_stats(evo.metrics.APE(PR.translation_part), (ref, est))
+    assert _max_diff(mine["ate"]["position_m"], ape) < TOL
+    rpe_evo = _evo_stats(evo.metrics.RPE(PR.translation_part, 10, evo.Unit.frames), (ref, est))
+    assert _max_diff(mine["rpe"]["translation_m"], rpe_evo) < TOL
+    expected = {("-a",): "(SE(3))", ("-a", "-s"): "(Sim(3))", ("-s",): "scale-corrected"}
+    assert expected[tuple(flags)] in result.output and "RPE 10 frames trans [m]" in result.output
+
+
+def test_rpe_delta_must_fit_its_unit(ours: tuple[Trajectory, Trajectory]) -> None:
+    est, gt = ours
+    with pytest.raises(EvaluationError, match="whole number"):
+        rpe(est, gt, 1.5, delta_unit="f")
+    with pytest.raises(EvaluationError, match="f, m or s"):
+        rpe(est, gt, 1.0, delta_unit="deg")  # type: ignore[arg-type]
+    with pytest.raises(EvaluationError, match="100 m apart"):
+        rpe(est, gt, 100.0, delta_unit="m")
+    result = CliRunner().invoke(app, ["eval", str(GT_FILE), str(EST_FILE), "--delta-unit", "x"])
+    assert result.exit_code == 2 and "--delta-unit" in result.output
+
+
 def test_interpolated_ground_truth_matches_evo(
     ours: tuple[Trajectory, Trajectory], evo: SimpleNamespace
 ) -> None:
@@ -306,7 +366,7 @@ def test_rpe_pairs_chain_and_gap() -> None:
 
 def test_rpe_too_short_for_delta() -> None:
     gt = _wiggly(n=10)  # 0.45 s
-    with pytest.raises(EvaluationError, match="1.0 s apart"):
+    with pytest.raises(EvaluationError, match="1 s apart"):
         rpe(gt, gt, 1.0)
     with pytest.raises(EvaluationError, match="positive"):
         rpe(gt, gt, 0.0)
@@ -355,7 +415,7 @@ def test_no_common_time_names_both_files(tmp_path: Path) -> None:
     write_tum_trajectory(tmp_path / "est.txt", est)
     write_tum_trajectory(tmp_path / "gt.txt", gt)
     with pytest.raises(EvaluationError) as info:
-        evaluate_files(tmp_path / "est.txt", tmp_path / "gt.txt")
+        evaluate_files(tmp_path / "gt.txt", tmp_path / "est.txt")
     message = str(info.value)
     assert "est.txt" in message and "gt.txt" in message and "no estimate pose" in message
     with pytest.raises(EvaluationError, match="between two samples"):
@@ -367,9 +427,9 @@ def test_bad_file_is_input_error_with_line(tmp_path: Path) -> None:
     bad = tmp_path / "est.txt"
     bad.write_text("# t x y z qx qy qz qw\n0.0 0 0 0 0 0 0 1\n0.1 0 0 zero 0 0 0 1\n")
     with pytest.raises(InputError, match=r"est\.txt:3"):
-        evaluate_files(bad, tmp_path / "gt.txt")
+        evaluate_files(tmp_path / "gt.txt", bad)
     with pytest.raises(InputError, match="not found"):
-        evaluate_files(tmp_path / "missing.txt", tmp_path / "gt.txt")
+        evaluate_files(tmp_path / "gt.txt", tmp_path / "missing.txt")
 
 
 def test_degenerate_alignment() -> None:
@@ -383,7 +443,15 @@ def test_evaluate_is_json_ready(ours: tuple[Trajectory, Trajectory]) -> None:
     est, gt = ours
     for align in (False, True):
         result = evaluate(est, gt, align=align)
-        assert set(result) == {"ate", "rpe", "recall", "matched", "gt_frames", "aligned"}
+        assert set(result) == {
+            "ate",
+            "rpe",
+            "recall",
+            "matched",
+            "gt_frames",
+            "aligned",
+            "scale_corrected",
+        }
         assert json.loads(json.dumps(result)) == result  # plain Python types only
         assert result["matched"] == 786 and result["gt_frames"] == 3000
         assert result["aligned"] is align
@@ -400,4 +468,4 @@ def test_evaluate_is_json_ready(ours: tuple[Trajectory, Trajectory]) -> None:
 
 def test_evaluate_files_matches_evaluate(ours: tuple[Trajectory, Trajectory]) -> None:
     est, gt = ours
-    assert evaluate_files(EST_FILE, GT_FILE, delta=2.0) == evaluate(est, gt, delta=2.0)
+    assert evaluate_files(GT_FILE, EST_FILE, delta=2.0) == evaluate(est, gt, delta=2.0)

@@ -38,7 +38,8 @@ class Ate(_Record):
 
 
 class Rpe(_Record):
-    delta_s: float
+    delta: float
+    delta_unit: str  # f (frames), m (metres of path), s (seconds)
     pairs: int
     translation_m: Stats
     rotation_deg: Stats
@@ -61,6 +62,7 @@ class Evaluation(_Record):
     matched: int | None = None
     gt_frames: int | None = None
     aligned: bool | None = None
+    scale_corrected: bool | None = None
     error: str | None = None
 
 
