@@ -1,5 +1,7 @@
 """Figures of localization runs: the top view over the map's landmarks, position per axis,
-position error over time and its distribution, and ATE against a swept noise parameter.
+position and rotation error over time and the position error's distribution, the estimate's
+consistency (error per axis against its 3-sigma band, NEES against chi-square bounds), and ATE
+against a swept noise parameter.
 
 ``draw_*`` functions draw onto matplotlib Axes, ``*_figure`` functions lay them out, and
 :func:`plot_result` writes a result folder's figures as PNGs (``semfuse plot``). Figures are
@@ -20,9 +22,12 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
 from matplotlib.patches import Patch
+from matplotlib.textpath import TextToPath
+from scipy.stats import chi2
 
-from fusion.evaluation import MAX_DT, associate_trajectories
+from fusion.evaluation import MAX_DT, associate_trajectories, pose_errors
 from fusion.pipeline.results import RunResult, read_result
 from fusion.recording import class_colour
 from semantic.errors import InputError
@@ -43,18 +48,25 @@ STATUS_SHADES = {
 }
 GAP_S = 0.5  # a line is broken where consecutive poses are further apart than this (s)
 LOG_RANGE = 30.0  # error axes turn logarithmic when the largest error exceeds this x the median
+SIGMA = 3.0  # error bands at this many standard deviations
+NEES_CONFIDENCE = 0.95  # two-sided chi-square interval a consistent estimate's NEES stays in
+LABEL_FONT = 7  # pt, landmark labels
+_TEXT_SIZE = TextToPath()  # measures a label in points without a renderer
 
 
 @dataclass(frozen=True)
 class RunTrack:
     """One run as drawn: its output ``trajectory`` (N,) with each pose's ``status`` (N,) str
-    (None for a semantic-only run), and its semantic ``fixes`` (K,) with ``accepted`` (K,) bool."""
+    (None for a semantic-only run), its semantic ``fixes`` (K,) with ``accepted`` (K,) bool, and
+    the poses' marginal ``covariance`` (N, 6, 6) (GTSAM order, right perturbation; NaN where
+    none) when the estimator gave one."""
 
     name: str
     trajectory: Trajectory
     status: np.ndarray | None
     fixes: Trajectory
     accepted: np.ndarray
+    covariance: np.ndarray | None = None
 
 
 def track_of_result(result: RunResult, name: str | None = None) -> RunTrack:
@@ -69,8 +81,9 @@ def track_of_result(result: RunResult, name: str | None = None) -> RunTrack:
     else:
         trajectory = Trajectory(result.fused.t, result.fused.poses)
         status = result.fused.status.astype(str)
+    covariance = result.fused.covariance if result.fused is not None else None
     return RunTrack(
-        name or f"fused ({estimator})", trajectory, status, fixes, result.fixes.accepted
+        name or f"fused ({estimator})", trajectory, status, fixes, result.fixes.accepted, covariance
     )
 
 
@@ -78,18 +91,28 @@ def track_of_replay(replay: Replay, name: str) -> RunTrack:
     """A replayed estimator configuration over a front-end pass (the fixes are the front-end's,
     accepted or rejected by this replay's estimator)."""
     steps = replay.steps
-    status = [
-        s.estimate.status.value
+    estimates = [
+        s.estimate
         for s in steps
         if s.estimate is not None and s.estimate.T_world_camera is not None
     ]
+    status = [e.status.value for e in estimates]
+    nan = np.full((6, 6), np.nan)
+    covariance = np.array([nan if e.covariance is None else e.covariance for e in estimates])
     fixed = [s for s in steps if s.result.localized]
     fixes = Trajectory(
         np.array([s.timestamp for s in fixed]),
         np.array([s.result.T_world_camera for s in fixed]).reshape(-1, 4, 4),
     )
     accepted = np.array([s.accepted for s in fixed], dtype=bool)
-    return RunTrack(name, replay.trajectory, np.array(status, dtype=str), fixes, accepted)
+    return RunTrack(
+        name,
+        replay.trajectory,
+        np.array(status, dtype=str),
+        fixes,
+        accepted,
+        covariance.reshape(-1, 6, 6),
+    )
 
 
 def position_error(
@@ -113,9 +136,9 @@ def start_time(runs: Sequence[RunTrack], groundtruth: Trajectory | None = None) 
 # --- drawing onto Axes ---------------------------------------------------------------------
 
 
-def draw_landmarks(ax: Axes, smap: SemanticMap, labels: bool = True) -> None:
+def draw_landmarks(ax: Axes, smap: SemanticMap) -> None:
     """The map's landmarks (L,) in top view, coloured by class (the colours of the rerun
-    recordings) and labelled with their class names."""
+    recordings); :func:`place_labels` names them once the view is final."""
     names = [str(c) for c in smap.classes]
     colours = np.array([class_colour(n) for n in names], dtype=float).reshape(-1, 3) / 255.0
     xy = smap.positions[:, :2]
@@ -130,11 +153,51 @@ def draw_landmarks(ax: Axes, smap: SemanticMap, labels: bool = True) -> None:
         label=f"landmarks ({len(names)})",
         zorder=2,
     )
-    if labels:
-        for (x, y), name in zip(xy, names, strict=True):
-            ax.annotate(
-                name, (x, y), xytext=(4, 3), textcoords="offset points", fontsize=7, color="0.25"
-            )
+
+
+def place_labels(ax: Axes, xy: np.ndarray, names: Sequence[str]) -> int:
+    """Label points (L, 2) with ``names`` where no label covers another: each label takes the
+    first of eight places around its point that overlaps no label placed before; a point with
+    no free place is left unlabelled. Call once the axes' limits are final. Returns how many
+    were left out."""
+    ax.apply_aspect()  # the equal-aspect limits, so data-to-pixel is final
+    to_px = ax.transData.transform
+    scale = ax.figure.dpi / 72.0  # pixels per point
+    font = FontProperties(size=LABEL_FONT)
+    placed: list[tuple[float, float, float, float]] = []
+    skipped = 0
+    for (x, y), name in zip(np.asarray(xy, dtype=float), names, strict=True):
+        w, _, _ = _TEXT_SIZE.get_text_width_height_descent(name, font, ismath=False)
+        width, height = (w + 2) * scale, 1.3 * LABEL_FONT * scale  # a line's height, with air
+        px, py = to_px((x, y))
+        gap = 4 * scale
+        for dx, dy in (
+            (gap, gap),
+            (gap, -gap - height),
+            (-gap - width, gap),
+            (-gap - width, -gap - height),
+            (-width / 2, gap + 2 * scale),
+            (-width / 2, -2 * gap - height),
+            (gap + 4 * scale, -height / 2),
+            (-gap - width - 4 * scale, -height / 2),
+        ):
+            box = (px + dx, py + dy, px + dx + width, py + dy + height)
+            if not any(_overlap(box, other) for other in placed):
+                placed.append(box)
+                ax.annotate(
+                    name,
+                    (x, y),
+                    xytext=(dx / scale, dy / scale),
+                    textcoords="offset points",
+                    fontsize=LABEL_FONT,
+                    color="0.25",
+                    va="bottom",
+                    ha="left",
+                )
+                break
+        else:
+            skipped += 1
+    return skipped
 
 
 def draw_top_view(
@@ -164,6 +227,8 @@ def draw_top_view(
     ax.set(xlabel="x [m]", ylabel="y [m]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: no cover
+    if smap is not None:
+        place_labels(ax, smap.positions[:, :2], [str(c) for c in smap.classes])
 
 
 def draw_positions(
@@ -249,6 +314,90 @@ def draw_error(
     ax.legend(fontsize=8, loc="upper right")
 
 
+def draw_rotation_error(
+    ax: Axes, runs: Sequence[RunTrack], groundtruth: Trajectory, t0: float | None = None
+) -> None:
+    """Rotation error (deg, the angle of R_gt^T R_est) over time of each run."""
+    t0 = start_time(runs, groundtruth) if t0 is None else t0
+    drawn = []
+    for k, run in enumerate(runs):
+        idx, T_gt = _associated(run.trajectory, groundtruth)
+        rot = pose_errors(run.trajectory.poses[idx], T_gt)[1]
+        t = run.trajectory.t[idx]
+        ax.plot(*_broken(t, t - t0, rot), color=_colour(k), lw=1.3, label=run.name)
+        drawn.append(rot)
+    _error_scale(ax, np.concatenate(drawn) if drawn else np.zeros(0))
+    ax.set(xlabel="time [s]", ylabel="rotation error [deg]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper right")
+
+
+def position_consistency(
+    run: RunTrack, groundtruth: Trajectory
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Of the run's poses with a covariance and a ground-truth pose: times (K,), position
+    errors (K, 3) in the world frame (estimate - truth, m), their standard deviations (K, 3)
+    and the position NEES (K,), e^T Sigma^-1 e with the covariance's translation block turned
+    into the world frame (dp = R v for a right perturbation)."""
+    if run.covariance is None:
+        raise ValueError(f"{run.name}: no covariance to check the error against")
+    idx, T_gt = _associated(run.trajectory, groundtruth)
+    cov = run.covariance[idx][:, 3:, 3:]
+    keep = np.isfinite(cov).all(axis=(1, 2))
+    idx, T_gt, cov = idx[keep], T_gt[keep], cov[keep]
+    T = run.trajectory.poses[idx]
+    R = T[:, :3, :3]
+    world = R @ cov @ np.swapaxes(R, 1, 2)
+    err = T[:, :3, 3] - T_gt[:, :3, 3]
+    sigma = np.sqrt(np.diagonal(world, axis1=1, axis2=2))
+    nees = np.einsum("ki,ki->k", err, np.linalg.solve(world, err[:, :, None])[:, :, 0])
+    return run.trajectory.t[idx], err, sigma, nees
+
+
+def nees_bounds(dof: int = 3, confidence: float = NEES_CONFIDENCE) -> tuple[float, float]:
+    """The two-sided chi-square interval (``dof`` degrees of freedom) that a consistent
+    estimate's NEES falls in with probability ``confidence``."""
+    tail = (1.0 - confidence) / 2.0
+    return float(chi2.ppf(tail, dof)), float(chi2.ppf(1.0 - tail, dof))
+
+
+def draw_consistency(
+    axes: Sequence[Axes], run: RunTrack, groundtruth: Trajectory, t0: float | None = None
+) -> None:
+    """Whether the run's covariance is right: the position error per axis (cm, three of
+    ``axes``) within its +-3-sigma band, and the position NEES (the fourth, logarithmic)
+    against its 95 % chi-square bounds (3 dof), with the share of poses inside them."""
+    if len(axes) != 4:
+        raise ValueError(f"need 4 axes (x, y, z, NEES), got {len(axes)}")
+    t0 = start_time([run], groundtruth) if t0 is None else t0
+    t, err, sigma, nees = position_consistency(run, groundtruth)
+    x = t - t0
+    for i, ax in enumerate(axes[:3]):
+        band = 100 * SIGMA * sigma[:, i]
+        ax.fill_between(*_broken(t, x, -band, band), color=_colour(0), alpha=0.2, lw=0)
+        ax.plot([], [], color=_colour(0), alpha=0.4, lw=6, label=f"+-{SIGMA:g} sigma")
+        ax.plot(*_broken(t, x, 100 * err[:, i]), color="k", lw=1.0, label="error")
+        inside = np.mean(np.abs(err[:, i]) <= SIGMA * sigma[:, i]) if len(t) else np.nan
+        ax.set_ylabel(f"{'xyz'[i]} error [cm]")
+        ax.set_title(f"{'xyz'[i]}: {inside:.1%} of poses within {SIGMA:g} sigma", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper right")
+    low, high = nees_bounds()
+    ax = axes[3]
+    ax.plot(*_broken(t, x, nees), color=_colour(0), lw=1.0, label="position NEES")
+    for bound in (low, high):
+        ax.axhline(bound, color="tab:red", ls="--", lw=1.0)
+    inside = np.mean((nees >= low) & (nees <= high)) if len(t) else np.nan
+    ax.plot([], [], color="tab:red", ls="--", label=f"chi-square {NEES_CONFIDENCE:.0%} (3 dof)")
+    mean = float(np.mean(nees)) if len(t) else np.nan
+    ax.set_title(f"NEES: mean {mean:.2f} (consistent: 3), {inside:.1%} within bounds", fontsize=9)
+    if len(t) and (nees > 0).all():
+        ax.set_yscale("log")
+    ax.set(xlabel="time [s]", ylabel="NEES")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper right")
+
+
 def draw_error_distribution(
     ax_hist: Axes, ax_cdf: Axes, runs: Sequence[RunTrack], groundtruth: Trajectory
 ) -> None:
@@ -324,10 +473,22 @@ def positions_figure(
 
 
 def error_figure(
-    runs: Sequence[RunTrack], groundtruth: Trajectory, title: str = "position error"
+    runs: Sequence[RunTrack], groundtruth: Trajectory, title: str = "position and rotation error"
 ) -> Figure:
-    fig = Figure(figsize=(10, 4.5), layout="constrained")
-    draw_error(fig.add_subplot(), runs, groundtruth)
+    fig = Figure(figsize=(10, 7), layout="constrained")
+    ax_pos, ax_rot = fig.subplots(2, 1, sharex=True)
+    t0 = start_time(runs, groundtruth)
+    draw_error(ax_pos, runs, groundtruth, t0)
+    draw_rotation_error(ax_rot, runs, groundtruth, t0)
+    fig.suptitle(title)
+    return fig
+
+
+def consistency_figure(
+    run: RunTrack, groundtruth: Trajectory, title: str = "consistency"
+) -> Figure:
+    fig = Figure(figsize=(10, 9), layout="constrained")
+    draw_consistency(fig.subplots(4, 1, sharex=True), run, groundtruth)
     fig.suptitle(title)
     return fig
 
@@ -408,8 +569,9 @@ def plot_result(
 ) -> list[Path]:
     """Write a result folder's figures as PNGs into ``out_dir`` (default ``result_dir/plots``):
     ``top_view.png`` and ``position.png``, and with ``groundtruth`` (a TUM file or the sequence
-    folder) also ``error.png`` and ``error_distribution.png``; ``map_path`` adds the landmarks
-    to the top view. Returns the paths written."""
+    folder) also ``error.png`` (position and rotation), ``error_distribution.png`` and, for a
+    fused run, ``consistency.png`` (3-sigma bands, NEES); ``map_path`` adds the landmarks to
+    the top view. Returns the paths written."""
     result_dir = Path(result_dir)
     if not result_dir.is_dir():
         raise InputError(result_dir, "result folder not found")
@@ -430,10 +592,12 @@ def plot_result(
         "position": positions_figure([run], gt, f"position - {subtitle}"),
     }
     if gt is not None:
-        figures["error"] = error_figure([run], gt, f"position error - {subtitle}")
+        figures["error"] = error_figure([run], gt, f"position and rotation error - {subtitle}")
         figures["error_distribution"] = error_distribution_figure(
             [run], gt, f"position error distribution - {subtitle}"
         )
+        if run.covariance is not None:
+            figures["consistency"] = consistency_figure(run, gt, f"consistency - {subtitle}")
     out = Path(out_dir) if out_dir is not None else result_dir / "plots"
     out.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -463,16 +627,29 @@ def _broken(t: np.ndarray, *series: np.ndarray) -> tuple[np.ndarray, ...]:
     return tuple(np.insert(np.asarray(s, dtype=float), gaps, np.nan) for s in series)
 
 
+def _associated(
+    trajectory: Trajectory, groundtruth: Trajectory, max_dt: float = MAX_DT
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (K,) into ``trajectory`` of its poses associated with the ground truth, and the
+    ground-truth poses (K, 4, 4) they are paired with."""
+    if len(trajectory) == 0 or len(groundtruth) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4))
+    i_est, i_gt = associate_trajectories(trajectory, groundtruth, max_dt)
+    return i_est, groundtruth.poses[i_gt]
+
+
 def _associated_errors(
     trajectory: Trajectory, groundtruth: Trajectory, max_dt: float = MAX_DT
 ) -> tuple[np.ndarray, np.ndarray]:
     """Indices (K,) into ``trajectory`` of its poses associated with the ground truth, and
     their position errors (K,) in m."""
-    if len(trajectory) == 0 or len(groundtruth) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
-    i_est, i_gt = associate_trajectories(trajectory, groundtruth, max_dt)
-    err = np.linalg.norm(trajectory.poses[i_est, :3, 3] - groundtruth.poses[i_gt, :3, 3], axis=1)
-    return i_est, err
+    idx, T_gt = _associated(trajectory, groundtruth, max_dt)
+    return idx, np.linalg.norm(trajectory.poses[idx, :3, 3] - T_gt[:, :3, 3], axis=1)
+
+
+def _overlap(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    """Whether two boxes (x0, y0, x1, y1) overlap."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
 def _scatter_fixes(ax: Axes, x: np.ndarray, y: np.ndarray, accepted: np.ndarray) -> None:

@@ -22,13 +22,16 @@ from fusion.pipeline.results import RunResult, read_result
 from fusion.plot import (
     RunTrack,
     ate_rmse,
+    consistency_figure,
     draw_error,
     draw_positions,
     draw_top_view,
     error_distribution_figure,
     error_figure,
     evaluation_table,
+    nees_bounds,
     plot_result,
+    position_consistency,
     position_error,
     positions_figure,
     read_groundtruth,
@@ -41,7 +44,13 @@ from semantic.errors import InputError
 from semantic.io.trajectory import Trajectory
 from semantic.mapping.semantic_map import SemanticMap
 
-PNGS = {"top_view.png", "position.png", "error.png", "error_distribution.png"}
+PNGS = {
+    "top_view.png",
+    "position.png",
+    "error.png",
+    "error_distribution.png",
+    "consistency.png",
+}
 
 
 @pytest.fixture(scope="module")
@@ -253,3 +262,97 @@ def test_not_a_result_folder(tmp_path: Path, office) -> None:
 
 def _map(office) -> SemanticMap:
     return SemanticMap.load(office.map)
+
+
+def _landmark_map(positions: np.ndarray, classes: list[str]) -> SemanticMap:
+    n = len(classes)
+    return SemanticMap(
+        classes=np.array(classes),
+        positions=positions,
+        covariances=np.tile(np.eye(3) * 1e-3, (n, 1, 1)),
+        observations=np.full(n, 5),
+        descriptors=np.zeros((n, 8), dtype=np.uint8),
+        descriptor_offsets=np.arange(n + 1),
+        keyframe_poses=np.eye(4)[None],
+        cloud_points=np.zeros((0, 3), dtype=np.float32),
+        cloud_offsets=np.array([0, 0]),
+    )
+
+
+def test_landmark_labels_do_not_overlap() -> None:
+    """A cluster of 20 landmarks within 10 cm and two far apart: the labels drawn never
+    overlap, the far landmarks keep theirs, the cluster's crowd is thinned."""
+    rng = np.random.default_rng(0)
+    cluster = np.c_[rng.uniform(0, 0.1, (20, 2)), np.zeros(20)]
+    far = np.array([[3.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
+    smap = _landmark_map(np.r_[cluster, far], ["monitor"] * 20 + ["chair", "table"])
+    fig = Figure(figsize=(8, 6))
+    ax = fig.add_subplot()
+    t = np.arange(5.0)
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    empty = Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+    draw_top_view(
+        ax, [RunTrack("run", Trajectory(t, poses), None, empty, np.zeros(0, bool))], None, smap
+    )
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    boxes = [text.get_window_extent(renderer) for text in ax.texts]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b), (a, b)
+    labels = [text.get_text() for text in ax.texts]
+    assert "chair" in labels and "table" in labels
+    assert 1 <= labels.count("monitor") < 20
+
+
+def _consistent_run(n: int = 400, seed: int = 3) -> tuple[RunTrack, Trajectory]:
+    """A run whose position errors are drawn from its own covariance (rotated poses)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.1
+    gt_poses = np.tile(np.eye(4), (n, 1, 1))
+    angles = 0.01 * np.arange(n)
+    c, s = np.cos(angles), np.sin(angles)
+    gt_poses[:, 0, 0], gt_poses[:, 0, 1], gt_poses[:, 1, 0], gt_poses[:, 1, 1] = c, -s, s, c
+    cov_camera = np.diag([1e-4, 1e-4, 1e-4, 4e-4, 1e-4, 9e-4])  # translation: 2, 1, 3 cm
+    est = gt_poses.copy()
+    for k in range(n):
+        v = rng.multivariate_normal(np.zeros(3), cov_camera[3:, 3:])
+        est[k, :3, 3] += gt_poses[k, :3, :3] @ v  # right perturbation: dp = R v
+    empty = Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+    run = RunTrack(
+        "run", Trajectory(t, est), None, empty, np.zeros(0, bool), np.tile(cov_camera, (n, 1, 1))
+    )
+    return run, Trajectory(t, gt_poses)
+
+
+def test_consistency_of_a_consistent_run() -> None:
+    run, gt = _consistent_run()
+    t, err, sigma, nees = position_consistency(run, gt)
+    assert len(t) == 400
+    np.testing.assert_allclose(err, run.trajectory.poses[:, :3, 3] - gt.poses[:, :3, 3])
+    assert np.mean(nees) == pytest.approx(3.0, rel=0.15)  # chi-square, 3 dof
+    low, high = nees_bounds()
+    assert (low, high) == pytest.approx((0.2158, 9.3484), abs=1e-4)
+    assert np.mean((nees >= low) & (nees <= high)) == pytest.approx(0.95, abs=0.03)
+    fig = consistency_figure(run, gt)
+    axes = fig.axes
+    np.testing.assert_allclose(_line(axes[0], "error").get_ydata(), 100 * err[:, 0])
+    assert "within 3 sigma" in axes[0].get_title()
+    np.testing.assert_allclose(_line(axes[3], "position NEES").get_ydata(), nees)
+    assert "within bounds" in axes[3].get_title()
+    # an overconfident covariance (10x too small a sigma) puts the NEES far above its bounds
+    tight = replace(run, covariance=run.covariance / 100.0)
+    assert np.mean(position_consistency(tight, gt)[3]) > 100
+
+
+def test_rotation_error_over_time() -> None:
+    run, gt = _consistent_run(50)
+    turned = run.trajectory.poses.copy()
+    turned[:, :3, :3] = turned[:, :3, :3] @ np.array(
+        [[1.0, 0.0, 0.0], [0.0, np.cos(0.02), -np.sin(0.02)], [0.0, np.sin(0.02), np.cos(0.02)]]
+    )
+    run = replace(run, trajectory=Trajectory(run.trajectory.t, turned))
+    fig = error_figure([run], gt)
+    ax_rot = fig.axes[1]
+    np.testing.assert_allclose(_line(ax_rot, "run").get_ydata(), np.rad2deg(0.02), rtol=1e-6)
+    assert ax_rot.get_ylabel() == "rotation error [deg]"
