@@ -21,6 +21,7 @@ from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
 from semantic.io.prefetch import prefetched
 from semantic.mapping.semantic_map import SemanticMap
+from semantic.progress import bar_disabled
 from semantic.types import Calibration
 
 
@@ -96,7 +97,7 @@ def run_sequence(
                 total=len(sequence),
                 desc=f"localize ({mode})",
                 unit="frame",
-                disable=not progress,
+                disable=bar_disabled(progress),
             ):
                 steps.append(step)
         finally:

@@ -19,6 +19,7 @@ from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory
 from semantic.mapping.builder import MapBuilder
 from semantic.mapping.semantic_map import SemanticMap
+from semantic.progress import bar_disabled
 
 _CHECK_VIEWS = 30  # mapping frames, not keyframes, that measure the clouds' residuals
 
@@ -53,7 +54,7 @@ def build_map(
     check_every = max(1, int(valid.sum()) // _CHECK_VIEWS)
     views: list[tuple[np.ndarray, np.ndarray]] = []  # (T_world_camera, camera points)
     for frame in tqdm(
-        sequence, total=len(sequence), desc="map", unit="frame", disable=not progress
+        sequence, total=len(sequence), desc="map", unit="frame", disable=bar_disabled(progress)
     ):
         if not valid[frame.index]:
             continue

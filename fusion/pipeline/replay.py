@@ -33,6 +33,7 @@ from semantic.frontend.step import FrontEnd, FrontendOutput
 from semantic.io import SequenceReader, Trajectory
 from semantic.io.prefetch import prefetched
 from semantic.mapping.semantic_map import SemanticMap
+from semantic.progress import bar_disabled
 from semantic.types import Calibration
 
 
@@ -105,7 +106,7 @@ def frontend_pass(
             total=len(sequence),
             desc="front-end",
             unit="frame",
-            disable=not progress,
+            disable=bar_disabled(progress),
         )
     )
     return FrontendPass(

@@ -19,6 +19,7 @@ from fusion.tune.ray import run_ray
 from fusion.tune.report import TuneResult
 from fusion.tune.sequences import frontend_passes
 from semantic.errors import SemfuseError
+from semantic.progress import bar_disabled
 
 STUDY_NAME = "semfuse-tune"  # the study's name in a persistent storage (resumed when it exists)
 
@@ -49,7 +50,9 @@ def tune_passes(passes: list[FrontendPass], options: TuneOptions) -> TuneResult:
     if baseline:
         study.enqueue_trial(baseline, skip_if_exists=True)
     driver = run_local if options.ray_address is None else run_ray
-    bar = tqdm(total=options.trials, desc="trials", unit="trial", disable=not options.progress)
+    bar = tqdm(
+        total=options.trials, desc="trials", unit="trial", disable=bar_disabled(options.progress)
+    )
     with bar:
         driver(study, passes, options, bar)
     return TuneResult.from_study(study, options, [p.name for p in passes])

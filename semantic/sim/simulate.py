@@ -16,6 +16,7 @@ from semantic.config import dump_yaml
 from semantic.errors import ConfigError
 from semantic.geometry import make_pose
 from semantic.io.writer import EncodedFrame, FrameEncoder, SequenceWriter
+from semantic.progress import bar_disabled
 from semantic.sim.config import SimulationConfig
 from semantic.sim.detections import simulate_detections
 from semantic.sim.renderer import Renderer
@@ -209,7 +210,11 @@ def simulate(
         with ThreadPoolExecutor(max_workers=2) as pool:
             results = pool.map(frames, jobs)
             bar = tqdm(
-                results, total=n_frames, desc=f"simulate {kind}", unit="frame", disable=not progress
+                results,
+                total=n_frames,
+                desc=f"simulate {kind}",
+                unit="frame",
+                disable=bar_disabled(progress),
             )
             for (index, T), (images, detections) in zip(jobs, bar, strict=True):
                 t = t_frames[index]
