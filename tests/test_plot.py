@@ -245,7 +245,7 @@ def test_cli_plot(fused: Path, office, tmp_path: Path) -> None:
     args = ["plot", str(fused), "-g", str(office.flight / "groundtruth.txt"), "-m", str(office.map)]
     result = runner.invoke(app, [*args, "-o", str(out)])
     assert result.exit_code == 0, result.output
-    assert result.output.count("wrote ") == 4
+    assert result.output.count("wrote ") == len(PNGS)
     assert {p.name for p in out.iterdir()} == PNGS
     bad = runner.invoke(app, ["plot", str(office.flight)])
     assert bad.exit_code == 1
