@@ -424,21 +424,67 @@ def draw_error_distribution(
             ax.legend(fontsize=8, loc="lower right" if ax is ax_cdf else "upper right")
 
 
+def sweep_best(
+    values: Sequence[float],
+    ate_m: Sequence[float],
+    baseline: float | None = None,
+    spread_m: Sequence[float] | None = None,
+) -> int | None:
+    """The index of the swept value to mark best, or None.
+
+    Without ``spread_m`` the lowest ATE. With it (the run-to-run standard deviation of each
+    value's ATE), the lowest mean ATE only when it beats the configured ``baseline`` value's
+    (which must be among the values) by more than twice the larger of the two spreads: a
+    difference the runs' own scatter could make is no better value.
+    """
+    y = np.asarray(ate_m, dtype=float)
+    if not np.isfinite(y).any():
+        return None
+    best = int(np.nanargmin(y))
+    if spread_m is None:
+        return best
+    x = list(np.asarray(values, dtype=float))
+    if baseline is None or baseline not in x:
+        raise ValueError("a best against the run-to-run spread needs the baseline among the values")
+    ref = x.index(baseline)
+    spread = np.asarray(spread_m, dtype=float)
+    margin = 2.0 * max(spread[best], spread[ref])
+    return best if y[ref] - y[best] > margin else None
+
+
 def draw_sweep(
     ax: Axes,
     values: Sequence[float],
     ate_m: Sequence[float],
     parameter: str,
     baseline: float | None = None,
+    spread_m: Sequence[float] | None = None,
 ) -> None:
     """ATE position RMSE (cm) against the swept ``values`` (K,) of ``parameter`` (the x label,
-    with its unit); the best value is starred, the ``baseline`` value marked. The x axis is
-    logarithmic when the values span a factor of 10 or more."""
+    with its unit); the ``baseline`` value marked, and the best one starred as
+    :func:`sweep_best` picks it. With ``spread_m`` (K,) the ATEs are means over runs, drawn
+    with +-1 run-to-run standard deviation. The x axis is logarithmic when the values span a
+    factor of 10 or more."""
     x, y = np.asarray(values, dtype=float), 100 * np.asarray(ate_m, dtype=float)
-    ax.plot(x, y, "o-", color=_colour(0), lw=1.5, label="ATE RMSE")
-    if np.isfinite(y).any():
-        best = int(np.nanargmin(y))
+    if spread_m is None:
+        ax.plot(x, y, "o-", color=_colour(0), lw=1.5, label="ATE RMSE")
+    else:
+        err = 100 * np.asarray(spread_m, dtype=float)
+        ax.errorbar(
+            x,
+            y,
+            yerr=err,
+            fmt="o-",
+            color=_colour(0),
+            lw=1.5,
+            capsize=3,
+            label="ATE RMSE, mean +- run-to-run std",
+        )
+    best = sweep_best(values, ate_m, baseline, spread_m)
+    if best is not None:
         ax.plot(x[best], y[best], "*", ms=14, color="gold", mec="k", label=f"best: {x[best]:g}")
+    elif spread_m is not None:
+        ax.plot([], [], " ", label="no value beats the configured one by 2 run-to-run std")
     if baseline is not None:
         ax.axvline(baseline, color="0.4", ls="--", lw=1.0, label=f"default: {baseline:g}")
     if len(x) and x.min() > 0 and x.max() / x.min() >= 10:
@@ -509,9 +555,10 @@ def sweep_figure(
     parameter: str,
     baseline: float | None = None,
     title: str | None = None,
+    spread_m: Sequence[float] | None = None,
 ) -> Figure:
     fig = Figure(figsize=(7, 4.5), layout="constrained")
-    draw_sweep(fig.add_subplot(), values, ate_m, parameter, baseline)
+    draw_sweep(fig.add_subplot(), values, ate_m, parameter, baseline, spread_m)
     fig.suptitle(title or f"ATE against {parameter}")
     return fig
 

@@ -36,6 +36,7 @@ from fusion.plot import (
     positions_figure,
     read_groundtruth,
     start_time,
+    sweep_best,
     sweep_figure,
     top_view_figure,
     track_of_result,
@@ -262,6 +263,24 @@ def test_not_a_result_folder(tmp_path: Path, office) -> None:
 
 def _map(office) -> SemanticMap:
     return SemanticMap.load(office.map)
+
+
+def test_a_best_is_marked_only_beyond_the_run_to_run_spread() -> None:
+    values = [0.3, 1.0, 3.0, 10.0]
+    flat = [0.0114, 0.0112, 0.0108, 0.0113]  # within 2 std (2 x 0.3 mm) of the configured 1.0
+    spread = [0.0003] * 4
+    assert sweep_best(values, flat, 1.0, spread) is None
+    assert sweep_best(values, flat, 1.0) == 2  # without a spread: the lowest
+    clear = [0.0114, 0.0160, 0.0108, 0.0113]
+    assert sweep_best(values, clear, 1.0, spread) == 2
+    (ax,) = sweep_figure(values, flat, "prior_scale", 1.0, spread_m=spread).axes
+    labels = ax.get_legend_handles_labels()[1]
+    assert not any(label.startswith("best") for label in labels)
+    assert any("no value beats" in label for label in labels)
+    (ax,) = sweep_figure(values, clear, "prior_scale", 1.0, spread_m=spread).axes
+    np.testing.assert_allclose(_line(ax, "best: 3").get_xydata(), [[3.0, 1.08]])
+    with pytest.raises(ValueError, match="baseline among the values"):
+        sweep_best(values, flat, 2.0, spread)
 
 
 def _landmark_map(positions: np.ndarray, classes: list[str]) -> SemanticMap:
