@@ -72,9 +72,14 @@ def test_runs_headless_without_errors(executed: nbformat.NotebookNode) -> None:
     kinds = Counter(o.output_type for c in _code_cells(executed) for o in c.outputs)
     assert kinds["error"] == 0
     figures = sum(len(_data(c, "image/png")) for c in _code_cells(executed))
-    assert figures >= 5  # top view, per axis, error, its distribution, sweep
+    assert figures >= 7  # top view, per axis, errors, distribution, 2 x consistency, sweep
     params = "".join(o.get("text", "") for o in _code_cells(executed)[0].outputs)
     assert "config   defaults" in params
+    # no progress bars (no terminal) and no library banners: stdout holds our prints only
+    streams = [o for c in _code_cells(executed) for o in c.outputs if o.output_type == "stream"]
+    assert all(o["name"] == "stdout" for o in streams), [o["text"][:80] for o in streams]
+    text = "".join(o["text"] for o in streams)
+    assert "Open3D" not in text and "it/s" not in text and "frame/s" not in text
 
 
 @pytest.mark.slow
@@ -92,8 +97,22 @@ def test_sweep_plots_ate_against_the_values(executed: nbformat.NotebookNode) -> 
     cell = _tagged(executed, "sweep")
     assert len(_data(cell, "image/png")) == 1
     (table,) = _data(cell, "text/markdown")
-    rows = [ln for ln in table.splitlines() if ln.startswith("| range_sigma = ")]
+    rows = [ln for ln in table.splitlines() if ln.startswith("| prior_scale = ")]
     assert len(rows) == 6
+    assert "over all 3 runs the ATE is" in table  # the run-to-run spread the best is judged by
+
+
+@pytest.mark.slow
+def test_consistency_shows_the_error_bands_and_the_nees(executed: nbformat.NotebookNode) -> None:
+    cell = _tagged(executed, "consistency")
+    assert len(_data(cell, "image/png")) == 2  # the baseline and the loose fixes
+    assert "consistency_figure" in cell.source
+
+
+@pytest.mark.slow
+def test_sliders_make_a_widget(executed: nbformat.NotebookNode) -> None:
+    cell = _tagged(executed, "sliders")
+    assert _data(cell, "application/vnd.jupyter.widget-view+json")
 
 
 @pytest.mark.slow
