@@ -308,10 +308,7 @@ def draw_error(
         idx, err = _associated_errors(runs[0].fixes, groundtruth)
         _scatter_fixes(ax, runs[0].fixes.t[idx] - t0, 100 * err, runs[0].accepted[idx])
         drawn.append(err)
-    _error_scale(ax, np.concatenate(drawn) if drawn else np.zeros(0))
-    ax.set(xlabel="time [s]", ylabel="position error [cm]")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="upper right")
+    _error_axes(ax, drawn, "position error [cm]")
 
 
 def draw_rotation_error(
@@ -326,10 +323,7 @@ def draw_rotation_error(
         t = run.trajectory.t[idx]
         ax.plot(*_broken(t, t - t0, rot), color=_colour(k), lw=1.3, label=run.name)
         drawn.append(rot)
-    _error_scale(ax, np.concatenate(drawn) if drawn else np.zeros(0))
-    ax.set(xlabel="time [s]", ylabel="rotation error [deg]")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="upper right")
+    _error_axes(ax, drawn, "rotation error [deg]")
 
 
 def position_consistency(
@@ -717,6 +711,14 @@ def _scatter_fixes(ax: Axes, x: np.ndarray, y: np.ndarray, accepted: np.ndarray)
                 label=f"fixes {what} ({int(mask.sum())})",
                 zorder=3,
             )
+
+
+def _error_axes(ax: Axes, drawn: list[np.ndarray], ylabel: str) -> None:
+    """An error-over-time axes finished: its scale for the errors ``drawn``, labels, grid."""
+    _error_scale(ax, np.concatenate(drawn) if drawn else np.zeros(0))
+    ax.set(xlabel="time [s]", ylabel=ylabel)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper right")
 
 
 def _error_scale(ax: Axes, err: np.ndarray) -> None:
