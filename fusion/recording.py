@@ -415,10 +415,10 @@ class RunRecorder:
                 static=True,
             )
             self._camera = camera
-        jpeg = _encoded(".jpg", color_bgr, JPEG_QUALITY)
+        jpeg = _encoded(".jpg", color_bgr)
         self._log("world/camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
         if depth is not None:
-            millimetres = np.clip(np.nan_to_num(depth) * 1e3, 0, 65535).astype(np.uint16)
+            millimetres = np.clip(np.rint(np.nan_to_num(depth) * 1e3), 0, 65535).astype(np.uint16)
             self._log(
                 "world/camera/image/depth",
                 rr.EncodedDepthImage(
@@ -549,9 +549,13 @@ class RunRecorder:
         return [self._class_ids[n] for n in names]
 
 
-def _encoded(extension: str, image: np.ndarray, jpeg_quality: int | None = None) -> bytes:
-    """``image`` compressed by OpenCV (".jpg" at ``jpeg_quality``, or lossless ".png")."""
-    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if jpeg_quality is not None else []
+def _encoded(extension: str, image: np.ndarray) -> bytes:
+    """``image`` compressed by OpenCV: ".jpg" at ``JPEG_QUALITY``, or lossless ".png" at the
+    fastest level (a 640x480 depth image in a few ms, a tenth larger than the default's)."""
+    if extension == ".jpg":
+        params = [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
+    else:
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
     ok, data = cv2.imencode(extension, image, params)
     if not ok:
         raise ValueError(f"cannot encode an image of shape {image.shape} as {extension}")

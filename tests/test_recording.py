@@ -375,3 +375,14 @@ def test_a_run_records_what_explains_each_frame(office, tmp_path: Path) -> None:
     assert any("fix:" in text and "accepted" in text for text in status)
     frames = sorted(f for b in run.temporal["status"] for f in b["frame"].to_pylist())
     assert frames == list(range(n))
+
+
+def test_run_names_the_viewer_modes(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    args = ["run", str(tmp_path), "--map", str(tmp_path / "map.npz"), "--rerun", "web"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 1
+    assert "--rerun" in result.output and "'save', 'spawn' or 'connect'" in result.output
