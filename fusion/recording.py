@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import colorsys
 import math
+import sys
 import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -197,7 +198,12 @@ class RunRecorder:
             sinks.append(rr.FileSink(str(self.path)))
         if viewer is not None:
             if viewer.mode == "spawn":
-                rr.spawn(connect=False, hide_welcome_screen=True)
+                rr.spawn(
+                    connect=False,
+                    hide_welcome_screen=True,
+                    executable_path=_viewer_executable(),
+                    recording=self._stream,
+                )
             sinks.append(rr.GrpcSink(viewer.url))
         if sinks:  # before any logging, or the data stays in memory
             self._stream.set_sinks(*sinks)
@@ -547,6 +553,13 @@ class RunRecorder:
                 static=True,
             )
         return [self._class_ids[n] for n in names]
+
+
+def _viewer_executable() -> str | None:
+    """The viewer of this Python environment (``.venv/bin/semfuse`` runs with its folder off
+    PATH), else None: PATH's."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.is_file() else None
 
 
 def _encoded(extension: str, image: np.ndarray) -> bytes:
