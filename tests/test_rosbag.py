@@ -168,6 +168,8 @@ def test_ros1_bag_reads_back_frame_for_frame(source: TumSequence, tmp_path: Path
                 0.5e-3 + 1e-6,
                 True,
             )
+    with pytest.raises(InputError, match="folder exists"):
+        write_sequence_bag(source, out, "ros1")
     bare = tmp_path / "bare.bag"
     shutil.copy(bag_file, bare)  # no calibration.yaml beside it: CameraInfo's D, K
     seq = open_sequence(bare)

@@ -267,10 +267,10 @@ class _BagOut:
             raise ValueError(f"storage must be one of {', '.join(_STORAGES)}, got {storage!r}")
         self.out = Path(out)
         self.m = _Messages(ros1=storage == "ros1")
+        if self.m.ros1 and self.out.exists():  # as rosbags' ROS 2 writer refuses one
+            raise InputError(self.out, "cannot write the bag (the folder exists)")
         try:
             if self.m.ros1:
-                if self.out.exists():
-                    raise Ros1WriterError(f"{self.out} exists")
                 self.out.mkdir(parents=True)
                 self.writer: Writer | Ros1Writer = Ros1Writer(self.out / f"{self.out.name}.bag")
             else:
