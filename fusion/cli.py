@@ -18,7 +18,7 @@ import typer
 
 from fusion.config import Config, load_config
 from semantic import __version__
-from semantic.errors import SemfuseError
+from semantic.errors import ConfigError, SemfuseError
 
 app = typer.Typer(
     help="Semantic indoor localization of drones: simulate, inspect, map, localize.",
@@ -126,7 +126,7 @@ def simulate(
 @one_line_errors
 def info(
     path: Annotated[
-        Path, typer.Argument(help="A sequence folder, a ROS 2 bag, or a semantic map (.npz).")
+        Path, typer.Argument(help="A sequence folder, a ROS bag, or a semantic map (.npz).")
     ],
     config: ConfigOption = None,
     set_: SetOption = None,
@@ -164,7 +164,7 @@ def map_command(
 @app.command()
 @one_line_errors
 def run(
-    sequence: Annotated[Path, typer.Argument(help="A sequence folder or ROS 2 bag to localize.")],
+    sequence: Annotated[Path, typer.Argument(help="A sequence folder or ROS bag to localize.")],
     map_path: Annotated[Path, typer.Option("--map", "-m", help="Semantic map (.npz).")],
     mode: Annotated[
         str, typer.Option(help="'fused' (estimator) or 'semantic' (front-end fixes only).")
@@ -175,16 +175,32 @@ def run(
     output: Annotated[
         Path, typer.Option("--output", "-o", help="Folder that receives the result folders.")
     ] = Path("results"),
+    rerun: Annotated[
+        str,
+        typer.Option(
+            help="The recording: 'save' (run.rrd in the result folder), 'spawn' (also to a "
+            "viewer started for the run) or 'connect' (also to a running viewer, see --url)."
+        ),
+    ] = "save",
+    url: Annotated[
+        str | None,
+        typer.Option(help="With --rerun connect: the viewer's URL (default: rerun's local one)."),
+    ] = None,
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
     """Localize a sequence against a map; writes results/<sequence>_<time>/ and results/latest."""
     from fusion.pipeline.localize import run_sequence
+    from fusion.recording import Viewer
 
+    if rerun not in ("save", "spawn", "connect"):
+        raise ConfigError("--rerun", "rerun", f"{rerun!r} is not 'save', 'spawn' or 'connect'")
+    viewer = None if rerun == "save" else Viewer(rerun, url)  # type: ignore[arg-type]
     overrides = list(set_ or [])
     if estimator is not None:
         overrides.append(f"fusion.estimator={estimator}")
-    summary = run_sequence(sequence, map_path, _config(config, overrides), mode, output)
+    cfg = _config(config, overrides)
+    summary = run_sequence(sequence, map_path, cfg, mode, output, viewer=viewer)
     line = f"{summary.localized}/{summary.frames} frames localized"
     metrics = summary.metrics
     if metrics.not_localized_reasons:  # the main ones first: a run that localizes nothing says why
@@ -209,21 +225,45 @@ def run(
 @app.command("eval")
 @one_line_errors
 def eval_command(
-    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory (TUM format).")],
-    groundtruth: Annotated[Path, typer.Argument(help="Ground-truth trajectory (TUM format).")],
-    align: Annotated[bool, typer.Option(help="SE(3)-align the estimate first (Umeyama).")] = False,
-    delta: Annotated[float, typer.Option(help="RPE interval (s).")] = 1.0,
+    groundtruth: Annotated[
+        Path, typer.Argument(help="Reference (ground-truth) trajectory, TUM format.")
+    ],
+    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM format.")],
+    align: Annotated[
+        bool, typer.Option("--align", "-a", help="SE(3)-align the estimate first (Umeyama).")
+    ] = False,
+    correct_scale: Annotated[
+        bool,
+        typer.Option(
+            "--correct-scale", "-s", help="Correct the scale; with --align: Sim(3) alignment."
+        ),
+    ] = False,
+    delta: Annotated[float, typer.Option(help="RPE interval, in --delta-unit.")] = 1.0,
+    delta_unit: Annotated[
+        str, typer.Option(help="RPE interval unit: f (frames), m (metres of path), s (seconds).")
+    ] = "s",
     max_dt: Annotated[float, typer.Option(help="Timestamp association tolerance (s).")] = 0.02,
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the figures to this JSON file.")
     ] = None,
 ) -> None:
-    """ATE, RPE over a fixed interval and recall of an estimate against ground truth."""
+    """ATE, RPE and recall of an estimate against the reference, evo's way (reference first,
+    as evo_ape tum REF EST; the same figures)."""
     import json
 
-    from fusion.evaluation import evaluate_files, format_report
+    from fusion.evaluation import DELTA_UNITS, evaluate_files, format_report
 
-    result = evaluate_files(estimate, groundtruth, align=align, delta=delta, max_dt=max_dt)
+    if delta_unit not in DELTA_UNITS:
+        raise typer.BadParameter("must be one of f, m, s", param_hint="--delta-unit")
+    result = evaluate_files(
+        groundtruth,
+        estimate,
+        align=align,
+        delta=delta,
+        delta_unit=delta_unit,  # type: ignore[arg-type]
+        correct_scale=correct_scale,
+        max_dt=max_dt,
+    )
     typer.echo(format_report(result))
     if json_out is not None:
         json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
@@ -318,12 +358,12 @@ def tune_command(
 @app.command()
 @one_line_errors
 def convert(
-    bag: Annotated[Path, typer.Argument(help="A ROS 2 bag: folder, .db3 or .mcap.")],
+    bag: Annotated[Path, typer.Argument(help="A ROS bag: ROS 2 folder, .db3, .mcap; ROS 1 .bag.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Sequence folder to write.")],
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
-    """Convert a ROS 2 bag into the sequence format (topics from reader.bag, else guessed)."""
+    """Convert a ROS 2 or ROS 1 bag into the sequence format (topics: reader.bag, or guessed)."""
     from fusion.convert import convert_bag
 
     folder = convert_bag(bag, output, _config(config, set_).reader)
@@ -335,30 +375,46 @@ def convert(
 def export(
     folder: Annotated[Path, typer.Argument(help="A result folder, or a sequence to export.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Bag folder to write.")],
-    storage: Annotated[str, typer.Option(help="'sqlite3' or 'mcap'.")] = "sqlite3",
+    storage: Annotated[
+        str, typer.Option(help="'sqlite3' or 'mcap' (ROS 2), or 'ros1' (a ROS 1 .bag).")
+    ] = "sqlite3",
     image_encoding: Annotated[
         str, typer.Option(help="Sequences: colour as bgr8, rgb8, jpeg or png.")
     ] = "bgr8",
     depth_encoding: Annotated[
         str, typer.Option(help="Sequences: depth as 16UC1, mono16, 32FC1 or compressedDepth.")
     ] = "16UC1",
+    sequence: Annotated[
+        Path | None,
+        typer.Option(help="Results: the sequence run, whose camera mount places base_link."),
+    ] = None,
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
-    """Write a ROS 2 bag: a run's results (nav_msgs/Path, PoseWithCovarianceStamped) for RViz,
-    or a sequence (images, CameraInfo, Imu, Range, ground truth, detections)."""
+    """Write a ROS bag: a run's results (nav_msgs/Path, PoseWithCovarianceStamped; REP 105's
+    /tf and nav_msgs/Odometry, frames in output.frames) for RViz, or a sequence (images,
+    CameraInfo, Imu, Range, ground truth, detections)."""
     from fusion.convert import export_folder
 
     choices = {
-        "--storage": (storage, ("sqlite3", "mcap")),
+        "--storage": (storage, ("sqlite3", "mcap", "ros1")),
         "--image-encoding": (image_encoding, ("bgr8", "rgb8", "jpeg", "png")),
         "--depth-encoding": (depth_encoding, ("16UC1", "mono16", "32FC1", "compressedDepth")),
     }
     for hint, (value, allowed) in choices.items():
         if value not in allowed:
             raise typer.BadParameter(f"must be one of {', '.join(allowed)}", param_hint=hint)
-    reader = _config(config, set_).reader
-    bag = export_folder(folder, output, storage, image_encoding, depth_encoding, reader)  # type: ignore[arg-type]
+    cfg = _config(config, set_)
+    bag = export_folder(
+        folder,
+        output,
+        storage,  # type: ignore[arg-type]
+        image_encoding,  # type: ignore[arg-type]
+        depth_encoding,  # type: ignore[arg-type]
+        cfg.reader,
+        cfg.output.frames,
+        sequence,
+    )
     typer.echo(f"wrote {bag}")
 
 
