@@ -19,24 +19,66 @@ M = TypeVar("M", bound=BaseModel)
 class StrictModel(BaseModel):
     """Base of every config section: unknown keys are errors, values are re-validated on set."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+    # NaN and inf are refused everywhere: no setting or calibration value means them, and
+    # they pass every gt/le bound unnoticed
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=True, frozen=False, allow_inf_nan=False
+    )
+
+
+# Config, calibration and world files are a few kB; the limits keep a hostile file from
+# taking long or overflowing the recursive composer. libyaml's loader: 10x PyYAML's speed.
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+MAX_YAML_BYTES = 1 << 20
+MAX_YAML_DEPTH = 32
 
 
 def read_yaml(path: Path) -> Any:
-    """Parse a YAML file; a missing file or a syntax error names the file (and line)."""
+    """Parse a YAML file; a missing, oversized or too deeply nested file or a syntax error
+    names the file (and line)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(path, "-", "file not found")
     try:
+        size = path.stat().st_size
+        if size > MAX_YAML_BYTES:
+            raise ConfigError(path, "-", f"{size} bytes, more than a config holds (1 MiB)")
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(path, "-", f"cannot read ({exc})") from None
     try:
-        return yaml.safe_load(text)
+        return parse_yaml(text, path)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "-"
         raise ConfigError(path, where, f"invalid YAML ({getattr(exc, 'problem', exc)})") from None
+
+
+def parse_yaml(text: str, source: str | Path, key: str = "-") -> Any:
+    """YAML text (safe: no tags that build objects), nested at most MAX_YAML_DEPTH; a syntax
+    error is the caller's yaml.YAMLError to word."""
+    depth = _nesting(text)
+    if depth > MAX_YAML_DEPTH:
+        raise ConfigError(source, key, f"nested more than {MAX_YAML_DEPTH} levels deep")
+    return yaml.load(text, Loader=_LOADER)  # noqa: S506 (a safe loader)
+
+
+def _nesting(text: str) -> int:
+    """How deep the YAML's collections nest, from its events (the parser is not recursive,
+    the composer that builds the data is)."""
+    depth = deepest = 0
+    try:
+        for event in yaml.parse(text, Loader=_LOADER):
+            if isinstance(event, yaml.CollectionStartEvent):
+                depth += 1
+                deepest = max(deepest, depth)
+                if deepest > MAX_YAML_DEPTH:
+                    break
+            elif isinstance(event, yaml.CollectionEndEvent):
+                depth -= 1
+    except yaml.YAMLError:
+        pass  # loading it again raises the syntax error, with its line
+    return deepest
 
 
 def validate(model: type[M], data: Any, source: str | Path) -> M:
@@ -67,7 +109,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if not sep or not key:
             raise ConfigError("--set", item, "expected the form section.key=value")
         try:
-            value = yaml.safe_load(raw)
+            value = parse_yaml(raw, "--set", key)
         except yaml.YAMLError:
             raise ConfigError("--set", key, f"cannot parse value {raw!r}") from None
         parts = key.split(".")

@@ -82,6 +82,14 @@ class CameraModel(StrictModel):
     )
     depth_scale: float = Field(default=5000.0, gt=0, description="depth PNG units per metre")
 
+    @field_validator("cx", "cy")
+    @classmethod
+    def _inside_image(cls, value: float, info: ValidationInfo) -> float:
+        side = info.data.get("width" if info.field_name == "cx" else "height")
+        if side is not None and not 0 <= value <= side:
+            raise ValueError(f"must lie in the image (0..{side} px)")
+        return value
+
 
 class RangefinderModel(StrictModel):
     T_body_rangefinder: list[list[float]] = Field(description="rangefinder frame in body (4x4)")
