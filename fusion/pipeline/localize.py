@@ -19,6 +19,7 @@ from semantic.errors import ConfigError
 from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
 from semantic.io.prefetch import prefetched
+from semantic.mapping.map_checks import check_descriptor_kind
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration
 
@@ -61,6 +62,7 @@ def run_sequence(
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
     sequence = cfg.reader.open(sequence_path)
     smap = SemanticMap.load(map_path)
+    check_descriptor_kind(map_path, smap, cfg.frontend.descriptors.kind)
     detector = detector_for(sequence, cfg.frontend.detector)
     frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None

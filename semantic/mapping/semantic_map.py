@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -16,6 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from semantic.errors import InputError
+from semantic.mapping.map_checks import check_members, check_shapes, check_values
 
 FORMAT = "semfuse-map"
 VERSION = 2  # 2: residual_model
@@ -140,75 +142,80 @@ class SemanticMap:
         return "\n".join(lines)
 
     def save(self, path: Path) -> None:
+        """Write the map through a temporary file beside it, removed on every failure (an
+        interrupt included): ``path`` is the whole new map, the old one, or absent."""
+        path = Path(path)
+        if path.is_dir():
+            raise InputError(path, "is a folder, not a map file to write")
         header = {"format": FORMAT, "version": VERSION, **self.info}
-        tmp = Path(path).with_suffix(".part.npz")
-        np.savez_compressed(
-            tmp,
-            header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
-            classes=self.classes.astype(str),
-            positions=self.positions,
-            covariances=self.covariances,
-            observations=self.observations,
-            descriptors=self.descriptors,
-            descriptor_offsets=self.descriptor_offsets,
-            keyframe_poses=self.keyframe_poses,
-            cloud_points=self.cloud_points.astype(np.float32),
-            cloud_offsets=self.cloud_offsets,
-            residual_model=np.array([self.residual_scale, self.residual_floor]),
-        )
-        tmp.replace(path)
+        tmp = path.with_suffix(".part.npz")
+        try:
+            np.savez_compressed(
+                tmp,
+                header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+                classes=self.classes.astype(str),
+                positions=self.positions,
+                covariances=self.covariances,
+                observations=self.observations,
+                descriptors=self.descriptors,
+                descriptor_offsets=self.descriptor_offsets,
+                keyframe_poses=self.keyframe_poses,
+                cloud_points=self.cloud_points.astype(np.float32),
+                cloud_offsets=self.cloud_offsets,
+                residual_model=np.array([self.residual_scale, self.residual_floor]),
+            )
+            tmp.replace(path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
     @classmethod
     def load(cls, path: Path) -> SemanticMap:
+        """Read and fully check a map file (see ``map_checks``); any fault is an InputError."""
         path = Path(path)
         if not path.is_file():
             raise InputError(path, "map file not found")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-            raise InputError(path, f"not a semfuse map (cannot read: {exc})") from None
-        try:
-            header = json.loads(bytes(arrays.pop("header")).decode())
-        except (KeyError, ValueError):
-            raise InputError(path, "not a semfuse map (no header)") from None
-        if header.get("format") != FORMAT:
-            raise InputError(path, f"not a semfuse map (format {header.get('format')!r})")
-        if header.get("version") != VERSION:
-            raise InputError(
-                path, f"map version {header.get('version')} is not supported (need {VERSION})"
-            )
-        info = {k: v for k, v in header.items() if k not in ("format", "version")}
-        try:
-            scale, floor = (float(x) for x in arrays.pop("residual_model"))
-            m = cls(**arrays, residual_scale=scale, residual_floor=floor, info=info)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(path, f"corrupt map ({exc})") from None
-        _check_shapes(path, m)
+        arrays = _read_members(path)
+        info = _read_header(path, arrays.pop("header", None))
+        check_members(path, arrays)
+        scale, floor = (float(x) for x in arrays.pop("residual_model"))
+        m = cls(**arrays, residual_scale=scale, residual_floor=floor, info=info)
+        check_shapes(path, m)
+        check_values(path, m)
         return m
 
 
-def _check_shapes(path: Path, m: SemanticMap) -> None:
-    n = len(m.classes)
-    k = len(m.keyframe_poses)
-    problems = [
-        (m.positions.shape != (n, 3), "positions"),
-        (m.covariances.shape != (n, 3, 3), "covariances"),
-        (m.observations.shape != (n,), "observations"),
-        (m.descriptor_offsets.shape != (n + 1,), "descriptor_offsets"),
-        (
-            len(m.descriptor_offsets) and m.descriptor_offsets[-1] != len(m.descriptors),
-            "descriptor_offsets",
-        ),
-        (m.keyframe_poses.shape[1:] != (4, 4), "keyframe_poses"),
-        (m.cloud_offsets.shape != (k + 1,), "cloud_offsets"),
-        (len(m.cloud_offsets) and m.cloud_offsets[-1] != len(m.cloud_points), "cloud_offsets"),
-        (not np.all(np.isfinite(m.positions)), "positions (not finite)"),
-        (
-            not all(np.isfinite(x) and x >= 0 for x in (m.residual_scale, m.residual_floor)),
-            "residual_model",
-        ),
-    ]
-    for bad, name in problems:
-        if bad:
-            raise InputError(path, f"corrupt map: inconsistent {name}")
+def _read_members(path: Path) -> dict[str, np.ndarray]:
+    """Every member of the .npz as an array; a damaged one is named."""
+    # np.load would take a non-zip file for a pickle and suggest allow_pickle
+    if not zipfile.is_zipfile(path):
+        raise InputError(path, "not a semfuse map (not an .npz archive)")
+    arrays = {}
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            for name in data.files:
+                try:
+                    arrays[name] = data[name]
+                except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
+                    raise InputError(path, f"corrupt map: member {name} ({exc})") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(path, f"not a semfuse map (cannot read: {exc})") from None
+    return arrays
+
+
+def _read_header(path: Path, raw: np.ndarray | None) -> dict:
+    """The JSON header's fields other than format and version, both checked."""
+    if raw is None:
+        raise InputError(path, "not a semfuse map (no header)")
+    try:
+        header = json.loads(raw.tobytes().decode())
+    except (ValueError, RecursionError):
+        raise InputError(path, "corrupt map: header is not JSON") from None
+    if not isinstance(header, dict):
+        raise InputError(path, f"corrupt map: header is a JSON {type(header).__name__}, not an object")
+    if header.get("format") != FORMAT:
+        raise InputError(path, f"not a semfuse map (format {header.get('format')!r})")
+    version = header.get("version")
+    if type(version) is not int or version != VERSION:
+        raise InputError(path, f"map version {version!r} is not supported (need {VERSION})")
+    return {k: v for k, v in header.items() if k not in ("format", "version")}

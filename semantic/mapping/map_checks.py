@@ -1,0 +1,124 @@
+"""What a map file must hold to be used: each member's type, shape and values, checked when
+the map is loaded so that a damaged map is an error naming the member, not a run that
+quietly localizes nothing or fails deep inside matching or ICP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from semantic.errors import InputError
+from semantic.frontend.describe import DESCRIPTOR_BYTES
+from semantic.geometry import is_rigid
+
+if TYPE_CHECKING:
+    from semantic.mapping.semantic_map import SemanticMap
+
+# member: (numpy dtype kinds it may have, what that is in words)
+MEMBER_KINDS: dict[str, tuple[str, str]] = {
+    "classes": ("U", "class names (strings)"),
+    "positions": ("f", "floats"),
+    "covariances": ("f", "floats"),
+    "observations": ("iu", "integers"),
+    "descriptors": ("u", "uint8 descriptor bytes"),
+    "descriptor_offsets": ("iu", "integers"),
+    "keyframe_poses": ("f", "floats"),
+    "cloud_points": ("f", "floats"),
+    "cloud_offsets": ("iu", "integers"),
+    "residual_model": ("f", "floats"),
+}
+
+
+def check_members(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Every member present, none unknown, each of its dtype (descriptors exactly uint8)."""
+    for name, (kinds, what) in MEMBER_KINDS.items():
+        if name not in arrays:
+            raise InputError(path, f"corrupt map: member {name} missing")
+        array = arrays[name]
+        if array.dtype.kind not in kinds or (name == "descriptors" and array.dtype != np.uint8):
+            raise InputError(
+                path, f"corrupt map: member {name} holds {array.dtype} values, need {what}"
+            )
+    unknown = sorted(set(arrays) - set(MEMBER_KINDS))
+    if unknown:
+        raise InputError(path, f"corrupt map: unknown member {unknown[0]}")
+    if arrays["residual_model"].shape != (2,):
+        raise InputError(path, "corrupt map: member residual_model must hold 2 numbers")
+
+
+def check_shapes(path: Path, m: SemanticMap) -> None:
+    """Each array's shape against the landmark and keyframe counts and its offsets."""
+    n = len(m.classes)
+    k = len(m.keyframe_poses)
+    problems = [
+        (m.classes.ndim != 1, "classes"),
+        (m.positions.shape != (n, 3), "positions"),
+        (m.covariances.shape != (n, 3, 3), "covariances"),
+        (m.observations.shape != (n,), "observations"),
+        (m.descriptors.ndim != 2, "descriptors"),
+        (m.keyframe_poses.shape != (k, 4, 4), "keyframe_poses"),
+        (m.cloud_points.ndim != 2 or m.cloud_points.shape[1:] != (3,), "cloud_points"),
+    ]
+    for bad, name in problems:
+        if bad:
+            raise InputError(path, f"corrupt map: inconsistent {name}")
+    _check_offsets(path, "descriptor_offsets", m.descriptor_offsets, n, len(m.descriptors))
+    _check_offsets(path, "cloud_offsets", m.cloud_offsets, k, len(m.cloud_points))
+
+
+def _check_offsets(path: Path, name: str, offsets: np.ndarray, parts: int, total: int) -> None:
+    """(parts + 1,) offsets from 0 to ``total``, never decreasing."""
+    ok = (
+        offsets.shape == (parts + 1,)
+        and offsets[0] == 0
+        and offsets[-1] == total
+        and bool(np.all(np.diff(offsets) >= 0))
+    )
+    if not ok:
+        raise InputError(path, f"corrupt map: inconsistent {name}")
+
+
+def check_values(path: Path, m: SemanticMap) -> None:
+    """Finite numbers, covariances symmetric positive semi-definite, rigid keyframe poses,
+    descriptors as wide as the kind the header names."""
+    for name in ("positions", "covariances", "cloud_points"):
+        if not np.all(np.isfinite(getattr(m, name))):
+            raise InputError(path, f"corrupt map: {name} not finite")
+    cov = m.covariances
+    if len(cov) and (
+        not np.allclose(cov, cov.transpose(0, 2, 1), rtol=1e-6, atol=1e-12)
+        or np.linalg.eigvalsh(cov).min() < -1e-12
+    ):
+        raise InputError(path, "corrupt map: covariances not symmetric positive semi-definite")
+    if np.any(m.observations < 0):
+        raise InputError(path, "corrupt map: negative observations")
+    bad = [i for i, T in enumerate(m.keyframe_poses) if not is_rigid(T, tol=1e-5)]
+    if bad:
+        raise InputError(path, f"corrupt map: keyframe_poses[{bad[0]}] is no rigid transform")
+    if not all(np.isfinite(x) and x >= 0 for x in (m.residual_scale, m.residual_floor)):
+        raise InputError(path, "corrupt map: residual_model not finite and >= 0")
+    kind = m.info.get("descriptor_kind")
+    if kind is not None:
+        if kind not in DESCRIPTOR_BYTES:
+            raise InputError(path, f"corrupt map: unknown descriptor_kind {kind!r} in its header")
+        if m.descriptors.shape[1] != DESCRIPTOR_BYTES[kind]:
+            raise InputError(
+                path,
+                f"corrupt map: {m.descriptors.shape[1]}-byte descriptors, {kind} ones have "
+                f"{DESCRIPTOR_BYTES[kind]}",
+            )
+
+
+def check_descriptor_kind(path: Path, m: SemanticMap, kind: str) -> None:
+    """The map's descriptors are the kind the front-end is configured to compute."""
+    held = m.info.get("descriptor_kind")
+    width = m.descriptors.shape[1]
+    if (held is not None and held != kind) or (held is None and width != DESCRIPTOR_BYTES[kind]):
+        what = held if held is not None else f"{width}-byte"
+        raise InputError(
+            path,
+            f"the map holds {what} descriptors, the config asks for {kind} "
+            "(frontend.descriptors.kind; or rebuild the map with it)",
+        )
