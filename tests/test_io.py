@@ -511,12 +511,13 @@ def test_depth_map_listed_as_colour(desk_copy: Path) -> None:
 
 
 def test_depth_size_differs_from_colour(desk_copy: Path) -> None:
-    _, rgb_fields = data_line(desk_copy / "rgb.txt", 3)
+    """Found in the header, before the pixels are decoded: the calibration is the colour's."""
     line, fields = data_line(desk_copy / "depth.txt", 3)
     cv2.imwrite(str(desk_copy / fields[1]), np.full((240, 320), 5000, np.uint16))
     err = expect_error(desk_copy, f"depth.txt:{line}", iterate=True)
-    assert fields[1] in str(err) and rgb_fields[1] in str(err)
-    assert "320x240" in str(err) and "640x480" in str(err)
+    assert str(err).endswith(
+        f"depth image {desk_copy / fields[1]} is 320x240, the calibration says 640x480"
+    )
 
 
 def test_image_size_differs_from_calibration(desk_copy: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +12,7 @@ import numpy as np
 
 from semantic.errors import InputError
 from semantic.io.calibration import load_calibration
+from semantic.io.images import decode_image, image_size
 from semantic.io.sequence import FrameSequence, color_stamps
 from semantic.io.textfile import Table, read_table, timestamps
 from semantic.io.trajectory import read_tum_trajectory
@@ -31,10 +33,19 @@ class _ImageList:
 
 
 def _read_image_list(folder: Path, name: str) -> _ImageList:
+    """The listed images, each a file inside the sequence folder (no absolute or ../ path
+    reaches elsewhere, not even through a symbolic link)."""
     table = read_table(folder / name, 2)
+    if len(table) == 0:
+        raise InputError(table.path, "lists no image")
     t = timestamps(table)
+    inside = folder.resolve()
     paths = [folder / p for p in table.column(1)]
     for row, path in enumerate(paths):
+        if not path.resolve().is_relative_to(inside):
+            raise InputError(
+                table.path, f"image {table.column(1)[row]} lies outside {folder}", table.line_of(row)
+            )
         if not path.is_file():
             raise InputError(table.path, f"image {path} not found", table.line_of(row))
     return _ImageList(t, paths, table)
@@ -87,33 +98,70 @@ class TumSequence(FrameSequence[None]):
         return nullcontext()  # each image is a file of its own, opened when read
 
     def _read_color(self, source: None, i: int) -> np.ndarray:
-        path = self._rgb.paths[i]
         # ANYDEPTH: without it OpenCV silently scales a 16-bit PNG (say, a depth map listed in
         # rgb.txt by mistake) down to 8 bits, and the check below could never fire
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
-        if image is None or image.dtype != np.uint8:
-            what = "unreadable" if image is None else f"{image.dtype} pixels"
+        image = self._decode(
+            self._rgb,
+            i,
+            cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH,
+            lambda size: self._calibration_size_error(i, size),
+        )
+        if image.dtype != np.uint8:
             raise InputError(
                 self._rgb.table.path,
-                f"image {path}: {what}, need an 8-bit colour PNG or JPEG",
+                f"image {self._rgb.paths[i]}: {image.dtype} pixels, need an 8-bit colour PNG "
+                "or JPEG",
                 self._rgb.table.line_of(i),
             )
         return image
 
     def _read_depth(self, source: None, i: int) -> np.ndarray:
-        path = self._depth.paths[i]
-        line = self._depth.table.line_of(i)
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise InputError(self._depth.table.path, f"depth image {path}: unreadable", line)
+        raw = self._decode(
+            self._depth,
+            i,
+            cv2.IMREAD_UNCHANGED,
+            lambda size: self._depth_calibration_size_error(i, size),
+        )
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(
                 self._depth.table.path,
-                f"depth image {path}: must be a 16-bit single-channel PNG, got {raw.dtype} "
-                f"with shape {raw.shape}",
-                line,
+                f"depth image {self._depth.paths[i]}: must be a 16-bit single-channel PNG, got "
+                f"{raw.dtype} with shape {raw.shape}",
+                self._depth.table.line_of(i),
             )
         return raw.astype(np.float32) / np.float32(self.calibration.camera.depth_scale)
+
+    def _decode(
+        self,
+        images: _ImageList,
+        i: int,
+        flags: int,
+        size_error: Callable[[tuple[int, int]], InputError],
+    ) -> np.ndarray:
+        """Image ``i`` of a list, its header's (width, height) checked against the
+        calibration before its pixels are decoded (a huge image costs nothing then)."""
+        path, line = images.paths[i], images.table.line_of(i)
+        try:
+            data = path.read_bytes()
+            size = image_size(data)
+        except (OSError, ValueError) as exc:
+            raise InputError(images.table.path, f"image {path}: unreadable ({exc})", line) from None
+        cam = self.calibration.camera
+        if size != (cam.width, cam.height):
+            raise size_error(size)
+        try:
+            return decode_image(data, flags)
+        except ValueError as exc:
+            raise InputError(images.table.path, f"image {path}: {exc}", line) from None
+
+    def _depth_calibration_size_error(self, i_depth: int, depth: tuple[int, int]) -> InputError:
+        cam = self.calibration.camera
+        return InputError(
+            self._depth.table.path,
+            f"depth image {self._depth.paths[i_depth]} is {depth[0]}x{depth[1]}, "
+            f"the calibration says {cam.width}x{cam.height}",
+            self._depth.table.line_of(i_depth),
+        )
 
     def _depth_size_error(
         self, i_color: int, i_depth: int, color: tuple[int, int], depth: tuple[int, int]

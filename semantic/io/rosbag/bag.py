@@ -9,6 +9,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import apsw
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import ReaderError
@@ -21,6 +22,7 @@ BAG_ERRORS = (
     AnyReaderError,
     ReaderError,
     sqlite3.Error,
+    apsw.Error,  # the sqlite3 storage's driver
     OSError,
     ValueError,
     KeyError,

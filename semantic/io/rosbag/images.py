@@ -7,6 +7,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from semantic.io.images import decode_image, image_size
 from semantic.io.rosbag.typestore import COMPRESSED
 
 DEPTH_MM = 1000.0  # depth_scale of 16-bit depth: millimetres (REP 118)
@@ -67,13 +68,19 @@ def _pixels(msg: Any, dtype: type[np.generic], channels: int) -> np.ndarray:
     return values.reshape(msg.height, msg.width, channels).astype(dtype)
 
 
-def decode_color(msgtype: str, msg: Any) -> np.ndarray:
-    """(H, W, 3) uint8 BGR image of an Image (``COLOR_ENCODINGS``) or CompressedImage."""
+def _decompress(data: bytes, flags: int, size: tuple[int, int] | None) -> np.ndarray:
+    """A compressed image, its header's (width, height) checked against ``size`` first."""
+    found = image_size(data)
+    if size is not None and found != size:
+        raise ValueError(f"is {found[0]}x{found[1]}, the calibration says {size[0]}x{size[1]}")
+    return decode_image(data, flags)
+
+
+def decode_color(msgtype: str, msg: Any, size: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 BGR image of an Image (``COLOR_ENCODINGS``) or CompressedImage (its
+    header checked to be (width, height) ``size`` before it is decoded)."""
     if msgtype == COMPRESSED:
-        image = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_COLOR)
-        if image is None:
-            raise ValueError(f"{msg.format!r} data does not decode")
-        return image
+        return _decompress(bytes(msg.data), cv2.IMREAD_COLOR, size)
     if msg.encoding not in COLOR_ENCODINGS:
         raise ValueError(f"encoding {msg.encoding!r} is not a colour one")
     channels, conversion = COLOR_ENCODINGS[msg.encoding]
@@ -83,13 +90,16 @@ def decode_color(msgtype: str, msg: Any) -> np.ndarray:
     return cv2.cvtColor(image if channels > 1 else image[:, :, 0], conversion)
 
 
-def decode_depth(msgtype: str, msg: Any, depth_scale: float = DEPTH_MM) -> np.ndarray:
-    """(H, W) float32 metres of an Image (``DEPTH_ENCODINGS``) or 16-bit compressedDepth PNG;
-    16-bit values are ``depth_scale`` units per metre, non-finite float depth becomes 0."""
+def decode_depth(
+    msgtype: str, msg: Any, depth_scale: float = DEPTH_MM, size: tuple[int, int] | None = None
+) -> np.ndarray:
+    """(H, W) float32 metres of an Image (``DEPTH_ENCODINGS``) or 16-bit compressedDepth PNG
+    (``size`` as for ``decode_color``); 16-bit values are ``depth_scale`` units per metre,
+    non-finite float depth becomes 0."""
     if msgtype == COMPRESSED:
         # compressed_depth_image_transport: a 12-byte header (format, two floats), then the PNG
-        raw = cv2.imdecode(np.asarray(msg.data[12:], np.uint8), cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+        raw = _decompress(bytes(msg.data[12:]), cv2.IMREAD_UNCHANGED, size)
+        if raw.dtype != np.uint16 or raw.ndim != 2:
             raise ValueError(f"{msg.format!r} data is no 16-bit single-channel PNG")
         return raw.astype(np.float32) / np.float32(depth_scale)
     if msg.encoding not in DEPTH_ENCODINGS:

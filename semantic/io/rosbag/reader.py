@@ -88,10 +88,12 @@ class RosbagSequence(FrameSequence[AnyReader]):
         raise InputError(self.path, f"topic {images.topic}: image {images.t[i]:.9f} vanished")
 
     def _decode(self, images: ImageIndex, role: str, msg: Any) -> np.ndarray:
+        cam = self.calibration.camera
+        size = (cam.width, cam.height)
         try:
             if role == "color":
-                return decode_color(images.msgtype, msg)
-            return decode_depth(images.msgtype, msg, self.calibration.camera.depth_scale)
+                return decode_color(images.msgtype, msg, size)
+            return decode_depth(images.msgtype, msg, cam.depth_scale, size)
         except ValueError as exc:
             raise InputError(
                 self.path,
