@@ -18,7 +18,7 @@ import typer
 
 from fusion.config import Config, load_config
 from semantic import __version__
-from semantic.errors import SemfuseError
+from semantic.errors import Interrupted, SemfuseError
 
 app = typer.Typer(
     help="Semantic indoor localization of drones: simulate, inspect, map, localize.",
@@ -69,7 +69,9 @@ def main(
 
 
 def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn the project's own errors into one line on stderr and exit status 1."""
+    """Turn the project's own errors, a file system's refusal (an output that is a file, lies
+    under one, is read-only) and Ctrl-C into one line on stderr and exit status 1 (130 for
+    an interrupt)."""
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -77,9 +79,26 @@ def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
             return command(*args, **kwargs)
         except SemfuseError as exc:
             typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(getattr(exc, "exit_code", 1)) from None
+        except OSError as exc:
+            where = exc.filename if exc.filename is not None else "-"
+            typer.echo(f"error: {where}: {exc.strerror or exc}", err=True)
             raise typer.Exit(1) from None
+        except KeyboardInterrupt:
+            typer.echo("error: interrupted", err=True)
+            raise typer.Exit(Interrupted.exit_code) from None
 
     return wrapper
+
+
+def _warn_if_incomplete(folder: Path) -> None:
+    """One line on stderr when a result folder holds a run that failed or was interrupted."""
+    from fusion.pipeline.results import incomplete_note
+
+    if (folder / "metrics.json").is_file():  # a result folder, not a sequence
+        note = incomplete_note(folder)
+        if note is not None:
+            typer.echo(f"warning: {note}", err=True)
 
 
 def _config(path: Path | None, overrides: list[str] | None) -> Config:
@@ -132,7 +151,9 @@ def info(
     set_: SetOption = None,
 ) -> None:
     """Summarise a sequence (frames, rates, time span, sensors, calibration) or a map."""
-    if path.suffix == ".npz":
+    from semantic.io import is_rosbag
+
+    if path.is_file() and not is_rosbag(path):  # a map, whatever its name ends with
         from semantic.mapping.semantic_map import SemanticMap
 
         typer.echo(SemanticMap.load(path).summary())
@@ -247,6 +268,7 @@ def plot_command(
     """Draw a run as PNGs: top view over the map, position per axis, error and its spread."""
     from fusion.plot import plot_result
 
+    _warn_if_incomplete(result)
     for path in plot_result(result, output, groundtruth, map_path):
         typer.echo(f"wrote {path}")
 
@@ -357,6 +379,7 @@ def export(
     for hint, (value, allowed) in choices.items():
         if value not in allowed:
             raise typer.BadParameter(f"must be one of {', '.join(allowed)}", param_hint=hint)
+    _warn_if_incomplete(folder)
     reader = _config(config, set_).reader
     bag = export_folder(folder, output, storage, image_encoding, depth_encoding, reader)  # type: ignore[arg-type]
     typer.echo(f"wrote {bag}")

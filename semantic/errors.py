@@ -32,3 +32,9 @@ class ConfigError(SemfuseError):
 
 class CalibrationError(InputError):
     """Calibration that is missing or inconsistent with the sequence."""
+
+
+class Interrupted(SemfuseError):
+    """The user stopped a command (Ctrl-C); says what was kept. Exit status 130, as a shell's."""
+
+    exit_code = 130

@@ -13,9 +13,15 @@ from fusion.estimator.base import Estimator
 from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.metrics import FrameLoop, RunMetrics, run_metrics, smoothed_output
 from fusion.pipeline.observers import NoRecording, Recording
-from fusion.pipeline.results import ResultWriter, make_result_folder
+from fusion.pipeline.results import (
+    COMPLETE,
+    ResultWriter,
+    failure_status,
+    make_result_folder,
+    mark_latest,
+)
 from fusion.pipeline.step import FrameStep, Fusion, track
-from semantic.errors import ConfigError
+from semantic.errors import ConfigError, Interrupted
 from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
 from semantic.io.prefetch import prefetched
@@ -83,6 +89,7 @@ def run_sequence(
         else NoRecording()
     )
     steps: list[FrameStep] = []
+    status = COMPLETE
     with ResultWriter(folder, cfg) as out, recording:
         started = time.perf_counter()
         try:
@@ -96,6 +103,14 @@ def run_sequence(
                 disable=not progress,
             ):
                 steps.append(step)
+        except BaseException as exc:
+            status = failure_status(exc)
+            if isinstance(exc, KeyboardInterrupt):
+                raise Interrupted(
+                    f"interrupted after {len(steps)} of {len(sequence)} frames; what was done "
+                    f"is in {folder} (status: interrupted)"
+                ) from None
+            raise
         finally:
             loop = time.perf_counter() - started
             smoothed, smoothed_eval = smoothed_output(estimator, sequence.groundtruth)
@@ -111,7 +126,8 @@ def run_sequence(
                 None if injected is None else len(injected),
                 FrameLoop(seconds=loop, frames_per_second=len(steps) / loop if loop > 0 else None),
             )
-            out.metrics(metrics.to_json())
+            out.metrics(metrics.to_json(), status)
+    mark_latest(folder)
     return RunSummary(folder, len(steps), metrics.localized, metrics)
 
 

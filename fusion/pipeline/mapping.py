@@ -17,6 +17,7 @@ from semantic.frontend.describe import DESCRIPTOR_BYTES
 from semantic.frontend.icp import depth_to_cloud, fit_residual_model, make_target, voxel_downsample
 from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory
+from semantic.io.output import check_output_file
 from semantic.mapping.builder import MapBuilder
 from semantic.mapping.semantic_map import SemanticMap
 
@@ -110,12 +111,12 @@ def map_sequence(
     progress: bool = True,
 ) -> SemanticMap:
     """Build and save the map of a sequence folder; returns it."""
+    check_output_file(output)
     sequence = cfg.reader.open(sequence_path)
     poses = read_tum_trajectory(poses_path) if poses_path is not None else None
     smap = build_map(sequence, cfg, poses, progress)
     if len(smap) == 0:
         raise InputError(sequence_path, "no landmark was observed often enough to map")
-    output.parent.mkdir(parents=True, exist_ok=True)
     smap.save(output)
     return smap
 

@@ -23,27 +23,65 @@ from semantic.config import dump_yaml, read_yaml
 from semantic.errors import InputError
 from semantic.frontend.measurement import FrameResult
 from semantic.geometry import poses_from_tum, poses_to_tum
-from semantic.io.textfile import read_table, timestamps
+from semantic.io.textfile import read_table, timestamps, write_text_atomic
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
 
 
+COMPLETE = "complete"
+INTERRUPTED = "interrupted"
+
+
 def make_result_folder(root: Path, sequence_name: str) -> Path:
-    """A new timestamped folder under ``root``; ``root/latest`` points to it."""
+    """A new timestamped folder under ``root``, made in one step (``-2``, ``-3``.. appended
+    when another run took the name first); ``latest`` moves only when the run completes."""
     root.mkdir(parents=True, exist_ok=True)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    folder = root / f"{sequence_name}_{stamp}"
+    name = f"{sequence_name}_{stamp}"
     n = 1
-    while folder.exists():
-        n += 1
-        folder = root / f"{sequence_name}_{stamp}-{n}"
-    folder.mkdir()
-    latest = root / "latest"
-    tmp = root / ".latest.tmp"
-    if tmp.is_symlink() or tmp.exists():
-        tmp.unlink()
+    while True:
+        folder = root / (name if n == 1 else f"{name}-{n}")
+        try:
+            folder.mkdir()
+            return folder
+        except FileExistsError:
+            n += 1
+
+
+def mark_latest(folder: Path) -> None:
+    """Point ``latest`` beside ``folder`` to it (through a temporary link: never dangling)."""
+    root = folder.parent
+    tmp = root / f".latest.{os.getpid()}.tmp"  # one per process: runs may finish together
+    tmp.unlink(missing_ok=True)
     os.symlink(folder.name, tmp)
-    tmp.replace(latest)
-    return folder
+    tmp.replace(root / "latest")
+
+
+def failure_status(exc: BaseException) -> str:
+    """The status a run ended by ``exc`` leaves: interrupted, or failed with the reason."""
+    if isinstance(exc, KeyboardInterrupt):
+        return INTERRUPTED
+    reason = " ".join(str(exc).split()) or type(exc).__name__
+    return f"failed: {reason}"
+
+
+def incomplete_note(folder: Path) -> str | None:
+    """Why a result folder holds a partial run (None when the run completed)."""
+    status = read_status(Path(folder) / "metrics.json")
+    if status == COMPLETE:
+        return None
+    if status is None:
+        return f"{folder}: the run has no status (it never finished, or predates run status)"
+    return f"{folder}: partial results, the run's status is '{status}'"
+
+
+def read_status(metrics_path: Path) -> str | None:
+    """The status recorded in metrics.json (None: no file, not JSON, or no status)."""
+    try:
+        data = json.loads(metrics_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    status = data.get("status") if isinstance(data, dict) else None
+    return status if isinstance(status, str) else None
 
 
 MEASUREMENT_HEADER = (
@@ -130,9 +168,11 @@ class ResultWriter:
         if step.pose is not None:
             self.pose(step.timestamp, step.pose)
 
-    def metrics(self, values: dict) -> None:
+    def metrics(self, values: dict, status: str) -> None:
+        """metrics.json with the run's ``status``: complete, interrupted or failed: reason."""
         path = self.folder / "metrics.json"
-        path.write_text(json.dumps(values, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        text = json.dumps({**values, "status": status}, indent=2, sort_keys=True) + "\n"
+        write_atomic(path, text)
 
     def close(self) -> None:
         self._trajectory.close()
@@ -234,6 +274,8 @@ def read_result(folder: Path) -> RunResult:
         raise InputError(metrics_path, "file not found") from None
     except json.JSONDecodeError as exc:
         raise InputError(metrics_path, f"not JSON ({exc.msg})", exc.lineno) from None
+    if isinstance(metrics, dict):
+        metrics.pop("status", None)  # the run's, not a figure (see incomplete_note)
     try:
         metrics = RunMetrics.from_json(metrics)
     except ValidationError as exc:

@@ -91,8 +91,18 @@ def timestamps(table: Table, strictly_increasing: bool = True) -> np.ndarray:
 
 
 def write_table(path: Path, header: str, rows: list[str]) -> None:
-    """Write rows under a '#'-commented header, atomically (a crash leaves the old file or none)."""
-    tmp = path.with_suffix(path.suffix + ".part")
+    """Write rows under a '#'-commented header, atomically (see ``write_text_atomic``)."""
     lines = [f"# {h}" for h in header.splitlines()] + rows
-    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``path`` through a temporary file beside it, removed on any failure: a crash or
+    an interrupt leaves the old file or none, never half of one."""
+    tmp = path.with_suffix(path.suffix + ".part")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

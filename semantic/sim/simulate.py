@@ -167,8 +167,10 @@ def simulate(
     an interrupted run leaves a valid, shorter sequence.
     """
     cfg = cfg or SimulationConfig()
-    if duration <= 0:
-        raise ConfigError("--duration", "duration", "must be positive")
+    if not np.isfinite(duration) or duration <= 0:
+        raise ConfigError("--duration", "duration", f"must be a positive number (got {duration})")
+    if seed < 0:  # numpy's seed sequences take none
+        raise ConfigError("--seed", "seed", f"must be 0 or more (got {seed})")
     world = load_world(world_source)
     folder = Path(folder)
     if folder.exists() and any(folder.iterdir()):
