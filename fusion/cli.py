@@ -242,9 +242,12 @@ def eval_command(
     """ATE, RPE over a fixed interval and recall of an estimate against ground truth."""
     import json
 
-    from fusion.evaluation import evaluate_files, format_report
+    from fusion.evaluation import evaluate_files, format_report, time_offset_warning
 
     result = evaluate_files(estimate, groundtruth, align=align, delta=delta, max_dt=max_dt)
+    warning = time_offset_warning(result)
+    if warning is not None:
+        typer.echo(f"warning: {estimate}: {warning}", err=True)
     typer.echo(format_report(result))
     if json_out is not None:
         json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")

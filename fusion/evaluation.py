@@ -195,8 +195,8 @@ def rpe_pairs(t: np.ndarray, delta: float, rel_tol: float = REL_TOL) -> np.ndarr
     pairs join successive anchors (evo's consecutive pairs), except those more than
     ``delta * (1 + rel_tol)`` apart.
     """
-    if delta <= 0:
-        raise EvaluationError(f"RPE delta must be positive, got {delta} s")
+    if not np.isfinite(delta) or delta <= 0:
+        raise EvaluationError(f"RPE delta must be a positive number, got {delta} s")
     anchors = [0] if len(t) else []
     for k in range(1, len(t)):
         if t[k] - t[anchors[-1]] >= delta:
@@ -288,6 +288,8 @@ def evaluate(
     less than ``delta``), ``"recall"`` (see ``recall``, of the aligned estimate when ``align``),
     ``"matched"`` (associated poses), ``"gt_frames"`` and ``"aligned"``.
     """
+    if not np.isfinite(max_dt) or max_dt < 0:
+        raise EvaluationError(f"the association tolerance must be a number >= 0, got {max_dt} s")
     ate_result = ate(est, gt, align, max_dt=max_dt, interpolate_gap=interpolate_gap)
     if align:
         est = transform_trajectory(est, np.array(ate_result["alignment"]))
@@ -299,7 +301,59 @@ def evaluate(
         "matched": ate_result["poses"],
         "gt_frames": len(gt),
         "aligned": bool(align),
+        "time_offset_s": time_offset(est, gt),
     }
+
+
+def time_offset(est: Trajectory, gt: Trajectory, max_lag: float = 2.0) -> float | None:
+    """The shift (s) of the estimate's clock against the ground truth's that best lines up
+    their speed profiles (speed needs neither alignment nor a common frame): ``est.t - s``
+    is ground-truth time. None when it is within the estimate's frame period (association
+    absorbs that), or they overlap too little or move too evenly to tell."""
+    if len(est) < 3 or len(gt) < 3:
+        return None
+    period = float(np.median(np.diff(est.t)))
+    step = period / 2
+    lo, hi = max(est.t[0], gt.t[0]), min(est.t[-1], gt.t[-1])
+    max_lag = min(max_lag, (hi - lo) / 4)
+    if not step > 0 or max_lag < 2 * step:
+        return None
+    grid = np.arange(lo, hi, step)
+
+    span = max(1, round(0.25 / step))  # speed over 0.25 s: above an estimate's noise
+
+    def speed(traj: Trajectory, t: np.ndarray) -> np.ndarray:
+        p = np.stack([np.interp(t, traj.t, traj.poses[:, i, 3]) for i in range(3)], axis=1)
+        return np.linalg.norm(p[span:] - p[:-span], axis=1)
+
+    reference = speed(gt, grid)
+    lags = np.arange(-max_lag, max_lag + step / 2, step)
+    scores = np.full(len(lags), -np.inf)
+    for k, lag in enumerate(lags):
+        inside = (grid + lag >= est.t[0]) & (grid + lag <= est.t[-1])
+        inside = inside[:-span] & inside[span:]
+        if inside.sum() < 10:
+            continue
+        a, b = reference[inside], speed(est, grid + lag)[inside]
+        if a.std() > 0 and b.std() > 0:
+            scores[k] = float(np.corrcoef(a, b)[0, 1])
+    best = int(np.argmax(scores))
+    at_zero = scores[int(np.argmin(np.abs(lags)))]
+    # a clear peak only: an even motion correlates about as well at every lag
+    if not scores[best] > 0.5 or scores[best] - at_zero < 0.01 or abs(lags[best]) <= period:
+        return None
+    return float(lags[best])
+
+
+def time_offset_warning(result: dict[str, Any]) -> str | None:
+    """The warning an ``evaluate`` result with a clock offset deserves (None: it has none)."""
+    offset = result.get("time_offset_s")
+    if offset is None:
+        return None
+    return (
+        f"the estimate's timestamps seem {offset:+.3f} s off the ground truth's, more than a "
+        "frame period: the errors compare poses of different moments (shift its timestamps)"
+    )
 
 
 def evaluate_files(
