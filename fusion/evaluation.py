@@ -301,7 +301,6 @@ def evaluate(
         "matched": ate_result["poses"],
         "gt_frames": len(gt),
         "aligned": bool(align),
-        "time_offset_s": time_offset(est, gt),
     }
 
 
@@ -369,12 +368,12 @@ def evaluate_files(
     """``evaluate`` of two TUM trajectory files (estimate, ground truth).
 
     Raises InputError (naming file and line) for an unreadable file and EvaluationError naming
-    both files when they cannot be compared.
+    both files when they cannot be compared. Adds ``"time_offset_s"`` (see ``time_offset``).
     """
     est = read_tum_trajectory(Path(est_path))
     gt = read_tum_trajectory(Path(gt_path))
     try:
-        return evaluate(
+        result = evaluate(
             est,
             gt,
             align,
@@ -385,6 +384,7 @@ def evaluate_files(
         )
     except EvaluationError as exc:
         raise EvaluationError(f"{est_path} vs ground truth {gt_path}: {exc}") from exc
+    return {**result, "time_offset_s": time_offset(est, gt)}
 
 
 def format_report(result: dict[str, Any]) -> str:

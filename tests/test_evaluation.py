@@ -26,6 +26,7 @@ from fusion.evaluation import (
     recall,
     rpe,
     rpe_pairs,
+    time_offset_warning,
     transform_trajectory,
 )
 from semantic.errors import InputError
@@ -400,4 +401,28 @@ def test_evaluate_is_json_ready(ours: tuple[Trajectory, Trajectory]) -> None:
 
 def test_evaluate_files_matches_evaluate(ours: tuple[Trajectory, Trajectory]) -> None:
     est, gt = ours
-    assert evaluate_files(EST_FILE, GT_FILE, delta=2.0) == evaluate(est, gt, delta=2.0)
+    result = evaluate_files(EST_FILE, GT_FILE, delta=2.0)
+    assert result.pop("time_offset_s") is None  # evo's sample shares the clock
+    assert result == evaluate(est, gt, delta=2.0)
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.02, 0.5, -0.3])
+def test_a_clock_offset_beyond_a_frame_period_is_found(tmp_path: Path, shift: float) -> None:
+    """An estimate whose stamps run ``shift`` s late pairs poses of other moments: warned
+    about past a frame period (1/30 s), quiet within it."""
+    t = np.arange(0.0, 20.0, 0.01)
+    T = np.tile(np.eye(4), (len(t), 1, 1))
+    T[:, 0, 3] = np.sin(t) * (1.0 + 0.5 * np.sin(0.37 * t))  # speed that varies
+    T[:, 1, 3] = np.cos(0.7 * t)
+    gt = Trajectory(t, T)
+    t_est = np.arange(1.0, 19.0, 1 / 30)
+    write_tum_trajectory(tmp_path / "gt.txt", gt)
+    write_tum_trajectory(
+        tmp_path / "est.txt", Trajectory(t_est + shift, gt.interpolate(t_est, 0.1)[0])
+    )
+    result = evaluate_files(tmp_path / "est.txt", tmp_path / "gt.txt")
+    if abs(shift) <= 1 / 30:
+        assert result["time_offset_s"] is None and time_offset_warning(result) is None
+    else:
+        assert result["time_offset_s"] == pytest.approx(shift, abs=0.02)
+        assert f"{shift:+.3f} s off" in time_offset_warning(result)

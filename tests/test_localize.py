@@ -49,6 +49,7 @@ def test_office_flight_is_localized_accurately(office, tmp_path: Path):
     lines = [ln for ln in (folder / "measurements.txt").read_text().splitlines() if ln[0] != "#"]
     assert len(lines) == summary.frames
     saved = json.loads((folder / "metrics.json").read_text())
+    assert saved.pop("status") == "complete"
     assert saved == summary.metrics.to_json() and RunMetrics.from_json(saved) == summary.metrics
 
 

@@ -26,7 +26,6 @@ from semantic.geometry import poses_from_tum, poses_to_tum
 from semantic.io.textfile import read_table, timestamps, write_text_atomic
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
 
-
 COMPLETE = "complete"
 INTERRUPTED = "interrupted"
 
@@ -172,7 +171,7 @@ class ResultWriter:
         """metrics.json with the run's ``status``: complete, interrupted or failed: reason."""
         path = self.folder / "metrics.json"
         text = json.dumps({**values, "status": status}, indent=2, sort_keys=True) + "\n"
-        write_atomic(path, text)
+        write_text_atomic(path, text)
 
     def close(self) -> None:
         self._trajectory.close()

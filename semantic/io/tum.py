@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
@@ -33,19 +34,18 @@ class _ImageList:
 
 
 def _read_image_list(folder: Path, name: str) -> _ImageList:
-    """The listed images, each a file inside the sequence folder (no absolute or ../ path
-    reaches elsewhere, not even through a symbolic link)."""
+    """The listed images, each a file named relative to the sequence folder and inside it:
+    no absolute or ``../`` path reaches elsewhere (a symbolic link in the folder, a deliberate
+    choice, may)."""
     table = read_table(folder / name, 2)
     if len(table) == 0:
         raise InputError(table.path, "lists no image")
     t = timestamps(table)
-    inside = folder.resolve()
+    for row, text in enumerate(table.column(1)):
+        if os.path.isabs(text) or os.path.normpath(text).split(os.sep)[0] == os.pardir:
+            raise InputError(table.path, f"image {text} lies outside {folder}", table.line_of(row))
     paths = [folder / p for p in table.column(1)]
     for row, path in enumerate(paths):
-        if not path.resolve().is_relative_to(inside):
-            raise InputError(
-                table.path, f"image {table.column(1)[row]} lies outside {folder}", table.line_of(row)
-            )
         if not path.is_file():
             raise InputError(table.path, f"image {path} not found", table.line_of(row))
     return _ImageList(t, paths, table)

@@ -212,7 +212,9 @@ def _read_header(path: Path, raw: np.ndarray | None) -> dict:
     except (ValueError, RecursionError):
         raise InputError(path, "corrupt map: header is not JSON") from None
     if not isinstance(header, dict):
-        raise InputError(path, f"corrupt map: header is a JSON {type(header).__name__}, not an object")
+        raise InputError(
+            path, f"corrupt map: header is a JSON {type(header).__name__}, not an object"
+        )
     if header.get("format") != FORMAT:
         raise InputError(path, f"not a semfuse map (format {header.get('format')!r})")
     version = header.get("version")
