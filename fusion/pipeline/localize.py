@@ -21,7 +21,7 @@ from fusion.pipeline.results import (
     mark_latest,
 )
 from fusion.pipeline.step import FrameStep, Fusion, track
-from semantic.errors import ConfigError, Interrupted
+from semantic.errors import ConfigError, InputError, Interrupted
 from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
 from semantic.io.prefetch import prefetched
@@ -70,7 +70,10 @@ def run_sequence(
     smap = SemanticMap.load(map_path)
     check_descriptor_kind(map_path, smap, cfg.frontend.descriptors.kind)
     detector = detector_for(sequence, cfg.frontend.detector)
-    frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
+    try:
+        frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
+    except ValueError as exc:  # the one a map can cause: clouds too small for an ICP target
+        raise InputError(map_path, f"cannot localize against its clouds ({exc})") from None
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None
     gt = sequence.groundtruth_at_frames
     fusion = Fusion(estimator, cfg.fusion, gt)

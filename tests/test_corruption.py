@@ -1,0 +1,648 @@
+"""Bad input and faults, as a hostile but realistic user makes them: each case damages a copy
+of a tiny simulated sequence (6 frames), its map, or the command line, runs the CLI and
+asserts exit status 1, no traceback, one line on stderr naming the file (and line, key,
+topic or member), no partial output passed off as complete, nothing outside the output
+folder touched."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import threading
+import zipfile
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import simulated
+from typer.testing import CliRunner
+
+from fusion.cli import app
+from fusion.pipeline.results import make_result_folder
+from semantic.mapping.semantic_map import SemanticMap
+
+RUN = ["--mode", "semantic", "--set", "output.record=false"]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    """A 1 s flight at 5 Hz, half-size images (JPEG colour, PNG depth)."""
+    return simulated(tmp_path_factory.mktemp("tiny"), "office", "flight", 1.0, 5.0, seed=2)
+
+
+def tiny_map(kind: str = "sift") -> SemanticMap:
+    """A small valid map: 3 landmarks with descriptors of ``kind``, 2 keyframes with clouds."""
+    rng = np.random.default_rng(0)
+    width = {"sift": 128, "orb": 32}[kind]
+    poses = np.tile(np.eye(4), (2, 1, 1))
+    poses[1, :3, 3] = [0.5, 0.0, 0.0]
+    a, b = (g.ravel() for g in np.meshgrid(np.linspace(0, 3, 40), np.linspace(0, 3, 40)))
+    floor = np.stack([a, b, np.zeros_like(a)], axis=1)  # planes: ICP needs their normals
+    wall = np.stack([np.zeros_like(a), a, b], axis=1)
+    return SemanticMap(
+        classes=np.array(["chair", "chair", "plant"]),
+        positions=rng.uniform(0, 3, (3, 3)),
+        covariances=np.tile(np.eye(3) * 1e-3, (3, 1, 1)),
+        observations=np.array([5, 6, 7]),
+        descriptors=rng.integers(0, 255, (6, width)).astype(np.uint8),
+        descriptor_offsets=np.array([0, 2, 4, 6]),
+        keyframe_poses=poses,
+        cloud_points=np.concatenate([floor, wall]).astype(np.float32),
+        cloud_offsets=np.array([0, len(floor), len(floor) + len(wall)]),
+        info={"descriptor_kind": kind, "source": "test"},
+    )
+
+
+@dataclass
+class Work:
+    """A case's copies: the sequence, the map, and the output folder commands write into."""
+
+    root: Path
+    seq: Path
+    map: Path
+    out: Path
+
+    def line_of(self, name: str, row: int) -> tuple[int, list[str]]:
+        """(1-based line number, fields) of data row ``row`` of the sequence file ``name``."""
+        lines = (self.seq / name).read_text().split("\n")
+        data = [i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")]
+        return data[row] + 1, lines[data[row]].split()
+
+    def edit_line(self, name: str, line: int, text: str) -> None:
+        lines = (self.seq / name).read_text().split("\n")
+        lines[line - 1] = text
+        (self.seq / name).write_text("\n".join(lines))
+
+    def map_arrays(self) -> dict[str, np.ndarray]:
+        with np.load(self.map) as data:
+            return {k: data[k] for k in data.files}
+
+    def write_map(self, arrays: dict[str, np.ndarray]) -> None:
+        with self.map.open("wb") as f:
+            np.savez(f, **arrays)
+
+    def map_header(self, header: object) -> None:
+        arrays = self.map_arrays()
+        arrays["header"] = np.frombuffer(json.dumps(header).encode(), np.uint8)
+        self.write_map(arrays)
+
+
+@pytest.fixture
+def work(tiny: Path, tmp_path: Path) -> Work:
+    seq = tmp_path / "seq"
+    shutil.copytree(tiny, seq)
+    smap = tmp_path / "office.npz"
+    tiny_map().save(smap)
+    return Work(tmp_path, seq, smap, tmp_path / "out")
+
+
+def error_lines(stderr: str) -> list[str]:
+    """stderr's lines but the progress bars' (tqdm draws "NN%|...|", redrawn after \\r)."""
+    return [ln for ln in stderr.split("\n") if ln.strip() and "%|" not in ln]
+
+
+def snapshot(root: Path, skip: Path) -> dict[str, tuple[int, int]]:
+    """(size, mtime) of every file under ``root`` but those under ``skip``."""
+    out = {}
+    for path in root.rglob("*"):
+        if path.is_file() and not path.is_relative_to(skip):
+            st = path.stat()
+            out[str(path)] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+# --- the damage -------------------------------------------------------------------------
+
+
+def set_calibration(key: str, value: str) -> Callable[[Work], list[str]]:
+    def damage(w: Work) -> list[str]:
+        path = w.seq / "calibration.yaml"
+        lines = path.read_text().split("\n")
+        at = next(i for i, ln in enumerate(lines) if ln.strip().startswith(f"{key}:"))
+        indent = lines[at][: len(lines[at]) - len(lines[at].lstrip())]
+        lines[at] = f"{indent}{key}: {value}"
+        path.write_text("\n".join(lines))
+        return ["calibration.yaml", f"camera.{key}"]
+
+    return damage
+
+
+def replace_file(name: str, text: str, *expect: str) -> Callable[[Work], list[str]]:
+    def damage(w: Work) -> list[str]:
+        (w.seq / name).write_text(text)
+        return [name, *expect]
+
+    return damage
+
+
+def edit_row(name: str, row: int, edit: Callable[[list[str]], str], *expect: str):
+    """Data row ``row`` of ``name`` rewritten; the error must name the file and its line."""
+
+    def damage(w: Work) -> list[str]:
+        line, fields = w.line_of(name, row)
+        w.edit_line(name, line, edit(fields))
+        return [f"{name}:{line}", *expect]
+
+    return damage
+
+
+def damage_image(name: str, row: int, make: Callable[[bytes], bytes], *expect: str):
+    """The image on data row ``row`` of ``name`` replaced by ``make(its bytes)``."""
+
+    def damage(w: Work) -> list[str]:
+        line, fields = w.line_of(name, row)
+        path = w.seq / fields[1]
+        path.write_bytes(make(path.read_bytes()))
+        return [f"{name}:{line}", fields[1], *expect]
+
+    return damage
+
+
+def garble(data: bytes) -> bytes:
+    middle = len(data) // 2
+    return data[:middle] + bytes(b ^ 0x5A for b in data[middle : middle + 64]) + data[middle + 64 :]
+
+
+def huge_png(data: bytes) -> bytes:
+    """The PNG's header claiming 20000x20000 pixels (its checksum fixed): 1 byte of file
+    per 3 GB of pixels if it were decoded."""
+    ihdr = b"IHDR" + struct.pack(">II", 20000, 20000) + data[24:29]
+    return data[:12] + ihdr + struct.pack(">I", zlib.crc32(ihdr)) + data[33:]
+
+
+def flip_png_byte(data: bytes) -> bytes:
+    out = bytearray(data)
+    out[len(out) // 2] ^= 0xFF
+    return bytes(out)
+
+
+def map_member(name: str, value: Callable[[np.ndarray], np.ndarray], *expect: str):
+    def damage(w: Work) -> list[str]:
+        arrays = w.map_arrays()
+        arrays[name] = value(arrays[name])
+        w.write_map(arrays)
+        return ["office.npz", *expect]
+
+    return damage
+
+
+def with_nan(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.reshape(-1)[0] = np.nan
+    return a
+
+
+def flip_member_byte(w: Work) -> list[str]:
+    """A byte flipped inside the compressed positions member: zlib or CRC says no."""
+    with zipfile.ZipFile(w.map) as z:
+        info = z.getinfo("positions.npy")
+    data = bytearray(w.map.read_bytes())
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    data[start + info.compress_size // 2] ^= 0xFF
+    w.map.write_bytes(bytes(data))
+    return ["office.npz", "positions"]
+
+
+def small_cloud(w: Work) -> list[str]:
+    """A well-formed map whose clouds are too few points for ICP."""
+    arrays = w.map_arrays()
+    arrays["cloud_points"] = arrays["cloud_points"][:20]
+    arrays["cloud_offsets"] = np.array([0, 10, 20])
+    w.write_map(arrays)
+    return ["office.npz", "clouds"]
+
+
+def drop_member(name: str) -> Callable[[Work], list[str]]:
+    def damage(w: Work) -> list[str]:
+        arrays = w.map_arrays()
+        del arrays[name]
+        w.write_map(arrays)
+        return ["office.npz", f"member {name} missing"]
+
+    return damage
+
+
+def map_header(header: object, *expect: str) -> Callable[[Work], list[str]]:
+    def damage(w: Work) -> list[str]:
+        w.map_header(header)
+        return ["office.npz", *expect]
+
+    return damage
+
+
+def deep_header(w: Work) -> list[str]:
+    arrays = w.map_arrays()
+    arrays["header"] = np.frombuffer(b"[" * 100_000 + b"]" * 100_000, np.uint8)
+    w.write_map(arrays)
+    return ["office.npz", "header"]
+
+
+def random_bytes_map(w: Work) -> list[str]:
+    w.map.write_bytes(np.random.default_rng(0).bytes(4096))
+    return ["office.npz", "not an .npz archive"]
+
+
+def orb_map(w: Work) -> list[str]:
+    tiny_map("orb").save(w.map)
+    return ["office.npz", "orb descriptors", "sift", "frontend.descriptors.kind"]
+
+
+def deep_yaml(w: Work) -> list[str]:
+    (w.root / "deep.yaml").write_text("fusion: " + "[" * 1000 + "]" * 1000 + "\n")
+    return ["deep.yaml"]
+
+
+def big_yaml(w: Work) -> list[str]:
+    (w.root / "big.yaml").write_text("x:\n" + "  - 1\n" * 300_000)
+    return ["big.yaml", "bytes"]
+
+
+def python_tag_yaml(w: Work) -> list[str]:
+    (w.root / "tag.yaml").write_text("fusion: !!python/object/apply:os.system ['touch pwned']\n")
+    return ["tag.yaml", "line 1"]
+
+
+def out_is_file(w: Work) -> list[str]:
+    """The output path (or a folder above it) is a file."""
+    w.out.write_text("a file")
+    return ["out"]
+
+
+def out_is_folder(w: Work) -> list[str]:
+    w.out.mkdir()
+    return ["out"]
+
+
+def nothing(w: Work) -> list[str]:
+    return []
+
+
+@dataclass(frozen=True)
+class Case:
+    damage: Callable[[Work], list[str]]
+    args: Callable[[Work], list[str]]
+    expect: tuple[str, ...] = ()
+
+
+def run_args(w: Work) -> list[str]:
+    return ["run", str(w.seq), "--map", str(w.map), "-o", str(w.out), *RUN]
+
+
+def info_map(w: Work) -> list[str]:
+    return ["info", str(w.map)]
+
+
+def config_args(name: str) -> Callable[[Work], list[str]]:
+    return lambda w: [*run_args(w), "--config", str(w.root / name)]
+
+
+CASES: dict[str, Case] = {
+    # calibration and config numbers: finite and in range
+    "calibration cx nan": Case(set_calibration("cx", ".nan"), run_args, ("finite",)),
+    "calibration fx inf": Case(set_calibration("fx", ".inf"), run_args, ("finite",)),
+    "calibration cx outside": Case(set_calibration("cx", "5000"), run_args, ("image",)),
+    "calibration fx text": Case(set_calibration("fx", "wide"), run_args),
+    "--set inf": Case(
+        nothing,
+        lambda w: [*run_args(w), "--set", "fusion.keyframe_interval=.inf"],
+        ("fusion.keyframe_interval", "finite"),
+    ),
+    "--set nested": Case(
+        nothing,
+        lambda w: [*run_args(w), "--set", "fusion.estimator=" + "[" * 100 + "]" * 100],
+        ("fusion.estimator", "nested"),
+    ),
+    "config 1000 deep": Case(deep_yaml, config_args("deep.yaml")),
+    "config 2 MB": Case(big_yaml, config_args("big.yaml")),
+    "config python tag": Case(python_tag_yaml, config_args("tag.yaml")),
+    # text files
+    "rgb.txt empty": Case(replace_file("rgb.txt", "# nothing\n", "lists no image"), run_args),
+    "rgb.txt absolute path": Case(
+        edit_row("rgb.txt", 1, lambda f: f"{f[0]} /etc/passwd", "outside"), run_args
+    ),
+    "rgb.txt ../ path": Case(
+        edit_row("rgb.txt", 1, lambda f: f"{f[0]} ../../../../etc/passwd", "outside"), run_args
+    ),
+    "info ../ path": Case(
+        edit_row("rgb.txt", 1, lambda f: f"{f[0]} rgb/../../x.jpg", "outside"),
+        lambda w: ["info", str(w.seq)],
+    ),
+    "rgb.txt missing image": Case(
+        edit_row("rgb.txt", 2, lambda f: f"{f[0]} rgb/none.jpg", "not found"), run_args
+    ),
+    "rgb.txt nan stamp": Case(edit_row("rgb.txt", 3, lambda f: f"nan {f[1]}"), run_args),
+    "rgb.txt three fields": Case(edit_row("rgb.txt", 3, lambda f: " ".join([*f, "x"])), run_args),
+    "depth.txt duplicate stamp": Case(
+        edit_row("depth.txt", 1, lambda f: f"1000.000000 {f[1]}", "timestamp"), run_args
+    ),
+    "imu.txt inf": Case(
+        edit_row("imu.txt", 5, lambda f: " ".join([f[0], "inf", *f[2:]])), run_args
+    ),
+    "imu.txt text": Case(edit_row("imu.txt", 5, lambda f: " ".join([*f[:6], "x"])), run_args),
+    "range.txt negative": Case(edit_row("range.txt", 2, lambda f: f"{f[0]} -1"), run_args),
+    "groundtruth backwards": Case(
+        edit_row("groundtruth.txt", 3, lambda f: " ".join(["999", *f[1:]])), run_args
+    ),
+    "detections score 2": Case(
+        edit_row("detections.txt", 0, lambda f: " ".join([f[0], f[1], "2", *f[3:]]), "score"),
+        run_args,
+    ),
+    "calibration.yaml missing key": Case(
+        replace_file("calibration.yaml", "camera: {width: 320}\n", "camera.height"), run_args
+    ),
+    # images: decoded cleanly or an error naming the file and its list's line
+    # half a JPEG: libjpeg decodes the lower rows flat grey and only warns
+    "jpeg truncated": Case(damage_image("rgb.txt", 2, lambda d: d[: len(d) // 2]), run_args),
+    "jpeg garbled": Case(damage_image("rgb.txt", 3, garble, "decode"), run_args),
+    "jpeg empty": Case(damage_image("rgb.txt", 3, lambda d: b""), run_args),
+    "text as image": Case(damage_image("rgb.txt", 3, lambda d: b"hello" * 100), run_args),
+    "png flipped byte": Case(damage_image("depth.txt", 2, flip_png_byte, "decode"), run_args),
+    "png truncated": Case(damage_image("depth.txt", 2, lambda d: d[: len(d) // 3]), run_args),
+    "png 20000x20000": Case(damage_image("depth.txt", 1, huge_png, "20000x20000"), run_args),
+    "jpeg as depth": Case(
+        edit_row("depth.txt", 1, lambda f: f"{f[0]} rgb/1000.000000.jpg", "16-bit"), run_args
+    ),
+    # maps: checked fully on load
+    "map random bytes": Case(random_bytes_map, info_map),
+    "map flipped member byte": Case(flip_member_byte, info_map),
+    "map header list": Case(map_header(["semfuse-map", 2], "JSON list"), info_map),
+    "map header deep": Case(deep_header, info_map),
+    "map version string": Case(
+        map_header({"format": "semfuse-map", "version": "2"}, "version '2'"), info_map
+    ),
+    "map classes integers": Case(
+        map_member("classes", lambda a: np.arange(len(a)), "classes", "int"), info_map
+    ),
+    "map covariance nan": Case(map_member("covariances", with_nan, "covariances"), info_map),
+    "map covariance asymmetric": Case(
+        map_member("covariances", lambda a: a + np.triu(np.ones((3, 3)), 1), "covariances"),
+        info_map,
+    ),
+    "map keyframe rotation nan": Case(
+        map_member("keyframe_poses", with_nan, "keyframe_poses"), info_map
+    ),
+    "map float descriptors": Case(
+        map_member("descriptors", lambda a: a.astype(np.float32), "descriptors"), info_map
+    ),
+    "map cloud nan": Case(map_member("cloud_points", with_nan, "cloud_points"), info_map),
+    "map offsets decreasing": Case(
+        map_member("cloud_offsets", lambda a: a[::-1].copy(), "cloud_offsets"), info_map
+    ),
+    "map member missing": Case(drop_member("positions"), info_map),
+    "map as run input": Case(map_member("cloud_points", with_nan, "cloud_points"), run_args),
+    "map orb, config sift": Case(orb_map, run_args),
+    "map cloud too small": Case(small_cloud, run_args),
+    # output paths
+    "run -o file": Case(out_is_file, run_args),
+    "run -o under file": Case(
+        out_is_file,
+        lambda w: ["run", str(w.seq), "--map", str(w.map), "-o", str(w.out / "r"), *RUN],
+    ),
+    "run -o /proc": Case(
+        nothing,
+        lambda w: ["run", str(w.seq), "--map", str(w.map), "-o", "/proc/semfuse", *RUN],
+        ("/proc/semfuse",),
+    ),
+    "map -o folder": Case(
+        out_is_folder, lambda w: ["map", str(w.seq), "-o", str(w.out)], ("folder",)
+    ),
+    "map -o under file": Case(
+        out_is_file, lambda w: ["map", str(w.seq), "-o", str(w.out / "m.npz")]
+    ),
+    "map -o /proc": Case(
+        nothing, lambda w: ["map", str(w.seq), "-o", "/proc/m.npz"], ("/proc/m.npz",)
+    ),
+    "simulate -o file": Case(
+        out_is_file, lambda w: ["simulate", "office", "-o", str(w.out), "--duration", "1"]
+    ),
+    "export -o under file": Case(
+        out_is_file, lambda w: ["export", str(w.seq), "-o", str(w.out / "bag")]
+    ),
+    "eval --json under file": Case(
+        out_is_file,
+        lambda w: [
+            "eval",
+            str(w.seq / "groundtruth.txt"),
+            str(w.seq / "groundtruth.txt"),
+            "--json",
+            str(w.out / "e.json"),
+        ],
+    ),
+    # command-line numbers
+    "simulate duration nan": Case(
+        nothing,
+        lambda w: ["simulate", "office", "-o", str(w.out), "--duration", "nan"],
+        ("--duration",),
+    ),
+    "simulate duration inf": Case(
+        nothing,
+        lambda w: ["simulate", "office", "-o", str(w.out), "--duration", "inf"],
+        ("--duration",),
+    ),
+    "simulate seed -1": Case(
+        nothing,
+        lambda w: ["simulate", "office", "-o", str(w.out), "--seed", "-1"],
+        ("--seed",),
+    ),
+    "eval delta nan": Case(
+        nothing,
+        lambda w: [
+            "eval",
+            str(w.seq / "groundtruth.txt"),
+            str(w.seq / "groundtruth.txt"),
+            "--delta",
+            "nan",
+        ],
+        ("groundtruth.txt", "delta"),
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_bad_input_is_one_line_error(work: Work, name: str) -> None:
+    case = CASES[name]
+    expect = [*case.damage(work), *case.expect]
+    before = snapshot(work.root, work.out)
+    result = CliRunner().invoke(app, case.args(work))
+    stderr = result.stderr
+    assert result.exit_code == 1, (result.exit_code, result.output, result.exception)
+    assert isinstance(result.exception, SystemExit), result.exception
+    assert "Traceback" not in result.output
+    lines = error_lines(stderr)
+    assert len(lines) == 1 and lines[0].startswith("error: "), stderr
+    for text in expect:
+        assert text in lines[0], (text, lines[0])
+    assert snapshot(work.root, work.out) == before  # inputs and all else as they were
+    assert not (work.root / "pwned").exists() and not Path("pwned").exists()
+    assert_nothing_passed_as_complete(work.out)
+
+
+def assert_nothing_passed_as_complete(out: Path) -> None:
+    """No map or temporary map left, no ``latest``, no result folder marked complete."""
+    if not out.is_dir():
+        return
+    assert not (out / "latest").exists()
+    assert not list(out.rglob("*.part*"))
+    for metrics in out.rglob("metrics.json"):
+        assert json.loads(metrics.read_text())["status"] != "complete"
+
+
+def test_a_run_that_fails_late_keeps_its_frames_and_says_so(work: Work) -> None:
+    """A bad image at frame 4: the three frames before it stay written, the status says why,
+    latest is not moved to it, and plot warns that the run is partial."""
+    line, fields = work.line_of("rgb.txt", 4)
+    (work.seq / fields[1]).write_bytes(b"garbage")
+    result = CliRunner().invoke(app, run_args(work))
+    assert result.exit_code == 1 and f"rgb.txt:{line}" in result.stderr
+    (folder,) = work.out.iterdir()
+    status = json.loads((folder / "metrics.json").read_text())["status"]
+    assert status.startswith("failed: ") and f"rgb.txt:{line}" in status
+    rows = [ln for ln in (folder / "measurements.txt").read_text().splitlines() if ln[0] != "#"]
+    assert len(rows) == 4
+    assert not (work.out / "latest").exists()
+    plot = CliRunner().invoke(app, ["plot", str(folder)])
+    assert plot.exit_code == 0, plot.output
+    assert plot.stderr.startswith(f"warning: {folder}: partial results") and "failed" in plot.stderr
+
+
+def test_interrupted_run_says_so_and_keeps_what_it_did(work: Work, monkeypatch) -> None:
+    """Ctrl-C at frame 3: one line naming the folder, exit 130, status interrupted."""
+    from semantic.io.tum import TumSequence
+
+    read = TumSequence._read_color
+
+    def interrupt_at_3(self, source, i):
+        if i == 3:
+            raise KeyboardInterrupt
+        return read(self, source, i)
+
+    monkeypatch.setattr(TumSequence, "_read_color", interrupt_at_3)
+    result = CliRunner().invoke(app, run_args(work))
+    assert result.exit_code == 130
+    (folder,) = work.out.iterdir()
+    assert error_lines(result.stderr) == [
+        f"error: interrupted after 3 of 6 frames; what was done is in {folder} "
+        "(status: interrupted)"
+    ]
+    assert json.loads((folder / "metrics.json").read_text())["status"] == "interrupted"
+    assert not (work.out / "latest").exists()
+
+
+def test_a_complete_run_moves_latest(work: Work) -> None:
+    result = CliRunner().invoke(app, run_args(work))
+    assert result.exit_code == 0, result.output
+    (folder,) = (p for p in work.out.iterdir() if p.name != "latest")
+    assert (work.out / "latest").resolve() == folder.resolve()
+    assert json.loads((folder / "metrics.json").read_text())["status"] == "complete"
+    assert CliRunner().invoke(app, ["plot", str(folder)]).stderr == ""
+
+
+def test_interrupted_map_save_leaves_no_temporary_file(work: Work, monkeypatch) -> None:
+    def interrupted(*args, **kwargs):
+        Path(args[0]).write_bytes(b"half a map")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez_compressed", interrupted)
+    target = work.root / "new.npz"
+    with pytest.raises(KeyboardInterrupt):
+        tiny_map().save(target)
+    assert sorted(p.name for p in work.root.iterdir()) == ["office.npz", "seq"]
+
+
+def test_a_map_without_npz_suffix_is_still_a_map(work: Work) -> None:
+    plain = work.root / "office_map"
+    work.map.rename(plain)
+    result = CliRunner().invoke(app, ["info", str(plain)])
+    assert result.exit_code == 0 and "landmarks   3" in result.output
+
+
+def test_result_folders_made_at_once_never_collide(tmp_path: Path) -> None:
+    """Four threads making 100 folders each of the same sequence in the same second."""
+    made: list[Path] = []
+    errors: list[BaseException] = []
+
+    def make() -> None:
+        try:
+            made.extend(make_result_folder(tmp_path, "seq") for _ in range(100))
+        except BaseException as exc:  # noqa: BLE001 - the test reports it
+            errors.append(exc)
+
+    threads = [threading.Thread(target=make) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and len(set(made)) == 400
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [damage_image("rgb.txt", 2, garble), damage_image("depth.txt", 2, flip_png_byte)],
+    ids=["jpeg garbled", "png flipped byte"],
+)
+def test_decoder_noise_stays_off_stderr(work: Work, damage) -> None:
+    """libjpeg and libpng write to file descriptor 2 themselves: a real process shows the
+    one line only."""
+    expect = damage(work)
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    cli = [sys.executable, "-m", "fusion.cli"]
+    proc = subprocess.run(
+        [*cli, *run_args(work)], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert proc.returncode == 1
+    lines = error_lines(proc.stderr)
+    assert len(lines) == 1 and lines[0].startswith("error: ") and expect[0] in lines[0], proc.stderr
+
+
+@pytest.fixture
+def bag(work: Work) -> Path:
+    """The sequence as a ROS 2 bag, colour as JPEG (the bytes stored as they are)."""
+    from semantic.io import TumSequence
+    from semantic.io.rosbag_writer import write_sequence_bag
+
+    return write_sequence_bag(TumSequence(work.seq), work.root / "bag", "mcap", "jpeg")
+
+
+def test_a_garbled_image_in_a_bag_names_bag_topic_and_image(work: Work, bag: Path) -> None:
+    """Bytes garbled inside the third JPEG message of an .mcap (which checks no CRC)."""
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    start = -1
+    for _ in range(3):
+        start = data.find(b"\xff\xd8\xff", start + 1)
+    end = data.find(b"\xff\xd9", start)
+    at = (start + end) // 2  # inside the entropy-coded scan
+    data[at : at + 64] = bytes(b ^ 0x5A for b in data[at : at + 64])
+    mcap.write_bytes(bytes(data))
+    for command in ("run", "convert"):
+        args = [command, str(bag), "-o", str(work.out / command)]
+        if command == "run":
+            args += ["--map", str(work.map), *RUN]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 1, result.output
+        (line,) = error_lines(result.stderr)
+        assert line.startswith("error: "), line
+        assert str(bag) in line and "topic" in line and "decode" in line, line
+
+
+def test_a_corrupt_db3_is_one_line(work: Work) -> None:
+    from semantic.io import TumSequence
+    from semantic.io.rosbag_writer import write_sequence_bag
+
+    bag = write_sequence_bag(TumSequence(work.seq), work.root / "bag", "sqlite3")
+    db3 = next(bag.glob("*.db3"))
+    data = bytearray(db3.read_bytes())
+    data[100:8192] = np.random.default_rng(1).bytes(8092)  # the header page and its schema
+    db3.write_bytes(bytes(data))
+    for args in (["info", str(bag)], ["run", str(bag), "--map", str(work.map), *RUN]):
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 1, result.output
+        (line,) = error_lines(result.stderr)
+        assert line.startswith(f"error: {bag}"), line
