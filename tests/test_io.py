@@ -25,6 +25,7 @@ from semantic.io import (
 )
 from semantic.io.associate import associate
 from semantic.io.calibration import TUM_CAMERAS
+from semantic.io.textfile import read_numbers, read_table
 from semantic.io.writer import FrameEncoder
 from semantic.types import Calibration, CameraIntrinsics, Detection, ImuNoise, RangefinderSpec
 
@@ -741,3 +742,32 @@ def test_associate_matches_brute_force(a, b, max_dt, step, base) -> None:
 def test_associate_matches_brute_force_floats(a, b, max_dt) -> None:
     got = associate(np.array(a, float), np.array(b, float), max_dt)
     assert [tuple(p) for p in got.tolist()] == reference_associate(a, b, max_dt)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["", "# only a header\n", "# h\r\n1 2\r\n\r\n2 3\r\n", "  1 2\n2 3\n", "\ufeff1 2\n\n2 3\n"],
+    ids=["empty", "comments", "crlf", "indented", "bom"],
+)
+def test_numbers_read_fast_as_the_table_reads_them(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "imu.txt"
+    path.write_text(text, encoding="utf-8")
+    fast, slow = read_numbers(path, 2), read_table(path, 2)
+    np.testing.assert_array_equal(fast.floats(slice(0, 2)), slow.floats(slice(0, 2)))
+    np.testing.assert_array_equal(fast.line_numbers, slow.line_numbers)
+
+
+@pytest.mark.parametrize(
+    ("text", "error"),
+    [
+        ("1 2\n2 nan\n", "imu.txt:2: NaN or infinite value"),
+        ("1 2\n\n2 x\n", "imu.txt:3: not a number"),
+        ("1 2\n2 3 4\n", "imu.txt:2: expected 2 fields, found 3"),
+        ("1 2 3\n4 5 6\n", "imu.txt:1: expected 2 fields, found 3"),
+    ],
+)
+def test_numbers_that_are_not_name_their_line(tmp_path: Path, text: str, error: str) -> None:
+    path = tmp_path / "imu.txt"
+    path.write_text(text)
+    with pytest.raises(InputError, match=error):
+        read_numbers(path, 2).floats(slice(0, 2))

@@ -68,7 +68,7 @@ def run_sequence(
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
     sequence = cfg.reader.open(sequence_path)
     smap = SemanticMap.load(map_path)
-    check_descriptor_kind(map_path, smap, cfg.frontend.descriptors.kind)
+    check_descriptor_kind(map_path, smap.info, smap.descriptors, cfg.frontend.descriptors.kind)
     detector = detector_for(sequence, cfg.frontend.detector)
     try:
         frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,18 +13,22 @@ from semantic.errors import InputError
 
 @dataclass(frozen=True)
 class Table:
-    """The data lines of one text file: fields split on white space, with their line numbers."""
+    """The data lines of one text file: fields split on white space, with their line numbers;
+    a table of numbers read by ``read_numbers`` holds them parsed instead (``values``)."""
 
     path: Path
     line_numbers: np.ndarray  # (N,) int, 1-based
     fields: list[list[str]]
     n_fields: int = 0  # fields per line (lets an empty table give (0, k) columns)
+    values: np.ndarray | None = None  # (N, n_fields) float64, read_numbers' tables
 
     def __len__(self) -> int:
-        return len(self.fields)
+        return len(self.line_numbers)
 
     def floats(self, columns: slice) -> np.ndarray:
         """(N, k) float64 of the given columns; a non-number, NaN or inf is an error at its line."""
+        if self.values is not None:
+            return self._finite(self.values[:, columns])
         text = [f[columns] for f in self.fields]
         if not text:
             width = len(range(*columns.indices(self.n_fields)))
@@ -38,7 +43,9 @@ class Table:
                 except ValueError as exc:
                     raise InputError(self.path, f"not a number ({exc})", int(line)) from None
             values = np.array(rows, dtype=np.float64)
-        values = values.reshape(len(text), -1)
+        return self._finite(values.reshape(len(text), -1))
+
+    def _finite(self, values: np.ndarray) -> np.ndarray:
         bad = ~np.isfinite(values).all(axis=1)
         if bad.any():
             line = int(self.line_numbers[np.argmax(bad)])
@@ -74,6 +81,48 @@ def read_table(path: Path, n_fields: int) -> Table:
         numbers.append(number)
         fields.append(parts)
     return Table(path, np.array(numbers, dtype=np.int64), fields, n_fields)
+
+
+_BOM = b"\xef\xbb\xbf"
+_BLANK_OR_COMMENT = np.frombuffer(b"#\n\r \t", np.uint8)
+
+
+def read_numbers(path: Path, n_fields: int) -> Table:
+    """``read_table`` for files of numbers only (imu.txt, groundtruth.txt), parsed by numpy's
+    C reader: a 40 MB file in about a second, without a Python object per field. Anything
+    unusual (a line that is not numbers, indented lines, a wrong field count) is read again
+    by ``read_table``, whose error names the line."""
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        raw = path.read_bytes().removeprefix(_BOM)
+    except OSError as exc:
+        raise InputError(path, f"cannot read ({exc})") from None
+    lines = _data_line_numbers(raw)
+    if lines is not None and len(lines) == 0:
+        return Table(path, lines, [], n_fields, np.zeros((0, n_fields)))
+    if lines is not None:
+        try:
+            values = np.loadtxt(io.BytesIO(raw), comments="#", ndmin=2, encoding="utf-8")
+        except ValueError:
+            values = None
+        if values is not None and values.shape == (len(lines), n_fields):
+            return Table(path, lines, [], n_fields, values)
+    table = read_table(path, n_fields)
+    table.floats(slice(0, n_fields))  # raises at the first line that is no number
+    return table
+
+
+def _data_line_numbers(raw: bytes) -> np.ndarray | None:
+    """1-based numbers of the lines that hold data (not blank, not '#'), found without
+    splitting the text; None when a line starts with white space (left to read_table)."""
+    data = np.frombuffer(raw, np.uint8)
+    starts = np.r_[0, np.flatnonzero(data == ord("\n")) + 1]
+    starts = starts[starts < len(data)]
+    first = data[starts]
+    if np.isin(first, _BLANK_OR_COMMENT[3:]).any():
+        return None
+    return (np.flatnonzero(~np.isin(first, _BLANK_OR_COMMENT)) + 1).astype(np.int64)
 
 
 def timestamps(table: Table, strictly_increasing: bool = True) -> np.ndarray:

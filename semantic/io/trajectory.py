@@ -9,7 +9,7 @@ import numpy as np
 
 from semantic.errors import InputError
 from semantic.geometry import interpolate_poses, poses_from_tum, poses_to_tum
-from semantic.io.textfile import read_table, timestamps, write_table
+from semantic.io.textfile import read_numbers, timestamps, write_table
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class Trajectory:
 
 
 def read_tum_trajectory(path: Path) -> Trajectory:
-    table = read_table(path, 8)
+    table = read_numbers(path, 8)
     t = timestamps(table)
     rows = table.floats(slice(1, 8))
     norms = np.linalg.norm(rows[:, 3:7], axis=1)

@@ -5,16 +5,12 @@ quietly localizes nothing or fails deep inside matching or ICP."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from semantic.errors import InputError
 from semantic.frontend.describe import DESCRIPTOR_BYTES
 from semantic.geometry import is_rigid
-
-if TYPE_CHECKING:
-    from semantic.mapping.semantic_map import SemanticMap
 
 # member: (numpy dtype kinds it may have, what that is in words)
 MEMBER_KINDS: dict[str, tuple[str, str]] = {
@@ -31,7 +27,14 @@ MEMBER_KINDS: dict[str, tuple[str, str]] = {
 }
 
 
-def check_members(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def check_map(path: Path, arrays: dict[str, np.ndarray], info: dict) -> None:
+    """A map file's members (by name) and its header's ``info``, all checked."""
+    _check_members(path, arrays)
+    _check_shapes(path, arrays)
+    _check_values(path, arrays, info)
+
+
+def _check_members(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Every member present, none unknown, each of its dtype (descriptors exactly uint8)."""
     for name, (kinds, what) in MEMBER_KINDS.items():
         if name not in arrays:
@@ -48,24 +51,24 @@ def check_members(path: Path, arrays: dict[str, np.ndarray]) -> None:
         raise InputError(path, "corrupt map: member residual_model must hold 2 numbers")
 
 
-def check_shapes(path: Path, m: SemanticMap) -> None:
+def _check_shapes(path: Path, a: dict[str, np.ndarray]) -> None:
     """Each array's shape against the landmark and keyframe counts and its offsets."""
-    n = len(m.classes)
-    k = len(m.keyframe_poses)
+    n = len(a["classes"])
+    k = len(a["keyframe_poses"])
     problems = [
-        (m.classes.ndim != 1, "classes"),
-        (m.positions.shape != (n, 3), "positions"),
-        (m.covariances.shape != (n, 3, 3), "covariances"),
-        (m.observations.shape != (n,), "observations"),
-        (m.descriptors.ndim != 2, "descriptors"),
-        (m.keyframe_poses.shape != (k, 4, 4), "keyframe_poses"),
-        (m.cloud_points.ndim != 2 or m.cloud_points.shape[1:] != (3,), "cloud_points"),
+        (a["classes"].ndim != 1, "classes"),
+        (a["positions"].shape != (n, 3), "positions"),
+        (a["covariances"].shape != (n, 3, 3), "covariances"),
+        (a["observations"].shape != (n,), "observations"),
+        (a["descriptors"].ndim != 2, "descriptors"),
+        (a["keyframe_poses"].shape != (k, 4, 4), "keyframe_poses"),
+        (a["cloud_points"].ndim != 2 or a["cloud_points"].shape[1:] != (3,), "cloud_points"),
     ]
     for bad, name in problems:
         if bad:
             raise InputError(path, f"corrupt map: inconsistent {name}")
-    _check_offsets(path, "descriptor_offsets", m.descriptor_offsets, n, len(m.descriptors))
-    _check_offsets(path, "cloud_offsets", m.cloud_offsets, k, len(m.cloud_points))
+    _check_offsets(path, "descriptor_offsets", a["descriptor_offsets"], n, len(a["descriptors"]))
+    _check_offsets(path, "cloud_offsets", a["cloud_offsets"], k, len(a["cloud_points"]))
 
 
 def _check_offsets(path: Path, name: str, offsets: np.ndarray, parts: int, total: int) -> None:
@@ -80,41 +83,42 @@ def _check_offsets(path: Path, name: str, offsets: np.ndarray, parts: int, total
         raise InputError(path, f"corrupt map: inconsistent {name}")
 
 
-def check_values(path: Path, m: SemanticMap) -> None:
+def _check_values(path: Path, a: dict[str, np.ndarray], info: dict) -> None:
     """Finite numbers, covariances symmetric positive semi-definite, rigid keyframe poses,
-    descriptors as wide as the kind the header names."""
-    for name in ("positions", "covariances", "cloud_points"):
-        if not np.all(np.isfinite(getattr(m, name))):
+    residual model >= 0, descriptors as wide as the kind the header names."""
+    for name in ("positions", "covariances", "cloud_points", "residual_model"):
+        if not np.all(np.isfinite(a[name])):
             raise InputError(path, f"corrupt map: {name} not finite")
-    cov = m.covariances
+    cov = a["covariances"]
     if len(cov) and (
         not np.allclose(cov, cov.transpose(0, 2, 1), rtol=1e-6, atol=1e-12)
         or np.linalg.eigvalsh(cov).min() < -1e-12
     ):
         raise InputError(path, "corrupt map: covariances not symmetric positive semi-definite")
-    if np.any(m.observations < 0):
+    if np.any(a["observations"] < 0):
         raise InputError(path, "corrupt map: negative observations")
-    bad = [i for i, T in enumerate(m.keyframe_poses) if not is_rigid(T, tol=1e-5)]
+    bad = [i for i, T in enumerate(a["keyframe_poses"]) if not is_rigid(T, tol=1e-5)]
     if bad:
         raise InputError(path, f"corrupt map: keyframe_poses[{bad[0]}] is no rigid transform")
-    if not all(np.isfinite(x) and x >= 0 for x in (m.residual_scale, m.residual_floor)):
-        raise InputError(path, "corrupt map: residual_model not finite and >= 0")
-    kind = m.info.get("descriptor_kind")
+    if np.any(a["residual_model"] < 0):
+        raise InputError(path, "corrupt map: negative residual_model")
+    kind = info.get("descriptor_kind")
+    width = a["descriptors"].shape[1]
     if kind is not None:
         if kind not in DESCRIPTOR_BYTES:
             raise InputError(path, f"corrupt map: unknown descriptor_kind {kind!r} in its header")
-        if m.descriptors.shape[1] != DESCRIPTOR_BYTES[kind]:
+        if width != DESCRIPTOR_BYTES[kind]:
             raise InputError(
                 path,
-                f"corrupt map: {m.descriptors.shape[1]}-byte descriptors, {kind} ones have "
-                f"{DESCRIPTOR_BYTES[kind]}",
+                f"corrupt map: {width}-byte descriptors, {kind} ones have {DESCRIPTOR_BYTES[kind]}",
             )
 
 
-def check_descriptor_kind(path: Path, m: SemanticMap, kind: str) -> None:
-    """The map's descriptors are the kind the front-end is configured to compute."""
-    held = m.info.get("descriptor_kind")
-    width = m.descriptors.shape[1]
+def check_descriptor_kind(path: Path, info: dict, descriptors: np.ndarray, kind: str) -> None:
+    """A map's descriptors (its header ``info`` and (D, width) array) are the kind the
+    front-end is configured to compute."""
+    held = info.get("descriptor_kind")
+    width = descriptors.shape[1]
     if (held is not None and held != kind) or (held is None and width != DESCRIPTOR_BYTES[kind]):
         what = held if held is not None else f"{width}-byte"
         raise InputError(

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from semantic.errors import InputError
-from semantic.mapping.map_checks import check_members, check_shapes, check_values
+from semantic.mapping.map_checks import check_map
 
 FORMAT = "semfuse-map"
 VERSION = 2  # 2: residual_model
@@ -177,12 +177,9 @@ class SemanticMap:
             raise InputError(path, "map file not found")
         arrays = _read_members(path)
         info = _read_header(path, arrays.pop("header", None))
-        check_members(path, arrays)
+        check_map(path, arrays, info)
         scale, floor = (float(x) for x in arrays.pop("residual_model"))
-        m = cls(**arrays, residual_scale=scale, residual_floor=floor, info=info)
-        check_shapes(path, m)
-        check_values(path, m)
-        return m
+        return cls(**arrays, residual_scale=scale, residual_floor=floor, info=info)
 
 
 def _read_members(path: Path) -> dict[str, np.ndarray]:
