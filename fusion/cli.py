@@ -81,8 +81,10 @@ def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(getattr(exc, "exit_code", 1)) from None
         except OSError as exc:
+            from semantic.io.output import os_error_text
+
             where = exc.filename if exc.filename is not None else "-"
-            typer.echo(f"error: {where}: {exc.strerror or exc}", err=True)
+            typer.echo(f"error: {where}: {os_error_text(exc)}", err=True)
             raise typer.Exit(1) from None
         except KeyboardInterrupt:
             typer.echo("error: interrupted", err=True)

@@ -299,6 +299,11 @@ def info_map(w: Work) -> list[str]:
     return ["info", str(w.map)]
 
 
+def eval_args(w: Work, *options: str) -> list[str]:
+    """The ground truth evaluated against itself."""
+    return ["eval", str(w.seq / "groundtruth.txt"), str(w.seq / "groundtruth.txt"), *options]
+
+
 def config_args(name: str) -> Callable[[Work], list[str]]:
     return lambda w: [*run_args(w), "--config", str(w.root / name)]
 
@@ -375,7 +380,8 @@ CASES: dict[str, Case] = {
     "map header list": Case(map_header(["semfuse-map", 2], "JSON list"), info_map),
     "map header deep": Case(deep_header, info_map),
     "map version string": Case(
-        map_header({"format": "semfuse-map", "version": "2"}, "version '2'"), info_map
+        map_header({"format": "semfuse-map", "version": "2"}, "version '2' is not a whole"),
+        info_map,
     ),
     "map classes integers": Case(
         map_member("classes", lambda a: np.arange(len(a)), "classes", "int"), info_map
@@ -400,7 +406,7 @@ CASES: dict[str, Case] = {
     "map orb, config sift": Case(orb_map, run_args),
     "map cloud too small": Case(small_cloud, run_args),
     # output paths
-    "run -o file": Case(out_is_file, run_args),
+    "run -o file": Case(out_is_file, run_args, ("exists as a file",)),
     "run -o under file": Case(
         out_is_file,
         lambda w: ["run", str(w.seq), "--map", str(w.map), "-o", str(w.out / "r"), *RUN],
@@ -426,14 +432,7 @@ CASES: dict[str, Case] = {
         out_is_file, lambda w: ["export", str(w.seq), "-o", str(w.out / "bag")]
     ),
     "eval --json under file": Case(
-        out_is_file,
-        lambda w: [
-            "eval",
-            str(w.seq / "groundtruth.txt"),
-            str(w.seq / "groundtruth.txt"),
-            "--json",
-            str(w.out / "e.json"),
-        ],
+        out_is_file, lambda w: eval_args(w, "--json", str(w.out / "e.json"))
     ),
     # command-line numbers
     "simulate duration nan": Case(
@@ -453,13 +452,7 @@ CASES: dict[str, Case] = {
     ),
     "eval delta nan": Case(
         nothing,
-        lambda w: [
-            "eval",
-            str(w.seq / "groundtruth.txt"),
-            str(w.seq / "groundtruth.txt"),
-            "--delta",
-            "nan",
-        ],
+        lambda w: eval_args(w, "--delta", "nan"),
         ("groundtruth.txt", "delta"),
     ),
 }

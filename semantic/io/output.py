@@ -20,4 +20,13 @@ def check_output_file(path: Path) -> None:
         with tempfile.TemporaryFile(dir=path.parent, prefix=f".{path.name}."):
             pass
     except OSError as exc:
-        raise InputError(path, f"cannot be written ({exc.strerror or exc})") from None
+        raise InputError(path, f"cannot be written ({os_error_text(exc)})") from None
+
+
+def os_error_text(exc: OSError) -> str:
+    """What an OSError means for a path, in words (mkdir's and open's are cryptic)."""
+    if isinstance(exc, FileExistsError):
+        return "it or a folder above it exists as a file"
+    if isinstance(exc, NotADirectoryError):
+        return "a folder above it is a file"
+    return exc.strerror or str(exc)

@@ -120,7 +120,7 @@ class TumSequence(FrameSequence[None]):
             self._depth,
             i,
             cv2.IMREAD_UNCHANGED,
-            lambda size: self._depth_calibration_size_error(i, size),
+            lambda size: self._not_calibrated_size(self._depth, "depth image", i, size),
         )
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(
@@ -154,15 +154,6 @@ class TumSequence(FrameSequence[None]):
         except ValueError as exc:
             raise InputError(images.table.path, f"image {path}: {exc}", line) from None
 
-    def _depth_calibration_size_error(self, i_depth: int, depth: tuple[int, int]) -> InputError:
-        cam = self.calibration.camera
-        return InputError(
-            self._depth.table.path,
-            f"depth image {self._depth.paths[i_depth]} is {depth[0]}x{depth[1]}, "
-            f"the calibration says {cam.width}x{cam.height}",
-            self._depth.table.line_of(i_depth),
-        )
-
     def _depth_size_error(
         self, i_color: int, i_depth: int, color: tuple[int, int], depth: tuple[int, int]
     ) -> InputError:
@@ -176,12 +167,18 @@ class TumSequence(FrameSequence[None]):
         )
 
     def _calibration_size_error(self, i_color: int, color: tuple[int, int]) -> InputError:
+        return self._not_calibrated_size(self._rgb, "image", i_color, color)
+
+    def _not_calibrated_size(
+        self, images: _ImageList, what: str, i: int, size: tuple[int, int]
+    ) -> InputError:
+        """Image ``i`` of a list is (width, height) ``size``, not the calibration's."""
         cam = self.calibration.camera
         return InputError(
-            self._rgb.table.path,
-            f"image {self._rgb.paths[i_color]} is {color[0]}x{color[1]}, "
+            images.table.path,
+            f"{what} {images.paths[i]} is {size[0]}x{size[1]}, "
             f"the calibration says {cam.width}x{cam.height}",
-            self._rgb.table.line_of(i_color),
+            images.table.line_of(i),
         )
 
 

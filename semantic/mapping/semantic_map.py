@@ -215,6 +215,8 @@ def _read_header(path: Path, raw: np.ndarray | None) -> dict:
     if header.get("format") != FORMAT:
         raise InputError(path, f"not a semfuse map (format {header.get('format')!r})")
     version = header.get("version")
-    if type(version) is not int or version != VERSION:
-        raise InputError(path, f"map version {version!r} is not supported (need {VERSION})")
+    if type(version) is not int:
+        raise InputError(path, f"corrupt map: version {version!r} is not a whole number")
+    if version != VERSION:
+        raise InputError(path, f"map version {version} is not supported (need {VERSION})")
     return {k: v for k, v in header.items() if k not in ("format", "version")}
