@@ -639,3 +639,24 @@ def test_a_corrupt_db3_is_one_line(work: Work) -> None:
         assert result.exit_code == 1, result.output
         (line,) = error_lines(result.stderr)
         assert line.startswith(f"error: {bag}"), line
+
+
+def test_ctrl_c_is_one_line_in_a_real_process(tmp_path: Path) -> None:
+    """SIGINT while simulate writes frames: exit 130, one line, the frames so far kept."""
+    import signal
+    import time
+
+    out = tmp_path / "sim"
+    cli = [sys.executable, "-m", "fusion.cli", "simulate", "office", "-o", str(out)]
+    proc = subprocess.Popen(
+        [*cli, "--duration", "60"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "rgb").is_dir() or len(list((out / "rgb").iterdir())) < 3:
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert error_lines(stderr) == ["error: interrupted"]
+    assert len(list((out / "rgb").iterdir())) >= 3
