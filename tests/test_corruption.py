@@ -660,3 +660,32 @@ def test_ctrl_c_is_one_line_in_a_real_process(tmp_path: Path) -> None:
     assert proc.returncode == 130
     assert error_lines(stderr) == ["error: interrupted"]
     assert len(list((out / "rgb").iterdir())) >= 3
+
+
+@pytest.mark.parametrize(
+    ("index", "value", "key"), [(2, np.nan, "cx"), (0, np.inf, "fx"), (5, 1e6, "cy")]
+)
+def test_camera_info_numbers_are_checked_as_calibration_yaml_is(
+    work: Work, index: int, value: float, key: str
+) -> None:
+    import dataclasses
+
+    from test_rosbag import _rewrite
+
+    from semantic.io import TumSequence
+    from semantic.io.rosbag_writer import write_sequence_bag
+
+    plain = write_sequence_bag(TumSequence(work.seq), work.root / "plain", "sqlite3")
+
+    def bad_k(topic: str, msg):
+        if topic.endswith("camera_info"):
+            k = msg.k.copy()
+            k[index] = value
+            msg = dataclasses.replace(msg, k=k)
+        return [(topic, msg)]
+
+    bag = _rewrite(plain, work.root / "bad", bad_k)
+    result = CliRunner().invoke(app, ["info", str(bag)])
+    assert result.exit_code == 1, result.output
+    (line,) = error_lines(result.stderr)
+    assert line.startswith(f"error: {bag}: topic ") and f": {key}: " in line, line

@@ -9,8 +9,10 @@ from typing import Any
 
 import numpy as np
 
+from semantic.config import validate
 from semantic.errors import InputError
-from semantic.io.calibration import load_calibration
+from semantic.geometry import is_rigid
+from semantic.io.calibration import CameraModel, load_calibration
 from semantic.io.rosbag.bag import float32
 from semantic.io.rosbag.images import DEPTH_MM
 from semantic.io.rosbag.scan import Scan, body
@@ -69,6 +71,8 @@ def _static(scan: Scan, a: str, b: str, what: str, notes: list[str]) -> np.ndarr
     if T is None:
         notes.append(f"{what} = identity: no /tf_static transform from {a!r} to {b!r}")
         return np.eye(4)
+    if not is_rigid(T, tol=1e-4):  # a NaN or unnormalised quaternion, a NaN translation
+        raise InputError(scan.path, f"/tf_static: {a!r} to {b!r} is no rigid transform")
     return T
 
 
@@ -85,5 +89,9 @@ def _intrinsics(msg: Any, path: Path, topic: str) -> CameraIntrinsics:
     k = [float(v) for v in msg.k]
     if msg.width <= 0 or msg.height <= 0 or k[0] <= 0 or k[4] <= 0:
         raise InputError(path, f"{where}: no calibration (size {msg.width}x{msg.height}, K {k})")
-    distortion = tuple((d + [0.0] * 5)[:5])
-    return CameraIntrinsics(msg.width, msg.height, k[0], k[4], k[2], k[5], distortion, DEPTH_MM)
+    # calibration.yaml's checks: finite numbers, the principal point inside the image
+    fields = dict(width=msg.width, height=msg.height, fx=k[0], fy=k[4], cx=k[2], cy=k[5])
+    c = validate(CameraModel, {**fields, "distortion": (d + [0.0] * 5)[:5]}, f"{path}: {where}")
+    return CameraIntrinsics(
+        c.width, c.height, c.fx, c.fy, c.cx, c.cy, tuple(c.distortion), DEPTH_MM
+    )
