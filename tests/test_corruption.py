@@ -362,6 +362,56 @@ CASES: dict[str, Case] = {
     "calibration.yaml missing key": Case(
         replace_file("calibration.yaml", "camera: {width: 320}\n", "camera.height"), run_args
     ),
+    "calibration not rigid": Case(
+        replace_file(
+            "calibration.yaml",
+            "camera: {width: 320, height: 240, fx: 262.5, fy: 262.5, cx: 160, cy: 120}\n"
+            "T_body_camera: [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n",
+            "T_body_camera",
+        ),
+        run_args,
+    ),
+    "calibration depth_scale 0": Case(set_calibration("depth_scale", "0"), run_args),
+    "groundtruth zero quaternion": Case(
+        edit_row("groundtruth.txt", 2, lambda f: " ".join([*f[:4], "0", "0", "0", "0"])),
+        run_args,
+    ),
+    "detections box reversed": Case(
+        edit_row("detections.txt", 0, lambda f: " ".join([*f[:3], f[5], f[4], f[3], f[6]]), "box"),
+        run_args,
+    ),
+    "rgb.txt not text": Case(
+        lambda w: [(w.seq / "rgb.txt").write_bytes(b"\xff\xfe\x00\x81" * 64), "rgb.txt"][1:],
+        run_args,
+    ),
+    "world nan position": Case(
+        lambda w: [
+            (w.root / "w.yaml").write_text(
+                "name: w\nseed: 1\nroom: {size: [8, 6, 3]}\n"
+                "free_area: {center: [4, 3], radii: [1, 1], height: [1, 2]}\n"
+                "objects: [{class: chair, position: [.nan, 1, 0]}]\n"
+            ),
+            "w.yaml",
+        ][1:],
+        lambda w: ["simulate", str(w.root / "w.yaml"), "-o", str(w.out)],
+        ("objects.0.position",),
+    ),
+    "eval estimate nan": Case(
+        lambda w: [
+            (w.root / "est.txt").write_text("1000 0 0 0 0 0 0 1\n1001 nan 0 0 0 0 0 1\n"),
+            "est.txt:2",
+        ][1:],
+        lambda w: ["eval", str(w.root / "est.txt"), str(w.seq / "groundtruth.txt")],
+    ),
+    "plot metrics not json": Case(
+        lambda w: [
+            (w.root / "res").mkdir(),
+            (w.root / "res" / "metrics.json").write_text("{oops"),
+            (w.root / "res" / "trajectory.txt").write_text(""),
+            "metrics.json",
+        ][3:],
+        lambda w: ["plot", str(w.root / "res"), "-o", str(w.out)],
+    ),
     # images: decoded cleanly or an error naming the file and its list's line
     # half a JPEG: libjpeg decodes the lower rows flat grey and only warns
     "jpeg truncated": Case(damage_image("rgb.txt", 2, lambda d: d[: len(d) // 2]), run_args),

@@ -64,23 +64,18 @@ def failure_status(exc: BaseException) -> str:
 
 
 def incomplete_note(folder: Path) -> str | None:
-    """Why a result folder holds a partial run (None when the run completed)."""
-    status = read_status(Path(folder) / "metrics.json")
-    if status == COMPLETE:
-        return None
-    if status is None:
-        return f"{folder}: the run has no status (it never finished, or predates run status)"
-    return f"{folder}: partial results, the run's status is '{status}'"
-
-
-def read_status(metrics_path: Path) -> str | None:
-    """The status recorded in metrics.json (None: no file, not JSON, or no status)."""
+    """Why a result folder holds a partial run (None when the run completed, or when its
+    metrics.json is unreadable: reading the result then says so)."""
     try:
-        data = json.loads(metrics_path.read_text(encoding="utf-8"))
+        data = json.loads((Path(folder) / "metrics.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    status = data.get("status") if isinstance(data, dict) else None
-    return status if isinstance(status, str) else None
+    status = data.get("status") if isinstance(data, dict) else COMPLETE
+    if status == COMPLETE:
+        return None
+    if not isinstance(status, str):
+        return f"{folder}: the run has no status (it never finished, or predates run status)"
+    return f"{folder}: partial results, the run's status is '{status}'"
 
 
 MEASUREMENT_HEADER = (
