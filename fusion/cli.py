@@ -78,7 +78,8 @@ def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return command(*args, **kwargs)
         except SemfuseError as exc:
-            typer.echo(f"error: {exc}", err=True)
+            notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
+            typer.echo(f"error: {exc}{notes}", err=True)
             raise typer.Exit(getattr(exc, "exit_code", 1)) from None
         except OSError as exc:
             from semantic.io.output import os_error_text

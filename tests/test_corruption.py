@@ -543,8 +543,12 @@ def test_a_run_that_fails_late_keeps_its_frames_and_says_so(work: Work) -> None:
     line, fields = work.line_of("rgb.txt", 4)
     (work.seq / fields[1]).write_bytes(b"garbage")
     result = CliRunner().invoke(app, run_args(work))
-    assert result.exit_code == 1 and f"rgb.txt:{line}" in result.stderr
     (folder,) = work.out.iterdir()
+    assert result.exit_code == 1
+    assert error_lines(result.stderr)[0].endswith(
+        f"; the 4 frames before are in {folder} (status: failed)"
+    )
+    assert f"rgb.txt:{line}" in result.stderr
     status = json.loads((folder / "metrics.json").read_text())["status"]
     assert status.startswith("failed: ") and f"rgb.txt:{line}" in status
     rows = [ln for ln in (folder / "measurements.txt").read_text().splitlines() if ln[0] != "#"]

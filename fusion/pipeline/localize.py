@@ -113,6 +113,7 @@ def run_sequence(
                     f"interrupted after {len(steps)} of {len(sequence)} frames; what was done "
                     f"is in {folder} (status: interrupted)"
                 ) from None
+            exc.add_note(f"the {len(steps)} frames before are in {folder} (status: failed)")
             raise
         finally:
             loop = time.perf_counter() - started
