@@ -25,7 +25,6 @@ from semantic.errors import ConfigError, InputError, Interrupted
 from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
 from semantic.io.prefetch import prefetched
-from semantic.mapping.map_checks import check_descriptor_kind
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration
 
@@ -67,8 +66,7 @@ def run_sequence(
     if mode not in ("semantic", "fused"):
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
     sequence = cfg.reader.open(sequence_path)
-    smap = SemanticMap.load(map_path)
-    check_descriptor_kind(map_path, smap.info, smap.descriptors, cfg.frontend.descriptors.kind)
+    smap = SemanticMap.load(map_path, cfg.frontend.descriptors.kind)
     detector = detector_for(sequence, cfg.frontend.detector)
     try:
         frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)

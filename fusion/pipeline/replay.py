@@ -94,7 +94,8 @@ def frontend_pass(
     detector = detector_for(sequence, cfg.frontend.detector)
     if wrap_detector is not None:
         detector = wrap_detector(detector, sequence)
-    frontend = FrontEnd(SemanticMap.load(map_path), sequence.calibration, cfg.frontend, detector)
+    smap = SemanticMap.load(map_path, cfg.frontend.descriptors.kind)
+    frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
     steps = list(
         tqdm(
             per_frame.track(

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from semantic.errors import InputError
-from semantic.mapping.map_checks import check_map
+from semantic.mapping.map_checks import check_descriptor_kind, check_map
 
 FORMAT = "semfuse-map"
 VERSION = 2  # 2: residual_model
@@ -170,14 +170,17 @@ class SemanticMap:
             raise
 
     @classmethod
-    def load(cls, path: Path) -> SemanticMap:
-        """Read and fully check a map file (see ``map_checks``); any fault is an InputError."""
+    def load(cls, path: Path, descriptor_kind: str | None = None) -> SemanticMap:
+        """Read and fully check a map file (see ``map_checks``), and that its descriptors are
+        of ``descriptor_kind`` when given (the front-end's); any fault is an InputError."""
         path = Path(path)
         if not path.is_file():
             raise InputError(path, "map file not found")
         arrays = _read_members(path)
         info = _read_header(path, arrays.pop("header", None))
         check_map(path, arrays, info)
+        if descriptor_kind is not None:
+            check_descriptor_kind(path, info, arrays["descriptors"], descriptor_kind)
         scale, floor = (float(x) for x in arrays.pop("residual_model"))
         return cls(**arrays, residual_scale=scale, residual_floor=floor, info=info)
 
