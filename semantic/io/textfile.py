@@ -84,7 +84,8 @@ def read_table(path: Path, n_fields: int) -> Table:
 
 
 _BOM = b"\xef\xbb\xbf"
-_BLANK_OR_COMMENT = np.frombuffer(b"#\n\r \t", np.uint8)
+_NO_DATA = np.frombuffer(b"#\n\r", np.uint8)  # what a comment or blank line starts with
+_INDENT = np.frombuffer(b" \t", np.uint8)
 
 
 def read_numbers(path: Path, n_fields: int) -> Table:
@@ -120,9 +121,9 @@ def _data_line_numbers(raw: bytes) -> np.ndarray | None:
     starts = np.r_[0, np.flatnonzero(data == ord("\n")) + 1]
     starts = starts[starts < len(data)]
     first = data[starts]
-    if np.isin(first, _BLANK_OR_COMMENT[3:]).any():
+    if np.isin(first, _INDENT).any():
         return None
-    return (np.flatnonzero(~np.isin(first, _BLANK_OR_COMMENT)) + 1).astype(np.int64)
+    return (np.flatnonzero(~np.isin(first, _NO_DATA)) + 1).astype(np.int64)
 
 
 def timestamps(table: Table, strictly_increasing: bool = True) -> np.ndarray:
