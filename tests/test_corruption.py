@@ -456,7 +456,7 @@ CASES: dict[str, Case] = {
     "map orb, config sift": Case(orb_map, run_args),
     "map cloud too small": Case(small_cloud, run_args),
     # output paths
-    "run -o file": Case(out_is_file, run_args, ("exists as a file",)),
+    "run -o file": Case(out_is_file, run_args, ("is a file, not a folder",)),
     "run -o under file": Case(
         out_is_file,
         lambda w: ["run", str(w.seq), "--map", str(w.map), "-o", str(w.out / "r"), *RUN],

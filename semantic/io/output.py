@@ -25,8 +25,7 @@ def check_output_file(path: Path) -> None:
 
 def os_error_text(exc: OSError) -> str:
     """What an OSError means for a path, in words (mkdir's and open's are cryptic)."""
-    if isinstance(exc, FileExistsError):
-        return "it or a folder above it exists as a file"
-    if isinstance(exc, NotADirectoryError):
-        return "a folder above it is a file"
+    # mkdir on a file is FileExistsError, anything below a file NotADirectoryError
+    if isinstance(exc, FileExistsError | NotADirectoryError):
+        return "it, or a folder above it, is a file, not a folder"
     return exc.strerror or str(exc)
