@@ -649,16 +649,19 @@ def test_decoder_noise_stays_off_stderr(work: Work, damage) -> None:
 
 
 @pytest.fixture
-def bag(work: Work) -> Path:
-    """The sequence as a ROS 2 bag, colour as JPEG (the bytes stored as they are)."""
-    from semantic.io import TumSequence
-    from semantic.io.rosbag_writer import write_sequence_bag
+def bag(work: Work, monkeypatch) -> Path:
+    """The sequence as an .mcap without chunk checksums (as rosbags alone writes it), colour
+    as JPEG: the bytes stored as they are."""
+    from semantic.io import TumSequence, rosbag_writer
 
-    return write_sequence_bag(TumSequence(work.seq), work.root / "bag", "mcap", "jpeg")
+    monkeypatch.setattr(rosbag_writer, "stamp_chunk_crcs", lambda path: None)
+    return rosbag_writer.write_sequence_bag(
+        TumSequence(work.seq), work.root / "bag", "mcap", "jpeg"
+    )
 
 
 def test_a_garbled_image_in_a_bag_names_bag_topic_and_image(work: Work, bag: Path) -> None:
-    """Bytes garbled inside the third JPEG message of an .mcap (which checks no CRC)."""
+    """Bytes garbled inside the third JPEG message: the decoder's complaint is the error."""
     mcap = next(bag.glob("*.mcap"))
     data = bytearray(mcap.read_bytes())
     start = -1
@@ -743,3 +746,25 @@ def test_camera_info_numbers_are_checked_as_calibration_yaml_is(
     assert result.exit_code == 1, result.output
     (line,) = error_lines(result.stderr)
     assert line.startswith(f"error: {bag}: topic ") and f": {key}: " in line, line
+
+
+def test_a_flipped_byte_in_an_mcap_of_raw_images_is_found(work: Work) -> None:
+    """Raw bgr8 pixels have no format to break: the chunk checksum the bag writer stamps
+    catches the flip for info, run and convert alike."""
+    from semantic.io import TumSequence
+    from semantic.io.rosbag_writer import write_sequence_bag
+
+    bag = write_sequence_bag(TumSequence(work.seq), work.root / "bag", "mcap")
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    mcap.write_bytes(bytes(data))
+    for args in (
+        ["info", str(bag)],
+        ["run", str(bag), "--map", str(work.map), "-o", str(work.out / "r"), *RUN],
+        ["convert", str(bag), "-o", str(work.out / "c")],
+    ):
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 1, (args, result.output)
+        (line,) = error_lines(result.stderr)
+        assert line.startswith(f"error: {bag}") and "checksum" in line, line

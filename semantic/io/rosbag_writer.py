@@ -24,6 +24,7 @@ from semantic.geometry import invert, poses_to_tum
 from semantic.io.calibration import save_calibration
 from semantic.io.rosbag.bag import one_line
 from semantic.io.rosbag.images import DEPTH_MM
+from semantic.io.rosbag.mcap_crc import stamp_chunk_crcs
 from semantic.io.rosbag.typestore import (
     CAMERA_INFO,
     COMPRESSED,
@@ -260,6 +261,8 @@ class _BagOut:
 
     def close(self) -> None:
         self.writer.close()
+        for mcap in self.out.glob("*.mcap"):
+            stamp_chunk_crcs(mcap)
 
 
 def write_sequence_bag(
