@@ -10,6 +10,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import functools  # noqa: E402
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -71,27 +72,39 @@ def main(
 def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
     """Turn the project's own errors, a file system's refusal (an output that is a file, lies
     under one, is read-only) and Ctrl-C into one line on stderr and exit status 1 (130 for
-    an interrupt)."""
+    an interrupt). Python warnings (numpy's and other libraries') are held back: after an
+    error only its line shows, after success each warning once, on a line of its own."""
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return command(*args, **kwargs)
-        except SemfuseError as exc:
-            notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
-            typer.echo(f"error: {exc}{notes}", err=True)
-            raise typer.Exit(getattr(exc, "exit_code", 1)) from None
-        except OSError as exc:
-            from semantic.io.output import os_error_text
-
-            where = exc.filename if exc.filename is not None else "-"
-            typer.echo(f"error: {where}: {os_error_text(exc)}", err=True)
-            raise typer.Exit(1) from None
-        except KeyboardInterrupt:
-            typer.echo("error: interrupted", err=True)
-            raise typer.Exit(Interrupted.exit_code) from None
+        with warnings.catch_warnings(record=True) as caught:
+            result = _one_line(command, args, kwargs)
+        held = (
+            f"warning: {w.category.__name__}: {' '.join(str(w.message).split())}" for w in caught
+        )
+        for line in dict.fromkeys(held):
+            typer.echo(line, err=True)
+        return result
 
     return wrapper
+
+
+def _one_line(command: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
+    try:
+        return command(*args, **kwargs)
+    except SemfuseError as exc:
+        notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
+        typer.echo(f"error: {exc}{notes}", err=True)
+        raise typer.Exit(getattr(exc, "exit_code", 1)) from None
+    except OSError as exc:
+        from semantic.io.output import os_error_text
+
+        where = exc.filename if exc.filename is not None else "-"
+        typer.echo(f"error: {where}: {os_error_text(exc)}", err=True)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        raise typer.Exit(Interrupted.exit_code) from None
 
 
 def _warn_if_incomplete(folder: Path) -> None:

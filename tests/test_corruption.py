@@ -768,3 +768,28 @@ def test_a_flipped_byte_in_an_mcap_of_raw_images_is_found(work: Work) -> None:
         assert result.exit_code == 1, (args, result.output)
         (line,) = error_lines(result.stderr)
         assert line.startswith(f"error: {bag}") and "checksum" in line, line
+
+
+def test_library_warnings_do_not_break_the_one_line(work: Work, monkeypatch) -> None:
+    """A warning (numpy's RuntimeWarning, say) is held back: after an error only the error
+    shows, after success the warning on one line."""
+    import warnings
+
+    from semantic.errors import InputError
+
+    load = SemanticMap.load
+
+    def warn_then(path, *args):
+        warnings.warn("invalid value encountered\nin divide", RuntimeWarning, stacklevel=1)
+        if "bad" in str(path):
+            raise InputError(path, "broken")
+        return load(path, *args)
+
+    monkeypatch.setattr(SemanticMap, "load", warn_then)
+    ok = CliRunner().invoke(app, ["info", str(work.map)])
+    assert ok.exit_code == 0 and "landmarks" in ok.stdout
+    assert ok.stderr == "warning: RuntimeWarning: invalid value encountered in divide\n"
+    bad = work.root / "bad.npz"
+    shutil.copy(work.map, bad)
+    failed = CliRunner().invoke(app, ["info", str(bad)])
+    assert failed.exit_code == 1 and failed.stderr == f"error: {bad}: broken\n"
