@@ -10,6 +10,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import functools  # noqa: E402
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -18,7 +19,7 @@ import typer
 
 from fusion.config import Config, load_config
 from semantic import __version__
-from semantic.errors import ConfigError, SemfuseError
+from semantic.errors import ConfigError, Interrupted, SemfuseError
 
 app = typer.Typer(
     help="Semantic indoor localization of drones: simulate, inspect, map, localize.",
@@ -69,17 +70,51 @@ def main(
 
 
 def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn the project's own errors into one line on stderr and exit status 1."""
+    """Turn the project's own errors, a file system's refusal (an output that is a file, lies
+    under one, is read-only) and Ctrl-C into one line on stderr and exit status 1 (130 for
+    an interrupt). Python warnings (numpy's and other libraries') are held back: after an
+    error only its line shows, after success each warning once, on a line of its own."""
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return command(*args, **kwargs)
-        except SemfuseError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
+        with warnings.catch_warnings(record=True) as caught:
+            result = _one_line(command, args, kwargs)
+        held = (
+            f"warning: {w.category.__name__}: {' '.join(str(w.message).split())}" for w in caught
+        )
+        for line in dict.fromkeys(held):
+            typer.echo(line, err=True)
+        return result
 
     return wrapper
+
+
+def _one_line(command: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
+    try:
+        return command(*args, **kwargs)
+    except SemfuseError as exc:
+        notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
+        typer.echo(f"error: {exc}{notes}", err=True)
+        raise typer.Exit(getattr(exc, "exit_code", 1)) from None
+    except OSError as exc:
+        from semantic.io.output import os_error_text
+
+        where = exc.filename if exc.filename is not None else "-"
+        typer.echo(f"error: {where}: {os_error_text(exc)}", err=True)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        raise typer.Exit(Interrupted.exit_code) from None
+
+
+def _warn_if_incomplete(folder: Path) -> None:
+    """One line on stderr when a result folder holds a run that failed or was interrupted."""
+    from fusion.pipeline.results import incomplete_note
+
+    if (folder / "metrics.json").is_file():  # a result folder, not a sequence
+        note = incomplete_note(folder)
+        if note is not None:
+            typer.echo(f"warning: {note}", err=True)
 
 
 def _config(path: Path | None, overrides: list[str] | None) -> Config:
@@ -132,7 +167,9 @@ def info(
     set_: SetOption = None,
 ) -> None:
     """Summarise a sequence (frames, rates, time span, sensors, calibration) or a map."""
-    if path.suffix == ".npz":
+    from semantic.io import is_rosbag
+
+    if path.is_file() and not is_rosbag(path):  # a map, whatever its name ends with
         from semantic.mapping.semantic_map import SemanticMap
 
         typer.echo(SemanticMap.load(path).summary())
@@ -251,7 +288,12 @@ def eval_command(
     as evo_ape tum REF EST; the same figures)."""
     import json
 
-    from fusion.evaluation import DELTA_UNITS, evaluate_files, format_report
+    from fusion.evaluation import (
+        DELTA_UNITS,
+        evaluate_files,
+        format_report,
+        time_offset_warning,
+    )
 
     if delta_unit not in DELTA_UNITS:
         raise typer.BadParameter("must be one of f, m, s", param_hint="--delta-unit")
@@ -264,6 +306,9 @@ def eval_command(
         correct_scale=correct_scale,
         max_dt=max_dt,
     )
+    warning = time_offset_warning(result)
+    if warning is not None:
+        typer.echo(f"warning: {estimate}: {warning}", err=True)
     typer.echo(format_report(result))
     if json_out is not None:
         json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
@@ -287,6 +332,7 @@ def plot_command(
     """Draw a run as PNGs: top view over the map, position per axis, error and its spread."""
     from fusion.plot import plot_result
 
+    _warn_if_incomplete(result)
     for path in plot_result(result, output, groundtruth, map_path):
         typer.echo(f"wrote {path}")
 
@@ -404,6 +450,7 @@ def export(
     for hint, (value, allowed) in choices.items():
         if value not in allowed:
             raise typer.BadParameter(f"must be one of {', '.join(allowed)}", param_hint=hint)
+    _warn_if_incomplete(folder)
     cfg = _config(config, set_)
     bag = export_folder(
         folder,

@@ -13,10 +13,16 @@ from fusion.estimator.base import Estimator
 from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.metrics import FrameLoop, RunMetrics, run_metrics, smoothed_output
 from fusion.pipeline.observers import NoRecording, Recording
-from fusion.pipeline.results import ResultWriter, make_result_folder
+from fusion.pipeline.results import (
+    COMPLETE,
+    ResultWriter,
+    failure_status,
+    make_result_folder,
+    mark_latest,
+)
 from fusion.pipeline.step import FrameStep, Fusion, track
 from fusion.recording import Viewer
-from semantic.errors import ConfigError
+from semantic.errors import ConfigError, InputError, Interrupted
 from semantic.frontend.step import FrontEnd
 from semantic.io import write_tum_trajectory
 from semantic.io.prefetch import prefetched
@@ -64,9 +70,12 @@ def run_sequence(
     if mode not in ("semantic", "fused"):
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
     sequence = cfg.reader.open(sequence_path)
-    smap = SemanticMap.load(map_path)
+    smap = SemanticMap.load(map_path, cfg.frontend.descriptors.kind)
     detector = detector_for(sequence, cfg.frontend.detector)
-    frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
+    try:
+        frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
+    except ValueError as exc:  # the one a map can cause: clouds too small for an ICP target
+        raise InputError(map_path, f"cannot localize against its clouds ({exc})") from None
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None
     gt = sequence.groundtruth_at_frames
     fusion = Fusion(estimator, cfg.fusion, gt)
@@ -87,6 +96,7 @@ def run_sequence(
         else NoRecording()
     )
     steps: list[FrameStep] = []
+    status = COMPLETE
     with ResultWriter(folder, cfg) as out, recording:
         started = time.perf_counter()
         try:
@@ -100,6 +110,15 @@ def run_sequence(
                 disable=bar_disabled(progress),
             ):
                 steps.append(step)
+        except BaseException as exc:
+            status = failure_status(exc)
+            if isinstance(exc, KeyboardInterrupt):
+                raise Interrupted(
+                    f"interrupted after {len(steps)} of {len(sequence)} frames; what was done "
+                    f"is in {folder} (status: interrupted)"
+                ) from None
+            exc.add_note(f"the {len(steps)} frames before are in {folder} (status: failed)")
+            raise
         finally:
             loop = time.perf_counter() - started
             smoothed, smoothed_eval = smoothed_output(estimator, sequence.groundtruth)
@@ -115,7 +134,8 @@ def run_sequence(
                 None if injected is None else len(injected),
                 FrameLoop(seconds=loop, frames_per_second=len(steps) / loop if loop > 0 else None),
             )
-            out.metrics(metrics.to_json())
+            out.metrics(metrics.to_json(), status)
+    mark_latest(folder)
     return RunSummary(folder, len(steps), metrics.localized, metrics)
 
 
