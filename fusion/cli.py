@@ -240,6 +240,8 @@ def run(
     summary = run_sequence(sequence, map_path, cfg, mode, output, viewer=viewer)
     line = f"{summary.localized}/{summary.frames} frames localized"
     metrics = summary.metrics
+    if metrics.partial:
+        line += f", {metrics.partial} partial fixes"
     if metrics.not_localized_reasons:  # the main ones first: a run that localizes nothing says why
         ranked = sorted(metrics.not_localized_reasons.items(), key=lambda kv: (-kv[1], kv[0]))
         line += " (not localized: " + ", ".join(f"{k}: {n}" for k, n in ranked) + ")"

@@ -153,7 +153,7 @@ def test_replay_matches_a_semantic_run(office, tmp_path: Path):
     cfg = load_config(None, ["output.record=false"])
     live = run_sequence(office.flight, office.map, cfg, "semantic", tmp_path, progress=False)
     fp = frontend_pass(office.flight, office.map, cfg)
-    assert sum(r.localized for r in fp.results) == live.localized
+    assert sum(r.full for r in fp.results) == live.localized
     assert fp.semantic_metrics.semantic == live.metrics.semantic
     clean = replay(fp, cfg.fusion)
     assert clean.metrics.evaluation.ate.position_m.rmse < 0.05

@@ -56,7 +56,7 @@ def semantic_scores(fp: FrontendPass, false_fixes: FalseFixes | None = None) -> 
         inject = FalseFixInjector(false_fixes)
         results = [inject(r) if r.localized else r for r in results]
     sem = fp.semantic_metrics.semantic
-    fixes = trajectory([(r.timestamp, r.T_world_camera) for r in results if r.localized])
+    fixes = trajectory([(r.timestamp, r.T_world_camera) for r in results if r.full])
     out = _scores(trajectory_evaluation(fixes, fp.groundtruth))
     out.update(
         localized=sem.localized_fraction if sem is not None else None,
@@ -310,7 +310,7 @@ def site_with_known_start(work: Path, quick: bool) -> dict:
         flight(work, "construction_site", 2, 10.0 if quick else 30.0), data.map, load_config()
     )
     cfg = load_config(None, ["fusion.init.start_from_groundtruth=true"]).fusion
-    out: dict = {"localized_frames": sum(r.localized for r in fp.results)}
+    out: dict = {"localized_frames": sum(r.full for r in fp.results)}
     gt, ok = fp.groundtruth_at_frames
     for name in ("isam2", "ekf"):
         run = replay(fp, cfg.model_copy(update={"estimator": name}))

@@ -168,22 +168,21 @@ class FusionConfig(StrictModel):
         "the motion predicted without it (6 dof, 0.999) (-)",
     )
     use_objects: bool = Field(
-        False,
+        True,
         description="a frame without an accepted fix contributes its objects associated with "
-        "map landmarks one by one (off by default: lifted centres stray 10-40 cm from their "
-        "landmarks on large objects, so alone they do not yet beat dead reckoning)",
+        "map landmarks one by one (off: full-pose fixes only)",
     )
     object_gate: float = Field(
         11.34, gt=0, description="chi-square gate of one object (3 dof; 11.34: 99 %)"
     )
     object_floor: float = Field(
-        0.05,
+        0.08,
         ge=0,
         description="std added to each object's position: a lifted centre is on the surface "
         "the camera sees, the landmark averages several views (m)",
     )
     fix_floor_pos: float = Field(
-        0.01,
+        0.015,
         ge=0,
         description="std added to fix positions: the map's own error, which successive fixes "
         "share and no number of them averages away (m)",

@@ -114,7 +114,8 @@ class FusedQuality(_Record):
 
 class RunMetrics(_Record):
     frames: int
-    localized: int
+    localized: int  # full fixes
+    partial: int = 0  # fixes holding only some directions (the rest the prediction's)
     semantic: FixQuality | None = None  # with ground truth
     timing_ms: dict[str, Timing]
     not_localized_reasons: dict[str, int]
@@ -185,7 +186,7 @@ def _fix_quality(
         return None
     poses, valid = gt
     idx = [s.index for s in steps if valid[s.index]]
-    fixes = [k for k in idx if steps[k].result.localized]
+    fixes = [k for k in idx if steps[k].result.full]
     T_fix = np.array([steps[k].result.T_world_camera for k in fixes]).reshape(-1, 4, 4)
     return FixQuality(**fix_metrics(T_fix, poses[fixes], len(idx)))
 
@@ -253,7 +254,8 @@ def run_metrics(
     """Every figure of a run from its steps, in frame order (index k is frame k)."""
     return RunMetrics(
         frames=len(steps),
-        localized=sum(s.result.localized for s in steps),
+        localized=sum(s.result.full for s in steps),
+        partial=sum(s.result.localized and not s.result.full for s in steps),
         semantic=_fix_quality(steps, groundtruth_at_frames),
         timing_ms=_stage_times(steps),
         not_localized_reasons=_reasons(steps),

@@ -79,7 +79,8 @@ def incomplete_note(folder: Path) -> str | None:
 
 
 MEASUREMENT_HEADER = (
-    "semantic fixes, one line per frame\n"
+    "semantic fixes, one line per frame; status fix, partial (directions the map's geometry "
+    "leaves free are the prediction's) or none\n"
     "timestamp status accepted n_objects n_inliers tx ty tz qx qy qz qw "
     "sigma_xyz_m sigma_rot_deg icp_fitness icp_rmse reason"
 )
@@ -124,7 +125,8 @@ class ResultWriter:
             fitness = f"{result.icp_fitness:.3f}" if result.icp_fitness is not None else "nan"
             rmse = f"{result.icp_rmse:.4f}" if result.icp_rmse is not None else "nan"
             line = (
-                f"{result.timestamp:.9f} fix {int(accepted)} {result.n_objects} "
+                f"{result.timestamp:.9f} {'fix' if result.full else 'partial'} {int(accepted)} "
+                f"{result.n_objects} "
                 f"{result.n_inliers} {row} {np.linalg.norm(sd[3:]):.4f} "
                 f"{np.rad2deg(np.linalg.norm(sd[:3])):.3f} {fitness} {rmse} -"
             )
@@ -198,7 +200,8 @@ class FusedTrack:
 
 @dataclass(frozen=True)
 class FixTrack:
-    """measurements.txt rows that hold a fix: t (K,), accepted (K,) bool, poses (K, 4, 4);
+    """measurements.txt rows that hold a fix, full or partial: t (K,), accepted (K,) bool,
+    poses (K, 4, 4);
     ``t_all`` (N,) and ``reason`` (N,) cover every frame ('-' where a fix was made)."""
 
     t: np.ndarray
@@ -240,7 +243,7 @@ def read_measurements(path: Path) -> FixTrack:
     table = read_table(path, 17)
     t_all = timestamps(table)
     status = np.array(table.column(1))
-    rows = np.flatnonzero(status == "fix")
+    rows = np.flatnonzero((status == "fix") | (status == "partial"))
     fix_fields = [table.fields[k] for k in rows]
     values = np.array([[float(v) for v in f[2:12]] for f in fix_fields]).reshape(-1, 10)
     for k, row in zip(rows, values, strict=True):

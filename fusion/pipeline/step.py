@@ -52,7 +52,7 @@ class FrameStep:
     def accepted(self) -> bool:
         """The frame's fix was taken: by the estimator, or in a semantic run by being made."""
         if self.estimate is None:
-            return self.result.localized
+            return self.result.full
         return bool(self.estimate.fix_accepted)
 
     @property
@@ -61,7 +61,7 @@ class FrameStep:
         semantic run the fix; None when there is none."""
         if self.estimate is not None:
             return self.estimate.T_world_camera
-        return self.result.T_world_camera if self.result.localized else None
+        return self.result.T_world_camera if self.result.full else None
 
 
 class Observer(Protocol):

@@ -70,7 +70,11 @@ class IcpConfig(StrictModel):
         2, ge=0, le=10, description="times target points are projected onto their local plane (-)"
     )
     min_fitness: float = Field(
-        0.3, ge=0, le=1, description="fraction of source points with a pair, to accept (-)"
+        0.45,
+        ge=0,
+        le=1,
+        description="fraction of source points with a pair, to accept: below half, a wrong "
+        "pose can fit the part it overlaps as well as the right one (-)",
     )
     max_normalized_rmse: float = Field(
         2.0,

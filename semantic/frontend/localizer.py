@@ -199,8 +199,9 @@ class SemanticLocalizer:
         timer: StageTimer,
     ) -> FrameResult:
         """Map-ICP tracking: the frame aligned to the map's clouds from the prior (given, or
-        a recent fix); a fix without objects when ICP accepts it with every direction held by
-        the geometry, else ``failed`` with ICP's reason added."""
+        a recent fix); a fix without objects when ICP accepts it (partial where the geometry
+        leaves directions free: a single wall holds only its normal), else ``failed`` with
+        ICP's reason added."""
         if prior is None:
             prior, _ = self._recent_prior(frame.timestamp)
         if prior is None or self._target is None or not self.cfg.map_tracking:
@@ -211,12 +212,6 @@ class SemanticLocalizer:
                 frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
             )
             icp = refine(cloud, self._target, prior, self._residual, icp_cfg)
-        if icp.accepted and icp.weak_directions:
-            # A fix only in the directions the geometry holds would count as a wrong fix
-            # along the others, where the prior's drift stays in it.
-            icp = replace(
-                icp, accepted=False, reason=f"{icp.weak_directions} direction(s) left free"
-            )
         if not icp.accepted:
             return replace(
                 failed, reason=f"{failed.reason}; map tracking: {icp.reason}", timings=timer.times
@@ -233,6 +228,7 @@ class SemanticLocalizer:
             icp_rmse=icp.rmse,
             timings=dict(timer.times),
             source="map",
+            free_directions=icp.weak_directions,
         )
 
     def _recent_prior(self, t: float) -> tuple[np.ndarray | None, float]:
@@ -301,9 +297,10 @@ class SemanticLocalizer:
             return fail(f"pose rejected: {hyp.reason}")
         T, cov = hyp.T, hyp.covariance
         fitness = rmse = None
+        free = 0
         if self._target is not None:
             with timer("icp"):
-                icp = self._refine(frame, T, cov, prior)
+                icp, free = self._refine(frame, T, cov, prior, graph.gravity is not None)
             if not icp.accepted:
                 return fail(f"ICP rejected: {icp.reason}")
             T, cov, fitness, rmse = icp.T, icp.covariance, icp.fitness, icp.rmse
@@ -324,6 +321,7 @@ class SemanticLocalizer:
             icp_fitness=fitness,
             icp_rmse=rmse,
             timings=dict(timer.times),
+            free_directions=free,
         )
 
     def _centre_covariance(self, graph: ObjectGraph, nodes: np.ndarray) -> np.ndarray:
@@ -369,7 +367,8 @@ class SemanticLocalizer:
         T_semantic: np.ndarray,
         cov_semantic: np.ndarray,
         prior: np.ndarray | None,
-    ) -> IcpResult:
+        gravity_checked: bool,
+    ) -> tuple[IcpResult, int]:
         """ICP against the map from the semantic pose and, when there is one, from the prior.
 
         Object centres of a real detector's boxes put the semantic pose 10-40 cm and up to
@@ -377,11 +376,14 @@ class SemanticLocalizer:
         that fits as well as any single measure tells, and the matched objects, that far
         off themselves, cannot tell either. The prior (a recent pose) is usually inside the
         right one: of the two results the one whose residuals over all source points are
-        lower wins. Directions the geometry leaves free keep their seed's value: from the
-        semantic pose they are the objects' measurement, so its information is added to
-        ICP's (an empty hall's floor holds height, roll and pitch; the objects the rest);
-        from the prior they would be the prior again, no measurement: such a result is not
-        used.
+        lower wins. Directions the geometry leaves free keep their seed's value. From the
+        semantic pose, when gravity checked the matched objects' heights
+        (``gravity_checked``), they are the objects' measurement and its information is added
+        to ICP's (an empty hall's floor holds height, roll and pitch; the objects the rest);
+        without it a symmetric set of objects can put the pose half a turn off about the very
+        direction a desk or floor leaves free, so the result is rejected. From the prior they
+        stand with those directions' covariance inflated (no measurement there: the prior's),
+        and their number is returned with the result: a partial fix.
         """
         icp_cfg = self.cfg.icp
         cloud = depth_to_cloud(
@@ -389,14 +391,22 @@ class SemanticLocalizer:
         )
         best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
         if best.accepted and best.weak_directions:
-            information = np.linalg.inv(best.covariance) + np.linalg.inv(cov_semantic)
-            best = replace(best, covariance=np.linalg.inv(0.5 * (information + information.T)))
+            if gravity_checked:
+                information = np.linalg.inv(best.covariance) + np.linalg.inv(cov_semantic)
+                best = replace(best, covariance=np.linalg.inv(0.5 * (information + information.T)))
+            else:
+                best = replace(
+                    best,
+                    accepted=False,
+                    reason=f"{best.weak_directions} direction(s) free of the map's geometry, "
+                    "left where the semantic pose put them",
+                )
+        free = 0
         if prior is not None:
             tracked = refine(cloud, self._target, prior, self._residual, icp_cfg)
-            held = tracked.accepted and not tracked.weak_directions
-            if held and (not best.accepted or tracked.cost < best.cost):
-                best = tracked
-        return best
+            if tracked.accepted and (not best.accepted or tracked.cost < best.cost):
+                best, free = tracked, tracked.weak_directions
+        return best, free
 
     def _match(
         self,

@@ -47,8 +47,16 @@ class PoseFix:
     icp_rmse: float | None
     timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds
     source: str = "objects"  # "objects" or "map" (map-ICP tracking)
+    # Directions ICP's geometry left at its seed, the prediction, with their covariance
+    # inflated: a partial fix an estimator can use, not a localization of its own.
+    free_directions: int = 0
 
     localized = True
+
+    @property
+    def full(self) -> bool:
+        """The fix holds every direction: a localization on its own."""
+        return self.free_directions == 0
 
 
 @dataclass(frozen=True)
@@ -62,6 +70,7 @@ class NotLocalized:
     objects: ObjectMatches | None = None  # associated from the prior, when there was one
 
     localized = False
+    full = False
 
 
 FrameResult = PoseFix | NotLocalized

@@ -151,7 +151,7 @@ def _instrumented_pass(
     extra.update(
         flight=sequence.name,
         frames=len(steps),
-        localized=int(sum(s.result.localized for s in steps)),
+        localized=int(sum(s.result.full for s in steps)),
         image_size=[cam.width, cam.height],
         image_formats=[_image_format(flight / "rgb"), _image_format(flight / "depth")],
     )
