@@ -22,7 +22,6 @@ from functools import lru_cache, partial
 
 import cv2
 import numpy as np
-import open3d as o3d
 from pydantic import Field, model_validator
 from scipy import ndimage
 from scipy.optimize import nnls
@@ -30,6 +29,7 @@ from scipy.spatial import cKDTree
 
 from semantic.config import StrictModel
 from semantic.frontend.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
+from semantic.open3d_quiet import o3d
 from semantic.types import CameraIntrinsics, DepthNoise
 
 _MAX_GRID_CELLS = 1 << 24  # lookup grid cap (64 MB of int32); coarser cells beyond it

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numba
 import numpy as np
-import open3d as o3d
 
+from semantic.open3d_quiet import o3d
 from semantic.sim.textures import make_texture
 from semantic.sim.world import World
 from semantic.types import CameraIntrinsics
