@@ -353,6 +353,35 @@ def test_connect_streams_to_a_viewer_and_keeps_the_file(tmp_path: Path) -> None:
     server.disconnect()
 
 
+def test_spawn_starts_this_environments_viewer_and_keeps_the_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``Viewer("spawn")``: rerun's spawn is asked for the viewer beside this Python, and the
+    run streams to it and to its file. The test machine has no display: the spawned viewer is
+    a gRPC server in this process, on the port a spawned one listens on."""
+    import rerun as rr
+
+    import fusion.recording
+
+    calls: list[dict] = []
+    servers: list[rr.RecordingStream] = []
+
+    def spawn(**kwargs) -> None:
+        calls.append(kwargs)
+        servers.append(rr.RecordingStream("viewer stand-in"))
+        servers[-1].serve_grpc(grpc_port=9876)
+
+    monkeypatch.setattr(fusion.recording.rr, "spawn", spawn)
+    path = tmp_path / "live.rrd"
+    with RunRecorder(path, recording_name="live", viewer=Viewer("spawn")) as rec:
+        rec.begin_frame(0, 1000.0, np.eye(4))
+        rec.log_scalars({"x": 1.0})
+    assert len(calls) == 1 and calls[0]["hide_welcome_screen"] and not calls[0]["connect"]
+    assert calls[0]["executable_path"] == fusion.recording._viewer_executable()
+    assert _Contents(path).rows("metrics/x", "Scalars:scalars") == [[1.0]]
+    servers[0].disconnect()
+
+
 @pytest.mark.slow
 def test_a_run_records_what_explains_each_frame(office, tmp_path: Path) -> None:
     """A fused office run's run.rrd read back: images, depth, objects, matches, status."""
