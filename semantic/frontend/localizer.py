@@ -31,6 +31,7 @@ from semantic.frontend.match import (
 )
 from semantic.frontend.measurement import FrameResult, NotLocalized, ObjectMatches, PoseFix
 from semantic.frontend.pose import PoseFailure, PoseHypothesis, ransac_rigid, two_point_pose
+from semantic.geometry import rotation_angle
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
@@ -402,11 +403,18 @@ class SemanticLocalizer:
                     "left where the semantic pose put them",
                 )
         free = 0
-        if prior is not None:
+        if prior is not None and not (best.accepted and self._near(best.T, prior)):
             tracked = refine(cloud, self._target, prior, self._residual, icp_cfg)
             if tracked.accepted and (not best.accepted or tracked.cost < best.cost):
                 best, free = tracked, tracked.weak_directions
         return best, free
+
+    def _near(self, T: np.ndarray, prior: np.ndarray) -> bool:
+        """``T`` within ICP's fine pair distance and 2 deg of ``prior``: ICP from the prior
+        would settle in the same basin, so it need not run."""
+        moved = np.linalg.norm(T[:3, 3] - prior[:3, 3])
+        turned = np.rad2deg(rotation_angle(T[:3, :3].T @ prior[:3, :3]))
+        return bool(moved < self.cfg.icp.fine_correspondence_distance and turned < 2.0)
 
     def _match(
         self,
