@@ -174,6 +174,7 @@ class SemanticLocalizer:
             pool_similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio
         )
         self._last_fix: PoseFix | None = None
+        self._frame_cloud: tuple[Frame, np.ndarray] | None = None
         self._rng = np.random.default_rng(cfg.pose.seed)
 
     def localize(
@@ -207,12 +208,8 @@ class SemanticLocalizer:
             prior, _ = self._recent_prior(frame.timestamp)
         if prior is None or self._target is None or not self.cfg.map_tracking:
             return failed
-        icp_cfg = self.cfg.icp
         with timer("icp"):
-            cloud = depth_to_cloud(
-                frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
-            )
-            icp = refine(cloud, self._target, prior, self._residual, icp_cfg)
+            icp = refine(self._cloud(frame), self._target, prior, self._residual, self.cfg.icp)
         if not icp.accepted:
             return replace(
                 failed, reason=f"{failed.reason}; map tracking: {icp.reason}", timings=timer.times
@@ -387,9 +384,7 @@ class SemanticLocalizer:
         and their number is returned with the result: a partial fix.
         """
         icp_cfg = self.cfg.icp
-        cloud = depth_to_cloud(
-            frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
-        )
+        cloud = self._cloud(frame)
         best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
         if best.accepted and best.weak_directions:
             if gravity_checked:
@@ -408,6 +403,17 @@ class SemanticLocalizer:
             if tracked.accepted and (not best.accepted or tracked.cost < best.cost):
                 best, free = tracked, tracked.weak_directions
         return best, free
+
+    def _cloud(self, frame: Frame) -> np.ndarray:
+        """(N, 3) the frame's depth as ICP's source, made once per frame (a frame whose
+        semantic pose ICP rejected is then aligned again from the prior)."""
+        if self._frame_cloud is None or self._frame_cloud[0] is not frame:
+            icp_cfg = self.cfg.icp
+            cloud = depth_to_cloud(
+                frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
+            )
+            self._frame_cloud = (frame, cloud)
+        return self._frame_cloud[1]
 
     def _near(self, T: np.ndarray, prior: np.ndarray) -> bool:
         """``T`` within ICP's fine pair distance and 2 deg of ``prior``: ICP from the prior
