@@ -126,6 +126,9 @@ def test_real_data_section_meets_the_targets(shared_data: Path, tmp_path: Path):
     assert isam2["ate_m"] < fe["rmse_m"]  # fusion removes the front-end's outliers
     assert isam2["smoothed_ate_m"] < fe["rmse_m"]
     assert all(r["frames_per_second"] > 0 for r in (fe, isam2, ekf))
+    # --quick runs each once; the full bench reports the median of REPEATS runs in turn.
+    assert all(r["frames_per_second_runs"] == [r["frames_per_second"]] for r in (fe, isam2, ekf))
+    assert "the median over 1 runs" in md
 
 
 def test_sweep_plot_and_tables(tmp_path: Path):

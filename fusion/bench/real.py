@@ -31,6 +31,9 @@ TARGETS = {
     "fused_rotation_deg_max": 2.0,
     "frames_per_second_min": 30.0,
 }
+# Runs of each localization whose frame rates are reported by their median: one 141-frame
+# run lasts 4 s, and other work on the two shared cores moves a single one by a quarter.
+REPEATS = 3
 
 
 def _data_lines(path: Path) -> list[str]:
@@ -100,9 +103,19 @@ def cabinet(shared_data: Path, work: Path) -> dict:
     }
 
 
-def _frontend_figures(metrics: RunMetrics) -> dict:
+def _frame_rates(runs: list[RunMetrics]) -> dict:
+    """The median all-in frame rate over repeated runs, and each run's."""
+    rates = [m.frame_loop.frames_per_second for m in runs if m.frame_loop is not None]
+    rates = [r for r in rates if r is not None]
+    return {
+        "frames_per_second": float(np.median(rates)) if rates else None,
+        "frames_per_second_runs": rates,
+    }
+
+
+def _frontend_figures(runs: list[RunMetrics]) -> dict:
+    metrics = runs[0]
     sem = metrics.semantic
-    loop = metrics.frame_loop
     return {
         "frames": metrics.frames,
         "localized": sem.localized_fraction if sem is not None else 0.0,
@@ -113,16 +126,15 @@ def _frontend_figures(metrics: RunMetrics) -> dict:
         "rmse_deg": sem.rotation_rmse_deg if sem is not None else None,
         "not_localized_reasons": metrics.not_localized_reasons,
         "stages_ms": {k: v.median for k, v in metrics.timing_ms.items()},
-        "frames_per_second": loop.frames_per_second if loop is not None else None,
-    }
+    } | _frame_rates(runs)
 
 
-def _fused_figures(metrics: RunMetrics) -> dict:
+def _fused_figures(runs: list[RunMetrics]) -> dict:
+    metrics = runs[0]
     fused = metrics.fused
     assert fused is not None  # a fused run's
     ate = metrics.evaluation.ate if metrics.evaluation is not None else None
     after_init = fused.frames - fused.status.get("not_initialised", 0)
-    loop = metrics.frame_loop
     out = {
         "coverage": (fused.frames_with_estimate or 0) / max(fused.frames, 1),
         "estimate_after_init": fused.frames_with_estimate == after_init,
@@ -133,8 +145,7 @@ def _fused_figures(metrics: RunMetrics) -> dict:
         "status": fused.status,
         "fixes_rejected": fused.fixes_rejected,
         "update_ms": fused.update_ms.median if fused.update_ms is not None else None,
-        "frames_per_second": loop.frames_per_second if loop is not None else None,
-    }
+    } | _frame_rates(runs)
     smoothed = metrics.smoothed_evaluation.ate if metrics.smoothed_evaluation else None
     if smoothed is not None:
         out["smoothed_ate_m"] = smoothed.position_m.rmse
@@ -143,9 +154,11 @@ def _fused_figures(metrics: RunMetrics) -> dict:
     return out
 
 
-def rpy_split(shared_data: Path, work: Path) -> dict:
+def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> dict:
     """Map fr1/rpy's first 60 % with ground-truth poses, localize the rest: the front-end on
-    its own, then fused by iSAM2 and by the EKF, FastestDet run on every frame."""
+    its own, then fused by iSAM2 and by the EKF, FastestDet run on every frame. Each runs
+    ``repeats`` times in turn: errors from the first (the runs are deterministic), frame
+    rates the median of all."""
     src = shared_data / RPY
     if not (src / "rgb.txt").is_file():
         return {"skipped": f"{src} not found"}
@@ -153,18 +166,24 @@ def rpy_split(shared_data: Path, work: Path) -> dict:
     cfg = load_config(None, ["output.record=false"])
     smap = map_sequence(mapping, work / "rpy.npz", cfg, progress=False)
     results = work / "rpy_results"
-    runs = {"frontend": run_sequence(localize, work / "rpy.npz", cfg, "semantic", results, False)}
-    for name in ("isam2", "ekf"):
-        fused = load_config(None, ["output.record=false", f"fusion.estimator={name}"])
-        runs[name] = run_sequence(localize, work / "rpy.npz", fused, "fused", results, False)
+    modes = {
+        name: (load_config(None, ["output.record=false", f"fusion.estimator={name}"]), "fused")
+        for name in ("isam2", "ekf")
+    }
+    modes = {"frontend": (cfg, "semantic")} | modes
+    runs: dict[str, list[RunMetrics]] = {name: [] for name in modes}
+    for _ in range(repeats):  # interleaved, so a slow spell of the machine hits all alike
+        for name, (run_cfg, mode) in modes.items():
+            summary = run_sequence(localize, work / "rpy.npz", run_cfg, mode, results, False)
+            runs[name].append(summary.metrics)
     return {
         "mapping_frames": int(len(_data_lines(mapping / "rgb.txt"))),
         "landmarks": len(smap),
         "landmark_classes": sorted({str(c) for c in smap.classes}),
         "residual_model": [smap.residual_scale, smap.residual_floor],
-        "frontend": _frontend_figures(runs["frontend"].metrics),
-        "isam2": _fused_figures(runs["isam2"].metrics),
-        "ekf": _fused_figures(runs["ekf"].metrics),
+        "frontend": _frontend_figures(runs["frontend"]),
+        "isam2": _fused_figures(runs["isam2"]),
+        "ekf": _fused_figures(runs["ekf"]),
         "targets": TARGETS,
     }
 
@@ -189,7 +208,10 @@ def targets_met(rpy: dict) -> dict[str, bool]:
     }
 
 
-def real_section(shared_data: Path | None, work: Path) -> dict:
+def real_section(shared_data: Path | None, work: Path, quick: bool = False) -> dict:
     if shared_data is None or not shared_data.is_dir():
         return {"skipped": "no ../shared/data beside the repository"}
-    return {"rpy": rpy_split(shared_data, work), "cabinet": cabinet(shared_data, work)}
+    return {
+        "rpy": rpy_split(shared_data, work, 1 if quick else REPEATS),
+        "cabinet": cabinet(shared_data, work),
+    }

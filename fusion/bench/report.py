@@ -339,7 +339,14 @@ def rpy_markdown(rpy: dict) -> list[str]:
                 f"| {_pair(f['smoothed_ate_m'], f['smoothed_rotation_deg'])} | - |"
             )
     stages = ", ".join(f"{k} {v:.1f}" for k, v in fe["stages_ms"].items())
+    rates = "; ".join(
+        f"{label} {', '.join(f'{r:.1f}' for r in f.get('frames_per_second_runs', []))}"
+        for label, f in (("front-end", fe), ("iSAM2", isam2), ("EKF", ekf))
+    )
     md += [
+        "",
+        f"Frames/s all in: the median over {len(fe.get('frames_per_second_runs', []))} runs "
+        f"of each, taken in turn ({rates}).",
         "",
         f"Front-end stage medians (ms): {stages}; odometry and estimator update (iSAM2 "
         f"{isam2['update_ms']:.2f}, EKF {ekf['update_ms']:.2f}) come on top. Frames not "

@@ -115,7 +115,7 @@ def run_bench(
             elif section == "construction_site":
                 results["construction_site"] = site_with_known_start(work, quick)
             elif section == "real":
-                results["real"] = real_section(shared_data, work)
+                results["real"] = real_section(shared_data, work, quick)
             elif section == "speed":
                 from fusion.bench.speed import speed_plots, speed_section
 
