@@ -8,7 +8,9 @@ import pytest
 from fusion.consistency import position_consistency
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
+from fusion.estimator.gating import correlation_inflation
 from fusion.estimator.isam2 import Isam2Estimator
+from fusion.estimator.objects import ObjectObservation, decorrelated
 from semantic.geometry import make_pose
 from semantic.sim.synthetic import synthetic_run
 
@@ -46,3 +48,53 @@ def test_thirty_seconds_without_fixes_keep_an_honest_covariance(estimator):
     )
     assert 0.5 <= c.mean_nees <= 6.0
     assert c.within_3sigma_fraction >= 0.95
+
+
+@pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])
+def test_fixes_with_correlated_errors_keep_an_honest_covariance(estimator):
+    """A fix every frame whose errors persist for 0.5 s, as a real front-end's do: fused as
+    independent they average down an error they share (caught: NEES far above 6); with their
+    correlation time the covariance covers the error, and the estimate is no worse."""
+    data = synthetic_run(duration=20.0, fix_every=1, seed=5, fix_correlation=0.5, aggressive=False)
+
+    def run(tau: float):
+        cfg = FusionConfig.model_validate(
+            {"prior_scale": 1.0, "fix_floor_pos": 0.0, "fix_correlation_s": tau}
+        )
+        est = estimator(data.calibration, cfg)
+        out = [est.process(f) for f in data.inputs]
+        idx = [k for k, e in enumerate(out) if e.T_world_camera is not None]
+        poses = np.array([out[k].T_world_camera for k in idx])
+        c = position_consistency(poses, np.array([out[k].covariance for k in idx]), data.truth[idx])
+        rmse = np.sqrt(np.mean(np.sum((poses[:, :3, 3] - data.truth[idx, :3, 3]) ** 2, axis=1)))
+        return c, rmse
+
+    independent, rmse_independent = run(0.0)
+    assert independent.mean_nees > 10.0 and independent.within_3sigma_fraction < 0.7
+    modelled, rmse = run(0.5)
+    assert 0.5 <= modelled.mean_nees <= 6.0
+    assert modelled.within_3sigma_fraction >= 0.95
+    assert rmse <= 1.05 * rmse_independent
+
+
+def test_correlation_inflation_follows_the_gauss_markov_factor():
+    assert correlation_inflation(None, 0.4) == 1.0  # nothing fused before
+    assert correlation_inflation(0.033, 0.0) == 1.0  # independent by configuration
+    rho = np.exp(-0.1 / 0.4)
+    assert correlation_inflation(0.1, 0.4) == pytest.approx((1 + rho) / (1 - rho))
+    assert correlation_inflation(10.0, 0.4) == pytest.approx(1.0, abs=1e-9)
+    factors = [correlation_inflation(dt, 0.4) for dt in (0.01, 0.03, 0.1, 0.3, 1.0)]
+    assert factors == sorted(factors, reverse=True)  # the sooner, the less it adds
+    assert np.isfinite(correlation_inflation(0.0, 0.4))  # two at one time: capped
+
+
+def test_object_observations_are_widened_per_landmark():
+    cov = np.eye(3) * 0.01
+    obs = [ObjectObservation(k, np.zeros(3), np.ones(3), cov, 0.0) for k in (3, 5)]
+    seen: dict[int, float] = {}
+    first = decorrelated(obs, 10.0, seen, 0.4)
+    assert [o.covariance[0, 0] for o in first] == [0.01, 0.01]  # first sightings
+    assert seen == {3: 10.0, 5: 10.0}
+    again = decorrelated(obs[:1], 10.1, seen, 0.4)
+    assert again[0].covariance[0, 0] == pytest.approx(0.01 * correlation_inflation(0.1, 0.4))
+    assert seen == {3: 10.1, 5: 10.0}  # landmark 5 unseen since: untouched

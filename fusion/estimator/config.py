@@ -175,6 +175,13 @@ class FusionConfig(StrictModel):
     object_gate: float = Field(
         11.34, gt=0, description="chi-square gate of one object (3 dof; 11.34: 99 %)"
     )
+    object_correlation_s: float = Field(
+        0.4,
+        ge=0,
+        description="correlation time of one landmark's observation errors, as "
+        "fix_correlation_s for fixes: a lifted centre is off by the face in view, which turns "
+        "away slowly; 0.4 s brings the sparse lab's NEES from 6.6 to 1.7 (s)",
+    )
     object_floor: float = Field(
         0.08,
         ge=0,
@@ -188,6 +195,14 @@ class FusionConfig(StrictModel):
         "share and no number of them averages away (m)",
     )
     fix_floor_rot_deg: float = Field(0.0, ge=0, description="std added to fix rotations (deg)")
+    fix_correlation_s: float = Field(
+        0.1,
+        ge=0,
+        description="correlation time of fix errors: a fix this soon after the one before adds "
+        "less than an independent one; with prior_scale's widening, 0.1 s brings fr1/rpy's "
+        "position NEES from 5.7 to 2.1 and the office's 3-sigma share from 90 to 97 %; 0 fuses "
+        "every fix as independent (s)",
+    )
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"
     )

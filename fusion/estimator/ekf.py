@@ -39,10 +39,11 @@ from fusion.estimator.gating import (
     FixGate,
     FixInitializer,
     fix_covariance,
+    fused_fix_covariance,
     pose_residual,
     started_back,
 )
-from fusion.estimator.objects import gate_objects, predicted_in_body
+from fusion.estimator.objects import decorrelated, gate_objects, predicted_in_body
 from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, ObjectMatches, PoseFix
 from semantic.frontend.odometry import OdometryStep
@@ -204,6 +205,8 @@ class EkfEstimator:
         self._t = 0.0  # time of the nominal state (s)
         self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
         self._last_accepted: float | None = None
+        self._last_fix_t: float | None = None  # the last fix fused
+        self._object_seen: dict[int, float] = {}  # landmark: when last fused
         self.odometry_rejected = 0  # odometry updates beyond the gate
 
     @property
@@ -293,6 +296,7 @@ class EkfEstimator:
         self._clone_pose()
         self._P0 = self._kf.P.copy()
         self._gate.reset()
+        self._last_fix_t = fix.timestamp
 
     def _healthy(self) -> bool:
         return bool(
@@ -478,6 +482,7 @@ class EkfEstimator:
             self.config.object_gate,
             self.config.object_floor,
         )
+        gated = decorrelated(gated, t, self._object_seen, self.config.object_correlation_s)
         for obj in gated:
             predicted, H = predicted_in_body(self._state.T_world_body, obj.world)
             self._correct(
@@ -555,7 +560,9 @@ class EkfEstimator:
                     return True, decision.d2, "re-initialised"
             return False, decision.d2, ""
         y = pose_residual(T_wb, camera_to_body_pose(fix.T_world_camera, self._T_bc))
-        self._correct(y, body_pose_jacobian(s.R), self._fix_covariance_body(fix))
+        cov = fused_fix_covariance(fix, self.config, self._last_fix_t)
+        self._last_fix_t = fix.timestamp
+        self._correct(y, body_pose_jacobian(s.R), camera_to_body_covariance(cov, self._T_bc))
         self._last_accepted = t
         return True, decision.d2, ""
 

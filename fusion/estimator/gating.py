@@ -1,5 +1,6 @@
 """Shared by both estimators: the chi-square gate on semantic fixes, re-localization when
-rejected fixes keep agreeing with each other, and initialisation from consistent fixes."""
+rejected fixes keep agreeing with each other, initialisation from consistent fixes, and the
+covariances fixes are gated and fused with."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import numpy as np
 from fusion.estimator.config import FusionConfig, GateConfig, InitConfig
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert, rotation_angle
+
+_MAX_CORRELATION_INFLATION = 1e3  # two fixes at one time: the second adds next to nothing
 
 
 def pose_residual(T_pred: np.ndarray, T_meas: np.ndarray) -> np.ndarray:
@@ -172,6 +175,32 @@ def fix_covariance(fix: PoseFix, cfg: FusionConfig) -> np.ndarray:
     independent), plus optional floors for errors it does not model at all."""
     floor = np.array([np.deg2rad(cfg.fix_floor_rot_deg)] * 3 + [cfg.fix_floor_pos] * 3)
     return cfg.prior_scale**2 * fix.covariance + np.diag(floor**2)
+
+
+def correlation_inflation(dt: float | None, tau: float) -> float:
+    """How much less than an independent one a measurement adds when another of the same
+    thing came ``dt`` seconds before (None: none did) and their errors follow a first-order
+    Gauss-Markov process of correlation time ``tau`` (s; 0: independent): its covariance is
+    multiplied by (1 + rho) / (1 - rho), rho = exp(-dt / tau), the factor by which such
+    samples fall short of independent ones in a long run."""
+    if dt is None or tau <= 0.0:
+        return 1.0
+    rho = float(np.exp(-max(dt, 0.0) / tau))
+    return min((1.0 + rho) / max(1.0 - rho, 1e-9), _MAX_CORRELATION_INFLATION)
+
+
+def fused_fix_covariance(fix: PoseFix, cfg: FusionConfig, last_fix_t: float | None) -> np.ndarray:
+    """(6, 6) covariance a fix's information enters fusion with: :func:`fix_covariance`
+    times :func:`correlation_inflation` over the time since the fix fused before it
+    (``last_fix_t``; None: none yet) and ``fix_correlation_s``.
+
+    Consecutive fixes see the same surfaces from nearly the same pose, so their errors are
+    alike (on TUM fr1/rpy the autocorrelation of fix errors is 0.88 a frame apart and 0.45
+    at 0.3 s): fused as independent, thirty fixes a second would average down an error they
+    share, and the estimate's covariance would shrink below its error. The gate, which asks
+    whether one fix fits, keeps :func:`fix_covariance`."""
+    dt = None if last_fix_t is None else fix.timestamp - last_fix_t
+    return fix_covariance(fix, cfg) * correlation_inflation(dt, cfg.fix_correlation_s)
 
 
 def known_start(t: float, T_world_camera: np.ndarray, cfg: InitConfig) -> PoseFix:

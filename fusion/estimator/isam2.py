@@ -41,10 +41,11 @@ from fusion.estimator.gating import (
     FixGate,
     FixInitializer,
     fix_covariance,
+    fused_fix_covariance,
     pose_residual,
     started_back,
 )
-from fusion.estimator.objects import ObjectObservation, gate_objects
+from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objects
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
 from semantic.types import Calibration
@@ -109,6 +110,8 @@ class Isam2Estimator:
         self._odometry: _Chain | None = None  # None: broken since the keyframe, unusable
         self.odometry_rejected = 0  # keyframes whose odometry disagreed with the motion model
         self._last_accepted = -np.inf
+        self._last_fix_t: float | None = None  # the last fix fused as a prior
+        self._object_seen: dict[int, float] = {}  # landmark: when last fused
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
@@ -350,16 +353,20 @@ class Isam2Estimator:
         return fix_covariance(fix, self.cfg)
 
     def _gated_objects(self, frame: FrameInput) -> list[ObjectObservation]:
-        """The frame's single objects that pass their gate around the prediction."""
+        """The frame's single objects that pass their gate around the prediction, widened
+        for what they share with their landmarks' last observations."""
         if frame.objects is None or not len(frame.objects) or not self.cfg.use_objects:
             return []
-        return gate_objects(
+        gated = gate_objects(
             frame.objects,
             self._predicted_state(frame.timestamp).pose().matrix(),
             self._predicted_body_covariance(frame.timestamp),
             self.T_body_camera,
             self.cfg.object_gate,
             self.cfg.object_floor,
+        )
+        return decorrelated(
+            gated, frame.timestamp, self._object_seen, self.cfg.object_correlation_s
         )
 
     # -- graph ----------------------------------------------------------------------------
@@ -404,6 +411,7 @@ class Isam2Estimator:
         )
         self.gate.reset()
         self._last_accepted = fix.timestamp
+        self._last_fix_t = fix.timestamp
         self._epoch += 1
         self._restart(kf)
         self._odometry = _NO_MOTION
@@ -494,7 +502,9 @@ class Isam2Estimator:
         self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
         if fix is not None:
             T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
-            cov_b = camera_to_body_covariance(self._fix_covariance(fix), self.T_body_camera)
+            cov = fused_fix_covariance(fix, self.cfg, self._last_fix_t)
+            self._last_fix_t = fix.timestamp
+            cov_b = camera_to_body_covariance(cov, self.T_body_camera)
             graph.add(
                 pose_prior_factor(
                     X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold

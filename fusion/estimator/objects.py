@@ -9,10 +9,11 @@ KnownLandmarkFactorPose3 has the same error and Jacobian).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fusion.estimator.gating import correlation_inflation
 from semantic.frontend.measurement import ObjectMatches
 from semantic.geometry import invert, skew
 
@@ -69,3 +70,19 @@ def gate_objects(
                 )
             )
     return accepted
+
+
+def decorrelated(
+    observations: list[ObjectObservation], t: float, last_seen: dict[int, float], tau: float
+) -> list[ObjectObservation]:
+    """The gated observations at time ``t`` with their covariances widened for what they share
+    with the same landmark's last fused observation (:func:`correlation_inflation`, time
+    ``tau``): the lifted centre of an object seen from nearly the same pose is off the same
+    way frame after frame. ``last_seen`` (landmark: time) is updated."""
+    out = []
+    for obs in observations:
+        seen = last_seen.get(obs.landmark)
+        factor = correlation_inflation(None if seen is None else t - seen, tau)
+        last_seen[obs.landmark] = t
+        out.append(replace(obs, covariance=obs.covariance * factor))
+    return out

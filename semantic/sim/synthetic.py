@@ -44,9 +44,12 @@ def synthetic_run(
     gap: tuple[float, float] | None = None,
     seed: int = 0,
     aggressive: bool = True,
+    fix_correlation: float = 0.0,
 ) -> SyntheticRun:
     """A flight of ``duration`` s (with its aggressive segment at 40 % unless ``aggressive``
-    is False), fixes every ``fix_every``-th 30 Hz frame with the given noise (rad, m)."""
+    is False), fixes every ``fix_every``-th 30 Hz frame with the given noise (rad, m). With
+    ``fix_correlation`` (s) > 0 their errors are a first-order Gauss-Markov process of that
+    correlation time (same marginal noise), as a real front-end's are from frame to frame."""
     rng = np.random.default_rng(seed)
     trajectory = {"kidnap_at": kidnap_at}
     if not aggressive:
@@ -69,6 +72,7 @@ def synthetic_run(
     cov = np.diag([sigma_rot**2] * 3 + [sigma_pos**2] * 3)
     inputs, outlier = [], np.zeros(len(t_frames), bool)
     prev = -np.inf
+    xi, t_fix = None, -np.inf
     for k, t in enumerate(t_frames):
         sel_i = (t_imu > prev) & (t_imu <= t)
         sel_r = (t_rng > prev) & (t_rng <= t)
@@ -76,14 +80,19 @@ def synthetic_run(
         fix = None
         in_gap = gap is not None and gap[0] <= t < gap[1]
         if k % fix_every == 0 and not in_gap:
-            xi = rng.multivariate_normal(np.zeros(6), cov)
+            fresh = rng.multivariate_normal(np.zeros(6), cov)
+            rho = np.exp(-(t - t_fix) / fix_correlation) if fix_correlation > 0 else 0.0
+            xi = fresh if xi is None else rho * xi + np.sqrt(1.0 - rho**2) * fresh
+            t_fix = t
+            error = xi
             if rng.random() < outlier_rate:
                 outlier[k] = True
                 axis = rng.normal(size=3)
-                xi[:3] = axis / np.linalg.norm(axis) * np.deg2rad(rng.uniform(10, 90))
+                error = np.empty(6)
+                error[:3] = axis / np.linalg.norm(axis) * np.deg2rad(rng.uniform(10, 90))
                 d = rng.normal(size=3)
-                xi[3:] = d / np.linalg.norm(d) * rng.uniform(0.5, 3.0)
-            T = gtsam.Pose3(truth[k]).retract(xi).matrix()
+                error[3:] = d / np.linalg.norm(d) * rng.uniform(0.5, 3.0)
+            T = gtsam.Pose3(truth[k]).retract(error).matrix()
             fix = PoseFix(t, T, cov, 5, 5, np.zeros((0, 2), int), T, None, None)
         inputs.append(
             FrameInput(
