@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, replace
 from functools import partial
 
+import cv2
 import gtsam
 import numpy as np
 from pydantic import Field, model_validator
@@ -26,6 +27,7 @@ from semantic.types import CameraIntrinsics, DepthNoise
 
 _MIN_PAIRS = 100  # fewer cannot pin six degrees of freedom against noise and outliers
 _EDGE = 0.05  # neighbour farther than this fraction of the depth: across an edge, no normal
+_NORMAL_AGREEMENT = 0.95  # cos 18 deg: a block whose normal strays more is on a corner
 
 
 class OdometryConfig(StrictModel):
@@ -202,8 +204,9 @@ class DepthOdometry:
 
 
 def _normals(vertices: np.ndarray) -> np.ndarray:
-    """(h, w, 3) unit normals facing the camera from central differences of a vertex map;
-    NaN at the border, next to missing vertices and across depth edges."""
+    """(h, w, 3) unit normals facing the camera from central differences of a vertex map,
+    averaged over each 3 x 3 neighbourhood; NaN at the border, next to missing vertices,
+    across depth edges and where a block's own normal strays from the average (corners)."""
     V = vertices.astype(np.float64)
     N = np.full_like(V, np.nan)
     dx = V[1:-1, 2:] - V[1:-1, :-2]
@@ -216,7 +219,18 @@ def _normals(vertices: np.ndarray) -> np.ndarray:
         n = n / length[..., None]
         facing = np.einsum("hwi,hwi->hw", n, V[1:-1, 1:-1])
     n[facing > 0] *= -1.0
-    n[edge | ~(length > 0)] = np.nan
+    bad = edge | ~(length > 0)
+    n[bad] = 0.0
+    # Averaged over 3 x 3 blocks of one surface: differences of noisy vertices tilt each
+    # normal at random, and along a bare floor that tilt reads as information. On the
+    # construction site's floor the raw normals left one direction free where these find
+    # two, and the accepted steps' NEES (odometry_scale applied) fell from 6.7 to 1.4.
+    summed = cv2.blur(n, (3, 3), borderType=cv2.BORDER_CONSTANT)
+    count = cv2.blur((~bad).astype(np.float64), (3, 3), borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = summed / np.linalg.norm(summed, axis=2, keepdims=True)
+    agree = np.einsum("hwi,hwi->hw", mean, n) >= _NORMAL_AGREEMENT
+    n = np.where((agree & (count >= 5.0 / 9.0) & ~bad)[..., None], mean, np.nan)
     N[1:-1, 1:-1] = n
     return N
 
