@@ -162,6 +162,8 @@ frontend:
   use_icp: true  # refine semantic poses by ICP against map clouds
   use_odometry: true  # frame-to-frame depth odometry, for tracking and fusion
   map_tracking: true  # a frame without a semantic fix is aligned to the map's clouds from the predicted pose (ICP); accepted, it is a fix that needs no object, with the directions the geometry leaves free inflated
+  map_tracking_max_sigma: 0.05  # map tracking runs only from a prediction whose position std (largest axis) is at most this: three of it must fall inside ICP's capture range, or ICP settles where it started and reports the geometry's confidence there (m)
+  map_tracking_max_sigma_deg: 3.0  # and whose rotation std (largest axis) is at most this (deg)
   two_object_poses: true  # with gravity from an IMU, two matched objects give a pose (roll and pitch from gravity, heading from the pair), refined by ICP like any other
   min_objects: 3  # frames with fewer lifted objects are skipped
   range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)

@@ -5,6 +5,7 @@ carries the last fix forward by odometry as the localizer's prior."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import gtsam
@@ -15,7 +16,8 @@ from scipy.spatial.transform import Rotation
 from fusion.estimator.config import FusionConfig
 from semantic.detect.replay import ReplayDetector
 from semantic.frontend.config import FrontendConfig
-from semantic.frontend.icp import vertex_map
+from semantic.frontend.icp import depth_to_cloud, vertex_map
+from semantic.frontend.localizer import SemanticLocalizer
 from semantic.frontend.measurement import NotLocalized, PoseFix
 from semantic.frontend.odometry import DepthOdometry, OdometryConfig, _project
 from semantic.frontend.step import FrontEnd
@@ -352,7 +354,7 @@ class FakeLocalizer:
         self.truth, self.fix_at = truth, fix_at
         self.priors: dict[int, np.ndarray | None] = {}
 
-    def localize(self, frame: Frame, detections, prior=None):
+    def localize(self, frame: Frame, detections, prior=None, prior_covariance=None):
         self.priors[frame.index] = None if prior is None else prior.copy()
         if frame.index not in self.fix_at:
             return NotLocalized(frame.timestamp, "fake: no fix", 0)
@@ -427,3 +429,34 @@ def test_frontend_prior_is_the_last_fix_moved_on_by_odometry(walk):
     process(frontend, later, given)
     assert fake.priors[6] is not None
     np.testing.assert_allclose(fake.priors[6], given)
+
+
+def test_map_tracking_runs_only_from_a_confident_prediction(office: Renderer):
+    """With no object in view, a confident prediction is tracked against the map's clouds
+    (a fix of source "map", pulled back to the true pose); one too uncertain for ICP's capture
+    range is not, and the frame says why, where ICP would have confirmed a drift."""
+    T = look_at(*CORNER)
+    depth = noisy_depth(office, T, 3)
+    cloud = depth_to_cloud(noisy_depth(office, T, 4), CAMERA, 5, 4.0)
+    smap = replace(
+        empty_map(),
+        keyframe_poses=T[None],
+        cloud_points=(cloud @ T[:3, :3].T + T[:3, 3]).astype(np.float32),
+        cloud_offsets=np.array([0, len(cloud)]),
+    )
+    calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
+    frame = Frame(0, 10.0, np.zeros((480, 640, 3), np.uint8), depth, 10.0)
+    prior = T @ motion([0.5, 0.0, -0.5], [0.03, -0.02, 0.02])
+    cfg = FrontendConfig()
+    confident = np.diag([np.deg2rad(0.5) ** 2] * 3 + [0.01**2] * 3)
+    fix = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, confident)
+    assert isinstance(fix, PoseFix) and fix.source == "map" and fix.full
+    assert pose_error(fix.T_world_camera, T)[0] < 0.01
+    unknown = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, None)
+    assert isinstance(unknown, PoseFix)  # no covariance known: the localizer's own chain
+    wide = np.diag([np.deg2rad(0.5) ** 2] * 3 + [0.3**2] * 3)
+    lost = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, wide)
+    assert not lost.localized and "map tracking: prediction std 0.30 m > 0.05 m" in lost.reason
+    turned = np.diag([np.deg2rad(10.0) ** 2] * 3 + [0.01**2] * 3)
+    lost = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, turned)
+    assert "prediction std 10.0 deg > 3.0 deg" in lost.reason

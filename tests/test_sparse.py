@@ -89,3 +89,33 @@ def test_sparse_world_flight_meets_the_targets(sparse: Sparse, estimator: str, t
     assert 0.5 <= c.mean_nees <= 6.0
     # The target is 95 %; the EKF, linearized once per update, reaches 93-95 % here.
     assert c.within_3sigma_fraction >= (0.95 if estimator == "isam2" else 0.9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator", ["isam2", "ekf"])
+def test_construction_site_live_covariance_covers_the_error(estimator: str, tmp_path: Path):
+    """The bare hall from a surveyed start, run live (map-ICP tracking from the prediction
+    while it is confident, the IMU and odometry after): the error grows, and the reported
+    covariance grows with it."""
+    mapping_cfg = load_config(None, [*HALF, "simulation.camera.fps=10"])
+    simulate(
+        "construction_site", tmp_path / "mapping", "mapping", 40.0, 1, mapping_cfg.simulation, False
+    )
+    flight_cfg = load_config(None, HALF).simulation
+    simulate("construction_site", tmp_path / "flight", "flight", 15.0, 2, flight_cfg, False)
+    map_sequence(tmp_path / "mapping", tmp_path / "map.npz", load_config(), progress=False)
+    cfg = load_config(
+        None,
+        [
+            "output.record=false",
+            f"fusion.estimator={estimator}",
+            "fusion.init.start_from_groundtruth=true",
+        ],
+    )
+    run = run_sequence(tmp_path / "flight", tmp_path / "map.npz", cfg, "fused", tmp_path, False)
+    truth = read_tum_trajectory(tmp_path / "flight" / "groundtruth.txt")
+    track = read_estimates(run.folder / "estimates.txt")
+    T_true, ok = truth.interpolate(track.t, 0.05)
+    c = position_consistency(track.poses[ok], track.covariance[ok], T_true[ok])
+    assert 0.5 <= c.mean_nees <= 6.0
+    assert c.within_3sigma_fraction >= 0.95

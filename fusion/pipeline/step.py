@@ -162,13 +162,13 @@ def track(
     """The live loop: each prepared frame through the front-end, with the estimate of the
     frame before as its prior, then through ``fusion``; observers see every step as it is
     made, and it is yielded without its images (``frame`` None) for the caller to keep."""
-    previous = None
+    previous = previous_covariance = None
     for index, item in enumerate(prepared):
-        output = frontend.process(item, previous)
+        output = frontend.process(item, previous, previous_covariance)
         sensors = sensor_input(item.frame, output)
         fed, estimate = fusion(index, sensors)
         if estimate is not None:
-            previous = estimate.T_world_camera
+            previous, previous_covariance = estimate.T_world_camera, estimate.covariance
         step = FrameStep(index, item.frame, output, sensors, fed, estimate)
         for observer in observers:
             observer.on_step(step)

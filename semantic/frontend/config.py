@@ -88,6 +88,16 @@ class FrontendConfig(StrictModel):
         "predicted pose (ICP); accepted, it is a fix that needs no object, with the "
         "directions the geometry leaves free inflated",
     )
+    map_tracking_max_sigma: float = Field(
+        0.05,
+        gt=0,
+        description="map tracking runs only from a prediction whose position std (largest "
+        "axis) is at most this: three of it must fall inside ICP's capture range, or ICP "
+        "settles where it started and reports the geometry's confidence there (m)",
+    )
+    map_tracking_max_sigma_deg: float = Field(
+        3.0, gt=0, description="and whose rotation std (largest axis) is at most this (deg)"
+    )
     two_object_poses: bool = Field(
         True,
         description="with gravity from an IMU, two matched objects give a pose (roll and "

@@ -178,15 +178,20 @@ class SemanticLocalizer:
         self._rng = np.random.default_rng(cfg.pose.seed)
 
     def localize(
-        self, frame: Frame, detections: list[Detection], prior: np.ndarray | None = None
+        self,
+        frame: Frame,
+        detections: list[Detection],
+        prior: np.ndarray | None = None,
+        prior_covariance: np.ndarray | None = None,
     ) -> FrameResult:
-        """Fix for ``frame``. ``prior`` (4, 4) is a predicted T_world_camera; without one,
-        a recent fix of this localizer serves, and global matching is the fallback."""
+        """Fix for ``frame``. ``prior`` (4, 4) is a predicted T_world_camera, with its (6, 6)
+        covariance [rotation, translation] if known; without one, a recent fix of this
+        localizer serves, and global matching is the fallback."""
         timer = StageTimer()
         graph = self.graphs.build(frame, detections, timer, describe=False)
         result = self._localize_graph(frame, graph, prior, timer)
         if not result.localized:
-            result = self._track_map(frame, result, prior, timer)
+            result = self._track_map(frame, result, prior, prior_covariance, timer)
         if result.localized:
             self._last_fix = result
         elif len(graph):
@@ -198,16 +203,22 @@ class SemanticLocalizer:
         frame: Frame,
         failed: NotLocalized,
         prior: np.ndarray | None,
+        prior_covariance: np.ndarray | None,
         timer: StageTimer,
     ) -> FrameResult:
         """Map-ICP tracking: the frame aligned to the map's clouds from the prior (given, or
         a recent fix); a fix without objects when ICP accepts it (partial where the geometry
         leaves directions free: a single wall holds only its normal), else ``failed`` with
-        ICP's reason added."""
+        ICP's reason added. A prior whose covariance is too wide for ICP's capture range is
+        not tracked from: ICP would stay where it started and report the geometry's
+        confidence there, a drifting estimate confirmed."""
         if prior is None:
             prior, _ = self._recent_prior(frame.timestamp)
         if prior is None or self._target is None or not self.cfg.map_tracking:
             return failed
+        too_wide = self._too_wide(prior_covariance)
+        if too_wide:
+            return replace(failed, reason=f"{failed.reason}; map tracking: {too_wide}")
         with timer("icp"):
             icp = refine(self._cloud(frame), self._target, prior, self._residual, self.cfg.icp)
         if not icp.accepted:
@@ -228,6 +239,19 @@ class SemanticLocalizer:
             source="map",
             free_directions=icp.weak_directions,
         )
+
+    def _too_wide(self, covariance: np.ndarray | None) -> str:
+        """Why a prior of this (6, 6) covariance is too uncertain to track from ("": it is
+        not, or its covariance is unknown)."""
+        if covariance is None or not np.all(np.isfinite(covariance)):
+            return ""
+        pos = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[3:, 3:]))))
+        rot = float(np.rad2deg(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:3, :3])))))
+        if pos > self.cfg.map_tracking_max_sigma:
+            return f"prediction std {pos:.2f} m > {self.cfg.map_tracking_max_sigma} m"
+        if rot > self.cfg.map_tracking_max_sigma_deg:
+            return f"prediction std {rot:.1f} deg > {self.cfg.map_tracking_max_sigma_deg} deg"
+        return ""
 
     def _recent_prior(self, t: float) -> tuple[np.ndarray | None, float]:
         """A recent fix of this localizer as the prior, and its age (s), when within the

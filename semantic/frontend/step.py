@@ -66,12 +66,17 @@ class FrontEnd:
         detections = self.detector.detect(frame.color, frame.timestamp)
         return Detected(frame, detections, time.perf_counter() - started)
 
-    def process(self, detected: Detected, previous: np.ndarray | None = None) -> FrontendOutput:
+    def process(
+        self,
+        detected: Detected,
+        previous: np.ndarray | None = None,
+        previous_covariance: np.ndarray | None = None,
+    ) -> FrontendOutput:
         """The frame's output. ``previous`` (4, 4): the previous frame's T_world_camera as
-        estimated (by a filter or smoother); without one the last fix carried forward frame
-        by frame serves. Moved on by this frame's odometry, it is the prior that gates the
-        matcher and seeds ICP; a chain the odometry broke is dropped. Frames must come in
-        time order."""
+        estimated (by a filter or smoother), with its (6, 6) covariance if known; without
+        one the last fix carried forward frame by frame serves. Moved on by this frame's
+        odometry, it is the prior that gates the matcher and seeds ICP; a chain the odometry
+        broke is dropped. Frames must come in time order."""
         frame, detections = detected.frame, detected.detections
         base = previous if previous is not None else self._tracked
         odometry = None
@@ -82,6 +87,8 @@ class FrontEnd:
             prior = base @ odometry.T_previous_current if moved and base is not None else None
             if prior is None and previous is not None:
                 prior = previous  # the estimate unmoved beats none for gating the matcher
-        result = self.localizer.localize(frame, detections, prior)
+        # The odometry's step adds little to the estimate's own uncertainty over one frame.
+        cov = previous_covariance if prior is not None and previous is not None else None
+        result = self.localizer.localize(frame, detections, prior, cov)
         self._tracked = result.T_world_camera if result.localized else prior
         return FrontendOutput(detections, result, odometry, detected.seconds)
