@@ -482,7 +482,7 @@ def bench_command(
     ] = None,
     section: Annotated[
         list[str] | None,
-        typer.Option(help="Only these: accuracy, construction_site, real, speed (repeatable)."),
+        typer.Option(help="Only these: accuracy, live, real, speed (repeatable)."),
     ] = None,
     shared_data: Annotated[
         Path | None,

@@ -16,6 +16,7 @@ from fusion.bench.accuracy import (
     summarise,
     window_errors,
 )
+from fusion.bench.live import run_scores
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
@@ -138,3 +139,29 @@ def test_sweep_plot_and_tables(tmp_path: Path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = report.sweep_table(sweep, "false fixes")
     assert table[2].startswith("| 0 | 1.00 [1.00-2.00] | 1.00 [1.00-2.00]")
+
+
+def test_live_run_scores_read_a_result_folder(tmp_path: Path):
+    """ATE, first-estimate delay, NEES, 3-sigma share and the sampled error and sigma, from a
+    flight's rgb.txt and ground truth and a run's estimates.txt."""
+    flight, run = tmp_path / "flight", tmp_path / "run"
+    flight.mkdir()
+    run.mkdir()
+    t = 100.0 + np.arange(60) / 30.0
+    (flight / "rgb.txt").write_text("".join(f"{ti:.6f} rgb/{k}.png\n" for k, ti in enumerate(t)))
+    (flight / "groundtruth.txt").write_text("".join(f"{ti:.6f} 0 0 1 0 0 0 1\n" for ti in t))
+    cov = np.diag([1e-4] * 3 + [0.1**2] * 3).ravel()  # 10 cm per axis
+    lines = [
+        f"{ti:.6f} fused {0.1 * (k % 2):.3f} 0 1 0 0 0 1 " + " ".join(f"{c:g}" for c in cov)
+        for k, ti in enumerate(t[15:])  # the first estimate half a second in
+    ]
+    (run / "estimates.txt").write_text("# t status pose cov\n" + "\n".join(lines) + "\n")
+    s = run_scores(flight, run)
+    assert s["init_s"] == pytest.approx(0.5)
+    assert s["with_estimate"] == 1.0
+    off = 22 / 45  # 10 cm, one sigma, on every other of the 45 estimates
+    assert s["ate_m"] == pytest.approx(0.1 * np.sqrt(off), rel=1e-3)
+    assert s["nees"] == pytest.approx(off, rel=1e-3)
+    assert s["within_3sigma"] == 1.0
+    assert [round(x[0], 3) for x in s["samples"]] == [0.5, 1.5]  # once a second
+    assert s["samples"][0][1] == "fused" and s["samples"][0][3] == pytest.approx(np.sqrt(0.03))

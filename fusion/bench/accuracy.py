@@ -298,30 +298,3 @@ def scenarios(work: Path, office: Path, fp: FrontendPass, duration: float, quick
         "kidnap": kidnap,
         "long_run": long_run(120.0 if quick else 600.0),
     }
-
-
-def site_with_known_start(work: Path, quick: bool) -> dict:
-    """The construction site from a surveyed take-off pad: no semantic support after it, so
-    every frame must say "IMU/range only" with a covariance that grows."""
-    data = world_map(work, "construction_site")
-    if data.map is None:
-        return {"map_error": data.map_error}
-    fp = frontend_pass(
-        flight(work, "construction_site", 2, 10.0 if quick else 30.0), data.map, load_config()
-    )
-    cfg = load_config(None, ["fusion.init.start_from_groundtruth=true"]).fusion
-    out: dict = {"localized_frames": sum(r.full for r in fp.results)}
-    gt, ok = fp.groundtruth_at_frames
-    for name in ("isam2", "ekf"):
-        run = replay(fp, cfg.model_copy(update={"estimator": name}))
-        whole = _scores(run.metrics.evaluation) | consistency_scores(run, fp)
-        rows = []
-        for k in range(0, len(run.estimates), 30):
-            e = run.estimates[k]
-            if e.T_world_camera is None or not ok[k]:
-                continue
-            sd = float(np.sqrt(np.trace(e.covariance[3:, 3:])))
-            err = float(np.linalg.norm(e.T_world_camera[:3, 3] - gt[k][:3, 3]))
-            rows.append((e.timestamp - fp.inputs[0].timestamp, e.status.value, err, sd))
-        out[name] = {"status": run.metrics.fused.status, "samples": rows, "whole": whole}
-    return out

@@ -230,10 +230,11 @@ def consistency_table(summary: dict) -> list[str]:
     return lines
 
 
-def sparse_goals_markdown(acc: dict) -> list[str]:
-    """The sparse world's targets (issue 12), met or not, from the median over seeds."""
-    f = acc["worlds"].get("sparse_lab", {}).get("summary", {}).get("isam2", {})
-    if not f:
+def sparse_goals_markdown(sparse: dict) -> list[str]:
+    """The sparse world's targets (issue 12), met or not, from the median over the live
+    flights' seeds."""
+    f = sparse.get("summary", {}).get("isam2", {})
+    if not all(k in f for k in ("init_s", "ate_m", "ate_deg", "nees", "within_3sigma")):
         return []
     med = {k: f[k]["median"] for k in ("init_s", "ate_m", "ate_deg", "nees", "within_3sigma")}
     checks = [
@@ -263,36 +264,71 @@ def sparse_goals_markdown(acc: dict) -> list[str]:
             med["within_3sigma"] >= WITHIN_3SIGMA_MIN,
         ),
     ]
-    md = ["| sparse lab, iSAM2 | measured | |", "|---|---|---|"]
+    md = ["| sparse lab, iSAM2, live | measured | |", "|---|---|---|"]
     md += [f"| {goal} | {value} | {'met' if ok else 'not met'} |" for goal, value, ok in checks]
     return md + [""]
 
 
+def live_markdown(live: dict) -> list[str]:
+    """The live runs: the sparse lab's flights per estimator, then the construction site."""
+    md = [
+        "## Live runs",
+        "",
+        "Flights run as `semfuse run` runs them: each frame's front-end seeded by the estimate "
+        "of the frame before, which map-ICP tracking and single-object association need (the "
+        "replayed passes above are made without it).",
+        "",
+    ]
+    sparse = live["sparse_lab"]
+    if "map_error" in sparse:
+        md += [f"Sparse lab not mapped: {sparse['map_error']}", ""]
+    else:
+        md += [
+            f"### sparse_lab, {sparse['flight_s']:g} s flights, seeds "
+            f"{', '.join(map(str, sparse['seeds']))}",
+            "",
+            "| estimator | ATE (cm) | ATE (deg) | first estimate after (s) | mean position NEES "
+            "(3 ideal) | within 3 sigma |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name in ("isam2", "ekf"):
+            f = sparse["summary"].get(name, {})
+            if "ate_m" not in f:
+                continue
+            md.append(
+                f"| {ESTIMATOR_LABELS[name]} | {_cell(f, 'ate_m', 100)} | {_cell(f, 'ate_deg')} "
+                f"| {_cell(f, 'init_s')} | {_cell(f, 'nees')} | "
+                f"{_cell(f, 'within_3sigma', 100, 0)} % |"
+            )
+        md.append("")
+    return md + site_markdown(live["construction_site"])
+
+
 def site_markdown(site: dict) -> list[str]:
-    md = ["## Construction site from a known start", ""]
+    md = ["### Construction site from a known start", ""]
     if "map_error" in site:
         return md + [f"Not mapped: {site['map_error']}", ""]
     md += [
-        f"Started at the ground truth's first pose (a surveyed pad); {site['localized_frames']} "
-        "frames localized by the front-end. Position error against the 1-sigma position "
-        "uncertainty (norm of the three sigmas):",
+        "Started at the ground truth's first pose (a surveyed pad); frames localized by the "
+        f"front-end: iSAM2 run {site['isam2']['localized']}, EKF run {site['ekf']['localized']}. "
+        "Position error against the 1-sigma position uncertainty (norm of the three sigmas):",
         "",
         "| t (s) | " + " | ".join(f"{e} status, error, sigma (m)" for e in ("isam2", "ekf")) + " |",
         "|---|---|---|",
     ]
-    for a, b in zip(site["isam2"]["samples"], site["ekf"]["samples"], strict=False):
+    for a, b in zip(site["isam2"].get("samples", []), site["ekf"].get("samples", []), strict=False):
         md.append(
             f"| {a[0]:.1f} | {a[1]}, {a[2]:.2f}, {a[3]:.2f} | {b[1]}, {b[2]:.2f}, {b[3]:.2f} |"
         )
     md += ["", "Over the whole run:", "", "| estimator | ATE (m) | mean NEES | within 3 sigma |"]
     md.append("|---|---|---|---|")
     for name in ("isam2", "ekf"):
-        w = site[name].get("whole", {})
+        w = site[name]
         if w.get("ate_m") is None:
             continue
         md.append(
-            f"| {ESTIMATOR_LABELS[name]} | {w['ate_m']:.2f} | {w.get('nees', float('nan')):.2f} | "
-            f"{100 * w.get('within_3sigma', float('nan')):.0f} % |"
+            f"| {ESTIMATOR_LABELS[name]} | {w['ate_m']:.2f} | {w['nees']:.2f} | "
+            f"{100 * w['within_3sigma']:.0f} % |"
         )
     return md + [""]
 

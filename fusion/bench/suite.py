@@ -21,11 +21,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fusion.bench import report
-from fusion.bench.accuracy import accuracy_section, site_with_known_start
+from fusion.bench.accuracy import accuracy_section
 from fusion.bench.data import flight, world_map
+from fusion.bench.live import live_section
 from fusion.bench.real import real_section
 
-SECTIONS = ("accuracy", "construction_site", "real", "speed")
+SECTIONS = ("accuracy", "live", "real", "speed")
 
 
 def default_shared_data(cwd: Path | None = None) -> Path:
@@ -69,10 +70,12 @@ def markdown(results: dict) -> str:
     ]
     if "accuracy" in results:
         md += report.goals_markdown(results["accuracy"])
-        md += report.sparse_goals_markdown(results["accuracy"])
+    if "live" in results:
+        md += report.sparse_goals_markdown(results["live"]["sparse_lab"])
+    if "accuracy" in results:
         md += report.accuracy_markdown(results["accuracy"])
-    if "construction_site" in results:
-        md += report.site_markdown(results["construction_site"])
+    if "live" in results:
+        md += report.live_markdown(results["live"])
     if "real" in results:
         md += report.real_markdown(results["real"])
     if "speed" in results:
@@ -112,8 +115,8 @@ def run_bench(
                         results["accuracy"]["false_fix_sweep"], out_dir / "false_fix_sweep.png"
                     )
                 )
-            elif section == "construction_site":
-                results["construction_site"] = site_with_known_start(work, quick)
+            elif section == "live":
+                results["live"] = live_section(work, quick)
             elif section == "real":
                 results["real"] = real_section(shared_data, work, quick)
             elif section == "speed":

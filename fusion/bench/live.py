@@ -1,0 +1,111 @@
+"""Flights run as ``semfuse run`` runs them: each frame's front-end seeded by the estimate of
+the frame before. Map-ICP tracking and single-object association need that prediction, which
+a front-end pass replayed into several estimators (:mod:`fusion.bench.accuracy`) is made
+without, so the sparse lab's targets and the construction site are measured here, live.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fusion.bench.accuracy import summarise
+from fusion.bench.data import flight, world_map
+from fusion.config import load_config
+from fusion.consistency import position_consistency, world_position_covariance
+from fusion.evaluation import pose_errors
+from fusion.pipeline.localize import run_sequence
+from fusion.pipeline.results import read_estimates
+from semantic.io import read_tum_trajectory
+
+LIVE_ESTIMATORS = ("isam2", "ekf")
+SAMPLE_EVERY_S = 1.0  # the construction site's error and sigma, sampled this often
+_GT_GAP = 0.05  # s: ground truth interpolated to an estimate only this close to a sample
+
+
+def run_scores(flight_folder: Path, results: Path) -> dict:
+    """A live run's figures against the flight's ground truth, from its estimates.txt: ATE
+    (RMSE of position and rotation), the first estimate's delay after the first frame, mean
+    position NEES and the share of frames inside 3 sigma, and the error and 1-sigma (norm of
+    the three position sigmas) once every ``SAMPLE_EVERY_S``."""
+    track = read_estimates(results / "estimates.txt")
+    frames = np.loadtxt(flight_folder / "rgb.txt", usecols=0, comments="#", ndmin=1)
+    truth = read_tum_trajectory(flight_folder / "groundtruth.txt")
+    T_true, ok = truth.interpolate(track.t, _GT_GAP)
+    out: dict = {"init_s": None, "with_estimate": 0.0, "ate_m": None, "ate_deg": None}
+    if not len(track.t):
+        return out
+    out["init_s"] = float(track.t[0] - frames[0])
+    out["with_estimate"] = len(track.t) / max(int(np.sum(frames >= track.t[0])), 1)
+    if not ok.any():
+        return out
+    poses, cov, T_true, t = track.poses[ok], track.covariance[ok], T_true[ok], track.t[ok]
+    pos, rot = pose_errors(poses, T_true)
+    c = position_consistency(poses, cov, T_true)
+    sigma = np.sqrt(np.trace(world_position_covariance(poses, cov), axis1=1, axis2=2))
+    status = track.status[ok]
+    samples, next_t = [], t[0]
+    for k in range(len(t)):
+        if t[k] >= next_t - 1e-6:
+            samples.append(
+                (float(t[k] - frames[0]), str(status[k]), float(pos[k]), float(sigma[k]))
+            )
+            next_t += SAMPLE_EVERY_S
+    return out | {
+        "ate_m": float(np.sqrt(np.mean(pos**2))),
+        "ate_deg": float(np.sqrt(np.mean(rot**2))),
+        "nees": c.mean_nees,
+        "within_3sigma": c.within_3sigma_fraction,
+        "samples": samples,
+    }
+
+
+def live_run(flight_folder: Path, map_path: Path, estimator: str, results: Path, *overrides: str):
+    """``semfuse run`` of one flight with one estimator (no recording), and its scores."""
+    cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}", *overrides])
+    summary = run_sequence(flight_folder, map_path, cfg, "fused", results, progress=False)
+    return run_scores(flight_folder, summary.folder) | {"localized": summary.localized}
+
+
+def live_section(work: Path, quick: bool) -> dict:
+    return {"sparse_lab": sparse_live(work, quick), "construction_site": site_live(work, quick)}
+
+
+def sparse_live(work: Path, quick: bool) -> dict:
+    """The sparse lab's seeded flights, live, per estimator: per seed and median over seeds."""
+    seeds = (2,) if quick else (2, 3, 4)
+    duration = 10.0 if quick else 30.0
+    data = world_map(work, "sparse_lab")
+    if data.map is None:
+        return {"map_error": data.map_error}
+    runs = []
+    for seed in seeds:
+        folder = flight(work, "sparse_lab", seed, duration)
+        runs.append(
+            {
+                name: live_run(folder, data.map, name, work / "live_results")
+                for name in LIVE_ESTIMATORS
+            }
+        )
+    per_seed = [{n: {k: v for k, v in r[n].items() if k != "samples"} for n in r} for r in runs]
+    return {
+        "seeds": list(seeds),
+        "flight_s": duration,
+        "per_seed": per_seed,
+        "summary": summarise(per_seed),
+    }
+
+
+def site_live(work: Path, quick: bool) -> dict:
+    """The construction site from a surveyed take-off pad (the ground truth's first pose),
+    live: no object in view for most of the flight, map-ICP tracking and the IMU after it."""
+    data = world_map(work, "construction_site")
+    if data.map is None:
+        return {"map_error": data.map_error}
+    folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
+    start = "fusion.init.start_from_groundtruth=true"
+    return {
+        name: live_run(folder, data.map, name, work / "live_results", start)
+        for name in LIVE_ESTIMATORS
+    }
