@@ -208,7 +208,7 @@ fusion:
   object_floor: 0.08  # std added to each object's position: a lifted centre is on the surface the camera sees, the landmark averages several views (m)
   fix_floor_pos: 0.015  # std added to fix positions: the map's own error, which successive fixes share and no number of them averages away (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)
-  fix_correlation_s: 0.1  # correlation time of fix errors: a fix this soon after the one before adds less than an independent one; with prior_scale's widening, 0.1 s brings fr1/rpy's position NEES from 5.7 to 2.1 and the office's 3-sigma share from 90 to 97 %; 0 fuses every fix as independent (s)
+  fix_correlation_s: 0.05  # correlation time of fix errors: a fix this soon after the one before adds less than an independent one; with prior_scale's widening, 0.05 s brings fr1/rpy's position NEES from 5.7 to 2.5 (99 % within 3 sigma, from 89 %) and the office's 3-sigma share from 90 to 95 %; 0 fuses every fix as independent (s)
   robust_loss: cauchy  # robust loss of semantic priors
   robust_threshold: 2.5  # robust loss scale (std devs)
   gate:

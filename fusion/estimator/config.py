@@ -196,12 +196,12 @@ class FusionConfig(StrictModel):
     )
     fix_floor_rot_deg: float = Field(0.0, ge=0, description="std added to fix rotations (deg)")
     fix_correlation_s: float = Field(
-        0.1,
+        0.05,
         ge=0,
         description="correlation time of fix errors: a fix this soon after the one before adds "
-        "less than an independent one; with prior_scale's widening, 0.1 s brings fr1/rpy's "
-        "position NEES from 5.7 to 2.1 and the office's 3-sigma share from 90 to 97 %; 0 fuses "
-        "every fix as independent (s)",
+        "less than an independent one; with prior_scale's widening, 0.05 s brings fr1/rpy's "
+        "position NEES from 5.7 to 2.5 (99 % within 3 sigma, from 89 %) and the office's "
+        "3-sigma share from 90 to 95 %; 0 fuses every fix as independent (s)",
     )
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"
