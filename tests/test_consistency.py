@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from fusion.consistency import position_consistency
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
-from fusion.estimator.gating import correlation_inflation
+from fusion.estimator.gating import correlation_inflation, fix_covariance, known_start
 from fusion.estimator.isam2 import Isam2Estimator
 from fusion.estimator.objects import ObjectObservation, decorrelated
 from semantic.geometry import make_pose
@@ -98,3 +100,16 @@ def test_object_observations_are_widened_per_landmark():
     again = decorrelated(obs[:1], 10.1, seen, 0.4)
     assert again[0].covariance[0, 0] == pytest.approx(0.01 * correlation_inflation(0.1, 0.4))
     assert seen == {3: 10.1, 5: 10.0}  # landmark 5 unseen since: untouched
+
+
+def test_a_known_start_enters_with_its_configured_sigmas():
+    """A surveyed start is not a front-end fix: prior_scale and the fix floors, which widen
+    ICP's optimistic covariances, leave it as configured."""
+    cfg = FusionConfig.model_validate({"prior_scale": 3.0, "fix_floor_pos": 0.05})
+    start = known_start(5.0, np.eye(4), cfg.init)
+    assert start.source == "start"
+    sigmas = np.sqrt(np.diag(fix_covariance(start, cfg)))
+    assert sigmas[3:] == pytest.approx([cfg.init.start_sigma_pos] * 3)
+    assert np.rad2deg(sigmas[:3]) == pytest.approx([cfg.init.start_sigma_rot_deg] * 3)
+    fix = replace(start, source="objects")  # the same covariance from the front-end: widened
+    assert np.sqrt(fix_covariance(fix, cfg)[3, 3]) > 3.0 * cfg.init.start_sigma_pos

@@ -172,7 +172,10 @@ def started_back(first: FrameInput, now: FrameInput) -> str:
 def fix_covariance(fix: PoseFix, cfg: FusionConfig) -> np.ndarray:
     """(6, 6) camera-frame covariance a fix enters fusion with, the same in both estimators:
     the front-end's scaled by ``prior_scale`` (ICP's treats neighbouring pixels' errors as
-    independent), plus optional floors for errors it does not model at all."""
+    independent), plus optional floors for errors it does not model at all; a known start's
+    (source "start") as configured, since no front-end made it."""
+    if fix.source == "start":
+        return fix.covariance
     floor = np.array([np.deg2rad(cfg.fix_floor_rot_deg)] * 3 + [cfg.fix_floor_pos] * 3)
     return cfg.prior_scale**2 * fix.covariance + np.diag(floor**2)
 
@@ -207,4 +210,6 @@ def known_start(t: float, T_world_camera: np.ndarray, cfg: InitConfig) -> PoseFi
     """A start pose given from outside the front-end, as a fix with the configured sigmas."""
     sigmas = np.array([np.deg2rad(cfg.start_sigma_rot_deg)] * 3 + [cfg.start_sigma_pos] * 3)
     T = np.asarray(T_world_camera, dtype=float)
-    return PoseFix(t, T, np.diag(sigmas**2), 0, 0, np.zeros((0, 2), int), T, None, None)
+    return PoseFix(
+        t, T, np.diag(sigmas**2), 0, 0, np.zeros((0, 2), int), T, None, None, source="start"
+    )

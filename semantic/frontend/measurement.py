@@ -46,7 +46,7 @@ class PoseFix:
     icp_fitness: float | None
     icp_rmse: float | None
     timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds
-    source: str = "objects"  # "objects" or "map" (map-ICP tracking)
+    source: str = "objects"  # "objects", "map" (map-ICP tracking) or "start" (a known start)
     # Directions ICP's geometry left at its seed, the prediction, with their covariance
     # inflated: a partial fix an estimator can use, not a localization of its own.
     free_directions: int = 0
