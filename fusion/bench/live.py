@@ -61,7 +61,9 @@ def run_scores(flight_folder: Path, results: Path) -> dict:
     }
 
 
-def live_run(flight_folder: Path, map_path: Path, estimator: str, results: Path, *overrides: str):
+def live_run(
+    flight_folder: Path, map_path: Path, estimator: str, results: Path, *overrides: str
+) -> dict:
     """``semfuse run`` of one flight with one estimator (no recording), and its scores."""
     cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}", *overrides])
     summary = run_sequence(flight_folder, map_path, cfg, "fused", results, progress=False)
@@ -69,6 +71,7 @@ def live_run(flight_folder: Path, map_path: Path, estimator: str, results: Path,
 
 
 def live_section(work: Path, quick: bool) -> dict:
+    """The sparse lab's flights and the construction site, live."""
     return {"sparse_lab": sparse_live(work, quick), "construction_site": site_live(work, quick)}
 
 
@@ -99,7 +102,8 @@ def sparse_live(work: Path, quick: bool) -> dict:
 
 def site_live(work: Path, quick: bool) -> dict:
     """The construction site from a surveyed take-off pad (the ground truth's first pose),
-    live: no object in view for most of the flight, map-ICP tracking and the IMU after it."""
+    live: no object in view for most of the flight; map-ICP tracking where the map's clouds
+    cover the view and the prediction is confident, the IMU and odometry elsewhere."""
     data = world_map(work, "construction_site")
     if data.map is None:
         return {"map_error": data.map_error}
