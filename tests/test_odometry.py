@@ -19,7 +19,7 @@ from semantic.frontend.config import FrontendConfig
 from semantic.frontend.icp import depth_to_cloud, vertex_map
 from semantic.frontend.localizer import SemanticLocalizer
 from semantic.frontend.measurement import NotLocalized, PoseFix
-from semantic.frontend.odometry import DepthOdometry, OdometryConfig, _project
+from semantic.frontend.odometry import DepthOdometry, OdometryConfig, _normals, _project
 from semantic.frontend.step import FrontEnd
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.io import open_sequence
@@ -460,3 +460,28 @@ def test_map_tracking_runs_only_from_a_confident_prediction(office: Renderer):
     turned = np.diag([np.deg2rad(10.0) ** 2] * 3 + [0.01**2] * 3)
     lost = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, turned)
     assert "prediction std 10.0 deg > 3.0 deg" in lost.reason
+
+
+def test_normals_average_out_vertex_noise():
+    """A tilted plane of noisy block vertices: the averaged normals scatter far less than
+    central differences alone, whose scatter reads as information along a bare floor."""
+    rng = np.random.default_rng(0)
+    v, u = np.mgrid[0:60, 0:80].astype(np.float64)
+    x, y = (u - 40) * 0.02, (v - 30) * 0.02  # rays at z = 1
+    z = 2.0 / (1.0 - 0.3 * x)  # the plane z = 2 + 0.3 X through those rays
+    V = np.stack([x * z, y * z, z], axis=2)
+    V += rng.normal(0.0, 0.003, V.shape) * np.array([0.0, 0.0, 1.0])
+    truth = np.array([0.3, 0.0, -1.0]) / np.hypot(0.3, 1.0)  # facing the camera
+    smoothed = _normals(V.astype(np.float32))
+    dx, dy = V[1:-1, 2:] - V[1:-1, :-2], V[2:, 1:-1] - V[:-2, 1:-1]
+    raw = np.cross(dx, dy)
+    raw /= np.linalg.norm(raw, axis=2, keepdims=True)
+
+    def median_deg(n: np.ndarray) -> float:
+        n = n.reshape(-1, 3)
+        n = n[np.isfinite(n[:, 0])]
+        return float(np.degrees(np.median(np.arccos(np.clip(np.abs(n @ truth), 0, 1)))))
+
+    assert np.mean(np.isfinite(smoothed[1:-1, 1:-1, 0])) > 0.9
+    assert median_deg(smoothed) < 0.5 * median_deg(raw)
+    assert np.all(np.einsum("hwi,i->hw", np.nan_to_num(smoothed), truth) >= 0)  # facing
