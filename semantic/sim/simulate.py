@@ -218,14 +218,20 @@ def simulate(
                 unit="frame",
                 disable=bar_disabled(progress),
             )
-            for (index, T), (images, detections) in zip(jobs, bar, strict=True):
-                t = t_frames[index]
-                j_imu = np.searchsorted(t_imu, t, side="right")
-                writer.add_imu(stamp(t_imu[i_imu:j_imu]), gyro[i_imu:j_imu], accel[i_imu:j_imu])
-                j_range = np.searchsorted(t_range, t, side="right")
-                writer.add_ranges(stamp(t_range[i_range:j_range]), ranges[i_range:j_range])
-                i_imu, i_range = j_imu, j_range
-                writer.add_encoded(float(stamp(np.array(t))), images, detections, T)
+            try:
+                for (index, T), (images, detections) in zip(jobs, bar, strict=True):
+                    t = t_frames[index]
+                    j_imu = np.searchsorted(t_imu, t, side="right")
+                    writer.add_imu(stamp(t_imu[i_imu:j_imu]), gyro[i_imu:j_imu], accel[i_imu:j_imu])
+                    j_range = np.searchsorted(t_range, t, side="right")
+                    writer.add_ranges(stamp(t_range[i_range:j_range]), ranges[i_range:j_range])
+                    i_imu, i_range = j_imu, j_range
+                    writer.add_encoded(float(stamp(np.array(t))), images, detections, T)
+            except BaseException:
+                # Every frame was queued at once: an interrupt or error must not wait for
+                # the ones behind it (on a loaded machine Ctrl-C took over a minute).
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
     return SimulationSummary(
         folder, n_frames, duration, time.perf_counter() - started, len(t_imu), len(t_range)
     )
