@@ -132,7 +132,7 @@ frontend:
     gravity_sigma_deg: 2.0  # std of the IMU's down direction for two-object poses (deg)
     min_horizontal_separation: 0.3  # two objects closer than this in the horizontal plane give no heading: a vertical pair is rejected (m)
   icp:
-    pixel_stride: 5  # depth pixels averaged into one point per n x n block (px)
+    pixel_stride: 8  # depth pixels averaged into one point per n x n block, the odometry's so that one vertex map serves both (px)
     max_depth: 4.0  # farther depth is ignored (m)
     voxel_size: 0.05  # source and target voxel size (m)
     max_source_points: 1000  # source points kept after voxelisation, evenly spread (-)
@@ -176,6 +176,7 @@ mapping:
   min_observations: 8  # landmarks seen less often are dropped
   min_score: 0.3  # detections below are not mapped
   max_descriptors: 300  # descriptors kept per landmark
+  cloud_stride: 5  # depth pixels averaged into one point per n x n block of the keyframe clouds (px)
   novelty: 0.5  # a view's descriptors are added if similarity is below
   position_floor: 0.03  # std added to every landmark position (m)
   merge_distance: 0.35  # same-class landmarks closer than this are merged (m)

@@ -21,6 +21,7 @@ from semantic.frontend.icp import (
     fit_residual_model,
     make_target,
     refine,
+    vertex_map,
     voxel_downsample,
 )
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
@@ -296,3 +297,16 @@ def test_residual_model_is_fitted_to_what_true_poses_leave(office: Renderer):
     at = np.array([1.5, 2.5, 3.5])  # m, the ranges the views see
     assert np.all(off.sigma(at) > 1.5 * clean.sigma(at))
     assert fit_residual_model(target, [], SIM_NOISE, cfg) == ResidualModel(SIM_NOISE)
+
+
+def test_a_frames_vertex_map_is_made_once_for_its_odometry_and_its_icp_source():
+    """The same depth image at the same settings gives back the vertex map already made
+    (read-only, so no caller can spoil it for the next); another image or stride is new."""
+    depth = np.full((480, 640), 2.0, np.float32)
+    first = vertex_map(depth, CAMERA, 8, 4.0)
+    assert vertex_map(depth, CAMERA, 8, 4.0) is first and not first.flags.writeable
+    assert vertex_map(depth, CAMERA, 4, 4.0).shape == (120, 160, 3)
+    again = depth.copy()
+    assert vertex_map(again, CAMERA, 8, 4.0) is not first
+    np.testing.assert_array_equal(vertex_map(again, CAMERA, 8, 4.0), first)
+    assert len(depth_to_cloud(again, CAMERA, 8, 4.0)) == 80 * 60

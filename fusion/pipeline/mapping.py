@@ -77,11 +77,11 @@ def build_map(
         )
         keyframe = builder.wants_keyframe(T)
         if keyframe or used % check_every == 0:
+            # Keyframe clouds finer than a frame's ICP source: built once, their surfaces set
+            # ICP's accuracy. The views that measure the residual are sources like any other.
+            stride = cfg.mapping.cloud_stride if keyframe else front.icp.pixel_stride
             cloud = depth_to_cloud(
-                frame.depth,
-                sequence.calibration.camera,
-                front.icp.pixel_stride,
-                front.icp.max_depth,
+                frame.depth, sequence.calibration.camera, stride, front.icp.max_depth
             )
             if keyframe:
                 world = cloud @ T[:3, :3].T + T[:3, 3]

@@ -17,6 +17,7 @@ the right perturbation ``T_world_camera @ Exp(xi)``.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import lru_cache, partial
 
@@ -38,11 +39,16 @@ _BLOCK_STD_RELATIVE, _BLOCK_STD_BASE = 0.02, 0.01  # depth spread of a block on 
 _NORMAL_AGREEMENT = 0.9  # cos 25 deg: neighbours on another face stay out of a plane fit
 _MAD_TO_STD = 1.4826  # median absolute deviation of a unit Gaussian, inverted
 _FIT_BINS, _FIT_MIN_PAIRS = 8, 50  # residual model fit: range bins, pairs per bin at least
+_last_vertex_map = threading.local()  # (depth image, settings, vertex map) per thread
 
 
 class IcpConfig(StrictModel):
     pixel_stride: int = Field(
-        5, ge=1, le=16, description="depth pixels averaged into one point per n x n block (px)"
+        8,
+        ge=1,
+        le=16,
+        description="depth pixels averaged into one point per n x n block, the odometry's so "
+        "that one vertex map serves both (px)",
     )
     max_depth: float = Field(4.0, gt=0, description="farther depth is ignored (m)")
     voxel_size: float = Field(0.05, gt=0, description="source and target voxel size (m)")
@@ -192,7 +198,23 @@ def vertex_map(
     in (0, max_depth]); NaN where fewer than half are valid or where their depths spread like
     two surfaces (std above 2 % of the depth + 1 cm). Averaging, unlike skipping pixels, cuts
     white depth noise by up to ``stride``.
+
+    Read-only: the last one made on this thread is returned again for the same depth image
+    and settings (the odometry and the ICP source of a frame share one).
     """
+    key = (stride, float(max_depth), camera)
+    last = getattr(_last_vertex_map, "value", None)
+    if last is not None and last[0] is depth and last[1] == key:
+        return last[2]
+    out = _vertex_map(depth, camera, stride, max_depth)
+    out.flags.writeable = False
+    _last_vertex_map.value = (depth, key, out)
+    return out
+
+
+def _vertex_map(
+    depth: np.ndarray, camera: CameraIntrinsics, stride: int, max_depth: float
+) -> np.ndarray:
     rx, ry = _pixel_rays(camera)
     z = np.asarray(depth, dtype=np.float32)
     valid = (z > 0) & (z <= max_depth)  # NaN and inf fail too

@@ -26,6 +26,13 @@ class MappingConfig(StrictModel):
     min_observations: int = Field(8, ge=1, description="landmarks seen less often are dropped")
     min_score: float = Field(0.3, ge=0, le=1, description="detections below are not mapped")
     max_descriptors: int = Field(300, ge=1, description="descriptors kept per landmark")
+    cloud_stride: int = Field(
+        5,
+        ge=1,
+        le=16,
+        description="depth pixels averaged into one point per n x n block of the keyframe "
+        "clouds (px)",
+    )
     novelty: float = Field(
         0.5, ge=0, le=1, description="a view's descriptors are added if similarity is below"
     )
