@@ -705,8 +705,14 @@ def test_ctrl_c_is_one_line_in_a_real_process(tmp_path: Path) -> None:
 
     out = tmp_path / "sim"
     cli = [sys.executable, "-m", "fusion.cli", "simulate", "office", "-o", str(out)]
+    # A test run started in the background inherits SIGINT ignored, and Python then leaves it
+    # so: the child gets the default disposition back, as in a terminal.
     proc = subprocess.Popen(
-        [*cli, "--duration", "60"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
+        [*cli, "--duration", "60"],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 120
     while not (out / "rgb").is_dir() or len(list((out / "rgb").iterdir())) < 3:
