@@ -205,7 +205,7 @@ fusion:
   odometry_gate: 22.46  # accept a keyframe's odometry below this squared Mahalanobis distance to the motion predicted without it (6 dof, 0.999) (-)
   use_objects: true  # a frame without an accepted fix contributes its objects associated with map landmarks one by one (off: full-pose fixes only)
   object_gate: 11.34  # chi-square gate of one object (3 dof; 11.34: 99 %)
-  object_correlation_s: 0.4  # correlation time of one landmark's observation errors, as fix_correlation_s for fixes: a lifted centre is off by the face in view, which turns away slowly; 0.4 s brings the sparse lab's NEES from 6.6 to 1.7 (s)
+  object_correlation_s: 0.4  # correlation time of one landmark's observation errors, as fix_correlation_s for fixes: a lifted centre is off by the face in view, which turns away slowly; 0.4 s brings the sparse lab's NEES from 6.6 to 1.6 (seed 2, live) (s)
   object_floor: 0.08  # std added to each object's position: a lifted centre is on the surface the camera sees, the landmark averages several views (m)
   fix_floor_pos: 0.015  # std added to fix positions: the map's own error, which successive fixes share and no number of them averages away (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)

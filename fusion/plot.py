@@ -27,6 +27,7 @@ from matplotlib.patches import Patch
 from matplotlib.textpath import TextToPath
 from scipy.stats import chi2
 
+from fusion.consistency import world_position_covariance
 from fusion.evaluation import MAX_DT, associate_trajectories, pose_errors
 from fusion.pipeline.results import RunResult, read_result
 from fusion.recording import class_colour
@@ -336,12 +337,10 @@ def position_consistency(
     if run.covariance is None:
         raise ValueError(f"{run.name}: no covariance to check the error against")
     idx, T_gt = _associated(run.trajectory, groundtruth)
-    cov = run.covariance[idx][:, 3:, 3:]
-    keep = np.isfinite(cov).all(axis=(1, 2))
-    idx, T_gt, cov = idx[keep], T_gt[keep], cov[keep]
+    keep = np.isfinite(run.covariance[idx][:, 3:, 3:]).all(axis=(1, 2))
+    idx, T_gt = idx[keep], T_gt[keep]
     T = run.trajectory.poses[idx]
-    R = T[:, :3, :3]
-    world = R @ cov @ np.swapaxes(R, 1, 2)
+    world = world_position_covariance(T, run.covariance[idx])
     err = T[:, :3, 3] - T_gt[:, :3, 3]
     sigma = np.sqrt(np.diagonal(world, axis1=1, axis2=2))
     nees = np.einsum("ki,ki->k", err, np.linalg.solve(world, err[:, :, None])[:, :, 0])

@@ -18,6 +18,7 @@ from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import run_sequence
 from fusion.pipeline.results import read_estimates
 from semantic.io import read_tum_trajectory
+from semantic.io.textfile import read_table
 
 LIVE_ESTIMATORS = ("isam2", "ekf")
 SAMPLE_EVERY_S = 1.0  # the construction site's error and sigma, sampled this often
@@ -30,7 +31,7 @@ def run_scores(flight_folder: Path, results: Path) -> dict:
     position NEES and the share of frames inside 3 sigma, and the error and 1-sigma (norm of
     the three position sigmas) once every ``SAMPLE_EVERY_S``."""
     track = read_estimates(results / "estimates.txt")
-    frames = np.loadtxt(flight_folder / "rgb.txt", usecols=0, comments="#", ndmin=1)
+    frames = read_table(flight_folder / "rgb.txt", 2).floats(slice(0, 1))[:, 0]
     truth = read_tum_trajectory(flight_folder / "groundtruth.txt")
     T_true, ok = truth.interpolate(track.t, _GT_GAP)
     out: dict = {"init_s": None, "with_estimate": 0.0, "ate_m": None, "ate_deg": None}

@@ -105,8 +105,8 @@ def cabinet(shared_data: Path, work: Path) -> dict:
 
 def _frame_rates(runs: list[RunMetrics]) -> dict:
     """The median all-in frame rate over repeated runs, and each run's."""
-    rates = [m.frame_loop.frames_per_second for m in runs if m.frame_loop is not None]
-    rates = [r for r in rates if r is not None]
+    loops = [m.frame_loop for m in runs if m.frame_loop is not None]
+    rates = [loop.frames_per_second for loop in loops if loop.frames_per_second is not None]
     return {
         "frames_per_second": float(np.median(rates)) if rates else None,
         "frames_per_second_runs": rates,

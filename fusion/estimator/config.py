@@ -180,7 +180,7 @@ class FusionConfig(StrictModel):
         ge=0,
         description="correlation time of one landmark's observation errors, as "
         "fix_correlation_s for fixes: a lifted centre is off by the face in view, which turns "
-        "away slowly; 0.4 s brings the sparse lab's NEES from 6.6 to 1.7 (s)",
+        "away slowly; 0.4 s brings the sparse lab's NEES from 6.6 to 1.6 (seed 2, live) (s)",
     )
     object_floor: float = Field(
         0.08,
