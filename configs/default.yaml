@@ -159,6 +159,14 @@ frontend:
     min_fitness: 0.5  # fraction of source vertices paired at the end, to accept
     degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is free (-)
     degenerate_sigma: 10.0  # std reported along free directions (m; rotation: m at range)
+    corners: true  # also track image corners between the colour images and fit their reprojection errors with the depth's: a bare floor's texture holds what its flat depth cannot
+    corner_min_free: 3  # corners join a step whose depth fails or leaves at least this many directions free (a bare floor or wall leaves three): on fr1/rpy's cluttered desk the depth leaves one or two weakly free in most steps, and blurred corners measured those worse than leaving them to the prediction (3.8 against 3.3 mm a step) (-)
+    max_corners: 150  # corners tracked (-)
+    corner_spacing: 20  # least distance between corners (px)
+    corner_round_trip: 0.5  # a corner tracked forward and back must land this close (px)
+    corner_sigma: 0.7  # std of a tracked corner's position (px)
+    corner_max_depth: 8.0  # corners on farther depth are not used (m): depth noise hardly moves a far corner's reprojection between frames, so farther than the depth's own use
+    corner_coarse_gate: 20.0  # reprojection error a corner may have in the first stage (px); in the final stage three times its std
   use_icp: true  # refine semantic poses by ICP against map clouds
   use_odometry: true  # frame-to-frame depth odometry, for tracking and fusion
   map_tracking: true  # a frame without a semantic fix is aligned to the map's clouds from the predicted pose (ICP); accepted, it is a fix that needs no object, with the directions the geometry leaves free inflated

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import gtsam
 import numpy as np
 import pytest
@@ -16,17 +17,25 @@ from scipy.spatial.transform import Rotation
 from fusion.estimator.config import FusionConfig
 from semantic.detect.replay import ReplayDetector
 from semantic.frontend.config import FrontendConfig
+from semantic.frontend.features import track_corners
 from semantic.frontend.icp import depth_to_cloud, vertex_map
 from semantic.frontend.localizer import SemanticLocalizer
 from semantic.frontend.measurement import NotLocalized, PoseFix
-from semantic.frontend.odometry import DepthOdometry, OdometryConfig, _normals, _project
+from semantic.frontend.odometry import (
+    DepthOdometry,
+    OdometryConfig,
+    _Corners,
+    _normals,
+    _project,
+    _with_corners,
+)
 from semantic.frontend.step import FrontEnd
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.io import open_sequence
 from semantic.mapping.semantic_map import SemanticMap
-from semantic.sim.config import DepthSim
+from semantic.sim.config import CameraSim, DepthSim
 from semantic.sim.renderer import Renderer
-from semantic.sim.sensors import NoiseBank, depth_image
+from semantic.sim.sensors import NoiseBank, camera_image, depth_image
 from semantic.sim.world import WorldSpec, build_world, load_world
 from semantic.types import Calibration, CameraIntrinsics, DepthNoise, Frame
 
@@ -485,3 +494,97 @@ def test_normals_average_out_vertex_noise():
     assert np.mean(np.isfinite(smoothed[1:-1, 1:-1, 0])) > 0.9
     assert median_deg(smoothed) < 0.5 * median_deg(raw)
     assert np.all(np.einsum("hwi,i->hw", np.nan_to_num(smoothed), truth) >= 0)  # facing
+
+
+# ---- image corners -------------------------------------------------------------------------
+
+
+def noisy_color(renderer: Renderer, T: np.ndarray, seed: int) -> np.ndarray:
+    view = renderer.render(T)
+    return camera_image(view, CameraSim(), np.random.default_rng(seed), NoiseBank(10**6, seed))
+
+
+def test_corner_rows_jacobian_matches_numerical_derivatives():
+    """The reprojection rows' Jacobian for T @ Exp(xi), [rotation, translation], against
+    central differences."""
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-1.0, -1.0, 2.0], [1.0, 1.0, 5.0], (20, 3))
+    T = gtsam.Pose3(gtsam.Rot3.Rodrigues(0.05, -0.03, 0.02), np.array([0.05, 0.02, -0.03]))
+    q = (points - T.translation()) @ T.rotation().matrix()
+    rays = q[:, :2] / q[:, 2:] + rng.normal(0.0, 1e-3, (20, 2))
+    corners = _Corners(points, rays, np.full(20, 1.0), 1.0)
+
+    def rows(M: np.ndarray):
+        return _with_corners(lambda T, d: None, corners, 0, 0.01, M, 1.0)
+
+    _, J, _ = rows(T.matrix())
+    numerical = np.empty_like(J)
+    for i in range(6):
+        xi = np.zeros(6)
+        xi[i] = 1e-6
+        ahead = rows(T.compose(gtsam.Pose3.Expmap(xi)).matrix())[2]
+        behind = rows(T.compose(gtsam.Pose3.Expmap(-xi)).matrix())[2]
+        numerical[:, i] = (ahead - behind) / 2e-6
+    np.testing.assert_allclose(J, numerical, atol=1e-7)
+
+
+def test_tracked_corners_follow_an_image_shift():
+    """A textured image moved by (3, -2) px: corners found in both, moved by the shift; none
+    between images of different sizes or on a blank image."""
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur(rng.integers(0, 255, (480, 640)).astype(np.uint8), (0, 0), 2.0)
+    shifted = np.roll(texture, (-2, 3), axis=(0, 1))
+    tracks = track_corners(texture, shifted, 150, 20, 0.5)
+    assert len(tracks.previous) > 50
+    inside = (tracks.previous[:, 0] < 630) & (tracks.previous[:, 1] > 10)
+    np.testing.assert_allclose(
+        tracks.current[inside] - tracks.previous[inside], [[3, -2]] * int(inside.sum()), atol=0.1
+    )
+    assert not len(track_corners(texture, shifted[:240], 150, 20, 0.5).previous)
+    blank = np.full((480, 640), 128, np.uint8)
+    assert not len(track_corners(blank, blank, 150, 20, 0.5).previous)
+
+
+def test_wall_texture_holds_what_its_flat_depth_leaves_free(wall: Renderer):
+    """The flat wall of the test above, with its colour images: the corners on its texture
+    measure the translation along it and the turn about its normal, so nothing is left free
+    and the motion is recovered whole. Without colour the step is the depth's alone."""
+    TA = look_at([8.0, 5.0, 1.5], [10.0, 5.0, 1.5])
+    M = motion([0.5, -0.5, 0.3], [0.01, 0.01, -0.01])
+    odo = DepthOdometry(CAMERA, SIM_NOISE)
+    odo.step(0.0, noisy_depth(wall, TA, 1), color=noisy_color(wall, TA, 1))
+    step = odo.step(DT, noisy_depth(wall, TA @ M, 2), color=noisy_color(wall, TA @ M, 2))
+    assert step.accepted and step.weak_directions == 0 and step.corners >= 30, step
+    dt, dr = pose_error(step.T_previous_current, M)
+    assert dt < 0.003 and dr < 0.05, (dt, dr)
+    sd = np.sqrt(np.diag(step.covariance))
+    assert np.all(sd[3:] < 0.01) and np.all(sd[:3] < np.deg2rad(0.2)), sd
+    _, depth_only = two_views(noisy_depth(wall, TA, 1), noisy_depth(wall, TA @ M, 2))
+    assert depth_only.weak_directions == 3 and depth_only.corners == 0
+
+
+def test_real_rpy_corners_alone_match_ground_truth(tum_rpy: Path):
+    """Depth used only for the corners' ranges (the blocks' depth limit below every
+    surface, as over a floor beyond the depth's reach): on 40 real frames of fr1_rpy the
+    corners alone give the motion to about 4 mm and 0.25 deg a step, and the reported
+    covariance, scaled as fusion scales it, covers the errors."""
+    seq = open_sequence(tum_rpy)
+    gt, _ = seq.groundtruth_at_frames
+    odo = DepthOdometry(
+        seq.calibration.camera, seq.calibration.depth_noise, OdometryConfig(max_depth=0.35)
+    )
+    frame = seq.frame(150)
+    odo.step(frame.timestamp, frame.depth, color=frame.color)
+    scale = FusionConfig().odometry_scale
+    errors, d2 = [], []
+    for i in range(151, 191):
+        frame = seq.frame(i)
+        step = odo.step(frame.timestamp, frame.depth, color=frame.color)
+        assert step.accepted and step.corners >= 30 and np.isnan(step.fitness), step.reason
+        truth = invert(gt[i - 1]) @ gt[i]
+        errors.append(pose_error(step.T_previous_current, truth))
+        e = gtsam.Pose3.Logmap(gtsam.Pose3(step.T_previous_current).between(gtsam.Pose3(truth)))
+        d2.append(e @ np.linalg.solve(scale**2 * step.covariance, e))
+    errors = np.array(errors)
+    assert np.median(errors[:, 0]) < 0.006 and np.median(errors[:, 1]) < 0.5, errors
+    assert 0.05 < np.median(d2) < 6.0, np.median(d2)

@@ -82,7 +82,7 @@ class FrontEnd:
         odometry = None
         prior = previous
         if self.odometry is not None:
-            odometry = self.odometry.step(frame.timestamp, frame.depth)
+            odometry = self.odometry.step(frame.timestamp, frame.depth, color=frame.color)
             moved = odometry is not None and odometry.accepted
             prior = base @ odometry.T_previous_current if moved and base is not None else None
             if prior is None and previous is not None:
