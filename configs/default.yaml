@@ -158,7 +158,7 @@ frontend:
     convergence: 0.5  # a stage ends at a step shorter than this many std devs (-)
     min_fitness: 0.5  # fraction of source vertices paired at the end, to accept
     degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is free (-)
-    degenerate_sigma: 10.0  # std reported along free directions (m; rotation: m at range)
+    degenerate_sigma: 1.0  # std reported along free directions (m; rotation: m at range): a step of 1/30 s moves millimetres, so 1 m already says nothing, while 10 m beside a corner-measured 0.1 mrad made a covariance whose inverse iSAM2 could not take without inventing information along the free directions (sparse lab: NEES 30)
     corners: true  # also track image corners between the colour images and fit their reprojection errors with the depth's: a bare floor's texture holds what its flat depth cannot
     corner_min_free: 3  # corners join a step whose depth fails or leaves at least this many directions free (a bare floor or wall leaves three): on fr1/rpy's cluttered desk the depth leaves one or two weakly free in most steps, and blurred corners measured those worse than leaving them to the prediction (3.8 against 3.3 mm a step) (-)
     max_corners: 150  # corners tracked (-)
@@ -239,7 +239,9 @@ fusion:
     start_sigma_pos: 0.02  # std of that start position (m)
     start_sigma_rot_deg: 1.0  # std of its rotation (deg)
   use_rangefinder: true  # fuse the rangefinder (off: for comparison)
-  range_sigma: 0.03  # rangefinder noise std (m)
+  range_sigma: 0.01  # rangefinder noise std at zero range (m)
+  range_sigma_relative: 0.01  # and its growth per metre of range, a time-of-flight ranger's (VL53L1X class): a tilted drone's beam reads 3.5 m at 2.3 m height, 4.5 cm noisy (-)
+  range_correlation_s: 0.1  # EKF: correlation time of successive readings' errors (the attitude error they all see through a tilted beam): each update is widened by the Gauss-Markov factor over the time since the last; iSAM2 fuses one median per keyframe instead (s; 0: independent)
   range_loss_threshold: 2.0  # Huber threshold (std devs)
   range_max_tilt_deg: 35.0  # beam tilt beyond: unused
   range_gate: 0.5  # readings this far from prediction: unused (m)

@@ -239,7 +239,7 @@ def test_flat_wall_leaves_three_free_directions(wall: Renderer):
     cfg = OdometryConfig()
     sd = np.sqrt(np.diag(step.covariance))
     assert sd[3] > 0.5 * cfg.degenerate_sigma and sd[4] > 0.5 * cfg.degenerate_sigma
-    assert sd[2] > 1.0  # rad: the degenerate std at the wall's range
+    assert sd[2] > 0.4 * cfg.degenerate_sigma / 2.0  # rad: the degenerate std at the wall's 2 m
     # The measured directions keep their information (conditional std: the free ones held).
     info = np.linalg.inv(step.covariance)
     conditional = 1.0 / np.sqrt(np.diag(info))

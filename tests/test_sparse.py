@@ -95,8 +95,8 @@ def test_sparse_world_flight_meets_the_targets(sparse: Sparse, estimator: str, t
 @pytest.mark.parametrize("estimator", ["isam2", "ekf"])
 def test_construction_site_live_covariance_covers_the_error(estimator: str, tmp_path: Path):
     """The bare hall from a surveyed start, run live (map-ICP tracking from the prediction
-    while it is confident, the IMU and odometry after): the error grows, and the reported
-    covariance grows with it."""
+    while it is confident, the IMU and the RGB-D odometry, its floor's corners included):
+    the error stays within the 20 cm target, and the reported covariance covers it."""
     mapping_cfg = load_config(None, [*HALF, "simulation.camera.fps=10"])
     simulate(
         "construction_site", tmp_path / "mapping", "mapping", 40.0, 1, mapping_cfg.simulation, False
@@ -116,6 +116,10 @@ def test_construction_site_live_covariance_covers_the_error(estimator: str, tmp_
     truth = read_tum_trajectory(tmp_path / "flight" / "groundtruth.txt")
     track = read_estimates(run.folder / "estimates.txt")
     T_true, ok = truth.interpolate(track.t, 0.05)
+    pos, _ = pose_errors(track.poses[ok], T_true[ok])
+    print(f"site {estimator}: ATE {np.sqrt(np.mean(pos**2)):.3f} m")
+    assert np.sqrt(np.mean(pos**2)) <= 0.2
     c = position_consistency(track.poses[ok], track.covariance[ok], T_true[ok])
+    print(f"site {estimator}: NEES {c.mean_nees:.2f}, {c.within_3sigma_fraction:.3f}")
     assert 0.5 <= c.mean_nees <= 6.0
     assert c.within_3sigma_fraction >= 0.95

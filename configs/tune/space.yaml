@@ -15,7 +15,7 @@ parameters:
   fusion.robust_threshold: {type: float, low: 1.0, high: 6.0}  # default 2.5 std devs
   fusion.gate.chi2: {type: float, low: 12.59, high: 100.0, log: true}  # default 40; 12.59: 6 dof at 0.95
   # Rangefinder.
-  fusion.range_sigma: {type: float, low: 0.005, high: 0.2, log: true}  # default 0.03 m
+  fusion.range_sigma: {type: float, low: 0.002, high: 0.1, log: true}  # default 0.01 m (+ 1 % of the range)
   fusion.range_loss_threshold: {type: float, low: 1.0, high: 5.0}  # default 2 std devs
   # IMU: one factor on the calibration's densities rather than the four densities themselves,
   # which would replace the calibration's values outright.

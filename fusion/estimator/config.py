@@ -210,7 +210,21 @@ class FusionConfig(StrictModel):
     gate: GateConfig = GateConfig()
     init: InitConfig = InitConfig()
     use_rangefinder: bool = Field(True, description="fuse the rangefinder (off: for comparison)")
-    range_sigma: float = Field(0.03, gt=0, description="rangefinder noise std (m)")
+    range_sigma: float = Field(0.01, gt=0, description="rangefinder noise std at zero range (m)")
+    range_sigma_relative: float = Field(
+        0.01,
+        ge=0,
+        description="and its growth per metre of range, a time-of-flight ranger's (VL53L1X "
+        "class): a tilted drone's beam reads 3.5 m at 2.3 m height, 4.5 cm noisy (-)",
+    )
+    range_correlation_s: float = Field(
+        0.1,
+        ge=0,
+        description="EKF: correlation time of successive readings' errors (the attitude "
+        "error they all see through a tilted beam): each update is widened by the "
+        "Gauss-Markov factor over the time since the last; iSAM2 fuses one median per "
+        "keyframe instead (s; 0: independent)",
+    )
     range_loss_threshold: float = Field(2.0, gt=0, description="Huber threshold (std devs)")
     range_max_tilt_deg: float = Field(35.0, gt=0, le=90, description="beam tilt beyond: unused")
     range_gate: float = Field(
@@ -252,3 +266,7 @@ class FusionConfig(StrictModel):
         "direction; iSAM2's attitude factor per keyframe and the EKF's gated tilt update per "
         "frame keep their own noise and tolerance, set with each",
     )
+
+    def range_std(self, measured: float) -> float:
+        """The rangefinder's noise std (m) at a ``measured`` range (m)."""
+        return self.range_sigma + self.range_sigma_relative * measured

@@ -38,6 +38,7 @@ from fusion.estimator.factors import (
 from fusion.estimator.gating import (
     FixGate,
     FixInitializer,
+    correlation_inflation,
     fix_covariance,
     fused_fix_covariance,
     pose_residual,
@@ -206,6 +207,7 @@ class EkfEstimator:
         self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
         self._last_accepted: float | None = None
         self._last_fix_t: float | None = None  # the last fix fused
+        self._last_range_t: float | None = None  # the last range reading fused
         self._object_seen: dict[int, float] = {}  # landmark: when last fused
         self.odometry_rejected = 0  # odometry updates beyond the gate
 
@@ -331,7 +333,7 @@ class EkfEstimator:
         else:
             for t, r in self._range_items(ranges):
                 self._propagate_cv(t)
-                self._range_update(r)
+                self._range_update(t, r)
             self._propagate_cv(frame.timestamp)
             if frame.accel is not None:
                 self._tilt_update(frame.accel)
@@ -349,13 +351,13 @@ class EkfEstimator:
             t_k = float(t_k)
             while i < len(pending) and pending[i][0] <= t_k:
                 self._integrate(pending[i][0], (t_k, gyro, accel))
-                self._range_update(pending[i][1])
+                self._range_update(*pending[i])
                 i += 1
             self._integrate(t_k, (t_k, gyro, accel))
             self._imu_last = (t_k, gyro, accel)
         for t_r, r in pending[i:]:
             self._integrate(t_r, None)
-            self._range_update(r)
+            self._range_update(t_r, r)
         self._integrate(t_end, None)
 
     def _integrate(self, t: float, upcoming: tuple[float, np.ndarray, np.ndarray] | None) -> None:
@@ -491,7 +493,7 @@ class EkfEstimator:
         if gated:
             self._last_accepted = t
 
-    def _range_update(self, r: float) -> None:
+    def _range_update(self, t: float, r: float) -> None:
         spec = self.calibration.rangefinder
         assert spec is not None and self._state is not None
         h, tilt, H = range_prediction(self._state.R, self._state.p, spec.T_body_rangefinder)
@@ -500,7 +502,12 @@ class EkfEstimator:
         y = r - h
         if abs(y) > self.config.range_gate:  # the beam hit an object, or a spurious echo
             return
-        self._correct(np.array([y]), H.reshape(1, DIM), np.array([[self.config.range_sigma**2]]))
+        dt = None if self._last_range_t is None else t - self._last_range_t
+        variance = self.config.range_std(r) ** 2 * correlation_inflation(
+            dt, self.config.range_correlation_s
+        )
+        self._last_range_t = t
+        self._correct(np.array([y]), H.reshape(1, DIM), np.array([[variance]]))
 
     def _tilt_update(self, accel: AccelSamples) -> None:
         """Attitude from the mean specific force (camera frame) when it is about gravity alone."""

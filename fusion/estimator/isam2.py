@@ -617,11 +617,14 @@ class Isam2Estimator:
         # (the same object or floor patch), so n factors would count it n times. Moving them
         # to the keyframe's time by an uncertain climb rate adds to their noise.
         sd_climb = np.sqrt(self._kf.vel_cov[2, 2])
-        sigma = np.hypot(self.cfg.range_sigma, sd_climb * float(np.median(ages[near])) / cos)
+        measured = float(np.median(moved[near]))
+        sigma = np.hypot(
+            self.cfg.range_std(measured), sd_climb * float(np.median(ages[near])) / cos
+        )
         graph.add(
             range_factor(
                 X(j),
-                float(np.median(moved[near])),
+                measured,
                 rf.T_body_rangefinder,
                 sigma,
                 self.cfg.range_loss_threshold,

@@ -76,7 +76,12 @@ class OdometryConfig(StrictModel):
         description="information eigenvalue / largest below which a direction is free (-)",
     )
     degenerate_sigma: float = Field(
-        10.0, gt=0, description="std reported along free directions (m; rotation: m at range)"
+        1.0,
+        gt=0,
+        description="std reported along free directions (m; rotation: m at range): a step "
+        "of 1/30 s moves millimetres, so 1 m already says nothing, while 10 m beside a "
+        "corner-measured 0.1 mrad made a covariance whose inverse iSAM2 could not take "
+        "without inventing information along the free directions (sparse lab: NEES 30)",
     )
     corners: bool = Field(
         True,
