@@ -131,6 +131,7 @@ frontend:
     seed: 0  # random seed when the caller passes no generator (-)
     gravity_sigma_deg: 2.0  # std of the IMU's down direction for two-object poses (deg)
     min_horizontal_separation: 0.3  # two objects closer than this in the horizontal plane give no heading: a vertical pair is rejected (m)
+    height_sigma: 0.03  # std of the rangefinder's camera height as a measurement of two-object poses; a height more than three combined std off the objects' (the beam on an object) is left out (m)
   icp:
     pixel_stride: 8  # depth pixels averaged into one point per n x n block, the odometry's so that one vertex map serves both (px)
     max_depth: 4.0  # farther depth is ignored (m)

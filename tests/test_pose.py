@@ -261,3 +261,38 @@ def test_a_pair_that_does_not_fit_one_motion_is_rejected():
     T, camera, world, cov, down = _pair_scene(np.random.default_rng(0))
     result = two_point_pose(camera, world + [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]], cov, cov, down)
     assert isinstance(result, PoseFailure) and "disagree" in result.reason
+
+
+def test_a_rangefinder_height_sharpens_a_pair_pose_and_an_object_under_the_beam_is_left_out():
+    """Objects lifted from depth are poor along their rays (5 cm std there) and gravity is
+    2 deg sure, which at 2.5 m is 9 cm of height. The camera's height, 3 cm sure, makes its
+    z error smaller and its z std honest; a height 70 cm short (the beam on a desk) is left
+    out, so the pose is the one without it."""
+    rng = np.random.default_rng(5)
+    cfg = PoseConfig()
+    errors = {"without": [], "with": []}
+    d2 = []
+    for _ in range(200):
+        T = gtsam.Pose3(gtsam.Rot3.Ypr(1.1, 0.15, -0.1), np.array([2.0, 1.0, 1.5])).matrix()
+        world = np.array([[4.0, 2.0, 0.5], [3.5, -0.5, 0.2]])
+        camera = (world - T[:3, 3]) @ T[:3, :3]
+        rays = camera / np.linalg.norm(camera, axis=1, keepdims=True)
+        cov = np.eye(3) * 0.01**2 + 0.05**2 * np.einsum("mi,mj->mij", rays, rays)
+        noisy = camera + np.stack([rng.multivariate_normal(np.zeros(3), c) for c in cov])
+        down = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+        down += rng.normal(0.0, np.deg2rad(cfg.gravity_sigma_deg) / np.sqrt(2), 3)
+        height = T[2, 3] + rng.normal(0.0, cfg.height_sigma)
+        exact = 1e-8 * np.repeat(np.eye(3)[None], 2, axis=0)
+        without = two_point_pose(noisy, world, cov, exact, down, cfg)
+        with_height = two_point_pose(noisy, world, cov, exact, down, cfg, height)
+        assert not isinstance(without, PoseFailure) and not isinstance(with_height, PoseFailure)
+        errors["without"].append(without.T[2, 3] - T[2, 3])
+        errors["with"].append(with_height.T[2, 3] - T[2, 3])
+        # z std of the result, in the world: the z row of R on the translation block.
+        J = np.r_[np.zeros(3), with_height.T[2, :3]]
+        d2.append((with_height.T[2, 3] - T[2, 3]) ** 2 / (J @ with_height.covariance @ J))
+        on_desk = two_point_pose(noisy, world, cov, exact, down, cfg, T[2, 3] - 0.7)
+        np.testing.assert_allclose(on_desk.T, without.T, atol=1e-12)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    assert rms["with"] < 0.7 * rms["without"], rms
+    assert 0.5 < np.mean(d2) < 1.5, np.mean(d2)

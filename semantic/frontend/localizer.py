@@ -381,6 +381,7 @@ class SemanticLocalizer:
             self.map.covariances[marks],
             graph.gravity,
             self.cfg.pose,
+            graph.height,
         )
 
     def _refine(

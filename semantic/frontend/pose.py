@@ -7,7 +7,7 @@ right perturbation ``T = T_est @ Exp(xi)`` (``gtsam.Pose3(T_est).retract(xi)``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 from itertools import combinations
 from math import comb
 
@@ -54,6 +54,13 @@ class PoseConfig(StrictModel):
         gt=0,
         description="two objects closer than this in the horizontal plane give no heading: "
         "a vertical pair is rejected (m)",
+    )
+    height_sigma: float = Field(
+        0.03,
+        gt=0,
+        description="std of the rangefinder's camera height as a measurement of two-object "
+        "poses; a height more than three combined std off the objects' (the beam on an "
+        "object) is left out (m)",
     )
 
 
@@ -201,15 +208,18 @@ def two_point_pose(
     dst_cov: np.ndarray,
     down: np.ndarray,
     cfg: PoseConfig | None = None,
+    height: float | None = None,
 ) -> PoseHypothesis | PoseFailure:
     """T_dst_src from two points (2, 3) each, with covariances (2, 3, 3), and gravity: ``down``
-    (3,) the unit down direction in the source (camera) frame, world down being -z.
+    (3,) the unit down direction in the source (camera) frame, world down being -z; and, if
+    known, the source's ``height`` (m) above the world's z = 0 (a rangefinder's).
 
     Gravity fixes roll and pitch; the pair's horizontal direction the heading; the points
-    the translation; Gauss-Newton then weighs both points and the down direction. Both points
-    must agree with the result (chi-square), and a pair that is nearly vertical gives no
-    heading and is rejected. Covariance from the points' and the down direction's information
-    (rank 2: a rotation about the vertical leaves it unchanged).
+    the translation; Gauss-Newton then weighs both points, the down direction and the height
+    (left out when it disagrees with the points: the beam hit an object). Both points must
+    agree with the result (chi-square), and a pair that is nearly vertical gives no heading
+    and is rejected. Covariance from the measurements' information (rank 2 without the
+    points: a rotation about the vertical leaves gravity unchanged).
     """
     cfg = cfg or PoseConfig()
     down = np.asarray(down, float) / np.linalg.norm(down)
@@ -227,7 +237,44 @@ def two_point_pose(
     c, s_ = np.cos(yaw), np.sin(yaw)
     R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ R_tilt
     T = make_pose(R, np.mean(dst - src @ R.T, axis=0))
-    # Least squares from there over all six directions: the points and the down direction.
+    fit = partial(_pair_fit, src=src, dst=dst, src_cov=src_cov, dst_cov=dst_cov, down=down, cfg=cfg)
+    T, H = fit(T)
+    if height is not None:
+        # The height's derivative for T Exp(xi): the z row of R on the translation.
+        J_h = np.r_[np.zeros(3), T[2, :3]]
+        spread = np.sqrt(J_h @ _symmetric_inverse(H) @ J_h + cfg.height_sigma**2)
+        if abs(T[2, 3] - height) <= 3.0 * spread:
+            T, H = fit(T, height=height)
+    r = src @ T[:3, :3].T + T[:3, 3] - dst
+    d2 = np.einsum("mi,mij,mj->m", r, _combined_information(T[:3, :3], src_cov, dst_cov), r)
+    # The down direction is a measurement too: a fit that tilts the camera away from it is
+    # two objects whose height difference the map does not share.
+    world_down = np.array([0.0, 0.0, -1.0])
+    sigma_down = np.deg2rad(cfg.gravity_sigma_deg)
+    d2 = np.append(d2, np.sum((T[:3, :3].T @ world_down - down) ** 2) / sigma_down**2)
+    if np.any(d2 > cfg.chi2_threshold):
+        return PoseFailure(
+            f"two objects disagree with one motion (squared Mahalanobis {d2.max():.1f} > "
+            f"{cfg.chi2_threshold})"
+        )
+    rmse = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
+    return PoseHypothesis(T, np.ones(2, bool), rmse, _symmetric_inverse(H))
+
+
+def _pair_fit(
+    T: np.ndarray,
+    *,
+    src: np.ndarray,
+    dst: np.ndarray,
+    src_cov: np.ndarray,
+    dst_cov: np.ndarray,
+    down: np.ndarray,
+    cfg: PoseConfig,
+    height: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton of a two-point pose from (4, 4) ``T`` over all six directions: the
+    points, the down direction and, if given, the height. The pose and its information H
+    (6, 6)."""
     sigma_down = np.deg2rad(cfg.gravity_sigma_deg)
     world_down = np.array([0.0, 0.0, -1.0])
     for _ in range(_GN_ITERATIONS):
@@ -238,22 +285,15 @@ def two_point_pose(
         J[:, :3] = skew(predicted)
         H += J.T @ J / sigma_down**2
         g += J.T @ (predicted - down) / sigma_down**2
+        if height is not None:
+            J_h = np.r_[np.zeros(3), T[2, :3]]
+            H += np.outer(J_h, J_h) / cfg.height_sigma**2
+            g += J_h * (T[2, 3] - height) / cfg.height_sigma**2
         step = -np.linalg.solve(H, g)
         T = T @ gtsam.Pose3.Expmap(step).matrix()
         if np.max(np.abs(step)) < _GN_TOLERANCE:
             break
-    r = src @ T[:3, :3].T + T[:3, 3] - dst
-    d2 = np.einsum("mi,mij,mj->m", r, _combined_information(T[:3, :3], src_cov, dst_cov), r)
-    # The down direction is a measurement too: a fit that tilts the camera away from it is
-    # two objects whose height difference the map does not share.
-    d2 = np.append(d2, np.sum((T[:3, :3].T @ world_down - down) ** 2) / sigma_down**2)
-    if np.any(d2 > cfg.chi2_threshold):
-        return PoseFailure(
-            f"two objects disagree with one motion (squared Mahalanobis {d2.max():.1f} > "
-            f"{cfg.chi2_threshold})"
-        )
-    rmse = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
-    return PoseHypothesis(T, np.ones(2, bool), rmse, _symmetric_inverse(H))
+    return T, H
 
 
 def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
