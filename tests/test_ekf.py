@@ -604,3 +604,26 @@ def test_a_far_off_odometry_step_is_gated_and_leaves_the_estimate(office):
     np.testing.assert_allclose(out["bad"][k].covariance, out["skipped"][k].covariance)
     err = np.linalg.norm(position_errors(run, out["bad"])[k])
     assert err < 0.03, err
+
+
+def test_successive_range_readings_count_as_correlated():
+    """Fifty readings of the height 20 ms apart, each exactly as predicted: independent
+    (correlation time 0) they shrink the height's variance fifty readings' worth; with the
+    0.1 s correlation time (rho 0.82 between neighbours) each adds (1 - rho) / (1 + rho) of
+    one, and the variance ends about ten times larger. Their noise grows with the range."""
+    variance = {}
+    for tau in (0.0, 0.1):
+        cfg = CONFIG.model_copy(update={"range_correlation_s": tau})
+        ekf = EkfEstimator(CALIB, cfg)
+        T = make_pose(np.eye(3), np.array([2.0, 2.0, 1.2])) @ CALIB.T_body_camera  # level
+        assert ekf.process(FrameInput(T0, None, None, None, pose_fix(T0, T), True)).event
+        spec = CALIB.rangefinder
+        for k in range(50):
+            h, _, _ = range_prediction(ekf._state.R, ekf._state.p, spec.T_body_rangefinder)
+            ekf._range_update(T0 + 0.02 * k, h)
+        variance[tau] = ekf._kf.P[5, 5]
+    sigma = CONFIG.range_std(1.2)
+    assert sigma > CONFIG.range_sigma
+    independent = 1.0 / (1.0 / FIX_SIGMA_POS**2 + 50 / sigma**2)
+    assert variance[0.0] == pytest.approx(independent, rel=0.2)
+    assert 5.0 < variance[0.1] / variance[0.0] < 15.0, variance
