@@ -538,7 +538,7 @@ def test_tracked_corners_follow_an_image_shift():
     assert len(tracks.previous) > 50
     inside = (tracks.previous[:, 0] < 630) & (tracks.previous[:, 1] > 10)
     np.testing.assert_allclose(
-        tracks.current[inside] - tracks.previous[inside], [[3, -2]] * int(inside.sum()), atol=0.1
+        tracks.current[inside] - tracks.previous[inside], [[3, -2]] * int(inside.sum()), atol=0.15
     )
     assert not len(track_corners(texture, shifted[:240], 150, 20, 0.5).previous)
     blank = np.full((480, 640), 128, np.uint8)
@@ -554,7 +554,7 @@ def test_wall_texture_holds_what_its_flat_depth_leaves_free(wall: Renderer):
     odo = DepthOdometry(CAMERA, SIM_NOISE)
     odo.step(0.0, noisy_depth(wall, TA, 1), color=noisy_color(wall, TA, 1))
     step = odo.step(DT, noisy_depth(wall, TA @ M, 2), color=noisy_color(wall, TA @ M, 2))
-    assert step.accepted and step.weak_directions == 0 and step.corners >= 30, step
+    assert step.accepted and step.weak_directions == 0 and step.corners >= 12, step
     dt, dr = pose_error(step.T_previous_current, M)
     assert dt < 0.003 and dr < 0.05, (dt, dr)
     sd = np.sqrt(np.diag(step.covariance))

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-_WINDOW = (21, 21)  # px, Lucas-Kanade window
-_LEVELS = 3  # pyramid levels above the image: tracks motions up to ~8 window halves
+_WINDOW = (11, 11)  # px of the half-size image, Lucas-Kanade window
+_LEVELS = 2  # pyramid levels above it: motions up to about 40 full-size px a frame
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
 _FAST_THRESHOLD = 5  # intensity step of a FAST corner (8-bit): low, the strongest are kept
 
@@ -27,14 +27,20 @@ class Tracks:
 def track_corners(
     previous: np.ndarray, current: np.ndarray, max_corners: int, spacing: int, round_trip: float
 ) -> Tracks:
-    """Corners of the (H, W) uint8 grey image ``previous`` found again in ``current``.
+    """Corners of the (H, W) uint8 grey image ``previous`` found again in ``current``, in
+    full-size pixels.
 
-    At most ``max_corners``, the strongest FAST corner of each ``spacing`` px grid cell.
-    Each must track forward and back to within ``round_trip`` px of where it started, which
-    drops the ones that slid along an edge, were occluded or left the image.
+    Found and tracked on the half-size images (a quarter of the cost; Lucas-Kanade still
+    settles to a tenth of a pixel there): at most ``max_corners``, the strongest FAST corner
+    of each ``spacing`` px grid cell. Each must track forward and back to within
+    ``round_trip`` px of where it started, which drops the ones that slid along an edge,
+    were occluded or left the image.
     """
-    start = _corners(previous, max_corners, spacing)
-    if previous.shape != current.shape or not len(start):
+    if previous.shape != current.shape:
+        return Tracks(np.empty((0, 2)), np.empty((0, 2)))
+    previous, current = cv2.pyrDown(previous), cv2.pyrDown(current)
+    start = _corners(previous, max_corners, max(spacing // 2, 1))
+    if not len(start):
         return Tracks(np.empty((0, 2)), np.empty((0, 2)))
     lk = {"winSize": _WINDOW, "maxLevel": _LEVELS, "criteria": _CRITERIA}
     ahead, ok, _ = cv2.calcOpticalFlowPyrLK(previous, current, start, None, **lk)
@@ -43,8 +49,11 @@ def track_corners(
     xy = ahead.reshape(-1, 2)
     good = ok.ravel().astype(bool) & ok_back.ravel().astype(bool)
     good &= (xy[:, 0] >= 0) & (xy[:, 0] <= w - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= h - 1)
-    good &= np.linalg.norm((back - start).reshape(-1, 2), axis=1) <= round_trip
-    return Tracks(start.reshape(-1, 2)[good].astype(np.float64), xy[good].astype(np.float64))
+    good &= np.linalg.norm((back - start).reshape(-1, 2), axis=1) <= round_trip / 2.0
+    # pyrDown keeps the even rows and columns: half-size pixel i is full-size pixel 2 i.
+    return Tracks(
+        2.0 * start.reshape(-1, 2)[good].astype(np.float64), 2.0 * xy[good].astype(np.float64)
+    )
 
 
 def _corners(gray: np.ndarray, max_corners: int, spacing: int) -> np.ndarray:

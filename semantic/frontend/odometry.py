@@ -233,8 +233,9 @@ class DepthOdometry:
         current: _Maps,
         T0: np.ndarray,
     ) -> OdometryStep:
-        """The step again with the corners tracked between the two colour images; the
-        depth's own step where they are too few or the joint one fails."""
+        """The step again with the corners tracked between the two colour images (with the
+        depth's pairs if its own step was accepted, else alone); the depth's own step where
+        they are too few or the joint one fails."""
         if previous.color is None or current.color is None:
             return depth_only
         cfg = self.cfg
@@ -249,7 +250,9 @@ class DepthOdometry:
         corners = self._corners(tracks, previous.depth, seed)
         if corners is None:
             return depth_only
-        joint = self._align(src, previous, seed, depth_only.t_previous, depth_only.t, corners)
+        # A failed depth alignment would fail again beside the corners: they go alone.
+        depth = src if depth_only.accepted else src[:0]
+        joint = self._align(depth, previous, seed, depth_only.t_previous, depth_only.t, corners)
         return joint if joint.accepted or not depth_only.accepted else depth_only
 
     def _corners(self, tracks: Tracks, depth: np.ndarray, T0: np.ndarray) -> _Corners | None:
