@@ -165,3 +165,14 @@ def test_live_run_scores_read_a_result_folder(tmp_path: Path):
     assert s["within_3sigma"] == 1.0
     assert [round(x[0], 3) for x in s["samples"]] == [0.5, 1.5]  # once a second
     assert s["samples"][0][1] == "fused" and s["samples"][0][3] == pytest.approx(np.sqrt(0.03))
+
+
+def test_site_table_checks_the_targets():
+    """The construction site's table says per estimator whether ATE, NEES and the 3-sigma
+    share meet the targets."""
+    good = {"localized": 0, "ate_m": 0.09, "nees": 1.4, "within_3sigma": 1.0, "samples": []}
+    far = good | {"ate_m": 1.56}
+    md = "\n".join(report.site_markdown({"isam2": good, "ekf": far}))
+    assert "| iSAM2 (online) | 0.09 | 1.40 | 100 % | met |" in md
+    assert "| EKF | 1.56 | 1.40 | 100 % | not met |" in md
+    assert "ATE at most 20 cm" in md

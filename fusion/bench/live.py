@@ -104,7 +104,8 @@ def sparse_live(work: Path, quick: bool) -> dict:
 def site_live(work: Path, quick: bool) -> dict:
     """The construction site from a surveyed take-off pad (the ground truth's first pose),
     live: no object in view for most of the flight; map-ICP tracking where the map's clouds
-    cover the view and the prediction is confident, the IMU and odometry elsewhere."""
+    cover the view and the prediction is confident, the IMU, the rangefinder and the RGB-D
+    odometry (the floor's corners) elsewhere."""
     data = world_map(work, "construction_site")
     if data.map is None:
         return {"map_error": data.map_error}

@@ -31,6 +31,7 @@ PAPER = {
 }
 # Issue 12's targets for the sparse world and every run's covariance.
 SPARSE_GOALS = {"init_s": 2.0, "ate_m": 0.05, "ate_deg": 1.0}
+SITE_ATE_M = 0.20  # construction site from a known start, 30 s (issue 12)
 NEES_RANGE = (0.5, 6.0)
 WITHIN_3SIGMA_MIN = 0.95
 PAPER_REAL = "~10 cm mean error in a real room"
@@ -320,15 +321,27 @@ def site_markdown(site: dict) -> list[str]:
         md.append(
             f"| {a[0]:.1f} | {a[1]}, {a[2]:.2f}, {a[3]:.2f} | {b[1]}, {b[2]:.2f}, {b[3]:.2f} |"
         )
-    md += ["", "Over the whole run:", "", "| estimator | ATE (m) | mean NEES | within 3 sigma |"]
-    md.append("|---|---|---|---|")
+    md += [
+        "",
+        f"Over the whole run, against the targets (ATE at most {100 * SITE_ATE_M:g} cm, mean "
+        f"NEES in {NEES_RANGE[0]:g}-{NEES_RANGE[1]:g}, at least "
+        f"{100 * WITHIN_3SIGMA_MIN:.0f} % inside 3 sigma):",
+        "",
+        "| estimator | ATE (m) | mean NEES | within 3 sigma | targets |",
+        "|---|---|---|---|---|",
+    ]
     for name in ("isam2", "ekf"):
         w = site[name]
         if w.get("ate_m") is None:
             continue
+        met = (
+            w["ate_m"] <= SITE_ATE_M
+            and NEES_RANGE[0] <= w["nees"] <= NEES_RANGE[1]
+            and w["within_3sigma"] >= WITHIN_3SIGMA_MIN
+        )
         md.append(
             f"| {ESTIMATOR_LABELS[name]} | {w['ate_m']:.2f} | {w['nees']:.2f} | "
-            f"{100 * w['within_3sigma']:.0f} % |"
+            f"{100 * w['within_3sigma']:.0f} % | {'met' if met else 'not met'} |"
         )
     return md + [""]
 
