@@ -39,7 +39,7 @@ def track_corners(
     if previous.shape != current.shape:
         return Tracks(np.empty((0, 2)), np.empty((0, 2)))
     previous, current = cv2.pyrDown(previous), cv2.pyrDown(current)
-    start = _corners(previous, max_corners, max(spacing // 2, 1))
+    start = _strongest_corners(previous, max_corners, max(spacing // 2, 1))
     if not len(start):
         return Tracks(np.empty((0, 2)), np.empty((0, 2)))
     lk = {"winSize": _WINDOW, "maxLevel": _LEVELS, "criteria": _CRITERIA}
@@ -56,7 +56,7 @@ def track_corners(
     )
 
 
-def _corners(gray: np.ndarray, max_corners: int, spacing: int) -> np.ndarray:
+def _strongest_corners(gray: np.ndarray, max_corners: int, spacing: int) -> np.ndarray:
     """(M, 1, 2) float32 px: the strongest FAST corner of each ``spacing`` px grid cell, the
     ``max_corners`` strongest of those."""
     found = cv2.FastFeatureDetector_create(_FAST_THRESHOLD).detect(gray, None)

@@ -245,22 +245,26 @@ def _pixel_rays(camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     u, v = np.meshgrid(
         np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64)
     )
-    if camera.is_distorted:
-        pix = np.stack([u.ravel(), v.ravel()], axis=1)[:, None]
-        # The default 5 iterations leave 0.1 px at the corners of a strong (TUM fr1) lens.
-        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
-        dist = np.array(camera.distortion)
-        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4; 5 folded it into undistortPoints
-            xy = cv2.undistortPointsIter(pix, camera.K, dist, None, None, criteria)
-        else:
-            xy = cv2.undistortPoints(pix, camera.K, dist, criteria=criteria)
-        xy = xy.reshape(u.shape + (2,))
-        x, y = xy[..., 0], xy[..., 1]
-    else:
-        x, y = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
-    x, y = x.astype(np.float32), y.astype(np.float32)
+    xy = pixel_rays(np.stack([u.ravel(), v.ravel()], axis=1), camera).reshape(u.shape + (2,))
+    x, y = xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32)
     x.flags.writeable = y.flags.writeable = False  # shared between calls
     return x, y
+
+
+def pixel_rays(pixels: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+    """(N, 2) float64 x and y at z = 1 of the rays through (N, 2) pixels, undistorted."""
+    pixels = np.asarray(pixels, dtype=np.float64)
+    if not camera.is_distorted:
+        return (pixels - [camera.cx, camera.cy]) / [camera.fx, camera.fy]
+    # The default 5 iterations leave 0.1 px at the corners of a strong (TUM fr1) lens.
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+    dist = np.array(camera.distortion)
+    pix = pixels.reshape(-1, 1, 2)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4; 5 folded it into undistortPoints
+        xy = cv2.undistortPointsIter(pix, camera.K, dist, None, None, criteria)
+    else:
+        xy = cv2.undistortPoints(pix, camera.K, dist, criteria=criteria)
+    return xy.reshape(-1, 2).astype(np.float64)
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:

@@ -24,7 +24,7 @@ from pydantic import Field, model_validator
 
 from semantic.config import StrictModel
 from semantic.frontend.features import Tracks, track_corners
-from semantic.frontend.icp import vertex_map
+from semantic.frontend.icp import pixel_rays, vertex_map
 from semantic.frontend.pointplane import (
     Associate,
     Pairs,
@@ -264,7 +264,7 @@ class DepthOdometry:
         ok = (z > 0) & (z <= cfg.corner_max_depth)
         if ok.sum() < _MIN_CORNERS:
             return None
-        before, after = _rays(tracks.previous[ok], cam), _rays(tracks.current[ok], cam)
+        before, after = pixel_rays(tracks.previous[ok], cam), pixel_rays(tracks.current[ok], cam)
         z = z[ok]
         points = np.column_stack([before * z[:, None], z])
         baseline = float(np.linalg.norm(T0[:3, 3]))
@@ -414,16 +414,6 @@ def _corner_depth(depth: np.ndarray, px: np.ndarray) -> np.ndarray:
     z = np.median(patch, axis=1)
     spread = patch.max(axis=1) - patch.min(axis=1)
     return np.where((patch.min(axis=1) > 0) & (spread <= _EDGE * z), z, 0.0)
-
-
-def _rays(px: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
-    """(K, 2) x, y at z = 1 of the rays through pixels ``px`` (K, 2), undistorted."""
-    if not camera.is_distorted:
-        return np.column_stack(
-            [(px[:, 0] - camera.cx) / camera.fx, (px[:, 1] - camera.cy) / camera.fy]
-        )
-    pts = px.reshape(-1, 1, 2).astype(np.float64)
-    return cv2.undistortPoints(pts, camera.K, np.array(camera.distortion)).reshape(-1, 2)
 
 
 def _normals(vertices: np.ndarray) -> np.ndarray:

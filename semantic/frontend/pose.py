@@ -240,8 +240,7 @@ def two_point_pose(
     fit = partial(_pair_fit, src=src, dst=dst, src_cov=src_cov, dst_cov=dst_cov, down=down, cfg=cfg)
     T, H = fit(T)
     if height is not None:
-        # The height's derivative for T Exp(xi): the z row of R on the translation.
-        J_h = np.r_[np.zeros(3), T[2, :3]]
+        J_h = _height_jacobian(T)
         spread = np.sqrt(J_h @ _symmetric_inverse(H) @ J_h + cfg.height_sigma**2)
         if abs(T[2, 3] - height) <= 3.0 * spread:
             T, H = fit(T, height=height)
@@ -286,7 +285,7 @@ def _pair_fit(
         H += J.T @ J / sigma_down**2
         g += J.T @ (predicted - down) / sigma_down**2
         if height is not None:
-            J_h = np.r_[np.zeros(3), T[2, :3]]
+            J_h = _height_jacobian(T)
             H += np.outer(J_h, J_h) / cfg.height_sigma**2
             g += J_h * (T[2, 3] - height) / cfg.height_sigma**2
         step = -np.linalg.solve(H, g)
@@ -294,6 +293,12 @@ def _pair_fit(
         if np.max(np.abs(step)) < _GN_TOLERANCE:
             break
     return T, H
+
+
+def _height_jacobian(T: np.ndarray) -> np.ndarray:
+    """(6,) derivative of the height T[2, 3] for T Exp(xi): the z row of R on the
+    translation."""
+    return np.r_[np.zeros(3), T[2, :3]]
 
 
 def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
