@@ -148,6 +148,7 @@ frontend:
     max_normalized_rmse: 2.0  # rms of the residuals in units of their expected std (ResidualModel) to accept; about 1 at a correct pose (-)
     degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is unconstrained (-)
     degenerate_sigma: 10.0  # std reported along unconstrained directions (m; rotation: m at rms range)
+    shared_cell: 1.0  # cube within which pairs share one error of the target's surface, as the mapping views that made it share theirs: the residual model's shared part, measured in such cubes, enters the covariance once per cube, not once per pair (m)
   odometry:
     pixel_stride: 8  # depth pixels averaged into one vertex per n x n block (px)
     max_depth: 4.0  # farther depth is ignored (m)

@@ -24,6 +24,7 @@ from semantic.frontend.icp import (
     vertex_map,
     voxel_downsample,
 )
+from semantic.frontend.pointplane import constrained_step, covariance, jacobians, rotation_scale
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.io import open_sequence
 from semantic.sim.config import DepthSim
@@ -310,3 +311,58 @@ def test_a_frames_vertex_map_is_made_once_for_its_odometry_and_its_icp_source():
     assert vertex_map(again, CAMERA, 8, 4.0) is not first
     np.testing.assert_array_equal(vertex_map(again, CAMERA, 8, 4.0), first)
     assert len(depth_to_cloud(again, CAMERA, 8, 4.0)) == 80 * 60
+
+
+def test_an_error_shared_within_a_cube_enters_the_covariance_once_per_cube():
+    """A floor 2 m below the camera, its pairs' errors white plus one offset per 1 m cube
+    (the map's surface off there as a whole): the covariance with the shared term matches
+    the scatter of Gauss-Newton solutions over draws in the directions the floor holds (its
+    tilt and height); the one that takes the pairs as independent claims far too much."""
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-2.0, 2.0, (800, 2))
+    p = np.c_[xy, np.full(len(xy), 2.0)]  # camera frame, the floor at z = 2
+    J = jacobians(p, np.tile([0.0, 0.0, 1.0], (len(p), 1)))
+    white, shared_std = 0.01, 0.004
+    w = np.full(len(p), 1.0 / white**2)
+    cube = np.floor(xy).astype(np.int64)
+    group = np.unique(cube, axis=0, return_inverse=True)[1].ravel()
+    scale, ratio = rotation_scale(p), IcpConfig().degeneracy_ratio
+    steps = []
+    for _ in range(3000):
+        r = rng.normal(0.0, white, len(p)) + rng.normal(0.0, shared_std, group.max() + 1)[group]
+        steps.append(constrained_step(J, r, w, scale, ratio)[0])
+    held = [0, 1, 5]  # rotation about x and y, translation along z
+    scatter = np.cov(np.array(steps)[:, held].T)
+    shared = (group, np.full(len(p), shared_std))
+    cov, free = covariance(J, w, 1.0, scale, ratio, 10.0, shared)
+    assert free == 3
+    np.testing.assert_allclose(np.diag(cov)[held], np.diag(scatter), rtol=0.1)
+    independent, _ = covariance(J, w, 1.0, scale, ratio, 10.0)
+    assert np.all(np.diag(independent)[held] < 0.3 * np.diag(scatter))
+
+
+def test_residual_model_measures_the_error_shared_within_a_cube():
+    """Views of a floor at known poses whose depths carry, besides white noise, one offset
+    per 1 m cube of 0.3 x the sensor's std: the fit finds that share; without the offsets
+    it finds next to none."""
+    rng = np.random.default_rng(5)
+    noise = DepthNoise(0.01, 0.0)  # 1 cm at every range
+    floor = np.c_[rng.uniform(-4.0, 4.0, (60000, 2)), np.zeros(60000)]
+    cfg = IcpConfig()
+    target = make_target(floor, cfg)
+    down = np.diag([1.0, -1.0, -1.0])  # a camera looking straight down
+
+    def views(share: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        out = []
+        for _ in range(12):
+            T = make_pose(down, [rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), 1.5])
+            world = np.c_[T[:2, 3] + rng.uniform(-1.5, 1.5, (3000, 2)), np.zeros(3000)]
+            cube = np.unique(np.floor(world), axis=0, return_inverse=True)[1].ravel()
+            offset = rng.normal(0.0, share * 0.01, cube.max() + 1)[cube]
+            p = (world - T[:3, 3]) @ T[:3, :3]
+            p[:, 2] += rng.normal(0.0, 0.005, len(p)) + offset
+            out.append((T, p))
+        return out
+
+    assert fit_residual_model(target, views(0.3), noise, cfg).shared == pytest.approx(0.3, rel=0.2)
+    assert fit_residual_model(target, views(0.0), noise, cfg).shared < 0.1

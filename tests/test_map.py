@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -62,10 +63,16 @@ def test_each_object_once_and_spurious_dropped():
 
 
 def test_map_file_round_trip(tmp_path: Path):
-    smap = build(10, np.random.default_rng(1))
+    smap = replace(
+        build(10, np.random.default_rng(1)),
+        residual_scale=0.3,
+        residual_floor=0.002,
+        residual_shared=0.15,
+    )
     path = tmp_path / "office.npz"
     smap.save(path)
     back = SemanticMap.load(path)
+    assert (back.residual_scale, back.residual_floor, back.residual_shared) == (0.3, 0.002, 0.15)
     assert back.classes.tolist() == smap.classes.tolist()
     np.testing.assert_array_equal(back.positions, smap.positions)
     np.testing.assert_array_equal(back.cloud_points, smap.cloud_points)
@@ -106,6 +113,16 @@ def test_bad_map_files_are_clear_errors(tmp_path: Path):
     np.save(buf, np.zeros((2, 3)))
     with pytest.raises(InputError, match="corrupt map: inconsistent positions"):
         SemanticMap.load(rewrite("cut.npz", {"positions.npy": buf.getvalue()}))
+    # A residual model of 2 numbers is a map from before the shared error: none there.
+    for numbers, ok in (([0.3, 0.002], True), ([0.3, 0.002, 0.1, 1.0], False)):
+        buf = io.BytesIO()
+        np.save(buf, np.array(numbers))
+        path = rewrite("residuals.npz", {"residual_model.npy": buf.getvalue()})
+        if ok:
+            assert SemanticMap.load(path).residual_shared == 0.0
+        else:
+            with pytest.raises(InputError, match="residual_model must hold 2 or 3 numbers"):
+                SemanticMap.load(path)
 
 
 def test_fragments_are_folded_away_and_neighbours_of_other_classes_kept():

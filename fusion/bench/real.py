@@ -180,7 +180,7 @@ def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> dict:
         "mapping_frames": int(len(_data_lines(mapping / "rgb.txt"))),
         "landmarks": len(smap),
         "landmark_classes": sorted({str(c) for c in smap.classes}),
-        "residual_model": [smap.residual_scale, smap.residual_floor],
+        "residual_model": [smap.residual_scale, smap.residual_floor, smap.residual_shared],
         "frontend": _frontend_figures(runs["frontend"]),
         "isam2": _fused_figures(runs["isam2"]),
         "ekf": _fused_figures(runs["ekf"]),

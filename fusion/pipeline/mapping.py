@@ -101,7 +101,12 @@ def build_map(
         return smap
     target = make_target(smap.cloud_points, front.icp)
     model = fit_residual_model(target, views, sequence.calibration.depth_noise, front.icp)
-    return replace(smap, residual_scale=model.depth_scale, residual_floor=model.target)
+    return replace(
+        smap,
+        residual_scale=model.depth_scale,
+        residual_floor=model.target,
+        residual_shared=model.shared,
+    )
 
 
 def map_sequence(

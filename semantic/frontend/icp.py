@@ -18,7 +18,7 @@ the right perturbation ``T_world_camera @ Exp(xi)``.
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache, partial
 
 import cv2
@@ -39,6 +39,7 @@ _BLOCK_STD_RELATIVE, _BLOCK_STD_BASE = 0.02, 0.01  # depth spread of a block on 
 _NORMAL_AGREEMENT = 0.9  # cos 25 deg: neighbours on another face stay out of a plane fit
 _MAD_TO_STD = 1.4826  # median absolute deviation of a unit Gaussian, inverted
 _FIT_BINS, _FIT_MIN_PAIRS = 8, 50  # residual model fit: range bins, pairs per bin at least
+_SHARED_MIN_PAIRS = 4  # a cube's mean residual counts toward the shared error from this many
 _last_vertex_map = threading.local()  # (depth image, settings, vertex map) per thread
 
 
@@ -99,6 +100,13 @@ class IcpConfig(StrictModel):
         gt=0,
         description="std reported along unconstrained directions (m; rotation: m at rms range)",
     )
+    shared_cell: float = Field(
+        1.0,
+        gt=0,
+        description="cube within which pairs share one error of the target's surface, as the "
+        "mapping views that made it share theirs: the residual model's shared part, measured "
+        "in such cubes, enters the covariance once per cube, not once per pair (m)",
+    )
 
     @model_validator(mode="after")
     def _fine_within_capture(self) -> IcpConfig:
@@ -115,15 +123,23 @@ class ResidualModel:
     the sensor's depth noise at the point's z-depth, scaled by ``depth_scale`` (the source
     points are block averages: white noise averages down, a structured-light sensor's
     correlated noise hardly does), and the target's own thickness (noise and pose errors of
-    the clouds it was built from), independent. :func:`fit_residual_model` measures both."""
+    the clouds it was built from), independent. On top, an error all pairs within one
+    ``IcpConfig.shared_cell`` cube share, std ``shared`` times the sensor's depth noise: the
+    target's surface there off as a whole, since the few views that made it had errors
+    alike over it. :func:`fit_residual_model` measures all three."""
 
     depth: DepthNoise
     depth_scale: float = 1.0  # -
     target: float = 0.0  # m
+    shared: float = 0.0  # -
 
     def sigma(self, z: np.ndarray) -> np.ndarray:
         """(N,) std (m) for source points at z-depths ``z`` (N,) (m)."""
         return np.sqrt(self.depth_scale * self.depth.sigma(z) ** 2 + self.target**2)
+
+    def shared_sigma(self, z: np.ndarray) -> np.ndarray:
+        """(N,) std (m) of the error shared within a cube, for points at z-depths ``z``."""
+        return self.shared * self.depth.sigma(z)
 
 
 @dataclass(frozen=True)
@@ -372,9 +388,10 @@ def refine(
 
     Covariance: s^2 H^-1, H = sum J_i^T J_i / sigma_i^2 with J_i = [(p_i x m_i)^T, m_i^T],
     m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - and s the
-    normalised rmse when above 1 (the residuals are noisier than modelled). It treats
-    residuals as independent, so it is optimistic for real sensors whose errors are correlated
-    between neighbouring pixels.
+    normalised rmse when above 1 (the residuals are noisier than modelled), plus the
+    residual model's shared error once per ``shared_cell`` cube of the pairs' world
+    positions (:func:`~semantic.frontend.pointplane.covariance`): a thousand pairs on one
+    floor do not pin its height a thousand times better than the map knows it.
     """
     cfg = cfg or IcpConfig()
     if cfg.max_correspondence_distance > target.reach:
@@ -411,8 +428,12 @@ def refine(
     rmse = float(np.sqrt(np.mean(r**2)))
     normalized = float(np.sqrt(np.mean(w * r**2)))
     cost = float(np.sum(r**2) + (len(src) - n_pairs) * cfg.fine_correspondence_distance**2)
+    shared = None
+    if residual.shared > 0:
+        cubes = _paired_cubes(src, target, T, cfg)
+        shared = (cubes, residual.shared_sigma(src[keep, 2]))
     cov, weak = covariance(
-        J, w, max(normalized, 1.0) ** 2, scale, cfg.degeneracy_ratio, cfg.degenerate_sigma
+        J, w, max(normalized, 1.0) ** 2, scale, cfg.degeneracy_ratio, cfg.degenerate_sigma, shared
     )
     problems = []
     if n_pairs < _MIN_CORRESPONDENCES:
@@ -456,17 +477,20 @@ def fit_residual_model(
     best ones that did not go into the target. Their pairs' residuals are binned by the
     sensor variance the depth model predicts; each bin's robust variance (median absolute
     residual: pairs within the fine distance still hold outliers) is fitted as
-    ``depth_scale * predicted + target^2`` with both terms non-negative. Without enough
-    pairs the nominal sensor model is returned.
+    ``depth_scale * predicted + target^2`` with both terms non-negative. Then, per view, the
+    pairs within 3 std are grouped in ``shared_cell`` cubes: what the cubes' mean residuals
+    spread beyond their pairs' independent noise is the shared error, fitted as ``shared``
+    times the sensor's std. Without enough pairs the nominal sensor model is returned.
     """
     cfg = cfg or IcpConfig()
-    residuals, predicted = [], []
+    residuals, predicted, cubes = [], [], []
     for T, points in views:
         src = voxel_downsample(np.asarray(points, dtype=np.float64), cfg.voxel_size)
         pairs = _pairs(src, target, T, cfg.fine_correspondence_distance) if len(src) else None
         if pairs is not None:
             residuals.append(pairs[2])
             predicted.append(depth.sigma(src[pairs[0], 2]) ** 2)
+            cubes.append(_paired_cubes(src, target, T, cfg))
     if not residuals or sum(len(r) for r in residuals) < _FIT_BINS * _FIT_MIN_PAIRS:
         return ResidualModel(depth)
     r, v = np.concatenate(residuals), np.concatenate(predicted)
@@ -475,7 +499,42 @@ def fit_residual_model(
     A = np.stack([[np.mean(v[b]) for b in bins], np.ones(_FIT_BINS)], axis=1)
     # Relative errors: the near bins' few mm^2 count as much as the far bins' cm^2.
     (scale, floor), _ = nnls(A / robust[:, None], np.ones(_FIT_BINS))
-    return ResidualModel(depth, float(scale), float(np.sqrt(floor)))
+    model = ResidualModel(depth, float(scale), float(np.sqrt(floor)))
+    return replace(model, shared=_fit_shared(model, residuals, predicted, cubes))
+
+
+def _fit_shared(
+    model: ResidualModel,
+    residuals: list[np.ndarray],
+    sensor_variances: list[np.ndarray],
+    cubes: list[np.ndarray],
+) -> float:
+    """``shared`` of ``model`` from each view's residuals (K,), their sensor variances (K,)
+    and cube indices (K,): sum over cubes of (mean residual^2 - its independent variance)
+    over the sum of their mean sensor variance, square-rooted (0 when not positive)."""
+    excess, sensor = 0.0, 0.0
+    for r, v, cube in zip(residuals, sensor_variances, cubes, strict=True):
+        white = model.depth_scale * v + model.target**2
+        inlier = r**2 <= 9.0 * white
+        r, v, white, cube = r[inlier], v[inlier], white[inlier], cube[inlier]
+        if not len(r):
+            continue
+        n = np.bincount(cube)
+        full = n >= _SHARED_MIN_PAIRS
+        mean = np.bincount(cube, r)[full] / n[full]
+        excess += float(np.sum(mean**2 - np.bincount(cube, white)[full] / n[full] ** 2))
+        sensor += float(np.sum(np.bincount(cube, v)[full] / n[full]))
+    return float(np.sqrt(excess / sensor)) if excess > 0 and sensor > 0 else 0.0
+
+
+def _paired_cubes(src: np.ndarray, target: IcpTarget, T: np.ndarray, cfg: IcpConfig) -> np.ndarray:
+    """(K,) int64 labels 0..G-1 of the ``shared_cell`` cubes holding the target points that
+    the (N, 3) source points pair with at the fine distance, in :func:`_pairs`' order. By
+    the target's point, not the source's: a surface on a cube face would otherwise be split
+    by the sign of each source point's own error."""
+    _, j, _ = _associate(src, target, T, cfg.fine_correspondence_distance)
+    cells = np.floor(target.points[j] / cfg.shared_cell).astype(np.int64)
+    return np.unique(cells, axis=0, return_inverse=True)[1].ravel()
 
 
 def associate(

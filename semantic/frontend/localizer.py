@@ -168,7 +168,7 @@ class SemanticLocalizer:
         if cfg.use_icp and len(smap.cloud_points):
             self._target = make_target(smap.cloud_points, cfg.icp)
         self._residual = ResidualModel(
-            calibration.depth_noise, smap.residual_scale, smap.residual_floor
+            calibration.depth_noise, smap.residual_scale, smap.residual_floor, smap.residual_shared
         )
         self._pool_similarity = partial(
             pool_similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio

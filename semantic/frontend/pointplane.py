@@ -67,14 +67,32 @@ def constrained_step(
 
 
 def covariance(
-    J: np.ndarray, w: np.ndarray, s2: float, scale: float, ratio: float, degenerate_sigma: float
+    J: np.ndarray,
+    w: np.ndarray,
+    s2: float,
+    scale: float,
+    ratio: float,
+    degenerate_sigma: float,
+    shared: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, int]:
     """(6, 6) s2 H^-1 with the free eigen-directions (see :func:`constrained_step`) set to
-    ``degenerate_sigma``^2 (m; rotation: m at the rms range), and how many there are."""
-    lam, V, D, _ = _scaled_eigen(J, w, scale)
+    ``degenerate_sigma``^2 (m; rotation: m at the rms range), and how many there are.
+
+    ``shared``: (K,) group of each pair and (K,) std (m) of an error all pairs of one group
+    share (the target's surface there off as a whole), independent between groups. It adds
+    H^-1 (sum_g a_g a_g^T) H^-1, a_g = sum over the group of w_i c_i J_i, in the constrained
+    directions: an error common to a group does not average down with its pairs."""
+    lam, V, D, Js = _scaled_eigen(J, w, scale)
     strong = lam >= ratio * lam[-1]
     var = np.where(strong, s2 / np.where(strong, lam, 1.0), degenerate_sigma**2)
     cov_s = (V * var) @ V.T
+    if shared is not None:
+        group, sigma = shared
+        # Scaled units: sqrt(w) J D is Js, so w c J D = sqrt(w) c Js.
+        A = np.zeros((int(group.max()) + 1, 6))
+        np.add.at(A, group, Js * (np.sqrt(w) * sigma)[:, None])
+        H_inv = (V[:, strong] / lam[strong]) @ V[:, strong].T
+        cov_s = cov_s + H_inv @ (A.T @ A) @ H_inv
     cov = D[:, None] * cov_s * D[None, :]
     return (cov + cov.T) / 2.0, int((~strong).sum())
 

@@ -47,8 +47,9 @@ def _check_members(path: Path, arrays: dict[str, np.ndarray]) -> None:
     unknown = sorted(set(arrays) - set(MEMBER_KINDS))
     if unknown:
         raise InputError(path, f"corrupt map: unknown member {unknown[0]}")
-    if arrays["residual_model"].shape != (2,):
-        raise InputError(path, "corrupt map: member residual_model must hold 2 numbers")
+    # Maps made before the shared error was measured hold 2 numbers: it is 0 there.
+    if arrays["residual_model"].shape not in ((2,), (3,)):
+        raise InputError(path, "corrupt map: member residual_model must hold 2 or 3 numbers")
 
 
 def _check_shapes(path: Path, a: dict[str, np.ndarray]) -> None:

@@ -42,9 +42,11 @@ class SemanticMap:
     cloud_offsets: np.ndarray  # (K + 1,)
     # the point-to-plane residuals a correct pose leaves against the clouds, measured on
     # mapping frames at their known poses (icp.fit_residual_model): the sensor's depth noise
-    # scaled by residual_scale (-), and residual_floor (m) independent of range
+    # scaled by residual_scale (-), residual_floor (m) independent of range, and the error
+    # shared within a cube, residual_shared times the sensor's noise (-)
     residual_scale: float = 1.0
     residual_floor: float = 0.0
+    residual_shared: float = 0.0
     info: dict = field(default_factory=dict)  # descriptor kind, source, settings
     _indexes: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -135,7 +137,8 @@ class SemanticMap:
             f"descriptors {len(self.descriptors)} {self.info.get('descriptor_kind', '?')}",
             f"keyframes   {len(self.keyframe_poses)} with {len(self.cloud_points)} cloud points "
             f"(residuals: {self.residual_scale:.2g} x sensor noise + "
-            f"{1000 * self.residual_floor:.1f} mm)",
+            f"{1000 * self.residual_floor:.1f} mm, {self.residual_shared:.2g} x sensor noise "
+            "shared)",
         ]
         if "source" in self.info:
             lines.append(f"source      {self.info['source']}")
@@ -162,7 +165,9 @@ class SemanticMap:
                 keyframe_poses=self.keyframe_poses,
                 cloud_points=self.cloud_points.astype(np.float32),
                 cloud_offsets=self.cloud_offsets,
-                residual_model=np.array([self.residual_scale, self.residual_floor]),
+                residual_model=np.array(
+                    [self.residual_scale, self.residual_floor, self.residual_shared]
+                ),
             )
             tmp.replace(path)
         except BaseException:
@@ -181,8 +186,14 @@ class SemanticMap:
         check_map(path, arrays, info)
         if descriptor_kind is not None:
             check_descriptor_kind(path, info, arrays["descriptors"], descriptor_kind)
-        scale, floor = (float(x) for x in arrays.pop("residual_model"))
-        return cls(**arrays, residual_scale=scale, residual_floor=floor, info=info)
+        scale, floor, shared = (float(x) for x in np.r_[arrays.pop("residual_model"), 0.0][:3])
+        return cls(
+            **arrays,
+            residual_scale=scale,
+            residual_floor=floor,
+            residual_shared=shared,
+            info=info,
+        )
 
 
 def _read_members(path: Path) -> dict[str, np.ndarray]:
