@@ -10,7 +10,12 @@ import pytest
 from fusion.consistency import position_consistency
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
-from fusion.estimator.gating import correlation_inflation, fix_covariance, known_start
+from fusion.estimator.gating import (
+    correlation_inflation,
+    fix_covariance,
+    fused_fix_covariance,
+    known_start,
+)
 from fusion.estimator.isam2 import Isam2Estimator
 from fusion.estimator.objects import ObjectObservation, decorrelated
 from semantic.geometry import make_pose
@@ -88,6 +93,24 @@ def test_correlation_inflation_follows_the_gauss_markov_factor():
     factors = [correlation_inflation(dt, 0.4) for dt in (0.01, 0.03, 0.1, 0.3, 1.0)]
     assert factors == sorted(factors, reverse=True)  # the sooner, the less it adds
     assert np.isfinite(correlation_inflation(0.0, 0.4))  # two at one time: capped
+
+
+def test_map_tracking_fixes_decorrelate_over_their_own_time():
+    """A map-tracking fix shares the error of the map's surfaces in view with the one before
+    it for longer than a semantic fix does: it is widened by map_fix_correlation_s."""
+    cfg = FusionConfig.model_validate(
+        {"prior_scale": 1.0, "fix_floor_pos": 0.0, "fix_correlation_s": 0.05}
+    )
+    semantic = replace(known_start(10.1, np.eye(4), cfg.init), source="objects")
+    tracked = replace(semantic, source="map")
+    ratio = np.diag(fused_fix_covariance(tracked, cfg, 10.0)) / np.diag(
+        fused_fix_covariance(semantic, cfg, 10.0)
+    )
+    expected = correlation_inflation(0.1, cfg.map_fix_correlation_s) / correlation_inflation(
+        0.1, 0.05
+    )
+    np.testing.assert_allclose(ratio, expected)
+    assert expected > 5.0
 
 
 def test_object_observations_are_widened_per_landmark():

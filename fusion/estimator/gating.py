@@ -195,7 +195,8 @@ def correlation_inflation(dt: float | None, tau: float) -> float:
 def fused_fix_covariance(fix: PoseFix, cfg: FusionConfig, last_fix_t: float | None) -> np.ndarray:
     """(6, 6) covariance a fix's information enters fusion with: :func:`fix_covariance`
     times :func:`correlation_inflation` over the time since the fix fused before it
-    (``last_fix_t``; None: none yet) and ``fix_correlation_s``.
+    (``last_fix_t``; None: none yet) and ``fix_correlation_s`` (``map_fix_correlation_s``
+    for map-tracking fixes).
 
     Consecutive fixes see the same surfaces from nearly the same pose, so their errors are
     alike (on TUM fr1/rpy the autocorrelation of fix errors is 0.88 a frame apart and 0.45
@@ -203,7 +204,8 @@ def fused_fix_covariance(fix: PoseFix, cfg: FusionConfig, last_fix_t: float | No
     share, and the estimate's covariance would shrink below its error. The gate, which asks
     whether one fix fits, keeps :func:`fix_covariance`."""
     dt = None if last_fix_t is None else fix.timestamp - last_fix_t
-    return fix_covariance(fix, cfg) * correlation_inflation(dt, cfg.fix_correlation_s)
+    tau = cfg.map_fix_correlation_s if fix.source == "map" else cfg.fix_correlation_s
+    return fix_covariance(fix, cfg) * correlation_inflation(dt, tau)
 
 
 def known_start(t: float, T_world_camera: np.ndarray, cfg: InitConfig) -> PoseFix:
