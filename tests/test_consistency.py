@@ -11,9 +11,9 @@ from fusion.consistency import position_consistency
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
 from fusion.estimator.gating import (
+    FixCorrelation,
     correlation_inflation,
     fix_covariance,
-    fused_fix_covariance,
     known_start,
 )
 from fusion.estimator.isam2 import Isam2Estimator
@@ -95,22 +95,28 @@ def test_correlation_inflation_follows_the_gauss_markov_factor():
     assert np.isfinite(correlation_inflation(0.0, 0.4))  # two at one time: capped
 
 
-def test_map_tracking_fixes_decorrelate_over_their_own_time():
-    """A map-tracking fix shares the error of the map's surfaces in view with the one before
-    it for longer than a semantic fix does: it is widened by map_fix_correlation_s."""
+def test_map_tracking_fixes_decorrelate_over_their_own_time_and_apart():
+    """A map-tracking fix shares the error of the map's surfaces in view with the map fix
+    before it, for longer than a semantic fix with the semantic one before it: widened by
+    map_fix_correlation_s, and by neither kind's fixes for the other's."""
     cfg = FusionConfig.model_validate(
         {"prior_scale": 1.0, "fix_floor_pos": 0.0, "fix_correlation_s": 0.05}
     )
-    semantic = replace(known_start(10.1, np.eye(4), cfg.init), source="objects")
+    semantic = replace(known_start(10.0, np.eye(4), cfg.init), source="objects")
+    plain = np.diag(fix_covariance(semantic, cfg))
+    clock = FixCorrelation()
+
+    def widening(fix: object, t: float) -> float:
+        return float(np.mean(np.diag(clock.covariance(replace(fix, timestamp=t), cfg)) / plain))
+
     tracked = replace(semantic, source="map")
-    ratio = np.diag(fused_fix_covariance(tracked, cfg, 10.0)) / np.diag(
-        fused_fix_covariance(semantic, cfg, 10.0)
+    assert widening(semantic, 10.0) == 1.0  # the first of its kind
+    assert widening(tracked, 10.033) == 1.0  # after a semantic fix: still the first map fix
+    assert widening(tracked, 10.066) == pytest.approx(
+        correlation_inflation(0.033, cfg.map_fix_correlation_s)
     )
-    expected = correlation_inflation(0.1, cfg.map_fix_correlation_s) / correlation_inflation(
-        0.1, 0.05
-    )
-    np.testing.assert_allclose(ratio, expected)
-    assert expected > 5.0
+    assert widening(semantic, 10.1) == pytest.approx(correlation_inflation(0.1, 0.05))
+    assert correlation_inflation(0.033, cfg.map_fix_correlation_s) > 50.0
 
 
 def test_object_observations_are_widened_per_landmark():

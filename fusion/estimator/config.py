@@ -206,10 +206,10 @@ class FusionConfig(StrictModel):
     map_fix_correlation_s: float = Field(
         2.0,
         ge=0,
-        description="the same for map-tracking fixes (source map): their error is that of the "
-        "map's surfaces in view, which a drone leaves slowly (construction site, tracking "
-        "from 15 cm, live: 2 s gives ATE 11 / 13 cm at NEES 1.8 / 2.5, iSAM2 / EKF; 0.5 s "
-        "14 / 15 cm with the EKF 84 % inside 3 sigma; 0.05 s 37 / 33 cm at NEES 25 / 21) (s)",
+        description="the same for map-tracking fixes (source map) after the map fix before "
+        "them: their error is that of the map's surfaces in view, which a drone leaves "
+        "slowly (construction site, tracking from 15 cm, live, iSAM2: 2 s gives ATE 11 cm at "
+        "NEES 1.8, 0.5 s 14 cm at 3.2, 0.05 s 37 cm at 25) (s)",
     )
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"

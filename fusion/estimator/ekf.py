@@ -36,11 +36,11 @@ from fusion.estimator.factors import (
     tilt_cos,
 )
 from fusion.estimator.gating import (
+    FixCorrelation,
     FixGate,
     FixInitializer,
     correlation_inflation,
     fix_covariance,
-    fused_fix_covariance,
     pose_residual,
     started_back,
 )
@@ -206,7 +206,7 @@ class EkfEstimator:
         self._t = 0.0  # time of the nominal state (s)
         self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
         self._last_accepted: float | None = None
-        self._last_fix_t: float | None = None  # the last fix fused
+        self._fix_correlation = FixCorrelation()
         self._last_range_t: float | None = None  # the last range reading fused
         self._object_seen: dict[int, float] = {}  # landmark: when last fused
         self.odometry_rejected = 0  # odometry updates beyond the gate
@@ -298,7 +298,7 @@ class EkfEstimator:
         self._clone_pose()
         self._P0 = self._kf.P.copy()
         self._gate.reset()
-        self._last_fix_t = fix.timestamp
+        self._fix_correlation.fused(fix)
 
     def _healthy(self) -> bool:
         return bool(
@@ -567,8 +567,7 @@ class EkfEstimator:
                     return True, decision.d2, "re-initialised"
             return False, decision.d2, ""
         y = pose_residual(T_wb, camera_to_body_pose(fix.T_world_camera, self._T_bc))
-        cov = fused_fix_covariance(fix, self.config, self._last_fix_t)
-        self._last_fix_t = fix.timestamp
+        cov = self._fix_correlation.covariance(fix, self.config)
         self._correct(y, body_pose_jacobian(s.R), camera_to_body_covariance(cov, self._T_bc))
         self._last_accepted = t
         return True, decision.d2, ""

@@ -194,9 +194,9 @@ def correlation_inflation(dt: float | None, tau: float) -> float:
 
 def fused_fix_covariance(fix: PoseFix, cfg: FusionConfig, last_fix_t: float | None) -> np.ndarray:
     """(6, 6) covariance a fix's information enters fusion with: :func:`fix_covariance`
-    times :func:`correlation_inflation` over the time since the fix fused before it
-    (``last_fix_t``; None: none yet) and ``fix_correlation_s`` (``map_fix_correlation_s``
-    for map-tracking fixes).
+    times :func:`correlation_inflation` over the time since the fix of its kind fused before
+    it (``last_fix_t``; None: none yet, see :class:`FixCorrelation`) and
+    ``fix_correlation_s`` (``map_fix_correlation_s`` for map-tracking fixes).
 
     Consecutive fixes see the same surfaces from nearly the same pose, so their errors are
     alike (on TUM fr1/rpy the autocorrelation of fix errors is 0.88 a frame apart and 0.45
@@ -206,6 +206,27 @@ def fused_fix_covariance(fix: PoseFix, cfg: FusionConfig, last_fix_t: float | No
     dt = None if last_fix_t is None else fix.timestamp - last_fix_t
     tau = cfg.map_fix_correlation_s if fix.source == "map" else cfg.fix_correlation_s
     return fix_covariance(fix, cfg) * correlation_inflation(dt, tau)
+
+
+class FixCorrelation:
+    """When a fix of each kind was last fused, for :func:`fused_fix_covariance`: a
+    map-tracking fix shares the error of the map's surfaces in view with the map fix before
+    it, a semantic fix its objects' with the semantic fix before it; between the kinds the
+    errors differ (the living room interleaves them: counted as one kind, a map fix right
+    after a semantic one added next to nothing)."""
+
+    def __init__(self) -> None:
+        self._last: dict[bool, float] = {}  # is a map fix: when the last one was fused
+
+    def covariance(self, fix: PoseFix, cfg: FusionConfig) -> np.ndarray:
+        """The (6, 6) covariance ``fix`` is fused with now; records it as fused."""
+        cov = fused_fix_covariance(fix, cfg, self._last.get(fix.source == "map"))
+        self.fused(fix)
+        return cov
+
+    def fused(self, fix: PoseFix) -> None:
+        """Record ``fix`` as fused (an initialisation from it, say)."""
+        self._last[fix.source == "map"] = fix.timestamp
 
 
 def known_start(t: float, T_world_camera: np.ndarray, cfg: InitConfig) -> PoseFix:

@@ -38,10 +38,10 @@ from fusion.estimator.factors import (
     tilt_cos,
 )
 from fusion.estimator.gating import (
+    FixCorrelation,
     FixGate,
     FixInitializer,
     fix_covariance,
-    fused_fix_covariance,
     pose_residual,
     started_back,
 )
@@ -110,7 +110,7 @@ class Isam2Estimator:
         self._odometry: _Chain | None = None  # None: broken since the keyframe, unusable
         self.odometry_rejected = 0  # keyframes whose odometry disagreed with the motion model
         self._last_accepted = -np.inf
-        self._last_fix_t: float | None = None  # the last fix fused as a prior
+        self._fix_correlation = FixCorrelation()
         self._object_seen: dict[int, float] = {}  # landmark: when last fused
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
@@ -411,7 +411,7 @@ class Isam2Estimator:
         )
         self.gate.reset()
         self._last_accepted = fix.timestamp
-        self._last_fix_t = fix.timestamp
+        self._fix_correlation.fused(fix)
         self._epoch += 1
         self._restart(kf)
         self._odometry = _NO_MOTION
@@ -502,8 +502,7 @@ class Isam2Estimator:
         self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
         if fix is not None:
             T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
-            cov = fused_fix_covariance(fix, self.cfg, self._last_fix_t)
-            self._last_fix_t = fix.timestamp
+            cov = self._fix_correlation.covariance(fix, self.cfg)
             cov_b = camera_to_body_covariance(cov, self.T_body_camera)
             graph.add(
                 pose_prior_factor(
