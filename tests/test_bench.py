@@ -168,11 +168,15 @@ def test_live_run_scores_read_a_result_folder(tmp_path: Path):
 
 
 def test_site_table_checks_the_targets():
-    """The construction site's table says per estimator whether ATE, NEES and the 3-sigma
-    share meet the targets."""
+    """The construction site's table says per estimator, and for the runs with the wider
+    map-tracking gate, whether ATE, NEES and the 3-sigma share meet the targets."""
     good = {"localized": 0, "ate_m": 0.09, "nees": 1.4, "within_3sigma": 1.0, "samples": []}
     far = good | {"ate_m": 1.56}
-    md = "\n".join(report.site_markdown({"isam2": good, "ekf": far}))
-    assert "| iSAM2 (online) | 0.09 | 1.40 | 100 % | met |" in md
-    assert "| EKF | 1.56 | 1.40 | 100 % | not met |" in md
+    site = {"isam2": good, "ekf": far, "isam2_tracking": good | {"nees": 9.0, "partial": 7}}
+    md = "\n".join(report.site_markdown(site | {"tracking_sigma_m": 0.15}))
+    assert "| iSAM2 (online) | 0.09 | 1.40 | 100 % | 0 (0) | met |" in md
+    assert "| EKF | 1.56 | 1.40 | 100 % | 0 (0) | not met |" in md
+    assert (
+        "| iSAM2 (online), tracking from 15 cm std | 0.09 | 9.00 | 100 % | 0 (7) | not met |" in md
+    )
     assert "ATE at most 20 cm" in md

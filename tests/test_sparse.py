@@ -93,10 +93,14 @@ def test_sparse_world_flight_meets_the_targets(sparse: Sparse, estimator: str, t
 
 @pytest.mark.slow
 @pytest.mark.parametrize("estimator", ["isam2", "ekf"])
-def test_construction_site_live_covariance_covers_the_error(estimator: str, tmp_path: Path):
+@pytest.mark.parametrize("tracking_sigma", [None, 0.15])
+def test_construction_site_live_covariance_covers_the_error(
+    estimator: str, tracking_sigma: float | None, tmp_path: Path
+):
     """The bare hall from a surveyed start, run live (map-ICP tracking from the prediction
     while it is confident, the IMU and the RGB-D odometry, its floor's corners included):
-    the error stays within the 20 cm target, and the reported covariance covers it."""
+    the error stays within the 20 cm target, and the reported covariance covers it. With
+    tracking from a 15 cm wide prediction, map fixes come in and the same holds."""
     mapping_cfg = load_config(None, [*HALF, "simulation.camera.fps=10"])
     simulate(
         "construction_site", tmp_path / "mapping", "mapping", 40.0, 1, mapping_cfg.simulation, False
@@ -110,9 +114,14 @@ def test_construction_site_live_covariance_covers_the_error(estimator: str, tmp_
             "output.record=false",
             f"fusion.estimator={estimator}",
             "fusion.init.start_from_groundtruth=true",
+            *([f"frontend.map_tracking_max_sigma={tracking_sigma}"] if tracking_sigma else []),
         ],
     )
     run = run_sequence(tmp_path / "flight", tmp_path / "map.npz", cfg, "fused", tmp_path, False)
+    fixes = run.localized + run.metrics.partial
+    print(f"site {estimator}, tracking from {tracking_sigma}: {fixes} front-end fixes")
+    if tracking_sigma:
+        assert fixes > 20
     truth = read_tum_trajectory(tmp_path / "flight" / "groundtruth.txt")
     track = read_estimates(run.folder / "estimates.txt")
     T_true, ok = truth.interpolate(track.t, 0.05)

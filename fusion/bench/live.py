@@ -22,6 +22,9 @@ from semantic.io.textfile import read_table
 
 LIVE_ESTIMATORS = ("isam2", "ekf")
 SAMPLE_EVERY_S = 1.0  # the construction site's error and sigma, sampled this often
+# The construction site again with map tracking from predictions this wide (m): the default
+# 5 cm never lets it start there, where the prediction's std is 9-26 cm.
+SITE_TRACKING_SIGMA = 0.15
 _GT_GAP = 0.05  # s: ground truth interpolated to an estimate only this close to a sample
 
 
@@ -68,7 +71,10 @@ def live_run(
     """``semfuse run`` of one flight with one estimator (no recording), and its scores."""
     cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}", *overrides])
     summary = run_sequence(flight_folder, map_path, cfg, "fused", results, progress=False)
-    return run_scores(flight_folder, summary.folder) | {"localized": summary.localized}
+    return run_scores(flight_folder, summary.folder) | {
+        "localized": summary.localized,
+        "partial": summary.metrics.partial,
+    }
 
 
 def live_section(work: Path, quick: bool) -> dict:
@@ -105,13 +111,18 @@ def site_live(work: Path, quick: bool) -> dict:
     """The construction site from a surveyed take-off pad (the ground truth's first pose),
     live: no object in view for most of the flight; map-ICP tracking where the map's clouds
     cover the view and the prediction is confident, the IMU, the rangefinder and the RGB-D
-    odometry (the floor's corners) elsewhere."""
+    odometry (the floor's corners) elsewhere. Each estimator runs with the default tracking
+    gate and again (``<name>_tracking``) with ``SITE_TRACKING_SIGMA``."""
     data = world_map(work, "construction_site")
     if data.map is None:
         return {"map_error": data.map_error}
     folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
     start = "fusion.init.start_from_groundtruth=true"
-    return {
-        name: live_run(folder, data.map, name, work / "live_results", start)
+    tracking = f"frontend.map_tracking_max_sigma={SITE_TRACKING_SIGMA}"
+    results = work / "live_results"
+    runs = {name: live_run(folder, data.map, name, results, start) for name in LIVE_ESTIMATORS}
+    runs |= {
+        f"{name}_tracking": live_run(folder, data.map, name, results, start, tracking)
         for name in LIVE_ESTIMATORS
     }
+    return runs | {"tracking_sigma_m": SITE_TRACKING_SIGMA}

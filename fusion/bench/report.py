@@ -327,10 +327,11 @@ def site_markdown(site: dict) -> list[str]:
         f"NEES in {NEES_RANGE[0]:g}-{NEES_RANGE[1]:g}, at least "
         f"{100 * WITHIN_3SIGMA_MIN:.0f} % inside 3 sigma):",
         "",
-        "| estimator | ATE (m) | mean NEES | within 3 sigma | targets |",
-        "|---|---|---|---|---|",
+        "| estimator | ATE (m) | mean NEES | within 3 sigma | front-end fixes (partial) "
+        "| targets |",
+        "|---|---|---|---|---|---|",
     ]
-    for name in ("isam2", "ekf"):
+    for name, label in _site_rows(site):
         w = site[name]
         if w.get("ate_m") is None:
             continue
@@ -340,10 +341,23 @@ def site_markdown(site: dict) -> list[str]:
             and w["within_3sigma"] >= WITHIN_3SIGMA_MIN
         )
         md.append(
-            f"| {ESTIMATOR_LABELS[name]} | {w['ate_m']:.2f} | {w['nees']:.2f} | "
-            f"{100 * w['within_3sigma']:.0f} % | {'met' if met else 'not met'} |"
+            f"| {label} | {w['ate_m']:.2f} | {w['nees']:.2f} | "
+            f"{100 * w['within_3sigma']:.0f} % | {w['localized']} ({w.get('partial', 0)}) | "
+            f"{'met' if met else 'not met'} |"
         )
     return md + [""]
+
+
+def _site_rows(site: dict) -> list[tuple[str, str]]:
+    """(key, label) of the site's runs present: each estimator with the default map-tracking
+    gate, then with the bench's wider one."""
+    rows = [(name, ESTIMATOR_LABELS[name]) for name in ("isam2", "ekf")]
+    if "tracking_sigma_m" in site:
+        wide = f"tracking from {100 * site['tracking_sigma_m']:g} cm std"
+        rows += [
+            (f"{name}_tracking", f"{ESTIMATOR_LABELS[name]}, {wide}") for name in ("isam2", "ekf")
+        ]
+    return [(key, label) for key, label in rows if key in site]
 
 
 def _pct(x: float | None) -> str:
@@ -358,14 +372,15 @@ def rpy_markdown(rpy: dict) -> list[str]:
     from fusion.bench.real import targets_met
 
     fe, isam2, ekf = rpy["frontend"], rpy["isam2"], rpy["ekf"]
-    scale, floor = rpy["residual_model"]
+    scale, floor, shared = (*rpy["residual_model"], 0.0)[:3]  # results before it had 2
     md = [
         f"### TUM fr1/rpy: map from the first 60 % ({rpy['mapping_frames']} frames, "
         f"ground-truth poses), localize the last 40 % ({fe['frames']} frames)",
         "",
         "FastestDet run on every frame (no detections replayed). Map: "
         f"{rpy['landmarks']} landmarks ({', '.join(rpy['landmark_classes'])}); ICP residuals "
-        f"{scale:.2g} x the Kinect's depth noise + {1000 * floor:.1f} mm. Wrong fix: more than "
+        f"{scale:.2g} x the Kinect's depth noise + {1000 * floor:.1f} mm, {shared:.2g} x it "
+        "shared per 1 m cube. Wrong fix: more than "
         "25 cm or 10 deg off. Errors against ground truth, no alignment.",
         "",
         "| | localized / estimate | wrong | median (cm / deg) | RMSE (cm / deg) "

@@ -389,8 +389,8 @@ def refine(
     Covariance: s^2 H^-1, H = sum J_i^T J_i / sigma_i^2 with J_i = [(p_i x m_i)^T, m_i^T],
     m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - and s the
     normalised rmse when above 1 (the residuals are noisier than modelled), plus the
-    residual model's shared error once per ``shared_cell`` cube of the pairs' world
-    positions (:func:`~semantic.frontend.pointplane.covariance`): a thousand pairs on one
+    residual model's shared error once per ``shared_cell`` cube of the paired target points
+    (:func:`~semantic.frontend.pointplane.covariance`): a thousand pairs on one
     floor do not pin its height a thousand times better than the map knows it.
     """
     cfg = cfg or IcpConfig()
