@@ -224,7 +224,7 @@ fusion:
   robust_loss: cauchy  # robust loss of semantic priors
   robust_threshold: 2.5  # robust loss scale (std devs)
   gate:
-    chi2: 40.0  # accept a fix below this squared Mahalanobis distance (6 dof; above the Gaussian 0.999 quantile 22.5: fix errors are correlated in time, so heavier-tailed)
+    chi2: 40.0  # accept a fix below this squared Mahalanobis distance (6 dof; above the Gaussian 0.999 quantile 22.5: fix errors are correlated in time, so heavier-tailed); a partial fix against the threshold of the same tail probability for the directions it holds (32.3 for three)
     relocalize_fixes: 4  # consistent rejected fixes that trigger a re-localization (-)
     relocalize_window: 2.0  # they must fall within (s)
     relocalize_min_span: 1.0  # and span at least this long (s): a mismatch repeated over a few frames must not move a well-supported estimate

@@ -6,14 +6,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 
 from fusion.consistency import position_consistency
-from fusion.estimator.config import FusionConfig
+from fusion.estimator.config import FusionConfig, GateConfig
 from fusion.estimator.ekf import EkfEstimator
 from fusion.estimator.gating import (
     FixCorrelation,
+    FixGate,
     correlation_inflation,
     fix_covariance,
+    held_threshold,
     known_start,
 )
 from fusion.estimator.isam2 import Isam2Estimator
@@ -117,6 +121,31 @@ def test_map_tracking_fixes_decorrelate_over_their_own_time_and_apart():
     )
     assert widening(semantic, 10.1) == pytest.approx(correlation_inflation(0.1, 0.05))
     assert correlation_inflation(0.033, cfg.map_fix_correlation_s) > 50.0
+
+
+def test_a_partial_fix_is_gated_on_the_directions_it_holds():
+    """The same 5.9 sigma error along x, in a fix that holds all six directions and in one
+    that leaves three free (their variance 100 m^2): the full one passes the six-direction
+    threshold of 40, the partial one meets the three-direction threshold at the same tail
+    probability (32.3) and is rejected; its free directions' error does not count."""
+    cfg = GateConfig()
+    assert held_threshold(cfg.chi2, 6) == cfg.chi2
+    assert held_threshold(cfg.chi2, 3) == pytest.approx(chi2.isf(chi2.sf(cfg.chi2, 6), 3))
+    cov_pred = np.eye(6) * 0.01**2
+    fix_cov = np.eye(6) * 0.01**2
+    error = make_pose(np.eye(3), [5.9 * np.sqrt(2) * 0.01, 0.0, 0.0])
+    full = replace(known_start(1.0, error, FusionConfig().init), source="objects")
+    assert FixGate(cfg).test(full, np.eye(4), cov_pred, fix_cov).accepted
+    free = fix_cov.copy()
+    free[[0, 1, 2], [0, 1, 2]] = 100.0  # rotation left to the prediction
+    partial = replace(
+        full,
+        free_directions=3,
+        T_world_camera=error
+        @ make_pose(Rotation.from_rotvec([0.0, 0.0, 0.3]).as_matrix(), np.zeros(3)),
+    )
+    decision = FixGate(cfg).test(partial, np.eye(4), cov_pred, free)
+    assert 32.3 < decision.d2 < cfg.chi2 and not decision.accepted
 
 
 def test_object_observations_are_widened_per_landmark():

@@ -26,7 +26,9 @@ class GateConfig(StrictModel):
         40.0,
         gt=0,
         description="accept a fix below this squared Mahalanobis distance (6 dof; above the "
-        "Gaussian 0.999 quantile 22.5: fix errors are correlated in time, so heavier-tailed)",
+        "Gaussian 0.999 quantile 22.5: fix errors are correlated in time, so heavier-tailed); "
+        "a partial fix against the threshold of the same tail probability for the directions "
+        "it holds (32.3 for three)",
     )
     relocalize_fixes: int = Field(
         4, ge=2, description="consistent rejected fixes that trigger a re-localization (-)"

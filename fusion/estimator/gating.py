@@ -6,9 +6,11 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from functools import lru_cache
 
 import gtsam
 import numpy as np
+from scipy.stats import chi2
 
 from fusion.estimator.config import FusionConfig, GateConfig, InitConfig
 from semantic.frontend.measurement import FrameInput, PoseFix
@@ -29,8 +31,20 @@ class GateDecision:
     relocalize: bool  # the rejected fixes agree: the estimate, not they, is wrong
 
 
+@lru_cache(maxsize=16)
+def held_threshold(chi2_six: float, held: int) -> float:
+    """The gate's squared-distance threshold for a fix that holds ``held`` directions, at the
+    tail probability ``chi2_six`` has at six: a partial fix's free directions add next to
+    nothing to its distance, so tested against the six-direction threshold it would pass
+    errors of 9 sigma in the three it holds (the construction site's first map fix)."""
+    if held >= 6:
+        return chi2_six
+    return float(chi2.isf(chi2.sf(chi2_six, 6), max(held, 1)))
+
+
 class FixGate:
-    """Accepts fixes within ``chi2`` of the prediction; remembers the rejected ones.
+    """Accepts fixes within ``chi2`` of the prediction (at the same tail probability for the
+    directions a partial fix holds, :func:`held_threshold`); remembers the rejected ones.
 
     A kidnap or a wrong initialisation shows as rejected fixes that all need the same
     correction ``D = T_fix T_pred^-1``; false fixes need different ones. When
@@ -49,7 +63,7 @@ class FixGate:
         r = pose_residual(T_pred, fix.T_world_camera)
         S = cov_pred + fix_cov
         d2 = float(r @ np.linalg.solve(S, r))
-        if d2 <= self.cfg.chi2:
+        if d2 <= held_threshold(self.cfg.chi2, 6 - fix.free_directions):
             self._rejected.clear()
             return GateDecision(True, d2, False)
         t = fix.timestamp
