@@ -153,6 +153,7 @@ class IcpTarget:
     cell: float  # lookup grid cell size (m)
     nearest: np.ndarray  # (X, Y, Z) int32 index of the nearest point, -1 beyond reach
     reach: float  # m, the max_correspondence_distance the grid was built for
+    cube: np.ndarray  # (M,) int64 label of each point's shared_cell cube
 
     @property
     def last_cell(self) -> np.ndarray:
@@ -321,7 +322,9 @@ def make_target(points_world: np.ndarray, cfg: IcpConfig | None = None) -> IcpTa
     origin, cell, nearest = _nearest_grid(P, reach, cfg.voxel_size)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
     cloud.normals = o3d.utility.Vector3dVector(N)
-    return IcpTarget(P, N, cloud, origin, cell, nearest, reach)
+    cells = np.floor(P / cfg.shared_cell).astype(np.int64)
+    cube = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
+    return IcpTarget(P, N, cloud, origin, cell, nearest, reach, cube)
 
 
 def _local_planes(
@@ -418,10 +421,10 @@ def refine(
         cfg.degeneracy_ratio,
     )
 
-    pairs = _pairs(src, target, T, cfg.fine_correspondence_distance)
-    if pairs is None:
+    paired = _paired(src, target, T, cfg.fine_correspondence_distance)
+    if paired is None:
         return _rejected(T, "no correspondences at the final pose", iterations)
-    keep, J, r = pairs
+    (keep, J, r), j = paired
     w = weight[keep]
     n_pairs = len(r)
     fitness = n_pairs / len(src)
@@ -430,8 +433,7 @@ def refine(
     cost = float(np.sum(r**2) + (len(src) - n_pairs) * cfg.fine_correspondence_distance**2)
     shared = None
     if residual.shared > 0:
-        cubes = _paired_cubes(src, target, T, cfg)
-        shared = (cubes, residual.shared_sigma(src[keep, 2]))
+        shared = (_cube_labels(target, j), residual.shared_sigma(src[keep, 2]))
     cov, weak = covariance(
         J, w, max(normalized, 1.0) ** 2, scale, cfg.degeneracy_ratio, cfg.degenerate_sigma, shared
     )
@@ -486,11 +488,12 @@ def fit_residual_model(
     residuals, predicted, cubes = [], [], []
     for T, points in views:
         src = voxel_downsample(np.asarray(points, dtype=np.float64), cfg.voxel_size)
-        pairs = _pairs(src, target, T, cfg.fine_correspondence_distance) if len(src) else None
-        if pairs is not None:
-            residuals.append(pairs[2])
-            predicted.append(depth.sigma(src[pairs[0], 2]) ** 2)
-            cubes.append(_paired_cubes(src, target, T, cfg))
+        paired = _paired(src, target, T, cfg.fine_correspondence_distance) if len(src) else None
+        if paired is not None:
+            (keep, _, r), j = paired
+            residuals.append(r)
+            predicted.append(depth.sigma(src[keep, 2]) ** 2)
+            cubes.append(_cube_labels(target, j))
     if not residuals or sum(len(r) for r in residuals) < _FIT_BINS * _FIT_MIN_PAIRS:
         return ResidualModel(depth)
     r, v = np.concatenate(residuals), np.concatenate(predicted)
@@ -527,14 +530,11 @@ def _fit_shared(
     return float(np.sqrt(excess / sensor)) if excess > 0 and sensor > 0 else 0.0
 
 
-def _paired_cubes(src: np.ndarray, target: IcpTarget, T: np.ndarray, cfg: IcpConfig) -> np.ndarray:
-    """(K,) int64 labels 0..G-1 of the ``shared_cell`` cubes holding the target points that
-    the (N, 3) source points pair with at the fine distance, in :func:`_pairs`' order. By
-    the target's point, not the source's: a surface on a cube face would otherwise be split
-    by the sign of each source point's own error."""
-    _, j, _ = _associate(src, target, T, cfg.fine_correspondence_distance)
-    cells = np.floor(target.points[j] / cfg.shared_cell).astype(np.int64)
-    return np.unique(cells, axis=0, return_inverse=True)[1].ravel()
+def _cube_labels(target: IcpTarget, j: np.ndarray) -> np.ndarray:
+    """(K,) labels 0..G-1 of the cubes of target points ``j`` (K,). By the target's point,
+    not the source's: a surface on a cube face would otherwise be split by the sign of each
+    source point's own error."""
+    return np.unique(target.cube[j], return_inverse=True)[1]
 
 
 def associate(
@@ -566,6 +566,14 @@ def _associate(
 def _pairs(src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float) -> Pairs | None:
     """Indices (K,) of the source points paired within ``distance``, their Jacobians (K, 6)
     and residuals (K,)."""
+    paired = _paired(src, target, T, distance)
+    return None if paired is None else paired[0]
+
+
+def _paired(
+    src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float
+) -> tuple[Pairs, np.ndarray] | None:
+    """:func:`_pairs` and the (K,) target points they pair with."""
     keep, j, d = _associate(src, target, T, distance)
     if len(keep) == 0:
         return None
@@ -573,7 +581,7 @@ def _pairs(src: np.ndarray, target: IcpTarget, T: np.ndarray, distance: float) -
     r = np.einsum("ki,ki->k", n, d)
     m = n @ T[:3, :3]  # R^T n_i, the normal in the camera frame
     p = src[keep]
-    return keep, jacobians(p, m), r
+    return (keep, jacobians(p, m), r), j
 
 
 def _rejected(T: np.ndarray, reason: str, iterations: int) -> IcpResult:
