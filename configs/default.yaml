@@ -220,7 +220,7 @@ fusion:
   fix_floor_pos: 0.015  # std added to fix positions: the map's own error, which successive fixes share and no number of them averages away (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)
   fix_correlation_s: 0.05  # correlation time of fix errors: a fix this soon after the one before adds less than an independent one; with prior_scale's widening, 0.05 s brings fr1/rpy's position NEES from 5.7 to 2.5 (99 % within 3 sigma, from 89 %) and the office's 3-sigma share from 90 to 95 %; 0 fuses every fix as independent (s)
-  map_fix_correlation_s: 2.0  # the same for map-tracking fixes (source map) after the map fix before them: their error is that of the map's surfaces in view, which a drone leaves slowly (construction site, tracking from 15 cm, live, iSAM2: 2 s gives ATE 11 cm at NEES 1.8, 0.5 s 14 cm at 3.2, 0.05 s 37 cm at 25) (s)
+  map_fix_correlation_s: 0.05  # the same for map-tracking fixes (source map) after the map fix before them. Tracking from a wide prediction, where map fixes carry the estimate, needs longer: their error is that of the map's surfaces in view, which a drone leaves slowly (construction site, tracking from 15 cm, live, iSAM2: 2 s gives ATE 12 cm at NEES 1.9, 0.5 s 14 cm at 3.0, 0.05 s 36 cm at 30); where semantic fixes interleave, 2 s holds back the map fixes that keep the prediction within the tracking gate (unseen hall, EKF: 2.8 cm at NEES 0.38, against 1.5 cm at 0.53) (s)
   robust_loss: cauchy  # robust loss of semantic priors
   robust_threshold: 2.5  # robust loss scale (std devs)
   gate:

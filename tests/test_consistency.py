@@ -104,7 +104,12 @@ def test_map_tracking_fixes_decorrelate_over_their_own_time_and_apart():
     before it, for longer than a semantic fix with the semantic one before it: widened by
     map_fix_correlation_s, and by neither kind's fixes for the other's."""
     cfg = FusionConfig.model_validate(
-        {"prior_scale": 1.0, "fix_floor_pos": 0.0, "fix_correlation_s": 0.05}
+        {
+            "prior_scale": 1.0,
+            "fix_floor_pos": 0.0,
+            "fix_correlation_s": 0.05,
+            "map_fix_correlation_s": 2.0,
+        }
     )
     semantic = replace(known_start(10.0, np.eye(4), cfg.init), source="objects")
     plain = np.diag(fix_covariance(semantic, cfg))

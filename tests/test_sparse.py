@@ -100,7 +100,8 @@ def test_construction_site_live_covariance_covers_the_error(
     """The bare hall from a surveyed start, run live (map-ICP tracking from the prediction
     while it is confident, the IMU and the RGB-D odometry, its floor's corners included):
     the error stays within the 20 cm target, and the reported covariance covers it. With
-    tracking from a 15 cm wide prediction, map fixes come in and the same holds."""
+    tracking from a 15 cm wide prediction (map fixes decorrelated over 2 s), map fixes come
+    in and the same holds."""
     mapping_cfg = load_config(None, [*HALF, "simulation.camera.fps=10"])
     simulate(
         "construction_site", tmp_path / "mapping", "mapping", 40.0, 1, mapping_cfg.simulation, False
@@ -114,7 +115,14 @@ def test_construction_site_live_covariance_covers_the_error(
             "output.record=false",
             f"fusion.estimator={estimator}",
             "fusion.init.start_from_groundtruth=true",
-            *([f"frontend.map_tracking_max_sigma={tracking_sigma}"] if tracking_sigma else []),
+            *(
+                [
+                    f"frontend.map_tracking_max_sigma={tracking_sigma}",
+                    "fusion.map_fix_correlation_s=2.0",
+                ]
+                if tracking_sigma
+                else []
+            ),
         ],
     )
     run = run_sequence(tmp_path / "flight", tmp_path / "map.npz", cfg, "fused", tmp_path, False)

@@ -23,8 +23,10 @@ from semantic.io.textfile import read_table
 LIVE_ESTIMATORS = ("isam2", "ekf")
 SAMPLE_EVERY_S = 1.0  # the construction site's error and sigma, sampled this often
 # The construction site again with map tracking from predictions this wide (m): the default
-# 5 cm never lets it start there, where the prediction's std is 9-26 cm.
+# 5 cm never lets it start there, where the prediction's std is 9-26 cm. Its map fixes then
+# carry the estimate, and are decorrelated over this long (s).
 SITE_TRACKING_SIGMA = 0.15
+SITE_TRACKING_CORRELATION_S = 2.0
 _GT_GAP = 0.05  # s: ground truth interpolated to an estimate only this close to a sample
 
 
@@ -112,17 +114,24 @@ def site_live(work: Path, quick: bool) -> dict:
     live: no object in view for most of the flight; map-ICP tracking where the map's clouds
     cover the view and the prediction is confident, the IMU, the rangefinder and the RGB-D
     odometry (the floor's corners) elsewhere. Each estimator runs with the default tracking
-    gate and again (``<name>_tracking``) with ``SITE_TRACKING_SIGMA``."""
+    gate and again (``<name>_tracking``) with ``SITE_TRACKING_SIGMA`` and
+    ``SITE_TRACKING_CORRELATION_S``."""
     data = world_map(work, "construction_site")
     if data.map is None:
         return {"map_error": data.map_error}
     folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
     start = "fusion.init.start_from_groundtruth=true"
-    tracking = f"frontend.map_tracking_max_sigma={SITE_TRACKING_SIGMA}"
+    tracking = (
+        f"frontend.map_tracking_max_sigma={SITE_TRACKING_SIGMA}",
+        f"fusion.map_fix_correlation_s={SITE_TRACKING_CORRELATION_S}",
+    )
     results = work / "live_results"
     runs = {name: live_run(folder, data.map, name, results, start) for name in LIVE_ESTIMATORS}
     runs |= {
-        f"{name}_tracking": live_run(folder, data.map, name, results, start, tracking)
+        f"{name}_tracking": live_run(folder, data.map, name, results, start, *tracking)
         for name in LIVE_ESTIMATORS
     }
-    return runs | {"tracking_sigma_m": SITE_TRACKING_SIGMA}
+    return runs | {
+        "tracking_sigma_m": SITE_TRACKING_SIGMA,
+        "tracking_correlation_s": SITE_TRACKING_CORRELATION_S,
+    }

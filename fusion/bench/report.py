@@ -354,6 +354,8 @@ def _site_rows(site: dict) -> list[tuple[str, str]]:
     rows = [(name, ESTIMATOR_LABELS[name]) for name in ("isam2", "ekf")]
     if "tracking_sigma_m" in site:
         wide = f"tracking from {100 * site['tracking_sigma_m']:g} cm std"
+        if "tracking_correlation_s" in site:
+            wide += f", map fixes decorrelated over {site['tracking_correlation_s']:g} s"
         rows += [
             (f"{name}_tracking", f"{ESTIMATOR_LABELS[name]}, {wide}") for name in ("isam2", "ekf")
         ]

@@ -206,12 +206,15 @@ class FusionConfig(StrictModel):
         "3-sigma share from 90 to 95 %; 0 fuses every fix as independent (s)",
     )
     map_fix_correlation_s: float = Field(
-        2.0,
+        0.05,
         ge=0,
         description="the same for map-tracking fixes (source map) after the map fix before "
-        "them: their error is that of the map's surfaces in view, which a drone leaves "
-        "slowly (construction site, tracking from 15 cm, live, iSAM2: 2 s gives ATE 11 cm at "
-        "NEES 1.8, 0.5 s 14 cm at 3.2, 0.05 s 37 cm at 25) (s)",
+        "them. Tracking from a wide prediction, where map fixes carry the estimate, needs "
+        "longer: their error is that of the map's surfaces in view, which a drone leaves "
+        "slowly (construction site, tracking from 15 cm, live, iSAM2: 2 s gives ATE 12 cm at "
+        "NEES 1.9, 0.5 s 14 cm at 3.0, 0.05 s 36 cm at 30); where semantic fixes interleave, "
+        "2 s holds back the map fixes that keep the prediction within the tracking gate "
+        "(unseen hall, EKF: 2.8 cm at NEES 0.38, against 1.5 cm at 0.53) (s)",
     )
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"
