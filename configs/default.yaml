@@ -244,7 +244,7 @@ fusion:
   use_rangefinder: true  # fuse the rangefinder (off: for comparison)
   range_sigma: 0.01  # rangefinder noise std at zero range (m)
   range_sigma_relative: 0.01  # and its growth per metre of range, a time-of-flight ranger's (VL53L1X class): a tilted drone's beam reads 3.5 m at 2.3 m height, 4.5 cm noisy (-)
-  range_correlation_s: 0.1  # EKF: correlation time of successive readings' errors (the attitude error they all see through a tilted beam): each update is widened by the Gauss-Markov factor over the time since the last; iSAM2 fuses one median per keyframe instead (s; 0: independent)
+  range_correlation_s: 0.1  # correlation time of successive readings' errors (the attitude error they all see through a tilted beam): the EKF widens each update, iSAM2 each keyframe's factor (the median of its readings), by the Gauss-Markov factor over the time since the last; keyframes come with every fix, 33 ms apart at 30 Hz (living room, iSAM2: 0.68 -> 0.65 cm) (s; 0: independent)
   range_loss_threshold: 2.0  # Huber threshold (std devs)
   range_max_tilt_deg: 35.0  # beam tilt beyond: unused
   range_gate: 0.5  # readings this far from prediction: unused (m)

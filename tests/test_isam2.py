@@ -11,6 +11,7 @@ from gtsam.symbol_shorthand import V, X
 
 from fusion.estimator.base import Status
 from fusion.estimator.config import FusionConfig
+from fusion.estimator.factors import predicted_range
 from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain, _constant_velocity_factor
 from fusion.evaluation import pose_errors
 from semantic.frontend.measurement import FrameInput, PoseFix
@@ -374,3 +375,28 @@ def test_constant_velocity_factor_jacobians_match_central_differences():
         A, b = factor.linearize(values).jacobian()
         np.testing.assert_allclose(A, numeric, atol=1e-6)
         np.testing.assert_allclose(-b, error(np.zeros(15)), atol=1e-12)
+
+
+def test_range_factors_on_close_keyframes_count_as_correlated(calm: SyntheticRun):
+    """A fix every frame makes a keyframe every 33 ms, each with a range factor: with the
+    0.1 s correlation time (rho 0.72 between neighbours) the second factor's std is widened
+    by sqrt((1 + rho) / (1 - rho)), as the EKF widens its updates; the first is not, and
+    with correlation time 0 neither is."""
+    spec = calm.calibration.rangefinder
+    sigmas = {}
+    for tau in (0.0, 0.1):
+        est = Isam2Estimator(calm.calibration, FusionConfig(range_correlation_s=tau))
+        est.process(known_start(calm)[0])
+        T_wb = est._kf.state.pose().matrix()
+        h = predicted_range(T_wb, spec.T_body_rangefinder)
+        sigmas[tau] = []
+        for t in est._kf.t + np.array([0.1, 0.1 + 1.0 / 30.0]):
+            est._pending_ranges = [(t, h)]  # read at the keyframe's time: no climb to add
+            graph = gtsam.NonlinearFactorGraph()
+            est._add_ranges(graph, 1, t, T_wb, np.zeros(3))
+            assert graph.size() == 1
+            sigmas[tau].append(graph.at(0).noiseModel().noise().sigmas()[0])
+    base = FusionConfig().range_std(h)
+    assert sigmas[0.0] == pytest.approx([base, base])
+    rho = np.exp(-1.0 / 3.0)
+    assert sigmas[0.1] == pytest.approx([base, base * np.sqrt((1 + rho) / (1 - rho))])

@@ -233,10 +233,11 @@ class FusionConfig(StrictModel):
     range_correlation_s: float = Field(
         0.1,
         ge=0,
-        description="EKF: correlation time of successive readings' errors (the attitude "
-        "error they all see through a tilted beam): each update is widened by the "
-        "Gauss-Markov factor over the time since the last; iSAM2 fuses one median per "
-        "keyframe instead (s; 0: independent)",
+        description="correlation time of successive readings' errors (the attitude error "
+        "they all see through a tilted beam): the EKF widens each update, iSAM2 each "
+        "keyframe's factor (the median of its readings), by the Gauss-Markov factor over "
+        "the time since the last; keyframes come with every fix, 33 ms apart at 30 Hz "
+        "(living room, iSAM2: 0.68 -> 0.65 cm) (s; 0: independent)",
     )
     range_loss_threshold: float = Field(2.0, gt=0, description="Huber threshold (std devs)")
     range_max_tilt_deg: float = Field(35.0, gt=0, le=90, description="beam tilt beyond: unused")

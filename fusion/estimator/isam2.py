@@ -41,6 +41,7 @@ from fusion.estimator.gating import (
     FixCorrelation,
     FixGate,
     FixInitializer,
+    correlation_inflation,
     fix_covariance,
     pose_residual,
     started_back,
@@ -112,6 +113,7 @@ class Isam2Estimator:
         self._last_accepted = -np.inf
         self._fix_correlation = FixCorrelation()
         self._object_seen: dict[int, float] = {}  # landmark: when last fused
+        self._last_range_t: float | None = None  # the keyframe a range factor was last on
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
@@ -596,7 +598,8 @@ class Isam2Estimator:
         velocity: np.ndarray,
     ) -> None:
         """Readings since the last keyframe, moved to its time by the predicted climb rate, as
-        one factor."""
+        one factor, widened as :func:`correlation_inflation` says for the time since the
+        keyframe the last range factor went on."""
         rf = self.calibration.rangefinder
         readings, self._pending_ranges = self._pending_ranges, []
         if rf is None:
@@ -617,8 +620,12 @@ class Isam2Estimator:
         # to the keyframe's time by an uncertain climb rate adds to their noise.
         sd_climb = np.sqrt(self._kf.vel_cov[2, 2])
         measured = float(np.median(moved[near]))
+        dt = None if self._last_range_t is None else t - self._last_range_t
+        inflation = correlation_inflation(dt, self.cfg.range_correlation_s)
+        self._last_range_t = t
         sigma = np.hypot(
-            self.cfg.range_std(measured), sd_climb * float(np.median(ages[near])) / cos
+            self.cfg.range_std(measured) * np.sqrt(inflation),
+            sd_climb * float(np.median(ages[near])) / cos,
         )
         graph.add(
             range_factor(
