@@ -39,10 +39,10 @@ from fusion.estimator.gating import (
     FixCorrelation,
     FixGate,
     FixInitializer,
-    correlation_inflation,
     fix_covariance,
     pose_residual,
     started_back,
+    widening_since,
 )
 from fusion.estimator.objects import decorrelated, gate_objects, predicted_in_body
 from semantic.errors import ConfigError
@@ -207,7 +207,7 @@ class EkfEstimator:
         self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
         self._last_accepted: float | None = None
         self._fix_correlation = FixCorrelation()
-        self._last_range_t: float | None = None  # the last range reading fused
+        self._range_fused: dict[str, float] = {}  # when the last range reading was fused
         self._object_seen: dict[int, float] = {}  # landmark: when last fused
         self.odometry_rejected = 0  # odometry updates beyond the gate
 
@@ -502,11 +502,9 @@ class EkfEstimator:
         y = r - h
         if abs(y) > self.config.range_gate:  # the beam hit an object, or a spurious echo
             return
-        dt = None if self._last_range_t is None else t - self._last_range_t
-        variance = self.config.range_std(r) ** 2 * correlation_inflation(
-            dt, self.config.range_correlation_s
+        variance = self.config.range_std(r) ** 2 * widening_since(
+            self._range_fused, "range", t, self.config.range_correlation_s
         )
-        self._last_range_t = t
         self._correct(np.array([y]), H.reshape(1, DIM), np.array([[variance]]))
 
     def _tilt_update(self, accel: AccelSamples) -> None:

@@ -5,6 +5,7 @@ covariances fixes are gated and fused with."""
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Hashable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -206,37 +207,38 @@ def correlation_inflation(dt: float | None, tau: float) -> float:
     return min((1.0 + rho) / max(1.0 - rho, 1e-9), _MAX_CORRELATION_INFLATION)
 
 
-def fused_fix_covariance(fix: PoseFix, cfg: FusionConfig, last_fix_t: float | None) -> np.ndarray:
-    """(6, 6) covariance a fix's information enters fusion with: :func:`fix_covariance`
-    times :func:`correlation_inflation` over the time since the fix of its kind fused before
-    it (``last_fix_t``; None: none yet, see :class:`FixCorrelation`) and
-    ``fix_correlation_s`` (``map_fix_correlation_s`` for map-tracking fixes).
-
-    Consecutive fixes see the same surfaces from nearly the same pose, so their errors are
-    alike (on TUM fr1/rpy the autocorrelation of fix errors is 0.88 a frame apart and 0.45
-    at 0.3 s): fused as independent, thirty fixes a second would average down an error they
-    share, and the estimate's covariance would shrink below its error. The gate, which asks
-    whether one fix fits, keeps :func:`fix_covariance`."""
-    dt = None if last_fix_t is None else fix.timestamp - last_fix_t
-    tau = cfg.map_fix_correlation_s if fix.source == "map" else cfg.fix_correlation_s
-    return fix_covariance(fix, cfg) * correlation_inflation(dt, tau)
+def widening_since(last: dict, key: Hashable, t: float, tau: float) -> float:
+    """:func:`correlation_inflation` of a measurement at ``t`` over the time since the last
+    one of stream ``key`` (``last``: key -> time; absent: none before), which now becomes
+    ``t``."""
+    before = last.get(key)
+    last[key] = t
+    return correlation_inflation(None if before is None else t - before, tau)
 
 
 class FixCorrelation:
-    """When a fix of each kind was last fused, for :func:`fused_fix_covariance`: a
-    map-tracking fix shares the error of the map's surfaces in view with the map fix before
-    it, a semantic fix its objects' with the semantic fix before it; between the kinds the
-    errors differ (the living room interleaves them: counted as one kind, a map fix right
-    after a semantic one added next to nothing)."""
+    """When a fix of each kind was last fused: a map-tracking fix shares the error of the
+    map's surfaces in view with the map fix before it, a semantic fix its objects' with the
+    semantic fix before it; between the kinds the errors differ (the living room interleaves
+    them: counted as one kind, a map fix right after a semantic one added next to nothing)."""
 
     def __init__(self) -> None:
         self._last: dict[bool, float] = {}  # is a map fix: when the last one was fused
 
     def covariance(self, fix: PoseFix, cfg: FusionConfig) -> np.ndarray:
-        """The (6, 6) covariance ``fix`` is fused with now; records it as fused."""
-        cov = fused_fix_covariance(fix, cfg, self._last.get(fix.source == "map"))
-        self.fused(fix)
-        return cov
+        """(6, 6) covariance ``fix``'s information enters fusion with now, which records it
+        as fused: :func:`fix_covariance` times :func:`correlation_inflation` over the time
+        since the fix of its kind fused before it and ``fix_correlation_s``
+        (``map_fix_correlation_s`` for map-tracking fixes).
+
+        Consecutive fixes see the same surfaces from nearly the same pose, so their errors are
+        alike (on TUM fr1/rpy the autocorrelation of fix errors is 0.88 a frame apart and 0.45
+        at 0.3 s): fused as independent, thirty fixes a second would average down an error
+        they share, and the estimate's covariance would shrink below its error. The gate,
+        which asks whether one fix fits, keeps :func:`fix_covariance`."""
+        is_map = fix.source == "map"
+        tau = cfg.map_fix_correlation_s if is_map else cfg.fix_correlation_s
+        return fix_covariance(fix, cfg) * widening_since(self._last, is_map, fix.timestamp, tau)
 
     def fused(self, fix: PoseFix) -> None:
         """Record ``fix`` as fused (an initialisation from it, say)."""

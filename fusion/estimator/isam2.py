@@ -41,10 +41,10 @@ from fusion.estimator.gating import (
     FixCorrelation,
     FixGate,
     FixInitializer,
-    correlation_inflation,
     fix_covariance,
     pose_residual,
     started_back,
+    widening_since,
 )
 from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objects
 from semantic.frontend.measurement import FrameInput, PoseFix
@@ -113,7 +113,7 @@ class Isam2Estimator:
         self._last_accepted = -np.inf
         self._fix_correlation = FixCorrelation()
         self._object_seen: dict[int, float] = {}  # landmark: when last fused
-        self._last_range_t: float | None = None  # the keyframe a range factor was last on
+        self._range_fused: dict[str, float] = {}  # the keyframe a range factor was last on
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
@@ -598,8 +598,8 @@ class Isam2Estimator:
         velocity: np.ndarray,
     ) -> None:
         """Readings since the last keyframe, moved to its time by the predicted climb rate, as
-        one factor, widened as :func:`correlation_inflation` says for the time since the
-        keyframe the last range factor went on."""
+        one factor, widened for the time since the keyframe the last range factor went on
+        (:func:`widening_since`)."""
         rf = self.calibration.rangefinder
         readings, self._pending_ranges = self._pending_ranges, []
         if rf is None:
@@ -620,9 +620,7 @@ class Isam2Estimator:
         # to the keyframe's time by an uncertain climb rate adds to their noise.
         sd_climb = np.sqrt(self._kf.vel_cov[2, 2])
         measured = float(np.median(moved[near]))
-        dt = None if self._last_range_t is None else t - self._last_range_t
-        inflation = correlation_inflation(dt, self.cfg.range_correlation_s)
-        self._last_range_t = t
+        inflation = widening_since(self._range_fused, "range", t, self.cfg.range_correlation_s)
         sigma = np.hypot(
             self.cfg.range_std(measured) * np.sqrt(inflation),
             sd_climb * float(np.median(ages[near])) / cos,

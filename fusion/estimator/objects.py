@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fusion.estimator.gating import correlation_inflation
+from fusion.estimator.gating import widening_since
 from semantic.frontend.measurement import ObjectMatches
 from semantic.geometry import invert, skew
 
@@ -81,8 +81,6 @@ def decorrelated(
     way frame after frame. ``last_seen`` (landmark: time) is updated."""
     out = []
     for obs in observations:
-        seen = last_seen.get(obs.landmark)
-        factor = correlation_inflation(None if seen is None else t - seen, tau)
-        last_seen[obs.landmark] = t
+        factor = widening_since(last_seen, obs.landmark, t, tau)
         out.append(replace(obs, covariance=obs.covariance * factor))
     return out
