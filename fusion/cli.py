@@ -258,6 +258,13 @@ def run(
             f"\nfused: {fused.frames_with_estimate}/{fused.frames} frames, position RMSE "
             f"{100 * fused.position_rmse_m:.1f} cm, update {update:.2f} ms"
         )
+    rescale = metrics.residual_rescale
+    if rescale is not None:
+        line += (
+            f"\nthe map's ICP residual model was too optimistic for this sequence's depth: "
+            f"scaled x{rescale.factor:.2f} from {rescale.since:.3f} s on (metrics.json: "
+            "residual_rescale)"
+        )
     typer.echo(f"{line}\nresults in {summary.folder}")
 
 

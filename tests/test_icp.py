@@ -3,6 +3,7 @@ geometry, poor overlap and the covariance convention."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -14,8 +15,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from semantic.frontend.icp import (
+    FitView,
     IcpConfig,
-    ResidualModel,
     associate,
     depth_to_cloud,
     fit_residual_model,
@@ -25,6 +26,7 @@ from semantic.frontend.icp import (
     voxel_downsample,
 )
 from semantic.frontend.pointplane import constrained_step, covariance, jacobians, rotation_scale
+from semantic.frontend.residual import ResidualModel, SourceSampling
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.io import open_sequence
 from semantic.sim.config import DepthSim
@@ -136,7 +138,7 @@ def test_converges_on_simulated_office(office: Renderer, name: str, T_source, T_
         # Both views carry smooth noise of 1-3 cm at these ranges, the target one view's.
         assert dt < 0.02 and dr < 0.5
         assert res.fitness > 0.8 and 0.002 < res.rmse < 0.03
-        assert 0.2 < res.normalized_rmse < cfg.max_normalized_rmse  # the model fits
+        assert 0.2 < res.residual_scale < cfg.max_residual_scale  # the model fits
         assert res.weak_directions == 0 and np.all(np.linalg.eigvalsh(res.covariance) > 0)
 
 
@@ -276,7 +278,7 @@ def test_residuals_beyond_the_noise_are_rejected(office: Renderer):
     quiet = ResidualModel(SIM_NOISE, SIM_RESIDUAL.depth_scale / 100)
     res = refine(source, target, TA, quiet, cfg)
     assert not res.accepted and "expected std" in res.reason
-    assert res.normalized_rmse > cfg.max_normalized_rmse
+    assert res.residual_scale > cfg.max_residual_scale and res.geometry_accepted
 
 
 def test_residual_model_is_fitted_to_what_true_poses_leave(office: Renderer):
@@ -288,16 +290,43 @@ def test_residual_model_is_fitted_to_what_true_poses_leave(office: Renderer):
     cfg = IcpConfig()
     target = make_target(world_cloud(noisy_depth(office, TA, 1), TA), cfg)
     views = [
-        (T, depth_to_cloud(noisy_depth(office, T, 3 + k), CAMERA, cfg.pixel_stride))
+        FitView(target, T, depth_to_cloud(noisy_depth(office, T, 3 + k), CAMERA, cfg.pixel_stride))
         for k, T in enumerate([TA, look_at([4.1, 3.0, 1.4], [4.0, 0.0, 0.8])])
     ]
-    clean = fit_residual_model(target, views, SIM_NOISE, cfg)
+    clean = fit_residual_model(views, SIM_NOISE, cfg=cfg).model
     assert 0.1 < clean.depth_scale < 1.0 and clean.target < 0.003
-    shifted = [(T @ make_pose(np.eye(3), [0.0, 0.0, 0.05]), p) for T, p in views]
-    off = fit_residual_model(target, shifted, SIM_NOISE, cfg)
+    shifted = [
+        replace(v, T_world_camera=v.T_world_camera @ make_pose(np.eye(3), [0, 0, 0.05]))
+        for v in views
+    ]
+    off = fit_residual_model(shifted, SIM_NOISE, cfg=cfg).model
     at = np.array([1.5, 2.5, 3.5])  # m, the ranges the views see
     assert np.all(off.sigma(at) > 1.5 * clean.sigma(at))
-    assert fit_residual_model(target, [], SIM_NOISE, cfg) == ResidualModel(SIM_NOISE)
+    none = fit_residual_model([], SIM_NOISE, cfg=cfg)
+    assert none.model == ResidualModel(SIM_NOISE) and none.pairs == 0
+
+
+def test_a_residual_model_fitted_below_the_sensor_floor_is_raised_to_it(office: Renderer):
+    """Views that agree with the target far better than their pixels' white noise allows
+    (here: the target's own noise-free depth, a view at the same pose) fit a model of next
+    to nothing; the floor - the pixel noise averaged over the pixels behind a source point -
+    holds it up at every range, and a sensor-noise model with no floor would not."""
+    TA = look_at([4.0, 3.0, 1.4], [4.0, 0.0, 0.8])
+    cfg = IcpConfig()
+    exact = office.render(TA).depth
+    exact = np.where(np.isfinite(exact), exact, 0.0).astype(np.float32)
+    target = make_target(world_cloud(exact, TA), cfg)
+    sampling = SourceSampling.of(CAMERA, cfg.pixel_stride, cfg.voxel_size)
+    view = FitView(target, TA, depth_to_cloud(exact, CAMERA, cfg.pixel_stride, cfg.max_depth))
+    fit = fit_residual_model([view] * 3, SIM_NOISE, sampling, cfg)
+    assert fit.pairs > 0
+    z = np.array([0.8, 1.5, 2.5, 3.5, 5.0])
+    floor = SIM_NOISE.sigma(z) / np.sqrt(np.maximum(64.0, (0.05 * 525.0 / z) ** 2))
+    np.testing.assert_allclose(fit.model.floor_sigma(z), floor)
+    assert np.all(fit.model.fitted_sigma(z) < 0.5 * floor)  # what the views alone said
+    np.testing.assert_allclose(fit.model.sigma(z), floor)
+    without = ResidualModel(SIM_NOISE, fit.model.depth_scale, fit.model.target)
+    assert np.all(without.sigma(z) < 0.5 * floor)
 
 
 def test_a_frames_vertex_map_is_made_once_for_its_odometry_and_its_icp_source():
@@ -352,7 +381,7 @@ def test_residual_model_measures_the_error_shared_within_a_cube():
     target = make_target(floor, cfg)
     down = np.diag([1.0, -1.0, -1.0])  # a camera looking straight down
 
-    def views(share: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    def views(share: float) -> list[FitView]:
         out = []
         for _ in range(12):
             T = make_pose(down, [rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), 1.5])
@@ -361,8 +390,9 @@ def test_residual_model_measures_the_error_shared_within_a_cube():
             offset = rng.normal(0.0, share * 0.01, cube.max() + 1)[cube]
             p = (world - T[:3, 3]) @ T[:3, :3]
             p[:, 2] += rng.normal(0.0, 0.005, len(p)) + offset
-            out.append((T, p))
+            out.append(FitView(target, T, p))
         return out
 
-    assert fit_residual_model(target, views(0.3), noise, cfg).shared == pytest.approx(0.3, rel=0.2)
-    assert fit_residual_model(target, views(0.0), noise, cfg).shared < 0.1
+    shared = fit_residual_model(views(0.3), noise, cfg=cfg).model.shared
+    assert shared == pytest.approx(0.3, rel=0.2)
+    assert fit_residual_model(views(0.0), noise, cfg=cfg).model.shared < 0.1

@@ -359,6 +359,8 @@ def empty_map() -> SemanticMap:
 class FakeLocalizer:
     """Records the prior of each call; a fix (the true pose) on the frames listed."""
 
+    residual_factor = 1.0
+
     def __init__(self, truth: dict[int, np.ndarray], fix_at: set[int]) -> None:
         self.truth, self.fix_at = truth, fix_at
         self.priors: dict[int, np.ndarray | None] = {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from datetime import UTC, datetime
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +15,16 @@ from fusion.pipeline.detectors import detector_for
 from semantic.config import dump_yaml
 from semantic.errors import InputError
 from semantic.frontend.describe import DESCRIPTOR_BYTES
-from semantic.frontend.icp import depth_to_cloud, fit_residual_model, make_target, voxel_downsample
+from semantic.frontend.icp import (
+    FitView,
+    IcpConfig,
+    depth_to_cloud,
+    fit_residual_model,
+    make_target,
+    voxel_downsample,
+)
 from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
+from semantic.frontend.residual import SourceSampling
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory
 from semantic.io.output import check_output_file
 from semantic.mapping.builder import MapBuilder
@@ -23,6 +32,10 @@ from semantic.mapping.semantic_map import SemanticMap
 from semantic.progress import bar_disabled
 
 _CHECK_VIEWS = 30  # mapping frames, not keyframes, that measure the clouds' residuals
+# The run is cut into this many blocks of time, alternately in two folds; a view from the
+# middle half of a block is measured against the clouds of the other fold's keyframes only,
+# at least a quarter block away in time: other viewpoints than its own, as in flight.
+_FIT_BLOCKS = 6
 
 
 def build_map(
@@ -33,7 +46,8 @@ def build_map(
 ) -> SemanticMap:
     """Map from every frame with a pose: ``poses`` (interpolated to frame times) or the
     sequence's ground truth. Frames that do not become keyframes, spread over the run, then
-    measure the residual a correct pose leaves against the keyframe clouds."""
+    measure the residual a correct pose leaves against the clouds of keyframes seen from
+    elsewhere (:func:`held_out_views`)."""
     front = cfg.frontend
     if poses is not None:
         T_frames, valid = poses.interpolate(sequence.timestamps, cfg.reader.groundtruth_max_gap)
@@ -52,8 +66,9 @@ def build_map(
     builder = MapBuilder(cfg.mapping, graphs.similarity)
     timer = StageTimer()
     used = 0
-    check_every = max(1, int(valid.sum()) // _CHECK_VIEWS)
-    views: list[tuple[np.ndarray, np.ndarray]] = []  # (T_world_camera, camera points)
+    check_every = max(1, int(valid.sum()) // (2 * _CHECK_VIEWS))  # half are held out
+    views: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, T_world_camera, points)
+    keyframe_times: list[float] = []
     for frame in tqdm(
         sequence, total=len(sequence), desc="map", unit="frame", disable=bar_disabled(progress)
     ):
@@ -86,8 +101,9 @@ def build_map(
             if keyframe:
                 world = cloud @ T[:3, :3].T + T[:3, 3]
                 builder.add_keyframe(T, voxel_downsample(world, front.icp.voxel_size))
+                keyframe_times.append(frame.timestamp)
             else:
-                views.append((T, cloud))
+                views.append((frame.timestamp, T, cloud))
         used += 1
     info = {
         "source": str(sequence.path),
@@ -99,14 +115,70 @@ def build_map(
     smap = builder.finish(info, DESCRIPTOR_BYTES[front.descriptors.kind])
     if len(smap.cloud_points) == 0:
         return smap
-    target = make_target(smap.cloud_points, front.icp)
-    model = fit_residual_model(target, views, sequence.calibration.depth_noise, front.icp)
+    fit_views, held_out = held_out_views(smap, keyframe_times, views, front.icp)
+    cal = sequence.calibration
+    sampling = SourceSampling.of(cal.camera, front.icp.pixel_stride, front.icp.voxel_size)
+    fit = fit_residual_model(fit_views, cal.depth_noise, sampling, front.icp)
+    if not fit.pairs and held_out:  # the other fold never saw what the views see
+        fit_views, held_out = held_out_views(smap, keyframe_times, views, front.icp, folds=False)
+        fit = fit_residual_model(fit_views, cal.depth_noise, sampling, front.icp)
+    smap.info["residual_fit"] = {
+        "views": fit.views,
+        "pairs": fit.pairs,
+        "held_out": held_out,
+        "depth_noise": [cal.depth_noise.base, cal.depth_noise.quadratic],
+        "focal_px": sampling.focal,
+        "pixel_stride": sampling.stride,
+        "voxel_size": sampling.voxel,
+    }
     return replace(
         smap,
-        residual_scale=model.depth_scale,
-        residual_floor=model.target,
-        residual_shared=model.shared,
+        residual_scale=fit.model.depth_scale,
+        residual_floor=fit.model.target,
+        residual_shared=fit.model.shared,
     )
+
+
+def held_out_views(
+    smap: SemanticMap,
+    keyframe_times: list[float],
+    views: list[tuple[float, np.ndarray, np.ndarray]],
+    cfg: IcpConfig,
+    folds: bool = True,
+) -> tuple[list[FitView], bool]:
+    """The residual fit's views (time, T_world_camera, camera points), each with the target it
+    is measured against, and whether those are held out. With ``folds``, the run is cut into
+    ``_FIT_BLOCKS`` blocks of time, alternately in two folds, and a view from the middle half of
+    a block is paired with the other fold's keyframe clouds (a fold with too small a cloud
+    gives none); without, every view is paired with all of them."""
+    clouds = [smap.cloud_points[a:b] for a, b in pairwise(smap.cloud_offsets)]
+    if not folds:
+        target = make_target(smap.cloud_points, cfg)
+        return [FitView(target, T, p) for _, T, p in views], False
+    t = np.array(keyframe_times + [v[0] for v in views])
+    start, length = float(t.min()), max(float(np.ptp(t)), 1e-9) / _FIT_BLOCKS
+
+    def block(time: float) -> tuple[int, float]:
+        position = (time - start) / length
+        k = min(int(position), _FIT_BLOCKS - 1)
+        return k, position - k
+
+    targets = []
+    for fold in (0, 1):
+        points = [
+            c for c, tk in zip(clouds, keyframe_times, strict=True) if block(tk)[0] % 2 == fold
+        ]
+        try:
+            targets.append(make_target(np.concatenate(points), cfg) if points else None)
+        except ValueError:  # fewer voxels than a target needs
+            targets.append(None)
+    out = []
+    for time, T, points in views:
+        k, phase = block(time)
+        target = targets[1 - k % 2]
+        if target is not None and 0.25 <= phase <= 0.75:
+            out.append(FitView(target, T, points))
+    return out, True
 
 
 def map_sequence(

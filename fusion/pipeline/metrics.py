@@ -112,6 +112,14 @@ class FusedQuality(_Record):
     false_fixes_injected: int | None = None
 
 
+class ResidualRescale(_Record):
+    """The map's ICP residual model scaled at run time (the sequence's depth noisier than
+    the map's model said): by ``factor`` in all, first from the frame at ``since`` (s)."""
+
+    factor: float
+    since: float
+
+
 class RunMetrics(_Record):
     frames: int
     localized: int  # full fixes
@@ -123,6 +131,7 @@ class RunMetrics(_Record):
     evaluation: Evaluation | None = None
     smoothed_evaluation: Evaluation | None = None
     fused: FusedQuality | None = None  # with an estimator
+    residual_rescale: ResidualRescale | None = None  # when the residual model was scaled
 
     def to_json(self) -> dict[str, Any]:
         """The metrics.json content: absent figures left out, the evaluations null."""
@@ -242,6 +251,13 @@ def _fused_quality(
     return FusedQuality(**figures)
 
 
+def _residual_rescale(steps: Sequence[FrameStep]) -> ResidualRescale | None:
+    rescaled = [s for s in steps if s.output.residual_factor != 1.0]
+    if not rescaled:
+        return None
+    return ResidualRescale(factor=rescaled[-1].output.residual_factor, since=rescaled[0].timestamp)
+
+
 def run_metrics(
     steps: Sequence[FrameStep],
     groundtruth: Trajectory | None,
@@ -263,4 +279,5 @@ def run_metrics(
         evaluation=trajectory_evaluation(output_trajectory(steps), groundtruth),
         smoothed_evaluation=smoothed_evaluation,
         fused=_fused_quality(steps, groundtruth_at_frames, injected) if estimator else None,
+        residual_rescale=_residual_rescale(steps),
     )

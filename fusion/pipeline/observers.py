@@ -34,6 +34,8 @@ def status_text(step: FrameStep) -> str:
         lines.append(f"- fix: {result.n_inliers} inliers of {result.n_objects} objects, {fate}")
     else:
         lines.append(f"- no fix: {result.reason}")
+    if step.output.residual_factor != 1.0:
+        lines.append(f"- ICP residual model scaled x{step.output.residual_factor:.2f} online")
     return "\n".join(lines)
 
 

@@ -7,9 +7,10 @@ steps with no tree search. (Open3D's ``registration_icp``, legacy or tensor, reb
 search tree of the target on every call: 9 ms and more per frame on 2 cores with a
 17k-point target, against about 5 ms here for the whole refine.)
 
-Residuals are weighted by the noise a correct alignment leaves (:class:`ResidualModel`: the
-sensor's depth noise at each point's range and the target's own thickness), so acceptance,
-convergence and the covariance follow the sensor instead of fixed millimetres.
+Residuals are weighted by the noise a correct alignment leaves
+(:class:`~semantic.frontend.residual.ResidualModel`: the sensor's depth noise at each point's
+range and the target's own thickness, never below what averaging the pixels allows), so
+acceptance, convergence and the covariance follow the sensor instead of fixed millimetres.
 
 Covariances are 6x6 in GTSAM's Pose3 tangent order [rotation (rad), translation (m)] for
 the right perturbation ``T_world_camera @ Exp(xi)``.
@@ -18,6 +19,7 @@ the right perturbation ``T_world_camera @ Exp(xi)``.
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache, partial
 
@@ -30,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from semantic.config import StrictModel
 from semantic.frontend.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
+from semantic.frontend.residual import OnlineScaleConfig, ResidualModel, SourceSampling
 from semantic.open3d_quiet import o3d
 from semantic.types import CameraIntrinsics, DepthNoise
 
@@ -83,11 +86,13 @@ class IcpConfig(StrictModel):
         description="fraction of source points with a pair, to accept: below half, a wrong "
         "pose can fit the part it overlaps as well as the right one (-)",
     )
-    max_normalized_rmse: float = Field(
+    max_residual_scale: float = Field(
         2.0,
         gt=0,
-        description="rms of the residuals in units of their expected std (ResidualModel) to "
-        "accept; about 1 at a correct pose (-)",
+        description="robust std of the residuals (1.4826 x their median absolute value, as "
+        "the map's residual model was fitted) in units of their expected std, to accept; "
+        "about 1 at a correct pose: a few pairs on edges and mixed pixels, off by centimetres "
+        "at any pose, must not reject it (-)",
     )
     degeneracy_ratio: float = Field(
         2e-3,
@@ -108,6 +113,8 @@ class IcpConfig(StrictModel):
         "in such cubes, enters the covariance once per cube, not once per pair (m)",
     )
 
+    online_scale: OnlineScaleConfig = OnlineScaleConfig()
+
     @model_validator(mode="after")
     def _fine_within_capture(self) -> IcpConfig:
         if self.fine_correspondence_distance > self.max_correspondence_distance:
@@ -115,31 +122,6 @@ class IcpConfig(StrictModel):
                 "fine_correspondence_distance must not exceed max_correspondence_distance"
             )
         return self
-
-
-@dataclass(frozen=True)
-class ResidualModel:
-    """Point-to-plane residual std a correct alignment leaves at each source point (m):
-    the sensor's depth noise at the point's z-depth, scaled by ``depth_scale`` (the source
-    points are block averages: white noise averages down, a structured-light sensor's
-    correlated noise hardly does), and the target's own thickness (noise and pose errors of
-    the clouds it was built from), independent. On top, an error all pairs within one
-    ``IcpConfig.shared_cell`` cube share, std ``shared`` times the sensor's depth noise: the
-    target's surface there off as a whole, since the few views that made it had errors
-    alike over it. :func:`fit_residual_model` measures all three."""
-
-    depth: DepthNoise
-    depth_scale: float = 1.0  # -
-    target: float = 0.0  # m
-    shared: float = 0.0  # -
-
-    def sigma(self, z: np.ndarray) -> np.ndarray:
-        """(N,) std (m) for source points at z-depths ``z`` (N,) (m)."""
-        return np.sqrt(self.depth_scale * self.depth.sigma(z) ** 2 + self.target**2)
-
-    def shared_sigma(self, z: np.ndarray) -> np.ndarray:
-        """(N,) std (m) of the error shared within a cube, for points at z-depths ``z``."""
-        return self.shared * self.depth.sigma(z)
 
 
 @dataclass(frozen=True)
@@ -176,9 +158,12 @@ class IcpResult:
     fitness: float  # fraction of source points paired within fine_correspondence_distance
     rmse: float  # m, point-to-plane, over the pairs
     normalized_rmse: float  # rms of the pairs' residuals over their expected std (-)
+    residual_scale: float  # their robust std (1.4826 x median absolute) over it (-)
     cost: float  # m^2, mean over source points of min(r^2, fine distance^2): comparable
     covariance: np.ndarray  # (6, 6)
     accepted: bool
+    # paired, fit and converged: nothing but the residuals' size can have rejected it
+    geometry_accepted: bool
     reason: str
     n_correspondences: int
     iterations: int
@@ -430,6 +415,7 @@ def refine(
     fitness = n_pairs / len(src)
     rmse = float(np.sqrt(np.mean(r**2)))
     normalized = float(np.sqrt(np.mean(w * r**2)))
+    robust = float(_MAD_TO_STD * np.median(np.abs(r) * np.sqrt(w)))
     cost = float(np.sum(r**2) + (len(src) - n_pairs) * cfg.fine_correspondence_distance**2)
     shared = None
     if residual.shared > 0:
@@ -442,13 +428,14 @@ def refine(
         problems.append(f"{n_pairs} correspondences < {_MIN_CORRESPONDENCES}")
     if fitness < cfg.min_fitness:
         problems.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
-    if normalized > cfg.max_normalized_rmse:
-        problems.append(
-            f"residuals {normalized:.1f} x their expected std > {cfg.max_normalized_rmse} "
-            f"(rmse {rmse * 1000:.1f} mm)"
-        )
     if not converged:
         problems.append(f"not converged in {cfg.max_iterations} iterations")
+    geometry_accepted = not problems
+    if robust > cfg.max_residual_scale:
+        problems.append(
+            f"residuals {robust:.1f} x their expected std > {cfg.max_residual_scale} "
+            f"(rmse {rmse * 1000:.1f} mm)"
+        )
     reason = "; ".join(problems)
     if not problems and weak:
         reason = f"{weak} unconstrained direction(s), covariance inflated"
@@ -457,9 +444,11 @@ def refine(
         fitness=fitness,
         rmse=rmse,
         normalized_rmse=normalized,
+        residual_scale=robust,
         cost=cost / len(src),
         covariance=cov,
         accepted=not problems,
+        geometry_accepted=geometry_accepted,
         reason=reason,
         n_correspondences=n_pairs,
         iterations=iterations,
@@ -467,57 +456,83 @@ def refine(
     )
 
 
-def fit_residual_model(
-    target: IcpTarget,
-    views: list[tuple[np.ndarray, np.ndarray]],
-    depth: DepthNoise,
-    cfg: IcpConfig | None = None,
-) -> ResidualModel:
-    """The residuals correct poses leave against ``target``, as a :class:`ResidualModel`.
+@dataclass(frozen=True)
+class FitView:
+    """A frame at a known pose, to measure residuals against a target it did not go into
+    (best one made from other viewpoints than its own)."""
 
-    ``views``: (T_world_camera (4, 4), camera-frame points (N, 3)) of frames at known poses,
-    best ones that did not go into the target. Their pairs' residuals are binned by the
-    sensor variance the depth model predicts; each bin's robust variance (median absolute
-    residual: pairs within the fine distance still hold outliers) is fitted as
-    ``depth_scale * predicted + target^2`` with both terms non-negative. Then, per view, the
-    pairs within 3 std are grouped in ``shared_cell`` cubes: what the cubes' mean residuals
-    spread beyond their pairs' independent noise is the shared error, fitted as ``shared``
-    times the sensor's std. Without enough pairs the nominal sensor model is returned.
+    target: IcpTarget
+    T_world_camera: np.ndarray  # (4, 4)
+    points: np.ndarray  # (N, 3) camera frame, block-averaged as ICP's source
+
+
+@dataclass(frozen=True)
+class ResidualFit:
+    """:func:`fit_residual_model`'s model and what it was measured on."""
+
+    model: ResidualModel
+    views: int  # views with pairs
+    pairs: int  # pairs fitted (0: too few; the model is the nominal sensor's)
+
+
+def fit_residual_model(
+    views: Sequence[FitView],
+    depth: DepthNoise,
+    sampling: SourceSampling | None = None,
+    cfg: IcpConfig | None = None,
+) -> ResidualFit:
+    """The residuals correct poses leave, as a :class:`ResidualModel` with ``sampling``'s
+    floor.
+
+    Each view is paired with its target at its known pose. The pairs' residuals are binned
+    by the sensor variance the depth model predicts; each bin's robust variance (median
+    absolute residual: pairs within the fine distance still hold outliers) is fitted as
+    ``depth_scale * predicted + target^2`` with both terms non-negative (where that falls
+    below the floor, the floor holds). Then, per view, the pairs within 3 std are grouped in
+    ``shared_cell`` cubes: what the cubes' mean residuals spread beyond their pairs'
+    independent noise is the shared error, fitted as ``shared`` times the sensor's std.
+    Without enough pairs the nominal sensor model is returned.
     """
     cfg = cfg or IcpConfig()
-    residuals, predicted, cubes = [], [], []
-    for T, points in views:
-        src = voxel_downsample(np.asarray(points, dtype=np.float64), cfg.voxel_size)
-        paired = _paired(src, target, T, cfg.fine_correspondence_distance) if len(src) else None
+    residuals, predicted, depths, cubes = [], [], [], []
+    for view in views:
+        src = voxel_downsample(np.asarray(view.points, dtype=np.float64), cfg.voxel_size)
+        if not len(src):
+            continue
+        paired = _paired(src, view.target, view.T_world_camera, cfg.fine_correspondence_distance)
         if paired is not None:
             (keep, _, r), j = paired
             residuals.append(r)
-            predicted.append(depth.sigma(src[keep, 2]) ** 2)
-            cubes.append(_cube_labels(target, j))
-    if not residuals or sum(len(r) for r in residuals) < _FIT_BINS * _FIT_MIN_PAIRS:
-        return ResidualModel(depth)
+            depths.append(src[keep, 2])
+            predicted.append(depth.sigma(depths[-1]) ** 2)
+            cubes.append(_cube_labels(view.target, j))
+    pairs = sum(len(r) for r in residuals)
+    if pairs < _FIT_BINS * _FIT_MIN_PAIRS:
+        return ResidualFit(ResidualModel(depth, sampling=sampling), len(residuals), 0)
     r, v = np.concatenate(residuals), np.concatenate(predicted)
     bins = np.array_split(np.argsort(v), _FIT_BINS)
     robust = np.array([(_MAD_TO_STD * np.median(np.abs(r[b]))) ** 2 for b in bins])
     A = np.stack([[np.mean(v[b]) for b in bins], np.ones(_FIT_BINS)], axis=1)
     # Relative errors: the near bins' few mm^2 count as much as the far bins' cm^2.
     (scale, floor), _ = nnls(A / robust[:, None], np.ones(_FIT_BINS))
-    model = ResidualModel(depth, float(scale), float(np.sqrt(floor)))
-    return replace(model, shared=_fit_shared(model, residuals, predicted, cubes))
+    model = ResidualModel(depth, float(scale), float(np.sqrt(floor)), sampling=sampling)
+    white = [model.sigma(z) ** 2 for z in depths]
+    model = replace(model, shared=_fit_shared(residuals, white, predicted, cubes))
+    return ResidualFit(model, len(residuals), pairs)
 
 
 def _fit_shared(
-    model: ResidualModel,
     residuals: list[np.ndarray],
+    white_variances: list[np.ndarray],
     sensor_variances: list[np.ndarray],
     cubes: list[np.ndarray],
 ) -> float:
-    """``shared`` of ``model`` from each view's residuals (K,), their sensor variances (K,)
-    and cube indices (K,): sum over cubes of (mean residual^2 - its independent variance)
-    over the sum of their mean sensor variance, square-rooted (0 when not positive)."""
+    """``shared`` from each view's residuals (K,), their independent variances as the model
+    has them (K,), their sensor variances (K,) and cube indices (K,): sum over cubes of (mean
+    residual^2 - its independent variance) over the sum of their mean sensor variance,
+    square-rooted (0 when not positive)."""
     excess, sensor = 0.0, 0.0
-    for r, v, cube in zip(residuals, sensor_variances, cubes, strict=True):
-        white = model.depth_scale * v + model.target**2
+    for r, white, v, cube in zip(residuals, white_variances, sensor_variances, cubes, strict=True):
         inlier = r**2 <= 9.0 * white
         r, v, white, cube = r[inlier], v[inlier], white[inlier], cube[inlier]
         if not len(r):
@@ -590,9 +605,11 @@ def _rejected(T: np.ndarray, reason: str, iterations: int) -> IcpResult:
         fitness=0.0,
         rmse=float("nan"),
         normalized_rmse=float("nan"),
+        residual_scale=float("nan"),
         cost=float("inf"),
         covariance=np.full((6, 6), np.nan),
         accepted=False,
+        geometry_accepted=False,
         reason=reason,
         n_correspondences=0,
         iterations=iterations,

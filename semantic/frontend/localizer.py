@@ -12,12 +12,14 @@ from dataclasses import replace
 from functools import partial
 
 import cv2
+import gtsam
 import numpy as np
+from scipy.stats import chi2
 
 from semantic.frontend.config import FrontendConfig
 from semantic.frontend.describe import Describer, similarity
 from semantic.frontend.graph import ObjectGraph, camera_height, gravity_in_camera
-from semantic.frontend.icp import IcpResult, ResidualModel, depth_to_cloud, make_target, refine
+from semantic.frontend.icp import IcpResult, depth_to_cloud, make_target, refine
 from semantic.frontend.lift import ObjectObservation, lift_detections
 from semantic.frontend.match import (
     Candidates,
@@ -30,10 +32,16 @@ from semantic.frontend.match import (
     rank_candidates,
 )
 from semantic.frontend.measurement import FrameResult, NotLocalized, ObjectMatches, PoseFix
+from semantic.frontend.pairs import PairEvidence, PairReading, decide_pair
 from semantic.frontend.pose import PoseFailure, PoseHypothesis, ransac_rigid, two_point_pose
+from semantic.frontend.residual import OnlineScale, ResidualModel, SourceSampling
 from semantic.geometry import rotation_angle
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
+
+# An ICP result agrees with the semantic pose it started from within this squared
+# Mahalanobis distance under the pose's covariance (the 0.999 quantile, 6 dof).
+_AGREEMENT_CHI2 = float(chi2.ppf(0.999, 6))
 
 
 class StageTimer:
@@ -168,14 +176,24 @@ class SemanticLocalizer:
         if cfg.use_icp and len(smap.cloud_points):
             self._target = make_target(smap.cloud_points, cfg.icp)
         self._residual = ResidualModel(
-            calibration.depth_noise, smap.residual_scale, smap.residual_floor, smap.residual_shared
+            calibration.depth_noise,
+            smap.residual_scale,
+            smap.residual_floor,
+            smap.residual_shared,
+            SourceSampling.of(calibration.camera, cfg.icp.pixel_stride, cfg.icp.voxel_size),
         )
+        self.online_scale = OnlineScale(cfg.icp.online_scale)
         self._pool_similarity = partial(
             pool_similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio
         )
         self._last_fix: PoseFix | None = None
         self._frame_cloud: tuple[Frame, np.ndarray] | None = None
         self._rng = np.random.default_rng(cfg.pose.seed)
+
+    @property
+    def residual_factor(self) -> float:
+        """How much the map's ICP residual model has been scaled at run time (1: not)."""
+        return self.online_scale.factor
 
     def localize(
         self,
@@ -189,7 +207,7 @@ class SemanticLocalizer:
         localizer serves, and global matching is the fallback."""
         timer = StageTimer()
         graph = self.graphs.build(frame, detections, timer, describe=False)
-        result = self._localize_graph(frame, graph, prior, timer)
+        result = self._localize_graph(frame, graph, prior, prior_covariance, timer)
         if not result.localized:
             result = self._track_map(frame, result, prior, prior_covariance, timer)
         if result.localized:
@@ -283,7 +301,12 @@ class SemanticLocalizer:
         )
 
     def _localize_graph(
-        self, frame: Frame, graph: ObjectGraph, prior: np.ndarray | None, timer: StageTimer
+        self,
+        frame: Frame,
+        graph: ObjectGraph,
+        prior: np.ndarray | None,
+        prior_covariance: np.ndarray | None,
+        timer: StageTimer,
     ) -> FrameResult:
         t, n = frame.timestamp, len(graph)
 
@@ -296,17 +319,25 @@ class SemanticLocalizer:
         age = 0.0
         if prior is None:
             prior, age = self._recent_prior(t)
+            prior_covariance = None
         graph, cands, chosen = self._match(frame, graph, prior, age, timer)
         if len(chosen) < 3 and prior is not None:  # lost track: match against the whole map
             graph, cands, chosen = self._match(frame, graph, None, 0.0, timer)
         if len(chosen) < (2 if pairs else 3):
             return fail(f"no consistent set ({len(chosen)} of {len(cands)} candidates)")
-        nodes, marks = cands.node[chosen], cands.landmark[chosen]
         with timer("pose"):
-            src_cov = self._centre_covariance(graph, nodes)
             if len(chosen) == 2:
-                hyp = self._pair_pose(graph, cands, chosen, src_cov)
-            else:
+                evidence = PairEvidence(
+                    graph.height,
+                    self.cfg.pose.height_sigma,
+                    prior,
+                    prior_covariance,
+                    self.cfg.matching.track_radius + self.cfg.matching.track_growth * age,
+                )
+                hyp, chosen = self._pair_pose(graph, cands, chosen, evidence)
+            nodes, marks = cands.node[chosen], cands.landmark[chosen]
+            src_cov = self._centre_covariance(graph, nodes)
+            if len(chosen) > 2:
                 hyp = ransac_rigid(
                     graph.positions[nodes],
                     self.map.positions[marks],
@@ -364,20 +395,35 @@ class SemanticLocalizer:
         )
 
     def _pair_pose(
-        self, graph: ObjectGraph, cands: Candidates, chosen: np.ndarray, src_cov: np.ndarray
-    ) -> PoseHypothesis | PoseFailure:
-        """Two matched objects and gravity. Ambiguous when another landmark pair among the
-        candidates fits the same two objects as well (a symmetric layout)."""
+        self, graph: ObjectGraph, cands: Candidates, chosen: np.ndarray, evidence: PairEvidence
+    ) -> tuple[PoseHypothesis | PoseFailure, np.ndarray]:
+        """Two matched objects and gravity, and the (2,) candidates used. When the pair's
+        edge fits other landmark pairs among the candidates too (a symmetric layout), each
+        reading is posed and :func:`~semantic.frontend.pairs.decide_pair` chooses."""
         compatible = compatibility(graph, self.map, cands, self.cfg.matching)
         a, b = cands.node[chosen]
-        fits = int(compatible[np.ix_(cands.node == a, cands.node == b)].sum())
-        if fits > 1:
-            return PoseFailure(f"two objects fit {fits} landmark pairs: ambiguous")
+        options = [
+            np.array([i, j])
+            for i in np.flatnonzero(cands.node == a)
+            for j in np.flatnonzero(cands.node == b)
+            if compatible[i, j]
+        ]
+        readings = [
+            PairReading(c, cands.similarity[c], self._two_point(graph, cands, c)) for c in options
+        ]
+        decided = decide_pair(readings, evidence)
+        if isinstance(decided, PoseFailure):
+            return decided, chosen
+        return decided[0].pose, decided[0].candidates
+
+    def _two_point(
+        self, graph: ObjectGraph, cands: Candidates, chosen: np.ndarray
+    ) -> PoseHypothesis | PoseFailure:
         nodes, marks = cands.node[chosen], cands.landmark[chosen]
         return two_point_pose(
             graph.positions[nodes],
             self.map.positions[marks],
-            src_cov,
+            self._centre_covariance(graph, nodes),
             self.map.covariances[marks],
             graph.gravity,
             self.cfg.pose,
@@ -411,6 +457,8 @@ class SemanticLocalizer:
         icp_cfg = self.cfg.icp
         cloud = self._cloud(frame)
         best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
+        if self._model_too_optimistic(frame.timestamp, best, T_semantic, cov_semantic):
+            best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
         if best.accepted and best.weak_directions:
             if gravity_checked:
                 information = np.linalg.inv(best.covariance) + np.linalg.inv(cov_semantic)
@@ -428,6 +476,27 @@ class SemanticLocalizer:
             if tracked.accepted and (not best.accepted or tracked.cost < best.cost):
                 best, free = tracked, tracked.weak_directions
         return best, free
+
+    def _model_too_optimistic(
+        self, t: float, icp: IcpResult, T_semantic: np.ndarray, cov_semantic: np.ndarray
+    ) -> bool:
+        """Whether ICP from a semantic pose, rejected for its residuals alone while landing
+        where the objects put it (within their covariance), completed the online evidence
+        that the residual model is too optimistic for this sequence; the model is then
+        scaled up (:class:`~semantic.frontend.residual.OnlineScale`)."""
+        if icp.accepted or not icp.geometry_accepted:
+            return False
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(T_semantic).between(gtsam.Pose3(icp.T)))
+        try:
+            if not xi @ np.linalg.solve(cov_semantic, xi) <= _AGREEMENT_CHI2:
+                return False
+        except np.linalg.LinAlgError:  # a degenerate semantic covariance tells nothing
+            return False
+        step = self.online_scale.observe(t, icp.residual_scale)
+        if step is None:
+            return False
+        self._residual = self._residual.scaled(step)
+        return True
 
     def _cloud(self, frame: Frame) -> np.ndarray:
         """(N, 3) the frame's depth as ICP's source, made once per frame (a frame whose

@@ -39,6 +39,9 @@ class FrontendOutput:
     result: FrameResult  # the semantic fix, or why there is none
     odometry: OdometryStep | None  # motion since the previous frame (None: first, or off)
     detector_seconds: float
+    # how much the map's ICP residual model was scaled at run time by this frame (1: as
+    # mapped; see semantic.frontend.residual.OnlineScale)
+    residual_factor: float = 1.0
 
 
 class FrontEnd:
@@ -91,4 +94,5 @@ class FrontEnd:
         cov = previous_covariance if prior is not None and previous is not None else None
         result = self.localizer.localize(frame, detections, prior, cov)
         self._tracked = result.T_world_camera if result.localized else prior
-        return FrontendOutput(detections, result, odometry, detected.seconds)
+        factor = self.localizer.residual_factor
+        return FrontendOutput(detections, result, odometry, detected.seconds, factor)

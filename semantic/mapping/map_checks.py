@@ -103,6 +103,7 @@ def _check_values(path: Path, a: dict[str, np.ndarray], info: dict) -> None:
         raise InputError(path, f"corrupt map: keyframe_poses[{bad[0]}] is no rigid transform")
     if np.any(a["residual_model"] < 0):
         raise InputError(path, "corrupt map: negative residual_model")
+    _check_residual_fit(path, info.get("residual_fit"))
     kind = info.get("descriptor_kind")
     width = a["descriptors"].shape[1]
     if kind is not None:
@@ -113,6 +114,40 @@ def _check_values(path: Path, a: dict[str, np.ndarray], info: dict) -> None:
                 path,
                 f"corrupt map: {width}-byte descriptors, {kind} ones have {DESCRIPTOR_BYTES[kind]}",
             )
+
+
+# The header's record of how the residual model was measured: field, (types, test, words).
+_POSITIVE = (lambda v: v > 0, "a positive number")
+_COUNT = (lambda v: v >= 0, "a count")
+RESIDUAL_FIT_FIELDS = {
+    "views": ((int,), *_COUNT),
+    "pairs": ((int,), *_COUNT),
+    "held_out": ((bool,), lambda v: True, "true or false"),
+    "focal_px": ((int, float), *_POSITIVE),
+    "pixel_stride": ((int,), *_POSITIVE),
+    "voxel_size": ((int, float), *_POSITIVE),
+}
+
+
+def _check_residual_fit(path: Path, fit: object) -> None:
+    """The header's ``residual_fit`` (absent in maps made before it was recorded)."""
+    if fit is None:
+        return
+    if not isinstance(fit, dict):
+        raise InputError(path, "corrupt map: residual_fit in its header is not an object")
+    for name, (types, ok, words) in RESIDUAL_FIT_FIELDS.items():
+        value = fit.get(name)
+        if type(value) not in types or not np.isfinite(value) or not ok(value):
+            raise InputError(path, f"corrupt map: residual_fit.{name} in its header is not {words}")
+    noise = fit.get("depth_noise")
+    if (
+        not isinstance(noise, list)
+        or len(noise) != 2
+        or not all(type(v) in (int, float) and np.isfinite(v) and v >= 0 for v in noise)
+    ):
+        raise InputError(
+            path, "corrupt map: residual_fit.depth_noise in its header is not 2 numbers >= 0"
+        )
 
 
 def check_descriptor_kind(path: Path, info: dict, descriptors: np.ndarray, kind: str) -> None:

@@ -17,7 +17,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from semantic.errors import InputError
+from semantic.frontend.residual import ResidualModel, SourceSampling
 from semantic.mapping.map_checks import check_descriptor_kind, check_map
+from semantic.types import DepthNoise
 
 FORMAT = "semfuse-map"
 VERSION = 2  # 2: residual_model
@@ -135,14 +137,46 @@ class SemanticMap:
             f"extent      x {lo[0]:.2f}..{hi[0]:.2f}  y {lo[1]:.2f}..{hi[1]:.2f}  "
             f"z {lo[2]:.2f}..{hi[2]:.2f} m",
             f"descriptors {len(self.descriptors)} {self.info.get('descriptor_kind', '?')}",
-            f"keyframes   {len(self.keyframe_poses)} with {len(self.cloud_points)} cloud points "
-            f"(residuals: {self.residual_scale:.2g} x sensor noise + "
-            f"{1000 * self.residual_floor:.1f} mm, {self.residual_shared:.2g} x sensor noise "
-            "shared)",
+            f"keyframes   {len(self.keyframe_poses)} with {len(self.cloud_points)} cloud points",
+            *self._residual_lines(),
         ]
         if "source" in self.info:
             lines.append(f"source      {self.info['source']}")
         return "\n".join(lines)
+
+    def _residual_lines(self) -> list[str]:
+        """The ICP residual model as fitted and, when the header says how it was measured,
+        its std beside the floor and the sensor's pixel noise of the mapping run."""
+        head = (
+            f"residuals   {self.residual_scale:.2g} x sensor noise + "
+            f"{1000 * self.residual_floor:.1f} mm, {self.residual_shared:.2g} x sensor noise "
+            "shared"
+        )
+        fit = self.info.get("residual_fit")
+        if not isinstance(fit, dict):
+            return [head]
+        where = "held-out views" if fit["held_out"] else "views near the keyframes"
+        head += f", fitted on {fit['views']} {where} ({fit['pairs']} pairs)"
+        if not fit["pairs"]:
+            head += ": too few, the sensor model as calibrated"
+        sampling = SourceSampling(fit["focal_px"], fit["pixel_stride"], fit["voxel_size"])
+        model = ResidualModel(
+            DepthNoise(*fit["depth_noise"]),
+            self.residual_scale,
+            self.residual_floor,
+            sampling=sampling,
+        )
+        z = np.array([1.0, 2.0, 3.0])
+
+        def mm(values: np.ndarray) -> str:
+            return " / ".join(f"{1000 * v:.1f}" for v in values)
+
+        return [
+            head,
+            f"            std at 1 / 2 / 3 m: fitted {mm(model.fitted_sigma(z))} mm, floor "
+            f"{mm(model.floor_sigma(z))} mm (a source point's pixels averaged), sensor "
+            f"{mm(model.depth.sigma(z))} mm a pixel",
+        ]
 
     def save(self, path: Path) -> None:
         """Write the map through a temporary file beside it, removed on every failure (an
