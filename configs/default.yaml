@@ -34,6 +34,8 @@ simulation:
     dark_albedo: 0.15  # albedo below which depth drops out
     dark_dropout: 0.7  # dropout probability on dark areas
     outlier_fraction: 0.004  # fraction of pixels with a random depth (salt and pepper)
+    dropout: 0.0  # fraction of pixels lost at random (-)
+    flying_pixels: 0.0  # share of depth-edge pixels that report a depth between the two surfaces instead of dropping out, as a time-of-flight sensor's mixed pixels do (-)
     correlated_fraction: 0.7  # share of the noise variance that is smooth over correlation_px, as a structured-light sensor's matching window makes it: averaging pixels removes little of it (-)
     correlation_px: 8.0  # size of the smooth noise's patches (px)
     quantization: 0.0029  # inverse-depth step, the depth step at 1 m: disparity comes in equal steps, so depth steps grow with z^2 (Kinect v1: 1 / (8 f b), f 580 px, b 7.5 cm) (1/m; 0: none)
@@ -145,10 +147,16 @@ frontend:
     normal_neighbours: 40  # neighbours per normal (-)
     smoothing_iterations: 2  # times target points are projected onto their local plane (-)
     min_fitness: 0.45  # fraction of source points with a pair, to accept: below half, a wrong pose can fit the part it overlaps as well as the right one (-)
-    max_normalized_rmse: 2.0  # rms of the residuals in units of their expected std (ResidualModel) to accept; about 1 at a correct pose (-)
+    max_residual_scale: 2.0  # robust std of the residuals (1.4826 x their median absolute value, as the map's residual model was fitted) in units of their expected std, to accept; about 1 at a correct pose: a few pairs on edges and mixed pixels, off by centimetres at any pose, must not reject it (-)
     degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is unconstrained (-)
     degenerate_sigma: 10.0  # std reported along unconstrained directions (m; rotation: m at rms range)
     shared_cell: 1.0  # cube within which pairs share one error of the target's surface, as the mapping views that made it share theirs: the residual model's shared part, measured in such cubes, enters the covariance once per cube, not once per pair (m)
+    online_scale:
+      enabled: true  # when ICP keeps rejecting consistent semantic poses only for residuals a similar factor above the map's model, scale the model by that factor (the sequence's depth is noisier than the map's residuals said)
+      frames: 5  # such frames needed to rescale (-)
+      window: 10.0  # they must fall within (s)
+      spread: 1.5  # their factors agree: the largest at most this times the smallest
+      max_factor: 10.0  # a larger factor is no noise model's error: never rescaled (-)
   odometry:
     pixel_stride: 8  # depth pixels averaged into one vertex per n x n block (px)
     max_depth: 4.0  # farther depth is ignored (m)
@@ -231,7 +239,8 @@ fusion:
     consistency_position: 0.25  # rejected fixes agree when their motion-corrected poses differ less (m)
     consistency_angle: 10.0  # and less than this (deg)
   init:
-    fixes: 3  # mutually consistent fixes needed to initialise (-)
+    fixes: 1  # mutually consistent fixes needed to initialise: one precise fix starts, IMU, rangefinder and odometry carry it, and a start the later fixes contradict is re-localized like a kidnap (-)
+    lost_fixes: 3  # mutually consistent fixes that restart the EKF when every fix has been rejected for gate.relocalize_window (-)
     window: 1.5  # they must fall within (s)
     max_speed: 3.0  # motion allowed between them (m/s)
     max_rate_deg: 500.0  # rotation allowed between them (deg/s)

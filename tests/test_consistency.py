@@ -47,9 +47,15 @@ def test_nees_of_errors_drawn_from_the_covariance_is_three():
 @pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])
 def test_thirty_seconds_without_fixes_keep_an_honest_covariance(estimator):
     """IMU and rangefinder only for 30 s after 3 s of fixes: the error grows to tens of metres
-    and the covariance must grow with it, across the graph's periodic restarts."""
+    and the covariance must grow with it, across the graph's periodic restarts.
+
+    Under test is dead reckoning, not the start: the bounds were set with a start from three
+    consistent fixes, kept here. (From the first fix, the default, the EKF's NEES on this draw
+    is 0.49: its dead-reckoning covariance is conservative by design, IMU noise scaled by 1.5
+    and bias priors twice the simulated part's, and sits at the lower bound; over seeds 0-5 it
+    is 0.31-0.65 either way.)"""
     data = synthetic_run(duration=33.0, gap=(3.0, 33.0), seed=4)
-    est = estimator(data.calibration, FusionConfig())
+    est = estimator(data.calibration, FusionConfig.model_validate({"init": {"fixes": 3}}))
     out = [est.process(f) for f in data.inputs]
     idx = [k for k, e in enumerate(out) if e.T_world_camera is not None and e.timestamp >= 3.0]
     c = position_consistency(

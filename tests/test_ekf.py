@@ -170,13 +170,12 @@ def rmse(errors: np.ndarray) -> float:
 # ---- accuracy on simulated flights ---------------------------------------------------------
 
 
-def test_initialises_after_three_fixes_then_tracks_within_3cm(office):
+def test_initialises_from_the_first_precise_fix_then_tracks_within_3cm(office):
     run = sensor_run(flight(office, 20.0), 20.0, seed=1)
     est = run_ekf(run)
     init = next(i for i, e in enumerate(est) if e.event == "initialised")
-    assert init == 2 * FIX_EVERY  # the third fix
-    assert all(e.status is Status.NOT_INITIALISED and e.T_world_camera is None for e in est[:init])
-    assert est[0].fix_accepted is False and est[1].fix_accepted is None
+    assert init == 0  # the first fix, precise: no wait for others to agree
+    assert est[0].fix_accepted is True and est[1].fix_accepted is None
     # Camera -> body -> error state and back: the first covariance is the fix's.
     np.testing.assert_allclose(est[init].covariance, FIX_COV, rtol=1e-9, atol=1e-15)
     after = est[init:]
@@ -241,9 +240,9 @@ def test_kidnap_is_relocalized_within_2s(office):
 
 
 def test_a_wrong_start_is_recovered(office):
-    """The first three fixes agree with each other but are 30 deg off: the IMU drives the state
-    away from every later fix too fast for the gate's agreement test, so the lost filter
-    re-initialises from later consistent fixes."""
+    """The first three fixes agree with each other but are 30 deg off, and the filter starts
+    from the first: the IMU drives the state away from every later fix too fast for the
+    gate's agreement test, so the lost filter re-initialises from later consistent fixes."""
     run = sensor_run(flight(office, 10.0), 10.0, seed=9)
     wrong = make_pose(so3_exp(np.deg2rad([20.0, 20.0, 10.0])), np.zeros(3))
     for i in range(0, 3 * FIX_EVERY, FIX_EVERY):
@@ -251,7 +250,7 @@ def test_a_wrong_start_is_recovered(office):
         bad = replace(fix, T_world_camera=fix.T_world_camera @ wrong)
         run.frames[i] = replace(run.frames[i], fix=bad)
     est = run_ekf(run)
-    assert est[2 * FIX_EVERY].event == "initialised"
+    assert est[0].event == "initialised"
     recovered = [i for i, e in enumerate(est) if e.event in ("re-localized", "re-initialised")]
     assert recovered and run.t[recovered[0]] - T0 < 3.0
     err = position_errors(run, est)

@@ -31,12 +31,12 @@ def errors(data: SyntheticRun, out, since: float = 0.0):
     return pose_errors(np.array([out[k].T_world_camera for k in idx]), data.truth[idx]), idx
 
 
-def test_initialises_from_consistent_fixes_then_tracks_every_frame():
+def test_initialises_from_the_first_precise_fix_then_tracks_every_frame():
     data = synthetic_run(duration=10.0)
     out = run(data)
-    assert out[0].status == Status.NOT_INITIALISED and out[0].T_world_camera is None
+    # a 2 cm fix on the first frame: IMU, rangefinder and later fixes carry it from there
     first = next(k for k, e in enumerate(out) if e.T_world_camera is not None)
-    assert out[first].event == "initialised" and first <= 9  # third fix, every 3rd frame
+    assert first == 0 and out[0].event == "initialised"
     assert all(e.T_world_camera is not None for e in out[first:])
     (pos, rot), idx = errors(data, out, since=1.0)
     assert np.sqrt(np.mean(pos**2)) < 0.03

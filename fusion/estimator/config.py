@@ -49,7 +49,19 @@ class GateConfig(StrictModel):
 
 
 class InitConfig(StrictModel):
-    fixes: int = Field(3, ge=1, description="mutually consistent fixes needed to initialise (-)")
+    fixes: int = Field(
+        1,
+        ge=1,
+        description="mutually consistent fixes needed to initialise: one precise fix starts, "
+        "IMU, rangefinder and odometry carry it, and a start the later fixes contradict is "
+        "re-localized like a kidnap (-)",
+    )
+    lost_fixes: int = Field(
+        3,
+        ge=1,
+        description="mutually consistent fixes that restart the EKF when every fix has been "
+        "rejected for gate.relocalize_window (-)",
+    )
     window: float = Field(1.5, gt=0, description="they must fall within (s)")
     max_speed: float = Field(3.0, gt=0, description="motion allowed between them (m/s)")
     max_rate_deg: float = Field(500.0, gt=0, description="rotation allowed between them (deg/s)")

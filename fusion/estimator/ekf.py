@@ -39,6 +39,7 @@ from fusion.estimator.gating import (
     FixCorrelation,
     FixGate,
     FixInitializer,
+    LostRecovery,
     fix_covariance,
     pose_residual,
     started_back,
@@ -198,6 +199,7 @@ class EkfEstimator:
         self._noise = _imu_noise(calibration, config)
         self._gate = FixGate(config.gate)
         self._initializer = FixInitializer(config.init)
+        self._lost = LostRecovery(config)
         self._kf = KalmanFilter(dim_x=DIM_CLONED, dim_z=6)
         self._state: NominalState | None = None
         self._clone: NominalState | None = None  # the previous frame's nominal pose (R, p)
@@ -554,15 +556,11 @@ class EkfEstimator:
             self._last_accepted = t
             return True, decision.d2, "re-localized"
         if not decision.accepted:
-            # A wrong start, or a divergence, drifts too fast for the gate's rejected fixes to
-            # agree on one correction; consistent fixes for a while mean the filter is lost.
-            assert self._last_accepted is not None
-            if t - self._last_accepted > self.config.gate.relocalize_window:
-                chosen = self._initializer.add(fix)
-                if chosen is not None:
-                    self._initialise(chosen, t, keep_biases=False)
-                    self._last_accepted = t
-                    return True, decision.d2, "re-initialised"
+            chosen = self._lost.restart_from(fix, t, self._last_accepted)
+            if chosen is not None:
+                self._initialise(chosen, t, keep_biases=False)
+                self._last_accepted = t
+                return True, decision.d2, "re-initialised"
             return False, decision.d2, ""
         y = pose_residual(T_wb, camera_to_body_pose(fix.T_world_camera, self._T_bc))
         cov = self._fix_correlation.covariance(fix, self.config)

@@ -99,7 +99,8 @@ class FixGate:
 
 
 class FixInitializer:
-    """Waits for ``fixes`` mutually consistent fixes (motion-bounded) before trusting one.
+    """Waits for ``fixes`` mutually consistent fixes (motion-bounded; the config's unless
+    given) before trusting one.
 
     At start-up (:meth:`offer`) it waits ``patience`` seconds after the first fix for precise
     ones (position std at most ``precise_sigma``): objects alone put a pose decimetres off,
@@ -108,8 +109,9 @@ class FixInitializer:
     back to catch up on.
     """
 
-    def __init__(self, cfg: InitConfig) -> None:
+    def __init__(self, cfg: InitConfig, fixes: int | None = None) -> None:
         self.cfg = cfg
+        self.fixes = cfg.fixes if fixes is None else fixes
         self._fixes: deque[PoseFix] = deque()
         self._frames: deque[FrameInput] = deque()  # since the window's oldest fix
         self._first: float | None = None
@@ -120,9 +122,9 @@ class FixInitializer:
         self._fixes.append(fix)
         while self._fixes and fix.timestamp - self._fixes[0].timestamp > self.cfg.window:
             self._fixes.popleft()
-        if len(self._fixes) < self.cfg.fixes:
+        if len(self._fixes) < self.fixes:
             return None
-        recent = list(self._fixes)[-self.cfg.fixes :]
+        recent = list(self._fixes)[-self.fixes :]
         for a, b in zip(recent[:-1], recent[1:], strict=True):
             dt = b.timestamp - a.timestamp
             moved = np.linalg.norm(b.T_world_camera[:3, 3] - a.T_world_camera[:3, 3])
@@ -149,7 +151,7 @@ class FixInitializer:
                 self._first = frame.timestamp
             chosen = self.add(frame.fix)
             if chosen is not None:
-                recent = list(self._fixes)[-self.cfg.fixes :]
+                recent = list(self._fixes)[-self.fixes :]
                 if self._patient(frame.timestamp) or all(self._precise(f) for f in recent):
                     self.reset()
                     return [frame]
@@ -177,6 +179,24 @@ class FixInitializer:
         self._frames.clear()
         self._first = None
         self._held = None
+
+
+class LostRecovery:
+    """Every fix rejected for longer than ``gate.relocalize_window`` since the last one
+    accepted: a wrong start, or a divergence, that drifts too fast for the gate's rejected
+    fixes to agree on one correction. ``init.lost_fixes`` mutually consistent fixes among
+    them restart the estimate."""
+
+    def __init__(self, cfg: FusionConfig) -> None:
+        self.window = cfg.gate.relocalize_window
+        self._consistent = FixInitializer(cfg.init, cfg.init.lost_fixes)
+
+    def restart_from(self, fix: PoseFix, t: float, last_accepted: float | None) -> PoseFix | None:
+        """The fix to restart from, after this rejected one; None while not lost, or not yet
+        consistent."""
+        if last_accepted is None or t - last_accepted <= self.window:
+            return None
+        return self._consistent.add(fix)
 
 
 def started_back(first: FrameInput, now: FrameInput) -> str:

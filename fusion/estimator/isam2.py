@@ -41,6 +41,7 @@ from fusion.estimator.gating import (
     FixCorrelation,
     FixGate,
     FixInitializer,
+    LostRecovery,
     fix_covariance,
     pose_residual,
     started_back,
@@ -101,6 +102,7 @@ class Isam2Estimator:
         self.T_body_camera = np.asarray(calibration.T_body_camera, float)
         self.gate = FixGate(config.gate)
         self.initializer = FixInitializer(config.init)
+        self._lost = LostRecovery(config)
         self._params = self._imu_params(np.array([0.0, 0.0, -calibration.gravity]))
         self._kf: _Keyframe | None = None
         self._pim: gtsam.PreintegratedCombinedMeasurements | None = None
@@ -193,6 +195,11 @@ class Isam2Estimator:
                 self._initialise(frame.fix, frame, velocity, keep_bias=True)
                 self.initializer.reset()
                 return self._estimate(frame.timestamp, True, d2, started, "re-localized")
+            if not accepted:
+                chosen = self._lost.restart_from(frame.fix, frame.timestamp, self._last_accepted)
+                if chosen is not None:  # biases reset: learnt on a wrong trajectory
+                    self._initialise(chosen, frame)
+                    return self._estimate(frame.timestamp, True, d2, started, "re-initialised")
         objects = [] if accepted else self._gated_objects(frame)
         due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
         if accepted or objects or due or self._params is None:

@@ -1,0 +1,82 @@
+"""Start-up from sparse fixes: one precise fix starts the estimate, a coarse one only after the
+patience for a precise one, and a start that later fixes contradict is re-localized."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+import pytest
+
+from fusion.estimator.config import FusionConfig, InitConfig
+from fusion.estimator.ekf import EkfEstimator
+from fusion.estimator.gating import FixInitializer
+from fusion.estimator.isam2 import Isam2Estimator
+from fusion.evaluation import pose_errors
+from semantic.frontend.measurement import FrameInput, PoseFix
+from semantic.sim.synthetic import synthetic_run
+
+
+def _frame(t: float, sigma: float | None) -> FrameInput:
+    fix = None
+    if sigma is not None:
+        cov = np.diag([1e-4] * 3 + [sigma**2] * 3)
+        fix = PoseFix(t, np.eye(4), cov, 4, 4, np.zeros((0, 2), int), np.eye(4), None, None)
+    return FrameInput(t, None, None, None, fix)
+
+
+def test_a_precise_fix_starts_at_once():
+    init = FixInitializer(InitConfig())
+    assert init.offer(_frame(0.0, None)) is None
+    started = init.offer(_frame(0.1, 0.02))
+    assert started is not None and started[0].timestamp == 0.1
+
+
+def test_a_coarse_fix_waits_for_a_precise_one_then_serves_with_the_frames_since():
+    init = FixInitializer(InitConfig(patience=1.5))
+    assert init.offer(_frame(0.0, 0.2)) is None  # 20 cm: wait for a precise one
+    assert all(init.offer(_frame(0.1 * k, None)) is None for k in range(1, 15))
+    started = init.offer(_frame(1.5, None))
+    assert started is not None and started[0].fix is not None and started[0].timestamp == 0.0
+    assert [f.timestamp for f in started[1:]][-1] == 1.5  # caught up to now
+    # a precise fix within the patience starts at once instead
+    init = FixInitializer(InitConfig(patience=1.5))
+    assert init.offer(_frame(0.0, 0.2)) is None
+    started = init.offer(_frame(0.5, 0.03))
+    assert started is not None and started[0].timestamp == 0.5
+
+
+@pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])
+def test_a_single_wrong_first_fix_is_recovered_from(estimator):
+    """The first fix is 1.5 m and 40 deg off, every later one correct: the estimate starts
+    from the wrong one (nothing contradicts it yet), the gate rejects the rest; the IMU drives
+    it away from them too fast for their corrections to agree, so once every fix has been
+    rejected for the relocalization window, consistent ones restart it; from then on it
+    tracks."""
+    data = synthetic_run(duration=8.0, seed=2, aggressive=False)
+    first = next(k for k, f in enumerate(data.inputs) if f.fix is not None)
+    fix = data.inputs[first].fix
+    xi = np.r_[np.deg2rad([0.0, 0.0, 40.0]), [1.5, 0.0, 0.0]]
+    wrong = gtsam.Pose3(fix.T_world_camera).retract(xi).matrix()
+    inputs = list(data.inputs)
+    inputs[first] = replace(inputs[first], fix=replace(fix, T_world_camera=wrong))
+    est = estimator(data.calibration, FusionConfig())
+    out = [est.process(f) for f in inputs]
+    assert out[first].event == "initialised"
+    pos, _ = pose_errors(np.array([out[first].T_world_camera]), data.truth[[first]])
+    assert pos[0] > 1.0  # started from the wrong fix
+    back = [k for k, e in enumerate(out) if e.event in ("re-localized", "re-initialised")]
+    window = FusionConfig().gate.relocalize_window
+    assert back and out[back[0]].timestamp - out[first].timestamp <= window + 0.5
+    # a second after it, nearly as accurate as a run that never started wrong (the EKF,
+    # restarted at rest while the drone flies at a metre a second, takes longer to converge)
+    later = list(range(back[0] + 30, len(out)))
+    clean = estimator(data.calibration, FusionConfig())
+    reference = [clean.process(f) for f in data.inputs]
+
+    def rmse(estimates) -> float:
+        poses = np.array([estimates[k].T_world_camera for k in later])
+        return float(np.sqrt(np.mean(pose_errors(poses, data.truth[later])[0] ** 2)))
+
+    assert rmse(out) < rmse(reference) + (0.01 if estimator is Isam2Estimator else 0.05)
