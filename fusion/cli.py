@@ -19,7 +19,7 @@ import typer
 
 from fusion.config import Config, load_config
 from semantic import __version__
-from semantic.errors import ConfigError, Interrupted, SemfuseError
+from semantic.errors import ConfigError, InputError, Interrupted, SemfuseError
 
 app = typer.Typer(
     help="Semantic indoor localization of drones: simulate, inspect, map, localize.",
@@ -154,6 +154,36 @@ def simulate(
         f"wrote {summary.frames} frames, {summary.imu_samples} IMU and {summary.range_samples} "
         f"range samples to {summary.folder} in {summary.elapsed:.1f} s "
         f"({summary.frames_per_second:.1f} frames/s)"
+    )
+
+
+@app.command()
+@one_line_errors
+def world(
+    seed: Annotated[int, typer.Argument(help="Seed of the room, its objects, textures and light.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="World file to write (YAML).")],
+    density: Annotated[
+        float, typer.Option(help="0 (a few objects) to 1 (densely furnished).")
+    ] = 0.5,
+) -> None:
+    """Generate a random world (room size and shape, objects, textures, lighting) for simulate."""
+    import yaml
+
+    from semantic.io.output import check_output_file
+    from semantic.sim.generate import generate_world
+
+    if not 0.0 <= density <= 1.0:
+        raise typer.BadParameter("must lie in [0, 1]", param_hint="--density")
+    if seed < 0:
+        raise typer.BadParameter("must be 0 or more", param_hint="SEED")
+    if output.exists():
+        raise InputError(output, "exists: not overwritten (give another name)")
+    check_output_file(output)
+    spec = generate_world(seed, density, output.stem)
+    output.write_text(yaml.safe_dump(spec.model_dump(mode="json", by_alias=True), sort_keys=False))
+    typer.echo(
+        f"wrote {output}: {spec.room.size[0]:.1f} x {spec.room.size[1]:.1f} m"
+        f"{', L-shaped' if spec.blocks else ''}, {len(spec.objects)} objects"
     )
 
 
@@ -489,7 +519,7 @@ def bench_command(
     ] = None,
     section: Annotated[
         list[str] | None,
-        typer.Option(help="Only these: accuracy, live, real, speed (repeatable)."),
+        typer.Option(help="Only these: accuracy, live, real, worlds, speed (repeatable)."),
     ] = None,
     shared_data: Annotated[
         Path | None,
@@ -502,8 +532,17 @@ def bench_command(
             "a note.",
         ),
     ] = None,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            help="Run the generated worlds as Ray tasks on the cluster at this address ('auto': "
+            "the one this machine is part of, 'local': start one here; pip install "
+            "'semfuse[ray]'). The work folder must be reachable from every node."
+        ),
+    ] = None,
 ) -> None:
-    """Run the benchmark suite: accuracy and robustness tables, real data, speed and scaling.
+    """Run the benchmark suite: accuracy and robustness tables, real data, generated worlds,
+    speed and scaling.
 
     Needs no source checkout: results are stamped with the commit of the checkout the current
     directory is in ("not a checkout" otherwise)."""
@@ -518,7 +557,13 @@ def bench_command(
     elif not shared_data.is_dir():
         raise typer.BadParameter(f"{shared_data}: no such folder", param_hint="--shared-data")
     run_bench(
-        output, quick, shared_data=shared_data, work=work, sections=chosen, progress=typer.echo
+        output,
+        quick,
+        shared_data=shared_data,
+        work=work,
+        sections=chosen,
+        progress=typer.echo,
+        ray_address=ray,
     )
     typer.echo(f"wrote {output / 'results.md'} and {output / 'results.json'}")
 

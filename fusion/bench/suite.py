@@ -26,7 +26,7 @@ from fusion.bench.data import flight, world_map
 from fusion.bench.live import live_section
 from fusion.bench.real import real_section
 
-SECTIONS = ("accuracy", "live", "real", "speed")
+SECTIONS = ("accuracy", "live", "real", "worlds", "speed")
 
 
 def default_shared_data(cwd: Path | None = None) -> Path:
@@ -78,6 +78,10 @@ def markdown(results: dict) -> str:
         md += report.live_markdown(results["live"])
     if "real" in results:
         md += report.real_markdown(results["real"])
+    if "worlds" in results:
+        from fusion.bench.worlds_report import worlds_markdown
+
+        md += worlds_markdown(results["worlds"])
     if "speed" in results:
         from fusion.bench.speed import speed_markdown
 
@@ -92,12 +96,14 @@ def run_bench(
     work: Path | None = None,
     sections: tuple[str, ...] = SECTIONS,
     progress: Callable[[str], None] = print,
+    ray_address: str | None = None,
 ) -> dict:
     """Run the suite's ``sections`` and write ``out_dir``/results.{json,md} and plots.
 
     ``shared_data``: the folder of the real TUM slices (``../shared/data``; the FastestDet
     model is looked for in ``models/`` beside it); None or absent: the real section and the
-    detector timings are skipped with a note."""
+    detector timings are skipped with a note. ``ray_address``: run the generated worlds as Ray
+    tasks there (None: one after the other here)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     keep = work is not None
     work = Path(work) if work is not None else Path(tempfile.mkdtemp(prefix="semfuse-bench-"))
@@ -119,6 +125,10 @@ def run_bench(
                 results["live"] = live_section(work, quick)
             elif section == "real":
                 results["real"] = real_section(shared_data, work, quick)
+            elif section == "worlds":
+                from fusion.bench.worlds import worlds_section
+
+                results["worlds"] = worlds_section(work, quick, ray_address)
             elif section == "speed":
                 from fusion.bench.speed import speed_plots, speed_section
 

@@ -201,7 +201,7 @@ class FusedTrack:
 @dataclass(frozen=True)
 class FixTrack:
     """measurements.txt rows that hold a fix, full or partial: t (K,), accepted (K,) bool,
-    poses (K, 4, 4);
+    poses (K, 4, 4), full (K,) bool (False: partial);
     ``t_all`` (N,) and ``reason`` (N,) cover every frame ('-' where a fix was made)."""
 
     t: np.ndarray
@@ -210,6 +210,7 @@ class FixTrack:
     n_inliers: np.ndarray
     t_all: np.ndarray
     reason: np.ndarray
+    full: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -256,6 +257,7 @@ def read_measurements(path: Path) -> FixTrack:
         values[:, 2].astype(int),
         t_all,
         np.array(table.column(16), dtype=object),
+        status[rows] == "fix",
     )
 
 

@@ -38,6 +38,14 @@ class DepthSim(StrictModel):
     outlier_fraction: float = Field(
         0.004, ge=0, le=0.5, description="fraction of pixels with a random depth (salt and pepper)"
     )
+    dropout: float = Field(0.0, ge=0, le=0.5, description="fraction of pixels lost at random (-)")
+    flying_pixels: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="share of depth-edge pixels that report a depth between the two surfaces "
+        "instead of dropping out, as a time-of-flight sensor's mixed pixels do (-)",
+    )
     correlated_fraction: float = Field(
         0.7,
         ge=0,
@@ -121,3 +129,46 @@ class SimulationConfig(StrictModel):
     trajectory: TrajectorySim = TrajectorySim()
     gravity: float = Field(9.81, gt=0, description="gravity magnitude (m/s^2)")
     start_time: float = Field(1000.0, ge=0, description="timestamp of the first sample (s)")
+
+
+# Depth sensors of other kinds than the default structured-light one, as DepthSim overrides
+# (the robustness study's noise models; the calibration each writes states its own noise).
+DEPTH_MODELS: dict[str, dict[str, float]] = {
+    # Microsoft Kinect v1 class: the defaults (correlated noise, disparity steps)
+    "kinect": {},
+    # white per-pixel noise (a stereo or synthetic sensor without a matching window)
+    "white": {
+        "sigma_base": 0.0,
+        "sigma_quadratic": 0.0015,
+        "correlated_fraction": 0.0,
+        "quantization": 0.0,
+        "dropout": 0.02,
+        "outlier_fraction": 0.005,
+    },
+    # time of flight: mostly white noise growing slowly with range, no disparity steps, mixed
+    # pixels at depth edges, fewer losses on dark surfaces
+    "tof": {
+        "sigma_base": 0.0015,
+        "sigma_quadratic": 0.0008,
+        "correlated_fraction": 0.2,
+        "correlation_px": 4.0,
+        "quantization": 0.0,
+        "flying_pixels": 0.5,
+        "edge_dropout": 0.3,
+        "dark_dropout": 0.3,
+        "outlier_fraction": 0.001,
+        "max_range": 6.0,
+    },
+}
+
+# Detector behaviours, as DetectorSim overrides: the default small YOLO and a poorer one.
+DETECTOR_MODELS: dict[str, dict[str, float]] = {
+    "default": {},
+    "poor": {
+        "miss_rate": 0.1,
+        "miss_per_occlusion": 0.8,
+        "box_jitter": 0.06,
+        "false_positive_rate": 0.4,
+        "confusion_rate": 0.05,
+    },
+}

@@ -15,7 +15,6 @@ from semantic.types import CameraIntrinsics
 
 _TEX = 256  # texture side, px
 _MIP_LEVELS = 4  # pre-filtered levels so distant surfaces do not alias
-_LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])  # towards the light
 
 
 @dataclass(frozen=True)
@@ -74,6 +73,10 @@ class Renderer:
             .astype(np.float32)
         )  # z = 1, so the hit distance is the z-depth
         self._dirs_unit = self._dirs_camera / np.linalg.norm(self._dirs_camera, axis=1)[:, None]
+        light = world.spec.light
+        towards = np.array(light.direction) / np.linalg.norm(light.direction)
+        # towards the light (3,), ambient, brightness
+        self._light = np.r_[towards, light.ambient, light.brightness]
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distances (N,) along ``directions`` (N, 3) (inf: no hit) and the instances hit (N,)."""
@@ -112,7 +115,7 @@ class Renderer:
             self._texels,
             self._n_textures,
             np.float32(cam.fx),
-            _LIGHT.astype(np.float32),
+            self._light,
             colour,
             albedo,
             instance,
@@ -155,6 +158,7 @@ def _shade(
     instance: np.ndarray,
 ) -> None:
     """Texture lookup and Lambert shading per pixel, into ``colour``, ``albedo``, ``instance``.
+    ``light``: the direction towards it (3,), the ambient share and the brightness.
 
     ``params`` rows: cos, sin (primitives are placed by yaw only), centre x y z, radius,
     1/texel, is-cylinder. Textures: planar mapping on the face the normal points along,
@@ -198,7 +202,8 @@ def _shade(
             footprint *= 0.5
             level += 1
         row = ((level * n_textures + k) * _TEX + iv) * _TEX + iu
-        shade = 0.55 + 0.45 * abs(n0 * light[0] + n1 * light[1] + n2 * light[2])
+        lit = abs(n0 * light[0] + n1 * light[1] + n2 * light[2])
+        shade = (light[3] + (1.0 - light[3]) * lit) * light[4]
         total = 0.0
         for ch in range(3):
             value = texels[row, ch]

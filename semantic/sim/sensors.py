@@ -44,10 +44,12 @@ def depth_image(
 ) -> np.ndarray:
     """(H, W) float32 metres, 0 where the sensor returns nothing.
 
-    A cheap structured-light sensor: noise std ``base + k z^2``, most of its variance smooth
-    over patches of ``correlation_px`` (the matching window couples neighbouring pixels),
-    depth quantized in steps growing with z^2 (disparity steps), holes at depth edges and on
-    dark surfaces (in blobs, not single pixels), and salt-and-pepper outliers.
+    By default a cheap structured-light sensor: noise std ``base + k z^2``, most of its
+    variance smooth over patches of ``correlation_px`` (the matching window couples
+    neighbouring pixels), depth quantized in steps growing with z^2 (disparity steps), holes
+    at depth edges and on dark surfaces (in blobs, not single pixels), and salt-and-pepper
+    outliers. Optionally pixels lost at random, and edge pixels that mix the two surfaces'
+    depths (a time-of-flight sensor's flying pixels) instead of dropping out.
     """
     z = np.where(np.isfinite(view.depth), view.depth, 0.0).astype(np.float32)
     h, w = z.shape
@@ -56,7 +58,17 @@ def depth_image(
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
     jump = np.maximum(cv2.dilate(z, cross) - z, z - cv2.erode(z, cross))
     edge = cv2.dilate((jump > cfg.edge_jump * np.maximum(z, 1e-3)).astype(np.uint8), None) > 0
-    valid &= ~(edge & (rng.random((h, w), dtype=np.float32) < cfg.edge_dropout))
+    flying = np.zeros((h, w), bool)
+    if cfg.flying_pixels > 0:
+        flying = edge & (rng.random((h, w), dtype=np.float32) < cfg.flying_pixels)
+        near, far = cv2.erode(z, cross), cv2.dilate(z, cross)
+        mix = rng.random(int(flying.sum()), dtype=np.float32)
+        z = z.copy()
+        z[flying] = near[flying] + mix * (far[flying] - near[flying])
+        valid |= flying & (z >= cfg.min_range) & (z <= cfg.max_range)
+    valid &= ~(edge & ~flying & (rng.random((h, w), dtype=np.float32) < cfg.edge_dropout))
+    if cfg.dropout > 0:
+        valid &= rng.random((h, w), dtype=np.float32) >= cfg.dropout
     # Dark surfaces: blotchy dropout from a smooth random field.
     field = cv2.resize(
         rng.random((h // 8 + 1, w // 8 + 1)).astype(np.float32),

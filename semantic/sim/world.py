@@ -149,11 +149,43 @@ class RoomSpec(StrictModel):
     floor_material: str = Field(default="floor", description="texture material of the floor")
 
 
+class BlockSpec(StrictModel):
+    """A floor-to-ceiling block inside the room, in the wall's material: a pillar, or the
+    corner cut out of an L-shaped room."""
+
+    min: tuple[float, float] = Field(description="corner of smallest x and y (m)")
+    max: tuple[float, float] = Field(description="corner of largest x and y (m)")
+
+    @model_validator(mode="after")
+    def _positive(self) -> BlockSpec:
+        if not all(hi > lo for lo, hi in zip(self.min, self.max, strict=True)):
+            raise ValueError("max must exceed min along x and y")
+        return self
+
+
+class LightSpec(StrictModel):
+    direction: tuple[float, float, float] = Field(
+        default=(0.3, -0.4, 0.87), description="towards the light, world frame (any length)"
+    )
+    ambient: float = Field(
+        default=0.55, ge=0, le=1, description="shade of a surface edge-on to the light (-)"
+    )
+    brightness: float = Field(default=1.0, gt=0, le=2, description="scales every colour (-)")
+
+    @model_validator(mode="after")
+    def _direction(self) -> LightSpec:
+        if not np.linalg.norm(self.direction) > 0:
+            raise ValueError("direction must not be zero")
+        return self
+
+
 class WorldSpec(StrictModel):
     name: str = Field(description="world name")
     seed: int = Field(default=0, ge=0, description="seed of the world's textures")
     room: RoomSpec
     free_area: FreeArea
+    blocks: list[BlockSpec] = Field(default_factory=list)
+    light: LightSpec = LightSpec()
     objects: list[ObjectSpec] = Field(default_factory=list)
 
 
@@ -200,7 +232,7 @@ def _yaw_pose(position: np.ndarray, yaw_rad: float) -> np.ndarray:
 
 def build_world(spec: WorldSpec) -> World:
     objects: list[WorldObject] = []
-    prims: list[Primitive] = list(_room_primitives(spec.room))
+    prims: list[Primitive] = _room_primitives(spec.room) + _block_primitives(spec)
     for index, obj in enumerate(spec.objects):
         template = CLASSES[obj.class_name]
         size = np.array(obj.size if obj.size is not None else template.size, dtype=float)
@@ -234,6 +266,17 @@ def _room_primitives(room: RoomSpec) -> list[Primitive]:
     return [
         Primitive("box", _yaw_pose(np.array(c), 0.0), np.array(s), m, 0, 0.006) for c, s, m in slabs
     ]
+
+
+def _block_primitives(spec: WorldSpec) -> list[Primitive]:
+    height, material = spec.room.size[2], spec.room.wall_material
+    out = []
+    for block in spec.blocks:
+        lo, hi = np.array(block.min), np.array(block.max)
+        centre = np.r_[(lo + hi) / 2.0, height / 2.0]
+        size = np.r_[hi - lo, height]
+        out.append(Primitive("box", _yaw_pose(centre, 0.0), size, material, 0, 0.006))
+    return out
 
 
 def load_world(name_or_path: str | Path) -> World:
