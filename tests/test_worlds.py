@@ -4,6 +4,7 @@ gets the residual model scaled online; and the robustness study's bookkeeping.""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 import yaml
 from conftest import HALF, SPARSE_MAPPING
 
-from fusion.bench.worlds import DEPTHS, DETECTORS, TARGETS, WorldCase, cases, summarise
+from fusion.bench.worlds import DEPTHS, DETECTORS, TARGETS, WorldCase, cases, run_cases, summarise
 from fusion.bench.worlds_report import worlds_markdown
 from fusion.config import load_config
 from fusion.pipeline.localize import run_semantic
@@ -137,6 +138,7 @@ def _record(name: str, **figures) -> dict:
         "nees": 1.2,
         "within_3sigma": 0.99,
         "residual_rescale": None,
+        "wrong_accepted": 0.0,
     }
     return base | figures
 
@@ -164,3 +166,29 @@ def test_the_summary_counts_worlds_against_the_targets():
     md = "\n".join(worlds_markdown(section))
     assert "| far | white/default |" in md and "failed: no landmark" in md
     assert md.count("**no**") == 2 and np.isfinite(s["ate_q"]).all()
+
+
+def _fake_case(case: WorldCase) -> dict:
+    """A stand-in for a world's run: the bookkeeping of the runner, not the simulation."""
+    if case.seed == 3:
+        raise RuntimeError("a node went away\nwith details")
+    return {"world": case.name, "noise": case.noise, "pid": os.getpid()}
+
+
+@pytest.mark.slow
+def test_worlds_run_here_or_as_ray_tasks_in_order_and_a_failed_task_fails_its_world():
+    todo = [WorldCase(s, 0.5, "white", "default") for s in (1, 2, 3, 4)]
+    with pytest.raises(RuntimeError):
+        run_cases(todo, _fake_case)  # here, an error is the caller's
+    local = run_cases(todo[:2], _fake_case)
+    assert [r["world"] for r in local] == [c.name for c in todo[:2]]
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install semfuse[ray])")
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        records = run_cases(todo, _fake_case, ray_address="auto")
+        assert ray.is_initialized()  # a connection made by the caller is left open
+    finally:
+        ray.shutdown()
+    assert [r["world"] for r in records] == [c.name for c in todo]
+    assert records[2]["error"].startswith("ray task failed") and "\n" not in records[2]["error"]
+    assert all(r["pid"] != os.getpid() for r in records if "pid" in r)

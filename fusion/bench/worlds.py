@@ -9,6 +9,7 @@ from __future__ import annotations
 import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,10 @@ import yaml
 
 from fusion.bench.live import run_scores
 from fusion.config import load_config
+from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import run_sequence
 from fusion.pipeline.mapping import map_sequence
+from fusion.pipeline.results import read_measurements
 from semantic.errors import SemfuseError
 from semantic.io import read_tum_trajectory
 from semantic.sim.config import DEPTH_MODELS, DETECTOR_MODELS, SimulationConfig
@@ -59,6 +62,10 @@ class WorldCase:
     @property
     def name(self) -> str:
         return f"world{self.seed:02d}_{self.depth}_{self.detector}"
+
+    @property
+    def noise(self) -> str:
+        return f"{self.depth}/{self.detector}"
 
     def simulation(self, fps: float | None = None) -> SimulationConfig:
         base = SimulationConfig()
@@ -108,7 +115,7 @@ def run_case(case: WorldCase, work: Path, flight_s: float) -> dict:
         "world": case.name,
         "seed": case.seed,
         "density": case.density,
-        "noise": f"{case.depth}/{case.detector}",
+        "noise": case.noise,
         "objects": len(spec.objects),
         "room_m": list(spec.room.size[:2]),
         "l_shaped": bool(spec.blocks),
@@ -151,7 +158,7 @@ def _figures(case: WorldCase, spec, flight: Path, run) -> dict:
     frames = metrics.frames
     sem = metrics.semantic
     t_frames = np.loadtxt(flight / "rgb.txt", usecols=0, comments="#", ndmin=1)
-    first_fix = _first_correct_fix(run.folder / "measurements.txt", flight, t_frames[0])
+    first_fix, wrong_accepted = _fix_figures(run.folder / "measurements.txt", flight, t_frames[0])
     rescale = metrics.residual_rescale
     with_estimate = metrics.fused.frames_with_estimate if metrics.fused else 0
     return {
@@ -162,6 +169,7 @@ def _figures(case: WorldCase, spec, flight: Path, run) -> dict:
         "ate_m": scores["ate_m"],
         "ate_deg": scores["ate_deg"],
         "wrong_fixes": sem.wrong_fix_fraction if sem and sem.wrong_fix_fraction is not None else 0,
+        "wrong_accepted": wrong_accepted,
         "first_estimate_s": scores["init_s"],
         "first_correct_fix_s": first_fix,
         "nees": scores.get("nees"),
@@ -170,19 +178,21 @@ def _figures(case: WorldCase, spec, flight: Path, run) -> dict:
     }
 
 
-def _first_correct_fix(measurements: Path, flight: Path, t0: float) -> float | None:
-    """Seconds from the first frame to the first full fix within the wrong-fix bounds."""
-    from fusion.evaluation import pose_errors
-    from fusion.pipeline.results import read_measurements
-
+def _fix_figures(measurements: Path, flight: Path, t0: float) -> tuple[float | None, float]:
+    """Seconds from the first frame to the first full fix within the wrong-fix bounds, and the
+    share of the fixes the estimator took that are wrong (those that hurt)."""
     fixes = read_measurements(measurements)
     truth = read_tum_trajectory(flight / "groundtruth.txt")
     if not len(fixes.t):
-        return None
+        return None, 0.0
     T_true, ok = truth.interpolate(fixes.t, 0.05)
     pos, rot = pose_errors(fixes.poses[ok], T_true[ok])
-    good = np.flatnonzero((pos <= WRONG_M) & (rot <= WRONG_DEG) & fixes.full[ok])
-    return float(fixes.t[ok][good[0]] - t0) if len(good) else None
+    full, accepted = fixes.full[ok], fixes.accepted[ok]
+    correct = (pos <= WRONG_M) & (rot <= WRONG_DEG)
+    good = np.flatnonzero(correct & full)
+    first = float(fixes.t[ok][good[0]] - t0) if len(good) else None
+    taken = full & accepted
+    return first, float(np.mean(~correct[taken])) if taken.any() else 0.0
 
 
 def _objects_in_view(spec, flight: Path, case: WorldCase) -> int:
@@ -244,16 +254,15 @@ def summarise(records: list[dict]) -> dict:
     }
 
 
-Runner = Callable[[list[WorldCase], Path, float], list[dict]]
+CaseRunner = Callable[[WorldCase], dict]
 
 
-def run_local(todo: list[WorldCase], work: Path, flight_s: float) -> list[dict]:
-    return [run_case(case, work, flight_s) for case in todo]
-
-
-def run_ray(todo: list[WorldCase], work: Path, flight_s: float, address: str) -> list[dict]:
-    """The cases as Ray tasks (one CPU each) on the cluster at ``address`` ("auto": the one
-    this machine belongs to, or a local one); ``work`` must be shared by every node."""
+def run_cases(todo: list[WorldCase], run: CaseRunner, ray_address: str | None = None) -> list[dict]:
+    """``run`` of every case, in order: here one after the other, or as Ray tasks (one CPU
+    each) on the cluster at ``ray_address`` ("auto": the one this machine belongs to,
+    "local": a new one here), whose nodes must reach the same work folder."""
+    if ray_address is None:
+        return [run(case) for case in todo]
     try:
         import ray
     except ImportError:
@@ -261,24 +270,19 @@ def run_ray(todo: list[WorldCase], work: Path, flight_s: float, address: str) ->
     started = not ray.is_initialized()
     if started:
         try:
-            ray.init(address=None if address == "local" else address)
+            ray.init(address=None if ray_address == "local" else ray_address)
         except ConnectionError as exc:
-            raise SemfuseError(f"cannot connect to Ray at {address!r}: {exc}") from None
+            raise SemfuseError(f"cannot connect to Ray at {ray_address!r}: {exc}") from None
     try:
-        task = ray.remote(num_cpus=1)(run_case)
-        refs = [task.remote(case, work, flight_s) for case in todo]
+        task = ray.remote(num_cpus=1)(run)
+        refs = [task.remote(case) for case in todo]
         records = []
         for case, ref in zip(todo, refs, strict=True):
             try:
                 records.append(ray.get(ref))
             except Exception as exc:  # a lost worker fails its world, not the study
-                records.append(
-                    {
-                        "world": case.name,
-                        "noise": f"{case.depth}/{case.detector}",
-                        "error": f"ray task failed: {exc}",
-                    }
-                )
+                error = f"ray task failed: {str(exc).splitlines()[0]}"
+                records.append({"world": case.name, "noise": case.noise, "error": error})
         return records
     finally:
         if started:
@@ -288,13 +292,9 @@ def run_ray(todo: list[WorldCase], work: Path, flight_s: float, address: str) ->
 def worlds_section(work: Path, quick: bool, ray_address: str | None = None) -> dict:
     """Every case run (locally, or as Ray tasks at ``ray_address``), one record each, and the
     distribution."""
-    todo = cases(quick)
     flight_s = QUICK_FLIGHT_S if quick else FLIGHT_S
-    root = work / "worlds"
-    if ray_address is None:
-        records = run_local(todo, root, flight_s)
-    else:
-        records = run_ray(todo, root, flight_s, ray_address)
+    run = partial(run_case, work=work / "worlds", flight_s=flight_s)
+    records = run_cases(cases(quick), run, ray_address)
     return {
         "flight_s": flight_s,
         "mapping_fps": MAPPING_FPS,

@@ -24,8 +24,9 @@ def worlds_markdown(section: dict) -> list[str]:
         f"detector-noise levels; one mapping run ({section['mapping_fps']:g} Hz, two loops) and "
         f"one {section['flight_s']:g} s flight each, default config, never tuned per world, run "
         "live as `semfuse map` and `semfuse run` do. Coverage: frames with a fused estimate; "
-        "ATE: fused position RMSE against ground truth, no alignment; wrong fixes: full fixes "
-        "more than 25 cm or 10 deg off, as a share of the fixes.",
+        "ATE: fused position RMSE against ground truth, no alignment; wrong fixes: the "
+        "front-end's full fixes more than 25 cm or 10 deg off, as a share of them (taken: of "
+        "those the estimator accepted).",
         "",
         "| target | measured | met |",
         "|---|---|---|",
@@ -46,8 +47,8 @@ def worlds_markdown(section: dict) -> list[str]:
         f"{_q(s['first_estimate_q'], 1, 1)} s, NEES {_q(s['nees_q'])}.",
         "",
         "| world | noise (depth / detector) | room (m) | objects (in view at start) | "
-        "coverage | localized | ATE (cm) | wrong | first estimate / correct fix (s) | NEES | "
-        "residual rescale |",
+        "coverage | localized | ATE (cm) | wrong (taken) | first estimate / correct fix (s) | "
+        "NEES | residual rescale |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in section["worlds"]:
@@ -63,7 +64,8 @@ def worlds_markdown(section: dict) -> list[str]:
         md.append(
             f"| {r['world']} | {r['noise']} | {room} | {r['objects']} ({r['objects_at_start']}) | "
             f"{100 * r['coverage']:.0f} % | {100 * r['localized']:.0f} % | "
-            f"{_num(r['ate_m'], 100, 1)} | {_num(r['wrong_fixes'], 100, 1)} % | "
+            f"{_num(r['ate_m'], 100, 1)} | {_num(r['wrong_fixes'], 100, 1)} % "
+            f"({_num(r.get('wrong_accepted'), 100, 1)} %) | "
             f"{_num(r['first_estimate_s'], 1, 1)} / {_num(r['first_correct_fix_s'], 1, 1)} | "
             f"{_num(r['nees'])} | {_num(r['residual_rescale'])} |"
         )
