@@ -184,6 +184,7 @@ frontend:
   map_tracking_max_sigma_deg: 3.0  # and whose rotation std (largest axis) is at most this (deg)
   two_object_poses: true  # with gravity from an IMU, two matched objects give a pose (roll and pitch from gravity, heading from the pair), refined by ICP like any other
   min_objects: 3  # frames with fewer lifted objects are skipped
+  max_see_through: 0.15  # a fix is rejected when the frame's depth reads clearly beyond more than this share of the map's surface points in view (farther by 3 std of the depth noise, 5 cm and 3 % of the range): the pose puts surfaces where the camera saw free space (right poses: a few percent, at edges and holes of the map) (-)
   range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)
   border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
   tracking_timeout: 1.0  # a fix this recent gates candidates spatially (s)

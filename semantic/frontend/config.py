@@ -104,6 +104,15 @@ class FrontendConfig(StrictModel):
         "pitch from gravity, heading from the pair), refined by ICP like any other",
     )
     min_objects: int = Field(3, ge=3, description="frames with fewer lifted objects are skipped")
+    max_see_through: float = Field(
+        0.15,
+        ge=0,
+        le=1,
+        description="a fix is rejected when the frame's depth reads clearly beyond more than "
+        "this share of the map's surface points in view (farther by 3 std of the depth noise, "
+        "5 cm and 3 % of the range): the pose puts surfaces where the camera saw free space "
+        "(right poses: a few percent, at edges and holes of the map) (-)",
+    )
     range_tolerance: float = Field(
         0.15, gt=0, description="a pose this far below the rangefinder's height is rejected (m)"
     )

@@ -18,6 +18,7 @@ from scipy.stats import chi2
 
 from semantic.frontend.config import FrontendConfig
 from semantic.frontend.describe import Describer, similarity
+from semantic.frontend.freespace import FreeSpace
 from semantic.frontend.graph import ObjectGraph, camera_height, gravity_in_camera
 from semantic.frontend.icp import IcpResult, depth_to_cloud, make_target, refine
 from semantic.frontend.lift import ObjectObservation, lift_detections
@@ -39,6 +40,7 @@ from semantic.geometry import rotation_angle
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
+_FREE_SPACE_POINTS = 20_000  # map points the free-space check projects at most
 # An ICP result agrees with the semantic pose it started from within this squared
 # Mahalanobis distance under the pose's covariance (the 0.999 quantile, 6 dof).
 _AGREEMENT_CHI2 = float(chi2.ppf(0.999, 6))
@@ -173,8 +175,14 @@ class SemanticLocalizer:
         self.calibration = calibration
         self.graphs = ObjectGraphBuilder(calibration, cfg)
         self._target = None
+        self._free_space = None
         if cfg.use_icp and len(smap.cloud_points):
             self._target = make_target(smap.cloud_points, cfg.icp)
+            points = self._target.points
+            step = max(1, len(points) // _FREE_SPACE_POINTS)
+            self._free_space = FreeSpace(
+                points[::step], calibration.camera, calibration.depth_noise, cfg.icp.max_depth
+            )
         self._residual = ResidualModel(
             calibration.depth_noise,
             smap.residual_scale,
@@ -243,6 +251,9 @@ class SemanticLocalizer:
             return replace(
                 failed, reason=f"{failed.reason}; map tracking: {icp.reason}", timings=timer.times
             )
+        seen = self._sees_through(frame, icp.T, timer)
+        if seen:
+            return replace(failed, reason=f"{failed.reason}; map tracking: {seen}")
         return PoseFix(
             timestamp=frame.timestamp,
             T_world_camera=icp.T,
@@ -357,6 +368,9 @@ class SemanticLocalizer:
             if not icp.accepted:
                 return fail(f"ICP rejected: {icp.reason}")
             T, cov, fitness, rmse = icp.T, icp.covariance, icp.fitness, icp.rmse
+            seen = self._sees_through(frame, T, timer)
+            if seen:
+                return fail(f"pose rejected: {seen}")
         if graph.below_rangefinder(T, self.cfg.range_tolerance):
             return fail(
                 f"pose rejected: camera at {T[2, 3]:.2f} m, below the rangefinder's "
@@ -375,6 +389,21 @@ class SemanticLocalizer:
             icp_rmse=rmse,
             timings=dict(timer.times),
             free_directions=free,
+        )
+
+    def _sees_through(self, frame: Frame, T: np.ndarray, timer: StageTimer) -> str:
+        """Why the pose ``T`` (4, 4) puts the map's surfaces where the frame's depth saw free
+        space beyond them ("": it does not, or too little of the map is in view to tell)."""
+        if self._free_space is None:
+            return ""
+        with timer("free space"):
+            seen = self._free_space.see_through(T, frame.depth)
+        limit = self.cfg.max_see_through
+        if seen is None or seen <= limit:
+            return ""
+        return (
+            f"the depth sees through {100 * seen:.0f} % of the map's surfaces in view > "
+            f"{100 * limit:.0f} %"
         )
 
     def _centre_covariance(self, graph: ObjectGraph, nodes: np.ndarray) -> np.ndarray:

@@ -1,0 +1,76 @@
+"""Free space: a pose is wrong where it puts the map's surfaces in front of what the camera saw.
+
+ICP judges a pose by the source points it pairs; a wrong basin can pair as many as the right
+one where the map misses part of the view. The map's own surfaces, seen from the pose, say
+more: wherever the depth image reads clearly farther than a map point at its pixel, the camera
+saw through a surface the pose puts there. At the right pose that happens only at edges and
+holes of the map; a pose decimetres off sees through walls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from semantic.types import CameraIntrinsics, DepthNoise
+
+_MIN_POINTS = 50  # map points with a depth reading below which nothing is judged
+_MARGIN_BASE, _MARGIN_RELATIVE = 0.05, 0.03  # m, and per metre of range: edges, pose error
+
+
+@dataclass(frozen=True)
+class FreeSpace:
+    """The map's surface points (world frame, thinned) and the sensor that looks at them."""
+
+    points: np.ndarray  # (M, 3)
+    camera: CameraIntrinsics
+    noise: DepthNoise
+    max_depth: float  # m
+
+    def see_through(self, T_world_camera: np.ndarray, depth: np.ndarray) -> float | None:
+        """Of the map points in view (within ``max_depth``, with a depth reading at their
+        pixel), the fraction the (H, W) depth image (m, 0 = none) reads farther than by more
+        than 3 std of its noise, 5 cm and 3 % of the range; None when fewer than 50 are."""
+        R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+        p = (self.points - t) @ R
+        z = p[:, 2]
+        near = (z > 0.1) & (z <= self.max_depth)
+        p, z = p[near], z[near]
+        # a loose frustum cull first: the lens model is cheap only for the points in view
+        cam = self.camera
+        x, y = p[:, 0] / z, p[:, 1] / z
+        half_w, half_h = cam.width / cam.fx, cam.height / cam.fy
+        roughly = (np.abs(x) < half_w) & (np.abs(y) < half_h)
+        z = z[roughly]
+        if len(z) < _MIN_POINTS:
+            return None
+        x, y = _distorted(x[roughly], y[roughly], cam.distortion)
+        u = np.round(cam.fx * x + cam.cx).astype(np.intp)
+        v = np.round(cam.fy * y + cam.cy).astype(np.intp)
+        inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        measured = np.zeros(len(z), dtype=np.float64)
+        measured[inside] = depth[v[inside], u[inside]]
+        read = inside & (measured > 0) & np.isfinite(measured)
+        if read.sum() < _MIN_POINTS:
+            return None
+        z, measured = z[read], measured[read]
+        margin = 3.0 * self.noise.sigma(z) + _MARGIN_BASE + _MARGIN_RELATIVE * z
+        return float(np.mean(measured > z + margin))
+
+
+def _distorted(
+    x: np.ndarray, y: np.ndarray, k: tuple[float, float, float, float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's five-parameter lens model [k1, k2, p1, p2, k3] on normalised coordinates (N,)
+    each (cv2.projectPoints does the same and its Jacobians, ten times slower)."""
+    k1, k2, p1, p2, k3 = k
+    if not any(k):
+        return x, y
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xy = x * y
+    return (
+        x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x),
+        y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy,
+    )
