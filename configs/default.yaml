@@ -142,6 +142,7 @@ frontend:
     max_correspondence_distance: 0.15  # pair distance of the first stage, the capture range (m)
     fine_correspondence_distance: 0.08  # pair distance of the final stage and the fitness (m)
     max_iterations: 30  # Gauss-Newton steps over both stages (-)
+    robust_width: 3.0  # the final stage weighs pairs by a Cauchy kernel this many robust std of the residuals wide (0: least squares): a few pairs on edges and mixed pixels, centimetres off, would otherwise pull the pose off what the rest agree on (-)
     convergence: 0.5  # a stage ends when a step is shorter than this many standard deviations of the estimate (Mahalanobis length under the pairs' information) (-)
     normal_radius: 0.15  # target plane-fit neighbourhood (m)
     normal_neighbours: 40  # neighbours per normal (-)

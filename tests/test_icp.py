@@ -210,7 +210,7 @@ def test_covariance_matches_cost_curvature(office: Renderer):
     perturbation, as in GTSAM."""
     TA = look_at([5.8, 4.2, 1.4], [7.5, 5.6, 0.6])
     TB = look_at([5.6, 4.0, 1.5], [7.4, 5.8, 0.7])
-    cfg = IcpConfig(max_source_points=100_000)
+    cfg = IcpConfig(max_source_points=100_000, robust_width=0.0)  # the plain weighted cost
     target = make_target(world_cloud(noisy_depth(office, TB, 1), TB), cfg)
     # Already voxelised, so refine works on exactly these points.
     source = voxel_downsample(depth_to_cloud(noisy_depth(office, TA, 2), CAMERA, 5), cfg.voxel_size)
@@ -396,3 +396,32 @@ def test_residual_model_measures_the_error_shared_within_a_cube():
     shared = fit_residual_model(views(0.3), noise, cfg=cfg).model.shared
     assert shared == pytest.approx(0.3, rel=0.2)
     assert fit_residual_model(views(0.0), noise, cfg=cfg).model.shared < 0.1
+
+
+def test_the_final_stage_is_robust_to_a_few_pairs_centimetres_off():
+    """A corner of floor and two walls, the source points with 1 mm noise, and 8 % of them
+    (mixed pixels at edges) 4 cm off along their normal: least squares follows them by a few
+    millimetres and is judged noisier than the sensor; the Cauchy stage stays within a
+    millimetre and its residuals' robust std matches the model."""
+    rng = np.random.default_rng(6)
+    n = 4000
+    floor = np.c_[rng.uniform(0.2, 3.0, (n, 2)), np.zeros(n)]
+    wall_x = np.c_[np.zeros(n), rng.uniform(0.2, 3.0, n), rng.uniform(0.2, 2.5, n)]
+    wall_y = np.c_[rng.uniform(0.2, 3.0, n), np.zeros(n), rng.uniform(0.2, 2.5, n)]
+    world = np.concatenate([floor, wall_x, wall_y])
+    normals = np.repeat(np.eye(3)[[2, 0, 1]], n, axis=0)
+    cfg = IcpConfig(voxel_size=0.02, max_source_points=5000)
+    target = make_target(world, cfg)
+    T_true = look_at([2.6, 2.4, 1.5], [0.3, 0.3, 0.6])
+    noisy = world + normals * rng.normal(0.0, 0.001, (len(world), 1))
+    mixed = rng.random(len(world)) < 0.08
+    noisy[mixed] += normals[mixed] * 0.04
+    source = (noisy - T_true[:3, 3]) @ T_true[:3, :3]
+    model = ResidualModel(DepthNoise(0.001, 0.0), 1.0)
+    robust = refine(source, target, T_true, model, cfg)
+    plain = refine(
+        source, target, T_true, model, IcpConfig(**{**cfg.model_dump(), "robust_width": 0.0})
+    )
+    assert pose_error(plain.T, T_true)[0] > 0.003
+    assert pose_error(robust.T, T_true)[0] < 0.001
+    assert robust.residual_scale < 1.5 and plain.residual_scale > robust.residual_scale

@@ -31,7 +31,14 @@ from scipy.optimize import nnls
 from scipy.spatial import cKDTree
 
 from semantic.config import StrictModel
-from semantic.frontend.pointplane import Pairs, covariance, gauss_newton, jacobians, rotation_scale
+from semantic.frontend.pointplane import (
+    Pairs,
+    cauchy_weights,
+    covariance,
+    gauss_newton,
+    jacobians,
+    rotation_scale,
+)
 from semantic.frontend.residual import OnlineScaleConfig, ResidualModel, SourceSampling
 from semantic.open3d_quiet import o3d
 from semantic.types import CameraIntrinsics, DepthNoise
@@ -67,6 +74,13 @@ class IcpConfig(StrictModel):
     )
     max_iterations: int = Field(
         30, ge=1, le=500, description="Gauss-Newton steps over both stages (-)"
+    )
+    robust_width: float = Field(
+        3.0,
+        ge=0,
+        description="the final stage weighs pairs by a Cauchy kernel this many robust std of "
+        "the residuals wide (0: least squares): a few pairs on edges and mixed pixels, "
+        "centimetres off, would otherwise pull the pose off what the rest agree on (-)",
     )
     convergence: float = Field(
         0.5,
@@ -368,15 +382,17 @@ def refine(
     (4, 4) T_world_camera, each residual weighted by ``residual``'s expected std.
 
     The source is voxelised and thinned to ``max_source_points``; Gauss-Newton runs with the
-    capture-range pair distance, then the fine one; a stage ends when a step is shorter than
+    capture-range pair distance, then the fine one, whose pairs are weighed by a Cauchy kernel
+    ``robust_width`` robust std wide as well; a stage ends when a step is shorter than
     ``convergence`` standard deviations of the estimate. Directions the geometry leaves free
     (information eigenvalue below ``degeneracy_ratio`` of the largest, rotation scaled by the
     rms range) are not updated, so the estimate keeps the initial value there, and their
     covariance is inflated to ``degenerate_sigma``.
 
-    Covariance: s^2 H^-1, H = sum J_i^T J_i / sigma_i^2 with J_i = [(p_i x m_i)^T, m_i^T],
-    m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - and s the
-    normalised rmse when above 1 (the residuals are noisier than modelled), plus the
+    Covariance: s^2 H^-1, H = sum q_i J_i^T J_i / sigma_i^2 with J_i = [(p_i x m_i)^T, m_i^T],
+    m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - q_i the kernel's
+    weights and s^2 the weighted mean square of the normalised residuals when above 1 (the
+    residuals are noisier than modelled), plus the
     residual model's shared error once per ``shared_cell`` cube of the paired target points
     (:func:`~semantic.frontend.pointplane.covariance`): a thousand pairs on one
     floor do not pin its height a thousand times better than the map knows it.
@@ -395,6 +411,7 @@ def refine(
         return _rejected(T, f"{len(src)} source points < {_MIN_CORRESPONDENCES}", 0)
     weight = 1.0 / residual.sigma(src[:, 2]) ** 2
     scale = rotation_scale(src)
+    robust = cfg.robust_width if cfg.robust_width > 0 else None
     T, iterations, converged = gauss_newton(
         partial(_pairs, src, target),
         weight,
@@ -404,6 +421,7 @@ def refine(
         cfg.convergence,
         scale,
         cfg.degeneracy_ratio,
+        robust,
     )
 
     paired = _paired(src, target, T, cfg.fine_correspondence_distance)
@@ -414,14 +432,19 @@ def refine(
     n_pairs = len(r)
     fitness = n_pairs / len(src)
     rmse = float(np.sqrt(np.mean(r**2)))
-    normalized = float(np.sqrt(np.mean(w * r**2)))
-    robust = float(_MAD_TO_STD * np.median(np.abs(r) * np.sqrt(w)))
+    u = r * np.sqrt(w)
+    normalized = float(np.sqrt(np.mean(u**2)))
+    residual_scale = float(_MAD_TO_STD * np.median(np.abs(u)))
+    # The covariance of the weighted solution: its weights, and the spread of the residuals
+    # they leave (iteratively reweighted least squares).
+    q = cauchy_weights(u, robust) if robust is not None else np.ones(n_pairs)
+    spread2 = float(np.sum(q * u**2) / np.sum(q))
     cost = float(np.sum(r**2) + (len(src) - n_pairs) * cfg.fine_correspondence_distance**2)
     shared = None
     if residual.shared > 0:
         shared = (_cube_labels(target, j), residual.shared_sigma(src[keep, 2]))
     cov, weak = covariance(
-        J, w, max(normalized, 1.0) ** 2, scale, cfg.degeneracy_ratio, cfg.degenerate_sigma, shared
+        J, w * q, max(spread2, 1.0), scale, cfg.degeneracy_ratio, cfg.degenerate_sigma, shared
     )
     problems = []
     if n_pairs < _MIN_CORRESPONDENCES:
@@ -431,9 +454,9 @@ def refine(
     if not converged:
         problems.append(f"not converged in {cfg.max_iterations} iterations")
     geometry_accepted = not problems
-    if robust > cfg.max_residual_scale:
+    if residual_scale > cfg.max_residual_scale:
         problems.append(
-            f"residuals {robust:.1f} x their expected std > {cfg.max_residual_scale} "
+            f"residuals {residual_scale:.1f} x their expected std > {cfg.max_residual_scale} "
             f"(rmse {rmse * 1000:.1f} mm)"
         )
     reason = "; ".join(problems)
@@ -444,7 +467,7 @@ def refine(
         fitness=fitness,
         rmse=rmse,
         normalized_rmse=normalized,
-        residual_scale=robust,
+        residual_scale=residual_scale,
         cost=cost / len(src),
         covariance=cov,
         accepted=not problems,

@@ -19,6 +19,7 @@ Pairs = tuple[np.ndarray, np.ndarray, np.ndarray]
 Associate = Callable[[np.ndarray, float], Pairs | None]
 
 _CYCLE_TOLERANCE = 0.25  # |step + previous step| below this fraction of |step|: a 2-cycle
+_MAD_TO_STD = 1.4826  # median absolute deviation of a unit Gaussian, inverted
 
 
 def jacobians(p: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -97,6 +98,14 @@ def covariance(
     return (cov + cov.T) / 2.0, int((~strong).sum())
 
 
+def cauchy_weights(u: np.ndarray, width: float) -> np.ndarray:
+    """(K,) Cauchy weights of residuals ``u`` (K,) in units of their expected std: a residual
+    ``width`` robust std of them (1.4826 x their median absolute value, at least 1) away
+    weighs half; a pair on an edge or a mixed pixel centimetres off weighs next to nothing."""
+    spread = max(_MAD_TO_STD * float(np.median(np.abs(u))), 1.0)
+    return 1.0 / (1.0 + (u / (width * spread)) ** 2)
+
+
 def gauss_newton(
     associate: Associate,
     weight: np.ndarray,
@@ -106,17 +115,21 @@ def gauss_newton(
     convergence: float,
     scale: float,
     ratio: float,
+    robust: float | None = None,
 ) -> tuple[np.ndarray, int, bool]:
     """Iterate from the (4, 4) pose ``T``: one stage per pair distance, each ending when a step
     is shorter than ``convergence`` standard deviations of the estimate (widened when the
     residuals exceed their weights' model), at most ``max_iterations`` steps over all stages.
-    ``weight`` (N,) is 1 / expected residual variance per source point.
+    ``weight`` (N,) is 1 / expected residual variance per source point. With ``robust``, the
+    last stage weighs pairs by :func:`cauchy_weights` of that width (iteratively reweighted:
+    the first stages, whose residuals are large because the pose is off, stay least squares).
 
     Returns the pose, the steps taken and whether the last stage converged.
     """
     iterations, converged = 0, False
-    for distance in distances:
+    for stage, distance in enumerate(distances):
         converged, previous = False, np.zeros(6)
+        reweigh = robust is not None and stage == len(distances) - 1
         while iterations < max_iterations and not converged:
             pairs = associate(T, distance)
             if pairs is None:
@@ -124,6 +137,8 @@ def gauss_newton(
             iterations += 1
             keep, J, r = pairs
             w = weight[keep]
+            if reweigh:
+                w = w * cauchy_weights(r * np.sqrt(w), robust)
             step, length = constrained_step(J, r, w, scale, ratio)
             # Pairs can flip between two sets, each undoing the other's step: stop midway.
             cycling = np.linalg.norm(step + previous) < _CYCLE_TOLERANCE * np.linalg.norm(step)

@@ -41,8 +41,10 @@ _ATTEMPTS = 60  # placements tried per object
 
 
 def generate_world(seed: int, density: float, name: str | None = None) -> WorldSpec:
-    """A world from ``seed``: ``density`` 0 gives about 5 objects, 1 about 35 (the room's
-    size scales what fits). Same arguments, same world."""
+    """A world from ``seed``: along its walls an object every 3 m at ``density`` 0 (about two
+    in view, as in the sparse lab), every 0.8 m at 1, spread round the room; free-standing
+    ones between the walls and the flight area, 15-50 % as many; small ones on furniture.
+    Same arguments, same world."""
     if not 0.0 <= density <= 1.0:
         raise ValueError(f"density must lie in [0, 1] (got {density})")
     rng = np.random.default_rng([seed, 7919])
@@ -55,19 +57,25 @@ def generate_world(seed: int, density: float, name: str | None = None) -> WorldS
     area = _free_area(rng, size, blocks)
     placed: list[dict] = []
     footprints: list[np.ndarray] = []
-    target = int(round(5 + density * 30 * (size[0] * size[1]) / 70.0))
+    walls = _walls(size, blocks)
+    perimeter = sum(np.linalg.norm(np.subtract(e, s)) for s, e, _ in walls)
+    n_wall = max(3, int(round(perimeter / (3.0 - 2.2 * density))))
+    n_free = int(round(n_wall * (0.15 + 0.35 * density)))
     names, weights = list(_CLASS_WEIGHTS), np.array(list(_CLASS_WEIGHTS.values()))
-    for _ in range(target):
+    # one wall object per equal share of the perimeter (then the free-standing ones)
+    slots = [(k + 0.5) / n_wall * perimeter for k in range(n_wall)] + [None] * n_free
+    for slot in slots:
         name_k = str(rng.choice(names, p=weights / weights.sum()))
-        obj = _place(rng, name_k, size, blocks, area, footprints)
+        share = (slot, perimeter / n_wall) if slot is not None else None
+        obj = _place(rng, name_k, size, blocks, walls, share, area, footprints)
         if obj is None:
             continue
         placed.append(obj)
         footprints.append(_footprint(obj))
         if obj["class"] in _SUPPORTS and rng.random() < 0.5:
             placed.append(_on_top(rng, obj))
-    walls = ["wall", "concrete"]
-    floors = ["floor", "concrete", "wood"]
+    wall_materials = ["wall", "concrete"]
+    floor_materials = ["floor", "concrete", "wood"]
     direction = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(0.6, 1.0)])
     return WorldSpec.model_validate(
         _rounded(
@@ -76,8 +84,8 @@ def generate_world(seed: int, density: float, name: str | None = None) -> WorldS
                 "seed": int(seed),
                 "room": {
                     "size": size,
-                    "wall_material": str(rng.choice(walls)),
-                    "floor_material": str(rng.choice(floors)),
+                    "wall_material": str(rng.choice(wall_materials)),
+                    "floor_material": str(rng.choice(floor_materials)),
                 },
                 "free_area": area,
                 "blocks": blocks,
@@ -141,22 +149,30 @@ def _free_area(
     }
 
 
+Wall = tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
+
+
 def _place(
     rng: np.random.Generator,
     name: str,
     size: tuple[float, float, float],
     blocks: list[dict],
+    walls: list[Wall],
+    share: tuple[float, float] | None,
     area: dict,
     footprints: list[np.ndarray],
 ) -> dict | None:
-    """One object of class ``name`` against a wall (two in three) or standing free, its
-    footprint clear of the others, the blocks and the flight area; None if none fits."""
+    """One object of class ``name``: against a wall within its ``share`` of the perimeter
+    (start of the slot's centre, length), or standing free when ``share`` is None; its
+    footprint clear of the others, the blocks and the flight area. None if none fits."""
     template = np.array(CLASSES[name].size)
     dims = template * rng.uniform(0.85, 1.2) * rng.uniform(0.92, 1.08, 3)
+    if share is None and name in _ON_WALL:
+        return None  # hung on a wall or nowhere
     for _ in range(_ATTEMPTS):
-        against_wall = name in _ON_WALL or rng.random() < 2.0 / 3.0
-        if against_wall:
-            xy, yaw = _wall_spot(rng, size, blocks, dims[1])
+        if share is not None:
+            centre, length = share
+            xy, yaw = _wall_spot(walls, centre + rng.uniform(-0.4, 0.4) * length, dims[1])
         else:
             xy = np.array([rng.uniform(0.5, size[0] - 0.5), rng.uniform(0.5, size[1] - 0.5)])
             yaw = float(rng.uniform(-180.0, 180.0))
@@ -177,14 +193,11 @@ def _place(
     return None
 
 
-def _wall_spot(
-    rng: np.random.Generator, size: tuple[float, float, float], blocks: list[dict], depth: float
-) -> tuple[np.ndarray, float]:
-    """A point just off a wall (of the room or a block's faces towards it) and the yaw that
-    turns the object's +y towards the room, as the shipped worlds have it."""
+def _walls(size: tuple[float, float, float], blocks: list[dict]) -> list[Wall]:
+    """(start, end, inward normal) of every wall segment objects can stand against: the
+    room's four and the block's faces that look into it."""
     sx, sy = size[0], size[1]
-    # (start, end, inward normal) of each wall segment
-    walls = [
+    walls: list[Wall] = [
         ((0.0, 0.0), (sx, 0.0), (0.0, 1.0)),
         ((sx, 0.0), (sx, sy), (-1.0, 0.0)),
         ((sx, sy), (0.0, sy), (0.0, -1.0)),
@@ -192,19 +205,29 @@ def _wall_spot(
     ]
     for b in blocks:
         (x0, y0), (x1, y1) = b["min"], b["max"]
-        if x1 < sx:  # its east face looks into the room
+        if x1 < sx:
             walls.append(((x1, y0), (x1, y1), (1.0, 0.0)))
         if x0 > 0.0:
-            walls.append(((x0, y0), (x0, y1), (-1.0, 0.0)))
+            walls.append(((x0, y1), (x0, y0), (-1.0, 0.0)))
         if y1 < sy:
-            walls.append(((x0, y1), (x1, y1), (0.0, 1.0)))
+            walls.append(((x1, y1), (x0, y1), (0.0, 1.0)))
         if y0 > 0.0:
             walls.append(((x0, y0), (x1, y0), (0.0, -1.0)))
-    lengths = np.array([np.hypot(e[0] - s[0], e[1] - s[1]) for s, e, _ in walls])
-    start, end, normal = walls[int(rng.choice(len(walls), p=lengths / lengths.sum()))]
-    s, e, n = np.array(start), np.array(end), np.array(normal)
-    xy = s + rng.uniform(0.1, 0.9) * (e - s) + n * (depth / 2.0 + 0.03)
-    # yaw with R(yaw) (0, 1) = n: the object's +y towards the room
+    return walls
+
+
+def _wall_spot(walls: list[Wall], along: float, depth: float) -> tuple[np.ndarray, float]:
+    """The point ``along`` metres round the walls (in their order, wrapping), just off the
+    wall, and the yaw that turns the object's +y towards the room, as the shipped worlds
+    have it. Positions inside a block fall out with the footprint test."""
+    lengths = np.array([np.linalg.norm(np.subtract(e, s)) for s, e, _ in walls])
+    along = along % lengths.sum()
+    k = int(np.searchsorted(np.cumsum(lengths), along, side="right"))
+    k = min(k, len(walls) - 1)
+    start, end, normal = (np.array(v) for v in walls[k])
+    offset = along - (np.cumsum(lengths)[k] - lengths[k])
+    n = np.array(normal)
+    xy = start + (end - start) * (offset / lengths[k]) + n * (depth / 2.0 + 0.03)
     return xy, float(np.rad2deg(np.arctan2(-n[0], n[1])))
 
 
