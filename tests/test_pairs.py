@@ -60,3 +60,57 @@ def test_nothing_telling_two_readings_apart_is_a_refusal():
     far = make_pose(np.eye(3), np.array([20.0, 0.0, 1.5]))  # agrees with neither: not used
     decided = decide_pair([a, b], PairEvidence(height=1.5, prior=far, prior_radius=0.6))
     assert isinstance(decided, PoseFailure) and "ambiguous" in decided.reason
+
+
+def _pair_scene(box_b: list[float]):
+    """A map of a chair and a desk 3 m apart, seen 3 m ahead by a level camera (gravity
+    along its +y), the desk's box at ``box_b``; the localizer and the matcher's candidates."""
+    from semantic.frontend.config import FrontendConfig
+    from semantic.frontend.graph import ObjectGraph
+    from semantic.frontend.localizer import SemanticLocalizer
+    from semantic.frontend.match import Candidates
+    from semantic.mapping.semantic_map import SemanticMap
+    from semantic.types import Calibration, CameraIntrinsics
+
+    camera = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+    T = make_pose(np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), np.array([0.0, 0.0, 1.2]))
+    world = np.array([[-1.5, 3.0, 0.6], [1.5, 3.0, 0.5]])
+    smap = SemanticMap(
+        classes=np.array(["chair", "desk"]),
+        positions=world,
+        covariances=np.repeat(np.eye(3)[None] * 0.03**2, 2, axis=0),
+        observations=np.array([20, 20]),
+        descriptors=np.zeros((0, 128), np.uint8),
+        descriptor_offsets=np.zeros(3, dtype=int),
+        keyframe_poses=np.zeros((0, 4, 4)),
+        cloud_points=np.zeros((0, 3), np.float32),
+        cloud_offsets=np.zeros(1, dtype=int),
+    )
+    cfg = FrontendConfig(use_icp=False)
+    localizer = SemanticLocalizer(smap, Calibration(camera=camera), cfg)
+    camera_points = (world - T[:3, 3]) @ T[:3, :3]
+    graph = ObjectGraph(
+        timestamp=0.0,
+        classes=np.array(["chair", "desk"]),
+        scores=np.array([0.9, 0.9]),
+        positions=camera_points,
+        covariances=np.repeat(np.eye(3)[None] * 0.02**2, 2, axis=0),
+        descriptors=[np.zeros((0, 128), np.uint8)] * 2,
+        boxes=np.array([[100.0, 150.0, 260.0, 330.0], box_b]),
+        gravity=np.array([0.0, 1.0, 0.0]),
+        height=1.2,
+    )
+    cands = Candidates(np.array([0, 1]), np.array([0, 1]), np.zeros(2))
+    return localizer, graph, cands, T
+
+
+def test_a_pair_with_a_box_cut_by_the_image_edge_gives_no_pose():
+    """Two objects are no redundancy: a box cut by the image edge centres on its visible part
+    only, decimetres off in a way nothing else catches, so such a pair is refused."""
+    localizer, graph, cands, T = _pair_scene([420.0, 160.0, 580.0, 320.0])
+    whole, chosen = localizer._pair_pose(graph, cands, np.array([0, 1]), PairEvidence())
+    assert isinstance(whole, PoseHypothesis) and list(chosen) == [0, 1]
+    np.testing.assert_allclose(whole.T[:3, 3], T[:3, 3], atol=0.01)
+    localizer, graph, cands, _ = _pair_scene([480.0, 160.0, 640.0, 320.0])  # at the right edge
+    cut, _ = localizer._pair_pose(graph, cands, np.array([0, 1]), PairEvidence())
+    assert isinstance(cut, PoseFailure) and "cut by the image edge" in cut.reason

@@ -87,7 +87,7 @@ class ObjectGraphBuilder:
         ignored = set(self.cfg.ignore_classes)  # things that move make no landmarks
         dets = [d for d in dets if d.class_name not in ignored]
         if self.drop_truncated:
-            dets = [d for d in dets if not self._truncated(d.box).any()]
+            dets = [d for d in dets if not self.truncated(d.box).any()]
         with timer("lift"):
             cal = self.calibration
             obs = lift_detections(dets, frame.depth, cal.camera, self.cfg.lift, cal.depth_noise)
@@ -127,7 +127,7 @@ class ObjectGraphBuilder:
             gray = cv2.cvtColor(frame.color, cv2.COLOR_BGR2GRAY)
             return self.describer.describe(gray, boxes)
 
-    def _truncated(self, box: np.ndarray) -> np.ndarray:
+    def truncated(self, box: np.ndarray) -> np.ndarray:
         """(2,) bool: the box is cut by the image's left/right, top/bottom edge."""
         cam, m = self.calibration.camera, self.cfg.border_margin
         return np.array(
@@ -137,7 +137,7 @@ class ObjectGraphBuilder:
     def _truncation_covariance(self, obs: ObjectObservation) -> np.ndarray:
         """A box cut by the image edge centres on the visible part only: widen the object's
         lateral uncertainty by half the box side along each cut axis (as metres at its depth)."""
-        cut = self._truncated(obs.detection.box)
+        cut = self.truncated(obs.detection.box)
         if not cut.any():
             return obs.covariance
         cam = self.calibration.camera
@@ -429,8 +429,12 @@ class SemanticLocalizer:
         """Two matched objects and gravity, and the (2,) candidates used. When the pair's
         edge fits other landmark pairs among the candidates too (a symmetric layout), each
         reading is posed and :func:`~semantic.frontend.pairs.decide_pair` chooses."""
-        compatible = compatibility(graph, self.map, cands, self.cfg.matching)
         a, b = cands.node[chosen]
+        if any(self.graphs.truncated(graph.boxes[i]).any() for i in (a, b)):
+            # a centre of the visible part only, and no third object to catch it: decimetres
+            # off along a direction the pair's covariance does not cover
+            return PoseFailure("two objects, one cut by the image edge"), chosen
+        compatible = compatibility(graph, self.map, cands, self.cfg.matching)
         options = [
             np.array([i, j])
             for i in np.flatnonzero(cands.node == a)
@@ -486,7 +490,7 @@ class SemanticLocalizer:
         icp_cfg = self.cfg.icp
         cloud = self._cloud(frame)
         best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
-        if self._model_too_optimistic(frame.timestamp, best, T_semantic, cov_semantic):
+        if self._model_too_optimistic(frame, best, T_semantic, cov_semantic):
             best = refine(cloud, self._target, T_semantic, self._residual, icp_cfg)
         if best.accepted and best.weak_directions:
             if gravity_checked:
@@ -507,13 +511,16 @@ class SemanticLocalizer:
         return best, free
 
     def _model_too_optimistic(
-        self, t: float, icp: IcpResult, T_semantic: np.ndarray, cov_semantic: np.ndarray
+        self, frame: Frame, icp: IcpResult, T_semantic: np.ndarray, cov_semantic: np.ndarray
     ) -> bool:
         """Whether ICP from a semantic pose, rejected for its residuals alone while landing
-        where the objects put it (within their covariance), completed the online evidence
-        that the residual model is too optimistic for this sequence; the model is then
-        scaled up (:class:`~semantic.frontend.residual.OnlineScale`)."""
+        where the objects put it (within their covariance) and seeing through none of the
+        map's surfaces, completed the online evidence that the residual model is too
+        optimistic for this sequence; the model is then scaled up
+        (:class:`~semantic.frontend.residual.OnlineScale`)."""
         if icp.accepted or not icp.geometry_accepted:
+            return False
+        if self._sees_through(frame, icp.T, StageTimer()):
             return False
         xi = gtsam.Pose3.Logmap(gtsam.Pose3(T_semantic).between(gtsam.Pose3(icp.T)))
         try:
@@ -521,7 +528,7 @@ class SemanticLocalizer:
                 return False
         except np.linalg.LinAlgError:  # a degenerate semantic covariance tells nothing
             return False
-        step = self.online_scale.observe(t, icp.residual_scale)
+        step = self.online_scale.observe(frame.timestamp, icp.residual_scale)
         if step is None:
             return False
         self._residual = self._residual.scaled(step)
