@@ -206,6 +206,25 @@ mapping:
   merge_similarity: 0.25  # or within max_distance and this descriptor-similar: merged too (-)
   keyframe_distance: 0.4  # keyframe every this much travel (m)
   keyframe_angle: 20.0  # or this much rotation (deg)
+slam:
+  keyframe_distance: 0.15  # a keyframe every this much travel of the odometry (m)
+  keyframe_angle: 8.0  # or this much rotation (deg)
+  keyframe_interval: 1.0  # or this long at most (s)
+  odometry_scale: 10.0  # multiplies the frame-to-frame odometry's std devs: its information counts neighbouring residuals as independent, and successive steps' errors are alike (-)
+  closure_scale: 3.0  # multiplies the std devs of ICP against a keyframe (tracking and loop closures), for the same reason (-)
+  corner_min_free: 1  # image corners join an odometry step whose depth leaves at least this many directions free: a map needs every direction measured (localization leaves them to its prediction, frontend.odometry.corner_min_free) (-)
+  attitude_sigma_deg: 2.0  # std of the up direction the accelerometer gives a keyframe, mostly unmodelled accelerations (deg)
+  attitude_norm_tolerance: 1.0  # a keyframe's mean specific force since the keyframe before is taken for gravity while its norm is within this of gravity's (m/s^2)
+  closure_radius: 1.0  # earlier keyframes this close are tried for a loop closure (m)
+  closure_angle: 35.0  # whose view direction differs by at most this (deg)
+  closure_gap: 0.0  # and that are at least this much earlier (0: the keyframes just before too, ICP between whole views holding the chain) (s)
+  closure_candidates: 4  # closures tried per keyframe at most, the nearest first (-)
+  closure_gate: 22.46  # a closure is taken when its squared Mahalanobis distance to the graph's current relative pose, under both covariances, is below this (6 dof, 0.999) (-)
+  robust_threshold: 3.0  # Cauchy kernel width of closures and object observations, in std devs: a false one that passes the gate cannot bend the map (-)
+  landmark_gate: 11.34  # an object is an earlier landmark within this squared Mahalanobis distance (3 dof, 0.99) (-)
+  landmark_floor: 0.05  # std added to an object's position as a landmark observation: a lifted centre is on the surface in view, the landmark between its views (m)
+  object_closure_min: 3  # objects matched to earlier landmarks by the graph matcher, from no prediction, that make a loop closure (-)
+  segment_min_keyframes: 2  # a segment the closures cannot join is left out (-)
 fusion:
   estimator: isam2  # factor graph or EKF
   false_fixes:

@@ -8,6 +8,7 @@ from typing import Literal
 from pydantic import Field
 
 from fusion.estimator.config import FusionConfig
+from fusion.slam.config import SlamConfig
 from semantic.config import StrictModel, apply_overrides, read_yaml, validate
 from semantic.errors import ConfigError
 from semantic.frontend.config import FrontendConfig, MappingConfig
@@ -53,6 +54,7 @@ class Config(StrictModel):
     simulation: SimulationConfig = SimulationConfig()
     frontend: FrontendConfig = FrontendConfig()
     mapping: MappingConfig = MappingConfig()
+    slam: SlamConfig = SlamConfig()
     fusion: FusionConfig = FusionConfig()
     output: OutputConfig = OutputConfig()
 

@@ -142,6 +142,25 @@ def align_se3(
     return T
 
 
+def align_poses(T_est: np.ndarray, T_gt: np.ndarray, rotation_weight: float = 1.0) -> np.ndarray:
+    """(4, 4) rigid transform best mapping (N, 4, 4) estimated poses onto ground truth by their
+    positions and rotations together: least squares of the position errors plus
+    ``rotation_weight`` (m) squared times the chordal rotation errors ||R_gt - R R_est||_F^2,
+    in closed form (an SVD). Where the camera hardly moves, as in TUM's fr1/rpy, positions
+    alone leave the alignment's rotation undetermined; the rotations fix it."""
+    p_est, p_gt = T_est[:, :3, 3], T_gt[:, :3, 3]
+    mean_est, mean_gt = p_est.mean(axis=0), p_gt.mean(axis=0)
+    M = (p_gt - mean_gt).T @ (p_est - mean_est)
+    M = M + rotation_weight**2 * np.einsum("nij,nkj->ik", T_gt[:, :3, :3], T_est[:, :3, :3])
+    u, _, vt = np.linalg.svd(M)
+    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    R = u @ S @ vt
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = mean_gt - R @ mean_est
+    return T
+
+
 def transform_trajectory(traj: Trajectory, T: np.ndarray) -> Trajectory:
     """The trajectory moved by a (4, 4) similarity ``[[s R, t], [0, 1]]``: ``p' = s R p + t``,
     ``R_i' = R R_i``."""

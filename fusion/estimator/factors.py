@@ -169,6 +169,7 @@ def attitude_factor(
     measured_up: np.ndarray,
     sigma_rad: float,
     T_body_sensor: np.ndarray | None = None,
+    huber: float | None = None,
 ) -> gtsam.AttitudeFactorPose3:
     """2-D factor on roll and pitch of X(key) from the measured direction of world up:
     GTSAM's C++ ``AttitudeFactorPose3``.
@@ -177,17 +178,18 @@ def attitude_factor(
     norm), in the sensor frame of ``T_body_sensor`` (4, 4), or in the body frame when None.
     The error is e_z's tangent-plane coordinates of R_wb m (m the measured up in the body):
     its norm is the sine of the angle (rad) between predicted and measured up, zero for any
-    yaw (and upside down, far outside any use). ``sigma_rad``: std (rad).
+    yaw (and upside down, far outside any use). ``sigma_rad``: std (rad). ``huber``: a Huber
+    kernel of that width (std devs), for accelerations that do not average away.
 
     Built-in rather than a Python ``CustomFactor``: a linearization takes 0.67 us, the
     custom factor of the same cost it replaced took 5.1 us.
     """
     m = _up_in_body(measured_up, T_body_sensor)
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad)
+    if huber is not None:
+        noise = robust("huber", huber, noise)
     return gtsam.AttitudeFactorPose3(
-        key,
-        gtsam.Unit3(np.array([0.0, 0.0, 1.0])),
-        gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad),
-        gtsam.Unit3(m),
+        key, gtsam.Unit3(np.array([0.0, 0.0, 1.0])), noise, gtsam.Unit3(m)
     )
 
 
