@@ -216,16 +216,24 @@ def map_command(
     sequence: Annotated[Path, typer.Argument(help="A mapping run (sequence folder).")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Map file to write (.npz).")],
     poses: Annotated[
-        Path | None, typer.Option(help="TUM trajectory of the run; default its ground truth.")
+        str | None,
+        typer.Option(
+            help="TUM trajectory of the run, or 'estimate': estimate them from the run's own "
+            "sensors even with ground truth. Default: its ground truth, else estimated."
+        ),
     ] = None,
     config: ConfigOption = None,
     set_: SetOption = None,
 ) -> None:
-    """Build a semantic map from a mapping run with known poses."""
-    from fusion.pipeline.mapping import map_sequence
+    """Build a semantic map from a mapping run, at its known poses or at poses estimated from
+    its RGB-D odometry, gravity, loop closures and objects (written beside the map)."""
+    from fusion.pipeline.mapping import ESTIMATE, map_sequence, trajectory_path
 
-    smap = map_sequence(sequence, output, _config(config, set_), poses)
+    source: Path | str | None = poses if poses in (None, ESTIMATE) else Path(poses)
+    smap = map_sequence(sequence, output, _config(config, set_), source)
     typer.echo(f"wrote {output}\n{smap.summary()}")
+    if smap.info.get("poses", {}).get("source") == "estimated":
+        typer.echo(f"estimated mapping poses in {trajectory_path(output)}")
 
 
 @app.command()
@@ -519,7 +527,7 @@ def bench_command(
     ] = None,
     section: Annotated[
         list[str] | None,
-        typer.Option(help="Only these: accuracy, live, real, worlds, speed (repeatable)."),
+        typer.Option(help="Only these: accuracy, live, real, mapping, worlds, speed (repeatable)."),
     ] = None,
     shared_data: Annotated[
         Path | None,

@@ -279,6 +279,60 @@ class RunRecorder:
                 static=True,
             )
 
+    def log_mapping(
+        self,
+        keyframes: np.ndarray,
+        kept: np.ndarray,
+        closures: list[tuple[int, int, bool]],
+        landmarks: np.ndarray,
+        covariances: np.ndarray,
+        classes: list[str],
+    ) -> None:
+        """A mapping run's estimated graph, static: the keyframe positions (K, 4, 4) as a line
+        strip (those left out, ``kept`` (K,) False, apart), the loop closures tried (earlier,
+        later keyframe, accepted) as segments, accepted green and rejected red, and the
+        landmarks (M, 3) with their ``_SIGMA`` ellipsoids from covariances (M, 3, 3)."""
+        p = np.asarray(keyframes, dtype=np.float64).reshape(-1, 4, 4)[:, :3, 3]
+        kept = np.asarray(kept, dtype=bool)
+        self._stream.log(
+            "world/mapping/keyframes",
+            rr.LineStrips3D([p[kept]], radii=rr.Radius.ui_points(1.5)),
+            static=True,
+        )
+        if (~kept).any():
+            self._stream.log(
+                "world/mapping/left_out",
+                rr.Points3D(p[~kept], colors=_REJECTED_COLOUR, radii=rr.Radius.ui_points(3.0)),
+                static=True,
+            )
+        for kind, colour, take in (
+            ("accepted", _ACCEPTED_COLOUR, True),
+            ("rejected", _REJECTED_COLOUR, False),
+        ):
+            pairs = [(a, b) for a, b, ok in closures if ok == take]
+            if pairs:
+                segments = np.stack([np.stack([p[a], p[b]]) for a, b in pairs])
+                self._stream.log(
+                    f"world/mapping/closures/{kind}",
+                    rr.LineStrips3D(segments, colors=colour),
+                    static=True,
+                )
+        landmarks = np.asarray(landmarks, dtype=np.float64).reshape(-1, 3)
+        if len(landmarks):
+            ids = self._ids(list(classes))
+            axes = [_ellipsoid(c) for c in np.asarray(covariances).reshape(-1, 3, 3)]
+            self._stream.log(
+                "world/mapping/landmarks",
+                rr.Ellipsoids3D(
+                    centers=landmarks,
+                    half_sizes=[a for a, _ in axes],
+                    quaternions=[q for _, q in axes],
+                    class_ids=ids,
+                    labels=list(classes),
+                ),
+                static=True,
+            )
+
     def log_groundtruth(self, t: np.ndarray, poses: np.ndarray) -> None:
         """The ground-truth trajectory, times ``t`` (N,) and poses (N, 4, 4), as one static
         line strip under ``world/groundtruth`` (nothing is logged per frame)."""

@@ -150,3 +150,39 @@ def test_fragments_are_folded_away_and_neighbours_of_other_classes_kept():
         ("cup", 20),
         ("desk", 5),
     ]
+
+
+ESTIMATED = {
+    "source": "estimated",
+    "keyframes": 40,
+    "keyframes_kept": 38,
+    "segments": 2,
+    "segments_kept": 1,
+    "closures": {"icp": {"accepted": 12, "rejected": 1}, "objects": {"accepted": 1, "rejected": 0}},
+    "graph_error": 31.5,
+    "factors": 210,
+    "landmark_sigma_m": [0.05, 0.08, 0.2],
+    "ate_m": 0.011,
+    "ate_deg": 0.3,
+}
+
+
+def test_a_map_says_how_its_poses_were_had_and_a_corrupt_record_is_named(tmp_path: Path):
+    smap = build(10, np.random.default_rng(2))
+    path = tmp_path / "estimated.npz"
+    replace(smap, info={**smap.info, "poses": ESTIMATED}).save(path)
+    text = SemanticMap.load(path).summary()
+    assert "estimated: 38 of 40 keyframes kept (1 of 2 odometry segments)" in text
+    assert "icp 12 accepted / 1 rejected" in text and "1.10 cm, 0.30 deg" in text
+    replace(smap, info={**smap.info, "poses": {"source": "groundtruth"}}).save(path)
+    assert "poses       given (groundtruth)" in SemanticMap.load(path).summary()
+    for bad, field in (
+        ({**ESTIMATED, "keyframes": -1}, "poses.keyframes"),
+        ({**ESTIMATED, "closures": {"icp": {"accepted": "x", "rejected": 0}}}, "poses.closures"),
+        ({**ESTIMATED, "ate_m": float("nan")}, "no number"),
+        ({**ESTIMATED, "landmark_sigma_m": 3}, "landmark_sigma_m"),
+        ("estimated", "not an object"),
+    ):
+        replace(smap, info={**smap.info, "poses": bad}).save(path)
+        with pytest.raises(InputError, match=field):
+            SemanticMap.load(path)

@@ -1,41 +1,68 @@
-"""``semfuse map``: a semantic map from a mapping run with known poses."""
+"""``semfuse map``: a semantic map from a mapping run, at its given poses (ground truth or a
+TUM file) or at poses estimated from its own sensors (:mod:`fusion.slam`).
+
+One pass over the frames lifts and describes each frame's objects and keeps the depth clouds
+of the frames that become keyframes of the map or measure its residuals (chosen by the poses
+as they are known during the pass: given, or the estimate so far); the map is then assembled
+at the final poses.
+"""
 
 from __future__ import annotations
 
-from dataclasses import replace
+import warnings
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
-from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from fusion.config import Config
+from fusion.evaluation import align_poses, pose_errors
 from fusion.pipeline.detectors import detector_for
+from fusion.pipeline.residual_fit import CHECK_VIEWS, fit_map_residuals
+from fusion.slam.graph import GraphResult
+from fusion.slam.tracker import SlamTracker
 from semantic.config import dump_yaml
 from semantic.errors import InputError
 from semantic.frontend.describe import DESCRIPTOR_BYTES
-from semantic.frontend.icp import (
-    FitView,
-    IcpConfig,
-    depth_to_cloud,
-    fit_residual_model,
-    make_target,
-    voxel_downsample,
-)
+from semantic.frontend.graph import ObjectGraph
+from semantic.frontend.icp import depth_to_cloud, voxel_downsample
 from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
-from semantic.frontend.residual import SourceSampling
-from semantic.io import SequenceReader, Trajectory, read_tum_trajectory
+from semantic.io import SequenceReader, Trajectory, read_tum_trajectory, write_tum_trajectory
 from semantic.io.output import check_output_file
-from semantic.mapping.builder import MapBuilder
+from semantic.mapping.builder import MapBuilder, keyframe_due
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.progress import bar_disabled
 
-_CHECK_VIEWS = 30  # mapping frames, not keyframes, that measure the clouds' residuals
-# The run is cut into this many blocks of time, alternately in two folds; a view from the
-# middle half of a block is measured against the clouds of the other fold's keyframes only,
-# at least a quarter block away in time: other viewpoints than its own, as in flight.
-_FIT_BLOCKS = 6
+ESTIMATE = "estimate"  # --poses estimate: estimate the poses even with ground truth
+
+
+@dataclass
+class _Collected:
+    """What the pass keeps of each frame with a pose: its index, time and object graph with
+    each object's apparent size (m); and the camera-frame clouds of the map's keyframes and of
+    the views that measure its residuals, by the frame's position in those lists."""
+
+    index: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    graphs: list[ObjectGraph] = field(default_factory=list)
+    extents: list[np.ndarray] = field(default_factory=list)
+    keyframes: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    views: list[tuple[int, np.ndarray]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class MappingResult:
+    """The map, the mapping run's poses it was built at (frames with one), and when they were
+    estimated the optimised graph and, with ground truth, their error after one rigid
+    alignment of the whole run (positions and rotations)."""
+
+    map: SemanticMap
+    trajectory: Trajectory
+    graph: GraphResult | None = None
+    ate_m: float | None = None
+    ate_deg: float | None = None
 
 
 def build_map(
@@ -43,94 +70,146 @@ def build_map(
     cfg: Config,
     poses: Trajectory | None = None,
     progress: bool = True,
-) -> SemanticMap:
-    """Map from every frame with a pose: ``poses`` (interpolated to frame times) or the
-    sequence's ground truth. Frames that do not become keyframes, spread over the run, then
-    measure the residual a correct pose leaves against the clouds of keyframes seen from
-    elsewhere (:func:`held_out_views`)."""
+    estimate: bool = False,
+) -> MappingResult:
+    """Map from every frame with a pose: ``poses`` (interpolated to frame times), else the
+    sequence's ground truth, else (or with ``estimate``) poses estimated from the run itself.
+    Frames that do not become keyframes, spread over the run, then measure the residual a
+    correct pose leaves against the clouds of keyframes seen from elsewhere."""
+    estimate = estimate or (poses is None and sequence.groundtruth is None)
+    given = None
+    if not estimate:
+        given = poses if poses is not None else sequence.groundtruth
+        T_given, valid = given.interpolate(sequence.timestamps, cfg.reader.groundtruth_max_gap)
+        if not valid.any():
+            raise InputError(sequence.path, "no frame has a pose to map from")
+        if poses is not None and valid.mean() < 0.5:
+            warnings.warn(
+                f"{sequence.path}: the poses cover {100 * valid.mean():.0f} % of the frames",
+                stacklevel=2,
+            )
     front = cfg.frontend
-    if poses is not None:
-        T_frames, valid = poses.interpolate(sequence.timestamps, cfg.reader.groundtruth_max_gap)
-    elif sequence.groundtruth is not None:
-        T_frames, valid = sequence.groundtruth.interpolate(
-            sequence.timestamps, cfg.reader.groundtruth_max_gap
-        )
-    else:
-        raise InputError(sequence.path, "no groundtruth.txt: give the mapping poses (--poses)")
-    if not valid.any():
-        raise InputError(sequence.path, "no frame has a pose to map from")
     detector = detector_for(sequence, front.detector)
     # Boxes cut by the image edge are kept (some objects are never seen whole) with a wider
     # lateral covariance; the duplicates they make of large objects are merged by extent.
     graphs = ObjectGraphBuilder(sequence.calibration, front, drop_truncated=False)
-    builder = MapBuilder(cfg.mapping, graphs.similarity)
+    tracker = None
+    if estimate:
+        tracker = SlamTracker(
+            sequence.calibration,
+            cfg.slam,
+            front.odometry,
+            front.icp,
+            front.matching,
+            front.pose,
+            front.max_see_through,
+        )
+    collected = _Collected()
+    check_every = max(1, len(sequence) // (2 * CHECK_VIEWS))
+    last_keyframe = None
     timer = StageTimer()
-    used = 0
-    check_every = max(1, int(valid.sum()) // (2 * _CHECK_VIEWS))  # half are held out
-    views: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, T_world_camera, points)
-    keyframe_times: list[float] = []
     for frame in tqdm(
         sequence, total=len(sequence), desc="map", unit="frame", disable=bar_disabled(progress)
     ):
-        if not valid[frame.index]:
-            continue
-        T = T_frames[frame.index]
         graph = graphs.build(frame, detector.detect(frame.color, frame.timestamp), timer)
+        if tracker is not None:
+            where = tracker.add(frame, graph)
+            T = None  # the odometry lost it: no pose so far, no cloud kept
+            if where.keyframe is not None:
+                T = tracker.graph.pose(where.keyframe) @ where.T_keyframe_frame
+        elif valid[frame.index]:
+            T = T_given[frame.index]
+        else:
+            continue
+        row = len(collected.index)
         cam = sequence.calibration.camera
         sides = np.maximum(
             (graph.boxes[:, 2] - graph.boxes[:, 0]) / cam.fx,
             (graph.boxes[:, 3] - graph.boxes[:, 1]) / cam.fy,
         )
-        builder.add_observations(
-            T,
-            list(graph.classes),
-            graph.scores,
-            graph.positions,
-            graph.covariances,
-            graph.descriptors,
-            extents=sides * graph.positions[:, 2],
-        )
-        keyframe = builder.wants_keyframe(T)
-        if keyframe or used % check_every == 0:
+        collected.index.append(frame.index)
+        collected.times.append(frame.timestamp)
+        collected.graphs.append(graph)
+        collected.extents.append(sides * graph.positions[:, 2])
+        if T is None:
+            continue
+        keyframe = keyframe_due(last_keyframe, T, cfg.mapping)
+        if keyframe or row % check_every == 0:
             # Keyframe clouds finer than a frame's ICP source: built once, their surfaces set
             # ICP's accuracy. The views that measure the residual are sources like any other.
             stride = cfg.mapping.cloud_stride if keyframe else front.icp.pixel_stride
-            cloud = depth_to_cloud(
-                frame.depth, sequence.calibration.camera, stride, front.icp.max_depth
-            )
+            cloud = depth_to_cloud(frame.depth, cam, stride, front.icp.max_depth)
             if keyframe:
-                world = cloud @ T[:3, :3].T + T[:3, 3]
-                builder.add_keyframe(T, voxel_downsample(world, front.icp.voxel_size))
-                keyframe_times.append(frame.timestamp)
+                collected.keyframes.append((row, cloud))
+                last_keyframe = T
             else:
-                views.append((frame.timestamp, T, cloud))
-        used += 1
+                collected.views.append((row, cloud))
+    if tracker is None:
+        T_rows = T_given[collected.index]
+        kept = np.ones(len(collected.index), dtype=bool)
+        source = "file" if poses is not None else "groundtruth"
+        result = None
+    else:
+        result, T_frames, valid_frames = tracker.finish()
+        T_rows, kept = T_frames, valid_frames
+        source = "estimated"
+        _warn_dropped(sequence, collected, kept)
+    smap = _assemble(sequence, cfg, collected, T_rows, kept, source)
+    trajectory = Trajectory(np.array(collected.times)[kept], T_rows[kept].reshape(-1, 4, 4))
+    if result is None:
+        return MappingResult(smap, trajectory)
+    smap = _with_graph(smap, result, cfg)
+    ate_m = ate_deg = None
+    if sequence.groundtruth is not None:
+        ate_m, ate_deg = _aligned_error(trajectory, sequence.groundtruth, cfg)
+        smap.info["poses"] |= {"ate_m": ate_m, "ate_deg": ate_deg}
+    return MappingResult(smap, trajectory, result, ate_m, ate_deg)
+
+
+def _assemble(
+    sequence: SequenceReader,
+    cfg: Config,
+    collected: _Collected,
+    T_rows: np.ndarray,
+    kept: np.ndarray,
+    source: str,
+) -> SemanticMap:
+    """The map of the collected frames at their poses (N, 4, 4) (``kept`` (N,): those that
+    have one), with its residual model."""
+    front = cfg.frontend
+    builder = MapBuilder(cfg.mapping, ObjectGraphBuilder(sequence.calibration, front).similarity)
+    for row, graph in enumerate(collected.graphs):
+        if kept[row]:
+            builder.add_observations(
+                T_rows[row],
+                list(graph.classes),
+                graph.scores,
+                graph.positions,
+                graph.covariances,
+                graph.descriptors,
+                extents=collected.extents[row],
+            )
+    keyframe_times = []
+    for row, cloud in collected.keyframes:
+        if kept[row]:
+            T = T_rows[row]
+            world = cloud @ T[:3, :3].T + T[:3, 3]
+            builder.add_keyframe(T, voxel_downsample(world, front.icp.voxel_size))
+            keyframe_times.append(collected.times[row])
+    views = [(collected.times[r], T_rows[r], c) for r, c in collected.views if kept[r]]
     info = {
         "source": str(sequence.path),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "frames": used,
+        "frames": int(kept.sum()),
         "descriptor_kind": front.descriptors.kind,
         "settings": dump_yaml(cfg.mapping),
+        "poses": {"source": source},
     }
     smap = builder.finish(info, DESCRIPTOR_BYTES[front.descriptors.kind])
     if len(smap.cloud_points) == 0:
         return smap
-    fit_views, held_out = held_out_views(smap, keyframe_times, views, front.icp)
-    cal = sequence.calibration
-    sampling = SourceSampling.of(cal.camera, front.icp.pixel_stride, front.icp.voxel_size)
-    fit = fit_residual_model(fit_views, cal.depth_noise, sampling, front.icp)
-    if not fit.pairs and held_out:  # the other fold never saw what the views see
-        fit_views, held_out = held_out_views(smap, keyframe_times, views, front.icp, folds=False)
-        fit = fit_residual_model(fit_views, cal.depth_noise, sampling, front.icp)
-    smap.info["residual_fit"] = {
-        "views": fit.views,
-        "pairs": fit.pairs,
-        "held_out": held_out,
-        "depth_noise": [cal.depth_noise.base, cal.depth_noise.quadratic],
-        "focal_px": sampling.focal,
-        "pixel_stride": sampling.stride,
-        "voxel_size": sampling.voxel,
-    }
+    fit, record = fit_map_residuals(smap, keyframe_times, views, sequence.calibration, front.icp)
+    smap.info["residual_fit"] = record
     return replace(
         smap,
         residual_scale=fit.model.depth_scale,
@@ -139,64 +218,146 @@ def build_map(
     )
 
 
-def held_out_views(
-    smap: SemanticMap,
-    keyframe_times: list[float],
-    views: list[tuple[float, np.ndarray, np.ndarray]],
-    cfg: IcpConfig,
-    folds: bool = True,
-) -> tuple[list[FitView], bool]:
-    """The residual fit's views (time, T_world_camera, camera points), each with the target it
-    is measured against, and whether those are held out. With ``folds``, the run is cut into
-    ``_FIT_BLOCKS`` blocks of time, alternately in two folds, and a view from the middle half of
-    a block is paired with the other fold's keyframe clouds (a fold with too small a cloud
-    gives none); without, every view is paired with all of them."""
-    clouds = [smap.cloud_points[a:b] for a, b in pairwise(smap.cloud_offsets)]
-    if not folds:
-        target = make_target(smap.cloud_points, cfg)
-        return [FitView(target, T, p) for _, T, p in views], False
-    t = np.array(keyframe_times + [v[0] for v in views])
-    start, length = float(t.min()), max(float(np.ptp(t)), 1e-9) / _FIT_BLOCKS
+def _with_graph(smap: SemanticMap, result: GraphResult, cfg: Config) -> SemanticMap:
+    """The map's landmarks with the graph's marginal covariance of the same landmark added
+    (the poses' share of their uncertainty, which the views' scatter does not hold), and the
+    graph's record in the header."""
+    covariances = smap.covariances.copy()
+    positions = result.landmark_positions
+    for i, (name, p) in enumerate(zip(smap.classes, smap.positions, strict=True)):
+        same = np.flatnonzero(result.landmark_classes == name)
+        if not len(same):
+            continue
+        d = np.linalg.norm(positions[same] - p, axis=1)
+        nearest = same[np.argmin(d)]
+        if d.min() <= cfg.mapping.max_distance:
+            covariances[i] = covariances[i] + result.landmark_covariances[nearest]
+    sigma = np.sqrt(np.linalg.eigvalsh(covariances)[:, -1]) if len(covariances) else np.zeros(0)
+    closures = {}
+    for kind in ("icp", "objects"):
+        tried = [c for c in result.closures if c.kind == kind]
+        closures[kind] = {
+            "accepted": sum(c.accepted for c in tried),
+            "rejected": sum(not c.accepted for c in tried),
+        }
+    smap.info["poses"] = {
+        "source": "estimated",
+        "keyframes": int(len(result.poses)),
+        "keyframes_kept": int(result.kept.sum()),
+        "segments": int(len(set(result.segment.tolist()))),
+        "segments_kept": int(len(set(result.segment[result.kept].tolist()))),
+        "closures": closures,
+        "graph_error": result.error,
+        "factors": result.factors,
+        "landmark_sigma_m": np.percentile(sigma, [10, 50, 90]).tolist() if len(sigma) else [],
+    }
+    return replace(smap, covariances=covariances)
 
-    def block(time: float) -> tuple[int, float]:
-        position = (time - start) / length
-        k = min(int(position), _FIT_BLOCKS - 1)
-        return k, position - k
 
-    targets = []
-    for fold in (0, 1):
-        points = [
-            c for c, tk in zip(clouds, keyframe_times, strict=True) if block(tk)[0] % 2 == fold
-        ]
-        try:
-            targets.append(make_target(np.concatenate(points), cfg) if points else None)
-        except ValueError:  # fewer voxels than a target needs
-            targets.append(None)
-    out = []
-    for time, T, points in views:
-        k, phase = block(time)
-        target = targets[1 - k % 2]
-        if target is not None and 0.25 <= phase <= 0.75:
-            out.append(FitView(target, T, points))
-    return out, True
+def _aligned_error(
+    trajectory: Trajectory, groundtruth: Trajectory, cfg: Config
+) -> tuple[float | None, float | None]:
+    """RMSE of position (m) and rotation (deg) of the estimated mapping trajectory against the
+    ground truth after one rigid alignment of the whole run by positions and rotations."""
+    T_gt, ok = groundtruth.interpolate(trajectory.t, cfg.reader.groundtruth_max_gap)
+    if ok.sum() < 3:
+        return None, None
+    T_est = trajectory.poses[ok]
+    A = align_poses(T_est, T_gt[ok])
+    pos, rot = pose_errors(A @ T_est, T_gt[ok])
+    return float(np.sqrt(np.mean(pos**2))), float(np.sqrt(np.mean(rot**2)))
+
+
+def _warn_dropped(sequence: SequenceReader, collected: _Collected, kept: np.ndarray) -> None:
+    """One warning naming the frames of segments no closure joined to the first."""
+    if kept.all():
+        return
+    index = np.array(collected.index)
+    dropped = index[~kept]
+    spans, start = [], dropped[0]
+    for a, b in zip(dropped[:-1], dropped[1:], strict=True):
+        if b != a + 1:
+            spans.append((start, a))
+            start = b
+    spans.append((start, dropped[-1]))
+    text = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in spans)
+    warnings.warn(
+        f"{sequence.path}: frames {text} left out of the map: the odometry lost them and no "
+        "loop closure joined them to the rest",
+        stacklevel=2,
+    )
+
+
+def trajectory_path(map_path: Path) -> Path:
+    """Where the mapping run's estimated poses are written: beside the map (TUM format)."""
+    return map_path.with_name(f"{map_path.stem}_trajectory.txt")
 
 
 def map_sequence(
     sequence_path: Path,
     output: Path,
     cfg: Config,
-    poses_path: Path | None = None,
+    poses_path: Path | str | None = None,
     progress: bool = True,
 ) -> SemanticMap:
-    """Build and save the map of a sequence folder; returns it."""
+    """Build and save the map of a sequence folder; returns it. ``poses_path``: a TUM file of
+    the run's poses, ``"estimate"`` to estimate them even with ground truth, or None (ground
+    truth, else estimated). Estimated poses are written beside the map as well
+    (:func:`trajectory_path`)."""
     check_output_file(output)
     sequence = cfg.reader.open(sequence_path)
-    poses = read_tum_trajectory(poses_path) if poses_path is not None else None
-    smap = build_map(sequence, cfg, poses, progress)
-    if len(smap) == 0:
+    estimate = poses_path == ESTIMATE
+    poses = None
+    if poses_path is not None and not estimate:
+        poses = read_tum_trajectory(Path(poses_path))
+    built = build_map(sequence, cfg, poses, progress, estimate)
+    if len(built.map) == 0:
         raise InputError(sequence_path, "no landmark was observed often enough to map")
-    smap.save(output)
-    return smap
+    built.map.save(output)
+    if built.graph is not None:
+        write_tum_trajectory(
+            trajectory_path(output), built.trajectory, "estimated mapping poses, T_world_camera"
+        )
+        if cfg.output.record:
+            record_mapping(recording_path(output), built, sequence)
+    return built.map
 
 
-__all__ = ["build_map", "map_sequence"]
+def recording_path(map_path: Path) -> Path:
+    """Where the recording of an estimated mapping run goes: beside the map (rerun, .rrd)."""
+    return map_path.with_name(f"{map_path.stem}_mapping.rrd")
+
+
+def record_mapping(path: Path, built: MappingResult, sequence: SequenceReader) -> None:
+    """The estimated graph (keyframes, closures, landmarks with their ellipsoids), the map and
+    the ground truth when there is one, as a rerun recording."""
+    from fusion.recording import RunRecorder
+
+    graph = built.graph
+    assert graph is not None
+    closures = [(c.earlier, c.later, c.accepted) for c in graph.closures]
+    with RunRecorder(path, recording_name=f"{sequence.name} (mapping)", camera_view=False) as rec:
+        rec.log_map(built.map)
+        rec.log_mapping(
+            graph.poses,
+            graph.kept,
+            closures,
+            built.map.positions,
+            built.map.covariances,
+            [str(c) for c in built.map.classes],
+        )
+        if sequence.groundtruth is not None and built.ate_m is not None:
+            T_gt, ok = sequence.groundtruth.interpolate(built.trajectory.t, 0.1)
+            A = align_poses(built.trajectory.poses[ok], T_gt[ok])  # the truth in the map's frame
+            truth = np.linalg.inv(A) @ T_gt[ok]
+            rec.log_groundtruth(built.trajectory.t[ok], truth)
+
+
+__all__ = [
+    "ESTIMATE",
+    "MappingResult",
+    "build_map",
+    "map_sequence",
+    "recording_path",
+    "trajectory_path",
+]

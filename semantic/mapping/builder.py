@@ -99,6 +99,16 @@ class _Track:
         return np.concatenate(self.descriptors) if self.descriptors else None
 
 
+def keyframe_due(last: np.ndarray | None, T_world_camera: np.ndarray, cfg: MappingConfig) -> bool:
+    """Whether a frame at (4, 4) ``T_world_camera`` makes a keyframe after the last one at
+    ``last`` (None: there is none yet)."""
+    if last is None:
+        return True
+    moved = np.linalg.norm(T_world_camera[:3, 3] - last[:3, 3])
+    turned = np.rad2deg(rotation_angle(last[:3, :3].T @ T_world_camera[:3, :3]))
+    return bool(moved >= cfg.keyframe_distance or turned >= cfg.keyframe_angle)
+
+
 class MapBuilder:
     """Accumulates frames with known poses into a :class:`SemanticMap`."""
 
@@ -196,12 +206,8 @@ class MapBuilder:
             tr.n_descriptors += len(desc[:room])
 
     def wants_keyframe(self, T_world_camera: np.ndarray) -> bool:
-        if not self._keyframes:
-            return True
-        last = self._keyframes[-1]
-        moved = np.linalg.norm(T_world_camera[:3, 3] - last[:3, 3])
-        turned = np.rad2deg(rotation_angle(last[:3, :3].T @ T_world_camera[:3, :3]))
-        return moved >= self.cfg.keyframe_distance or turned >= self.cfg.keyframe_angle
+        last = self._keyframes[-1] if self._keyframes else None
+        return keyframe_due(last, T_world_camera, self.cfg)
 
     def add_keyframe(self, T_world_camera: np.ndarray, cloud_world: np.ndarray) -> None:
         """A keyframe's depth cloud (M, 3), already in the world frame and downsampled."""

@@ -104,6 +104,7 @@ def _check_values(path: Path, a: dict[str, np.ndarray], info: dict) -> None:
     if np.any(a["residual_model"] < 0):
         raise InputError(path, "corrupt map: negative residual_model")
     _check_residual_fit(path, info.get("residual_fit"))
+    _check_poses(path, info.get("poses"))
     kind = info.get("descriptor_kind")
     width = a["descriptors"].shape[1]
     if kind is not None:
@@ -148,6 +149,47 @@ def _check_residual_fit(path: Path, fit: object) -> None:
         raise InputError(
             path, "corrupt map: residual_fit.depth_noise in its header is not 2 numbers >= 0"
         )
+
+
+# The header's record of the mapping run's poses when they were estimated: field, types.
+POSE_FIELDS = {
+    "keyframes": (int,),
+    "keyframes_kept": (int,),
+    "segments": (int,),
+    "segments_kept": (int,),
+    "graph_error": (int, float),
+    "factors": (int,),
+}
+
+
+def _check_poses(path: Path, poses: object) -> None:
+    """The header's ``poses``: where the mapping poses came from, and when estimated, how."""
+    if poses is None:
+        return
+    if not isinstance(poses, dict) or not isinstance(poses.get("source"), str):
+        raise InputError(path, "corrupt map: poses in its header is not an object with a source")
+    if poses["source"] != "estimated":
+        return
+    for name, types in POSE_FIELDS.items():
+        value = poses.get(name)
+        if type(value) not in types or not np.isfinite(value) or value < 0:
+            raise InputError(path, f"corrupt map: poses.{name} in its header is not a count")
+    closures = poses.get("closures")
+    counts = (
+        [c.get(k) for c in closures.values() for k in ("accepted", "rejected")]
+        if (isinstance(closures, dict) and all(isinstance(c, dict) for c in closures.values()))
+        else None
+    )
+    if counts is None or not all(type(v) is int and v >= 0 for v in counts):
+        raise InputError(path, "corrupt map: poses.closures in its header are not counts")
+    sigma = poses.get("landmark_sigma_m", [])
+    if not isinstance(sigma, list):
+        raise InputError(path, "corrupt map: poses.landmark_sigma_m in its header is no list")
+    numbers = sigma + [
+        poses[k] for k in ("ate_m", "ate_deg") if poses.get(k) is not None
+    ]
+    if not all(type(v) in (int, float) and np.isfinite(v) for v in numbers):
+        raise InputError(path, "corrupt map: poses in its header holds a value that is no number")
 
 
 def check_descriptor_kind(path: Path, info: dict, descriptors: np.ndarray, kind: str) -> None:

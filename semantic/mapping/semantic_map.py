@@ -139,10 +139,44 @@ class SemanticMap:
             f"descriptors {len(self.descriptors)} {self.info.get('descriptor_kind', '?')}",
             f"keyframes   {len(self.keyframe_poses)} with {len(self.cloud_points)} cloud points",
             *self._residual_lines(),
+            *self._pose_lines(),
         ]
         if "source" in self.info:
             lines.append(f"source      {self.info['source']}")
         return "\n".join(lines)
+
+    def _pose_lines(self) -> list[str]:
+        """How the mapping run's poses were had: given, or estimated (the graph's closures,
+        error, landmark sigmas and, with ground truth, the trajectory's error)."""
+        poses = self.info.get("poses")
+        if not isinstance(poses, dict):
+            return []
+        if poses.get("source") != "estimated":
+            return [f"poses       given ({poses.get('source', '?')})"]
+        closures = poses["closures"]
+        tried = ", ".join(
+            f"{kind} {c['accepted']} accepted / {c['rejected']} rejected"
+            for kind, c in closures.items()
+        )
+        lines = [
+            f"poses       estimated: {poses['keyframes_kept']} of {poses['keyframes']} keyframes "
+            f"kept ({poses['segments_kept']} of {poses['segments']} odometry segments); loop "
+            f"closures {tried}; graph error {poses['graph_error']:.1f} over {poses['factors']} "
+            "factors",
+        ]
+        sigma = poses.get("landmark_sigma_m")
+        if sigma:
+            lines.append(
+                "            landmark std (largest axis) 10 / 50 / 90 %: "
+                + " / ".join(f"{100 * s:.1f}" for s in sigma)
+                + " cm"
+            )
+        if poses.get("ate_m") is not None:
+            lines.append(
+                f"            against ground truth, one rigid alignment: {100 * poses['ate_m']:.2f}"
+                f" cm, {poses['ate_deg']:.2f} deg (RMSE)"
+            )
+        return lines
 
     def _residual_lines(self) -> list[str]:
         """The ICP residual model as fitted and, when the header says how it was measured,

@@ -1,0 +1,97 @@
+"""Mapping without ground truth, end to end: a simulated survey mapped from its own sensors
+places its landmarks where the world's objects are (after the one rigid alignment a map made
+in its own frame needs), and odometry broken by frames without depth leaves out what no loop
+closure joins, naming the frames."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import HALF, SPARSE_MAPPING
+
+from fusion.config import load_config
+from fusion.evaluation import align_poses
+from fusion.pipeline.mapping import build_map, map_sequence, trajectory_path
+from semantic.io import read_tum_trajectory
+from semantic.mapping.semantic_map import SemanticMap
+from semantic.sim.evaluate import map_quality
+from semantic.sim.simulate import simulate
+from semantic.sim.world import load_world
+
+pytestmark = pytest.mark.slow  # simulates and maps
+
+
+@pytest.fixture(scope="module")
+def survey(tmp_path_factory) -> Path:
+    """The office's survey, 30 s at 5 Hz, half-size images, without its ground truth beside
+    it (kept as truth.txt for the checks)."""
+    tmp = tmp_path_factory.mktemp("survey")
+    cfg = load_config(None, [*HALF, "simulation.camera.fps=5"])
+    simulate("office", tmp / "office", "mapping", 30.0, 1, cfg.simulation, False)
+    (tmp / "office" / "groundtruth.txt").rename(tmp / "truth.txt")
+    return tmp / "office"
+
+
+def test_a_map_without_ground_truth_puts_its_landmarks_on_the_objects(survey: Path, tmp_path: Path):
+    out = tmp_path / "office.npz"
+    smap = map_sequence(survey, out, load_config(None, SPARSE_MAPPING), progress=False)
+    poses = smap.info["poses"]
+    assert poses["source"] == "estimated" and poses["keyframes_kept"] == poses["keyframes"]
+    assert poses["closures"]["icp"]["accepted"] > 0
+    assert SemanticMap.load(out).info["poses"] == poses
+    estimated = read_tum_trajectory(trajectory_path(out))
+    truth = read_tum_trajectory(survey.parent / "truth.txt")
+    T_true, ok = truth.interpolate(estimated.t, 0.1)
+    A = align_poses(estimated.poses[ok], T_true[ok])
+    error = np.linalg.norm((A @ estimated.poses[ok])[:, :3, 3] - T_true[ok][:, :3, 3], axis=1)
+    assert np.sqrt(np.mean(error**2)) < 0.03, np.sqrt(np.mean(error**2))
+    # the world's z = 0 is the floor, as with ground truth: only a turn and shift about z
+    assert abs(A[2, 3]) < 0.05 and A[2, 2] > 0.999
+    aligned = SemanticMap(
+        **{**smap.__dict__, "positions": smap.positions @ A[:3, :3].T + A[:3, 3], "_indexes": {}}
+    )
+    quality = map_quality(aligned, load_world("office"))
+    # the same survey mapped at its true poses: landmarks sit on the surfaces seen, off the
+    # objects' centres by as much
+    truth_map = build_map(
+        load_config(None, SPARSE_MAPPING).reader.open(survey),
+        load_config(None, SPARSE_MAPPING),
+        truth,
+        progress=False,
+    ).map
+    reference = map_quality(truth_map, load_world("office"))
+    assert quality["recall"] >= min(0.9, reference["recall"]), (quality, reference)
+    slack = quality["position_error_median_m"] - reference["position_error_median_m"]
+    assert slack < 0.03, (quality, reference)
+    assert "poses       estimated" in smap.summary()
+
+
+def test_frames_without_depth_break_the_odometry_and_are_left_out(survey: Path, tmp_path: Path):
+    """Four frames in the middle with blank depth: the first is still followed by the image
+    corners of the frame before (whose depth places them), the next three have nothing to
+    follow: no pose for them, named in one warning; the frames after are joined back by a
+    loop closure to the ones before."""
+    broken = Path(shutil.copytree(survey, tmp_path / survey.name))
+    lines = [ln for ln in (broken / "depth.txt").read_text().splitlines() if ln[0] != "#"]
+    for ln in lines[60:64]:
+        path = broken / ln.split()[1]
+        cv2.imwrite(
+            str(path), np.zeros(cv2.imread(str(path), cv2.IMREAD_UNCHANGED).shape, np.uint16)
+        )
+    cfg = load_config(None, SPARSE_MAPPING)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        built = build_map(cfg.reader.open(broken), cfg, progress=False)
+    texts = [str(w.message) for w in caught if "left out of the map" in str(w.message)]
+    assert len(texts) == 1 and "frames 61-63" in texts[0], texts
+    assert built.graph is not None and len(set(built.graph.segment)) >= 2  # the chain broke
+    assert built.map.info["poses"]["segments_kept"] == built.map.info["poses"]["segments"]
+    kept_t = set(np.round(built.trajectory.t, 6))
+    all_t = np.round(cfg.reader.open(broken).timestamps, 6)
+    assert set(all_t[61:64]).isdisjoint(kept_t)
+    assert set(all_t[:61]) | set(all_t[64:]) <= kept_t  # rejoined
