@@ -26,7 +26,7 @@ from fusion.bench.data import flight, world_map
 from fusion.bench.live import live_section
 from fusion.bench.real import real_section
 
-SECTIONS = ("accuracy", "live", "real", "worlds", "speed")
+SECTIONS = ("accuracy", "live", "real", "mapping", "worlds", "speed")
 
 
 def default_shared_data(cwd: Path | None = None) -> Path:
@@ -78,6 +78,10 @@ def markdown(results: dict) -> str:
         md += report.live_markdown(results["live"])
     if "real" in results:
         md += report.real_markdown(results["real"])
+    if "mapping" in results:
+        from fusion.bench.mapping_report import mapping_markdown
+
+        md += mapping_markdown(results["mapping"])
     if "worlds" in results:
         from fusion.bench.worlds_report import worlds_markdown
 
@@ -125,6 +129,10 @@ def run_bench(
                 results["live"] = live_section(work, quick)
             elif section == "real":
                 results["real"] = real_section(shared_data, work, quick)
+            elif section == "mapping":
+                from fusion.bench.mapping import mapping_section
+
+                results["mapping"] = mapping_section(work, quick, shared_data)
             elif section == "worlds":
                 from fusion.bench.worlds import worlds_section
 

@@ -1,0 +1,171 @@
+"""Maps without ground truth: mapping runs whose poses semfuse estimates from their own sensors
+(``semfuse map --poses estimate``), beside Open3D's RGB-D odometry and pose graph on the same
+runs, and flights localized against those maps beside the same flights against the maps built
+at ground-truth poses. Every trajectory is judged after one rigid alignment of the whole run
+onto the ground truth, by positions and rotations together (a map made without ground truth
+has its own frame; fr1/rpy hardly translates, so positions alone leave the fit ill posed)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fusion.bench.anchors import open3d_mapping
+from fusion.bench.data import MAPPING_FPS, MAPPING_SECONDS, flight, world_map
+from fusion.bench.real import MAP_FRACTION, RPY, split_sequence
+from fusion.config import load_config
+from fusion.evaluation import align_poses, pose_errors
+from fusion.pipeline.localize import run_sequence
+from fusion.pipeline.mapping import build_map
+from fusion.pipeline.results import read_estimates
+from semantic.io import Trajectory, read_tum_trajectory
+
+WORLDS = ("office", "living_room", "sparse_lab")
+FLIGHT_SEED, FLIGHT_S, QUICK_FLIGHT_S = 2, 30.0, 10.0
+TARGETS = {
+    "real_mapping_m": 0.015,
+    "real_mapping_deg": 1.0,
+    "real_fused_m": 0.03,
+    "real_fused_deg": 2.0,
+    "real_fused_ratio": 1.2,  # at most this times the error with the ground-truth map
+    "sim_mapping_m": 0.01,
+    "sim_fused_ratio": 1.5,
+    "frames_per_second_min": 15.0,
+}
+
+
+def aligned_error(trajectory: Trajectory, truth: Trajectory) -> dict:
+    """RMSE of position (m) and rotation (deg) after one rigid alignment by both."""
+    T_true, ok = truth.interpolate(trajectory.t, 0.05)
+    if ok.sum() < 3:
+        return {"ate_m": None, "ate_deg": None}
+    A = align_poses(trajectory.poses[ok], T_true[ok])
+    pos, rot = pose_errors(A @ trajectory.poses[ok], T_true[ok])
+    return {"ate_m": float(np.sqrt(np.mean(pos**2))), "ate_deg": float(np.sqrt(np.mean(rot**2)))}
+
+
+def map_without_truth(mapping: Path, out: Path, anchors: bool = True) -> dict:
+    """The run mapped at estimated poses (saved to ``out``), timed, its trajectory's error,
+    and Open3D's on the same run."""
+    cfg = load_config(None, ["output.record=false"])
+    sequence = cfg.reader.open(mapping)
+    started = time.perf_counter()
+    built = build_map(sequence, cfg, progress=False, estimate=True)
+    seconds = time.perf_counter() - started
+    built.map.save(out)
+    truth = sequence.groundtruth
+    assert truth is not None  # the bench's runs have it, to judge by
+    poses = built.map.info["poses"]
+    record = {
+        "frames": len(sequence),
+        "frames_per_second": len(sequence) / seconds,
+        "semfuse": aligned_error(built.trajectory, truth),
+        "keyframes": poses["keyframes"],
+        "closures": poses["closures"],
+        "segments": poses["segments"],
+        "landmarks": len(built.map),
+    }
+    if anchors:
+        odometry, pose_graph = open3d_mapping(sequence)
+        record["open3d_odometry"] = aligned_error(odometry, truth)
+        record["open3d_pose_graph"] = aligned_error(pose_graph, truth)
+    return record
+
+
+def localized(flight_folder: Path, map_path: Path, results: Path) -> dict:
+    """A live iSAM2 run of the flight against the map: its error after one rigid alignment."""
+    cfg = load_config(None, ["output.record=false"])
+    summary = run_sequence(flight_folder, map_path, cfg, "fused", results, progress=False)
+    track = read_estimates(summary.folder / "estimates.txt")
+    truth = read_tum_trajectory(flight_folder / "groundtruth.txt")
+    return aligned_error(Trajectory(track.t, track.poses), truth) | {
+        "with_estimate": len(track.t) / max(summary.frames, 1)
+    }
+
+
+def simulated(work: Path, quick: bool) -> dict:
+    out = {}
+    for world in WORLDS[:1] if quick else WORLDS:
+        data = world_map(work, world)  # the mapping run and its ground-truth map
+        mapping = work / f"{world}_mapping"
+        estimated = work / f"{world}_estimated.npz"
+        record = map_without_truth(mapping, estimated, anchors=not quick)
+        seq = flight(work, world, FLIGHT_SEED, QUICK_FLIGHT_S if quick else FLIGHT_S)
+        results = work / "mapping_results"
+        record["fused_estimated_map"] = localized(seq, estimated, results)
+        record["fused_groundtruth_map"] = localized(seq, data.map, results)
+        record["mapping_s"] = MAPPING_SECONDS[world]
+        record["mapping_fps"] = MAPPING_FPS
+        out[world] = record
+    return out
+
+
+def real(shared_data: Path | None, work: Path, quick: bool) -> dict:
+    """fr1/rpy's first 60 % mapped without ground truth, the rest localized against that map
+    and against the one built at ground-truth poses (FastestDet on every frame)."""
+    src = shared_data / RPY if shared_data is not None else None
+    if src is None or not (src / "rgb.txt").is_file():
+        return {"skipped": f"{src} not found"}
+    mapping, localize = split_sequence(src, work / "rpy_slam", MAP_FRACTION, "freiburg1_rpy")
+    estimated = work / "rpy_estimated.npz"
+    record = map_without_truth(mapping, estimated, anchors=not quick)
+    truth_map = work / "rpy_truth.npz"
+    cfg = load_config(None, ["output.record=false"])
+    built = build_map(cfg.reader.open(mapping), cfg, progress=False)
+    built.map.save(truth_map)
+    results = work / "rpy_slam_results"
+    record["fused_estimated_map"] = localized(localize, estimated, results)
+    record["fused_groundtruth_map"] = localized(localize, truth_map, results)
+    return record
+
+
+def mapping_section(work: Path, quick: bool, shared_data: Path | None) -> dict:
+    return {
+        "targets": TARGETS,
+        "simulated": simulated(work, quick),
+        "real": real(shared_data, work, quick),
+    }
+
+
+def targets_met(section: dict) -> dict[str, bool | None]:
+    """Each target, met or not (None: not measured)."""
+    t = section["targets"]
+    out: dict[str, bool | None] = {}
+    real_run = section["real"]
+    if "skipped" not in real_run:
+        m, f, g = (
+            real_run["semfuse"],
+            real_run["fused_estimated_map"],
+            real_run["fused_groundtruth_map"],
+        )
+        out["fr1/rpy mapping ATE"] = (
+            m["ate_m"] <= t["real_mapping_m"] and m["ate_deg"] <= t["real_mapping_deg"]
+        )
+        out["fr1/rpy fused ATE"] = (
+            f["ate_m"] <= t["real_fused_m"] and f["ate_deg"] <= t["real_fused_deg"]
+        )
+        out["fr1/rpy fused within 1.2 x the ground-truth map's"] = (
+            f["ate_m"] <= t["real_fused_ratio"] * g["ate_m"]
+        )
+    sims = section["simulated"]
+    out["simulated mapping ATE"] = all(
+        r["semfuse"]["ate_m"] <= t["sim_mapping_m"] for r in sims.values()
+    )
+    out["simulated fused within 1.5 x the ground-truth map's"] = all(
+        r["fused_estimated_map"]["ate_m"]
+        <= t["sim_fused_ratio"] * r["fused_groundtruth_map"]["ate_m"]
+        for r in sims.values()
+    )
+    runs = list(sims.values()) + ([real_run] if "skipped" not in real_run else [])
+    if all("open3d_pose_graph" in r for r in runs):
+        out["beats Open3D's odometry and pose graph"] = all(
+            r["semfuse"]["ate_m"]
+            < min(r["open3d_odometry"]["ate_m"], r["open3d_pose_graph"]["ate_m"])
+            for r in runs
+        )
+    out["mapping frame rate"] = all(
+        r["frames_per_second"] >= t["frames_per_second_min"] for r in runs
+    )
+    return out
