@@ -94,6 +94,30 @@ def test_a_false_closure_is_refused_and_one_that_passes_the_gate_cannot_bend_the
     assert moved.max() < chain_sigma and moved.max() < 0.5 * 0.12
 
 
+def test_rangefinder_heights_hold_a_climbing_odometry_to_the_floor():
+    """An odometry that climbs 1 cm a keyframe: the ranges to the floor (a beam straight
+    down from the camera, 2 cm noisy) keep every keyframe's height within a few cm."""
+    truth = circle()
+    drift = np.r_[0.0, 0.0, 0.0, 0.0, -0.01, 0.0]  # the camera's -y is up
+    honest = np.diag([1e-6] * 3 + [0.01**2] * 3)
+    down = make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.0])  # its +z along world -z
+    T_camera_rf = np.linalg.inv(truth[0]) @ make_pose(np.eye(3), truth[0][:3, 3]) @ down
+    rng = np.random.default_rng(3)
+    heights = []
+    for use_ranges in (False, True):
+        graph = MappingGraph(SlamConfig())
+        for k, T in enumerate(truth):
+            step = np.linalg.inv(truth[k - 1]) @ T @ gtsam.Pose3.Expmap(drift).matrix()
+            odometry = None if k == 0 else (step, honest)
+            guess = T if k == 0 else graph.pose(k - 1) @ step
+            graph.add_keyframe(guess, odometry, up_in(T))
+            if use_ranges:
+                graph.add_range(k, T[2, 3] + rng.normal(0.0, 0.02), T_camera_rf, 0.02, 2.0)
+            graph.update()
+        heights.append(np.abs(graph.finish().poses[:, 2, 3] - truth[:, 2, 3]).max())
+    assert heights[0] > 0.15 and heights[1] < 0.05
+
+
 def test_a_segment_nothing_joins_is_left_out_and_a_closure_brings_it_back():
     truth = circle(12)
     for join in (False, True):

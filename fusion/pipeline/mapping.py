@@ -103,6 +103,7 @@ def build_map(
             front.matching,
             front.pose,
             front.max_see_through,
+            cfg.fusion,
         )
     collected = _Collected()
     check_every = max(1, len(sequence) // (2 * CHECK_VIEWS))

@@ -20,7 +20,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
 
-from fusion.estimator.factors import attitude_factor
+from fusion.estimator.factors import attitude_factor, range_factor
 from fusion.slam.config import SlamConfig
 
 _FIRST_SIGMA = 1e-4  # m and rad: the first keyframe is the world frame
@@ -118,6 +118,14 @@ class MappingGraph:
             sigma = np.deg2rad(self.cfg.attitude_sigma_deg)
             self._add(attitude_factor(X(k), up, sigma, huber=self.cfg.robust_threshold))
         return k
+
+    def add_range(
+        self, k: int, measured: float, T_camera_rangefinder: np.ndarray, sigma: float, huber: float
+    ) -> None:
+        """Keyframe ``k``'s downward range to the floor z = 0 (m), its sensor at (4, 4)
+        ``T_camera_rangefinder``, std ``sigma`` (m), under a Huber kernel of ``huber`` std
+        devs (beams that hit an object)."""
+        self._add(range_factor(X(k), measured, T_camera_rangefinder, sigma, huber))
 
     def observe(
         self, k: int, landmark: int | None, class_name: str, p: np.ndarray, cov: np.ndarray

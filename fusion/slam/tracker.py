@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from fusion.estimator.config import FusionConfig
+from fusion.estimator.factors import predicted_range, tilt_cos
 from fusion.slam.config import SlamConfig
 from fusion.slam.graph import GraphResult, MappingGraph
 from semantic.frontend.freespace import FreeSpace
@@ -69,8 +71,12 @@ class SlamTracker:
         matching: MatchConfig,
         pose: PoseConfig,
         max_see_through: float,
+        ranges: FusionConfig | None = None,
     ) -> None:
+        """``ranges``: the rangefinder's noise model and gates (the estimator's), None to
+        leave its readings out."""
         self.calibration = calibration
+        self.ranges = ranges
         self.max_see_through = max_see_through
         self.cfg, self.icp, self.matching, self.pose_cfg = cfg, icp, matching, pose
         self.graph = MappingGraph(cfg)
@@ -158,6 +164,7 @@ class SlamTracker:
         self.keyframes.append(_Keyframe(frame.timestamp, frame.index, cloud))
         self._chain, self._chain_cov, self._broken = np.eye(4), np.zeros((6, 6)), False
         graph.update()
+        self._range(k, frame)
         self._observe(k, objects)
         self._close_by_icp(k, frame)
         graph.update()
@@ -191,6 +198,31 @@ class SlamTracker:
         ):
             return None
         return f
+
+    def _range(self, k: int, frame: Frame) -> None:
+        """The keyframe's height above the floor from the rangefinder readings of its frame
+        (their median, as the estimator takes them), when the beam points down within the
+        estimator's tilt limit and reads the floor where the graph puts it (within the gate:
+        else it hit an object): it holds the map's height and, with gravity, its tilt."""
+        cal, cfg = self.calibration, self.ranges
+        if cfg is None or cal.rangefinder is None or frame.ranges is None:
+            return
+        rf = cal.rangefinder
+        readings = frame.ranges.range[
+            (frame.ranges.range >= rf.min_range) & (frame.ranges.range <= rf.max_range)
+        ]
+        if not len(readings):
+            return
+        T_camera_rf = invert(cal.T_body_camera) @ rf.T_body_rangefinder
+        T = self.graph.pose(k)
+        if tilt_cos(T, T_camera_rf) < np.cos(np.deg2rad(cfg.range_max_tilt_deg)):
+            return
+        measured = float(np.median(readings))
+        if abs(measured - predicted_range(T, T_camera_rf)) > cfg.range_gate:
+            return
+        self.graph.add_range(
+            k, measured, T_camera_rf, cfg.range_std(measured), cfg.range_loss_threshold
+        )
 
     def _height(self, frame: Frame, up: np.ndarray | None) -> float:
         """The first keyframe's height above the floor by the rangefinder, so the world's z = 0
