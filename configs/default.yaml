@@ -63,7 +63,7 @@ simulation:
     miss_per_occlusion: 0.6  # added miss probability at full occlusion (-)
     miss_per_metre: 0.06  # added miss probability per metre beyond 3 m
     box_jitter: 0.03  # corner noise std / box size (-)
-    false_positive_rate: 0.1  # spurious boxes per frame (mean)
+    false_positive_rate: 0.1  # spurious boxes per frame (mean; more is no detector)
     confusion_rate: 0.02  # probability of a wrong class
     score_threshold: 0.25  # boxes below are not reported
   trajectory:

@@ -40,7 +40,10 @@ from __future__ import annotations
 
 import colorsys
 import math
+import socket
 import sys
+import time
+import warnings
 import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -48,6 +51,7 @@ from datetime import timedelta
 from pathlib import Path
 from types import TracebackType
 from typing import Literal, Self
+from urllib.parse import urlsplit
 
 import cv2
 import numpy as np
@@ -56,6 +60,7 @@ import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from fusion.estimator.base import Status
+from semantic.errors import InputError
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
 
@@ -66,6 +71,11 @@ MAX_CLOUD_POINTS = 50_000
 JPEG_QUALITY = 80
 BLUEPRINT_METRICS = ("position_error_m", "inliers", "update_ms", "innovation")
 """Metrics with a plot of their own in the blueprint; any other metric goes to "other"."""
+# A live viewer that takes longer than this to accept a connection (when the run starts) or
+# the data (when it closes) is not there: the run goes on, or ends, with its file alone.
+LIVE_TIMEOUT_S = 3.0
+FILE_TIMEOUT_S = 300.0  # a file that takes longer to flush is not being written (a full disk)
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default viewer address
 # Rows are batched into a chunk per entity at each flush: to a file, seldom (large chunks, so
 # the file needs no `rerun rrd optimize`); to a live viewer, often enough to follow the run.
 FILE_BATCHING = rr.ChunkBatcherConfig(
@@ -196,15 +206,11 @@ class RunRecorder:
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.path is not None:
             sinks.append(rr.FileSink(str(self.path)))
+        self._live: str | None = None  # the live viewer's URL, while it takes the data
         if viewer is not None:
-            if viewer.mode == "spawn":
-                rr.spawn(
-                    connect=False,
-                    hide_welcome_screen=True,
-                    executable_path=_viewer_executable(),
-                    recording=self._stream,
-                )
-            sinks.append(rr.GrpcSink(viewer.url))
+            self._live = _live_viewer(viewer, self._stream)
+            if self._live is not None:
+                sinks.append(rr.GrpcSink(self._live))
         if sinks:  # before any logging, or the data stays in memory
             self._stream.set_sinks(*sinks)
         # only our timelines: log_time/log_tick would bloat rows and become the default
@@ -252,7 +258,20 @@ class RunRecorder:
         if self._closed:
             return
         self._closed = True
-        self._stream.flush()
+        # Bounded: rerun waits for ever on a viewer that went away (the file sink has its
+        # data either way: each sink takes every chunk).
+        timeout = LIVE_TIMEOUT_S if self._live is not None else FILE_TIMEOUT_S
+        try:
+            self._stream.flush(timeout_sec=timeout)
+        except RuntimeError as exc:
+            if self._live is None:
+                where = self.path or "the recording"
+                raise InputError(where, f"could not be written ({exc})") from None
+            warnings.warn(
+                f"the rerun viewer at {self._live} did not take the recording "
+                f"({' '.join(str(exc).split())}); {self.path or 'the stream'} has it all",
+                stacklevel=2,
+            )
         if self.path is not None:
             self._stream.disconnect()
 
@@ -607,6 +626,54 @@ class RunRecorder:
                 static=True,
             )
         return [self._class_ids[n] for n in names]
+
+
+def _live_viewer(viewer: Viewer, stream: rr.RecordingStream) -> str | None:
+    """The URL of the live viewer the run can stream to (spawned first when asked), or None
+    with one warning when none accepts a connection within ``LIVE_TIMEOUT_S`` (a closed port,
+    a spawn without a display): the run records to its file alone."""
+    url = viewer.url or DEFAULT_URL
+    if viewer.mode == "spawn":
+        try:
+            rr.spawn(
+                connect=False,
+                hide_welcome_screen=True,
+                executable_path=_viewer_executable(),
+                recording=stream,
+            )
+        except Exception as exc:  # rerun raises whatever its subprocess launch did
+            warnings.warn(
+                f"no rerun viewer could be started ({exc}): recording to file only", stacklevel=3
+            )
+            return None
+    if not _accepts(url, LIVE_TIMEOUT_S):
+        warnings.warn(
+            f"no rerun viewer answers at {url} within {LIVE_TIMEOUT_S:g} s: recording to file only",
+            stacklevel=3,
+        )
+        return None
+    return url
+
+
+def _accepts(url: str, timeout: float) -> bool:
+    """Whether something accepts a TCP connection at the URL's host and port within
+    ``timeout`` seconds (tried again until then: a viewer just spawned needs a moment)."""
+    parts = urlsplit(url.replace("rerun+", "", 1))
+    host = parts.hostname or "127.0.0.1"
+    try:
+        port = parts.port or 9876
+    except ValueError:  # a port out of range
+        return False
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            with socket.create_connection((host, port), timeout=max(left, 0.05)):
+                return True
+        except OSError:
+            if left <= 0.1:
+                return False
+            time.sleep(0.1)
 
 
 def _viewer_executable() -> str | None:

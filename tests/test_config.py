@@ -298,3 +298,20 @@ def test_a_config_with_paths_is_written_and_read_back(tmp_path) -> None:
     path = tmp_path / "config.yaml"
     path.write_text(dump_yaml(cfg))
     assert load_config(path) == cfg
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("simulation.detector.false_positive_rate=1e12", "simulation.detector.false_positive_rate"),
+        ("simulation.start_time=1e17", "simulation.start_time"),
+    ],
+)
+def test_implausible_simulation_settings_are_refused_by_name(override: str, key: str) -> None:
+    """Settings that would simulate for ever (a trillion spurious boxes a frame) or past a
+    float's microsecond (times of 1e17 s) are refused before anything runs."""
+    from fusion.config import load_config
+
+    with pytest.raises(ConfigError) as info:
+        load_config(None, [override])
+    assert info.value.key == key and "less than or equal" in info.value.reason

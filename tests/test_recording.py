@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from fusion.recording import MAX_CLOUD_POINTS, RunRecorder, Viewer, class_colour
+from fusion.recording import LIVE_TIMEOUT_S, MAX_CLOUD_POINTS, RunRecorder, Viewer, class_colour
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
 
@@ -415,3 +415,17 @@ def test_run_names_the_viewer_modes(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 1
     assert "--rerun" in result.output and "'save', 'spawn' or 'connect'" in result.output
+
+
+def test_a_viewer_that_is_not_there_leaves_the_run_its_file(tmp_path: Path) -> None:
+    """``connect`` to a closed port: one warning at the start, the file has everything, and
+    closing is bounded (rerun's own flush would wait for ever)."""
+    path = tmp_path / "live.rrd"
+    started = time.monotonic()
+    with pytest.warns(UserWarning, match="no rerun viewer answers at rerun\\+http://127.0.0.1:9/"):
+        rec = RunRecorder(path, viewer=Viewer("connect", "rerun+http://127.0.0.1:9/proxy"))
+    with rec:
+        rec.begin_frame(0, 1000.0, np.eye(4))
+        rec.log_scalars({"x": 1.0})
+    assert time.monotonic() - started < 3 * LIVE_TIMEOUT_S
+    assert _Contents(path).rows("metrics/x", "Scalars:scalars") == [[1.0]]

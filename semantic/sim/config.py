@@ -104,7 +104,9 @@ class DetectorSim(StrictModel):
         0.06, ge=0, le=1, description="added miss probability per metre beyond 3 m"
     )
     box_jitter: float = Field(0.03, ge=0, le=0.5, description="corner noise std / box size (-)")
-    false_positive_rate: float = Field(0.1, ge=0, description="spurious boxes per frame (mean)")
+    false_positive_rate: float = Field(
+        0.1, ge=0, le=20, description="spurious boxes per frame (mean; more is no detector)"
+    )
     confusion_rate: float = Field(0.02, ge=0, le=1, description="probability of a wrong class")
     score_threshold: float = Field(0.25, ge=0, le=1, description="boxes below are not reported")
 
@@ -128,7 +130,12 @@ class SimulationConfig(StrictModel):
     detector: DetectorSim = DetectorSim()
     trajectory: TrajectorySim = TrajectorySim()
     gravity: float = Field(9.81, gt=0, description="gravity magnitude (m/s^2)")
-    start_time: float = Field(1000.0, ge=0, description="timestamp of the first sample (s)")
+    start_time: float = Field(
+        1000.0,
+        ge=0,
+        le=1e10,  # year 2286 as Unix time: later, a float's resolution passes a microsecond
+        description="timestamp of the first sample (s)",
+    )
 
 
 # Depth sensors of other kinds than the default structured-light one, as DepthSim overrides
