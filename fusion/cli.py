@@ -117,6 +117,14 @@ def _warn_if_incomplete(folder: Path) -> None:
             typer.echo(f"warning: {note}", err=True)
 
 
+ForceOption = Annotated[bool, typer.Option("--force", help="Replace what is there already.")]
+
+def _refuse_overwrite(path: Path, force: bool) -> None:
+    """A file the command would replace: refused unless ``--force`` (never in silence)."""
+    if path.exists() and not force:
+        raise InputError(path, "exists: not overwritten (give another name, or --force)")
+
+
 def _config(path: Path | None, overrides: list[str] | None) -> Config:
     return load_config(path, overrides or [])
 
@@ -224,11 +232,13 @@ def map_command(
     ] = None,
     config: ConfigOption = None,
     set_: SetOption = None,
+    force: ForceOption = False,
 ) -> None:
     """Build a semantic map from a mapping run, at its known poses or at poses estimated from
     its RGB-D odometry, gravity, loop closures and objects (written beside the map)."""
     from fusion.pipeline.mapping import ESTIMATE, map_sequence, trajectory_path
 
+    _refuse_overwrite(output, force)
     source: Path | str | None = poses if poses in (None, ESTIMATE) else Path(poses)
     smap = map_sequence(sequence, output, _config(config, set_), source)
     typer.echo(f"wrote {output}\n{smap.summary()}")
@@ -330,6 +340,7 @@ def eval_command(
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the figures to this JSON file.")
     ] = None,
+    force: ForceOption = False,
 ) -> None:
     """ATE, RPE and recall of an estimate against the reference, evo's way (reference first,
     as evo_ape tum REF EST; the same figures)."""
@@ -344,6 +355,8 @@ def eval_command(
 
     if delta_unit not in DELTA_UNITS:
         raise typer.BadParameter("must be one of f, m, s", param_hint="--delta-unit")
+    if json_out is not None:
+        _refuse_overwrite(json_out, force)
     result = evaluate_files(
         groundtruth,
         estimate,
@@ -375,12 +388,13 @@ def plot_command(
     output: Annotated[
         Path | None, typer.Option("--output", "-o", help="PNG folder; default RESULT/plots.")
     ] = None,
+    force: ForceOption = False,
 ) -> None:
     """Draw a run as PNGs: top view over the map, position per axis, error and its spread."""
     from fusion.plot import plot_result
 
     _warn_if_incomplete(result)
-    for path in plot_result(result, output, groundtruth, map_path):
+    for path in plot_result(result, output, groundtruth, map_path, overwrite=force):
         typer.echo(f"wrote {path}")
 
 

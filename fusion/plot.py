@@ -606,12 +606,14 @@ def plot_result(
     out_dir: Path | None = None,
     groundtruth: Path | None = None,
     map_path: Path | None = None,
+    overwrite: bool = True,
 ) -> list[Path]:
     """Write a result folder's figures as PNGs into ``out_dir`` (default ``result_dir/plots``):
     ``top_view.png`` and ``position.png``, and with ``groundtruth`` (a TUM file or the sequence
     folder) also ``error.png`` (position and rotation), ``error_distribution.png`` and, for a
     fused run, ``consistency.png`` (3-sigma bands, NEES); ``map_path`` adds the landmarks to
-    the top view. Returns the paths written."""
+    the top view. Returns the paths written. ``overwrite`` False: figures already there are
+    an error, before any is written."""
     result_dir = Path(result_dir)
     if not result_dir.is_dir():
         raise InputError(result_dir, "result folder not found")
@@ -639,13 +641,14 @@ def plot_result(
         if run.covariance is not None:
             figures["consistency"] = consistency_figure(run, gt, f"consistency - {subtitle}")
     out = Path(out_dir) if out_dir is not None else result_dir / "plots"
+    paths = [out / f"{stem}.png" for stem in figures]
+    there = [p for p in paths if p.exists()]
+    if there and not overwrite:
+        raise InputError(there[0], "exists: not overwritten (give another folder, or --force)")
     out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for stem, fig in figures.items():
-        path = out / f"{stem}.png"
+    for path, fig in zip(paths, figures.values(), strict=True):
         FigureCanvasAgg(fig)  # rendered by Agg whatever the session's backend
         fig.savefig(path, dpi=DPI)
-        paths.append(path)
     return paths
 
 

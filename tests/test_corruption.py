@@ -505,6 +505,17 @@ CASES: dict[str, Case] = {
         lambda w: eval_args(w, "--delta", "nan"),
         ("groundtruth.txt", "delta"),
     ),
+    # outputs that exist: refused without --force, never replaced in silence
+    "eval json onto its own input": Case(
+        nothing,
+        lambda w: eval_args(w, "--json", str(w.seq / "groundtruth.txt")),
+        ("groundtruth.txt: exists: not overwritten", "--force"),
+    ),
+    "map onto an existing map": Case(
+        nothing,
+        lambda w: ["map", str(w.seq), "-o", str(w.map)],
+        ("office.npz: exists: not overwritten", "--force"),
+    ),
 }
 
 
@@ -589,6 +600,9 @@ def test_a_complete_run_moves_latest(work: Work) -> None:
     assert (work.out / "latest").resolve() == folder.resolve()
     assert json.loads((folder / "metrics.json").read_text())["status"] == "complete"
     assert CliRunner().invoke(app, ["plot", str(folder)]).stderr == ""
+    again = CliRunner().invoke(app, ["plot", str(folder)])  # the figures are there now
+    assert again.exit_code == 1 and "exists: not overwritten" in again.stderr
+    assert CliRunner().invoke(app, ["plot", str(folder), "--force"]).exit_code == 0
 
 
 def test_interrupted_map_save_leaves_no_temporary_file(work: Work, monkeypatch) -> None:
