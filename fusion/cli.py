@@ -119,6 +119,7 @@ def _warn_if_incomplete(folder: Path) -> None:
 
 ForceOption = Annotated[bool, typer.Option("--force", help="Replace what is there already.")]
 
+
 def _refuse_overwrite(path: Path, force: bool) -> None:
     """A file the command would replace: refused unless ``--force`` (never in silence)."""
     if path.exists() and not force:
