@@ -236,6 +236,10 @@ def _negative_noise(d):
     d["imu"]["gyro_noise_density"] = -1.0
 
 
+def _noiseless_depth(d):
+    d["depth_noise"] = {"base": 0.0, "quadratic": 0.0}
+
+
 @pytest.mark.parametrize(
     ("edit", "key", "message"),
     [
@@ -247,6 +251,7 @@ def _negative_noise(d):
         (_unknown, "camera.fxx", "unknown key"),
         (_distortion, "camera.distortion", "at least 5"),
         (_negative_noise, "imu.gyro_noise_density", "greater than or equal to 0"),
+        (_noiseless_depth, "depth_noise.quadratic", "noiseless"),
     ],
 )
 def test_bad_calibration_names_file_and_key(tmp_path: Path, edit, key: str, message: str) -> None:

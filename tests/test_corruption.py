@@ -351,6 +351,22 @@ CASES: dict[str, Case] = {
         edit_row("imu.txt", 5, lambda f: " ".join([f[0], "inf", *f[2:]])), run_args
     ),
     "imu.txt text": Case(edit_row("imu.txt", 5, lambda f: " ".join([*f[:6], "x"])), run_args),
+    # finite but no measurement: a time or a sensor value past any device's range
+    "rgb.txt stamp 1e300": Case(
+        edit_row("rgb.txt", 5, lambda f: f"1e300 {f[1]}", "timestamp", "implausible"), run_args
+    ),
+    "depth.txt stamp 1e300": Case(
+        edit_row("depth.txt", 5, lambda f: f"1e300 {f[1]}", "implausible"), run_args
+    ),
+    "imu.txt acceleration 1e300": Case(
+        edit_row("imu.txt", 5, lambda f: " ".join([*f[:4], "1e300", *f[5:]]), "acceleration"),
+        run_args,
+    ),
+    "imu.txt rate 1e300": Case(
+        edit_row("imu.txt", 5, lambda f: " ".join([f[0], "1e300", *f[2:]]), "angular rate"),
+        run_args,
+    ),
+    "range.txt 1e300": Case(edit_row("range.txt", 2, lambda f: f"{f[0]} 1e300", "range"), run_args),
     "range.txt negative": Case(edit_row("range.txt", 2, lambda f: f"{f[0]} -1"), run_args),
     "groundtruth backwards": Case(
         edit_row("groundtruth.txt", 3, lambda f: " ".join(["999", *f[1:]])), run_args

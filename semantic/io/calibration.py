@@ -121,6 +121,14 @@ class DepthNoiseModel(StrictModel):
         DepthNoise.quadratic, ge=0, description="its growth: std = base + quadratic z^2 (1/m)"
     )
 
+    @field_validator("quadratic")
+    @classmethod
+    def _some_noise(cls, value: float, info: ValidationInfo) -> float:
+        # A noiseless depth sensor would weigh its points infinitely (singular ICP systems).
+        if value == 0 and info.data.get("base") == 0:
+            raise ValueError("base and quadratic are both 0: no depth sensor is noiseless")
+        return value
+
 
 class CalibrationModel(StrictModel):
     camera: CameraModel

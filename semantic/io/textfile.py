@@ -126,9 +126,30 @@ def _data_line_numbers(raw: bytes) -> np.ndarray | None:
     return (np.flatnonzero(~np.isin(first, _NO_DATA)) + 1).astype(np.int64)
 
 
+# Finite is not enough: a time or a sensor value past these is no measurement (and overflows
+# what the estimators compute from it).
+MAX_TIMESTAMP_S = 1e10  # Unix seconds of the year 2286
+MAX_ACCEL = 2000.0  # m/s^2: 200 g, beyond any MEMS accelerometer's range
+MAX_GYRO = 200.0  # rad/s: 11,000 deg/s, beyond any MEMS gyro's
+MAX_RANGE = 1000.0  # m, a rangefinder's
+
+
+def bounded(table: Table, values: np.ndarray, limit: float, what: str) -> np.ndarray:
+    """``values`` (N, k) of the table's rows, checked to lie within +-``limit``: the first
+    that does not is an error at its line, naming ``what`` it is."""
+    bad = ~(np.abs(values) <= limit).all(axis=1)
+    if bad.any():
+        row = int(np.argmax(bad))
+        worst = values[row][np.argmax(np.abs(values[row]))]
+        message = f"{what} {worst:.6g} is implausible (beyond +-{limit:g})"
+        raise InputError(table.path, message, table.line_of(row))
+    return values
+
+
 def timestamps(table: Table, strictly_increasing: bool = True) -> np.ndarray:
-    """(N,) timestamps of column 0, checked for order (duplicates allowed only if not strict)."""
-    t = table.floats(slice(0, 1))[:, 0]
+    """(N,) timestamps of column 0, checked for range (at most ``MAX_TIMESTAMP_S``) and order
+    (duplicates allowed only if not strict)."""
+    t = bounded(table, table.floats(slice(0, 1)), MAX_TIMESTAMP_S, "timestamp (s)")[:, 0]
     step = np.diff(t)
     bad = step <= 0 if strictly_increasing else step < 0
     if bad.any():

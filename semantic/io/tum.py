@@ -15,7 +15,16 @@ from semantic.errors import InputError
 from semantic.io.calibration import load_calibration
 from semantic.io.images import decode_image, image_size
 from semantic.io.sequence import FrameSequence, color_stamps
-from semantic.io.textfile import Table, read_numbers, read_table, timestamps
+from semantic.io.textfile import (
+    MAX_ACCEL,
+    MAX_GYRO,
+    MAX_RANGE,
+    Table,
+    bounded,
+    read_numbers,
+    read_table,
+    timestamps,
+)
 from semantic.io.trajectory import read_tum_trajectory
 from semantic.types import (
     AccelSamples,
@@ -185,18 +194,21 @@ class TumSequence(FrameSequence[None]):
 def _read_imu(path: Path) -> ImuSamples:
     table = read_numbers(path, 7)
     values = table.floats(slice(1, 7))
-    return ImuSamples(timestamps(table), values[:, :3], values[:, 3:])
+    gyro = bounded(table, values[:, :3], MAX_GYRO, "angular rate (rad/s)")
+    accel = bounded(table, values[:, 3:], MAX_ACCEL, "acceleration (m/s^2)")
+    return ImuSamples(timestamps(table), gyro, accel)
 
 
 def _read_accel(path: Path, R_camera_accelerometer: np.ndarray) -> AccelSamples:
     """The file's samples (sensor axes), turned once into the camera optical frame."""
     table = read_numbers(path, 4)
-    return AccelSamples(timestamps(table), table.floats(slice(1, 4)) @ R_camera_accelerometer.T)
+    accel = bounded(table, table.floats(slice(1, 4)), MAX_ACCEL, "acceleration (m/s^2)")
+    return AccelSamples(timestamps(table), accel @ R_camera_accelerometer.T)
 
 
 def _read_ranges(path: Path) -> RangeSamples:
     table = read_numbers(path, 2)
-    r = table.floats(slice(1, 2))[:, 0]
+    r = bounded(table, table.floats(slice(1, 2)), MAX_RANGE, "range (m)")[:, 0]
     if (r < 0).any():
         raise InputError(path, "negative range", table.line_of(int(np.argmax(r < 0))))
     return RangeSamples(timestamps(table), r)
