@@ -122,7 +122,7 @@ ForceOption = Annotated[bool, typer.Option("--force", help="Replace what is ther
 
 def _refuse_overwrite(path: Path, force: bool) -> None:
     """A file the command would replace: refused unless ``--force`` (never in silence)."""
-    if path.exists() and not force:
+    if path.exists() and not path.is_dir() and not force:  # a folder: an error of its own
         raise InputError(path, "exists: not overwritten (give another name, or --force)")
 
 

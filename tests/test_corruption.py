@@ -6,6 +6,7 @@ folder touched."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -208,6 +209,21 @@ def flip_member_byte(w: Work) -> list[str]:
     data[start + info.compress_size // 2] ^= 0xFF
     w.map.write_bytes(bytes(data))
     return ["office.npz", "positions"]
+
+
+def huge_member_shape(w: Work) -> list[str]:
+    """The positions member's .npy header rewritten to claim 10^13 x 3 floats (218 TiB)."""
+    with zipfile.ZipFile(w.map) as z:
+        members = {name: z.read(name) for name in z.namelist()}
+    positions = w.map_arrays()["positions"]
+    npy = io.BytesIO()
+    header = {"descr": positions.dtype.str, "fortran_order": False, "shape": (10**13, 3)}
+    np.lib.format.write_array_header_2_0(npy, header)
+    members["positions.npy"] = npy.getvalue() + positions.tobytes()
+    with zipfile.ZipFile(w.map, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return ["office.npz", "positions", "claims"]
 
 
 def small_cloud(w: Work) -> list[str]:
@@ -443,6 +459,7 @@ CASES: dict[str, Case] = {
     # maps: checked fully on load
     "map random bytes": Case(random_bytes_map, info_map),
     "map flipped member byte": Case(flip_member_byte, info_map),
+    "map member claiming 218 TiB": Case(huge_member_shape, info_map),
     "map header list": Case(map_header(["semfuse-map", 2], "JSON list"), info_map),
     "map header deep": Case(deep_header, info_map),
     "map version string": Case(

@@ -6,6 +6,7 @@ Stored as one ``.npz`` of plain arrays plus a JSON header (no pickle), versioned
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -269,6 +270,7 @@ def _read_members(path: Path) -> dict[str, np.ndarray]:
     # np.load would take a non-zip file for a pickle and suggest allow_pickle
     if not zipfile.is_zipfile(path):
         raise InputError(path, "not a semfuse map (not an .npz archive)")
+    _check_declared_sizes(path)
     arrays = {}
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -280,6 +282,30 @@ def _read_members(path: Path) -> dict[str, np.ndarray]:
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise InputError(path, f"not a semfuse map (cannot read: {exc})") from None
     return arrays
+
+
+def _check_declared_sizes(path: Path) -> None:
+    """Each member's .npy header against the member's size in the archive, before anything is
+    allocated: a header claiming more bytes than the member holds is corrupt (np.load would
+    first try to allocate them, terabytes for a damaged shape)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for info in archive.infolist():
+                with archive.open(info) as member:
+                    fmt = np.lib.format
+                    if fmt.read_magic(member) == (1, 0):
+                        shape, _, dtype = fmt.read_array_header_1_0(member)
+                    else:
+                        shape, _, dtype = fmt.read_array_header_2_0(member)
+                    claimed = math.prod(shape) * dtype.itemsize
+                    if claimed > info.file_size:
+                        raise InputError(
+                            path,
+                            f"corrupt map: member {info.filename} claims {shape} "
+                            f"({claimed:.3g} bytes) in {info.file_size} bytes",
+                        )
+    except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
+        raise InputError(path, f"not a semfuse map (cannot read: {exc})") from None
 
 
 def _read_header(path: Path, raw: np.ndarray | None) -> dict:
