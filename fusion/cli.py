@@ -459,7 +459,9 @@ def tune_command(
     written = write_results(result, output)
     typer.echo(format_table(result))
     if result.best is None:
-        raise SemfuseError(f"no trial completed (see {written[0]})")
+        notes = [r.note for r in result.trials if r.note]
+        why = f": {notes[0]}" if notes else ""
+        raise SemfuseError(f"no trial scored an estimate{why} (see {written[0]})")
     typer.echo(f"best {result.best.summary()}\nwrote " + ", ".join(str(p) for p in written))
 
 

@@ -528,6 +528,28 @@ CASES: dict[str, Case] = {
         lambda w: ["simulate", "office", "-o", str(w.out), "--duration", "inf"],
         ("--duration",),
     ),
+    "simulate duration 1e-6": Case(
+        nothing,
+        lambda w: ["simulate", "office", "-o", str(w.out), "--duration", "1e-6"],
+        ("--duration", "must lie in"),
+    ),
+    "simulate start 1e17": Case(
+        nothing,
+        lambda w: ["simulate", "office", "-o", str(w.out), "--set", "simulation.start_time=1e17"],
+        ("simulation.start_time",),
+    ),
+    "simulate 1e12 false positives": Case(
+        nothing,
+        lambda w: [
+            "simulate",
+            "office",
+            "-o",
+            str(w.out),
+            "--set",
+            "simulation.detector.false_positive_rate=1e12",
+        ],
+        ("simulation.detector.false_positive_rate",),
+    ),
     "simulate seed -1": Case(
         nothing,
         lambda w: ["simulate", "office", "-o", str(w.out), "--seed", "-1"],

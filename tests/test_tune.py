@@ -187,6 +187,24 @@ def test_a_trial_that_never_initialises_is_penalised(passes):
 
 
 @pytest.mark.slow
+def test_a_study_whose_every_trial_is_a_penalty_has_no_best(passes):
+    """Trials that complete but score nothing (every sequence penalised) give no best: a best
+    of 100 m would be written as a configuration to use."""
+    never = space({"fusion.init.fixes": {"type": "categorical", "choices": [1000]}}, enabled=False)
+    result = tune_passes(passes, options(never, 2))
+    assert states(result) == ["COMPLETE", "COMPLETE"]
+    assert result.best is None and result.best_config is None
+
+
+def test_a_storage_that_cannot_be_opened_is_one_error_naming_it():
+    search = space({"fusion.prior_scale": {"type": "float", "low": 1.0, "high": 2.0}})
+    stub = [object()]  # never reached: the storage fails first
+    with pytest.raises(ConfigError, match="storage: cannot open sqlite:////proc/x.db") as info:
+        tune_passes(stub, options(search, 1, storage="sqlite:////proc/x.db"))  # type: ignore[arg-type]
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.slow
 def test_a_failing_trial_is_recorded_and_the_study_goes_on(passes, monkeypatch):
     def flaky(run: FrontendPass, fusion):
         if fusion.robust_loss == "huber":

@@ -75,7 +75,8 @@ def _mean(values: list[float | None]) -> float | None:
 
 @dataclass
 class TuneResult:
-    """The study, its table and the best configuration (None when no trial completed)."""
+    """The study, its table and the best configuration (None when no trial completed with a
+    scored sequence)."""
 
     study: optuna.Study
     trials: list[TrialRecord]
@@ -90,9 +91,10 @@ class TuneResult:
     ) -> TuneResult:
         """Every trial of the study; the best completed one applied to ``options.config``."""
         records = [TrialRecord.from_trial(t) for t in study.get_trials(deepcopy=False)]
-        completed = [r for r in records if r.state == "COMPLETE"]
+        # a trial whose every sequence was a penalty scored nothing: it is no best
+        scored = [r for r in records if r.state == "COMPLETE" and r.ate is not None]
         best = min(
-            completed, key=lambda r: math.inf if r.objective is None else r.objective, default=None
+            scored, key=lambda r: math.inf if r.objective is None else r.objective, default=None
         )
         best_config = None
         if best is not None:

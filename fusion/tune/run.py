@@ -18,7 +18,7 @@ from fusion.tune.options import TuneOptions
 from fusion.tune.ray import run_ray
 from fusion.tune.report import TuneResult
 from fusion.tune.sequences import frontend_passes
-from semantic.errors import SemfuseError
+from semantic.errors import ConfigError, SemfuseError
 from semantic.progress import bar_disabled
 
 STUDY_NAME = "semfuse-tune"  # the study's name in a persistent storage (resumed when it exists)
@@ -38,14 +38,21 @@ def tune_passes(passes: list[FrontendPass], options: TuneOptions) -> TuneResult:
     """
     if not passes:
         raise SemfuseError("tuning needs at least one sequence")
-    study = optuna.create_study(
-        storage=options.storage,
-        study_name=STUDY_NAME,
-        load_if_exists=True,
-        direction="minimize",
-        sampler=optuna.samplers.TPESampler(seed=options.seed),
-        pruner=options.space.pruning.pruner(),
-    )
+    from sqlalchemy.exc import SQLAlchemyError
+
+    try:
+        study = optuna.create_study(
+            storage=options.storage,
+            study_name=STUDY_NAME,
+            load_if_exists=True,
+            direction="minimize",
+            sampler=optuna.samplers.TPESampler(seed=options.seed),
+            pruner=options.space.pruning.pruner(),
+        )
+    except (SQLAlchemyError, ValueError, OSError) as exc:  # the database's own words, first line
+        reason = str(getattr(exc, "orig", None) or exc).splitlines()[0]
+        message = f"cannot open {options.storage}: {reason}"
+        raise ConfigError("--storage", "storage", message) from None
     baseline = options.space.baseline(options.config.fusion)
     if baseline:
         study.enqueue_trial(baseline, skip_if_exists=True)

@@ -44,6 +44,10 @@ TrajectoryKind = Literal["mapping", "flight"]
 _STREAM_IMU, _STREAM_RANGE, _STREAM_IMAGE, _STREAM_DEPTH, _STREAM_DETECT = range(5)
 
 
+# The path's splines need a few knots (0.1 s has too few); a day is longer than any flight.
+MIN_DURATION_S, MAX_DURATION_S = 0.5, 86_400.0
+
+
 @dataclass(frozen=True)
 class SimulationSummary:
     folder: Path
@@ -168,8 +172,12 @@ def simulate(
     an interrupted run leaves a valid, shorter sequence.
     """
     cfg = cfg or SimulationConfig()
-    if not np.isfinite(duration) or duration <= 0:
-        raise ConfigError("--duration", "duration", f"must be a positive number (got {duration})")
+    if not np.isfinite(duration) or not MIN_DURATION_S <= duration <= MAX_DURATION_S:
+        raise ConfigError(
+            "--duration",
+            "duration",
+            f"must lie in [{MIN_DURATION_S:g}, {MAX_DURATION_S:g}] s (got {duration:g})",
+        )
     if seed < 0:  # numpy's seed sequences take none
         raise ConfigError("--seed", "seed", f"must be 0 or more (got {seed})")
     world = load_world(world_source)
