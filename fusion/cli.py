@@ -9,9 +9,12 @@ import os
 # loads it; a user's own setting wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import contextlib  # noqa: E402
 import functools  # noqa: E402
-import warnings
-from collections.abc import Callable
+import signal  # noqa: E402
+import threading  # noqa: E402
+import warnings  # noqa: E402
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -77,7 +80,7 @@ def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        with warnings.catch_warnings(record=True) as caught:
+        with warnings.catch_warnings(record=True) as caught, _stops_as_interrupts():
             result = _one_line(command, args, kwargs)
         held = (
             f"warning: {w.category.__name__}: {' '.join(str(w.message).split())}" for w in caught
@@ -89,13 +92,51 @@ def one_line_errors(command: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+_STOPS = ("SIGTERM", "SIGHUP")  # what a service manager or a closed terminal sends
+_stopped_by: list[int] = []  # the signal that stopped the command, if one did
+
+
+@contextlib.contextmanager
+def _stops_as_interrupts() -> Iterator[None]:
+    """SIGTERM and SIGHUP stop a command as Ctrl-C does (the run keeps what it did and says
+    so in one line), with the shell's exit status for that signal (128 + its number)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, _frame: object) -> None:
+        _stopped_by.append(signum)
+        raise KeyboardInterrupt
+
+    numbers = [getattr(signal, name) for name in _STOPS if hasattr(signal, name)]
+    previous = {n: signal.signal(n, stop) for n in numbers}
+    _stopped_by.clear()
+    try:
+        yield
+    finally:
+        for n, handler in previous.items():
+            signal.signal(n, handler)
+
+
+def _interrupt_exit() -> tuple[str, int]:
+    """The interrupt's name for the error line ("" for Ctrl-C) and its exit status."""
+    if not _stopped_by:
+        return "", Interrupted.exit_code
+    signum = _stopped_by[-1]
+    return f" ({signal.Signals(signum).name})", 128 + signum
+
+
 def _one_line(command: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
     try:
         return command(*args, **kwargs)
     except SemfuseError as exc:
         notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
+        code = getattr(exc, "exit_code", 1)
+        if isinstance(exc, Interrupted):
+            name, code = _interrupt_exit()
+            notes += name
         typer.echo(f"error: {exc}{notes}", err=True)
-        raise typer.Exit(getattr(exc, "exit_code", 1)) from None
+        raise typer.Exit(code) from None
     except OSError as exc:
         from semantic.io.output import os_error_text
 
@@ -103,8 +144,9 @@ def _one_line(command: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
         typer.echo(f"error: {where}: {os_error_text(exc)}", err=True)
         raise typer.Exit(1) from None
     except KeyboardInterrupt:
-        typer.echo("error: interrupted", err=True)
-        raise typer.Exit(Interrupted.exit_code) from None
+        name, code = _interrupt_exit()
+        typer.echo(f"error: interrupted{name}", err=True)
+        raise typer.Exit(code) from None
 
 
 def _warn_if_incomplete(folder: Path) -> None:

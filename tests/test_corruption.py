@@ -767,8 +767,19 @@ def test_a_corrupt_db3_is_one_line(work: Work) -> None:
         assert line.startswith(f"error: {bag}"), line
 
 
-def test_ctrl_c_is_one_line_in_a_real_process(tmp_path: Path) -> None:
-    """SIGINT while simulate writes frames: exit 130, one line, the frames so far kept."""
+@pytest.mark.parametrize(
+    ("name", "status", "line"),
+    [
+        ("SIGINT", 130, "error: interrupted"),
+        ("SIGTERM", 143, "error: interrupted (SIGTERM)"),
+        ("SIGHUP", 129, "error: interrupted (SIGHUP)"),
+    ],
+)
+def test_a_stop_signal_is_one_line_in_a_real_process(
+    tmp_path: Path, name: str, status: int, line: str
+) -> None:
+    """A signal while simulate writes frames: the shell's exit status, one line, the frames
+    so far kept (SIGTERM from a service manager, SIGHUP from a closed terminal, as Ctrl-C)."""
     import signal
     import time
 
@@ -787,10 +798,10 @@ def test_ctrl_c_is_one_line_in_a_real_process(tmp_path: Path) -> None:
     while not (out / "rgb").is_dir() or len(list((out / "rgb").iterdir())) < 3:
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, name))
     _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130
-    assert error_lines(stderr) == ["error: interrupted"]
+    assert proc.returncode == status
+    assert error_lines(stderr) == [line]
     assert len(list((out / "rgb").iterdir())) >= 3
 
 
