@@ -27,6 +27,7 @@ from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.pipeline.results import make_result_folder
+from semantic.errors import ConfigError
 from semantic.mapping.semantic_map import SemanticMap
 
 RUN = ["--mode", "semantic", "--set", "output.record=false"]
@@ -803,6 +804,35 @@ def test_a_stop_signal_is_one_line_in_a_real_process(
     assert proc.returncode == status
     assert error_lines(stderr) == [line]
     assert len(list((out / "rgb").iterdir())) >= 3
+    info = CliRunner().invoke(app, ["info", str(out)])  # what is there reads, as partial
+    assert info.exit_code == 0 and f"{out}: partial sequence" in info.stderr
+
+
+def test_two_simulations_into_one_folder_at_once_do_not_mix(tmp_path: Path) -> None:
+    """Both start on the empty folder: one writes it whole, the other is refused."""
+    from semantic.sim.simulate import simulate
+
+    out = tmp_path / "sim"
+    out.mkdir()
+    outcomes: list[object] = []
+
+    def one() -> None:
+        try:
+            outcomes.append(simulate("office", out, "flight", 0.5, progress=False))
+        except ConfigError as exc:
+            outcomes.append(exc)
+
+    threads = [threading.Thread(target=one) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    errors = [o for o in outcomes if isinstance(o, ConfigError)]
+    assert len(outcomes) == 2 and len(errors) == 1
+    assert "another simulate" in str(errors[0]) or "not empty" in str(errors[0])
+    assert not (out / ".incomplete").exists()
+    rows = [ln for ln in (out / "rgb.txt").read_text().splitlines() if not ln.startswith("#")]
+    assert len(rows) == 16  # 0.5 s at 30 Hz, once
 
 
 @pytest.mark.parametrize(

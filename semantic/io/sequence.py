@@ -32,6 +32,11 @@ S = TypeVar("S", ImuSamples, AccelSamples, RangeSamples)
 Source = TypeVar("Source")  # what reading images needs while frames are read (an open bag)
 
 
+# A file in a sequence folder that its writer has not finished (interrupted, failed, or still
+# writing): the folder holds fewer frames than it was meant to, and says so when read.
+INCOMPLETE = ".incomplete"
+
+
 def slice_samples(samples: S, since: float, until: float) -> S:
     """The samples with since < t <= until (every array field sliced alike)."""
     w = slice(

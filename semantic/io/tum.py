@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ import numpy as np
 from semantic.errors import InputError
 from semantic.io.calibration import load_calibration
 from semantic.io.images import decode_image, image_size
-from semantic.io.sequence import FrameSequence, color_stamps
+from semantic.io.sequence import INCOMPLETE, FrameSequence, color_stamps
 from semantic.io.textfile import (
     MAX_ACCEL,
     MAX_GYRO,
@@ -78,6 +79,11 @@ class TumSequence(FrameSequence[None]):
         if not self.path.is_dir():
             raise InputError(self.path, "sequence folder not found")
         self.name = self.path.resolve().name
+        if (self.path / INCOMPLETE).is_file():
+            warnings.warn(
+                f"{self.path}: partial sequence, its writer did not finish ({INCOMPLETE})",
+                stacklevel=2,
+            )
         self.calibration: Calibration = load_calibration(self.path, camera)
         self._rgb = _read_image_list(self.path, "rgb.txt")
         self._depth = _read_image_list(self.path, "depth.txt")
