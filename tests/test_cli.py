@@ -90,3 +90,26 @@ def test_default_config_file_matches_the_models():
     assert load_config(DEFAULT_CONFIG) == Config()
     # every setting is listed: regenerate with `python -m fusion.defaults`
     assert DEFAULT_CONFIG.read_text() == default_config_text()
+
+
+def test_ctrl_c_while_the_cli_loads_is_one_line(monkeypatch, capsys) -> None:
+    """The console script imports the CLI (its libraries: a second or so) inside the guard."""
+    import importlib.abc
+    import sys
+
+    import pytest
+
+    from fusion.entry import main
+
+    class Interrupting(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "fusion.cli":
+                raise KeyboardInterrupt
+            return None
+
+    monkeypatch.delitem(sys.modules, "fusion.cli", raising=False)
+    monkeypatch.setattr(sys, "meta_path", [Interrupting(), *sys.meta_path])
+    with pytest.raises(SystemExit) as info:
+        main()
+    assert info.value.code == 130
+    assert capsys.readouterr().err == "error: interrupted\n"

@@ -41,3 +41,26 @@ def test_breaking_early_stops_the_worker():
     time.sleep(0.3)
     assert len(produced) < 20
     assert not any(t.name == "prefetch" and t.is_alive() for t in threading.enumerate())
+
+
+def test_a_second_interrupt_while_stopping_is_not_an_ignored_exception(monkeypatch) -> None:
+    """Ctrl-C twice: the second lands while the generator stops its worker. Closing must end
+    quietly (Python prints "Exception ignored in: <generator ...>" otherwise)."""
+    started = threading.Event()
+
+    def items():
+        for i in range(1000):
+            started.set()
+            yield i
+
+    gen = prefetched(items(), depth=2)
+    assert next(gen) == 0
+    started.wait(5)
+    real_join = threading.Thread.join
+
+    def interrupted_join(self, timeout=None):
+        monkeypatch.setattr(threading.Thread, "join", real_join)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(threading.Thread, "join", interrupted_join)
+    gen.close()  # raised KeyboardInterrupt before

@@ -49,4 +49,7 @@ def prefetched(items: Iterable[T], depth: int = 4) -> Iterator[T]:
             yield item
     finally:
         stop.set()
-        worker.join(timeout=5.0)
+        try:
+            worker.join(timeout=5.0)
+        except KeyboardInterrupt:  # a second Ctrl-C while the first stops it: the worker
+            pass  # is a daemon told to stop; raising here is only "Exception ignored"
