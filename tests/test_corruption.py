@@ -909,3 +909,29 @@ def test_library_warnings_do_not_break_the_one_line(work: Work, monkeypatch) -> 
     shutil.copy(work.map, bad)
     failed = CliRunner().invoke(app, ["info", str(bad)])
     assert failed.exit_code == 1 and failed.stderr == f"error: {bad}: broken\n"
+
+
+def test_a_frame_of_twenty_thousand_boxes_keeps_the_best_and_says_so(work: Work) -> None:
+    """20,000 boxes in one frame (1 MB of detections.txt) took 6 GB in the matcher: the
+    best-scored ``max_detections`` are kept, with one warning naming the file and the setting."""
+    import resource
+
+    path = work.seq / "detections.txt"
+    line, fields = work.line_of("detections.txt", 0)
+    rng = np.random.default_rng(0)
+    rows = []
+    for _ in range(20_000):
+        x, y = rng.uniform(0, 600), rng.uniform(0, 440)
+        rows.append(
+            f"{fields[0]} {fields[1]} {rng.uniform(0.3, 0.9):.3f} {x:.1f} {y:.1f} "
+            f"{x + 30:.1f} {y + 30:.1f}"
+        )
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([*lines[:line], *rows, *lines[line:]]) + "\n")  # after its frame's
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    result = CliRunner().invoke(app, run_args(work))
+    assert result.exit_code == 0, result.output
+    assert "detections.txt: 1 frame(s) hold more than 100 boxes (at most 200" in result.stderr
+    assert "frontend.detector.max_detections" in result.stderr
+    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
+    assert grown_mb < 1000

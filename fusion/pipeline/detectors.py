@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 from semantic.detect import Detector, ReplayDetector, create_detector
 from semantic.errors import ConfigError
 from semantic.frontend.config import DetectorConfig
@@ -16,7 +18,16 @@ def detector_for(sequence: SequenceReader, cfg: DetectorConfig) -> Detector:
             raise ConfigError(
                 "frontend.detector", "source", f"replay needs {sequence.path}/detections.txt"
             )
-        return ReplayDetector(sequence.detections)
+        replay_detector = ReplayDetector(sequence.detections, max_detections=cfg.max_detections)
+        frames, most = replay_detector.capped
+        if frames:
+            warnings.warn(
+                f"{sequence.path}/detections.txt: {frames} frame(s) hold more than "
+                f"{cfg.max_detections} boxes (at most {most}): the {cfg.max_detections} "
+                "best-scored are kept (frontend.detector.max_detections)",
+                stacklevel=2,
+            )
+        return replay_detector
     return create_detector(
         cfg.kind,
         cfg.model_path,

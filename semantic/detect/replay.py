@@ -21,9 +21,23 @@ class ReplayDetector:
         detections: Mapping[float, list[Detection]],
         class_names: list[str] | None = None,
         tolerance: float = TIMESTAMP_TOLERANCE,
+        max_detections: int | None = None,
     ) -> None:
+        """``max_detections``: boxes kept per frame at most, the best-scored, as a model's
+        NMS keeps them (a frame of thousands would cost the matcher gigabytes);
+        :attr:`capped` counts the frames cut and the most boxes one held."""
         self._times = np.array(sorted(detections), dtype=np.float64)
         self._lists = [list(detections[t]) for t in sorted(detections)]
+        self.capped = (0, 0)
+        if max_detections is not None:
+            over = [len(dets) for dets in self._lists if len(dets) > max_detections]
+            self.capped = (len(over), max(over, default=0))
+            self._lists = [
+                sorted(dets, key=lambda d: -d.score)[:max_detections]
+                if len(dets) > max_detections
+                else dets
+                for dets in self._lists
+            ]
         self.tolerance = tolerance
         if class_names is None:
             class_names = sorted({d.class_name for dets in self._lists for d in dets})
