@@ -126,6 +126,11 @@ def _interrupt_exit() -> tuple[str, int]:
     return f" ({signal.Signals(signum).name})", 128 + signum
 
 
+def _one_line_text(text: str) -> str:
+    """The error as one line whatever it quotes (a folder name with a newline in it)."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
+
+
 def _one_line(command: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
     try:
         return command(*args, **kwargs)
@@ -135,13 +140,13 @@ def _one_line(command: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
         if isinstance(exc, Interrupted):
             name, code = _interrupt_exit()
             notes += name
-        typer.echo(f"error: {exc}{notes}", err=True)
+        typer.echo(_one_line_text(f"error: {exc}{notes}"), err=True)
         raise typer.Exit(code) from None
     except OSError as exc:
         from semantic.io.output import os_error_text
 
         where = exc.filename if exc.filename is not None else "-"
-        typer.echo(f"error: {where}: {os_error_text(exc)}", err=True)
+        typer.echo(_one_line_text(f"error: {where}: {os_error_text(exc)}"), err=True)
         raise typer.Exit(1) from None
     except KeyboardInterrupt:
         name, code = _interrupt_exit()
@@ -414,7 +419,12 @@ def eval_command(
         typer.echo(f"warning: {estimate}: {warning}", err=True)
     typer.echo(format_report(result))
     if json_out is not None:
-        json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        from semantic.io.output import os_error_text
+
+        try:
+            json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        except OSError as exc:  # a full disk fails at the write, where no file name is kept
+            raise InputError(json_out, f"cannot be written ({os_error_text(exc)})") from None
 
 
 @app.command("plot")

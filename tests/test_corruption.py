@@ -561,6 +561,29 @@ CASES: dict[str, Case] = {
         lambda w: eval_args(w, "--delta", "nan"),
         ("groundtruth.txt", "delta"),
     ),
+    "map --poses of a sliver of the run": Case(
+        lambda w: [
+            (w.root / "short.txt").write_text(
+                "\n".join((w.seq / "groundtruth.txt").read_text().splitlines()[:4]) + "\n"
+            ),
+            "seq",
+        ][1:],
+        lambda w: [
+            "map",
+            str(w.seq),
+            "-o",
+            str(w.out / "m.npz"),
+            "--poses",
+            str(w.root / "short.txt"),
+        ],
+        ("poses cover", "% of the frames"),
+    ),
+    "eval json onto a full disk": Case(
+        nothing, lambda w: eval_args(w, "--json", "/dev/full", "--force"), ("/dev/full", "space")
+    ),
+    "a newline in a folder name": Case(
+        nothing, lambda w: ["info", str(w.root / "two\nlines")], ("two\\nlines", "not found")
+    ),
     # outputs that exist: refused without --force, never replaced in silence
     "eval json onto its own input": Case(
         nothing,
@@ -678,6 +701,13 @@ def test_a_map_without_npz_suffix_is_still_a_map(work: Work) -> None:
     work.map.rename(plain)
     result = CliRunner().invoke(app, ["info", str(plain)])
     assert result.exit_code == 0 and "landmarks   3" in result.output
+
+
+def test_a_long_sequence_name_still_makes_a_result_folder(tmp_path: Path) -> None:
+    from fusion.pipeline.results import make_result_folder
+
+    folder = make_result_folder(tmp_path, "s" * 245)
+    assert folder.is_dir() and folder.name.startswith("s" * 200) and len(folder.name) <= 255
 
 
 def test_result_folders_made_at_once_never_collide(tmp_path: Path) -> None:

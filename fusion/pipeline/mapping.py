@@ -313,7 +313,9 @@ def map_sequence(
         poses = read_tum_trajectory(Path(poses_path))
     built = build_map(sequence, cfg, poses, progress, estimate)
     if len(built.map) == 0:
-        raise InputError(sequence_path, "no landmark was observed often enough to map")
+        covered = len(built.trajectory.t) / max(len(sequence), 1)
+        why = f" (the poses cover {100 * covered:.0f} % of the frames)" if covered < 0.5 else ""
+        raise InputError(sequence_path, f"no landmark was observed often enough to map{why}")
     built.map.save(output)
     if built.graph is not None:
         write_tum_trajectory(

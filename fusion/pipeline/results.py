@@ -26,6 +26,7 @@ from semantic.geometry import poses_from_tum, poses_to_tum
 from semantic.io.textfile import read_table, timestamps, write_text_atomic
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
 
+_NAME_BYTES = 200  # of a result folder's name taken from the sequence's (255 at most in all)
 COMPLETE = "complete"
 INTERRUPTED = "interrupted"
 
@@ -35,7 +36,9 @@ def make_result_folder(root: Path, sequence_name: str) -> Path:
     when another run took the name first); ``latest`` moves only when the run completes."""
     root.mkdir(parents=True, exist_ok=True)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    name = f"{sequence_name}_{stamp}"
+    # a file name holds 255 bytes: a long sequence name is cut (its start says which it is)
+    base = sequence_name.encode()[:_NAME_BYTES].decode(errors="ignore")
+    name = f"{base}_{stamp}"
     n = 1
     while True:
         folder = root / (name if n == 1 else f"{name}-{n}")
