@@ -98,6 +98,9 @@ def write_result_bag(
     return write_pose_bag(out, result.trajectory, topics, storage, frames, odometry)
 
 
+_RESULT_FILES = ("trajectory.txt", "estimates.txt", "measurements.txt")  # what `run` writes
+
+
 def export_folder(
     folder: Path,
     out: Path,
@@ -114,5 +117,7 @@ def export_folder(
     if (Path(folder) / "metrics.json").is_file():
         mount = None if sequence is None else reader.open(sequence).calibration.T_body_camera
         return write_result_bag(folder, out, storage, frames, mount)
+    if any((Path(folder) / name).is_file() for name in _RESULT_FILES):
+        raise InputError(folder, "a result folder without its metrics.json: not exported")
     sequence = reader.open(folder)
     return write_sequence_bag(sequence, out, storage, image_encoding, depth_encoding)

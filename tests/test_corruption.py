@@ -512,6 +512,15 @@ CASES: dict[str, Case] = {
     "simulate -o file": Case(
         out_is_file, lambda w: ["simulate", "office", "-o", str(w.out), "--duration", "1"]
     ),
+    "export of a result folder without metrics.json": Case(
+        lambda w: [
+            (w.root / "res").mkdir(),
+            (w.root / "res" / "trajectory.txt").write_text(""),
+            "res",
+        ][2:],
+        lambda w: ["export", str(w.root / "res"), "-o", str(w.out / "bag")],
+        ("result folder without its metrics.json",),
+    ),
     "export -o under file": Case(
         out_is_file, lambda w: ["export", str(w.seq), "-o", str(w.out / "bag")]
     ),

@@ -278,3 +278,14 @@ def test_ray_runs_one_trial_per_task(passes):
     # the same replay in a worker process as here
     assert result.trials[0].objective == pytest.approx(baseline.running_means[-1], rel=1e-9)
     assert result.best is not None and result.best_config is not None
+
+
+def test_sequence_arguments_split_at_the_last_colon_unless_they_are_a_folder(tmp_path: Path):
+    from fusion.tune.sequences import sequence_pairs
+
+    odd = tmp_path / "se:q"
+    odd.mkdir()
+    m = tmp_path / "m.npz"
+    assert sequence_pairs([str(odd)], m) == [(odd, m)]
+    assert sequence_pairs([f"{odd}:{m}"], None) == [(odd, m)]
+    assert sequence_pairs(["a:b.npz"], m) == [(Path("a"), Path("b.npz"))]

@@ -10,11 +10,12 @@ from semantic.errors import InputError, SemfuseError
 
 
 def sequence_pairs(items: list[str], default_map: Path | None) -> list[tuple[Path, Path]]:
-    """``SEQ:MAP`` arguments, or ``SEQ`` with ``default_map``, as (sequence, map) paths."""
+    """``SEQ:MAP`` arguments, or ``SEQ`` with ``default_map``, as (sequence, map) paths. An
+    argument that is a folder is a sequence, whatever colons its name holds."""
     pairs = []
     for item in items:
         sequence, sep, map_path = item.rpartition(":")
-        if sep:
+        if sep and not Path(item).is_dir():
             pairs.append((Path(sequence), Path(map_path)))
         elif default_map is not None:
             pairs.append((Path(item), default_map))
