@@ -27,7 +27,7 @@ from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.pipeline.results import make_result_folder
-from semantic.errors import ConfigError
+from semantic.errors import ConfigError, InputError
 from semantic.mapping.semantic_map import SemanticMap
 
 RUN = ["--mode", "semantic", "--set", "output.record=false"]
@@ -858,7 +858,7 @@ def test_two_simulations_into_one_folder_at_once_do_not_mix(tmp_path: Path) -> N
     def one() -> None:
         try:
             outcomes.append(simulate("office", out, "flight", 0.5, progress=False))
-        except ConfigError as exc:
+        except (ConfigError, InputError) as exc:
             outcomes.append(exc)
 
     threads = [threading.Thread(target=one) for _ in range(2)]
@@ -866,9 +866,9 @@ def test_two_simulations_into_one_folder_at_once_do_not_mix(tmp_path: Path) -> N
         t.start()
     for t in threads:
         t.join(timeout=300)
-    errors = [o for o in outcomes if isinstance(o, ConfigError)]
+    errors = [o for o in outcomes if isinstance(o, ConfigError | InputError)]
     assert len(outcomes) == 2 and len(errors) == 1
-    assert "another simulate" in str(errors[0]) or "not empty" in str(errors[0])
+    assert "another writer" in str(errors[0]) or "not empty" in str(errors[0])
     assert not (out / ".incomplete").exists()
     rows = [ln for ln in (out / "rgb.txt").read_text().splitlines() if not ln.startswith("#")]
     assert len(rows) == 16  # 0.5 s at 30 Hz, once

@@ -327,6 +327,24 @@ def test_jpeg_colour_round_trip(tmp_path: Path) -> None:
     np.testing.assert_array_equal(f.depth, np.float32(1.5))
 
 
+def test_a_writer_that_does_not_finish_leaves_a_partial_sequence(tmp_path: Path) -> None:
+    """An interrupt mid-write: the frames written read back, with a warning that the folder
+    is partial; a writer that finishes leaves no marker; two writers cannot share a folder."""
+    calib = synthetic_calibration()
+    color, depth = np.zeros((H, W, 3), np.uint8), np.ones((H, W))
+    with pytest.raises(KeyboardInterrupt), SequenceWriter(tmp_path / "cut", calib) as writer:
+        writer.add_frame(1.0, color, depth)
+        writer.add_frame(2.0, color, depth)
+        raise KeyboardInterrupt
+    with pytest.warns(UserWarning, match="partial sequence"):
+        assert len(open_sequence(tmp_path / "cut")) == 2
+    with SequenceWriter(tmp_path / "whole", calib) as writer:
+        writer.add_frame(1.0, color, depth)
+        with pytest.raises(InputError, match="another writer"):
+            SequenceWriter(tmp_path / "whole", calib)
+    assert [p.name for p in (tmp_path / "whole").iterdir() if p.name.startswith(".")] == []
+
+
 def test_writer_refuses_what_it_could_not_read_back(tmp_path: Path) -> None:
     calib = synthetic_calibration()
     color, depth = np.zeros((H, W, 3), np.uint8), np.ones((H, W))

@@ -5,6 +5,7 @@ A run that dies late leaves a valid, shorter sequence (lists only name images al
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -16,6 +17,7 @@ import numpy as np
 from semantic.errors import InputError
 from semantic.geometry import poses_to_tum
 from semantic.io.calibration import save_calibration
+from semantic.io.sequence import INCOMPLETE
 from semantic.types import Calibration, Detection
 
 _HEADERS = {
@@ -80,7 +82,10 @@ class FrameEncoder:
 
 
 class SequenceWriter:
-    """Writes one sequence folder; use as a context manager."""
+    """Writes one sequence folder; use as a context manager. The folder is claimed by an
+    ``.incomplete`` marker (:data:`~semantic.io.sequence.INCOMPLETE`) until the context ends
+    without an error: a second writer into it is refused, and a folder left by an interrupted
+    or failed one says it is partial when read."""
 
     def __init__(
         self, folder: Path, calibration: Calibration, encoder: FrameEncoder | None = None
@@ -90,7 +95,13 @@ class SequenceWriter:
         self.encoder = encoder or FrameEncoder(calibration.camera.depth_scale)
         if self.encoder.depth_scale != calibration.camera.depth_scale:
             raise ValueError("encoder and calibration disagree on depth_scale")
-        (self.folder / "rgb").mkdir(parents=True, exist_ok=True)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        try:
+            with (self.folder / INCOMPLETE).open("x", encoding="utf-8") as marker:
+                marker.write(f"pid {os.getpid()} has not finished writing this sequence\n")
+        except FileExistsError:
+            raise InputError(self.folder, "another writer is writing this sequence") from None
+        (self.folder / "rgb").mkdir(exist_ok=True)
         (self.folder / "depth").mkdir(exist_ok=True)
         save_calibration(self.folder / "calibration.yaml", calibration)
         self._files: dict[str, TextIO] = {}
@@ -207,3 +218,5 @@ class SequenceWriter:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+        if exc_type is None:  # whole: only an interrupted or failed writer leaves the marker
+            (self.folder / INCOMPLETE).unlink()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -16,7 +15,6 @@ from tqdm import tqdm
 from semantic.config import dump_yaml
 from semantic.errors import ConfigError
 from semantic.geometry import make_pose
-from semantic.io.sequence import INCOMPLETE
 from semantic.io.writer import EncodedFrame, FrameEncoder, SequenceWriter
 from semantic.progress import bar_disabled
 from semantic.sim.config import SimulationConfig
@@ -210,16 +208,10 @@ def simulate(
     def stamp(t: np.ndarray) -> np.ndarray:  # whole microseconds, as written
         return np.round(cfg.start_time + t, 6)
 
-    folder.mkdir(parents=True, exist_ok=True)
-    try:  # the folder's claim: a second simulate into it at once fails here, not mixes in
-        with (folder / INCOMPLETE).open("x", encoding="utf-8") as marker:
-            marker.write(f"simulate (pid {os.getpid()}) has not finished writing this folder\n")
-    except FileExistsError:
-        raise ConfigError("-o", str(folder), "another simulate is writing it") from None
-    _write_metadata(folder, world_source, kind, duration, seed, cfg)
     jobs = list(enumerate(T_world_camera))
     encoder = FrameEncoder(cfg.depth.depth_scale, cfg.camera.color_format, cfg.camera.jpeg_quality)
-    with SequenceWriter(folder, calib, encoder) as writer:
+    with SequenceWriter(folder, calib, encoder) as writer:  # claims the folder first
+        _write_metadata(folder, world_source, kind, duration, seed, cfg)
         writer.ensure_lists(("rgb.txt", "depth.txt", "detections.txt", "groundtruth.txt"))
         i_imu = i_range = 0
         # Two frames in flight: ray casting, numpy and image encoding release the GIL, so one
@@ -247,7 +239,6 @@ def simulate(
                 # the ones behind it (on a loaded machine Ctrl-C took over a minute).
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
-    (folder / INCOMPLETE).unlink()  # whole: only an interrupted or failed one keeps it
     return SimulationSummary(
         folder, n_frames, duration, time.perf_counter() - started, len(t_imu), len(t_range)
     )
