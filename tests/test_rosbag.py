@@ -523,3 +523,29 @@ def test_bad_bag_is_one_line_on_the_command_line(plain_bag: Path, tmp_path: Path
     assert result.exit_code == 1
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "reader.bag.color" in lines[0]
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "ros1"])
+def test_an_export_cut_short_leaves_no_bag(
+    source: TumSequence, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, storage: str
+):
+    """Ctrl-C mid-export: no bag at the output, nothing hidden left beside it; the same
+    export then writes it whole."""
+    import semantic.io.rosbag_writer as writer_module
+
+    real_write = writer_module._BagOut.write
+
+    def interrupted(self, items):
+        for n, item in enumerate(items):
+            if n == 20:
+                raise KeyboardInterrupt
+            real_write(self, [item])
+
+    monkeypatch.setattr(writer_module._BagOut, "write", interrupted)
+    out = tmp_path / "flight"
+    with pytest.raises(KeyboardInterrupt):
+        write_sequence_bag(source, out, storage)  # type: ignore[arg-type]
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(writer_module._BagOut, "write", real_write)
+    assert write_sequence_bag(source, out, storage) == out  # type: ignore[arg-type]
+    assert (out / "calibration.yaml").is_file() and list(tmp_path.iterdir()) == [out]

@@ -10,7 +10,10 @@ Messages are written in time order, images one frame at a time.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
+import os
+import shutil
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
@@ -261,23 +264,29 @@ def _stream(stream: int, items: Iterable[tuple[float, str, Any]]) -> Iterator[_I
 class _BagOut:
     """A rosbags Writer with connections by key; errors name the bag. A ROS 2 bag is the
     folder ``out``; a ROS 1 bag the file ``out/<name>.bag``, so that both keep their
-    calibration.yaml in a folder of their own."""
+    calibration.yaml in a folder of their own. The bag is written under a hidden folder
+    beside ``out`` and moved to ``out`` by :meth:`commit`: a bag cut short (an interrupt, a
+    full disk) is removed, never left to read as whole."""
 
     def __init__(self, out: Path, storage: str) -> None:
         if storage not in _STORAGES:
             raise ValueError(f"storage must be one of {', '.join(_STORAGES)}, got {storage!r}")
         self.out = Path(out)
         self.m = _Messages(ros1=storage == "ros1")
-        if self.m.ros1 and self.out.exists():  # as rosbags' ROS 2 writer refuses one
+        if self.out.exists():  # as rosbags' ROS 2 writer refuses one
             raise InputError(self.out, "cannot write the bag (the folder exists)")
+        self._staging = self.out.parent / f".{self.out.name}.part-{os.getpid()}"
+        self.folder = self._staging / self.out.name  # where it is written, named as it ends
         try:
+            self._staging.mkdir(parents=True)
             if self.m.ros1:
-                self.out.mkdir(parents=True)
-                self.writer: Writer | Ros1Writer = Ros1Writer(self.out / f"{self.out.name}.bag")
+                self.folder.mkdir()
+                self.writer: Writer | Ros1Writer = Ros1Writer(self.folder / f"{self.out.name}.bag")
             else:
-                self.writer = Writer(self.out, version=9, storage_plugin=_STORAGES[storage])
+                self.writer = Writer(self.folder, version=9, storage_plugin=_STORAGES[storage])
             self.writer.open()
-        except (WriterError, Ros1WriterError) as exc:
+        except (WriterError, Ros1WriterError, OSError) as exc:
+            self.discard()
             raise InputError(self.out, f"cannot write the bag ({one_line(exc)})") from None
         self.connections: dict[str, Any] = {}
 
@@ -291,8 +300,22 @@ class _BagOut:
 
     def close(self) -> None:
         self.writer.close()
-        for mcap in self.out.glob("*.mcap"):
+        for mcap in self.folder.glob("*.mcap"):
             stamp_chunk_crcs(mcap)
+
+    def close_quietly(self) -> None:
+        """Close after a failure: the bag is discarded, its own close errors say nothing."""
+        with contextlib.suppress(Exception):
+            self.writer.close()
+
+    def commit(self) -> Path:
+        """The closed bag moved to ``out`` (one rename); returns ``out``."""
+        self.folder.rename(self.out)
+        self._staging.rmdir()
+        return self.out
+
+    def discard(self) -> None:
+        shutil.rmtree(self._staging, ignore_errors=True)
 
 
 def write_sequence_bag(
@@ -325,16 +348,19 @@ def write_sequence_bag(
             *_sensor_messages(bag, sequence),
         ]
         bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
-    finally:
         bag.close()
+    except BaseException:
+        bag.close_quietly()
+        bag.discard()
+        raise
     cal = sequence.calibration
     # 16-bit depth is in millimetres whatever the source's PNG units were
     depth_scale = cal.camera.depth_scale if depth_encoding == "32FC1" else DEPTH_MM
     save_calibration(
-        bag.out / "calibration.yaml",
+        bag.folder / "calibration.yaml",
         replace(cal, camera=replace(cal.camera, depth_scale=depth_scale)),
     )
-    return bag.out
+    return bag.commit()
 
 
 def _camera_messages(
@@ -512,9 +538,12 @@ def write_pose_bag(
         if odometry is not None and len(odometry.track):
             sources.extend(_odometry_items(bag, odometry, frames))
         bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
-    finally:
         bag.close()
-    return bag.out
+    except BaseException:
+        bag.close_quietly()
+        bag.discard()
+        raise
+    return bag.commit()
 
 
 def _pose_items(
