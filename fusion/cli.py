@@ -8,6 +8,9 @@ import os
 # contention on a small CPU, which made matching 10-50x slower in bursts. Set before numpy
 # loads it; a user's own setting wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# rerun's native writer logs its own failures (a full disk) to stderr, beside the one line
+# the recorder's check gives for them. Set before rerun loads; a user's own setting wins.
+os.environ.setdefault("RUST_LOG", "off")
 
 import contextlib  # noqa: E402
 import functools  # noqa: E402

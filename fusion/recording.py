@@ -74,7 +74,9 @@ BLUEPRINT_METRICS = ("position_error_m", "inliers", "update_ms", "innovation")
 # A live viewer that takes longer than this to accept a connection (when the run starts) or
 # the data (when it closes) is not there: the run goes on, or ends, with its file alone.
 LIVE_TIMEOUT_S = 3.0
-FILE_TIMEOUT_S = 300.0  # a file that takes longer to flush is not being written (a full disk)
+# A file that grows by nothing for this long while data waits for it is not being written (a
+# full disk, a quota: rerun's file writer stops at its first failed write and says nothing).
+FILE_STALL_S = 2.0
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default viewer address
 # Rows are batched into a chunk per entity at each flush: to a file, seldom (large chunks, so
 # the file needs no `rerun rrd optimize`); to a live viewer, often enough to follow the run.
@@ -260,20 +262,38 @@ class RunRecorder:
         self._closed = True
         # Bounded: rerun waits for ever on a viewer that went away (the file sink has its
         # data either way: each sink takes every chunk).
-        timeout = LIVE_TIMEOUT_S if self._live is not None else FILE_TIMEOUT_S
-        try:
-            self._stream.flush(timeout_sec=timeout)
-        except RuntimeError as exc:
-            if self._live is None:
-                where = self.path or "the recording"
-                raise InputError(where, f"could not be written ({exc})") from None
-            warnings.warn(
-                f"the rerun viewer at {self._live} did not take the recording "
-                f"({' '.join(str(exc).split())}); {self.path or 'the stream'} has it all",
-                stacklevel=2,
-            )
+        if self._live is not None:
+            try:
+                self._stream.flush(timeout_sec=LIVE_TIMEOUT_S)
+            except RuntimeError as exc:
+                warnings.warn(
+                    f"the rerun viewer at {self._live} did not take the recording "
+                    f"({' '.join(str(exc).split())}); {self.path or 'the stream'} has it all",
+                    stacklevel=2,
+                )
+        elif self.path is not None:
+            self._flush_file(self.path)
         if self.path is not None:
             self._stream.disconnect()
+
+    def _flush_file(self, path: Path) -> None:
+        """Flush to the file for as long as it keeps growing (a large recording on a slow disk
+        takes what it takes); one that stops growing with data still waiting has failed."""
+        written = -1
+        while True:
+            try:
+                self._stream.flush(timeout_sec=FILE_STALL_S)
+                return
+            except RuntimeError:
+                size = path.stat().st_size if path.exists() else 0
+                if size == written:
+                    _abandon(self._stream)
+                    raise InputError(
+                        path,
+                        f"could not be written: it stopped growing at {size} bytes with data "
+                        f"still to write (is the disk full?)",
+                    ) from None
+                written = size
 
     # --- static content -------------------------------------------------------------------
 
@@ -626,6 +646,25 @@ class RunRecorder:
                 static=True,
             )
         return [self._class_ids[n] for n in names]
+
+
+class _AbandonedStream(rr.RecordingStream):
+    """A stream whose file writer died: dropping it flushes into that writer, for ever."""
+
+    def __del__(self) -> None:
+        pass
+
+
+_abandoned: list[rr.RecordingStream] = []  # kept, so that nothing drops them before the exit
+
+
+def _abandon(stream: rr.RecordingStream) -> None:
+    """Leave a stream with a dead sink alone: every way of letting go of it (disconnect, new
+    sinks, garbage collection, rerun's exit hook) waits on the dead writer and keeps the
+    process from ending."""
+    stream.__class__ = _AbandonedStream
+    _abandoned.append(stream)
+    rr.unregister_shutdown()
 
 
 def _live_viewer(viewer: Viewer, stream: rr.RecordingStream) -> str | None:

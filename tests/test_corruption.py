@@ -847,6 +847,38 @@ def test_a_stop_signal_is_one_line_in_a_real_process(
     assert info.exit_code == 0 and f"{out}: partial sequence" in info.stderr
 
 
+def test_a_recording_onto_a_full_disk_fails_the_run_in_one_line_and_ends(work: Work) -> None:
+    """A file-size limit stands in for a full disk (writes past it fail, as with no space):
+    the text outputs fit, run.rrd does not. Rerun's writer stops at its first failed write
+    and says nothing: the run must not wait for it for ever (nor at exit), must say so in one
+    line naming the file, and must not call itself complete."""
+    import resource
+    import time
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    cli = [sys.executable, "-m", "fusion.cli", *run_args(work)[:-2]]  # recording on
+    started = time.monotonic()
+    proc = subprocess.run(
+        [*cli, "--set", "output.image_every=1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=small_files,
+    )
+    assert time.monotonic() - started < 90
+    assert proc.returncode == 1
+    (folder,) = work.out.iterdir()
+    assert error_lines(proc.stderr) == [
+        f"error: {folder / 'run.rrd'}: could not be written: it stopped growing at 200000 "
+        f"bytes with data still to write (is the disk full?); the 6 frames before are in "
+        f"{folder} (status: failed)"
+    ]
+    status = json.loads((folder / "metrics.json").read_text())["status"]
+    assert status.startswith("failed: ") and "run.rrd: could not be written" in status
+
+
 def test_two_simulations_into_one_folder_at_once_do_not_mix(tmp_path: Path) -> None:
     """Both start on the empty folder: one writes it whole, the other is refused."""
     from semantic.sim.simulate import simulate

@@ -110,6 +110,7 @@ def run_sequence(
                 disable=bar_disabled(progress),
             ):
                 steps.append(step)
+            recording.close()  # inside: a recording that cannot be written fails the run
         except BaseException as exc:
             status = failure_status(exc)
             if isinstance(exc, KeyboardInterrupt):
