@@ -113,3 +113,24 @@ def test_ctrl_c_while_the_cli_loads_is_one_line(monkeypatch, capsys) -> None:
         main()
     assert info.value.code == 130
     assert capsys.readouterr().err == "error: interrupted\n"
+
+
+def test_ctrl_c_after_the_command_finished_is_one_line() -> None:
+    """An interrupt while the interpreter shuts down (here from an exit hook, as a user's
+    Ctrl-C just after "wrote ..."): one line saying the command had finished, status 130."""
+    import subprocess
+    import sys
+
+    script = (
+        "import atexit, os, signal, sys, time\n"
+        "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), time.sleep(5)))\n"
+        "sys.argv = ['semfuse', '--help']\n"
+        "from fusion.entry import main\n"
+        "main()\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 130
+    assert "Usage" in proc.stdout  # the command's own output is all there
+    assert proc.stderr == "error: interrupted while exiting; the command had finished\n"
