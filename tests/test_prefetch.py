@@ -27,6 +27,24 @@ def test_an_error_arrives_at_its_item():
     assert got == [1, 2]
 
 
+def test_the_error_keeps_its_traceback_from_the_worker():
+    """Raised where the frames are read, with the worker's frames first: a bug in a reader
+    shows where it happened, not only where the item was awaited."""
+    import traceback
+
+    def decode_frame():
+        raise ZeroDivisionError("in the decoder")
+
+    def items():
+        yield 1
+        decode_frame()
+
+    with pytest.raises(ZeroDivisionError) as info:
+        list(prefetched(items()))
+    names = [frame.name for frame in traceback.extract_tb(info.value.__traceback__)]
+    assert names[-2:] == ["items", "decode_frame"]
+
+
 def test_breaking_early_stops_the_worker():
     produced = []
 
