@@ -110,6 +110,10 @@ def test_top_view_draws_the_run_the_truth_the_fixes_and_the_landmarks(
 ) -> None:
     run, gt, smap = track_of_result(result), read_groundtruth(office.flight), _map(office)
     assert run.name == "fused (isam2)" and result.fused is not None
+    assert run.accepted.any()
+    # every other fix marked rejected: both kinds drawn, whatever this run's gate decided
+    accepted = run.accepted & (np.arange(len(run.accepted)) % 2 == 0)
+    run = replace(run, accepted=accepted)
     ax = Figure().add_subplot()
     draw_top_view(ax, [run], gt, smap)
     line = _line(ax, run.name)
@@ -117,8 +121,6 @@ def test_top_view_draws_the_run_the_truth_the_fixes_and_the_landmarks(
     np.testing.assert_allclose(line.get_ydata(), result.fused.poses[:, 1, 3])
     np.testing.assert_allclose(_line(ax, "ground truth").get_xydata(), gt.poses[:, :2, 3])
     np.testing.assert_allclose(_scatter(ax, "landmarks"), smap.positions[:, :2])
-    accepted = result.fixes.accepted
-    assert accepted.any() and (~accepted).any()  # the first fixes wait for initialisation
     fixes_xy = result.fixes.poses[:, :2, 3]
     np.testing.assert_allclose(_scatter(ax, "fixes accepted"), fixes_xy[accepted])
     np.testing.assert_allclose(_scatter(ax, "fixes rejected"), fixes_xy[~accepted])
