@@ -879,6 +879,29 @@ def test_a_recording_onto_a_full_disk_fails_the_run_in_one_line_and_ends(work: W
     assert status.startswith("failed: ") and "run.rrd: could not be written" in status
 
 
+def test_a_result_file_onto_a_full_disk_is_named(work: Work) -> None:
+    """A full disk fails at a write, whose error keeps no file name ("-: File too large"
+    before): the line names the file."""
+    import resource
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4000, 4000))  # config.yaml is larger
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "fusion.cli", *run_args(work)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=small_files,
+    )
+    assert proc.returncode == 1
+    (folder,) = work.out.iterdir()
+    assert error_lines(proc.stderr) == [
+        f"error: {folder / 'config.yaml'}: could not be written (File too large)"
+    ]
+    assert not (work.out / "latest").exists()
+
+
 def test_two_simulations_into_one_folder_at_once_do_not_mix(tmp_path: Path) -> None:
     """Both start on the empty folder: one writes it whole, the other is refused."""
     from semantic.sim.simulate import simulate

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from types import TracebackType
-from typing import TextIO
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
@@ -23,7 +22,7 @@ from semantic.config import dump_yaml, read_yaml
 from semantic.errors import InputError
 from semantic.frontend.measurement import FrameResult
 from semantic.geometry import poses_from_tum, poses_to_tum
-from semantic.io.textfile import read_table, timestamps, write_text_atomic
+from semantic.io.textfile import LineFile, read_table, timestamps, write_text_atomic
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
 
 _NAME_BYTES = 200  # of a result folder's name taken from the sequence's (255 at most in all)
@@ -103,23 +102,16 @@ class ResultWriter:
 
     def __init__(self, folder: Path, config: BaseModel) -> None:
         self.folder = folder
-        (folder / "config.yaml").write_text(dump_yaml(config), encoding="utf-8")
-        self._trajectory = self._open(
-            "trajectory.txt", "camera poses (TUM)\ntimestamp tx ty tz qx qy qz qw"
+        write_text_atomic(folder / "config.yaml", dump_yaml(config))
+        self._trajectory = LineFile(
+            folder / "trajectory.txt", "camera poses (TUM)\ntimestamp tx ty tz qx qy qz qw"
         )
-        self._measurements = self._open("measurements.txt", MEASUREMENT_HEADER)
-        self._estimates: TextIO | None = None
-
-    def _open(self, name: str, header: str) -> TextIO:
-        f = open(self.folder / name, "w", encoding="utf-8")  # noqa: SIM115 (kept open)
-        f.write("".join(f"# {h}\n" for h in header.splitlines()))
-        f.flush()
-        return f
+        self._measurements = LineFile(folder / "measurements.txt", MEASUREMENT_HEADER)
+        self._estimates: LineFile | None = None
 
     def pose(self, t: float, T_world_camera: np.ndarray) -> None:
         row = " ".join(f"{v:.9f}" for v in poses_to_tum(T_world_camera)[0])
         self._trajectory.write(f"{t:.9f} {row}\n")
-        self._trajectory.flush()
 
     def measurement(self, result: FrameResult, accepted: bool) -> None:
         if result.localized:
@@ -141,21 +133,19 @@ class ResultWriter:
                 f"{reason}"
             )
         self._measurements.write(line + "\n")
-        self._measurements.flush()
 
     def estimate(self, estimate: Estimate) -> None:
         """A fused estimate with its status and covariance (skipped while not initialised)."""
         if estimate.T_world_camera is None:
             return
         if self._estimates is None:
-            self._estimates = self._open("estimates.txt", ESTIMATE_HEADER)
+            self._estimates = LineFile(self.folder / "estimates.txt", ESTIMATE_HEADER)
         pose = " ".join(f"{v:.9f}" for v in poses_to_tum(estimate.T_world_camera)[0])
         cov = estimate.covariance if estimate.covariance is not None else np.full((6, 6), np.nan)
         cov_text = " ".join(f"{v:.6e}" for v in np.asarray(cov).ravel())
         self._estimates.write(
             f"{estimate.timestamp:.9f} {estimate.status.value} {pose} {cov_text}\n"
         )
-        self._estimates.flush()
 
     def on_step(self, step: FrameStep) -> None:
         """A step as observer: its estimate, its fix (as the estimator judged it: an injected

@@ -174,6 +174,32 @@ def write_text_atomic(path: Path, text: str) -> None:
     try:
         tmp.write_text(text, encoding="utf-8")
         tmp.replace(path)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename is None:  # a full disk: write keeps no name
+            raise InputError(path, f"could not be written ({exc.strerror or exc})") from None
         raise
+
+
+class LineFile:
+    """A text file written a line at a time, each flushed at once (what a run did is there if
+    it fails later); a failed write names the file (a full disk's error keeps no name)."""
+
+    def __init__(self, path: Path, header: str = "") -> None:
+        self.path = path
+        self._file = open(path, "w", encoding="utf-8")  # noqa: SIM115 (kept open)
+        if header:
+            self.write("".join(f"# {h}\n" for h in header.splitlines()))
+
+    def write(self, text: str) -> None:
+        try:
+            self._file.write(text)
+            self._file.flush()
+        except OSError as exc:
+            raise InputError(self.path, f"could not be written ({exc.strerror or exc})") from None
+
+    def close(self) -> None:
+        try:
+            self._file.close()
+        except OSError:  # only after a failed write, which was raised: the rest cannot follow
+            pass
