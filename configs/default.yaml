@@ -262,6 +262,8 @@ fusion:
   init:
     fixes: 1  # mutually consistent fixes needed to initialise: one precise fix starts, IMU, rangefinder and odometry carry it, and a start the later fixes contradict is re-localized like a kidnap (-)
     lost_fixes: 3  # mutually consistent fixes that restart the EKF when every fix has been rejected for gate.relocalize_window (-)
+    confirm_wait: 0.3  # a precise fix waits this long for a second that agrees with it, and starts alone (the frames since caught up) when none does: where fixes come every frame a false one no longer starts the estimate, where they are sparse the start comes this much later (0: start from the first precise fix at once) (s)
+    unconfirmed_window: 0.3  # a start that no later fix has confirmed (one fix, a re-localization) gives way to lost_fixes consistent fixes once every fix has been rejected for this long, instead of gate.relocalize_window: from a false first fix the IMU carries the estimate metres away in the 2 s that window takes (office, 10 % false fixes, one of three flights: ATE 62 cm, 4.5 m off) (s)
     window: 1.5  # they must fall within (s)
     max_speed: 3.0  # motion allowed between them (m/s)
     max_rate_deg: 500.0  # rotation allowed between them (deg/s)

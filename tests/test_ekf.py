@@ -174,8 +174,8 @@ def test_initialises_from_the_first_precise_fix_then_tracks_within_3cm(office):
     run = sensor_run(flight(office, 20.0), 20.0, seed=1)
     est = run_ekf(run)
     init = next(i for i, e in enumerate(est) if e.event == "initialised")
-    assert init == 0  # the first fix, precise: no wait for others to agree
-    assert est[0].fix_accepted is True and est[1].fix_accepted is None
+    assert init == FIX_EVERY  # the second fix, precise, agrees with the first: no more waited for
+    assert est[init].fix_accepted is True and est[init + 1].fix_accepted is None
     # Camera -> body -> error state and back: the first covariance is the fix's.
     np.testing.assert_allclose(est[init].covariance, FIX_COV, rtol=1e-9, atol=1e-15)
     after = est[init:]
@@ -241,7 +241,7 @@ def test_kidnap_is_relocalized_within_2s(office):
 
 def test_a_wrong_start_is_recovered(office):
     """The first three fixes agree with each other but are 30 deg off, and the filter starts
-    from the first: the IMU drives the state away from every later fix too fast for the
+    from them: the IMU drives the state away from every later fix too fast for the
     gate's agreement test, so the lost filter re-initialises from later consistent fixes."""
     run = sensor_run(flight(office, 10.0), 10.0, seed=9)
     wrong = make_pose(so3_exp(np.deg2rad([20.0, 20.0, 10.0])), np.zeros(3))
@@ -250,7 +250,7 @@ def test_a_wrong_start_is_recovered(office):
         bad = replace(fix, T_world_camera=fix.T_world_camera @ wrong)
         run.frames[i] = replace(run.frames[i], fix=bad)
     est = run_ekf(run)
-    assert est[0].event == "initialised"
+    assert est[FIX_EVERY].event == "initialised"  # from the second, which agrees with the first
     recovered = [i for i, e in enumerate(est) if e.event in ("re-localized", "re-initialised")]
     assert recovered and run.t[recovered[0]] - T0 < 3.0
     err = position_errors(run, est)

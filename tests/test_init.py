@@ -26,11 +26,40 @@ def _frame(t: float, sigma: float | None) -> FrameInput:
     return FrameInput(t, None, None, None, fix)
 
 
-def test_a_precise_fix_starts_at_once():
+def _moved(frame: FrameInput, metres: float) -> FrameInput:
+    T = np.eye(4)
+    T[0, 3] = metres
+    return replace(frame, fix=replace(frame.fix, T_world_camera=T))
+
+
+def test_a_precise_fix_starts_once_a_second_agrees():
     init = FixInitializer(InitConfig())
     assert init.offer(_frame(0.0, None)) is None
+    assert init.offer(_frame(0.1, 0.02)) is None  # a second opinion is waited for
+    started = init.offer(_frame(0.133, 0.02))
+    assert started is not None and started[0].timestamp == 0.133
+
+
+def test_a_precise_fix_alone_starts_after_the_wait_with_the_frames_since():
+    init = FixInitializer(InitConfig(confirm_wait=0.3))
+    assert init.offer(_frame(0.1, 0.02)) is None
+    assert all(init.offer(_frame(0.1 + 0.05 * k, None)) is None for k in range(1, 6))
+    started = init.offer(_frame(0.4, None))
+    assert started is not None and started[0].timestamp == 0.1 and started[0].fix is not None
+    assert started[-1].timestamp == 0.4  # caught up to now
+    # without the wait, at once
+    init = FixInitializer(InitConfig(confirm_wait=0.0))
     started = init.offer(_frame(0.1, 0.02))
     assert started is not None and started[0].timestamp == 0.1
+
+
+def test_a_false_first_fix_that_the_next_contradict_does_not_start():
+    init = FixInitializer(InitConfig())
+    assert init.offer(_moved(_frame(0.0, 0.02), 2.0)) is None  # 2 m off the rest
+    assert init.offer(_frame(0.033, 0.02)) is None  # disagrees with it: no start yet
+    started = init.offer(_frame(0.067, 0.02))  # agrees with the one before
+    assert started is not None and started[0].timestamp == 0.067
+    assert started[0].fix.T_world_camera[0, 3] == 0.0
 
 
 def test_a_coarse_fix_waits_for_a_precise_one_then_serves_with_the_frames_since():
@@ -51,10 +80,49 @@ def test_a_coarse_fix_waits_for_a_precise_one_then_serves_with_the_frames_since(
 def test_a_single_wrong_first_fix_is_recovered_from(estimator):
     """The first fix is 1.5 m and 40 deg off, every later one correct: the estimate starts
     from the wrong one (nothing contradicts it yet), the gate rejects the rest; the IMU drives
-    it away from them too fast for their corrections to agree, so once every fix has been
-    rejected for the relocalization window, consistent ones restart it; from then on it
-    tracks."""
+    it away from them too fast for their corrections to agree, so once every fix since the
+    unconfirmed start has been rejected for a short window, consistent ones restart it; from
+    then on it tracks."""
     data = synthetic_run(duration=8.0, seed=2, aggressive=False)
+    first = next(k for k, f in enumerate(data.inputs) if f.fix is not None)
+    fix = data.inputs[first].fix
+    xi = np.r_[np.deg2rad([0.0, 0.0, 40.0]), [1.5, 0.0, 0.0]]
+    wrong = gtsam.Pose3(fix.T_world_camera).retract(xi).matrix()
+    inputs = list(data.inputs)
+    inputs[first] = replace(inputs[first], fix=replace(fix, T_world_camera=wrong))
+    # alone (no wait for a second opinion), as where fixes are sparse
+    alone = FusionConfig(init=InitConfig(confirm_wait=0.0))
+    est = estimator(data.calibration, alone)
+    out = [est.process(f) for f in inputs]
+    assert out[first].event == "initialised"
+    pos, _ = pose_errors(np.array([out[first].T_world_camera]), data.truth[[first]])
+    assert pos[0] > 1.0  # started from the wrong fix
+    back = [k for k, e in enumerate(out) if e.event in ("re-localized", "re-initialised")]
+    # a start nothing confirmed gives way after init.unconfirmed_window, not the 2 s of
+    # gate.relocalize_window a confirmed estimate is given (metres of IMU drift by then),
+    # and init.lost_fixes consistent fixes after it (10 Hz here)
+    init = alone.init
+    assert back and out[back[0]].timestamp - out[first].timestamp <= init.unconfirmed_window + (
+        0.1 * init.lost_fixes + 0.05
+    )
+    # a second after it, nearly as accurate as a run that never started wrong (the EKF,
+    # restarted at rest while the drone flies at a metre a second, takes longer to converge)
+    later = list(range(back[0] + 30, len(out)))
+    clean = estimator(data.calibration, alone)
+    reference = [clean.process(f) for f in data.inputs]
+
+    def rmse(estimates) -> float:
+        poses = np.array([estimates[k].T_world_camera for k in later])
+        return float(np.sqrt(np.mean(pose_errors(poses, data.truth[later])[0] ** 2)))
+
+    assert rmse(out) < rmse(reference) + (0.01 if estimator is Isam2Estimator else 0.05)
+
+
+@pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])
+def test_a_wrong_first_fix_among_agreeing_ones_never_starts_the_estimate(estimator):
+    """With the default wait for a second opinion, the same wrong first fix is outvoted by the
+    correct ones after it: the first estimate is already close."""
+    data = synthetic_run(duration=3.0, seed=2, aggressive=False)
     first = next(k for k, f in enumerate(data.inputs) if f.fix is not None)
     fix = data.inputs[first].fix
     xi = np.r_[np.deg2rad([0.0, 0.0, 40.0]), [1.5, 0.0, 0.0]]
@@ -63,20 +131,8 @@ def test_a_single_wrong_first_fix_is_recovered_from(estimator):
     inputs[first] = replace(inputs[first], fix=replace(fix, T_world_camera=wrong))
     est = estimator(data.calibration, FusionConfig())
     out = [est.process(f) for f in inputs]
-    assert out[first].event == "initialised"
-    pos, _ = pose_errors(np.array([out[first].T_world_camera]), data.truth[[first]])
-    assert pos[0] > 1.0  # started from the wrong fix
-    back = [k for k, e in enumerate(out) if e.event in ("re-localized", "re-initialised")]
-    window = FusionConfig().gate.relocalize_window
-    assert back and out[back[0]].timestamp - out[first].timestamp <= window + 0.5
-    # a second after it, nearly as accurate as a run that never started wrong (the EKF,
-    # restarted at rest while the drone flies at a metre a second, takes longer to converge)
-    later = list(range(back[0] + 30, len(out)))
-    clean = estimator(data.calibration, FusionConfig())
-    reference = [clean.process(f) for f in data.inputs]
-
-    def rmse(estimates) -> float:
-        poses = np.array([estimates[k].T_world_camera for k in later])
-        return float(np.sqrt(np.mean(pose_errors(poses, data.truth[later])[0] ** 2)))
-
-    assert rmse(out) < rmse(reference) + (0.01 if estimator is Isam2Estimator else 0.05)
+    started = [k for k, e in enumerate(out) if e.T_world_camera is not None]
+    poses = np.array([out[k].T_world_camera for k in started])
+    pos, _ = pose_errors(poses, data.truth[started])
+    assert pos.max() < 0.2
+    assert not any(e.event in ("re-localized", "re-initialised") for e in out)

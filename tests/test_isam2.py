@@ -34,9 +34,13 @@ def errors(data: SyntheticRun, out, since: float = 0.0):
 def test_initialises_from_the_first_precise_fix_then_tracks_every_frame():
     data = synthetic_run(duration=10.0)
     out = run(data)
-    # a 2 cm fix on the first frame: IMU, rangefinder and later fixes carry it from there
+    # a 2 cm fix on the first frame, the next agreeing with it: IMU, rangefinder and later
+    # fixes carry it from there
     first = next(k for k, e in enumerate(out) if e.T_world_camera is not None)
-    assert first == 0 and out[0].event == "initialised"
+    assert out[first].event == "initialised"
+    assert (
+        data.inputs[first].timestamp - data.inputs[0].timestamp <= FusionConfig().init.confirm_wait
+    )
     assert all(e.T_world_camera is not None for e in out[first:])
     (pos, rot), idx = errors(data, out, since=1.0)
     assert np.sqrt(np.mean(pos**2)) < 0.03

@@ -62,6 +62,23 @@ class InitConfig(StrictModel):
         description="mutually consistent fixes that restart the EKF when every fix has been "
         "rejected for gate.relocalize_window (-)",
     )
+    confirm_wait: float = Field(
+        0.3,
+        ge=0,
+        description="a precise fix waits this long for a second that agrees with it, and "
+        "starts alone (the frames since caught up) when none does: where fixes come every "
+        "frame a false one no longer starts the estimate, where they are sparse the start "
+        "comes this much later (0: start from the first precise fix at once) (s)",
+    )
+    unconfirmed_window: float = Field(
+        0.3,
+        gt=0,
+        description="a start that no later fix has confirmed (one fix, a re-localization) "
+        "gives way to lost_fixes consistent fixes once every fix has been rejected for this "
+        "long, instead of gate.relocalize_window: from a false first fix the IMU carries the "
+        "estimate metres away in the 2 s that window takes (office, 10 % false fixes, one of "
+        "three flights: ATE 62 cm, 4.5 m off) (s)",
+    )
     window: float = Field(1.5, gt=0, description="they must fall within (s)")
     max_speed: float = Field(3.0, gt=0, description="motion allowed between them (m/s)")
     max_rate_deg: float = Field(500.0, gt=0, description="rotation allowed between them (deg/s)")

@@ -298,6 +298,7 @@ class EkfEstimator:
         self._t = t
         self._good = self._state
         self._clone_pose()
+        self._lost.started(t)
         self._P0 = self._kf.P.copy()
         self._gate.reset()
         self._fix_correlation.fused(fix)

@@ -116,6 +116,7 @@ class FixInitializer:
         self._frames: deque[FrameInput] = deque()  # since the window's oldest fix
         self._first: float | None = None
         self._held: PoseFix | None = None  # consistent but coarse, waiting for patience
+        self._single: PoseFix | None = None  # precise but alone, waiting for a second opinion
 
     def add(self, fix: PoseFix) -> PoseFix | None:
         """The fix to initialise from, once the last ``fixes`` agree; else None."""
@@ -125,17 +126,26 @@ class FixInitializer:
         if len(self._fixes) < self.fixes:
             return None
         recent = list(self._fixes)[-self.fixes :]
-        for a, b in zip(recent[:-1], recent[1:], strict=True):
-            dt = b.timestamp - a.timestamp
-            moved = np.linalg.norm(b.T_world_camera[:3, 3] - a.T_world_camera[:3, 3])
-            turned = np.rad2deg(
-                rotation_angle(a.T_world_camera[:3, :3].T @ b.T_world_camera[:3, :3])
-            )
-            if moved > self.cfg.max_speed * dt + self.cfg.tolerance:
-                return None
-            if turned > self.cfg.max_rate_deg * dt + 5.0:
-                return None
-        return recent[-1]
+        if all(self._agree(a, b) for a, b in zip(recent[:-1], recent[1:], strict=True)):
+            return recent[-1]
+        return None
+
+    def _agree(self, a: PoseFix, b: PoseFix) -> bool:
+        """``b`` is where ``a`` could have moved to in the time between them."""
+        dt = abs(b.timestamp - a.timestamp)
+        moved = np.linalg.norm(b.T_world_camera[:3, 3] - a.T_world_camera[:3, 3])
+        turned = np.rad2deg(rotation_angle(a.T_world_camera[:3, :3].T @ b.T_world_camera[:3, :3]))
+        return bool(
+            moved <= self.cfg.max_speed * dt + self.cfg.tolerance
+            and turned <= self.cfg.max_rate_deg * dt + 5.0
+        )
+
+    def _confirmed(self, fix: PoseFix) -> bool:
+        """Another fix in the window agrees with ``fix`` (a start needs no second opinion
+        when ``fixes`` > 1 asked for more already, or none is waited for)."""
+        if self.fixes > 1 or self.cfg.confirm_wait <= 0:
+            return True
+        return any(self._agree(other, fix) for other in list(self._fixes)[:-1])
 
     def offer(self, frame: FrameInput) -> list[FrameInput] | None:
         """Start-up: None while waiting; else the frames to start from, the first carrying
@@ -152,18 +162,30 @@ class FixInitializer:
             chosen = self.add(frame.fix)
             if chosen is not None:
                 recent = list(self._fixes)[-self.fixes :]
-                if self._patient(frame.timestamp) or all(self._precise(f) for f in recent):
+                if all(self._precise(f) for f in recent):
+                    if self._confirmed(chosen):
+                        self.reset()
+                        return [frame]
+                    if self._single is None:
+                        self._single = chosen
+                elif self._patient(frame.timestamp):
                     self.reset()
                     return [frame]
-                self._held = chosen
+                else:
+                    self._held = chosen
+        single = self._single
+        if single is not None and frame.timestamp - single.timestamp >= self.cfg.confirm_wait:
+            return self._start_back(single)
         if self._held is not None and self._patient(frame.timestamp):
-            held, frames = (
-                self._held,
-                [f for f in self._frames if f.timestamp >= self._held.timestamp],
-            )
-            self.reset()
-            if frames and frames[0].fix is held:
-                return frames
+            return self._start_back(self._held)
+        return None
+
+    def _start_back(self, fix: PoseFix) -> list[FrameInput] | None:
+        """The frames from ``fix``'s on, to start from it and catch up."""
+        frames = [f for f in self._frames if f.timestamp >= fix.timestamp]
+        self.reset()
+        if frames and frames[0].fix is fix:
+            return frames
         return None
 
     def _patient(self, t: float) -> bool:
@@ -179,6 +201,7 @@ class FixInitializer:
         self._frames.clear()
         self._first = None
         self._held = None
+        self._single = None
 
 
 class LostRecovery:
@@ -189,12 +212,23 @@ class LostRecovery:
 
     def __init__(self, cfg: FusionConfig) -> None:
         self.window = cfg.gate.relocalize_window
+        self.unconfirmed_window = cfg.init.unconfirmed_window
         self._consistent = FixInitializer(cfg.init, cfg.init.lost_fixes)
+        self._start: float | None = None  # when the estimate last started from a fix
+
+    def started(self, t: float) -> None:
+        """The estimate (re)started from a fix at ``t``: until a later fix is accepted, the
+        start rests on that fix alone."""
+        self._start = t
+        self._consistent.reset()
 
     def restart_from(self, fix: PoseFix, t: float, last_accepted: float | None) -> PoseFix | None:
         """The fix to restart from, after this rejected one; None while not lost, or not yet
         consistent."""
-        if last_accepted is None or t - last_accepted <= self.window:
+        if last_accepted is None:
+            return None
+        unconfirmed = self._start is not None and last_accepted <= self._start
+        if t - last_accepted <= (self.unconfirmed_window if unconfirmed else self.window):
             return None
         return self._consistent.add(fix)
 

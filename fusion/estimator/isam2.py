@@ -420,6 +420,7 @@ class Isam2Estimator:
         )
         self.gate.reset()
         self._last_accepted = fix.timestamp
+        self._lost.started(fix.timestamp)
         self._fix_correlation.fused(fix)
         self._epoch += 1
         self._restart(kf)
