@@ -136,3 +136,13 @@ def test_a_wrong_first_fix_among_agreeing_ones_never_starts_the_estimate(estimat
     pos, _ = pose_errors(poses, data.truth[started])
     assert pos.max() < 0.2
     assert not any(e.event in ("re-localized", "re-initialised") for e in out)
+
+
+def test_consistent_fixes_agree_through_false_ones_between_them():
+    """Three correct fixes with false ones (each off its own way) between them are three that
+    agree: a restart after a wrong start must not wait for three correct ones in a row."""
+    init = FixInitializer(InitConfig(), fixes=3)
+    offsets = [0.0, 2.0, 0.0, -1.5, 0.0]  # m: correct, false, correct, false, correct
+    picks = [init.add(_moved(_frame(0.033 * k, 0.02), dx).fix) for k, dx in enumerate(offsets)]
+    assert picks[:4] == [None] * 4
+    assert picks[4] is not None and picks[4].T_world_camera[0, 3] == 0.0

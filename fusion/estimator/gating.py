@@ -119,16 +119,16 @@ class FixInitializer:
         self._single: PoseFix | None = None  # precise but alone, waiting for a second opinion
 
     def add(self, fix: PoseFix) -> PoseFix | None:
-        """The fix to initialise from, once the last ``fixes`` agree; else None."""
+        """The fix to initialise from, once ``fixes`` in the window agree with it (it among
+        them); else None. Any of the window's fixes count, not only the last ones: false
+        fixes between correct ones (each off its own way) must not keep these apart."""
         self._fixes.append(fix)
         while self._fixes and fix.timestamp - self._fixes[0].timestamp > self.cfg.window:
             self._fixes.popleft()
         if len(self._fixes) < self.fixes:
             return None
-        recent = list(self._fixes)[-self.fixes :]
-        if all(self._agree(a, b) for a, b in zip(recent[:-1], recent[1:], strict=True)):
-            return recent[-1]
-        return None
+        agreeing = 1 + sum(self._agree(other, fix) for other in list(self._fixes)[:-1])
+        return fix if agreeing >= self.fixes else None
 
     def _agree(self, a: PoseFix, b: PoseFix) -> bool:
         """``b`` is where ``a`` could have moved to in the time between them."""
@@ -161,8 +161,7 @@ class FixInitializer:
                 self._first = frame.timestamp
             chosen = self.add(frame.fix)
             if chosen is not None:
-                recent = list(self._fixes)[-self.fixes :]
-                if all(self._precise(f) for f in recent):
+                if self._precise(chosen):
                     if self._confirmed(chosen):
                         self.reset()
                         return [frame]
