@@ -902,6 +902,55 @@ def test_a_result_file_onto_a_full_disk_is_named(work: Work) -> None:
     assert not (work.out / "latest").exists()
 
 
+@pytest.mark.parametrize(
+    ("name", "status", "suffix"),
+    [("SIGINT", 130, ""), ("SIGTERM", 143, " (SIGTERM)"), ("SIGHUP", 129, " (SIGHUP)")],
+)
+def test_a_stop_signal_mid_run_is_one_line_and_keeps_the_frames(
+    work: Work, name: str, status: int, suffix: str
+) -> None:
+    """A signal while `run` localizes (frames read slowly here, so it comes mid-run): the
+    shell's status, one line naming the folder, metrics.json status interrupted, the frames
+    done kept, latest not moved."""
+    import signal
+    import time
+
+    script = (
+        "import sys, time\n"
+        "from semantic.io.tum import TumSequence\n"
+        "read = TumSequence._read_color\n"
+        "def slow(self, source, i):\n"
+        "    time.sleep(0.4)\n"
+        "    return read(self, source, i)\n"
+        "TumSequence._read_color = slow\n"
+        f"sys.argv = ['semfuse', *{run_args(work)!r}]\n"
+        "from fusion.entry import main\n"
+        "main()\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.monotonic() + 120
+    while not list(work.out.glob("*/measurements.txt")):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.5)  # a frame or so in
+    proc.send_signal(getattr(signal, name))
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == status
+    (folder,) = work.out.iterdir()
+    (line,) = error_lines(stderr)
+    assert line.startswith("error: interrupted after ") and line.endswith(
+        f"what was done is in {folder} (status: interrupted){suffix}"
+    ), line
+    assert json.loads((folder / "metrics.json").read_text())["status"] == "interrupted"
+    assert not (work.out / "latest").exists()
+
+
 def test_two_simulations_into_one_folder_at_once_do_not_mix(tmp_path: Path) -> None:
     """Both start on the empty folder: one writes it whole, the other is refused."""
     from semantic.sim.simulate import simulate
