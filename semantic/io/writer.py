@@ -101,6 +101,13 @@ class SequenceWriter:
                 marker.write(f"pid {os.getpid()} has not finished writing this sequence\n")
         except FileExistsError:
             raise InputError(self.folder, "another writer is writing this sequence") from None
+        # Claimed, but another writer may have finished here a moment ago (its marker gone):
+        # a sequence is written into an empty folder only, never over one.
+        if any(p.name != INCOMPLETE for p in self.folder.iterdir()):
+            (self.folder / INCOMPLETE).unlink()
+            raise InputError(
+                self.folder, "is not empty: a sequence is written into an empty folder"
+            )
         (self.folder / "rgb").mkdir(exist_ok=True)
         (self.folder / "depth").mkdir(exist_ok=True)
         save_calibration(self.folder / "calibration.yaml", calibration)
