@@ -273,6 +273,8 @@ class RunRecorder:
                 )
         elif self.path is not None:
             self._flush_file(self.path)
+        else:  # into the stream's memory buffer: nothing that can stall
+            self._stream.flush(timeout_sec=FILE_STALL_S)
         if self.path is not None:
             self._stream.disconnect()
 

@@ -76,6 +76,18 @@ def test_a_coarse_fix_waits_for_a_precise_one_then_serves_with_the_frames_since(
     assert started is not None and started[0].timestamp == 0.5
 
 
+def _first_fix_wrong(inputs: list[FrameInput]) -> tuple[int, list[FrameInput]]:
+    """The index of the first frame with a fix, and the frames with that fix moved 1.5 m and
+    turned 40 deg."""
+    first = next(k for k, f in enumerate(inputs) if f.fix is not None)
+    fix = inputs[first].fix
+    xi = np.r_[np.deg2rad([0.0, 0.0, 40.0]), [1.5, 0.0, 0.0]]
+    wrong = gtsam.Pose3(fix.T_world_camera).retract(xi).matrix()
+    moved = list(inputs)
+    moved[first] = replace(inputs[first], fix=replace(fix, T_world_camera=wrong))
+    return first, moved
+
+
 @pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])
 def test_a_single_wrong_first_fix_is_recovered_from(estimator):
     """The first fix is 1.5 m and 40 deg off, every later one correct: the estimate starts
@@ -84,12 +96,7 @@ def test_a_single_wrong_first_fix_is_recovered_from(estimator):
     unconfirmed start has been rejected for a short window, consistent ones restart it; from
     then on it tracks."""
     data = synthetic_run(duration=8.0, seed=2, aggressive=False)
-    first = next(k for k, f in enumerate(data.inputs) if f.fix is not None)
-    fix = data.inputs[first].fix
-    xi = np.r_[np.deg2rad([0.0, 0.0, 40.0]), [1.5, 0.0, 0.0]]
-    wrong = gtsam.Pose3(fix.T_world_camera).retract(xi).matrix()
-    inputs = list(data.inputs)
-    inputs[first] = replace(inputs[first], fix=replace(fix, T_world_camera=wrong))
+    first, inputs = _first_fix_wrong(data.inputs)
     # alone (no wait for a second opinion), as where fixes are sparse
     alone = FusionConfig(init=InitConfig(confirm_wait=0.0))
     est = estimator(data.calibration, alone)
@@ -123,12 +130,7 @@ def test_a_wrong_first_fix_among_agreeing_ones_never_starts_the_estimate(estimat
     """With the default wait for a second opinion, the same wrong first fix is outvoted by the
     correct ones after it: the first estimate is already close."""
     data = synthetic_run(duration=3.0, seed=2, aggressive=False)
-    first = next(k for k, f in enumerate(data.inputs) if f.fix is not None)
-    fix = data.inputs[first].fix
-    xi = np.r_[np.deg2rad([0.0, 0.0, 40.0]), [1.5, 0.0, 0.0]]
-    wrong = gtsam.Pose3(fix.T_world_camera).retract(xi).matrix()
-    inputs = list(data.inputs)
-    inputs[first] = replace(inputs[first], fix=replace(fix, T_world_camera=wrong))
+    first, inputs = _first_fix_wrong(data.inputs)
     est = estimator(data.calibration, FusionConfig())
     out = [est.process(f) for f in inputs]
     started = [k for k, e in enumerate(out) if e.T_world_camera is not None]

@@ -127,8 +127,11 @@ class FixInitializer:
             self._fixes.popleft()
         if len(self._fixes) < self.fixes:
             return None
-        agreeing = 1 + sum(self._agree(other, fix) for other in list(self._fixes)[:-1])
-        return fix if agreeing >= self.fixes else None
+        return fix if 1 + self._agreeing(fix) >= self.fixes else None
+
+    def _agreeing(self, fix: PoseFix) -> int:
+        """How many of the window's other fixes agree with ``fix`` (the newest)."""
+        return sum(self._agree(other, fix) for other in list(self._fixes)[:-1])
 
     def _agree(self, a: PoseFix, b: PoseFix) -> bool:
         """``b`` is where ``a`` could have moved to in the time between them."""
@@ -145,7 +148,7 @@ class FixInitializer:
         when ``fixes`` > 1 asked for more already, or none is waited for)."""
         if self.fixes > 1 or self.cfg.confirm_wait <= 0:
             return True
-        return any(self._agree(other, fix) for other in list(self._fixes)[:-1])
+        return self._agreeing(fix) > 0
 
     def offer(self, frame: FrameInput) -> list[FrameInput] | None:
         """Start-up: None while waiting; else the frames to start from, the first carrying

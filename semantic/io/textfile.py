@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from semantic.errors import InputError
+from semantic.io.output import os_error_text
 
 
 @dataclass(frozen=True)
@@ -177,7 +178,7 @@ def write_text_atomic(path: Path, text: str) -> None:
     except BaseException as exc:
         tmp.unlink(missing_ok=True)
         if isinstance(exc, OSError) and exc.filename is None:  # a full disk: write keeps no name
-            raise InputError(path, f"could not be written ({exc.strerror or exc})") from None
+            raise InputError(path, f"could not be written ({os_error_text(exc)})") from None
         raise
 
 
@@ -196,7 +197,7 @@ class LineFile:
             self._file.write(text)
             self._file.flush()
         except OSError as exc:
-            raise InputError(self.path, f"could not be written ({exc.strerror or exc})") from None
+            raise InputError(self.path, f"could not be written ({os_error_text(exc)})") from None
 
     def close(self) -> None:
         try:
