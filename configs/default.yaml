@@ -111,6 +111,7 @@ frontend:
   matching:
     use_descriptors: true  # rank and gate candidates by descriptors
     min_similarity: 0.04  # descriptor similarity below which a pair is no candidate
+    min_described: 16  # in a pool ranked landmark by landmark, one with fewer stored descriptors than this stays a candidate whatever its similarity: a vote against landmarks of hundreds cannot judge it (a lamp with 4 was never matched) (-)
     max_candidates: 4  # candidate landmarks per object
     track_radius: 0.6  # with a predicted pose: gate around each object's prediction (m)
     track_growth: 3.0  # growth of that gate with the prediction's age (m/s)
@@ -262,7 +263,7 @@ fusion:
   init:
     fixes: 1  # mutually consistent fixes needed to initialise: one precise fix starts, IMU, rangefinder and odometry carry it, and a start the later fixes contradict is re-localized like a kidnap (-)
     lost_fixes: 3  # mutually consistent fixes that restart the EKF when every fix has been rejected for gate.relocalize_window (-)
-    confirm_wait: 0.3  # a precise fix waits this long for a second that agrees with it, and starts alone (the frames since caught up) when none does: where fixes come every frame a false one no longer starts the estimate, where they are sparse the start comes this much later (0: start from the first precise fix at once) (s)
+    confirm_wait: 0.3  # a precise fix waits this long for a second that agrees with it, and starts alone (the frames since caught up) when none does and none contradicted it (a contradicted one gives way to the newest): where fixes come every frame a false one no longer starts the estimate, where they are sparse the start comes this much later (0: start from the first precise fix at once) (s)
     unconfirmed_window: 0.3  # a start that no later fix has confirmed (one fix, a re-localization) gives way to lost_fixes consistent fixes once every fix has been rejected for this long, instead of gate.relocalize_window: from a false first fix the IMU carries the estimate metres away in the 2 s that window takes (office, 10 % false fixes, one of three flights: ATE 62 cm, 4.5 m off) (s)
     window: 1.5  # they must fall within (s)
     max_speed: 3.0  # motion allowed between them (m/s)

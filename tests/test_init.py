@@ -15,6 +15,7 @@ from fusion.estimator.gating import FixInitializer
 from fusion.estimator.isam2 import Isam2Estimator
 from fusion.evaluation import pose_errors
 from semantic.frontend.measurement import FrameInput, PoseFix
+from semantic.frontend.odometry import OdometryStep
 from semantic.sim.synthetic import synthetic_run
 
 
@@ -60,6 +61,43 @@ def test_a_false_first_fix_that_the_next_contradict_does_not_start():
     started = init.offer(_frame(0.067, 0.02))  # agrees with the one before
     assert started is not None and started[0].timestamp == 0.067
     assert started[0].fix.T_world_camera[0, 3] == 0.0
+
+
+def test_a_lone_fix_that_another_contradicts_does_not_start_after_the_wait():
+    """Fixes that all disagree (most of them false) start nothing alone; the newest waits in
+    the first's place, and starts when its own wait passes uncontradicted."""
+    init = FixInitializer(InitConfig(confirm_wait=0.3))
+    assert init.offer(_moved(_frame(0.0, 0.02), 2.0)) is None  # false
+    assert init.offer(_frame(0.1, 0.02)) is None  # contradicts it
+    assert all(init.offer(_frame(0.1 + 0.05 * k, None)) is None for k in range(1, 6))
+    started = init.offer(_frame(0.4, None))  # 0.3 s after the second, 0.4 after the first
+    assert started is not None and started[0].timestamp == 0.1
+    assert started[0].fix.T_world_camera[0, 3] == 0.0
+
+
+def _still(frame: FrameInput, dt: float) -> FrameInput:
+    """``frame`` with odometry saying the camera did not move since ``dt`` before it."""
+    t = frame.timestamp
+    step = OdometryStep(t - dt, t, np.eye(4), np.eye(6) * 1e-6, 0.9, 0.002, 4, 0, True, "")
+    return replace(frame, odometry=step)
+
+
+def test_fixes_agree_by_the_odometry_between_them_when_there_is_one():
+    """60 cm apart 0.3 s after each other: within reach at 3 m/s, but not where odometry
+    says the camera stood still; the third, where the first was, agrees with it."""
+    first = _frame(0.0, 0.02)
+    frames = [first] + [_frame(0.1 * k, None) for k in (1, 2)] + [_moved(_frame(0.3, 0.02), 0.6)]
+    init = FixInitializer(InitConfig(confirm_wait=1.0))
+    assert [init.offer(f) for f in frames][-1] is not None  # by speed alone: they agree
+    init = FixInitializer(InitConfig(confirm_wait=1.0))
+    still = [first] + [_still(f, 0.1) for f in frames[1:]]
+    assert [init.offer(f) for f in still] == [None] * 4
+    started = init.offer(_still(_frame(0.4, 0.02), 0.1))
+    assert started is not None and started[0].fix.T_world_camera[0, 3] == 0.0
+    # a break in the odometry leaves the speed bound to judge
+    init = FixInitializer(InitConfig(confirm_wait=1.0))
+    broken = still[:2] + [frames[2]] + still[3:]
+    assert [init.offer(f) for f in broken][-1] is not None
 
 
 def test_a_coarse_fix_waits_for_a_precise_one_then_serves_with_the_frames_since():

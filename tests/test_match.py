@@ -197,6 +197,25 @@ def test_large_classes_are_ranked_through_the_descriptor_index():
     assert len(cands) <= cfg.max_candidates
 
 
+def test_a_landmark_with_few_descriptors_stays_a_candidate_beside_one_with_hundreds():
+    """A lamp stored with 4 descriptors beside one with 300: the frame's descriptors vote
+    for the one with more, which says nothing about the other; it stays a candidate."""
+    rng = np.random.default_rng(2)
+    smap = make_map(["lamp", "lamp"], [[0.0, 0.0, 1.0], [5.0, 0.0, 1.0]])
+    smap.descriptors = rng.integers(0, 120, (4 + 300, 128)).astype(np.uint8)
+    smap.descriptor_offsets = np.array([0, 4, 304])
+    graph = make_graph(["lamp"], np.zeros((1, 3)))
+    view = smap.descriptors[4:44].astype(int) + rng.integers(-3, 4, (40, 128))
+    graph.descriptors[0] = np.clip(view, 0, 255).astype(np.uint8)
+    cfg = MatchConfig()
+    pools = candidate_pools(graph, smap, cfg)
+    cands = rank_candidates(graph, smap, pools, cfg, pool_similarity)
+    assert set(cands.landmark.tolist()) == {0, 1}
+    assert cands.landmark[0] == 1  # the vote still ranks
+    strict = MatchConfig(min_described=0)
+    assert rank_candidates(graph, smap, pools, strict, pool_similarity).landmark.tolist() == [1]
+
+
 def test_rangefinder_node_rules_out_poses_below_the_floor_it_sees():
     graph = make_graph(["chair"], np.zeros((1, 3)), height=1.2)
     T = np.eye(4)

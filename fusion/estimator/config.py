@@ -66,9 +66,10 @@ class InitConfig(StrictModel):
         0.3,
         ge=0,
         description="a precise fix waits this long for a second that agrees with it, and "
-        "starts alone (the frames since caught up) when none does: where fixes come every "
-        "frame a false one no longer starts the estimate, where they are sparse the start "
-        "comes this much later (0: start from the first precise fix at once) (s)",
+        "starts alone (the frames since caught up) when none does and none contradicted it "
+        "(a contradicted one gives way to the newest): where fixes come every frame a false "
+        "one no longer starts the estimate, where they are sparse the start comes this much "
+        "later (0: start from the first precise fix at once) (s)",
     )
     unconfirmed_window: float = Field(
         0.3,

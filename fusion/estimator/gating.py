@@ -106,35 +106,58 @@ class FixInitializer:
     ones (position std at most ``precise_sigma``): objects alone put a pose decimetres off,
     and that error would stay in the estimate until a precise fix comes. When none has come
     by then, the last consistent coarse set serves, and the frames since its fix are handed
-    back to catch up on.
+    back to catch up on. A precise fix that no other confirms starts alone after
+    ``confirm_wait`` only if no fix in that time contradicted it; the newest precise fix
+    then waits in its place.
     """
 
     def __init__(self, cfg: InitConfig, fixes: int | None = None) -> None:
         self.cfg = cfg
         self.fixes = cfg.fixes if fixes is None else fixes
         self._fixes: deque[PoseFix] = deque()
+        # Per fix: the odometry chain's pose at it (T_origin_camera) and which unbroken chain
+        # that is, when frames come through offer() with odometry; else None.
+        self._moved: deque[tuple[int, np.ndarray] | None] = deque()
+        self._chain: tuple[int, np.ndarray] | None = None  # at the latest frame offered
+        self._chains = 0
         self._frames: deque[FrameInput] = deque()  # since the window's oldest fix
         self._first: float | None = None
         self._held: PoseFix | None = None  # consistent but coarse, waiting for patience
         self._single: PoseFix | None = None  # precise but alone, waiting for a second opinion
 
-    def add(self, fix: PoseFix) -> PoseFix | None:
+    def add(self, fix: PoseFix, moved: tuple[int, np.ndarray] | None = None) -> PoseFix | None:
         """The fix to initialise from, once ``fixes`` in the window agree with it (it among
         them); else None. Any of the window's fixes count, not only the last ones: false
-        fixes between correct ones (each off its own way) must not keep these apart."""
+        fixes between correct ones (each off its own way) must not keep these apart.
+        ``moved``: the odometry chain at the fix (see :meth:`_agree`)."""
         self._fixes.append(fix)
+        self._moved.append(moved)
         while self._fixes and fix.timestamp - self._fixes[0].timestamp > self.cfg.window:
             self._fixes.popleft()
+            self._moved.popleft()
         if len(self._fixes) < self.fixes:
             return None
-        return fix if 1 + self._agreeing(fix) >= self.fixes else None
+        return fix if 1 + self._agreeing() >= self.fixes else None
 
-    def _agreeing(self, fix: PoseFix) -> int:
-        """How many of the window's other fixes agree with ``fix`` (the newest)."""
-        return sum(self._agree(other, fix) for other in list(self._fixes)[:-1])
+    def _agreeing(self) -> int:
+        """How many of the window's other fixes agree with the newest."""
+        fix, moved = self._fixes[-1], self._moved[-1]
+        others = zip(list(self._fixes)[:-1], list(self._moved)[:-1], strict=True)
+        return sum(self._agree(a, fix, a_moved, moved) for a, a_moved in others)
 
-    def _agree(self, a: PoseFix, b: PoseFix) -> bool:
-        """``b`` is where ``a`` could have moved to in the time between them."""
+    def _agree(
+        self,
+        a: PoseFix,
+        b: PoseFix,
+        a_moved: tuple[int, np.ndarray] | None = None,
+        b_moved: tuple[int, np.ndarray] | None = None,
+    ) -> bool:
+        """``b`` is where ``a`` moved to: by the odometry between them when one unbroken
+        chain of it links them (within the tolerance and both fixes' 3 sigma), else by the
+        motion possible in the time between them. At 70 % false fixes, a metre or two off
+        each, the speed bound alone let false ones a third of a second apart agree."""
+        if a_moved is not None and b_moved is not None and a_moved[0] == b_moved[0]:
+            return self._agree_by_odometry(a, b, invert(a_moved[1]) @ b_moved[1])
         dt = abs(b.timestamp - a.timestamp)
         moved = np.linalg.norm(b.T_world_camera[:3, 3] - a.T_world_camera[:3, 3])
         turned = np.rad2deg(rotation_angle(a.T_world_camera[:3, :3].T @ b.T_world_camera[:3, :3]))
@@ -143,12 +166,22 @@ class FixInitializer:
             and turned <= self.cfg.max_rate_deg * dt + 5.0
         )
 
-    def _confirmed(self, fix: PoseFix) -> bool:
-        """Another fix in the window agrees with ``fix`` (a start needs no second opinion
+    def _agree_by_odometry(self, a: PoseFix, b: PoseFix, M_a_b: np.ndarray) -> bool:
+        """The fixes' relative pose is the odometry's ``M_a_b`` (4, 4) T_a_b."""
+        E = invert(invert(a.T_world_camera) @ b.T_world_camera) @ M_a_b
+        sigma_pos = np.sqrt(_largest_variance(a, 3) + _largest_variance(b, 3))
+        sigma_rot = np.rad2deg(np.sqrt(_largest_variance(a, 0) + _largest_variance(b, 0)))
+        return bool(
+            np.linalg.norm(E[:3, 3]) <= self.cfg.tolerance + 3.0 * sigma_pos
+            and np.rad2deg(rotation_angle(E[:3, :3])) <= 5.0 + 3.0 * sigma_rot
+        )
+
+    def _confirmed(self) -> bool:
+        """Another fix in the window agrees with the newest (a start needs no second opinion
         when ``fixes`` > 1 asked for more already, or none is waited for)."""
         if self.fixes > 1 or self.cfg.confirm_wait <= 0:
             return True
-        return self._agreeing(fix) > 0
+        return self._agreeing() > 0
 
     def offer(self, frame: FrameInput) -> list[FrameInput] | None:
         """Start-up: None while waiting; else the frames to start from, the first carrying
@@ -159,13 +192,21 @@ class FixInitializer:
         self._frames.append(frame)
         while self._frames and frame.timestamp - self._frames[0].timestamp > self.cfg.window:
             self._frames.popleft()
+        self._follow(frame)
         if frame.fix is not None:
             if self._first is None:
                 self._first = frame.timestamp
-            chosen = self.add(frame.fix)
+            chosen = self.add(frame.fix, self._chain)
+            single = self._single
+            if single is not None and not self._agree(
+                single, frame.fix, self._moved[self._index(single)], self._chain
+            ):
+                # Contradicted: alone it was a guess; with a fix against it, a coin toss
+                # (at 70 % false fixes, a false lone start held 13 frames a metre off).
+                self._single = None
             if chosen is not None:
                 if self._precise(chosen):
-                    if self._confirmed(chosen):
+                    if self._confirmed():
                         self.reset()
                         return [frame]
                     if self._single is None:
@@ -198,12 +239,38 @@ class FixInitializer:
         sigma = np.sqrt(np.linalg.eigvalsh(fix.covariance[3:, 3:])[-1])
         return bool(sigma <= self.cfg.precise_sigma)
 
+    def _follow(self, frame: FrameInput) -> None:
+        """Carry the odometry chain on to ``frame``; a frame without accepted odometry from
+        the one before starts a new chain."""
+        step, last = frame.odometry, self._frames[-2] if len(self._frames) > 1 else None
+        if (
+            self._chain is None
+            or step is None
+            or last is None
+            or abs(step.t_previous - last.timestamp) > 1e-6
+        ):
+            self._chains += 1
+            self._chain = (self._chains, np.eye(4))
+        else:
+            self._chain = (self._chain[0], self._chain[1] @ step.T_previous_current)
+
+    def _index(self, fix: PoseFix) -> int:
+        """Where ``fix`` is in the window (it is there: a waiting fix is younger than it)."""
+        return next(k for k, f in enumerate(self._fixes) if f is fix)
+
     def reset(self) -> None:
         self._fixes.clear()
+        self._moved.clear()
+        self._chain = None
         self._frames.clear()
         self._first = None
         self._held = None
         self._single = None
+
+
+def _largest_variance(fix: PoseFix, start: int) -> float:
+    """The largest variance of the fix's rotation (``start`` 0, rad^2) or position (3, m^2)."""
+    return float(np.linalg.eigvalsh(fix.covariance[start : start + 3, start : start + 3])[-1])
 
 
 class LostRecovery:

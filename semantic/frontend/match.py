@@ -62,6 +62,13 @@ class MatchConfig(StrictModel):
     min_similarity: float = Field(
         0.04, ge=0, le=1, description="descriptor similarity below which a pair is no candidate"
     )
+    min_described: int = Field(
+        16,
+        ge=0,
+        description="in a pool ranked landmark by landmark, one with fewer stored "
+        "descriptors than this stays a candidate whatever its similarity: a vote against "
+        "landmarks of hundreds cannot judge it (a lamp with 4 was never matched) (-)",
+    )
     max_candidates: int = Field(4, ge=1, le=50, description="candidate landmarks per object")
     track_radius: float = Field(
         0.6, gt=0, description="with a predicted pose: gate around each object's prediction (m)"
@@ -192,8 +199,7 @@ def rank_candidates(
             pool, s = pool[keep], s[keep]
         elif cfg.use_descriptors and similarity is not None and len(pool) > 1 and len(desc):
             s = similarity(desc, [smap.landmark_descriptors(a) for a in pool])
-            keep = s >= cfg.min_similarity
-            pool, s = pool[keep], s[keep]
+            pool, s = _kept(pool, s, smap, cfg)
         else:
             s = np.zeros(len(pool))
         order = np.argsort(-s, kind="stable")[: cfg.max_candidates]
@@ -204,6 +210,15 @@ def rank_candidates(
         empty = np.zeros(0, dtype=np.int64)
         return Candidates(empty, empty, np.zeros(0))
     return Candidates(np.concatenate(nodes), np.concatenate(marks), np.concatenate(sims))
+
+
+def _kept(
+    pool: np.ndarray, s: np.ndarray, smap: SemanticMap, cfg: MatchConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The landmarks similar enough, and those too poorly described to be judged."""
+    described = np.diff(smap.descriptor_offsets)[pool]
+    keep = (s >= cfg.min_similarity) | (described < cfg.min_described)
+    return pool[keep], s[keep]
 
 
 def compatibility(
