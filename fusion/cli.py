@@ -229,6 +229,7 @@ def world(
     import yaml
 
     from semantic.io.output import check_output_file
+    from semantic.io.textfile import write_text_atomic
     from semantic.sim.generate import generate_world
 
     if not 0.0 <= density <= 1.0:
@@ -239,7 +240,8 @@ def world(
         raise InputError(output, "exists: not overwritten (give another name)")
     check_output_file(output)
     spec = generate_world(seed, density, output.stem)
-    output.write_text(yaml.safe_dump(spec.model_dump(mode="json", by_alias=True), sort_keys=False))
+    text = yaml.safe_dump(spec.model_dump(mode="json", by_alias=True), sort_keys=False)
+    write_text_atomic(output, text)
     typer.echo(
         f"wrote {output}: {spec.room.size[0]:.1f} x {spec.room.size[1]:.1f} m"
         f"{', L-shaped' if spec.blocks else ''}, {len(spec.objects)} objects"

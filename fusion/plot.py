@@ -32,6 +32,7 @@ from fusion.evaluation import MAX_DT, associate_trajectories, pose_errors
 from fusion.pipeline.results import RunResult, read_result
 from fusion.recording import class_colour
 from semantic.errors import InputError
+from semantic.io.output import os_error_text
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
 from semantic.mapping.semantic_map import SemanticMap
 
@@ -648,7 +649,11 @@ def plot_result(
     out.mkdir(parents=True, exist_ok=True)
     for path, fig in zip(paths, figures.values(), strict=True):
         FigureCanvasAgg(fig)  # rendered by Agg whatever the session's backend
-        fig.savefig(path, dpi=DPI)
+        try:
+            fig.savefig(path, dpi=DPI)
+        except OSError as exc:  # a full disk fails at the write, where no file name is kept
+            path.unlink(missing_ok=True)
+            raise InputError(path, f"could not be written ({os_error_text(exc)})") from None
     return paths
 
 

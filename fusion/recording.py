@@ -77,6 +77,7 @@ LIVE_TIMEOUT_S = 3.0
 # A file that grows by nothing for this long while data waits for it is not being written (a
 # full disk, a quota: rerun's file writer stops at its first failed write and says nothing).
 FILE_STALL_S = 2.0
+RRD_FOOTER = b"RRF2FOOT"  # rerun 0.41's end of a finished .rrd
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default viewer address
 # Rows are batched into a chunk per entity at each flush: to a file, seldom (large chunks, so
 # the file needs no `rerun rrd optimize`); to a live viewer, often enough to follow the run.
@@ -277,6 +278,7 @@ class RunRecorder:
             self._stream.flush(timeout_sec=FILE_STALL_S)
         if self.path is not None:
             self._stream.disconnect()
+            _check_complete(self.path)
 
     def _flush_file(self, path: Path) -> None:
         """Flush to the file for as long as it keeps growing (a large recording on a slow disk
@@ -667,6 +669,21 @@ def _abandon(stream: rr.RecordingStream) -> None:
     stream.__class__ = _AbandonedStream
     _abandoned.append(stream)
     rr.unregister_shutdown()
+
+
+def _check_complete(path: Path) -> None:
+    """A finished .rrd ends with rerun's footer; rerun's writer says nothing when its last
+    write fails (a full disk cut the mapping recording at the limit, exit 0)."""
+    size = path.stat().st_size if path.exists() else 0
+    with open(path, "rb") as f:
+        f.seek(max(size - len(RRD_FOOTER) - 8, 0))
+        tail = f.read()
+    if RRD_FOOTER not in tail:
+        raise InputError(
+            path,
+            f"could not be written: it ends at {size} bytes without rerun's footer (is the "
+            f"disk full?)",
+        )
 
 
 def _live_viewer(viewer: Viewer, stream: rr.RecordingStream) -> str | None:

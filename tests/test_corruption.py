@@ -902,6 +902,101 @@ def test_a_result_file_onto_a_full_disk_is_named(work: Work) -> None:
     assert not (work.out / "latest").exists()
 
 
+def _small_files(limit: int) -> Callable[[], None]:
+    """A child's file-size limit (bytes), standing in for a full disk: writes past it fail
+    with "File too large", as with no space, and keep no file name."""
+    import resource
+
+    return lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+
+def _cli(args: list[str], limit: int) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "fusion.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=_small_files(limit),
+    )
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3", "ros1"])
+def test_an_export_onto_a_full_disk_names_the_bag_and_leaves_nothing(
+    work: Work, storage: str
+) -> None:
+    """mcap and ROS 1 said "-: File too large", sqlite a 20-line traceback."""
+    out = work.root / "bag"
+    proc = _cli(["export", str(work.seq), "-o", str(out), "--storage", storage], 20_000)
+    assert proc.returncode == 1
+    (line,) = error_lines(proc.stderr)
+    why = "disk I/O error" if storage == "sqlite3" else "File too large"  # at open or later
+    assert line.startswith(f"error: {out}: ") and line.endswith(f"written ({why})"), line
+    assert sorted(p.name for p in work.root.iterdir()) == ["office.npz", "seq"]
+
+
+def test_a_convert_onto_a_full_disk_names_the_file_and_marks_the_folder(
+    work: Work, bag: Path
+) -> None:
+    out = work.root / "converted"
+    proc = _cli(["convert", str(bag), "-o", str(out)], 4_000)
+    assert proc.returncode == 1
+    (line,) = error_lines(proc.stderr)
+    assert line.startswith(f"error: {out}/") and "File too large" in line, line
+    assert (out / ".incomplete").is_file()  # never read back as whole
+
+
+def test_a_map_onto_a_full_disk_names_the_file_and_keeps_the_old_one(
+    work: Work, monkeypatch
+) -> None:
+    """numpy's savez fails at a write, where no file name is kept ("error: -: File too
+    large" before)."""
+    import errno
+
+    before = work.map.read_bytes()
+
+    def no_space(*args, **kwargs) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(np, "savez_compressed", no_space)
+    with pytest.raises(InputError) as raised:
+        tiny_map().save(work.map)
+    assert str(raised.value) == f"{work.map}: could not be written (No space left on device)"
+    assert work.map.read_bytes() == before
+    assert sorted(p.name for p in work.root.iterdir()) == ["office.npz", "seq"]
+
+
+def test_a_recording_cut_by_a_full_disk_is_an_error_not_a_file_without_its_end(
+    tmp_path: Path,
+) -> None:
+    """Rerun's file writer stops at its first failed write and says nothing; closing then
+    either waits on data that never leaves or returns on a file without rerun's footer (the
+    estimated mapping's recording: cut at the limit, exit 0). Either is an error naming it."""
+    path = tmp_path / "cut.rrd"
+    script = (
+        "import numpy as np, rerun as rr\n"
+        "from pathlib import Path\n"
+        "from fusion.recording import RunRecorder\n"
+        "from semantic.errors import InputError\n"
+        f"rec = RunRecorder(Path({str(path)!r}), camera_view=False)\n"
+        "pts = np.random.default_rng(0).normal(size=(60_000, 3)).astype(np.float32)\n"
+        "rec.stream.log('cloud', rr.Points3D(pts), static=True)\n"
+        "try:\n"
+        "    rec.close()\n"
+        "except InputError as exc:\n"
+        "    print(exc)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=_small_files(100_000),
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"{path}: could not be written: it "), proc.stdout
+    assert "(is the disk full?)" in proc.stdout
+
+
 @pytest.mark.parametrize(
     ("name", "status", "suffix"),
     [("SIGINT", 130, ""), ("SIGTERM", 143, " (SIGTERM)"), ("SIGHUP", 129, " (SIGHUP)")],
@@ -949,6 +1044,63 @@ def test_a_stop_signal_mid_run_is_one_line_and_keeps_the_frames(
     ), line
     assert json.loads((folder / "metrics.json").read_text())["status"] == "interrupted"
     assert not (work.out / "latest").exists()
+
+
+@pytest.mark.parametrize("command", ["map", "convert"])
+@pytest.mark.parametrize(
+    ("name", "status", "suffix"),
+    [("SIGINT", 130, ""), ("SIGTERM", 143, " (SIGTERM)"), ("SIGHUP", 129, " (SIGHUP)")],
+)
+def test_a_stop_signal_mid_map_or_convert_is_one_line_and_leaves_nothing_passed_off(
+    work: Work, bag: Path, command: str, name: str, status: int, suffix: str
+) -> None:
+    """A signal while `map` reads frames (no map written, no old one touched) or `convert`
+    writes them (the folder marked partial): the shell's status and one line."""
+    import signal
+    import time
+
+    started = work.root / "started"
+    if command == "map":
+        target, args = "semantic.io.tum.TumSequence", ["map", str(work.seq), "-o"]
+        slowed, out = "_read_color", work.root / "new.npz"
+    else:
+        target, args = "semantic.io.writer.SequenceWriter", ["convert", str(bag), "-o"]
+        slowed, out = "add_encoded", work.root / "converted"
+    module, cls = target.rsplit(".", 1)
+    script = (
+        "import sys, time\n"
+        f"from {module} import {cls}\n"
+        f"original = {cls}.{slowed}\n"
+        "def slow(*args, **kwargs):\n"
+        f"    open({str(started)!r}, 'w').close()\n"
+        "    time.sleep(0.4)\n"
+        "    return original(*args, **kwargs)\n"
+        f"{cls}.{slowed} = slow\n"
+        f"sys.argv = ['semfuse', *{[*args, str(out)]!r}]\n"
+        "from fusion.entry import main\n"
+        "main()\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.monotonic() + 120
+    while not started.exists():
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.5)  # a frame or so in
+    proc.send_signal(getattr(signal, name))
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == status
+    (line,) = error_lines(stderr)
+    assert line.startswith("error: interrupted") and line.endswith(suffix), line
+    if command == "map":
+        assert not out.exists() and not list(work.root.glob("*.part*"))
+    else:
+        assert (out / ".incomplete").is_file()
 
 
 def test_two_simulations_into_one_folder_at_once_do_not_mix(tmp_path: Path) -> None:

@@ -322,7 +322,11 @@ def map_sequence(
             trajectory_path(output), built.trajectory, "estimated mapping poses, T_world_camera"
         )
         if cfg.output.record:
-            record_mapping(recording_path(output), built, sequence)
+            try:
+                record_mapping(recording_path(output), built, sequence)
+            except InputError as exc:
+                exc.add_note(f"the map and its poses are written ({output})")
+                raise
     return built.map
 
 

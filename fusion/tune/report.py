@@ -17,6 +17,7 @@ from fusion.tune.objective import PENALTY_M, SequenceScore
 from fusion.tune.options import TuneOptions
 from semantic.config import dump_yaml
 from semantic.errors import SemfuseError
+from semantic.io.textfile import write_text_atomic
 
 
 @dataclass
@@ -164,12 +165,12 @@ def write_results(result: TuneResult, out_dir: Path) -> list[Path]:
     """Write trials.txt (table), trials.json and, when a trial completed, best.yaml."""
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "trials.txt"
-    table.write_text(format_table(result) + "\n", encoding="utf-8")
+    write_text_atomic(table, format_table(result) + "\n")
     data = out_dir / "trials.json"
-    data.write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
+    write_text_atomic(data, json.dumps(result.to_json(), indent=2) + "\n")
     written = [table, data]
     if result.best is not None:
         best = out_dir / "best.yaml"
-        best.write_text(best_config_text(result), encoding="utf-8")
+        write_text_atomic(best, best_config_text(result))
         written.append(best)
     return written

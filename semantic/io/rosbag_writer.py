@@ -14,6 +14,7 @@ import contextlib
 import heapq
 import os
 import shutil
+import sqlite3
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
@@ -29,6 +30,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from semantic.errors import InputError
 from semantic.geometry import invert, poses_to_tum, skew
 from semantic.io.calibration import save_calibration
+from semantic.io.output import os_error_text
 from semantic.io.rosbag.bag import one_line
 from semantic.io.rosbag.images import DEPTH_MM
 from semantic.io.rosbag.mcap_crc import stamp_chunk_crcs
@@ -285,9 +287,9 @@ class _BagOut:
             else:
                 self.writer = Writer(self.folder, version=9, storage_plugin=_STORAGES[storage])
             self.writer.open()
-        except (WriterError, Ros1WriterError, OSError) as exc:
+        except (WriterError, Ros1WriterError, OSError, sqlite3.Error) as exc:
             self.discard()
-            raise InputError(self.out, f"cannot write the bag ({one_line(exc)})") from None
+            raise InputError(self.out, f"could not be written ({one_line(exc)})") from None
         self.connections: dict[str, Any] = {}
 
     def add(self, key: str, topic: str, msgtype: str) -> None:
@@ -303,10 +305,26 @@ class _BagOut:
         for mcap in self.folder.glob("*.mcap"):
             stamp_chunk_crcs(mcap)
 
-    def close_quietly(self) -> None:
-        """Close after a failure: the bag is discarded, its own close errors say nothing."""
-        with contextlib.suppress(Exception):
-            self.writer.close()
+    @contextlib.contextmanager
+    def written(self) -> Iterator[None]:
+        """Around the whole writing, commit included: on any failure the bag is closed
+        quietly and discarded, and a failed write (a full disk: "-: File too large", or
+        sqlite's "disk I/O error" traceback) is said naming the bag."""
+        try:
+            yield
+        except BaseException as exc:
+            with contextlib.suppress(Exception):
+                self.writer.close()
+            self.discard()
+            if isinstance(exc, sqlite3.Error | WriterError | Ros1WriterError):
+                why = one_line(exc)
+            elif isinstance(exc, OSError) and (
+                exc.filename is None or str(self._staging) in str(exc.filename)
+            ):
+                why = os_error_text(exc)
+            else:
+                raise
+            raise InputError(self.out, f"could not be written ({why})") from None
 
     def commit(self) -> Path:
         """The closed bag moved to ``out`` (one rename); returns ``out``."""
@@ -342,25 +360,21 @@ def write_sequence_bag(
     if depth_encoding not in _DEPTH_ENCODINGS:
         raise ValueError(f"depth_encoding must be one of {', '.join(_DEPTH_ENCODINGS)}")
     bag = _BagOut(out, storage)
-    try:
+    cal = sequence.calibration
+    # 16-bit depth is in millimetres whatever the source's PNG units were
+    depth_scale = cal.camera.depth_scale if depth_encoding == "32FC1" else DEPTH_MM
+    with bag.written():
         sources = [
             _camera_messages(bag, sequence, image_encoding, depth_encoding),
             *_sensor_messages(bag, sequence),
         ]
         bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
         bag.close()
-    except BaseException:
-        bag.close_quietly()
-        bag.discard()
-        raise
-    cal = sequence.calibration
-    # 16-bit depth is in millimetres whatever the source's PNG units were
-    depth_scale = cal.camera.depth_scale if depth_encoding == "32FC1" else DEPTH_MM
-    save_calibration(
-        bag.folder / "calibration.yaml",
-        replace(cal, camera=replace(cal.camera, depth_scale=depth_scale)),
-    )
-    return bag.commit()
+        save_calibration(
+            bag.folder / "calibration.yaml",
+            replace(cal, camera=replace(cal.camera, depth_scale=depth_scale)),
+        )
+        return bag.commit()
 
 
 def _camera_messages(
@@ -520,7 +534,7 @@ def write_pose_bag(
     bag = _BagOut(out, storage)
     m = bag.m
     sources: list[Iterable[tuple[float, str, Any]]] = []
-    try:
+    with bag.written():
         if len(path):
             bag.add("path", "/semfuse/path", "nav_msgs/msg/Path")
             stamped = [
@@ -539,11 +553,7 @@ def write_pose_bag(
             sources.extend(_odometry_items(bag, odometry, frames))
         bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
         bag.close()
-    except BaseException:
-        bag.close_quietly()
-        bag.discard()
-        raise
-    return bag.commit()
+        return bag.commit()
 
 
 def _pose_items(

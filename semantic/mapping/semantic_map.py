@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from semantic.errors import InputError
 from semantic.frontend.residual import ResidualModel, SourceSampling
+from semantic.io.output import os_error_text
 from semantic.mapping.map_checks import check_descriptor_kind, check_map
 from semantic.types import DepthNoise
 
@@ -239,8 +240,10 @@ class SemanticMap:
                 ),
             )
             tmp.replace(path)
-        except BaseException:
+        except BaseException as exc:
             tmp.unlink(missing_ok=True)
+            if isinstance(exc, OSError):  # a full disk says "-: File too large", no name
+                raise InputError(path, f"could not be written ({os_error_text(exc)})") from None
             raise
 
     @classmethod
