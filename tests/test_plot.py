@@ -256,6 +256,25 @@ def test_cli_plot(fused: Path, office, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_a_plot_onto_a_full_disk_names_the_png(fused: Path, tmp_path: Path, monkeypatch) -> None:
+    """savefig fails at a write, where no file name is kept: the error names the PNG."""
+    import errno
+
+    from matplotlib.figure import Figure
+
+    def no_space(self, path, **kwargs) -> None:
+        Path(path).write_bytes(b"\x89PNG")  # cut short
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", no_space)
+    out = tmp_path / "plots"
+    with pytest.raises(InputError) as raised:
+        plot_result(fused, out)
+    assert str(raised.value).startswith(f"{out}/") and "No space left" in str(raised.value)
+    assert not list(out.iterdir())  # no PNG cut short left
+
+
+@pytest.mark.slow
 def test_not_a_result_folder(tmp_path: Path, office) -> None:
     with pytest.raises(InputError, match="result folder not found"):
         plot_result(tmp_path / "absent")
