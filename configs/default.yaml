@@ -173,6 +173,7 @@ frontend:
     degenerate_sigma: 1.0  # std reported along free directions (m; rotation: m at range): a step of 1/30 s moves millimetres, so 1 m already says nothing, while 10 m beside a corner-measured 0.1 mrad made a covariance whose inverse iSAM2 could not take without inventing information along the free directions (sparse lab: NEES 30)
     corners: true  # also track image corners between the colour images and fit their reprojection errors with the depth's: a bare floor's texture holds what its flat depth cannot
     corner_min_free: 3  # corners join a step whose depth fails or leaves at least this many directions free (a bare floor or wall leaves three): on fr1/rpy's cluttered desk the depth leaves one or two weakly free in most steps, and blurred corners measured those worse than leaving them to the prediction (3.8 against 3.3 mm a step) (-)
+    corner_min_fitness: 0.0  # corners also join a step whose depth pairs less than this fraction of its blocks: such a step rests on a minority of the view and its covariance does not know it (a simulated lab's wall and desk at 10 Hz: 58 %, steps 2 cm off at a 4 mm std; 0: never) (-)
     max_corners: 150  # corners tracked (-)
     corner_spacing: 20  # least distance between corners (px)
     corner_round_trip: 0.5  # a corner tracked forward and back must land this close (px)
@@ -214,6 +215,7 @@ slam:
   odometry_scale: 10.0  # multiplies the frame-to-frame odometry's std devs: its information counts neighbouring residuals as independent, and successive steps' errors are alike (-)
   closure_scale: 3.0  # multiplies the std devs of ICP against a keyframe (tracking and loop closures), for the same reason (-)
   corner_min_free: 1  # image corners join an odometry step whose depth leaves at least this many directions free: a map needs every direction measured (localization leaves them to its prediction, frontend.odometry.corner_min_free) (-)
+  corner_min_fitness: 0.8  # image corners join an odometry step whose depth pairs less than this fraction of its blocks (frontend.odometry.corner_min_fitness): simulated mapping runs at 10 Hz pair 50-65 % and were 2 cm off a step (mapping error: sparse lab 9.6 -> 1.1 cm, living room 1.7 -> 0.6, office 0.9 -> 0.7); fr1/rpy's real ones pair 75-90 % (3.17 -> 3.14 cm; corners on every step: 3.46) (-)
   attitude_sigma_deg: 2.0  # std of the up direction the accelerometer gives a keyframe, mostly unmodelled accelerations (deg)
   attitude_norm_tolerance: 1.0  # a keyframe's mean specific force since the keyframe before is taken for gravity while its norm is within this of gravity's (m/s^2)
   closure_radius: 1.0  # earlier keyframes this close are tried for a loop closure (m)

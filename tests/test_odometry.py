@@ -590,3 +590,28 @@ def test_real_rpy_corners_alone_match_ground_truth(tum_rpy: Path):
     errors = np.array(errors)
     assert np.median(errors[:, 0]) < 0.006 and np.median(errors[:, 1]) < 0.5, errors
     assert 0.05 < np.median(d2) < 6.0, np.median(d2)
+
+
+def test_a_step_whose_depth_pairs_a_minority_takes_the_corners_when_asked():
+    """The simulated lab's first mapping view (a wall and a desk, its structured-light noise)
+    moved 2 cm along the wall: the depth alone pairs under 70 % of its blocks, leaves nothing
+    free and is centimetres off at a millimetre std; with ``corner_min_fitness`` the corners
+    join and hold the motion. Mapping asks for it (slam.corner_min_fitness)."""
+    lab = Renderer(load_world("sparse_lab"), CAMERA)
+    R = Rotation.from_quat([-0.561, 0.561, -0.4305, 0.4305]).as_matrix()
+    TA = make_pose(R, np.array([7.28, 4.0, 1.52]))
+    M = motion([0.0, 0.2, 0.0], [0.02, 0.0, 0.0])
+    noise = DepthSim()
+
+    def views(odo: DepthOdometry):
+        for k, T in enumerate((TA, TA @ M)):
+            depth = depth_image(lab.render(T), noise, np.random.default_rng(k), NoiseBank(10**6, k))
+            step = odo.step(0.1 * k, depth, color=noisy_color(lab, T, k))
+        return step
+
+    depth_only = views(DepthOdometry(CAMERA, SIM_NOISE))
+    assert depth_only.accepted and depth_only.fitness < 0.7 and depth_only.corners == 0
+    joint = views(DepthOdometry(CAMERA, SIM_NOISE, OdometryConfig(corner_min_fitness=0.7)))
+    assert joint.accepted and joint.corners >= 12, joint
+    err_depth, err_joint = (pose_error(s.T_previous_current, M)[0] for s in (depth_only, joint))
+    assert err_joint < 0.004 and err_joint < 0.5 * err_depth, (err_depth, err_joint)

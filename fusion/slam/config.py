@@ -34,6 +34,16 @@ class SlamConfig(StrictModel):
         "directions free: a map needs every direction measured (localization leaves them to "
         "its prediction, frontend.odometry.corner_min_free) (-)",
     )
+    corner_min_fitness: float = Field(
+        0.8,
+        ge=0,
+        le=1,
+        description="image corners join an odometry step whose depth pairs less than this "
+        "fraction of its blocks (frontend.odometry.corner_min_fitness): simulated mapping "
+        "runs at 10 Hz pair 50-65 % and were 2 cm off a step (mapping error: sparse lab 9.6 "
+        "-> 1.1 cm, living room 1.7 -> 0.6, office 0.9 -> 0.7); fr1/rpy's real ones pair "
+        "75-90 % (3.17 -> 3.14 cm; corners on every step: 3.46) (-)",
+    )
     attitude_sigma_deg: float = Field(
         2.0,
         gt=0,

@@ -80,7 +80,12 @@ class SlamTracker:
         self.max_see_through = max_see_through
         self.cfg, self.icp, self.matching, self.pose_cfg = cfg, icp, matching, pose
         self.graph = MappingGraph(cfg)
-        odometry = odometry.model_copy(update={"corner_min_free": cfg.corner_min_free})
+        odometry = odometry.model_copy(
+            update={
+                "corner_min_free": cfg.corner_min_free,
+                "corner_min_fitness": cfg.corner_min_fitness,
+            }
+        )
         self.odometry = DepthOdometry(calibration.camera, calibration.depth_noise, odometry)
         sampling = SourceSampling.of(calibration.camera, icp.pixel_stride, icp.voxel_size)
         self._residual = ResidualModel(calibration.depth_noise, _TWO_FRAMES, sampling=sampling)

@@ -337,14 +337,15 @@ def _local_planes(
     dist, idx = dist.reshape(len(P), k), idx.reshape(len(P), k)
     use = np.isfinite(dist)
     idx = np.where(use, idx, np.arange(len(P))[:, None])
+    # Batched matmul, not einsum: BLAS, twice as fast on these stacks (a keyframe's target).
     if N is not None:
-        use &= np.abs(np.einsum("mki,mi->mk", N[idx], N)) >= _NORMAL_AGREEMENT
+        use &= np.abs(np.matmul(N[idx], N[:, :, None])[..., 0]) >= _NORMAL_AGREEMENT
     w = use.astype(np.float64)
     count = w.sum(axis=1)
     X = P[idx]
-    centroid = np.einsum("mk,mki->mi", w, X) / count[:, None]
+    centroid = np.matmul(w[:, None, :], X)[:, 0] / count[:, None]
     Y = (X - centroid[:, None]) * w[..., None]
-    _, V = np.linalg.eigh(np.einsum("mki,mkj->mij", Y, Y))
+    _, V = np.linalg.eigh(np.matmul(Y.transpose(0, 2, 1), Y))
     return centroid, V[:, :, 0], count >= 5
 
 

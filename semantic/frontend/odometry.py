@@ -98,6 +98,15 @@ class OdometryConfig(StrictModel):
         "depth leaves one or two weakly free in most steps, and blurred corners measured "
         "those worse than leaving them to the prediction (3.8 against 3.3 mm a step) (-)",
     )
+    corner_min_fitness: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="corners also join a step whose depth pairs less than this fraction of "
+        "its blocks: such a step rests on a minority of the view and its covariance does not "
+        "know it (a simulated lab's wall and desk at 10 Hz: 58 %, steps 2 cm off at a 4 mm "
+        "std; 0: never) (-)",
+    )
     max_corners: int = Field(150, ge=_MIN_CORNERS, le=2000, description="corners tracked (-)")
     corner_spacing: int = Field(20, ge=1, description="least distance between corners (px)")
     corner_round_trip: float = Field(
@@ -192,9 +201,9 @@ class DepthOdometry:
 
         ``prediction`` (4, 4) T_previous_current seeds the alignment (an IMU's, say); without
         it the last accepted motion scaled to this interval does (constant velocity).
-        ``color`` (H, W, 3) BGR, of the same size as ``depth``: where the depth alone fails
-        or leaves ``corner_min_free`` directions free, corners tracked from the previous
-        colour image join in.
+        ``color`` (H, W, 3) BGR, of the same size as ``depth``: where the depth alone fails,
+        leaves ``corner_min_free`` directions free or pairs less than ``corner_min_fitness``
+        of its blocks, corners tracked from the previous colour image join in.
         """
         started = time.perf_counter()
         cfg = self.cfg
@@ -210,7 +219,11 @@ class DepthOdometry:
         if len(src) > cfg.max_points:
             src = src[np.linspace(0, len(src) - 1, cfg.max_points).astype(np.intp)]
         result = self._align(src, previous, T0, previous.t, t)
-        if cfg.corners and (not result.accepted or result.weak_directions >= cfg.corner_min_free):
+        if cfg.corners and (
+            not result.accepted
+            or result.weak_directions >= cfg.corner_min_free
+            or result.fitness < cfg.corner_min_fitness
+        ):
             result = self._with_image(result, src, previous, current, T0)
         result = replace(result, seconds=time.perf_counter() - started)
         if result.accepted:
