@@ -42,6 +42,7 @@ import colorsys
 import math
 import socket
 import sys
+import threading
 import time
 import warnings
 import zlib
@@ -204,25 +205,34 @@ class RunRecorder:
             raise ValueError(f"image_every must be >= 1, got {image_every}")
         self.path = Path(path) if path is not None else None
         self.image_every = image_every
-        batching = FILE_BATCHING if viewer is None else LIVE_BATCHING
-        self._stream = rr.RecordingStream(application_id, batcher_config=batching)
-        sinks: list[rr.FileSink | rr.GrpcSink] = []
-        if self.path is not None:
-            sinks.append(rr.FileSink(str(self.path)))
+        # The live viewer has a stream of its own: one stream's sinks are flushed together,
+        # and a viewer that accepted and then stalled held the file's close for ever.
+        self._stream = rr.RecordingStream(application_id, batcher_config=FILE_BATCHING)
+        if self.path is not None:  # before any logging, or the data stays in memory
+            self._stream.set_sinks(rr.FileSink(str(self.path)))
         self._live: str | None = None  # the live viewer's URL, while it takes the data
+        self._live_stream: rr.RecordingStream | None = None
         if viewer is not None:
-            self._live = _live_viewer(viewer, self._stream)
+            self._live_stream = rr.RecordingStream(
+                application_id,
+                recording_id=self._stream.get_recording_id(),
+                batcher_config=LIVE_BATCHING,
+            )
+            self._live = _live_viewer(viewer, self._live_stream)
             if self._live is not None:
-                sinks.append(rr.GrpcSink(self._live))
-        if sinks:  # before any logging, or the data stays in memory
-            self._stream.set_sinks(*sinks)
+                self._live_stream.set_sinks(rr.GrpcSink(self._live))
+            else:
+                self._live_stream = None
+        # Without a file, a live viewer alone: nothing kept in memory beside it.
+        memory = self.path is None and self._live_stream is not None
+        self._out = _Tee(None if memory else self._stream, self._live_stream)
         # only our timelines: log_time/log_tick would bloat rows and become the default
-        self._stream.set_log_time_enabled(False)
-        self._stream.set_log_tick_enabled(False)
+        self._out.call("set_log_time_enabled", False)
+        self._out.call("set_log_tick_enabled", False)
         if recording_name is not None:
-            self._stream.send_recording_name(recording_name)
-        self._stream.send_blueprint(_blueprint(camera_view))
-        self._stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+            self._out.call("send_recording_name", recording_name)
+        self._out.call("send_blueprint", _blueprint(camera_view))
+        self._out.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._log_styles()
         self._class_ids: dict[str, int] = {}
         self._landmarks: np.ndarray | None = None  # (M, 3) the map's
@@ -261,24 +271,37 @@ class RunRecorder:
         if self._closed:
             return
         self._closed = True
-        # Bounded: rerun waits for ever on a viewer that went away (the file sink has its
-        # data either way: each sink takes every chunk).
-        if self._live is not None:
-            try:
-                self._stream.flush(timeout_sec=LIVE_TIMEOUT_S)
-            except RuntimeError as exc:
-                warnings.warn(
-                    f"the rerun viewer at {self._live} did not take the recording "
-                    f"({' '.join(str(exc).split())}); {self.path or 'the stream'} has it all",
-                    stacklevel=2,
-                )
-        elif self.path is not None:
-            self._flush_file(self.path)
-        else:  # into the stream's memory buffer: nothing that can stall
-            self._stream.flush(timeout_sec=FILE_STALL_S)
+        if self._live_stream is not None:
+            self._close_live(self._live_stream)
         if self.path is not None:
+            self._flush_file(self.path)
             self._stream.disconnect()
             _check_complete(self.path)
+        elif self._live_stream is None:  # into the stream's memory buffer: nothing can stall
+            self._stream.flush(timeout_sec=FILE_STALL_S)
+
+    def _close_live(self, stream: rr.RecordingStream) -> None:
+        """Bounded: rerun waits for ever on a viewer that went away or stalled (its flush
+        may even return, and the disconnect then waits). One that has not taken the data
+        within ``LIVE_TIMEOUT_S`` each is left alone, with a warning."""
+        try:
+            stream.flush(timeout_sec=LIVE_TIMEOUT_S)
+            done = threading.Event()
+
+            def disconnect() -> None:
+                stream.disconnect()
+                done.set()
+
+            threading.Thread(target=disconnect, name="rerun viewer close", daemon=True).start()
+            if not done.wait(LIVE_TIMEOUT_S):
+                raise RuntimeError(f"it had not finished after {LIVE_TIMEOUT_S:g} s")
+        except RuntimeError as exc:
+            _abandon(stream)
+            warnings.warn(
+                f"the rerun viewer at {self._live} did not take the recording "
+                f"({' '.join(str(exc).split())}); {self.path or 'nothing else'} has it all",
+                stacklevel=3,
+            )
 
     def _flush_file(self, path: Path) -> None:
         """Flush to the file for as long as it keeps growing (a large recording on a slow disk
@@ -308,7 +331,7 @@ class RunRecorder:
         ids = self._ids([str(c) for c in smap.classes])
         self._landmarks = np.asarray(smap.positions, dtype=np.float64).reshape(-1, 3)
         self._landmark_ids = ids
-        self._stream.log(
+        self._out.log(
             "world/map/landmarks",
             rr.Points3D(smap.positions, class_ids=ids, radii=0.05),
             static=True,
@@ -316,7 +339,7 @@ class RunRecorder:
         cloud = smap.cloud_points
         if len(cloud):
             stride = math.ceil(len(cloud) / MAX_CLOUD_POINTS)
-            self._stream.log(
+            self._out.log(
                 "world/map/cloud",
                 rr.Points3D(cloud[::stride], colors=_CLOUD_COLOUR, radii=rr.Radius.ui_points(1.0)),
                 static=True,
@@ -337,13 +360,13 @@ class RunRecorder:
         landmarks (M, 3) with their ``_SIGMA`` ellipsoids from covariances (M, 3, 3)."""
         p = np.asarray(keyframes, dtype=np.float64).reshape(-1, 4, 4)[:, :3, 3]
         kept = np.asarray(kept, dtype=bool)
-        self._stream.log(
+        self._out.log(
             "world/mapping/keyframes",
             rr.LineStrips3D([p[kept]], radii=rr.Radius.ui_points(1.5)),
             static=True,
         )
         if (~kept).any():
-            self._stream.log(
+            self._out.log(
                 "world/mapping/left_out",
                 rr.Points3D(p[~kept], colors=_REJECTED_COLOUR, radii=rr.Radius.ui_points(3.0)),
                 static=True,
@@ -355,7 +378,7 @@ class RunRecorder:
             pairs = [(a, b) for a, b, ok in closures if ok == take]
             if pairs:
                 segments = np.stack([np.stack([p[a], p[b]]) for a, b in pairs])
-                self._stream.log(
+                self._out.log(
                     f"world/mapping/closures/{kind}",
                     rr.LineStrips3D(segments, colors=colour),
                     static=True,
@@ -364,7 +387,7 @@ class RunRecorder:
         if len(landmarks):
             ids = self._ids(list(classes))
             axes = [_ellipsoid(c) for c in np.asarray(covariances).reshape(-1, 3, 3)]
-            self._stream.log(
+            self._out.log(
                 "world/mapping/landmarks",
                 rr.Ellipsoids3D(
                     centers=landmarks,
@@ -382,7 +405,7 @@ class RunRecorder:
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) != len(t):
             raise ValueError(f"need (N, 4, 4) poses for {len(t)} times, got {poses.shape}")
-        self._stream.log(
+        self._out.log(
             "world/groundtruth",
             rr.LineStrips3D(
                 [poses[:, :3, 3]], colors=_GROUNDTRUTH_COLOUR, radii=rr.Radius.ui_points(1.5)
@@ -507,7 +530,7 @@ class RunRecorder:
         if call % self.image_every:
             return
         if camera != self._camera:
-            self._stream.log(
+            self._out.log(
                 "world/camera/image",
                 rr.Pinhole(
                     image_from_camera=camera.K,
@@ -580,12 +603,12 @@ class RunRecorder:
         if self._frame is None:
             raise RuntimeError("begin_frame() first: per-frame data needs the frame's time")
         index, t = self._frame
-        self._stream.set_time(FRAME_TIMELINE, sequence=index)
+        self._out.set_time(FRAME_TIMELINE, sequence=index)
         if self._epoch_time:
-            self._stream.set_time(TIMELINE, timestamp=t)
+            self._out.set_time(TIMELINE, timestamp=t)
         else:
-            self._stream.set_time(TIMELINE, duration=t)
-        self._stream.log(path, archetype)
+            self._out.set_time(TIMELINE, duration=t)
+        self._out.log(path, archetype)
 
     def _show(
         self, path: str, archetype: rr.AsComponents | None, cleared: Callable[[], rr.AsComponents]
@@ -602,7 +625,7 @@ class RunRecorder:
     def _log_styles(self) -> None:
         """Static colours, sizes and axes of the per-frame entities, so that per-frame rows
         carry geometry only (static components apply at every time)."""
-        log = self._stream.log
+        log = self._out.log
         log("world/camera", rr.TransformAxes3D(0.2), static=True)
         log("world/fused", rr.LineStrips3D.from_fields(radii=0.01), static=True)
         log(
@@ -639,7 +662,7 @@ class RunRecorder:
         if new:
             for name in new:
                 self._class_ids[name] = len(self._class_ids)
-            self._stream.log(
+            self._out.log(
                 "world",
                 rr.AnnotationContext(
                     [
@@ -650,6 +673,26 @@ class RunRecorder:
                 static=True,
             )
         return [self._class_ids[n] for n in names]
+
+
+class _Tee:
+    """Logging calls made on the file's stream and, when there is one, the live viewer's."""
+
+    def __init__(self, *streams: rr.RecordingStream | None) -> None:
+        self.streams = [s for s in streams if s is not None]
+
+    def log(self, path: str, entity: rr.AsComponents, static: bool = False) -> None:
+        for stream in self.streams:
+            stream.log(path, entity, static=static)
+
+    def set_time(self, timeline: str, **time: float | int) -> None:
+        for stream in self.streams:
+            stream.set_time(timeline, **time)
+
+    def call(self, method: str, *args: object) -> None:
+        """A set-up call (``send_blueprint``, say) on every stream."""
+        for stream in self.streams:
+            getattr(stream, method)(*args)
 
 
 class _AbandonedStream(rr.RecordingStream):

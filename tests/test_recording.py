@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -429,3 +430,59 @@ def test_a_viewer_that_is_not_there_leaves_the_run_its_file(tmp_path: Path) -> N
         rec.log_scalars({"x": 1.0})
     assert time.monotonic() - started < 3 * LIVE_TIMEOUT_S
     assert _Contents(path).rows("metrics/x", "Scalars:scalars") == [[1.0]]
+
+
+@pytest.mark.parametrize("full_disk", [False, True])
+def test_a_viewer_that_accepts_and_then_stalls_never_holds_the_run(
+    tmp_path: Path, full_disk: bool
+) -> None:
+    """A viewer that takes the connection and then reads nothing: rerun's disconnect would
+    wait on it for ever (its flush returns). Closing warns once, within seconds, and the file
+    is whole; with a full disk as well, the file's failure is the error, naming it."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "live.rrd"
+    limit = "resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))" if full_disk else ""
+    script = f"""
+import resource, socket, threading
+import numpy as np, rerun as rr
+from pathlib import Path
+from fusion.recording import RunRecorder, Viewer
+from semantic.errors import InputError
+{limit}
+server = socket.socket()
+server.bind(("127.0.0.1", 0))
+server.listen(8)
+held = []
+def accept():
+    while True:
+        held.append(server.accept()[0])  # taken, never answered
+threading.Thread(target=accept, daemon=True).start()
+url = f"rerun+http://127.0.0.1:{{server.getsockname()[1]}}/proxy"
+rec = RunRecorder(Path({str(path)!r}), camera_view=False, viewer=Viewer("connect", url))
+points = np.random.default_rng(0).normal(size=(60_000, 3)).astype(np.float32)
+rec.stream.log("cloud", rr.Points3D(points), static=True)
+try:
+    rec.close()
+    print("closed")
+except InputError as exc:
+    print(exc)
+"""
+    started = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "RUST_LOG": "off"},
+    )
+    assert time.monotonic() - started < 40, "closing waited on the stalled viewer"
+    assert proc.returncode == 0, proc.stderr
+    warned = [ln for ln in proc.stderr.splitlines() if "UserWarning" in ln]
+    assert len(warned) == 1 and "did not take the recording" in warned[0], proc.stderr
+    if full_disk:
+        assert proc.stdout.startswith(f"{path}: could not be written: it stopped growing")
+    else:
+        assert proc.stdout.strip() == "closed"
+        assert path.read_bytes()[-12:-4] == b"RRF2FOOT"  # finished by rerun
