@@ -33,7 +33,7 @@ from fusion.tune import (
     tune_passes,
     write_results,
 )
-from semantic.errors import ConfigError, SemfuseError
+from semantic.errors import ConfigError, InputError, SemfuseError
 
 CFG = load_config(None, ["output.record=false"])
 SMALL = {
@@ -153,6 +153,20 @@ def test_local_run_is_reproducible_and_its_best_config_replays(passes, tmp_path:
     assert loaded.fusion == search.fusion_config(best.params, CFG.fusion)
     scores = [score_replay(p.name, replay(p, loaded.fusion), 1.0) for p in passes]
     assert sum(s.objective for s in scores) / 2 == pytest.approx(best.objective, rel=1e-9)
+
+    # onto a full disk: the file named, the results before kept whole
+    import errno
+
+    before = {p.name: p.read_bytes() for p in written}
+
+    def no_space(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(Path, "write_text", no_space)
+        with pytest.raises(InputError, match="trials.txt: could not be written \\(No space"):
+            write_results(first, tmp_path)
+    assert {p.name: p.read_bytes() for p in written} == before
 
 
 @pytest.mark.slow
