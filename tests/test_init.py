@@ -100,6 +100,16 @@ def test_fixes_agree_by_the_odometry_between_them_when_there_is_one():
     assert [init.offer(f) for f in broken][-1] is not None
 
 
+def test_a_gap_longer_than_the_window_after_a_waiting_fix_is_no_error():
+    """The waiting fix has left the window when the next frames come 2 s later: judged by
+    speed alone, and started from afresh."""
+    init = FixInitializer(InitConfig(confirm_wait=0.3, window=1.5))
+    assert init.offer(_frame(0.0, 0.02)) is None
+    assert init.offer(_still(_moved(_frame(2.0, 0.02), 1.0), 0.033)) is None
+    started = init.offer(_still(_moved(_frame(2.033, 0.02), 1.0), 0.033))
+    assert started is not None and started[0].timestamp == 2.033
+
+
 def test_a_coarse_fix_waits_for_a_precise_one_then_serves_with_the_frames_since():
     init = FixInitializer(InitConfig(patience=1.5))
     assert init.offer(_frame(0.0, 0.2)) is None  # 20 cm: wait for a precise one

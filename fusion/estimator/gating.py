@@ -199,7 +199,7 @@ class FixInitializer:
             chosen = self.add(frame.fix, self._chain)
             single = self._single
             if single is not None and not self._agree(
-                single, frame.fix, self._moved[self._index(single)], self._chain
+                single, frame.fix, self._moved_at(single), self._chain
             ):
                 # Contradicted: alone it was a guess; with a fix against it, a coin toss
                 # (at 70 % false fixes, a false lone start held 13 frames a metre off).
@@ -224,11 +224,14 @@ class FixInitializer:
         return None
 
     def _start_back(self, fix: PoseFix) -> list[FrameInput] | None:
-        """The frames from ``fix``'s on, to start from it and catch up."""
+        """The frames from ``fix``'s on, to start from it and catch up; None, and ``fix``
+        no longer waited on, once its frame has left the window (a gap in the frames)."""
         frames = [f for f in self._frames if f.timestamp >= fix.timestamp]
-        self.reset()
         if frames and frames[0].fix is fix:
+            self.reset()
             return frames
+        self._single = None if self._single is fix else self._single
+        self._held = None if self._held is fix else self._held
         return None
 
     def _patient(self, t: float) -> bool:
@@ -254,9 +257,10 @@ class FixInitializer:
         else:
             self._chain = (self._chain[0], self._chain[1] @ step.T_previous_current)
 
-    def _index(self, fix: PoseFix) -> int:
-        """Where ``fix`` is in the window (it is there: a waiting fix is younger than it)."""
-        return next(k for k, f in enumerate(self._fixes) if f is fix)
+    def _moved_at(self, fix: PoseFix) -> tuple[int, np.ndarray] | None:
+        """The odometry chain at ``fix``; None once it has left the window (a gap in the
+        frames longer than it)."""
+        return next((m for f, m in zip(self._fixes, self._moved, strict=True) if f is fix), None)
 
     def reset(self) -> None:
         self._fixes.clear()
