@@ -997,75 +997,15 @@ def test_a_recording_cut_by_a_full_disk_is_an_error_not_a_file_without_its_end(
     assert "(is the disk full?)" in proc.stdout
 
 
-@pytest.mark.parametrize(
-    ("name", "status", "suffix"),
-    [("SIGINT", 130, ""), ("SIGTERM", 143, " (SIGTERM)"), ("SIGHUP", 129, " (SIGHUP)")],
-)
-def test_a_stop_signal_mid_run_is_one_line_and_keeps_the_frames(
-    work: Work, name: str, status: int, suffix: str
-) -> None:
-    """A signal while `run` localizes (frames read slowly here, so it comes mid-run): the
-    shell's status, one line naming the folder, metrics.json status interrupted, the frames
-    done kept, latest not moved."""
+def _signalled_midway(
+    target: str, slowed: str, argv: list[str], started: Path, name: str
+) -> tuple[int, str]:
+    """The exit status and stderr of ``semfuse ARGV`` in a real process, sent signal ``name``
+    half a second after its first call of ``target.slowed`` (each call made 0.4 s slower, so
+    that the signal comes mid-work; the call touches ``started``)."""
     import signal
     import time
 
-    script = (
-        "import sys, time\n"
-        "from semantic.io.tum import TumSequence\n"
-        "read = TumSequence._read_color\n"
-        "def slow(self, source, i):\n"
-        "    time.sleep(0.4)\n"
-        "    return read(self, source, i)\n"
-        "TumSequence._read_color = slow\n"
-        f"sys.argv = ['semfuse', *{run_args(work)!r}]\n"
-        "from fusion.entry import main\n"
-        "main()\n"
-    )
-    proc = subprocess.Popen(
-        [sys.executable, "-c", script],
-        stderr=subprocess.PIPE,
-        stdout=subprocess.DEVNULL,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    deadline = time.monotonic() + 120
-    while not list(work.out.glob("*/measurements.txt")):
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
-    time.sleep(0.5)  # a frame or so in
-    proc.send_signal(getattr(signal, name))
-    _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == status
-    (folder,) = work.out.iterdir()
-    (line,) = error_lines(stderr)
-    assert line.startswith("error: interrupted after ") and line.endswith(
-        f"what was done is in {folder} (status: interrupted){suffix}"
-    ), line
-    assert json.loads((folder / "metrics.json").read_text())["status"] == "interrupted"
-    assert not (work.out / "latest").exists()
-
-
-@pytest.mark.parametrize("command", ["map", "convert"])
-@pytest.mark.parametrize(
-    ("name", "status", "suffix"),
-    [("SIGINT", 130, ""), ("SIGTERM", 143, " (SIGTERM)"), ("SIGHUP", 129, " (SIGHUP)")],
-)
-def test_a_stop_signal_mid_map_or_convert_is_one_line_and_leaves_nothing_passed_off(
-    work: Work, bag: Path, command: str, name: str, status: int, suffix: str
-) -> None:
-    """A signal while `map` reads frames (no map written, no old one touched) or `convert`
-    writes them (the folder marked partial): the shell's status and one line."""
-    import signal
-    import time
-
-    started = work.root / "started"
-    if command == "map":
-        target, args = "semantic.io.tum.TumSequence", ["map", str(work.seq), "-o"]
-        slowed, out = "_read_color", work.root / "new.npz"
-    else:
-        target, args = "semantic.io.writer.SequenceWriter", ["convert", str(bag), "-o"]
-        slowed, out = "add_encoded", work.root / "converted"
     module, cls = target.rsplit(".", 1)
     script = (
         "import sys, time\n"
@@ -1076,10 +1016,12 @@ def test_a_stop_signal_mid_map_or_convert_is_one_line_and_leaves_nothing_passed_
         "    time.sleep(0.4)\n"
         "    return original(*args, **kwargs)\n"
         f"{cls}.{slowed} = slow\n"
-        f"sys.argv = ['semfuse', *{[*args, str(out)]!r}]\n"
+        f"sys.argv = ['semfuse', *{argv!r}]\n"
         "from fusion.entry import main\n"
         "main()\n"
     )
+    # A test run started in the background inherits SIGINT ignored: the child gets the
+    # default disposition back, as in a terminal.
     proc = subprocess.Popen(
         [sys.executable, "-c", script],
         stderr=subprocess.PIPE,
@@ -1094,7 +1036,56 @@ def test_a_stop_signal_mid_map_or_convert_is_one_line_and_leaves_nothing_passed_
     time.sleep(0.5)  # a frame or so in
     proc.send_signal(getattr(signal, name))
     _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == status
+    return proc.returncode, stderr
+
+
+STOP_SIGNALS = pytest.mark.parametrize(
+    ("name", "status", "suffix"),
+    [("SIGINT", 130, ""), ("SIGTERM", 143, " (SIGTERM)"), ("SIGHUP", 129, " (SIGHUP)")],
+)
+
+
+@STOP_SIGNALS
+def test_a_stop_signal_mid_run_is_one_line_and_keeps_the_frames(
+    work: Work, name: str, status: int, suffix: str
+) -> None:
+    """A signal while `run` localizes (frames read slowly here, so it comes mid-run): the
+    shell's status, one line naming the folder, metrics.json status interrupted, the frames
+    done kept, latest not moved."""
+    returncode, stderr = _signalled_midway(
+        "semantic.io.tum.TumSequence", "_read_color", run_args(work), work.root / "started", name
+    )
+    assert returncode == status
+    (folder,) = work.out.iterdir()
+    (line,) = error_lines(stderr)
+    assert line.startswith("error: interrupted after ") and line.endswith(
+        f"what was done is in {folder} (status: interrupted){suffix}"
+    ), line
+    assert json.loads((folder / "metrics.json").read_text())["status"] == "interrupted"
+    assert not (work.out / "latest").exists()
+
+
+@pytest.mark.parametrize("command", ["map", "convert"])
+@STOP_SIGNALS
+def test_a_stop_signal_mid_map_or_convert_is_one_line_and_leaves_nothing_passed_off(
+    work: Work, bag: Path, command: str, name: str, status: int, suffix: str
+) -> None:
+    """A signal while `map` reads frames (no map written, no old one touched) or `convert`
+    writes them (the folder marked partial): the shell's status and one line."""
+    if command == "map":
+        out = work.root / "new.npz"
+        target, slowed, argv = "semantic.io.tum.TumSequence", "_read_color", ["map", str(work.seq)]
+    else:
+        out = work.root / "converted"
+        target, slowed, argv = (
+            "semantic.io.writer.SequenceWriter",
+            "add_encoded",
+            ["convert", str(bag)],
+        )
+    returncode, stderr = _signalled_midway(
+        target, slowed, [*argv, "-o", str(out)], work.root / "started", name
+    )
+    assert returncode == status
     (line,) = error_lines(stderr)
     assert line.startswith("error: interrupted") and line.endswith(suffix), line
     if command == "map":

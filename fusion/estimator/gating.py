@@ -239,8 +239,7 @@ class FixInitializer:
         return self._first is not None and t - self._first >= self.cfg.patience
 
     def _precise(self, fix: PoseFix) -> bool:
-        sigma = np.sqrt(np.linalg.eigvalsh(fix.covariance[3:, 3:])[-1])
-        return bool(sigma <= self.cfg.precise_sigma)
+        return bool(np.sqrt(_largest_variance(fix, 3)) <= self.cfg.precise_sigma)
 
     def _follow(self, frame: FrameInput) -> None:
         """Carry the odometry chain on to ``frame``; a frame without accepted odometry from
