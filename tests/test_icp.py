@@ -25,7 +25,13 @@ from semantic.frontend.icp import (
     vertex_map,
     voxel_downsample,
 )
-from semantic.frontend.pointplane import constrained_step, covariance, jacobians, rotation_scale
+from semantic.frontend.pointplane import (
+    cauchy_weights,
+    constrained_step,
+    covariance,
+    jacobians,
+    rotation_scale,
+)
 from semantic.frontend.residual import ResidualModel, SourceSampling
 from semantic.geometry import invert, look_at, make_pose, rotation_angle
 from semantic.io import open_sequence
@@ -425,3 +431,17 @@ def test_the_final_stage_is_robust_to_a_few_pairs_centimetres_off():
     assert pose_error(plain.T, T_true)[0] > 0.003
     assert pose_error(robust.T, T_true)[0] < 0.001
     assert robust.residual_scale < 1.5 and plain.residual_scale > robust.residual_scale
+
+
+def test_the_kernel_keeps_the_gaussian_bulk_at_full_weight():
+    """The default kernel leaves pairs within its core of the residuals' robust std at weight
+    1 (a plain Cauchy kernel 3 std wide takes a tenth off the bulk, and with it the few pairs
+    that hold a sparse scene's weak directions) and weighs a pair 10 std off next to nothing."""
+    cfg = IcpConfig()
+    u = np.random.default_rng(3).normal(0.0, 1.0, 20_000)
+    u[:100] = 10.0
+    w = cauchy_weights(u, cfg.robust_width, cfg.robust_core)
+    inside = np.abs(u) <= cfg.robust_core
+    assert np.all(w[inside] == 1.0) and inside.mean() > 0.98
+    assert w[100:].mean() > 0.995 and w[:100].max() < 0.05
+    assert cauchy_weights(u, 3.0)[100:].mean() < 0.93  # the plain kernel, for contrast

@@ -95,3 +95,20 @@ def test_frames_without_depth_break_the_odometry_and_are_left_out(survey: Path, 
     all_t = np.round(cfg.reader.open(broken).timestamps, 6)
     assert set(all_t[61:64]).isdisjoint(kept_t)
     assert set(all_t[:61]) | set(all_t[64:]) <= kept_t  # rejoined
+
+
+def test_the_mapping_tracker_keeps_a_kernel_of_its_own():
+    """Localization's ICP keeps the Gaussian bulk at full weight; mapping's frame-to-keyframe
+    ICP keeps the plain Cauchy kernel (slam.icp_robust_*), which maps real fr1/rpy better."""
+    from fusion.slam.tracker import SlamTracker
+    from semantic.io.calibration import load_calibration
+
+    cfg = load_config(None, ["slam.icp_robust_width=4"])
+    f = cfg.frontend
+    calibration = load_calibration(Path("."), "freiburg1")
+    tracker = SlamTracker(
+        calibration, cfg.slam, f.odometry, f.icp, f.matching, f.pose, f.max_see_through
+    )
+    assert (tracker.icp.robust_core, tracker.icp.robust_width) == (0.0, 4.0)
+    assert (f.icp.robust_core, f.icp.robust_width) == (2.5, 1.0)
+    assert tracker.icp.max_correspondence_distance == f.icp.max_correspondence_distance

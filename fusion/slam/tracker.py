@@ -78,7 +78,9 @@ class SlamTracker:
         self.calibration = calibration
         self.ranges = ranges
         self.max_see_through = max_see_through
-        self.cfg, self.icp, self.matching, self.pose_cfg = cfg, icp, matching, pose
+        self.cfg, self.matching, self.pose_cfg = cfg, matching, pose
+        kernel = {"robust_core": cfg.icp_robust_core, "robust_width": cfg.icp_robust_width}
+        self.icp = icp.model_copy(update=kernel)
         self.graph = MappingGraph(cfg)
         odometry = odometry.model_copy(
             update={

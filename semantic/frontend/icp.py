@@ -76,11 +76,19 @@ class IcpConfig(StrictModel):
         30, ge=1, le=500, description="Gauss-Newton steps over both stages (-)"
     )
     robust_width: float = Field(
-        3.0,
+        1.0,
         ge=0,
-        description="the final stage weighs pairs by a Cauchy kernel this many robust std of "
-        "the residuals wide (0: least squares): a few pairs on edges and mixed pixels, "
-        "centimetres off, would otherwise pull the pose off what the rest agree on (-)",
+        description="the final stage weighs pairs beyond robust_core by a Cauchy kernel of "
+        "their excess, this many robust std of the residuals wide (0: least squares): a few "
+        "pairs on edges and mixed pixels, centimetres off, would otherwise pull the pose off "
+        "what the rest agree on (-)",
+    )
+    robust_core: float = Field(
+        2.5,
+        ge=0,
+        description="pairs within this many robust std of the residuals keep their full "
+        "weight in the final stage (0: a plain Cauchy kernel); down-weighting the Gaussian "
+        "bulk drops the few pairs that hold a sparse scene's weak directions (-)",
     )
     convergence: float = Field(
         0.5,
@@ -383,12 +391,12 @@ def refine(
     (4, 4) T_world_camera, each residual weighted by ``residual``'s expected std.
 
     The source is voxelised and thinned to ``max_source_points``; Gauss-Newton runs with the
-    capture-range pair distance, then the fine one, whose pairs are weighed by a Cauchy kernel
-    ``robust_width`` robust std wide as well; a stage ends when a step is shorter than
-    ``convergence`` standard deviations of the estimate. Directions the geometry leaves free
-    (information eigenvalue below ``degeneracy_ratio`` of the largest, rotation scaled by the
-    rms range) are not updated, so the estimate keeps the initial value there, and their
-    covariance is inflated to ``degenerate_sigma``.
+    capture-range pair distance, then the fine one, whose pairs beyond ``robust_core`` robust
+    std are down-weighted by a Cauchy kernel ``robust_width`` wide as well; a stage ends when
+    a step is shorter than ``convergence`` standard deviations of the estimate. Directions the
+    geometry leaves free (information eigenvalue below ``degeneracy_ratio`` of the largest,
+    rotation scaled by the rms range) are not updated, so the estimate keeps the initial value
+    there, and their covariance is inflated to ``degenerate_sigma``.
 
     Covariance: s^2 H^-1, H = sum q_i J_i^T J_i / sigma_i^2 with J_i = [(p_i x m_i)^T, m_i^T],
     m_i = R^T n_i - the derivative of n_i . (R p_i + t - q_i) for T @ Exp(xi) - q_i the kernel's
@@ -412,7 +420,7 @@ def refine(
         return _rejected(T, f"{len(src)} source points < {_MIN_CORRESPONDENCES}", 0)
     weight = 1.0 / residual.sigma(src[:, 2]) ** 2
     scale = rotation_scale(src)
-    robust = cfg.robust_width if cfg.robust_width > 0 else None
+    robust = (cfg.robust_width, cfg.robust_core) if cfg.robust_width > 0 else None
     T, iterations, converged = gauss_newton(
         partial(_pairs, src, target),
         weight,
@@ -438,7 +446,7 @@ def refine(
     residual_scale = float(_MAD_TO_STD * np.median(np.abs(u)))
     # The covariance of the weighted solution: its weights, and the spread of the residuals
     # they leave (iteratively reweighted least squares).
-    q = cauchy_weights(u, robust) if robust is not None else np.ones(n_pairs)
+    q = cauchy_weights(u, *robust) if robust is not None else np.ones(n_pairs)
     spread2 = float(np.sum(q * u**2) / np.sum(q))
     cost = float(np.sum(r**2) + (len(src) - n_pairs) * cfg.fine_correspondence_distance**2)
     shared = None

@@ -98,12 +98,16 @@ def covariance(
     return (cov + cov.T) / 2.0, int((~strong).sum())
 
 
-def cauchy_weights(u: np.ndarray, width: float) -> np.ndarray:
-    """(K,) Cauchy weights of residuals ``u`` (K,) in units of their expected std: a residual
-    ``width`` robust std of them (1.4826 x their median absolute value, at least 1) away
-    weighs half; a pair on an edge or a mixed pixel centimetres off weighs next to nothing."""
+def cauchy_weights(u: np.ndarray, width: float, core: float = 0.0) -> np.ndarray:
+    """(K,) weights of residuals ``u`` (K,) in units of their expected std, in units of their
+    robust std (1.4826 x their median absolute value, at least 1): 1 within ``core`` of them,
+    beyond it a Cauchy kernel of the excess that halves ``width`` further out. A flat core
+    keeps the Gaussian bulk at full weight (down-weighting it drops the few pairs that hold a
+    sparse scene's weak directions); a pair on an edge or a mixed pixel centimetres off still
+    weighs next to nothing."""
     spread = max(_MAD_TO_STD * float(np.median(np.abs(u))), 1.0)
-    return 1.0 / (1.0 + (u / (width * spread)) ** 2)
+    excess = np.maximum(np.abs(u) / spread - core, 0.0)
+    return 1.0 / (1.0 + (excess / width) ** 2)
 
 
 def gauss_newton(
@@ -115,13 +119,13 @@ def gauss_newton(
     convergence: float,
     scale: float,
     ratio: float,
-    robust: float | None = None,
+    robust: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, int, bool]:
     """Iterate from the (4, 4) pose ``T``: one stage per pair distance, each ending when a step
     is shorter than ``convergence`` standard deviations of the estimate (widened when the
     residuals exceed their weights' model), at most ``max_iterations`` steps over all stages.
-    ``weight`` (N,) is 1 / expected residual variance per source point. With ``robust``, the
-    last stage weighs pairs by :func:`cauchy_weights` of that width (iteratively reweighted:
+    ``weight`` (N,) is 1 / expected residual variance per source point. With ``robust``
+    (width, core), the last stage weighs pairs by :func:`cauchy_weights` (iteratively reweighted:
     the first stages, whose residuals are large because the pose is off, stay least squares).
 
     Returns the pose, the steps taken and whether the last stage converged.
@@ -138,7 +142,7 @@ def gauss_newton(
             keep, J, r = pairs
             w = weight[keep]
             if reweigh:
-                w = w * cauchy_weights(r * np.sqrt(w), robust)
+                w = w * cauchy_weights(r * np.sqrt(w), *robust)
             step, length = constrained_step(J, r, w, scale, ratio)
             # Pairs can flip between two sets, each undoing the other's step: stop midway.
             cycling = np.linalg.norm(step + previous) < _CYCLE_TOLERANCE * np.linalg.norm(step)
