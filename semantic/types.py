@@ -46,6 +46,18 @@ class ImuNoise:
     accel_random_walk: float  # m/s^3/sqrt(Hz)
 
 
+# A consumer MEMS IMU (ICM-20948 / BMI088 class, after factory calibration), datasheet-order
+# densities: what a sequence without a noise model is assumed to carry, and what the simulator
+# makes by default.
+CONSUMER_MEMS_IMU = ImuNoise(
+    rate_hz=200.0,
+    gyro_noise_density=1.7e-4,
+    accel_noise_density=2.0e-3,
+    gyro_random_walk=2.0e-5,
+    accel_random_walk=3.0e-3,
+)
+
+
 @dataclass(frozen=True)
 class RangefinderSpec:
     """Downward rangefinder: mounting and valid interval (m); it measures along its +z axis."""

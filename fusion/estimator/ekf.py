@@ -45,6 +45,7 @@ from fusion.estimator.gating import (
     started_back,
     widening_since,
 )
+from fusion.estimator.imu_noise import NO_IMU_NOISE, imu_densities
 from fusion.estimator.objects import decorrelated, gate_objects, predicted_in_body
 from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, ObjectMatches, PoseFix
@@ -157,37 +158,6 @@ def imu_step_jacobian(R: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: f
     return F
 
 
-@dataclass(frozen=True)
-class _ImuNoise:
-    """Continuous densities actually used: calibration, config overrides, times noise_scale."""
-
-    gyro: float  # rad/s/sqrt(Hz)
-    accel: float  # m/s^2/sqrt(Hz)
-    gyro_walk: float  # rad/s^2/sqrt(Hz)
-    accel_walk: float  # m/s^3/sqrt(Hz)
-
-
-def _imu_noise(calibration: Calibration, config: FusionConfig) -> _ImuNoise | None:
-    """None when neither the calibration nor the config gives all four densities."""
-    o = config.imu
-    c = calibration.imu
-
-    def pick(override: float | None, name: str) -> float | None:
-        if override is not None:
-            return override * o.noise_scale
-        return None if c is None else getattr(c, name) * o.noise_scale
-
-    values = (
-        pick(o.gyro_noise_density, "gyro_noise_density"),
-        pick(o.accel_noise_density, "accel_noise_density"),
-        pick(o.gyro_random_walk, "gyro_random_walk"),
-        pick(o.accel_random_walk, "accel_random_walk"),
-    )
-    if any(v is None for v in values):
-        return None
-    return _ImuNoise(*values)
-
-
 class EkfEstimator:
     """Error-state EKF over IMU (or accelerometer only), rangefinder and semantic pose fixes."""
 
@@ -196,7 +166,7 @@ class EkfEstimator:
         self.config = config
         self._T_bc = np.asarray(calibration.T_body_camera, dtype=float)
         self._gravity = np.array([0.0, 0.0, -calibration.gravity])
-        self._noise = _imu_noise(calibration, config)
+        self._noise = imu_densities(calibration.imu, config.imu)
         self._gate = FixGate(config.gate)
         self._initializer = FixInitializer(config.init)
         self._lost = LostRecovery(config)
@@ -329,9 +299,7 @@ class EkfEstimator:
         ranges = frame.ranges if use else None
         if frame.imu is not None:
             if self._noise is None:
-                raise ConfigError(
-                    "calibration", "imu", "IMU samples but no noise densities (nor fusion.imu)"
-                )
+                raise ConfigError("calibration", "imu", NO_IMU_NOISE)
             self._propagate_imu(frame.imu, ranges, frame.timestamp)
         else:
             for t, r in self._range_items(ranges):

@@ -47,7 +47,9 @@ from fusion.estimator.gating import (
     started_back,
     widening_since,
 )
+from fusion.estimator.imu_noise import NO_IMU_NOISE, imu_densities
 from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objects
+from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
 from semantic.types import Calibration
@@ -130,15 +132,10 @@ class Isam2Estimator:
 
     def _imu_params(self, n_gravity: np.ndarray) -> gtsam.PreintegrationCombinedParams | None:
         """Preintegration settings for gravity ``n_gravity`` (3,) in the world (m/s^2)."""
-        imu = self.calibration.imu
-        if imu is None:
+        n = imu_densities(self.calibration.imu, self.cfg.imu)
+        if n is None:
             return None
-        o = self.cfg.imu
-        s = o.noise_scale
-        gyro = (o.gyro_noise_density or imu.gyro_noise_density) * s
-        accel = (o.accel_noise_density or imu.accel_noise_density) * s
-        gyro_rw = (o.gyro_random_walk or imu.gyro_random_walk) * s
-        accel_rw = (o.accel_random_walk or imu.accel_random_walk) * s
+        gyro, accel, gyro_rw, accel_rw = n.gyro, n.accel, n.gyro_walk, n.accel_walk
         p = gtsam.PreintegrationCombinedParams(n_gravity)
         # Continuous-time densities squared are what GTSAM expects (it divides by dt).
         p.setGyroscopeCovariance(np.eye(3) * max(gyro, 1e-6) ** 2)
@@ -153,6 +150,8 @@ class Isam2Estimator:
     def process(self, frame: FrameInput) -> Estimate:
         started = time.perf_counter()
         event = ""
+        if frame.imu is not None and self._params is None:
+            raise ConfigError("calibration", "imu", NO_IMU_NOISE)
         if frame.ranges is not None and self.cfg.use_rangefinder:
             self._pending_ranges += list(zip(frame.ranges.t, frame.ranges.range, strict=True))
         if frame.accel is not None and len(frame.accel):

@@ -12,7 +12,7 @@ import yaml
 from pydantic import Field, ValidationInfo, field_validator
 from scipy.spatial.transform import Rotation
 
-from semantic.config import StrictModel, load_yaml_model, validate
+from semantic.config import StrictModel, load_yaml_model, read_yaml, validate
 from semantic.errors import CalibrationError
 from semantic.geometry import is_rigid, make_pose
 from semantic.types import Calibration, CameraIntrinsics, DepthNoise, ImuNoise, RangefinderSpec
@@ -148,6 +148,15 @@ class CalibrationModel(StrictModel):
 
     _rigid = field_validator("T_body_camera")(_check_rigid)
     _rotation = field_validator("R_camera_accelerometer")(_check_rotation)
+
+
+def load_calibration_file(path: Path, camera: CameraIntrinsics | None = None) -> Calibration:
+    """``calibration.yaml`` at ``path``; without a ``camera`` section, ``camera`` (a bag's
+    CameraInfo) fills it, so a hand-written file need not repeat what the driver publishes."""
+    data = read_yaml(path)
+    if camera is not None and isinstance(data, dict) and data.get("camera") is None:
+        data = {**data, "camera": asdict(camera)}
+    return to_calibration(validate(CalibrationModel, data, path))
 
 
 def load_calibration(folder: Path, camera: str | None = None) -> Calibration:

@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import Field
 
 from semantic.config import StrictModel
+from semantic.types import CONSUMER_MEMS_IMU as _MEMS
 
 
 class CameraSim(StrictModel):
@@ -68,11 +69,19 @@ class DepthSim(StrictModel):
 class ImuSim(StrictModel):
     """Defaults of a consumer MEMS IMU (ICM-20948 class) after factory calibration."""
 
-    rate_hz: float = Field(200.0, gt=0, le=2000, description="sample rate (Hz)")
-    gyro_noise_density: float = Field(1.7e-4, ge=0, description="gyro noise (rad/s/sqrt(Hz))")
-    accel_noise_density: float = Field(2.0e-3, ge=0, description="accel noise (m/s^2/sqrt(Hz))")
-    gyro_random_walk: float = Field(2.0e-5, ge=0, description="gyro bias walk (rad/s^2/sqrt(Hz))")
-    accel_random_walk: float = Field(3.0e-3, ge=0, description="accel bias walk (m/s^3/sqrt(Hz))")
+    rate_hz: float = Field(_MEMS.rate_hz, gt=0, le=2000, description="sample rate (Hz)")
+    gyro_noise_density: float = Field(
+        _MEMS.gyro_noise_density, ge=0, description="gyro noise (rad/s/sqrt(Hz))"
+    )
+    accel_noise_density: float = Field(
+        _MEMS.accel_noise_density, ge=0, description="accel noise (m/s^2/sqrt(Hz))"
+    )
+    gyro_random_walk: float = Field(
+        _MEMS.gyro_random_walk, ge=0, description="gyro bias walk (rad/s^2/sqrt(Hz))"
+    )
+    accel_random_walk: float = Field(
+        _MEMS.accel_random_walk, ge=0, description="accel bias walk (m/s^3/sqrt(Hz))"
+    )
     gyro_bias_sigma: float = Field(5e-3, ge=0, description="initial gyro bias std (rad/s)")
     accel_bias_sigma: float = Field(0.05, ge=0, description="initial accel bias std (m/s^2)")
 
