@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from typer.testing import CliRunner
 from fusion.cli import app
 from fusion.config import load_config
 from fusion.estimator.config import FalseFixes
+from fusion.pipeline.detectors import class_overlap_warning
 from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
@@ -186,3 +188,40 @@ def test_construction_site_from_a_known_start_says_imu_range_only(tmp_path: Path
     )
     assert sd[-1] > 5 * sd[0]  # it grows...
     assert (err < 3 * sd).all()  # ...and covers the error: E|e|^2 = trace for a consistent one
+
+
+def test_a_detector_that_reports_none_of_the_maps_classes_is_named_at_the_start(
+    office, tmp_path: Path
+):
+    """Boxes of classes the map does not hold (a COCO detector against a map of others): one
+    warning naming both lists and frontend.detector.class_map, and the summary line says it."""
+    flight = tmp_path / "flight"
+    shutil.copytree(office.flight, flight)
+    lines = (flight / "detections.txt").read_text().splitlines()
+    renamed = [ln if ln.startswith("#") else _with_class(ln, "book") for ln in lines]
+    (flight / "detections.txt").write_text("\n".join(renamed) + "\n")
+    args = ["run", str(flight), "--map", str(office.map), "-o", str(tmp_path / "r")]
+    result = CliRunner().invoke(app, [*args, "--mode", "semantic", "--set", "output.record=false"])
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    (warning,) = [ln for ln in lines if ln.startswith("warning:") and "share 0 of" in ln]
+    assert "the detector reports book;" in warning and "frontend.detector.class_map" in warning
+    classes = sorted(set(SemanticMap.load(office.map).classes))
+    assert ", ".join(classes[:3]) in warning
+    summary = next(ln for ln in lines if "frames localized" in ln)
+    assert summary.startswith("0/") and "share 0 of the map's" in summary
+
+
+def test_class_overlap_counts_the_detectors_classes_after_renaming():
+    coco = ["person", "chair", "potted plant", "tv", "book"]
+    assert class_overlap_warning(coco, {}, ["chair", "plant", "monitor", "lamp"]) is not None
+    renamed = {"potted plant": "plant", "tv": "monitor"}
+    assert class_overlap_warning(coco, renamed, ["chair", "plant", "monitor", "lamp"]) is None
+    assert class_overlap_warning(["chair", "lamp"], {}, ["chair", "lamp"]) is None  # all of 2
+    message = class_overlap_warning(coco, {}, ["chair", "lamp"])
+    assert message.startswith("the detector and the map share 1 of the map's 2 classes (chair)")
+
+
+def _with_class(line: str, name: str) -> str:
+    t, _, *rest = line.split()
+    return " ".join([t, name, *rest])

@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import subprocess
+import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -14,10 +16,14 @@ from typing import Any
 import gtsam
 import numpy as np
 import pytest
+import yaml
 from conftest import Office, simulated
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability
 from rosbags.rosbag1 import Reader as Ros1Reader
+from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
@@ -36,7 +42,7 @@ from semantic.io.rosbag_writer import (
     write_pose_bag,
     write_sequence_bag,
 )
-from semantic.types import Calibration, Frame
+from semantic.types import CONSUMER_MEMS_IMU, Calibration, Frame
 
 runner = CliRunner()
 
@@ -149,7 +155,8 @@ def test_bag_reads_back_as_the_sequence(bag: tuple[Path, str], source: TumSequen
 def test_ros1_bag_reads_back_frame_for_frame(source: TumSequence, tmp_path: Path):
     """A flight written as a ROS 1 bag (Noetic types, in a folder of its own) reads back as
     the sequence, from the folder or the .bag file; calibration from CameraInfo as well."""
-    out = write_sequence_bag(source, tmp_path / "flight_ros1", "ros1")
+    with pytest.warns(UserWarning, match="the detections are not written"):
+        out = write_sequence_bag(source, tmp_path / "flight_ros1", "ros1")
     (bag_file,) = out.glob("*.bag")
     with Ros1Reader(bag_file) as raw:  # a genuine ROS 1 bag, Noetic's types
         types = {c.topic: c.msgtype for c in raw.connections}
@@ -173,9 +180,92 @@ def test_ros1_bag_reads_back_frame_for_frame(source: TumSequence, tmp_path: Path
     bare = tmp_path / "bare.bag"
     shutil.copy(bag_file, bare)  # no calibration.yaml beside it: CameraInfo's D, K
     seq = open_sequence(bare)
-    assert any("no IMU noise model" in n for n in seq.notes)
+    assert any("white noise from /imu/data's covariances" in n for n in seq.notes)
     for name in ("width", "height", "fx", "fy", "cx", "cy", "distortion"):
         assert getattr(seq.calibration.camera, name) == getattr(source.calibration.camera, name)
+
+
+# ROS 1 vision_msgs (Noetic): classes by number
+NOETIC_VISION_MSGS = {
+    "vision_msgs/msg/ObjectHypothesisWithPose": (
+        "int64 id\nfloat64 score\ngeometry_msgs/PoseWithCovariance pose\n"
+    ),
+    "vision_msgs/msg/BoundingBox2D": (
+        "geometry_msgs/Pose2D center\nfloat64 size_x\nfloat64 size_y\n"
+    ),
+    "vision_msgs/msg/Detection2D": (
+        "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
+        "vision_msgs/BoundingBox2D bbox\nsensor_msgs/Image source_img\n"
+    ),
+    "vision_msgs/msg/Detection2DArray": (
+        "std_msgs/Header header\nvision_msgs/Detection2D[] detections\n"
+    ),
+}
+
+
+def test_ros1_detections_with_numbered_classes_are_skipped_with_a_warning(
+    source: TumSequence, tmp_path: Path
+):
+    """A ROS 1 bag whose detections follow Noetic's vision_msgs (an int id, no names table):
+    not read, said once, and the sequence reads without them (the run detects instead)."""
+    with pytest.warns(UserWarning):
+        (ros1,) = write_sequence_bag(source, tmp_path / "src", "ros1").glob("*.bag")
+    store = get_typestore(Stores.ROS1_NOETIC)
+    for name, text in NOETIC_VISION_MSGS.items():
+        store.register(get_types_from_msg(text, name))
+    T = store.types
+    out = tmp_path / "with_detections" / "flight.bag"
+    out.parent.mkdir()
+    with Ros1Reader(ros1) as reader, Ros1Writer(out) as writer:
+        conns = {
+            c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in reader.connections
+        }
+        det = writer.add_connection(
+            "/detections", "vision_msgs/msg/Detection2DArray", typestore=store
+        )
+        for conn, ns, raw in reader.messages():
+            writer.write(conns[conn.id], ns, raw)
+            if conn.topic == "/camera/color/image_raw":
+                header = store.deserialize_ros1(raw, conn.msgtype).header
+                box = T["vision_msgs/msg/BoundingBox2D"](
+                    center=T["geometry_msgs/msg/Pose2D"](x=50.0, y=40.0, theta=0.0),
+                    size_x=20.0,
+                    size_y=10.0,
+                )
+                hyp = T["vision_msgs/msg/ObjectHypothesisWithPose"](
+                    id=3,
+                    score=0.9,
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=T["geometry_msgs/msg/Pose"](
+                            position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                            orientation=T["geometry_msgs/msg/Quaternion"](
+                                x=0.0, y=0.0, z=0.0, w=1.0
+                            ),
+                        ),
+                        covariance=np.zeros(36),
+                    ),
+                )
+                item = T["vision_msgs/msg/Detection2D"](
+                    header=header,
+                    results=[hyp],
+                    bbox=box,
+                    source_img=T["sensor_msgs/msg/Image"](
+                        header=header,
+                        height=0,
+                        width=0,
+                        encoding="",
+                        is_bigendian=0,
+                        step=0,
+                        data=np.zeros(0, dtype=np.uint8),
+                    ),
+                )
+                msg = T["vision_msgs/msg/Detection2DArray"](header=header, detections=[item])
+                writer.write(det, ns, store.serialize_ros1(msg, "vision_msgs/msg/Detection2DArray"))
+    with pytest.warns(UserWarning, match="name classes by number") as caught:
+        seq = open_sequence(out)
+    assert len(caught) == 1 and "/detections" in str(caught[0].message)
+    assert seq.detections is None and len(seq) == len(source)
 
 
 def test_frame_by_index_matches_iteration(plain_bag: Path):
@@ -192,8 +282,13 @@ def test_calibration_from_messages_and_tf_static(plain_bag: Path, source, tmp_pa
     (bare / "calibration.yaml").unlink()
     seq = RosbagSequence(bare)
     _same_calibration(source.calibration, seq.calibration)
-    assert seq.calibration.camera.depth_scale == 1000.0 and seq.calibration.imu is None
-    assert any("no IMU noise model" in n for n in seq.notes)
+    assert seq.calibration.camera.depth_scale == 1000.0
+    # the IMU's white noise from its messages' covariances, its bias walks a MEMS part's
+    imu, truth = seq.calibration.imu, source.calibration.imu
+    for name in ("rate_hz", "gyro_noise_density", "accel_noise_density"):
+        assert getattr(imu, name) == pytest.approx(getattr(truth, name), rel=1e-9), name
+    assert imu.gyro_random_walk == CONSUMER_MEMS_IMU.gyro_random_walk
+    assert any("white noise from /imu/data's covariances" in n for n in seq.notes)
     # the body pose in the bag becomes the camera's through T_body_camera
     np.testing.assert_allclose(seq.groundtruth.poses, source.groundtruth.poses, atol=1e-9)
 
@@ -202,6 +297,24 @@ def test_calibration_from_messages_and_tf_static(plain_bag: Path, source, tmp_pa
     np.testing.assert_array_equal(seq.calibration.T_body_camera, np.eye(4))
     assert any(n.startswith("T_body_camera = identity") for n in seq.notes)
     assert any(n.startswith("T_body_rangefinder = identity") for n in seq.notes)
+
+
+def test_a_calibration_yaml_without_a_camera_takes_camerainfos(
+    plain_bag: Path, source: TumSequence, tmp_path: Path
+):
+    """A hand-written calibration.yaml beside a driver's bag may leave the camera out: the
+    CameraInfo messages give it, the file the rest (here the IMU's noise and the mounts)."""
+    bare = Path(shutil.copytree(plain_bag, tmp_path / "bare"))
+    data = yaml.safe_load((bare / "calibration.yaml").read_text())
+    del data["camera"]
+    (bare / "calibration.yaml").write_text(yaml.safe_dump(data))
+    seq = RosbagSequence(bare)
+    _same_calibration(source.calibration, seq.calibration)
+    assert seq.calibration.imu == source.calibration.imu  # the file's, not a default
+    assert any(n.startswith("camera from CameraInfo on") for n in seq.notes)
+    data["camera"] = None  # written out empty: the same
+    (bare / "calibration.yaml").write_text(yaml.safe_dump(data))
+    _same_calibration(source.calibration, RosbagSequence(bare).calibration)
 
 
 def _as_tf(store: Any, topic: str, msg: Any) -> list[tuple[str, Any]]:
@@ -300,6 +413,13 @@ def test_rep105_tree_and_odometry(tmp_path: Path, storage: str):
     with open_bag(out) as reader:  # a ROS 2 folder, or a folder holding the ROS 1 .bag
         for conn, _, raw in reader.messages():
             messages.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+        (static_conn,) = [c for c in reader.connections if c.topic == "/tf_static"]
+    # latched / transient local: a tf2 listener that starts after it still gets the mounts
+    if storage == "ros1":
+        assert static_conn.ext.latching == 1
+    else:
+        (qos,) = static_conn.ext.offered_qos_profiles
+        assert qos.durability == QosDurability.TRANSIENT_LOCAL and qos.depth == 1
     (static,) = messages["/tf_static"]
     links = {(x.header.frame_id, x.child_frame_id): x.transform for x in static.transforms}
     assert set(links) == {("world_map", "odom_frame"), ("body", "cam")}
@@ -369,12 +489,20 @@ def test_run_on_a_bag_then_export_the_result(office: Office, tmp_path: Path):
     out = tmp_path / "result_bag"
     result = runner.invoke(app, ["export", str(run.folder), "-o", str(out), "--storage", "mcap"])
     assert result.exit_code == 0, result.output
+    assert "base_link is the camera's optical frame" in result.output  # no --sequence
     messages: dict[str, list] = {}
     with AnyReader([out]) as reader:
         for conn, _, raw in reader.messages():
             messages.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
-    (path,) = messages["/semfuse/path"]
+    # the path so far about once a second (a viewer that joins late sees it), all at the end
+    *growing, path = messages["/semfuse/path"]
     assert len(path.poses) == len(run.trajectory) and path.header.frame_id == "map"
+    span = run.trajectory.t[-1] - run.trajectory.t[0]
+    assert span - 1.5 <= len(growing) <= span and growing
+    sizes = [len(p.poses) for p in growing]
+    assert sizes == sorted(sizes) and sizes[-1] < len(path.poses)
+    first = growing[0].poses[0].pose.position
+    np.testing.assert_allclose([first.x, first.y, first.z], run.trajectory.poses[0][:3, 3])
     poses = messages["/semfuse/pose"]
     assert len(poses) == len(run.fused.t)
     k = len(poses) // 2
@@ -399,9 +527,125 @@ def test_run_on_a_bag_then_export_the_result(office: Office, tmp_path: Path):
         ]
     assert len(odometry) == len(run.fused.t)
     assert (odometry[k].header.frame_id, odometry[k].child_frame_id) == ("odom_1", "base_link")
-    T_body = run.fused.poses[k] @ np.linalg.inv(source.calibration.T_body_camera)
+    mount = source.calibration.T_body_camera
+    T_odom_body = run.odom.poses[k] @ np.linalg.inv(mount)
     p = odometry[k].pose.pose.position
-    np.testing.assert_allclose([p.x, p.y, p.z], T_body[:3, 3], atol=1e-9)
+    np.testing.assert_allclose([p.x, p.y, p.z], T_odom_body[:3, 3], atol=1e-9)
+    # the twist: the body's motion over the step before, with the odometry's covariance
+    twists = [o.twist for o in odometry[1:]]
+    assert sum(tw.covariance[0] > 0 for tw in twists) >= 0.6 * len(twists)
+    speeds = [
+        np.linalg.norm([tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z]) for tw in twists
+    ]
+    assert 0.05 < np.median(speeds) < 5.0
+
+
+def _tf_at(messages: list, parent: str, child: str) -> dict[float, np.ndarray]:
+    out = {}
+    for msg in messages:
+        for x in msg.transforms:
+            if (x.header.frame_id, x.child_frame_id) == (parent, child):
+                q, p = x.transform.rotation, x.transform.translation
+                T = np.eye(4)
+                T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+                T[:3, 3] = [p.x, p.y, p.z]
+                out[x.header.stamp.sec + 1e-9 * x.header.stamp.nanosec] = T
+    return out
+
+
+def test_rep105_odom_is_continuous_and_map_to_odom_carries_the_corrections(
+    office: Office, tmp_path: Path
+):
+    """A fused run's odom.txt chains the front-end's odometry from the first estimate; in the
+    result bag odom -> base_link follows it (no jumps where fixes correct the estimate),
+    map -> odom moves instead, and their product is the fused body pose."""
+    source = TumSequence(office.flight)
+    results = tmp_path / "results"
+    args = ["run", str(office.flight), "--map", str(office.map), "-o", str(results)]
+    assert runner.invoke(app, [*args, "--set", "output.record=false"]).exit_code == 0
+    run = read_result((results / "latest").resolve())
+    odom, fused = run.odom, run.fused
+    assert odom is not None and np.array_equal(odom.t, fused.t)
+    np.testing.assert_allclose(odom.poses[0], fused.poses[0])  # odom = map at the start
+    truth, known = source.groundtruth.interpolate(fused.t, 0.1)
+    assert known.all()
+
+    def step_errors(poses: np.ndarray) -> np.ndarray:
+        """(N - 1,) m: each frame-to-frame motion against the true one."""
+        moved = np.linalg.inv(poses[:-1]) @ poses[1:]
+        true = np.linalg.inv(truth[:-1]) @ truth[1:]
+        return np.linalg.norm(moved[:, :3, 3] - true[:, :3, 3], axis=1)
+
+    # odom's steps are mostly the odometry's (millimetres off the truth; a jump a fix makes
+    # in the estimate is left to map -> odom: tests/test_odom.py)
+    assert np.isfinite(odom.step_covariance[1:]).all(axis=(1, 2)).mean() > 0.6
+    assert np.median(step_errors(odom.poses)) < 0.005 and np.max(step_errors(odom.poses)) < 0.05
+
+    out = tmp_path / "bag"
+    export = ["export", str(run.folder), "-o", str(out), "--sequence", str(office.flight)]
+    assert runner.invoke(app, export).exit_code == 0
+    with open_bag(out) as reader:
+        tf = [
+            reader.deserialize(raw, c.msgtype)
+            for c, _, raw in reader.messages()
+            if c.topic in ("/tf", "/tf_static")
+        ]
+    map_odom, odom_base = _tf_at(tf, "map", "odom"), _tf_at(tf, "odom", "base_link")
+    assert len(map_odom) == len(odom_base) == len(fused.t)  # per frame, not static
+    mount = source.calibration.T_body_camera
+    for k in (0, len(fused.t) // 2, len(fused.t) - 1):
+        t = min(map_odom, key=lambda s: abs(s - fused.t[k]))
+        np.testing.assert_allclose(
+            map_odom[t] @ odom_base[t], fused.poses[k] @ np.linalg.inv(mount), atol=1e-6
+        )
+
+
+def _fused_rmse(bag: Path, smap: Path, results: Path) -> tuple[float, str]:
+    args = ["run", str(bag), "--map", str(smap), "-o", str(results), "--set"]
+    result = runner.invoke(app, [*args, "output.record=false"])
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(((results / "latest").resolve() / "metrics.json").read_text())
+    return metrics["fused"]["position_rmse_m"], result.output
+
+
+def test_a_bag_converted_by_rosbags_without_its_calibration_keeps_the_imu(
+    office: Office, tmp_path: Path
+):
+    """``rosbags-convert`` to ROS 1 leaves calibration.yaml behind: the IMU's noise comes from
+    the Imu messages' covariances (and a MEMS part's bias walks), so preintegration stays on
+    and the fused estimate is as good as with the sidecar (it was 55 cm without the IMU)."""
+    bag = write_sequence_bag(TumSequence(office.flight), tmp_path / "office_bag", "mcap")
+    ros1 = tmp_path / "ros1" / "office.bag"
+    ros1.parent.mkdir()
+    convert = Path(sys.executable).with_name("rosbags-convert")
+    subprocess.run([str(convert), "--src", str(bag), "--dst", str(ros1)], check=True)
+    assert not (ros1.parent / "calibration.yaml").exists()
+    assert open_sequence(ros1).detections is not None  # Humble's layout, classes by name
+    with_sidecar, _ = _fused_rmse(bag, office.map, tmp_path / "r2")
+    bare, _ = _fused_rmse(ros1, office.map, tmp_path / "r1")
+    assert with_sidecar < 0.03 and bare <= 1.1 * with_sidecar, (bare, with_sidecar)
+
+
+def test_imu_messages_without_covariances_take_mems_defaults_with_one_warning(
+    plain_bag: Path, tmp_path: Path
+):
+    def unknown(topic: str, msg: Any) -> list[tuple[str, Any]]:
+        if topic == "/imu/data":  # REP 145: all zero is "unknown"
+            zero = np.zeros(9)
+            msg = dataclasses.replace(
+                msg, angular_velocity_covariance=zero, linear_acceleration_covariance=zero
+            )
+        return [(topic, msg)]
+
+    bare = Path(shutil.copytree(plain_bag, tmp_path / "bare"))
+    (bare / "calibration.yaml").unlink()
+    edited = _rewrite(bare, tmp_path / "no_cov", unknown)
+    with pytest.warns(UserWarning, match="no IMU noise model") as caught:
+        seq = RosbagSequence(edited)
+    assert len(caught) == 1 and "set fusion.imu.* to your part's" in str(caught[0].message)
+    imu = seq.calibration.imu
+    assert imu.rate_hz == pytest.approx(200.0)
+    assert dataclasses.replace(imu, rate_hz=CONSUMER_MEMS_IMU.rate_hz) == CONSUMER_MEMS_IMU
 
 
 # -- bad bags ------------------------------------------------------------------------------
@@ -525,6 +769,7 @@ def test_bad_bag_is_one_line_on_the_command_line(plain_bag: Path, tmp_path: Path
     assert len(lines) == 1 and lines[0].startswith("error: ") and "reader.bag.color" in lines[0]
 
 
+@pytest.mark.filterwarnings("ignore:.*the detections are not written")
 @pytest.mark.parametrize("storage", ["sqlite3", "ros1"])
 def test_an_export_cut_short_leaves_no_bag(
     source: TumSequence, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, storage: str

@@ -37,3 +37,27 @@ def detector_for(sequence: SequenceReader, cfg: DetectorConfig) -> Detector:
         cfg.max_detections,
         cfg.threads,
     )
+
+
+def _listed(names: list[str], most: int = 12) -> str:
+    shown = ", ".join(names[:most])
+    return shown + (f", ... ({len(names)} in all)" if len(names) > most else "")
+
+
+def class_overlap_warning(
+    detector_classes: list[str], class_map: dict[str, str], map_classes: list[str]
+) -> str | None:
+    """What to tell a user whose detector can report fewer than three of the map's classes
+    (or not all of a map of fewer): every frame would find nothing to match. None when they
+    share enough."""
+    reported = {class_map.get(name, name) for name in detector_classes}
+    mapped = sorted(set(map_classes))
+    shared = sorted(reported & set(mapped))
+    if len(shared) >= min(3, len(mapped)):
+        return None
+    return (
+        f"the detector and the map share {len(shared)} of the map's {len(mapped)} classes"
+        + (f" ({', '.join(shared)})" if shared else "")
+        + f": the map has {_listed(mapped)}; the detector reports {_listed(sorted(reported))}"
+        "; rename with frontend.detector.class_map or build the map with this detector"
+    )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,7 +11,7 @@ from tqdm import tqdm
 
 from fusion.config import Config
 from fusion.estimator.base import Estimator
-from fusion.pipeline.detectors import detector_for
+from fusion.pipeline.detectors import class_overlap_warning, detector_for
 from fusion.pipeline.metrics import FrameLoop, RunMetrics, run_metrics, smoothed_output
 from fusion.pipeline.observers import NoRecording, Recording
 from fusion.pipeline.results import (
@@ -37,6 +38,7 @@ class RunSummary:
     frames: int
     localized: int
     metrics: RunMetrics
+    class_overlap: str | None = None  # the detector reports (nearly) none of the map's classes
 
 
 def make_estimator(cfg: Config, calibration: Calibration) -> Estimator:
@@ -72,6 +74,11 @@ def run_sequence(
     sequence = cfg.reader.open(sequence_path)
     smap = SemanticMap.load(map_path, cfg.frontend.descriptors.kind)
     detector = detector_for(sequence, cfg.frontend.detector)
+    overlap = class_overlap_warning(
+        detector.class_names, cfg.frontend.detector.class_map, list(smap.classes)
+    )
+    if overlap is not None:
+        warnings.warn(f"{map_path}: {overlap}", stacklevel=2)
     try:
         frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
     except ValueError as exc:  # the one a map can cause: clouds too small for an ICP target
@@ -90,7 +97,7 @@ def run_sequence(
             gt,
             cfg.output.image_every,
             viewer=viewer,
-            objects=frontend.localizer.graphs,
+            image_mb_per_min=cfg.output.image_mb_per_min,
         )
         if cfg.output.record
         else NoRecording()
@@ -137,7 +144,7 @@ def run_sequence(
             )
             out.metrics(metrics.to_json(), status)
     mark_latest(folder)
-    return RunSummary(folder, len(steps), metrics.localized, metrics)
+    return RunSummary(folder, len(steps), metrics.localized, metrics, overlap)
 
 
 def run_semantic(

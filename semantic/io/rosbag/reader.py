@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,15 @@ from semantic.io.rosbag.scan import scan_bag
 from semantic.io.rosbag.topics import TopicResolver
 from semantic.io.rosbag_config import BagTopics
 from semantic.io.sequence import FrameSequence
+
+
+def _numbered_classes(reader: AnyReader, topics: dict[str, str]) -> bool:
+    """The detections topic is ROS 1 vision_msgs' (class ids by number): a ROS 1 bag stores
+    its definitions, and Humble's layout (e.g. from rosbags-convert) names classes."""
+    if reader.is2:
+        return False
+    (conn,) = [c for c in reader.connections if c.topic == topics["detections"]][:1]
+    return "class_id" not in conn.msgdef.data
 
 
 class RosbagSequence(FrameSequence[AnyReader]):
@@ -45,6 +55,8 @@ class RosbagSequence(FrameSequence[AnyReader]):
         with open_bag(self.path) as reader:
             resolver = TopicResolver(reader, self.path, topics or BagTopics())
             self.topics = resolver.resolve(strict=True)
+            if "detections" in self.topics and _numbered_classes(reader, self.topics):
+                self._skip_ros1_detections(self.topics.pop("detections"))
             scan = scan_bag(reader, resolver, self.topics)
         folder = self.path if self.path.is_dir() else self.path.parent
         self._color = image_index(scan, "color")
@@ -70,6 +82,15 @@ class RosbagSequence(FrameSequence[AnyReader]):
             if "detections" in self.topics
             else None
         )
+
+    def _skip_ros1_detections(self, topic: str) -> None:
+        message = (
+            f"{self.path}: detections on {topic} are not read: ROS 1's vision_msgs name "
+            "classes by number with no names table; the run detects on the images (a ROS 2 "
+            "bag carries them)"
+        )
+        self.notes.append(message)
+        warnings.warn(message, stacklevel=3)
 
     def _image_source(self) -> AbstractContextManager[AnyReader]:
         return open_bag(self.path)  # once per run of frames: opening a bag reads its index
