@@ -308,6 +308,7 @@ fusion:
 output:
   record: true  # write run.rrd (rerun) into the result folder
   image_every: 1  # colour and depth images recorded every n-th frame (long runs: 5-10)
+  image_mb_per_min: 70.0  # images in run.rrd thinned to this many MB per minute of the sequence, depth first (0: every image; 640x480 at 30 Hz holds ~40 kB of colour and ~220 kB of depth a frame): with the rest, a 10-minute flight stays under 1 GB (MB/min)
   frames:  # TF frame names of result bags (REP 105)
     map: map  # fixed world frame the map's poses are in
     odom: odom  # odometry frame (one global estimator: map = odom)

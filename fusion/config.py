@@ -46,6 +46,13 @@ class OutputConfig(StrictModel):
     image_every: int = Field(
         1, ge=1, description="colour and depth images recorded every n-th frame (long runs: 5-10)"
     )
+    image_mb_per_min: float = Field(
+        70.0,
+        ge=0,
+        description="images in run.rrd thinned to this many MB per minute of the sequence, "
+        "depth first (0: every image; 640x480 at 30 Hz holds ~40 kB of colour and ~220 kB of "
+        "depth a frame): with the rest, a 10-minute flight stays under 1 GB (MB/min)",
+    )
     frames: RosFrames = Field(RosFrames(), description="TF frame names of result bags (REP 105)")
 
 

@@ -70,6 +70,7 @@ FRAME_TIMELINE = "frame"
 EPOCH_THRESHOLD_S = 1e8  # times above this are Unix epoch seconds (TUM), below: sim seconds
 MAX_CLOUD_POINTS = 50_000
 JPEG_QUALITY = 80
+IMAGE_BURST_S = 1.0  # the image budget a recording starts with (s of its rate)
 BLUEPRINT_METRICS = ("position_error_m", "inliers", "update_ms", "innovation")
 """Metrics with a plot of their own in the blueprint; any other metric goes to "other"."""
 # A live viewer that takes longer than this to accept a connection (when the run starts) or
@@ -79,7 +80,9 @@ LIVE_TIMEOUT_S = 3.0
 # full disk, a quota: rerun's file writer stops at its first failed write and says nothing).
 FILE_STALL_S = 2.0
 RRD_FOOTER = b"RRF2FOOT"  # rerun 0.41's end of a finished .rrd
-DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default viewer address
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"  # rerun's own default viewer
+SERVE_MEMORY = "25%"  # of RAM, what a served run keeps for viewers that connect late
 # Rows are batched into a chunk per entity at each flush: to a file, seldom (large chunks, so
 # the file needs no `rerun rrd optimize`); to a live viewer, often enough to follow the run.
 FILE_BATCHING = rr.ChunkBatcherConfig(
@@ -112,10 +115,14 @@ _SIGMA = 3.0  # ellipsoid half-axes in standard deviations
 @dataclass(frozen=True)
 class Viewer:
     """A live viewer the recording streams to besides its file: one started for the run
-    (``spawn``) or one already running at ``url`` (``connect``; None: rerun's default)."""
+    (``spawn``), one already running at ``url`` (``connect``; None: rerun's default), or a
+    server the run keeps (``serve``: gRPC at ``url``'s port, rerun's 9876 by default, and a
+    web viewer on ``web_port``) for viewers on other machines, late ones given what was
+    logged (up to ``SERVE_MEMORY``)."""
 
-    mode: Literal["spawn", "connect"]
+    mode: Literal["spawn", "connect", "serve"]
     url: str | None = None
+    web_port: int = 9090
 
 
 def class_colour(name: str) -> tuple[int, int, int]:
@@ -193,9 +200,11 @@ class RunRecorder:
         image_every: int = 1,
         camera_view: bool = True,
         viewer: Viewer | None = None,
+        image_mb_per_min: float = 0.0,
     ) -> None:
         """Open ``path`` for writing (and ``viewer``, when given) and send the blueprint; the
-        images go in every ``image_every``-th :meth:`log_frame` call (the first one included).
+        images go in every ``image_every``-th :meth:`log_frame` call (the first one included),
+        thinned to ``image_mb_per_min`` MB per minute of sequence time when above 0.
 
         ``path`` and ``viewer`` None: :attr:`stream` buffers everything in memory until a sink
         is attached (``notebook_show``, ``save``, ``memory_recording``). ``camera_view`` False
@@ -205,6 +214,7 @@ class RunRecorder:
             raise ValueError(f"image_every must be >= 1, got {image_every}")
         self.path = Path(path) if path is not None else None
         self.image_every = image_every
+        self._budget = _ImageBudget(image_mb_per_min)
         # The live viewer has a stream of its own: one stream's sinks are flushed together,
         # and a viewer that accepted and then stalled held the file's close for ever.
         self._stream = rr.RecordingStream(application_id, batcher_config=FILE_BATCHING)
@@ -219,10 +229,10 @@ class RunRecorder:
                 batcher_config=LIVE_BATCHING,
             )
             self._live = _live_viewer(viewer, self._live_stream)
-            if self._live is not None:
-                self._live_stream.set_sinks(rr.GrpcSink(self._live))
-            else:
+            if self._live is None:
                 self._live_stream = None
+            elif viewer.mode != "serve":  # a served stream has its server as its sink
+                self._live_stream.set_sinks(rr.GrpcSink(self._live))
         # Without a file, a live viewer alone: nothing kept in memory beside it.
         memory = self.path is None and self._live_stream is not None
         self._out = _Tee(None if memory else self._stream, self._live_stream)
@@ -239,6 +249,7 @@ class RunRecorder:
         self._landmark_ids: list[int] = []
         self._epoch_time: bool | None = None
         self._frame: tuple[int, float] | None = None
+        self._timed_on: int | None = None  # the thread the frame's time was set on
         self._pose: np.ndarray | None = None  # (4, 4) the current frame's camera
         self._last_fused: np.ndarray | None = None  # (3,)
         self._last_fix: np.ndarray | None = None  # (3,)
@@ -386,13 +397,13 @@ class RunRecorder:
         landmarks = np.asarray(landmarks, dtype=np.float64).reshape(-1, 3)
         if len(landmarks):
             ids = self._ids(list(classes))
-            axes = [_ellipsoid(c) for c in np.asarray(covariances).reshape(-1, 3, 3)]
+            half_sizes, quaternions = _ellipsoids(covariances)
             self._out.log(
                 "world/mapping/landmarks",
                 rr.Ellipsoids3D(
                     centers=landmarks,
-                    half_sizes=[a for a, _ in axes],
-                    quaternions=[q for _, q in axes],
+                    half_sizes=half_sizes,
+                    quaternions=quaternions,
                     class_ids=ids,
                     labels=list(classes),
                 ),
@@ -422,6 +433,7 @@ class RunRecorder:
         if self._epoch_time is None:
             self._epoch_time = t >= EPOCH_THRESHOLD_S
         self._frame = (index, t)
+        self._timed_on = None
         self._pose = None if T_world_camera is None else np.asarray(T_world_camera, np.float64)
         if self._pose is not None:
             self._log(
@@ -449,8 +461,8 @@ class RunRecorder:
         self._last_fused = position
         ellipsoid = None
         if covariance is not None and np.isfinite(covariance).all():
-            half_sizes, quaternion = _ellipsoid(np.asarray(covariance)[3:, 3:])
-            ellipsoid = rr.Ellipsoids3D(half_sizes=half_sizes[None], quaternions=quaternion[None])
+            half_sizes, quaternions = _ellipsoids(np.asarray(covariance)[3:, 3:])
+            ellipsoid = rr.Ellipsoids3D(half_sizes=half_sizes, quaternions=quaternions)
         self._show("world/camera/uncertainty", ellipsoid, rr.Ellipsoids3D.cleared)
         if status != self._last_status:
             level = rr.TextLogLevel.INFO if status == Status.FUSED else rr.TextLogLevel.WARN
@@ -494,12 +506,9 @@ class RunRecorder:
         ellipsoids = None
         if len(positions):
             points = rr.Points3D(positions, class_ids=ids, labels=list(classes))
-            axes = [_ellipsoid(c) for c in np.asarray(covariances).reshape(-1, 3, 3)]
+            half_sizes, quaternions = _ellipsoids(covariances)
             ellipsoids = rr.Ellipsoids3D(
-                centers=positions,
-                half_sizes=[a for a, _ in axes],
-                quaternions=[q for _, q in axes],
-                class_ids=ids,
+                centers=positions, half_sizes=half_sizes, quaternions=quaternions, class_ids=ids
             )
         self._show("world/camera/objects", points, rr.Points3D.cleared)
         self._show("world/camera/objects/uncertainty", ellipsoids, rr.Ellipsoids3D.cleared)
@@ -541,15 +550,17 @@ class RunRecorder:
                 static=True,
             )
             self._camera = camera
-        jpeg = _encoded(".jpg", color_bgr)
-        self._log("world/camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
-        if depth is not None:
+        assert self._frame is not None
+        t = self._frame[1]
+        if self._budget.allows(t, "color"):
+            jpeg = self._budget.spent_on("color", _encoded(".jpg", color_bgr))
+            self._log("world/camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+        if depth is not None and self._budget.allows(t, "depth"):
             millimetres = np.clip(np.rint(np.nan_to_num(depth) * 1e3), 0, 65535).astype(np.uint16)
+            png = self._budget.spent_on("depth", _encoded(".png", millimetres))
             self._log(
                 "world/camera/image/depth",
-                rr.EncodedDepthImage(
-                    _encoded(".png", millimetres), media_type=rr.MediaType.PNG, meter=1000.0
-                ),
+                rr.EncodedDepthImage(png, media_type=rr.MediaType.PNG, meter=1000.0),
             )
         names = [d.class_name for d in detections]
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
@@ -599,15 +610,18 @@ class RunRecorder:
         return rr.Points2D(uv[inside], class_ids=ids, radii=rr.Radius.ui_points(6.0))
 
     def _log(self, path: str, archetype: rr.AsComponents) -> None:
-        """Log at the current frame (rerun keeps time per thread, so it is set on every call)."""
+        """Log at the current frame (rerun keeps time per thread: it is set once per frame
+        and thread)."""
         if self._frame is None:
             raise RuntimeError("begin_frame() first: per-frame data needs the frame's time")
-        index, t = self._frame
-        self._out.set_time(FRAME_TIMELINE, sequence=index)
-        if self._epoch_time:
-            self._out.set_time(TIMELINE, timestamp=t)
-        else:
-            self._out.set_time(TIMELINE, duration=t)
+        if self._timed_on != threading.get_ident():
+            index, t = self._frame
+            self._out.set_time(FRAME_TIMELINE, sequence=index)
+            if self._epoch_time:
+                self._out.set_time(TIMELINE, timestamp=t)
+            else:
+                self._out.set_time(TIMELINE, duration=t)
+            self._timed_on = threading.get_ident()
         self._out.log(path, archetype)
 
     def _show(
@@ -675,6 +689,33 @@ class RunRecorder:
         return [self._class_ids[n] for n in names]
 
 
+class _ImageBudget:
+    """The images' share of a recording: by sequence time t, at most ``mb_per_min`` MB a
+    minute since the first frame plus ``IMAGE_BURST_S`` of it (so the first frames have
+    their images). An image is left out when one of its kind, as large as the last, would
+    overdraw; colour is asked first, so depth thins first (a 640x480 depth PNG is five
+    colour JPEGs). 0: no limit."""
+
+    def __init__(self, mb_per_min: float) -> None:
+        self.rate = mb_per_min * 1e6 / 60.0  # bytes per second of sequence time
+        self.t0: float | None = None
+        self.spent = 0
+        self.last: dict[str, int] = {}
+
+    def allows(self, t: float, kind: str) -> bool:
+        if self.rate <= 0:
+            return True
+        if self.t0 is None:
+            self.t0 = t
+        allowance = self.rate * (t - self.t0 + IMAGE_BURST_S)
+        return self.spent + self.last.get(kind, 0) <= allowance
+
+    def spent_on(self, kind: str, data: bytes) -> bytes:
+        self.last[kind] = len(data)
+        self.spent += len(data)
+        return data
+
+
 class _Tee:
     """Logging calls made on the file's stream and, when there is one, the live viewer's."""
 
@@ -734,6 +775,8 @@ def _live_viewer(viewer: Viewer, stream: rr.RecordingStream) -> str | None:
     with one warning when none accepts a connection within ``LIVE_TIMEOUT_S`` (a closed port,
     a spawn without a display): the run records to its file alone."""
     url = viewer.url or DEFAULT_URL
+    if viewer.mode == "serve":
+        return _serve(viewer, url, stream)
     if viewer.mode == "spawn":
         try:
             rr.spawn(
@@ -754,6 +797,29 @@ def _live_viewer(viewer: Viewer, stream: rr.RecordingStream) -> str | None:
         )
         return None
     return url
+
+
+def _serve(viewer: Viewer, url: str, stream: rr.RecordingStream) -> str | None:
+    """Serve ``stream`` over gRPC on ``url``'s port and a web viewer beside it; the addresses
+    go to stderr. None, with one warning, when a port is taken."""
+    port = urlsplit(url).port or DEFAULT_GRPC_PORT
+    try:
+        served = stream.serve_grpc(grpc_port=port, server_memory_limit=SERVE_MEMORY)
+        rr.serve_web_viewer(web_port=viewer.web_port, open_browser=False, connect_to=served)
+    except Exception as exc:  # rerun raises what binding the port raised
+        warnings.warn(
+            f"the recording cannot be served on ports {port} and {viewer.web_port} "
+            f"({' '.join(str(exc).split())}): recording to file only",
+            stacklevel=4,
+        )
+        return None
+    print(
+        f"rerun: serving the run at {served} (rerun {served}) and a web viewer at "
+        f"http://{socket.gethostname()}:{viewer.web_port}/?url={served}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return served
 
 
 def _accepts(url: str, timeout: float) -> bool:
@@ -797,10 +863,10 @@ def _encoded(extension: str, image: np.ndarray) -> bytes:
     return data.tobytes()
 
 
-def _ellipsoid(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Half-axes (3,) at ``_SIGMA`` standard deviations and orientation quaternion (4,) xyzw of
-    the ellipsoid of a 3x3 covariance."""
-    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
-    if np.linalg.det(v) < 0:
-        v[:, 0] = -v[:, 0]
+def _ellipsoids(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Half-axes (N, 3) at ``_SIGMA`` standard deviations and orientation quaternions (N, 4)
+    xyzw of the ellipsoids of (N, 3, 3) covariances, in one batch."""
+    cov = np.asarray(cov, dtype=np.float64).reshape(-1, 3, 3)
+    w, v = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
+    v[np.linalg.det(v) < 0, :, 0] *= -1.0  # right-handed axes
     return _SIGMA * np.sqrt(np.clip(w, 0.0, None)), Rotation.from_matrix(v).as_quat()

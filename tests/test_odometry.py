@@ -360,6 +360,7 @@ class FakeLocalizer:
     """Records the prior of each call; a fix (the true pose) on the frames listed."""
 
     residual_factor = 1.0
+    lifted = None  # no objects lifted
 
     def __init__(self, truth: dict[int, np.ndarray], fix_at: set[int]) -> None:
         self.truth, self.fix_at = truth, fix_at

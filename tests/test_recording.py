@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from fusion.pipeline.observers import Recording
 from fusion.recording import LIVE_TIMEOUT_S, MAX_CLOUD_POINTS, RunRecorder, Viewer, class_colour
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
@@ -407,6 +409,46 @@ def test_a_run_records_what_explains_each_frame(office, tmp_path: Path) -> None:
     assert frames == list(range(n))
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_serve_hosts_the_run_for_viewers_elsewhere_and_keeps_the_file(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """``Viewer("serve")``: while the run lasts, a gRPC server on the given port that viewers
+    on other machines connect to, and a web viewer page; the addresses on stderr; a taken port
+    is one warning and the file alone."""
+    import urllib.request
+
+    from fusion.recording import _accepts
+
+    grpc, web = _free_port(), _free_port()
+    url = f"rerun+http://127.0.0.1:{grpc}/proxy"
+    path = tmp_path / "served.rrd"
+    with RunRecorder(path, viewer=Viewer("serve", url, web_port=web)) as rec:
+        rec.begin_frame(0, 1000.0, np.eye(4))
+        rec.log_scalars({"x": 1.0})
+        assert _accepts(url, 2.0)
+        with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=5) as page:
+            assert page.status == 200
+    assert _Contents(path).rows("metrics/x", "Scalars:scalars") == [[1.0]]
+    err = capfd.readouterr().err
+    assert "serving the run at rerun+http://" in err and f":{web}/?url=" in err
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", grpc))
+        taken.listen()
+        with pytest.warns(UserWarning, match="cannot be served"):
+            rec = RunRecorder(tmp_path / "b.rrd", viewer=Viewer("serve", url, web_port=web))
+        with rec:
+            rec.begin_frame(0, 1000.0, np.eye(4))
+            rec.log_scalars({"x": 2.0})
+    assert _Contents(tmp_path / "b.rrd").rows("metrics/x", "Scalars:scalars") == [[2.0]]
+
+
 def test_run_names_the_viewer_modes(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
@@ -415,7 +457,7 @@ def test_run_names_the_viewer_modes(tmp_path: Path) -> None:
     args = ["run", str(tmp_path), "--map", str(tmp_path / "map.npz"), "--rerun", "web"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 1
-    assert "--rerun" in result.output and "'save', 'spawn' or 'connect'" in result.output
+    assert "--rerun" in result.output and "'save', 'spawn', 'connect' or 'serve'" in result.output
 
 
 def test_a_viewer_that_is_not_there_leaves_the_run_its_file(tmp_path: Path) -> None:
@@ -486,3 +528,54 @@ except InputError as exc:
     else:
         assert proc.stdout.strip() == "closed"
         assert path.read_bytes()[-12:-4] == b"RRF2FOOT"  # finished by rerun
+
+
+def test_images_are_thinned_to_the_budget_depth_first(tmp_path: Path) -> None:
+    """10 s at 30 Hz of noisy images (~6 kB of colour, ~8 kB of depth a frame) under a budget
+    of 12 kB a second: the images stay within it (plus the one-second start), every kind of
+    image still appears, colour more often than depth; without a budget every frame has both."""
+    n, rate = 300, 12_000.0  # bytes per second
+    rng = np.random.default_rng(2)
+    paths = {"budget": tmp_path / "budget.rrd", "all": tmp_path / "all.rrd"}
+    for name, path in paths.items():
+        mb_per_min = rate * 60 / 1e6 if name == "budget" else 0.0
+        with RunRecorder(path, image_mb_per_min=mb_per_min) as rec:
+            for i in range(n):
+                rec.begin_frame(i, 1000.0 + i / 30.0, _pose(i))
+                image = rng.integers(0, 256, (CAMERA.height, CAMERA.width, 3), dtype=np.uint8)
+                depth = rng.uniform(0.5, 4.0, (CAMERA.height, CAMERA.width)).astype(np.float32)
+                rec.log_frame(image, depth, DETECTIONS, CAMERA)
+    full = _Contents(paths["all"])
+    assert len(full.rows("world/camera/image", "EncodedImage:blob")) == n
+    assert len(full.rows("world/camera/image/depth", "EncodedDepthImage:blob")) == n
+    thin = _Contents(paths["budget"])
+    colour = thin.rows("world/camera/image", "EncodedImage:blob")
+    depth = thin.rows("world/camera/image/depth", "EncodedDepthImage:blob")
+    size = sum(len(b[0]) for b in colour) + sum(len(b[0]) for b in depth)
+    assert size <= rate * (n / 30.0 + 1.0)
+    assert n > len(colour) > len(depth) > 0
+    assert len(thin.rows("world/camera/image/detections", "Boxes2D:half_sizes")) == n
+
+
+def test_the_writer_thread_keeps_order_and_hands_its_failure_to_the_run(tmp_path: Path) -> None:
+    """Steps are recorded off the run's thread in the order given; one that cannot be
+    recorded fails the run at its next step (or at close), the recording still closed."""
+    recording = Recording(tmp_path / "a.rrd", "a", CAMERA, None, None, None)
+    seen: list[int] = []
+
+    def record(step: int) -> None:
+        if step == 3:
+            raise ValueError("cannot encode step 3")
+        seen.append(step)
+
+    recording._record = record  # type: ignore[method-assign]
+    for step in range(3):
+        recording.on_step(step)  # type: ignore[arg-type]
+    recording.on_step(3)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="step 3"):
+        for step in range(4, 100):
+            recording.on_step(step)  # type: ignore[arg-type]
+            time.sleep(0.001)
+        recording.close()
+    recording.close()
+    assert seen == [0, 1, 2] and (tmp_path / "a.rrd").stat().st_size > 0

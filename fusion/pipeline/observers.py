@@ -6,6 +6,8 @@ a step becomes what it logs.
 
 from __future__ import annotations
 
+import queue
+import threading
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -15,10 +17,11 @@ import rerun as rr
 
 from fusion.pipeline.step import FrameStep
 from fusion.recording import RunRecorder, Viewer
-from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
 from semantic.io import Trajectory
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics
+
+QUEUE_FRAMES = 16  # steps waiting for the writer (each holds its frame's images, ~2 MB)
 
 
 def status_text(step: FrameStep) -> str:
@@ -43,8 +46,7 @@ class Recording:
     """Records every step: the camera pose, the estimate with its status and uncertainty, the
     status in words, the fix accepted or rejected, and, when the step has images, the colour
     and depth images with the boxes (every ``image_every``-th frame), the lifted objects and
-    their matches to the map (when ``objects``, the front-end's graph builder, is given: the
-    objects are lifted again from the frame, as the localizer did), and the metric series."""
+    their matches to the map (as the localizer lifted them), and the metric series."""
 
     def __init__(
         self,
@@ -57,7 +59,7 @@ class Recording:
         image_every: int = 1,
         camera_view: bool = True,
         viewer: Viewer | None = None,
-        objects: ObjectGraphBuilder | None = None,
+        image_mb_per_min: float = 0.0,
     ) -> None:
         self.recorder = RunRecorder(
             path,
@@ -65,20 +67,47 @@ class Recording:
             image_every=image_every,
             camera_view=camera_view,
             viewer=viewer,
+            image_mb_per_min=image_mb_per_min,
         )
         self.camera = camera
         self.truth = groundtruth_at_frames
-        self.objects = objects
         if smap is not None:
             self.recorder.log_map(smap)
         if groundtruth is not None and len(groundtruth):
             self.recorder.log_groundtruth(groundtruth.t, groundtruth.poses)
+
+        # Encoding and logging run on a thread of their own, off the per-frame path (the
+        # image encoders and rerun's batcher let the GIL go); a full queue holds the run back
+        # rather than dropping frames or growing without bound.
+        self._queue: queue.Queue[FrameStep | None] = queue.Queue(maxsize=QUEUE_FRAMES)
+        self._failure: BaseException | None = None
+        self._writer = threading.Thread(target=self._write, name="recording", daemon=True)
+        self._writer.start()
 
     @property
     def stream(self) -> rr.RecordingStream:
         return self.recorder.stream
 
     def on_step(self, step: FrameStep) -> None:
+        """Queue the step for the writer thread; its failure is raised here, at the next."""
+        self._raise_failure()
+        self._queue.put(step)
+
+    def _write(self) -> None:
+        while (step := self._queue.get()) is not None:
+            if self._failure is not None:
+                continue  # drain: the run stops at its next step
+            try:
+                self._record(step)
+            except BaseException as exc:  # the run's thread raises it
+                self._failure = exc
+
+    def _raise_failure(self) -> None:
+        if self._failure is not None:
+            failure, self._failure = self._failure, None
+            raise failure
+
+    def _record(self, step: FrameStep) -> None:
         rec, result, estimate = self.recorder, step.result, step.estimate
         T = step.pose
         if T is None and result.localized:  # not yet initialised: the fix places the camera
@@ -90,14 +119,12 @@ class Recording:
         if result.localized:
             rec.log_semantic(result.T_world_camera, step.accepted)
         if step.frame is not None:
-            frame, detections = step.frame, step.output.detections
-            rec.log_frame(frame.color, frame.depth, detections, self.camera)
-            if self.objects is not None:
-                graph = self.objects.build(frame, detections, StageTimer(), describe=False)
-                matches = result.correspondences if result.localized else np.zeros((0, 2))
-                rec.log_objects(
-                    graph.positions, graph.covariances, list(graph.classes), matches, step.accepted
-                )
+            rec.log_frame(step.frame.color, step.frame.depth, step.output.detections, self.camera)
+        objects = step.output.objects
+        if objects is not None:  # as the localizer lifted them
+            matches = result.correspondences if result.localized else np.zeros((0, 2))
+            classes = list(objects.classes)
+            rec.log_objects(objects.positions, objects.covariances, classes, matches, step.accepted)
         values: dict[str, float | None] = {
             "inliers": float(result.n_inliers) if result.localized else None,
             "update_ms": 1e3 * estimate.update_seconds if estimate is not None else None,
@@ -110,7 +137,15 @@ class Recording:
         rec.log_scalars(values)
 
     def close(self) -> None:
-        self.recorder.close()
+        """Write what is queued, then close the recorder (idempotent); a step the writer
+        could not record is raised here."""
+        if self._writer.is_alive():
+            self._queue.put(None)
+            self._writer.join()
+        try:
+            self._raise_failure()
+        finally:
+            self.recorder.close()
 
     def __enter__(self) -> Self:
         return self

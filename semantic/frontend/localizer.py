@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import partial
 
 import cv2
@@ -59,6 +59,16 @@ class StageTimer:
             yield
         finally:
             self.times[stage] = self.times.get(stage, 0.0) + time.perf_counter() - start
+
+
+@dataclass(frozen=True)
+class LiftedObjects:
+    """A frame's lifted objects, for its recording: positions (N, 3) and covariances (N, 3, 3)
+    in the camera frame, and their classes."""
+
+    positions: np.ndarray
+    covariances: np.ndarray
+    classes: tuple[str, ...]
 
 
 class ObjectGraphBuilder:
@@ -174,6 +184,7 @@ class SemanticLocalizer:
         self.cfg = cfg
         self.calibration = calibration
         self.graphs = ObjectGraphBuilder(calibration, cfg)
+        self.lifted: LiftedObjects | None = None  # the last frame's objects
         self._target = None
         self._free_space = None
         if cfg.use_icp and len(smap.cloud_points):
@@ -215,6 +226,7 @@ class SemanticLocalizer:
         localizer serves, and global matching is the fallback."""
         timer = StageTimer()
         graph = self.graphs.build(frame, detections, timer, describe=False)
+        self.lifted = LiftedObjects(graph.positions, graph.covariances, tuple(graph.classes))
         result = self._localize_graph(frame, graph, prior, prior_covariance, timer)
         if not result.localized:
             result = self._track_map(frame, result, prior, prior_covariance, timer)

@@ -15,7 +15,7 @@ import numpy as np
 
 from semantic.detect import Detector
 from semantic.frontend.config import FrontendConfig
-from semantic.frontend.localizer import SemanticLocalizer
+from semantic.frontend.localizer import LiftedObjects, SemanticLocalizer
 from semantic.frontend.measurement import FrameResult
 from semantic.frontend.odometry import DepthOdometry, OdometryStep
 from semantic.mapping.semantic_map import SemanticMap
@@ -42,6 +42,7 @@ class FrontendOutput:
     # how much the map's ICP residual model was scaled at run time by this frame (1: as
     # mapped; see semantic.frontend.residual.OnlineScale)
     residual_factor: float = 1.0
+    objects: LiftedObjects | None = None  # the frame's lifted objects (None: a replay's)
 
 
 class FrontEnd:
@@ -95,4 +96,5 @@ class FrontEnd:
         result = self.localizer.localize(frame, detections, prior, cov)
         self._tracked = result.T_world_camera if result.localized else prior
         factor = self.localizer.residual_factor
-        return FrontendOutput(detections, result, odometry, detected.seconds, factor)
+        lifted = self.localizer.lifted
+        return FrontendOutput(detections, result, odometry, detected.seconds, factor, lifted)
