@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from fusion.config import ReaderConfig
-from fusion.pipeline.results import read_result
+from fusion.pipeline.results import RunResult, read_result
 from semantic.errors import InputError
 from semantic.geometry import invert
 from semantic.io import SequenceReader, SequenceWriter, Trajectory
@@ -75,9 +76,11 @@ def write_result_bag(
     /semfuse/pose: PoseWithCovarianceStamped per fused estimate, covariance in ROS order and
     frame; /semfuse/fixes and /semfuse/fixes_rejected: the semantic fixes the estimator took
     or refused (a semantic-only run: every fix is taken) as PoseStamped. These poses are of
-    the camera optical frame in the map frame. A fused run adds REP 105's frames: the body's
-    pose (camera pose and ``T_body_camera``; None: identity, base_link is the camera) on /tf
-    and as nav_msgs/Odometry on /odometry/filtered, with its covariance.
+    the camera optical frame in the map frame. A fused run adds REP 105's frames: the body
+    (camera pose and ``T_body_camera``; None: identity, base_link is the camera) in odom
+    (odom.txt: the odometry chained, continuous) on /tf with map -> odom carrying the
+    corrections, and nav_msgs/Odometry on /odometry/filtered with the fused covariance and
+    the odometry's twist.
     """
     result = read_result(result_folder)
     fixes = result.fixes
@@ -91,11 +94,31 @@ def write_result_bag(
             Trajectory(fused.t, fused.poses @ invert(mount)),
             np.array([body_covariance(mount, c) for c in fused.covariance]).reshape(-1, 6, 6),
             mount,
+            *_odom_of_body(result, mount),
         )
     for topic, keep in ((FIXES_TOPIC, fixes.accepted), (REJECTED_FIXES_TOPIC, ~fixes.accepted)):
         if np.any(keep):
             topics.append(PoseTopic(topic, Trajectory(fixes.t[keep], fixes.poses[keep])))
     return write_pose_bag(out, result.trajectory, topics, storage, frames, odometry)
+
+
+def _odom_of_body(
+    result: RunResult, mount: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    """odom.txt as the body's: T_odom_base (N, 4, 4) and the steps' covariances (N, 6, 6), at
+    the estimates' times; (None, None) for a folder written before odom.txt."""
+    odom, fused = result.odom, result.fused
+    if odom is None or fused is None:
+        return None, None
+    if len(odom.t) != len(fused.t) or np.any(odom.t != fused.t):
+        raise InputError(
+            result.folder / "odom.txt",
+            f"{len(odom.t)} poses, not at the {len(fused.t)} times of estimates.txt",
+        )
+    steps = np.array(
+        [body_covariance(mount, c) if np.isfinite(c).all() else c for c in odom.step_covariance]
+    ).reshape(-1, 6, 6)
+    return odom.poses @ invert(mount), steps
 
 
 _RESULT_FILES = ("trajectory.txt", "estimates.txt", "measurements.txt")  # what `run` writes
@@ -115,6 +138,12 @@ def export_folder(
     ``sequence``'s calibration (None: base_link is the camera); any other sequence as a bag."""
     reader = reader or ReaderConfig()
     if (Path(folder) / "metrics.json").is_file():
+        if sequence is None:
+            warnings.warn(
+                f"{folder}: base_link is the camera's optical frame (z forward, not REP 103's "
+                "x forward): give the run's sequence (--sequence) for the body and its mount",
+                stacklevel=2,
+            )
         mount = None if sequence is None else reader.open(sequence).calibration.T_body_camera
         return write_result_bag(folder, out, storage, frames, mount)
     if any((Path(folder) / name).is_file() for name in _RESULT_FILES):

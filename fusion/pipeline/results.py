@@ -17,6 +17,7 @@ from pydantic import BaseModel, ValidationError
 
 from fusion.estimator.base import Estimate
 from fusion.pipeline.metrics import RunMetrics
+from fusion.pipeline.odom import OdomChain, OdomPose
 from fusion.pipeline.step import FrameStep
 from semantic.config import dump_yaml, read_yaml
 from semantic.errors import InputError
@@ -96,9 +97,19 @@ ESTIMATE_HEADER = (
 )
 
 
+ODOM_HEADER = (
+    "the camera in REP 105's odom frame, one line per frame after initialisation: the\n"
+    "front-end's RGB-D odometry chained from the first estimate (where it failed, the\n"
+    "estimate's motion over the frame); continuous, map -> odom carries the corrections\n"
+    "timestamp tx ty tz qx qy qz qw step_covariance(36, row-major; NaN: bridged)\n"
+    "step_covariance: of the motion since the previous line, GTSAM order [rotation (rad),"
+    " translation (m)] for a right (camera-frame) perturbation"
+)
+
+
 class ResultWriter:
-    """Streams trajectory.txt, measurements.txt and estimates.txt (fused runs); writes
-    config.yaml and metrics.json."""
+    """Streams trajectory.txt, measurements.txt, estimates.txt and odom.txt (fused runs);
+    writes config.yaml and metrics.json."""
 
     def __init__(self, folder: Path, config: BaseModel) -> None:
         self.folder = folder
@@ -108,6 +119,8 @@ class ResultWriter:
         )
         self._measurements = LineFile(folder / "measurements.txt", MEASUREMENT_HEADER)
         self._estimates: LineFile | None = None
+        self._odom: LineFile | None = None
+        self._odom_chain = OdomChain()
 
     def pose(self, t: float, T_world_camera: np.ndarray) -> None:
         row = " ".join(f"{v:.9f}" for v in poses_to_tum(T_world_camera)[0])
@@ -147,11 +160,25 @@ class ResultWriter:
             f"{estimate.timestamp:.9f} {estimate.status.value} {pose} {cov_text}\n"
         )
 
+    def odom(self, pose: OdomPose) -> None:
+        if self._odom is None:
+            self._odom = LineFile(self.folder / "odom.txt", ODOM_HEADER)
+        row = " ".join(f"{v:.9f}" for v in poses_to_tum(pose.T_odom_camera)[0])
+        cov = pose.step_covariance if pose.step_covariance is not None else np.full(36, np.nan)
+        cov_text = " ".join(f"{v:.6e}" for v in np.asarray(cov).ravel())
+        self._odom.write(f"{pose.t:.9f} {row} {cov_text}\n")
+
     def on_step(self, step: FrameStep) -> None:
-        """A step as observer: its estimate, its fix (as the estimator judged it: an injected
-        false one in place of the front-end's) and the run's output pose of the frame."""
+        """A step as observer: its estimate and odom pose, its fix (as the estimator judged
+        it: an injected false one in place of the front-end's) and the run's output pose."""
         if step.estimate is not None:
             self.estimate(step.estimate)
+            e = step.estimate
+            odom = self._odom_chain.step(
+                step.timestamp, e.T_world_camera, e.covariance, step.output.odometry
+            )
+            if odom is not None:
+                self.odom(odom)
         fed = step.fed.fix if step.fed.fix is not None and not step.fed.start else None
         self.measurement(fed if fed is not None else step.result, step.accepted)
         if step.pose is not None:
@@ -166,8 +193,9 @@ class ResultWriter:
     def close(self) -> None:
         self._trajectory.close()
         self._measurements.close()
-        if self._estimates is not None:
-            self._estimates.close()
+        for optional in (self._estimates, self._odom):
+            if optional is not None:
+                optional.close()
 
     def __enter__(self) -> ResultWriter:
         return self
@@ -216,6 +244,7 @@ class RunResult:
     fused: FusedTrack | None  # None: a semantic-only run
     metrics: RunMetrics
     config: dict
+    odom: OdomTrack | None = None  # None: a semantic-only run, or one written before odom.txt
 
 
 def read_estimates(path: Path) -> FusedTrack:
@@ -230,6 +259,26 @@ def read_estimates(path: Path) -> FusedTrack:
         np.array(table.column(1), dtype=object),
         poses_from_tum(pose_rows).reshape(-1, 4, 4),
         cov_values,
+    )
+
+
+@dataclass(frozen=True)
+class OdomTrack:
+    """odom.txt: t (N,), poses (N, 4, 4) T_odom_camera, step_covariance (N, 6, 6) (NaN where
+    the estimate bridged the frame)."""
+
+    t: np.ndarray
+    poses: np.ndarray
+    step_covariance: np.ndarray
+
+
+def read_odom(path: Path) -> OdomTrack:
+    table = read_table(path, 44)
+    cov = np.array([[float(v) for v in row[8:44]] for row in table.fields], dtype=np.float64)
+    return OdomTrack(
+        timestamps(table),
+        poses_from_tum(table.floats(slice(1, 8))).reshape(-1, 4, 4),
+        cov.reshape(-1, 6, 6),
     )
 
 
@@ -274,7 +323,7 @@ def read_result(folder: Path) -> RunResult:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
         raise InputError(metrics_path, f"not a run's metrics ({where}: {first['msg']})") from None
-    estimates = folder / "estimates.txt"
+    estimates, odom = folder / "estimates.txt", folder / "odom.txt"
     return RunResult(
         folder,
         read_tum_trajectory(folder / "trajectory.txt"),
@@ -282,4 +331,5 @@ def read_result(folder: Path) -> RunResult:
         read_estimates(estimates) if estimates.exists() else None,
         metrics,
         read_yaml(folder / "config.yaml") or {},
+        read_odom(odom) if odom.exists() else None,
     )

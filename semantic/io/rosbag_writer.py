@@ -16,13 +16,23 @@ import os
 import shutil
 import sqlite3
 import struct
+import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
+import gtsam
 import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag1 import WriterError as Ros1WriterError
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
@@ -73,6 +83,20 @@ RANGE_TOPIC = "/rangefinder/range"
 GROUNDTRUTH_TOPIC = "/groundtruth/pose"
 DETECTIONS_TOPIC = "/detections"
 
+PATH_PERIOD_S = 1.0  # /semfuse/path: the path so far, this often
+PATH_STEP_S = 0.2  # ... thinned to a pose per this long (the last message holds them all)
+_FOREVER = QosTime(0x7FFFFFFF, 0xFFFFFFFF)  # rclcpp's "infinite" duration
+STATIC_QOS = Qos(  # tf2_ros::StaticTransformBroadcaster's
+    QosHistory.KEEP_LAST,
+    1,
+    QosReliability.RELIABLE,
+    QosDurability.TRANSIENT_LOCAL,
+    _FOREVER,
+    _FOREVER,
+    QosLiveliness.AUTOMATIC,
+    _FOREVER,
+    False,
+)
 _STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP, "ros1": None}
 ODOMETRY_TOPIC = "/odometry/filtered"  # robot_localization's name for the fused odometry
 _COLOR_ENCODINGS = ("bgr8", "rgb8", "jpeg", "png")
@@ -293,7 +317,17 @@ class _BagOut:
         self.connections: dict[str, Any] = {}
 
     def add(self, key: str, topic: str, msgtype: str) -> None:
-        self.connections[key] = self.writer.add_connection(topic, msgtype, typestore=self.m.store)
+        """A connection; /tf_static latched (ROS 1) or transient local (ROS 2), as tf2's
+        static broadcaster offers it, so a listener that starts late still gets it."""
+        if topic != TF_STATIC:
+            conn = self.writer.add_connection(topic, msgtype, typestore=self.m.store)
+        elif isinstance(self.writer, Ros1Writer):
+            conn = self.writer.add_connection(topic, msgtype, typestore=self.m.store, latching=1)
+        else:
+            conn = self.writer.add_connection(
+                topic, msgtype, typestore=self.m.store, offered_qos_profiles=[STATIC_QOS]
+            )
+        self.connections[key] = conn
 
     def write(self, items: Iterable[_Item]) -> None:
         for ns, _, _, key, msg in items:
@@ -397,6 +431,13 @@ def _camera_messages(
     bag.add("camera_info", CAMERA_INFO_TOPIC, CAMERA_INFO)
     bag.add("tf_static", TF_STATIC, TF)
     detections = sequence.detections is not None and not m.ros1
+    if sequence.detections is not None and m.ros1:
+        warnings.warn(
+            f"{bag.out}: the detections are not written: ROS 1's vision_msgs name classes by "
+            "number with no names table (a ROS 2 bag carries them); a run on this bag detects "
+            "on the images",
+            stacklevel=2,
+        )
     if detections:
         bag.add("detections", DETECTIONS_TOPIC, DETECTIONS)
 
@@ -484,6 +525,27 @@ def body_covariance(T_body_camera: np.ndarray, covariance: np.ndarray) -> np.nda
     return adjoint @ covariance @ adjoint.T
 
 
+def body_twists(
+    t: np.ndarray, poses: np.ndarray, steps: np.ndarray | None
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per pose (N, 4, 4) at times (N,): the body's twist [omega, v] (6,) in its own frame over
+    the step from the previous pose, and its ROS covariance (36,) over [v, omega]: the step's
+    (``steps`` (N, 6, 6), GTSAM order) / dt^2, or unknown (covariance[0] = -1) without one
+    (the first pose's twist is zero and unknown)."""
+    unknown = np.zeros(36)
+    unknown[0] = -1.0
+    out = [(np.zeros(6), unknown)]
+    order = [3, 4, 5, 0, 1, 2]  # GTSAM [rotation, translation] -> ROS [linear, angular]
+    for k in range(1, len(t)):
+        dt = float(t[k] - t[k - 1])
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(invert(poses[k - 1]) @ poses[k]))
+        cov = unknown
+        if steps is not None and np.isfinite(steps[k]).all():
+            cov = (steps[k][np.ix_(order, order)] / dt**2).ravel()
+        out.append((xi / dt, cov))
+    return out
+
+
 def _ros_covariance(T: np.ndarray, covariance: np.ndarray) -> np.ndarray:
     """(36,) the ROS covariance of a pose; a NaN one is published as unknown (covariance[0] =
     -1, as REP 145 does for Imu)."""
@@ -507,11 +569,16 @@ class PoseTopic:
 @dataclass(frozen=True)
 class BodyOdometry:
     """The body's fused poses for REP 105: ``track`` T_map_base_link (N, 4, 4), ``covariance``
-    (N, 6, 6) in GTSAM order for a right perturbation of the body, and the camera's mount."""
+    (N, 6, 6) in GTSAM order for a right perturbation of the body, and the camera's mount.
+    With ``odom`` (N, 4, 4) T_odom_base_link at the same times, continuous, and ``steps``
+    (N, 6, 6) the covariance of the body's motion since the previous pose (NaN: unknown),
+    ``map -> odom`` carries the corrections; without, it is the identity."""
 
     track: Trajectory
     covariance: np.ndarray
     T_body_camera: np.ndarray
+    odom: np.ndarray | None = None
+    steps: np.ndarray | None = None
 
 
 def write_pose_bag(
@@ -524,11 +591,13 @@ def write_pose_bag(
 ) -> Path:
     """Write estimated camera poses as a bag for RViz; returns ``out``.
 
-    ``path`` becomes one nav_msgs/Path on /semfuse/path, stamped with its last pose; each
+    ``path`` becomes nav_msgs/Path on /semfuse/path, the path so far each ``PATH_PERIOD_S``
+    (thinned) and all of it at its last pose; each
     PoseTopic becomes one message per pose; all in the map frame. With ``odometry``, REP 105's
-    tree as well: map -> odom (identity: one global estimator) and base_link -> camera on
-    /tf_static, odom -> base_link per pose on /tf, and nav_msgs/Odometry on
-    /odometry/filtered (pose and covariance of the body in odom; the twist unknown).
+    tree as well: base_link -> camera on /tf_static; per pose on /tf odom -> base_link and,
+    with a continuous odom track, map -> odom carrying the corrections (without one, map ->
+    odom is a static identity); and nav_msgs/Odometry on /odometry/filtered: the body in
+    odom with its covariance, and its twist over the step before (see :func:`body_twists`).
     """
     frames = frames or RosFrames()
     bag = _BagOut(out, storage)
@@ -537,13 +606,7 @@ def write_pose_bag(
     with bag.written():
         if len(path):
             bag.add("path", "/semfuse/path", "nav_msgs/msg/Path")
-            stamped = [
-                m.pose_stamped(t, frames.map, T) for t, T in zip(path.t, path.poses, strict=True)
-            ]
-            msg = m.T["nav_msgs/msg/Path"](
-                header=m.header(float(path.t[-1]), frames.map), poses=stamped
-            )
-            sources.append([(float(path.t[-1]), "path", msg)])
+            sources.append(_path_items(m, path, frames.map))
         for k, topic in enumerate(poses):
             key = f"poses{k}"
             with_cov = topic.covariance is not None
@@ -554,6 +617,23 @@ def write_pose_bag(
         bag.write(heapq.merge(*(_stream(k, items) for k, items in enumerate(sources))))
         bag.close()
         return bag.commit()
+
+
+def _path_items(m: _Messages, path: Trajectory, frame: str) -> Iterator[tuple[float, str, Any]]:
+    """nav_msgs/Path as a viewer that joins late wants it: every ``PATH_PERIOD_S`` the path so
+    far (thinned to one pose per ``PATH_STEP_S``, for display), and at the last pose all."""
+    stamped = [m.pose_stamped(t, frame, T) for t, T in zip(path.t, path.poses, strict=True)]
+    kept, last_kept, next_at = [], -np.inf, float(path.t[0]) + PATH_PERIOD_S
+    for k, t in enumerate(path.t[:-1]):
+        if t - last_kept >= PATH_STEP_S:
+            kept.append(stamped[k])
+            last_kept = t
+        if t >= next_at:
+            yield float(t), "path", m.T["nav_msgs/msg/Path"](header=m.header(t, frame), poses=kept)
+            kept = list(kept)  # the message holds its own list
+            next_at += PATH_PERIOD_S * np.ceil((t - next_at + 1e-9) / PATH_PERIOD_S)
+    t_end = float(path.t[-1])
+    yield t_end, "path", m.T["nav_msgs/msg/Path"](header=m.header(t_end, frame), poses=stamped)
 
 
 def _pose_items(
@@ -578,24 +658,30 @@ def _odometry_items(
     bag.add("tf", "/tf", TF)
     bag.add("odometry", ODOMETRY_TOPIC, ODOMETRY)
     t0 = float(track.t[0])
-    static = m.T[TF](
-        transforms=[
-            m.transform(t0, frames.map, frames.odom, np.eye(4)),
-            m.transform(t0, frames.base_link, frames.camera, odometry.T_body_camera),
-        ]
-    )
-    unknown_twist = np.zeros(36)
-    unknown_twist[0] = -1.0
-    zero = m.vector(np.zeros(3))
-    twist = m.T["geometry_msgs/msg/TwistWithCovariance"](
-        twist=m.T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=unknown_twist
-    )
+    mount = m.transform(t0, frames.base_link, frames.camera, odometry.T_body_camera)
+    continuous = odometry.odom is not None
+    odom = odometry.odom if continuous else track.poses
+    fixed = [] if continuous else [m.transform(t0, frames.map, frames.odom, np.eye(4))]
+    static = m.T[TF](transforms=[*fixed, mount])
+    twists = body_twists(track.t, odom, odometry.steps)
 
     def moving() -> Iterator[tuple[float, str, Any]]:
-        for t, T, cov in zip(track.t, track.poses, odometry.covariance, strict=True):
-            yield t, "tf", m.T[TF](transforms=[m.transform(t, frames.odom, frames.base_link, T)])
+        for k, t in enumerate(track.t):
+            T_odom = odom[k]
+            transforms = [m.transform(t, frames.odom, frames.base_link, T_odom)]
+            if continuous:  # the corrections: map -> odom = T_map_base T_odom_base^-1
+                T_map_odom = track.poses[k] @ invert(T_odom)
+                transforms.insert(0, m.transform(t, frames.map, frames.odom, T_map_odom))
+            yield t, "tf", m.T[TF](transforms=transforms)
             pose = m.T["geometry_msgs/msg/PoseWithCovariance"](
-                pose=m.pose(T), covariance=_ros_covariance(T, cov)
+                pose=m.pose(T_odom), covariance=_ros_covariance(T_odom, odometry.covariance[k])
+            )
+            velocity, covariance = twists[k]
+            twist = m.T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=m.T["geometry_msgs/msg/Twist"](
+                    linear=m.vector(velocity[3:]), angular=m.vector(velocity[:3])
+                ),
+                covariance=covariance,
             )
             yield (
                 t,
