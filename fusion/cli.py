@@ -317,12 +317,17 @@ def run(
         str,
         typer.Option(
             help="The recording: 'save' (run.rrd in the result folder), 'spawn' (also to a "
-            "viewer started for the run) or 'connect' (also to a running viewer, see --url)."
+            "viewer started for the run), 'connect' (also to a running viewer, see --url) or "
+            "'serve' (also served over gRPC, --url's port or 9876, with a web viewer on 9090, "
+            "for viewers on other machines)."
         ),
     ] = "save",
     url: Annotated[
         str | None,
-        typer.Option(help="With --rerun connect: the viewer's URL (default: rerun's local one)."),
+        typer.Option(
+            help="With --rerun connect: the viewer's URL (default: rerun's local one); with "
+            "serve: the gRPC port's."
+        ),
     ] = None,
     config: ConfigOption = None,
     set_: SetOption = None,
@@ -331,8 +336,10 @@ def run(
     from fusion.pipeline.localize import run_sequence
     from fusion.recording import Viewer
 
-    if rerun not in ("save", "spawn", "connect"):
-        raise ConfigError("--rerun", "rerun", f"{rerun!r} is not 'save', 'spawn' or 'connect'")
+    if rerun not in ("save", "spawn", "connect", "serve"):
+        raise ConfigError(
+            "--rerun", "rerun", f"{rerun!r} is not 'save', 'spawn', 'connect' or 'serve'"
+        )
     viewer = None if rerun == "save" else Viewer(rerun, url)  # type: ignore[arg-type]
     overrides = list(set_ or [])
     if estimator is not None:
@@ -346,6 +353,8 @@ def run(
     if metrics.not_localized_reasons:  # the main ones first: a run that localizes nothing says why
         ranked = sorted(metrics.not_localized_reasons.items(), key=lambda kv: (-kv[1], kv[0]))
         line += " (not localized: " + ", ".join(f"{k}: {n}" for k, n in ranked) + ")"
+    if summary.class_overlap is not None:
+        line += f" [{summary.class_overlap.split(':')[0]}: see the warning]"
     sem = metrics.semantic
     if sem is not None and sem.position_median_m is not None:
         line += (
@@ -385,31 +394,87 @@ def eval_command(
             "--correct-scale", "-s", help="Correct the scale; with --align: Sim(3) alignment."
         ),
     ] = False,
-    delta: Annotated[float, typer.Option(help="RPE interval, in --delta-unit.")] = 1.0,
+    delta: Annotated[float, typer.Option(help="RPE interval, in --delta_unit.")] = 1.0,
     delta_unit: Annotated[
-        str, typer.Option(help="RPE interval unit: f (frames), m (metres of path), s (seconds).")
-    ] = "s",
-    max_dt: Annotated[float, typer.Option(help="Timestamp association tolerance (s).")] = 0.02,
+        str,
+        typer.Option(
+            "--delta_unit",
+            "--delta-unit",
+            help="RPE interval unit as evo's: f (frames), m (metres of path), d / r (degrees "
+            "/ radians of rotation); or s (seconds).",
+        ),
+    ] = "f",
+    pose_relation: Annotated[
+        str,
+        typer.Option(
+            "--pose_relation",
+            "-r",
+            help="The errors' relation as evo's: full, trans_part, rot_part, angle_deg, "
+            "angle_rad, point_distance.",
+        ),
+    ] = "trans_part",
+    all_pairs: Annotated[
+        bool, typer.Option("--all_pairs", help="RPE over all pairs delta apart (evo's).")
+    ] = False,
+    t_offset: Annotated[
+        float, typer.Option("--t_offset", help="Added to the estimate's timestamps (s).")
+    ] = 0.0,
+    t_start: Annotated[
+        float | None, typer.Option("--t_start", help="Reference poses from this time on (s).")
+    ] = None,
+    t_end: Annotated[
+        float | None, typer.Option("--t_end", help="Reference poses up to this time (s).")
+    ] = None,
+    n_to_align: Annotated[
+        int | None, typer.Option("--n_to_align", help="Align by the first N poses only.")
+    ] = None,
+    align_origin: Annotated[
+        bool, typer.Option("--align_origin", help="Make the first poses coincide.")
+    ] = False,
+    max_dt: Annotated[
+        float,
+        typer.Option("--max-dt", "--t_max_diff", help="Timestamp association tolerance (s)."),
+    ] = 0.02,
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the figures to this JSON file.")
+    ] = None,
+    save_results: Annotated[
+        Path | None,
+        typer.Option("--save_results", help="The APE as an evo result zip (evo_res reads it)."),
     ] = None,
     force: ForceOption = False,
 ) -> None:
     """ATE, RPE and recall of an estimate against the reference, evo's way (reference first,
-    as evo_ape tum REF EST; the same figures)."""
+    as evo_ape tum REF EST; the same figures, and evo's options)."""
     import json
 
     from fusion.evaluation import (
         DELTA_UNITS,
+        EvoOptions,
+        ape_series,
         evaluate_files,
         format_report,
         time_offset_warning,
     )
+    from fusion.evo_interface import POSE_RELATIONS, write_result_zip
+    from semantic.io.trajectory import read_tum_trajectory
 
     if delta_unit not in DELTA_UNITS:
-        raise typer.BadParameter("must be one of f, m, s", param_hint="--delta-unit")
-    if json_out is not None:
-        _refuse_overwrite(json_out, force)
+        raise typer.BadParameter("must be one of f, m, d, r, s", param_hint="--delta_unit")
+    if pose_relation not in POSE_RELATIONS:
+        raise typer.BadParameter(f"must be one of {', '.join(POSE_RELATIONS)}", param_hint="-r")
+    for path in (json_out, save_results):
+        if path is not None:
+            _refuse_overwrite(path, force)
+    options = EvoOptions(
+        pose_relation=pose_relation,  # type: ignore[arg-type]
+        all_pairs=all_pairs,
+        t_offset=t_offset,
+        t_start=t_start,
+        t_end=t_end,
+        n_to_align=n_to_align,
+        align_origin=align_origin,
+    )
     result = evaluate_files(
         groundtruth,
         estimate,
@@ -418,7 +483,14 @@ def eval_command(
         delta_unit=delta_unit,  # type: ignore[arg-type]
         correct_scale=correct_scale,
         max_dt=max_dt,
+        options=options,
     )
+    if save_results is not None:
+        est, gt = read_tum_trajectory(estimate), read_tum_trajectory(groundtruth)
+        t, errors = ape_series(est, gt, result, max_dt, options)
+        how = "not aligned" if "alignment" not in result["ate"] else "aligned"
+        names = (groundtruth.name, estimate.name)
+        write_result_zip(save_results, "APE", options.pose_relation, how, names, errors, t)
     warning = time_offset_warning(result)
     if warning is not None:
         typer.echo(f"warning: {estimate}: {warning}", err=True)

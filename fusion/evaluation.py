@@ -28,11 +28,26 @@ published results; evo is GPL-3 and is only used by the tests to cross-check, ne
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from fusion.evo_interface import (
+    EVO_REL_TOL,
+    POSE_RELATIONS,
+    PoseRelation,
+    accumulated_pairs,
+    angle_pairs_all,
+    ape_errors,
+    frame_pairs,
+    path_pairs_all,
+    rpe_error_poses,
+    rpe_errors,
+    successive_pairs,
+)
+from fusion.evo_interface import stats as evo_stats
 from semantic.errors import SemfuseError
 from semantic.geometry import invert, rotation_angle
 from semantic.io.trajectory import Trajectory, read_tum_trajectory
@@ -40,8 +55,9 @@ from semantic.io.trajectory import Trajectory, read_tum_trajectory
 MAX_DT = 0.02  # s, largest time difference of two associated poses
 THRESHOLDS = (0.10, 0.25)  # m, position errors for recall
 REL_TOL = 0.5  # RPE pairs longer than delta * (1 + REL_TOL) straddle a gap and are dropped
-DeltaUnit = Literal["f", "m", "s"]  # RPE delta in frames, metres of path, seconds
-DELTA_UNITS: dict[str, str] = {"f": "frames", "m": "m", "s": "s"}
+# RPE delta in frames, metres of path, degrees or radians of rotation (evo's), or seconds
+DeltaUnit = Literal["f", "m", "d", "r", "s"]
+DELTA_UNITS: dict[str, str] = {"f": "frames", "m": "m", "d": "deg", "r": "rad", "s": "s"}
 
 
 class EvaluationError(SemfuseError):
@@ -174,13 +190,8 @@ def transform_trajectory(traj: Trajectory, T: np.ndarray) -> Trajectory:
 
 def _stats(x: np.ndarray) -> dict[str, float]:
     """RMSE, mean, median, std and max of a (N,) error array, as plain floats."""
-    return {
-        "rmse": float(np.sqrt(np.mean(x**2))),
-        "mean": float(np.mean(x)),
-        "median": float(np.median(x)),
-        "std": float(np.std(x)),
-        "max": float(np.max(x)),
-    }
+    every = evo_stats(x)
+    return {k: every[k] for k in ("rmse", "mean", "median", "std", "max")}
 
 
 def ate(
@@ -191,24 +202,39 @@ def ate(
     with_scale: bool = False,
     max_dt: float = MAX_DT,
     interpolate_gap: float | None = None,
+    n_to_align: int | None = None,
+    align_origin: bool = False,
+    relation: PoseRelation = "trans_part",
 ) -> dict[str, Any]:
     """Absolute trajectory error of the associated poses.
 
-    Returns ``{"poses": K, "position_m": stats, "rotation_deg": stats}`` with stats as
-    ``{"rmse", "mean", "median", "std", "max"}``; with ``align`` or ``with_scale`` also
+    Returns ``{"poses": K, "position_m": stats, "rotation_deg": stats, "pose_relation",
+    "errors": evo's stats of ``relation``}`` with stats as ``{"rmse", "mean", "median",
+    "std", "max"}``; with ``align`` or ``with_scale`` (fitted to the first ``n_to_align``
+    poses, None: all) or ``align_origin`` (the first poses made to coincide) also
     ``"alignment"``, the (4, 4) similarity (nested lists) applied to the estimate first: the
     SE(3) fit, the Sim(3) fit (both), or the Sim(3) fit's scale alone (``with_scale`` only).
     """
+    if align_origin and (align or with_scale):
+        raise EvaluationError("align to the origin or by a fit, not both")
     t, T_est, T_gt = _matched(est, gt, max_dt, interpolate_gap)
     out: dict[str, Any] = {"poses": len(t)}
+    T = None
     if align or with_scale:
-        T = align_se3(T_est[:, :3, 3], T_gt[:, :3, 3], with_scale)
+        n = len(t) if n_to_align is None else n_to_align
+        if n < 1:
+            raise EvaluationError(f"n_to_align must be at least 1, got {n_to_align}")
+        T = align_se3(T_est[:n, :3, 3], T_gt[:n, :3, 3], with_scale)
         if not align:  # the fit's scale alone, about the origin (evo's correct_only_scale)
             T = np.diag([*[np.cbrt(np.linalg.det(T[:3, :3]))] * 3, 1.0])
+    elif align_origin:
+        T = T_gt[0] @ invert(T_est[0])
+    if T is not None:
         T_est = transform_trajectory(Trajectory(t, T_est), T).poses
         out["alignment"] = T.tolist()
     pos, rot = pose_errors(T_est, T_gt)
     out.update(position_m=_stats(pos), rotation_deg=_stats(rot))
+    out.update(pose_relation=relation, errors=evo_stats(ape_errors(T_est, T_gt, relation)))
     return out
 
 
@@ -225,47 +251,47 @@ def rpe_pairs(t: np.ndarray, delta: float, rel_tol: float = REL_TOL) -> np.ndarr
     for k in range(1, len(t)):
         if t[k] - t[anchors[-1]] >= delta:
             anchors.append(k)
-    pairs = _successive(anchors)
+    pairs = successive_pairs(anchors)
     return pairs[t[pairs[:, 1]] - t[pairs[:, 0]] <= delta * (1.0 + rel_tol)]
 
 
-def _successive(anchors: Sequence[int] | np.ndarray) -> np.ndarray:
-    """(K, 2) pairs of successive anchors."""
-    anchors = [int(a) for a in anchors]
-    return np.array(list(zip(anchors, anchors[1:], strict=False)), dtype=np.int64).reshape(-1, 2)
-
-
-def _path_pairs(positions: np.ndarray, delta: float) -> np.ndarray:
-    """(K, 2) pairs joining anchors ``delta`` metres of path apart
-    (``evo.core.filters.filter_pairs_by_path``)."""
-    anchors, path = [0], 0.0
-    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
-    for k, step in enumerate(steps, start=1):
-        path += float(step)
-        if path >= delta:
-            anchors.append(k)
-            path = 0.0
-    return _successive(anchors)
-
-
 def delta_pairs(
-    t: np.ndarray, positions: np.ndarray, delta: float, unit: DeltaUnit, rel_tol: float
+    t: np.ndarray,
+    T_est: np.ndarray,
+    delta: float,
+    unit: DeltaUnit,
+    rel_tol: float,
+    all_pairs: bool = False,
 ) -> np.ndarray:
-    """RPE pairs of associated poses (times (K,), the estimate's positions (K, 3), whose path
-    evo measures) ``delta`` apart in ``unit`` (see the module docstring)."""
+    """RPE pairs of associated poses (times (K,), the estimate's poses (K, 4, 4), whose path
+    and rotation evo measures) ``delta`` apart in ``unit`` (see the module docstring and
+    :mod:`fusion.evo_interface`); ``all_pairs`` as evo's (not in seconds)."""
     if unit not in DELTA_UNITS:
-        raise EvaluationError(f"RPE delta unit must be f, m or s, got {unit!r}")
+        raise EvaluationError(f"RPE delta unit must be f, m, d, r or s, got {unit!r}")
     if not np.isfinite(delta) or delta <= 0:
         raise EvaluationError(
             f"RPE delta must be a positive number, got {delta} {DELTA_UNITS[unit]}"
         )
     if unit == "s":
+        if all_pairs:
+            raise EvaluationError("all pairs are by frames, path or angle (f, m, d, r), not s")
         return rpe_pairs(t, delta, rel_tol)
+    if unit == "f":
+        if delta != int(delta):
+            raise EvaluationError(f"RPE delta in frames must be a whole number, got {delta}")
+        return frame_pairs(len(t), int(delta), all_pairs)
     if unit == "m":
-        return _path_pairs(positions, delta) if len(t) else _successive([])
-    if delta != int(delta):
-        raise EvaluationError(f"RPE delta in frames must be a whole number, got {delta}")
-    return _successive(np.arange(0, len(t), int(delta)))
+        if all_pairs:
+            return path_pairs_all(T_est[:, :3, 3], delta, EVO_REL_TOL)
+        return accumulated_pairs(np.linalg.norm(np.diff(T_est[:, :3, 3], axis=0), axis=1), delta)
+    angle = np.deg2rad(delta) if unit == "d" else delta
+    if angle > np.pi:
+        raise EvaluationError(f"an RPE delta angle is at most 180 deg (pi rad), got {delta}")
+    R = T_est[:, :3, :3]
+    if all_pairs:
+        return angle_pairs_all(R, angle, EVO_REL_TOL)
+    steps = rotation_angle(np.swapaxes(R[:-1], 1, 2) @ R[1:])
+    return accumulated_pairs(steps, angle)
 
 
 def _rpe_of(
@@ -275,21 +301,23 @@ def _rpe_of(
     delta: float,
     unit: DeltaUnit,
     rel_tol: float,
+    relation: PoseRelation = "trans_part",
+    all_pairs: bool = False,
 ) -> dict[str, Any] | None:
     """RPE of associated times (K,) and poses (K, 4, 4); None when no pair is ``delta`` apart."""
-    pairs = delta_pairs(t, T_est[:, :3, 3], delta, unit, rel_tol)
+    pairs = delta_pairs(t, T_est, delta, unit, rel_tol, all_pairs)
     if len(pairs) == 0:
         return None
-    i, j = pairs[:, 0], pairs[:, 1]
-    gt_rel = invert(T_gt[i]) @ T_gt[j]
-    est_rel = invert(T_est[i]) @ T_est[j]
-    E = invert(gt_rel) @ est_rel
+    E = rpe_error_poses(T_est, T_gt, pairs)
     return {
         "delta": float(delta),
         "delta_unit": unit,
+        "all_pairs": all_pairs,
         "pairs": len(pairs),
         "translation_m": _stats(np.linalg.norm(E[:, :3, 3], axis=1)),
         "rotation_deg": _stats(np.rad2deg(rotation_angle(E[:, :3, :3]))),
+        "pose_relation": relation,
+        "errors": evo_stats(rpe_errors(T_est, T_gt, pairs, E, relation)),
     }
 
 
@@ -302,16 +330,18 @@ def rpe(
     rel_tol: float = REL_TOL,
     max_dt: float = MAX_DT,
     interpolate_gap: float | None = None,
+    relation: PoseRelation = "trans_part",
+    all_pairs: bool = False,
 ) -> dict[str, Any]:
-    """Relative pose error over ``delta`` (``delta_unit``: frames, metres or seconds) of the
-    associated poses.
+    """Relative pose error over ``delta`` (``delta_unit``: frames, metres, degrees, radians
+    or seconds) of the associated poses.
 
     Returns ``{"delta", "delta_unit", "pairs": K, "translation_m": stats, "rotation_deg":
     stats}``, the norm of the translation and the angle of the rotation of each error pose
     ``E``. Unchanged by a rigid motion of the whole estimate, so it needs no alignment.
     """
     matched = _matched(est, gt, max_dt, interpolate_gap)
-    result = _rpe_of(*matched, delta, delta_unit, rel_tol)
+    result = _rpe_of(*matched, delta, delta_unit, rel_tol, relation, all_pairs)
     if result is None:
         raise EvaluationError(
             f"no two associated poses are {delta:g} {DELTA_UNITS[delta_unit]} apart "
@@ -344,6 +374,40 @@ def recall(
     }
 
 
+@dataclass(frozen=True)
+class EvoOptions:
+    """evo's options beyond alignment: ``pose_relation`` of the APE (and of the RPE unless
+    ``rpe_relation``), RPE over ``all_pairs``, ``t_offset`` (s) added to the estimate's
+    timestamps, the reference cut to ``[t_start, t_end]``, alignment fitted to the first
+    ``n_to_align`` poses, or ``align_origin``: the first poses made to coincide."""
+
+    pose_relation: PoseRelation = "trans_part"
+    rpe_relation: PoseRelation | None = None
+    all_pairs: bool = False
+    t_offset: float = 0.0
+    t_start: float | None = None
+    t_end: float | None = None
+    n_to_align: int | None = None
+    align_origin: bool = False
+
+    def applied(self, est: Trajectory, gt: Trajectory) -> tuple[Trajectory, Trajectory]:
+        """The trajectories with the offset and the time range applied (as evo does)."""
+        if not np.isfinite(self.t_offset):
+            raise EvaluationError(f"t_offset must be a number, got {self.t_offset}")
+        if self.t_offset:
+            est = Trajectory(est.t + self.t_offset, est.poses)
+        if self.t_start is not None or self.t_end is not None:
+            lo = -np.inf if self.t_start is None else self.t_start
+            hi = np.inf if self.t_end is None else self.t_end
+            if lo > hi:
+                raise EvaluationError(f"t_start {lo} is after t_end {hi}")
+            keep = (gt.t >= lo) & (gt.t <= hi)
+            if not keep.any():
+                raise EvaluationError(f"no ground-truth pose between {lo} and {hi} s")
+            gt = Trajectory(gt.t[keep], gt.poses[keep])
+        return est, gt
+
+
 def evaluate(
     est: Trajectory,
     gt: Trajectory,
@@ -355,6 +419,7 @@ def evaluate(
     max_dt: float = MAX_DT,
     interpolate_gap: float | None = None,
     thresholds: Sequence[float] = THRESHOLDS,
+    options: EvoOptions | None = None,
 ) -> dict[str, Any]:
     """ATE, RPE and recall in one JSON-ready dict (plain floats, ints, lists and None).
 
@@ -366,13 +431,25 @@ def evaluate(
     """
     if not np.isfinite(max_dt) or max_dt < 0:
         raise EvaluationError(f"the association tolerance must be a number >= 0, got {max_dt} s")
+    o = options or EvoOptions()
+    est, gt = o.applied(est, gt)
     ate_result = ate(
-        est, gt, align, with_scale=correct_scale, max_dt=max_dt, interpolate_gap=interpolate_gap
+        est,
+        gt,
+        align,
+        with_scale=correct_scale,
+        max_dt=max_dt,
+        interpolate_gap=interpolate_gap,
+        n_to_align=o.n_to_align,
+        align_origin=o.align_origin,
+        relation=o.pose_relation,
     )
     if "alignment" in ate_result:
         est = transform_trajectory(est, np.array(ate_result["alignment"]))
     matched = _matched(est, gt, max_dt, interpolate_gap)
-    rpe_result = _rpe_of(*matched, delta, delta_unit, REL_TOL)
+    rpe_result = _rpe_of(
+        *matched, delta, delta_unit, REL_TOL, o.rpe_relation or o.pose_relation, o.all_pairs
+    )
     return {
         "ate": ate_result,
         "rpe": rpe_result,
@@ -446,6 +523,7 @@ def evaluate_files(
     max_dt: float = MAX_DT,
     interpolate_gap: float | None = None,
     thresholds: Sequence[float] = THRESHOLDS,
+    options: EvoOptions | None = None,
 ) -> dict[str, Any]:
     """``evaluate`` of two TUM trajectory files, the reference first (as evo takes them).
 
@@ -465,10 +543,29 @@ def evaluate_files(
             max_dt=max_dt,
             interpolate_gap=interpolate_gap,
             thresholds=thresholds,
+            options=options,
         )
+        shifted = (options or EvoOptions()).applied(est, gt)
     except EvaluationError as exc:
         raise EvaluationError(f"{est_path} vs ground truth {gt_path}: {exc}") from exc
-    return {**result, "time_offset_s": time_offset(est, gt)}
+    return {**result, "time_offset_s": time_offset(*shifted)}
+
+
+def ape_series(
+    est: Trajectory,
+    gt: Trajectory,
+    result: dict[str, Any],
+    max_dt: float = MAX_DT,
+    options: EvoOptions | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The (K,) times and APE errors behind an ``evaluate`` result (its relation, after its
+    alignment): what an evo result zip holds."""
+    o = options or EvoOptions()
+    est, gt = o.applied(est, gt)
+    if "alignment" in result["ate"]:
+        est = transform_trajectory(est, np.array(result["ate"]["alignment"]))
+    t, T_est, T_gt = _matched(est, gt, max_dt, None)
+    return t, ape_errors(T_est, T_gt, o.pose_relation)
 
 
 def format_report(result: dict[str, Any]) -> str:
@@ -490,6 +587,10 @@ def format_report(result: dict[str, Any]) -> str:
         row("ATE position [m]", result["ate"]["position_m"]),
         row("ATE rotation [deg]", result["ate"]["rotation_deg"]),
     ]
+    relation = result["ate"].get("pose_relation", "trans_part")
+    if relation != "trans_part":  # trans_part is the position row
+        name = f"APE {relation} [{POSE_RELATIONS[relation][1]}]"
+        lines.append(row(name, result["ate"]["errors"]))
     r = result["rpe"]
     if r is None:
         lines.append("RPE: no associated poses far enough apart for the delta")
@@ -498,8 +599,12 @@ def format_report(result: dict[str, Any]) -> str:
         lines += [
             row(f"RPE {r['delta']:g} {unit} trans [m]", r["translation_m"]),
             row(f"RPE {r['delta']:g} {unit} rot [deg]", r["rotation_deg"]),
-            f"RPE pairs: {r['pairs']}",
         ]
+        relation = r.get("pose_relation", "trans_part")
+        if relation != "trans_part":
+            name = f"RPE {r['delta']:g} {unit} {relation} [{POSE_RELATIONS[relation][1]}]"
+            lines.append(row(name, r["errors"]))
+        lines.append(f"RPE pairs: {r['pairs']}" + (" (all pairs)" if r.get("all_pairs") else ""))
     rec = result["recall"]
     lines.append(
         "recall: "

@@ -210,7 +210,7 @@ def test_cli_eval_equals_evo(
     """``semfuse eval REF EST`` with evo's alignment flags gives evo_ape's and evo_rpe's
     figures (RPE over 10 frames)."""
     out = tmp_path / "eval.json"
-    args = ["eval", str(GT_FILE), str(EST_FILE), *flags, "--delta", "10", "--delta-unit", "f"]
+    args = ["eval", str(GT_FILE), str(EST_FILE), *flags, "--delta", "10", "--delta_unit", "f"]
     result = CliRunner().invoke(app, [*args, "--json", str(out)])
     assert result.exit_code == 0, result.output
     mine = json.loads(out.read_text())
@@ -230,12 +230,12 @@ def test_rpe_delta_must_fit_its_unit(ours: tuple[Trajectory, Trajectory]) -> Non
     est, gt = ours
     with pytest.raises(EvaluationError, match="whole number"):
         rpe(est, gt, 1.5, delta_unit="f")
-    with pytest.raises(EvaluationError, match="f, m or s"):
+    with pytest.raises(EvaluationError, match="f, m, d, r or s"):
         rpe(est, gt, 1.0, delta_unit="deg")  # type: ignore[arg-type]
     with pytest.raises(EvaluationError, match="100 m apart"):
         rpe(est, gt, 100.0, delta_unit="m")
     result = CliRunner().invoke(app, ["eval", str(GT_FILE), str(EST_FILE), "--delta-unit", "x"])
-    assert result.exit_code == 2 and "--delta-unit" in result.output
+    assert result.exit_code == 2 and "--delta_unit" in result.output
 
 
 def test_interpolated_ground_truth_matches_evo(
@@ -494,3 +494,125 @@ def test_a_clock_offset_beyond_a_frame_period_is_found(tmp_path: Path, shift: fl
     else:
         assert result["time_offset_s"] == pytest.approx(shift, abs=0.02)
         assert f"{shift:+.3f} s off" in time_offset_warning(result)
+
+
+# --- evo's interface: relations, units, all pairs, time options, result zips -----------------
+
+RELATIONS = ("full", "trans_part", "rot_part", "angle_deg", "angle_rad", "point_distance")
+EVO_RELATION = {
+    "full": "full_transformation",
+    "trans_part": "translation_part",
+    "rot_part": "rotation_part",
+    "angle_deg": "rotation_angle_deg",
+    "angle_rad": "rotation_angle_rad",
+    "point_distance": "point_distance",
+}
+
+
+def _eval_json(tmp_path: Path, *flags: str) -> dict:
+    out = tmp_path / f"eval{len(list(tmp_path.glob('*.json')))}.json"
+    result = CliRunner().invoke(
+        app, ["eval", str(GT_FILE), str(EST_FILE), *flags, "--json", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("relation", RELATIONS)
+def test_every_pose_relation_equals_evos(
+    evo: SimpleNamespace, evo_synced: Any, tmp_path: Path, relation: str
+) -> None:
+    """``-r RELATION`` (SE(3)-aligned APE; RPE over evo's default of one frame) as evo_ape's
+    and evo_rpe's."""
+    mine = _eval_json(tmp_path, "-a", "-r", relation)
+    ref, est = (copy.deepcopy(x) for x in evo_synced)
+    est.align(ref)
+    PR = evo.metrics.PoseRelation
+    ape = _evo_stats(evo.metrics.APE(PR[EVO_RELATION[relation]]), (ref, est))
+    assert mine["ate"]["pose_relation"] == relation
+    assert _max_diff(mine["ate"]["errors"], ape) < TOL
+    rpe_evo = _evo_stats(
+        evo.metrics.RPE(PR[EVO_RELATION[relation]], 1, evo.Unit.frames), (ref, est)
+    )
+    assert (mine["rpe"]["delta"], mine["rpe"]["delta_unit"]) == (1.0, "f")  # evo's default
+    assert _max_diff(mine["rpe"]["errors"], rpe_evo) < TOL
+
+
+@pytest.mark.parametrize(
+    ("delta", "unit", "all_pairs"),
+    [(5, "f", True), (0.2, "m", True), (10.0, "d", False), (0.2, "r", False), (10.0, "d", True)],
+)
+def test_rpe_by_angle_and_all_pairs_equals_evos(
+    ours: tuple[Trajectory, Trajectory],
+    evo: SimpleNamespace,
+    evo_synced: Any,
+    delta: float,
+    unit: str,
+    all_pairs: bool,
+) -> None:
+    est, gt = ours
+    mine = rpe(est, gt, delta, delta_unit=unit, max_dt=MAX_DT, all_pairs=all_pairs)  # type: ignore[arg-type]
+    units = {
+        "f": evo.Unit.frames,
+        "m": evo.Unit.meters,
+        "d": evo.Unit.degrees,
+        "r": evo.Unit.radians,
+    }
+    metric = evo.metrics.RPE(
+        evo.metrics.PoseRelation.translation_part, delta, units[unit], all_pairs=all_pairs
+    )
+    theirs = _evo_stats(metric, evo_synced)
+    assert mine["pairs"] == len(metric.delta_ids) > 10
+    assert _max_diff(mine["translation_m"], theirs) < TOL
+
+
+def test_time_range_offset_and_partial_alignment_equal_evos(
+    evo: SimpleNamespace, tmp_path: Path
+) -> None:
+    """``--t_start/--t_end`` cut the reference, ``--t_offset`` shifts the estimate's clock,
+    ``--n_to_align`` fits the first poses only, ``--align_origin`` makes the first poses
+    coincide: each as evo_ape does it."""
+    t0 = read_tum_trajectory(GT_FILE).t[0]
+    start, end, offset = t0 + 5.0, t0 + 20.0, 0.01
+    flags = ["--t_start", str(start), "--t_end", str(end), "--t_offset", str(offset)]
+    PR = evo.metrics.PoseRelation
+
+    def evo_pair() -> tuple[Any, Any]:
+        ref = evo.file_interface.read_tum_trajectory_file(str(GT_FILE))
+        est = evo.file_interface.read_tum_trajectory_file(str(EST_FILE))
+        ref.reduce_to_time_range(start, end)
+        return ref.sync_with(est, max_diff=MAX_DT, offset_2=offset)
+
+    mine = _eval_json(tmp_path, *flags, "-a", "--n_to_align", "100")
+    ref, est = evo_pair()
+    est.align(ref, n=100)
+    theirs = _evo_stats(evo.metrics.APE(PR.translation_part), (ref, est))
+    assert mine["matched"] == ref.num_poses and _max_diff(mine["ate"]["errors"], theirs) < TOL
+
+    mine = _eval_json(tmp_path, *flags, "--align_origin", "-r", "full")
+    ref, est = evo_pair()
+    est.align_origin(ref)
+    theirs = _evo_stats(evo.metrics.APE(PR.full_transformation), (ref, est))
+    assert _max_diff(mine["ate"]["errors"], theirs) < TOL
+
+
+def test_save_results_writes_a_zip_evo_res_reads(evo: SimpleNamespace, tmp_path: Path) -> None:
+    zip_path = tmp_path / "ape.zip"
+    args = ["eval", str(GT_FILE), str(EST_FILE), "-a", "-r", "angle_deg"]
+    result = CliRunner().invoke(app, [*args, "--save_results", str(zip_path)])
+    assert result.exit_code == 0, result.output
+    loaded = evo.file_interface.load_res_file(str(zip_path))
+    assert loaded.info["label"] == "APE (deg)" and loaded.info["est_name"] == EST_FILE.name
+    errors = loaded.np_arrays["error_array"]
+    assert len(errors) == len(loaded.np_arrays["timestamps"]) == 786
+    assert loaded.stats["rmse"] == pytest.approx(float(np.sqrt(np.mean(errors**2))))
+    again = CliRunner().invoke(app, [*args, "--save_results", str(zip_path)])
+    assert again.exit_code == 1 and "exists" in again.output  # never replaced without --force
+    import subprocess
+    import sys
+
+    res = Path(sys.executable).with_name("evo_res")
+    shown = subprocess.run(
+        [str(res), str(zip_path), "--no_warnings"], capture_output=True, text=True
+    )
+    assert shown.returncode == 0 and "rmse" in shown.stdout, shown.stdout + shown.stderr

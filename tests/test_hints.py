@@ -13,7 +13,7 @@ from semantic.errors import CalibrationError
 from semantic.io.calibration import load_calibration
 
 ROOT = Path(__file__).resolve().parents[1]
-FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9_-]*")
 
 
 def _cli_flags() -> set[str]:

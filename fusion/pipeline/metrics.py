@@ -30,19 +30,31 @@ class Stats(_Record):
     max: float
 
 
+class EvoStats(Stats):
+    """evo's statistics of one pose relation's errors (its own min and sse too)."""
+
+    min: float
+    sse: float
+
+
 class Ate(_Record):
     poses: int
     position_m: Stats
     rotation_deg: Stats
     alignment: list[list[float]] | None = None  # (4, 4) applied to the estimate first
+    pose_relation: str = "trans_part"  # of ``errors`` (evo's -r)
+    errors: EvoStats | None = None  # results written before evo's relations: none
 
 
 class Rpe(_Record):
     delta: float
-    delta_unit: str  # f (frames), m (metres of path), s (seconds)
+    delta_unit: str  # f (frames), m (metres of path), d / r (rotation), s (seconds)
     pairs: int
     translation_m: Stats
     rotation_deg: Stats
+    all_pairs: bool = False
+    pose_relation: str = "trans_part"
+    errors: EvoStats | None = None
 
 
 class Recall(_Record):
