@@ -130,6 +130,10 @@ def test_real_data_section_meets_the_targets(shared_data: Path, tmp_path: Path):
     # --quick runs each once; the full bench reports the median of REPEATS runs in turn.
     assert all(r["frames_per_second_runs"] == [r["frames_per_second"]] for r in (fe, isam2, ekf))
     assert "the median over 1 runs" in md
+    # the runs are the default ones, recording on, and the recording's size is reported
+    sizes = rpy["recording_mb_per_10_min"]
+    assert set(sizes) == {"frontend", "isam2", "ekf"} and all(0 < v < 1000 for v in sizes.values())
+    assert "MB per 10 minutes of sequence" in md
 
 
 def test_sweep_plot_and_tables(tmp_path: Path):

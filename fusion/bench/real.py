@@ -30,6 +30,7 @@ TARGETS = {
     "fused_ate_m_max": 0.05,
     "fused_rotation_deg_max": 2.0,
     "frames_per_second_min": 30.0,
+    "recording_mb_per_10_min_max": 1000.0,
 }
 # Runs of each localization whose frame rates are reported by their median: one 141-frame
 # run lasts 4 s, and other work on the two shared cores moves a single one by a quarter.
@@ -156,26 +157,33 @@ def _fused_figures(runs: list[RunMetrics]) -> dict:
 
 def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> dict:
     """Map fr1/rpy's first 60 % with ground-truth poses, localize the rest: the front-end on
-    its own, then fused by iSAM2 and by the EKF, FastestDet run on every frame. Each runs
+    its own, then fused by iSAM2 and by the EKF, FastestDet run on every frame, each with the
+    default config (its recording on: the size per 10 minutes is reported). Each runs
     ``repeats`` times in turn: errors from the first (the runs are deterministic), frame
     rates the median of all."""
     src = shared_data / RPY
     if not (src / "rgb.txt").is_file():
         return {"skipped": f"{src} not found"}
     mapping, localize = split_sequence(src, work / "rpy", MAP_FRACTION, "freiburg1_rpy")
-    cfg = load_config(None, ["output.record=false"])
-    smap = map_sequence(mapping, work / "rpy.npz", cfg, progress=False)
+    smap = map_sequence(
+        mapping, work / "rpy.npz", load_config(None, ["output.record=false"]), progress=False
+    )
     results = work / "rpy_results"
+    # as a user runs them: the default config, the recording on
     modes = {
-        name: (load_config(None, ["output.record=false", f"fusion.estimator={name}"]), "fused")
+        name: (load_config(None, [f"fusion.estimator={name}"]), "fused")
         for name in ("isam2", "ekf")
     }
-    modes = {"frontend": (cfg, "semantic")} | modes
+    modes = {"frontend": (load_config(), "semantic")} | modes
     runs: dict[str, list[RunMetrics]] = {name: [] for name in modes}
+    recorded: dict[str, list[int]] = {name: [] for name in modes}
     for _ in range(repeats):  # interleaved, so a slow spell of the machine hits all alike
         for name, (run_cfg, mode) in modes.items():
             summary = run_sequence(localize, work / "rpy.npz", run_cfg, mode, results, False)
             runs[name].append(summary.metrics)
+            recorded[name].append((summary.folder / "run.rrd").stat().st_size)
+    t = [float(line.split()[0]) for line in _data_lines(localize / "rgb.txt")]
+    per_10_min = 600.0 / (t[-1] - t[0]) / 1e6
     return {
         "mapping_frames": int(len(_data_lines(mapping / "rgb.txt"))),
         "landmarks": len(smap),
@@ -184,6 +192,9 @@ def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> dict:
         "frontend": _frontend_figures(runs["frontend"]),
         "isam2": _fused_figures(runs["isam2"]),
         "ekf": _fused_figures(runs["ekf"]),
+        "recording_mb_per_10_min": {
+            name: per_10_min * float(np.median(sizes)) for name, sizes in recorded.items()
+        },
         "targets": TARGETS,
     }
 
@@ -204,7 +215,11 @@ def targets_met(rpy: dict) -> dict[str, bool]:
         "iSAM2 better than the front-end (RMSE and median)": isam2["ate_m"] < fe["rmse_m"]
         and isam2["median_m"] < fe["median_m"],
         "iSAM2 better than the EKF": isam2["ate_m"] < ekf["ate_m"],
-        "all-in frame rate": rate >= t["frames_per_second_min"],
+        "all-in frame rate (default run, recording on)": rate >= t["frames_per_second_min"],
+        "recording under 1 GB per 10 minutes": max(
+            rpy.get("recording_mb_per_10_min", {"-": float("inf")}).values()
+        )
+        <= t.get("recording_mb_per_10_min_max", 1000.0),
     }
 
 

@@ -409,10 +409,18 @@ def rpy_markdown(rpy: dict) -> list[str]:
         f"{label} {', '.join(f'{r:.1f}' for r in f.get('frames_per_second_runs', []))}"
         for label, f in (("front-end", fe), ("iSAM2", isam2), ("EKF", ekf))
     )
+    sizes = rpy.get("recording_mb_per_10_min")
+    recorded = (
+        " Each run as a user runs it, the recording on: run.rrd "
+        + ", ".join(f"{k} {v:.0f}" for k, v in sizes.items())
+        + " MB per 10 minutes of sequence."
+        if sizes
+        else ""
+    )
     md += [
         "",
         f"Frames/s all in: the median over {len(fe.get('frames_per_second_runs', []))} runs "
-        f"of each, taken in turn ({rates}).",
+        f"of each, taken in turn ({rates}).{recorded}",
         "",
         f"Front-end stage medians (ms): {stages}; odometry and estimator update (iSAM2 "
         f"{isam2['update_ms']:.2f}, EKF {ekf['update_ms']:.2f}) come on top. Frames not "

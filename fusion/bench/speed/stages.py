@@ -137,6 +137,7 @@ def _instrumented_pass(
         sequence.groundtruth,
         gt,
         cfg.output.image_every,
+        image_mb_per_min=cfg.output.image_mb_per_min,
     )
     extra = {"logging_setup_ms": 1e3 * (time.perf_counter() - setup)}
     observers = (_StageLog(log), _Timed(recording, log, "logging"))
@@ -200,8 +201,8 @@ def stage_timing(
         "decode_what": "reading the next frame from the sequence (colour {} + depth {} "
         "decoded, IMU and rangefinder slices)".format(*extra["image_formats"]),
         "logging_method": "the recording of each step (fusion.pipeline.observers.Recording) timed "
-        "directly per frame (main-thread cost; rerun encodes and writes on its own thread, "
-        "which the end-to-end run with recording includes)",
+        "directly per frame (main-thread cost: it queues the step; the recording's writer "
+        "thread encodes and logs it, which the end-to-end run with recording includes)",
         "estimator_method": "Estimate.update_seconds, iSAM2 and EKF replayed over the same "
         "front-end fixes (fusion.pipeline.replay)",
     }
