@@ -33,7 +33,10 @@ Entity paths (all poses are ``T_world_camera``, world frame z up, camera optical
 Per-frame data is logged as small per-frame pieces (segments, points) and the blueprint shows
 the trajectory and fix entities over all past time, so the file grows linearly with the run.
 Rows are batched into large chunks (up to 10 s or 64 MiB; half a second with a live viewer),
-so the file needs no ``rerun rrd optimize``.
+so the file needs no ``rerun rrd optimize``. The entities with a row on (nearly) every frame
+(the camera pose, the fused segment, the status, the fixes, the metrics) are gathered and sent
+as columns instead, ``COLUMN_ROWS`` frames at a time (every ``LIVE_COLUMN_S`` with a live
+viewer): a row logged on its own costs rerun tens of microseconds to convert and batch.
 """
 
 from __future__ import annotations
@@ -92,6 +95,10 @@ LIVE_BATCHING = rr.ChunkBatcherConfig(
     flush_tick=timedelta(seconds=0.5), flush_num_bytes=8 << 20, flush_num_rows=10_000
 )
 MIN_LANDMARK_DEPTH = 0.1  # m: landmarks nearer the camera than this are not projected
+# Frames of the per-frame columns gathered before they are sent (at 30 Hz, 2 s: one chunk
+# each, as the batcher makes them); with a live viewer they go at least this often (s).
+COLUMN_ROWS = 64
+LIVE_COLUMN_S = 0.5
 
 _HISTORY_ENTITIES = (
     "world/fused",
@@ -236,6 +243,7 @@ class RunRecorder:
         # Without a file, a live viewer alone: nothing kept in memory beside it.
         memory = self.path is None and self._live_stream is not None
         self._out = _Tee(None if memory else self._stream, self._live_stream)
+        self._columns = _Columns(self._out, self._time_columns, self._live_stream is not None)
         # only our timelines: log_time/log_tick would bloat rows and become the default
         self._out.call("set_log_time_enabled", False)
         self._out.call("set_log_tick_enabled", False)
@@ -254,7 +262,8 @@ class RunRecorder:
         self._last_fused: np.ndarray | None = None  # (3,)
         self._last_fix: np.ndarray | None = None  # (3,)
         self._last_status: str | None = None
-        self._shown: set[str] = set()  # per-frame entities holding something to clear
+        # per-frame entities holding something to clear, with their fields, empty
+        self._shown: dict[str, dict] = {}
         self._camera: CameraIntrinsics | None = None
         self._frame_calls = 0
         self._metric_paths: dict[str, str] = {}
@@ -282,6 +291,7 @@ class RunRecorder:
         if self._closed:
             return
         self._closed = True
+        self._columns.flush()
         if self._live_stream is not None:
             self._close_live(self._live_stream)
         if self.path is not None:
@@ -436,9 +446,12 @@ class RunRecorder:
         self._timed_on = None
         self._pose = None if T_world_camera is None else np.asarray(T_world_camera, np.float64)
         if self._pose is not None:
-            self._log(
+            self._columns.add(
                 "world/camera",
-                rr.Transform3D(translation=self._pose[:3, 3], mat3x3=self._pose[:3, :3]),
+                rr.Transform3D,
+                self._frame,
+                translation=self._pose[None, :3, 3],
+                mat3x3=self._pose[None, :3, :3],
             )
 
     def log_estimate(
@@ -454,16 +467,19 @@ class RunRecorder:
         position = np.asarray(T_world_camera[:3, 3], dtype=np.float64)
         if self._last_fused is not None:
             colour = _STATUS_COLOURS.get(status, _STATUS_COLOURS[Status.NOT_INITIALISED])
-            self._log(
+            self._columns.add(
                 "world/fused",
-                rr.LineStrips3D(np.stack([self._last_fused, position])[None], colors=colour),
+                rr.LineStrips3D,
+                self._current(),
+                strips=np.stack([self._last_fused, position])[None],
+                colors=[colour],
             )
         self._last_fused = position
         ellipsoid = None
         if covariance is not None and np.isfinite(covariance).all():
             half_sizes, quaternions = _ellipsoids(np.asarray(covariance)[3:, 3:])
-            ellipsoid = rr.Ellipsoids3D(half_sizes=half_sizes, quaternions=quaternions)
-        self._show("world/camera/uncertainty", ellipsoid, rr.Ellipsoids3D.cleared)
+            ellipsoid = {"half_sizes": half_sizes, "quaternions": quaternions}
+        self._show("world/camera/uncertainty", rr.Ellipsoids3D, ellipsoid)
         if status != self._last_status:
             level = rr.TextLogLevel.INFO if status == Status.FUSED else rr.TextLogLevel.WARN
             self._log("events", rr.TextLog(f"status: {status}", level=level))
@@ -471,7 +487,7 @@ class RunRecorder:
 
     def log_status(self, text: str) -> None:
         """The frame's status in words (and, without a fix, why), shown at the frame's time."""
-        self._log("status", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
+        self._columns.add("status", rr.TextDocument, self._current(), text=[text])
 
     def log_semantic(self, T_world_camera: np.ndarray, accepted: bool) -> None:
         """The frame's semantic fix (4, 4): its position as a point under
@@ -479,12 +495,11 @@ class RunRecorder:
         the semantic-only trajectory from the previous fix."""
         position = np.asarray(T_world_camera[:3, 3], dtype=np.float64)
         kind = "accepted" if accepted else "rejected"
-        self._log(f"world/fixes/{kind}", rr.Points3D(position[None]))
+        frame = self._current()
+        self._columns.add(f"world/fixes/{kind}", rr.Points3D, frame, positions=position[None])
         if self._last_fix is not None:
-            self._log(
-                "world/fixes/trajectory",
-                rr.LineStrips3D(np.stack([self._last_fix, position])[None]),
-            )
+            strip = np.stack([self._last_fix, position])[None]
+            self._columns.add("world/fixes/trajectory", rr.LineStrips3D, frame, strips=strip)
         self._last_fix = position
 
     def log_objects(
@@ -501,26 +516,29 @@ class RunRecorder:
         (placed by the frame's pose) to its landmark under ``world/matches/accepted`` or
         ``world/matches/rejected``, after whether the estimator took the fix."""
         positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-        ids = self._ids(list(classes))
+        ids = np.asarray(self._ids(list(classes)), dtype=np.uint16)
         points = None
         ellipsoids = None
         if len(positions):
-            points = rr.Points3D(positions, class_ids=ids, labels=list(classes))
+            points = {"positions": positions, "class_ids": ids, "labels": list(classes)}
             half_sizes, quaternions = _ellipsoids(covariances)
-            ellipsoids = rr.Ellipsoids3D(
-                centers=positions, half_sizes=half_sizes, quaternions=quaternions, class_ids=ids
-            )
-        self._show("world/camera/objects", points, rr.Points3D.cleared)
-        self._show("world/camera/objects/uncertainty", ellipsoids, rr.Ellipsoids3D.cleared)
+            ellipsoids = {
+                "centers": positions,
+                "half_sizes": half_sizes,
+                "quaternions": quaternions,
+                "class_ids": ids,
+            }
+        self._show("world/camera/objects", rr.Points3D, points)
+        self._show("world/camera/objects/uncertainty", rr.Ellipsoids3D, ellipsoids)
         lines = None
         matches = np.asarray(matches, dtype=np.int64).reshape(-1, 2)
         if len(matches) and self._pose is not None and self._landmarks is not None:
             starts = positions[matches[:, 0]] @ self._pose[:3, :3].T + self._pose[:3, 3]
             ends = self._landmarks[matches[:, 1]]
-            lines = rr.LineStrips3D(np.stack([starts, ends], axis=1))
+            lines = {"strips": np.stack([starts, ends], axis=1)}
         kind, other = ("accepted", "rejected") if accepted else ("rejected", "accepted")
-        self._show(f"world/matches/{kind}", lines, rr.LineStrips3D.cleared)
-        self._show(f"world/matches/{other}", None, rr.LineStrips3D.cleared)
+        self._show(f"world/matches/{kind}", rr.LineStrips3D, lines)
+        self._show(f"world/matches/{other}", rr.LineStrips3D, None)
 
     def log_frame(
         self,
@@ -564,16 +582,16 @@ class RunRecorder:
             )
         names = [d.class_name for d in detections]
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
-        self._log(
+        self._columns.add(
             "world/camera/image/detections",
-            rr.Boxes2D(
-                array=boxes,
-                array_format=rr.Box2DFormat.XYXY,
-                class_ids=self._ids(names),
-                labels=[f"{d.class_name} {d.score:.2f}" for d in detections],
-            ),
+            rr.Boxes2D,
+            self._current(),
+            centers=0.5 * (boxes[:, :2] + boxes[:, 2:]),
+            half_sizes=0.5 * (boxes[:, 2:] - boxes[:, :2]),
+            class_ids=np.asarray(self._ids(names), dtype=np.uint16),
+            labels=[f"{d.class_name} {d.score:.2f}" for d in detections],
         )
-        self._show("world/camera/image/landmarks", self._projected(camera), rr.Points2D.cleared)
+        self._show("world/camera/image/landmarks", rr.Points2D, self._projected(camera))
 
     def log_scalars(self, values: Mapping[str, float | None]) -> None:
         """One sample per metric under ``metrics/<name>`` (e.g. position_error_m, inliers,
@@ -584,13 +602,14 @@ class RunRecorder:
             path = self._metric_paths.get(name)
             if path is None:
                 path = self._metric_paths[name] = f"metrics/{rr.escape_entity_path_part(name)}"
-            self._log(path, rr.Scalars(float(value)))
+            self._columns.add(path, rr.Scalars, self._current(), scalars=[float(value)])
 
     # --- helpers --------------------------------------------------------------------------
 
-    def _projected(self, camera: CameraIntrinsics) -> rr.Points2D | None:
-        """The map's landmarks in front of the frame's camera and inside its image, as pixels
-        labelled by class; None without a pose, a map or any landmark in view."""
+    def _projected(self, camera: CameraIntrinsics) -> dict[str, np.ndarray] | None:
+        """The map's landmarks in front of the frame's camera and inside its image, as
+        Points2D fields (pixels and class ids); None without a pose, a map or any landmark in
+        view."""
         if self._pose is None or self._landmarks is None:
             return None
         R, p = self._pose[:3, :3], self._pose[:3, 3]
@@ -606,8 +625,18 @@ class RunRecorder:
         inside &= (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
         if not inside.any():
             return None
-        ids = [self._landmark_ids[i] for i in np.flatnonzero(inside)]
-        return rr.Points2D(uv[inside], class_ids=ids, radii=rr.Radius.ui_points(6.0))
+        ids = np.asarray(self._landmark_ids, dtype=np.uint16)[inside]
+        return {"positions": uv[inside], "class_ids": ids}
+
+    def _time_columns(self, frames: list[int], times: list[float]) -> list[rr.TimeColumn]:
+        """The ``frame`` and ``time`` indexes of rows sent as columns."""
+        when = {"timestamp" if self._epoch_time else "duration": times}
+        return [rr.TimeColumn(FRAME_TIMELINE, sequence=frames), rr.TimeColumn(TIMELINE, **when)]
+
+    def _current(self) -> tuple[int, float]:
+        if self._frame is None:
+            raise RuntimeError("begin_frame() first: per-frame data needs the frame's time")
+        return self._frame
 
     def _log(self, path: str, archetype: rr.AsComponents) -> None:
         """Log at the current frame (rerun keeps time per thread: it is set once per frame
@@ -624,23 +653,27 @@ class RunRecorder:
             self._timed_on = threading.get_ident()
         self._out.log(path, archetype)
 
-    def _show(
-        self, path: str, archetype: rr.AsComponents | None, cleared: Callable[[], rr.AsComponents]
-    ) -> None:
-        """Log ``archetype`` at ``path``, or with None clear what the path shows (once): a
-        per-frame entity must not keep showing an earlier frame's content."""
-        if archetype is not None:
-            self._log(path, archetype)
-            self._shown.add(path)
+    def _show(self, path: str, archetype: type, fields: dict | None) -> None:
+        """A row of ``archetype``'s ``fields`` (instance batches) at ``path``, or with None an
+        empty row that clears what the path shows (once): a per-frame entity must not keep
+        showing an earlier frame's content."""
+        if fields is not None:
+            self._columns.add(path, archetype, self._current(), **fields)
+            self._shown[path] = {k: v[:0] for k, v in fields.items()}
         elif path in self._shown:
-            self._log(path, cleared())
-            self._shown.discard(path)
+            self._columns.add(path, archetype, self._current(), **self._shown.pop(path))
 
     def _log_styles(self) -> None:
         """Static colours, sizes and axes of the per-frame entities, so that per-frame rows
         carry geometry only (static components apply at every time)."""
         log = self._out.log
         log("world/camera", rr.TransformAxes3D(0.2), static=True)
+        log(
+            "world/camera/image/landmarks",
+            rr.Points2D.from_fields(radii=rr.Radius.ui_points(6.0)),
+            static=True,
+        )
+        log("status", rr.TextDocument.from_fields(media_type=rr.MediaType.MARKDOWN), static=True)
         log("world/fused", rr.LineStrips3D.from_fields(radii=0.01), static=True)
         log(
             "world/camera/uncertainty",
@@ -716,6 +749,58 @@ class _ImageBudget:
         return data
 
 
+class _Columns:
+    """Rows of the per-frame entities, gathered per entity path and sent as columns (one
+    ``send_columns`` per path) once ``COLUMN_ROWS`` frames have passed, or ``LIVE_COLUMN_S``
+    with a live viewer, and at :meth:`flush`. A row gives each field a batch of instances
+    (the same number for each; none: the row clears the path)."""
+
+    def __init__(
+        self,
+        out: _Tee,
+        indexes: Callable[[list[int], list[float]], list[rr.TimeColumn]],
+        live: bool,
+    ) -> None:
+        self.out, self.indexes, self.live = out, indexes, live
+        # per path: the archetype, the rows' frames and instance counts, each field's batches
+        self.rows: dict[str, tuple[type, list[tuple[int, float]], list[int], dict[str, list]]] = {}
+        self.frames = 0  # frames since the last send
+        self.last_frame: int | None = None
+        self.sent_at = time.monotonic()
+
+    def add(self, path: str, archetype: type, frame: tuple[int, float], **fields: object) -> None:
+        if frame[0] != self.last_frame:
+            self.last_frame = frame[0]
+            self.frames += 1
+            if self.frames > COLUMN_ROWS or (
+                self.live and time.monotonic() - self.sent_at >= LIVE_COLUMN_S
+            ):
+                self.flush()
+                self.frames = 1
+        _, frames, lengths, values = self.rows.setdefault(path, (archetype, [], [], {}))
+        frames.append(frame)
+        lengths.append(len(next(iter(fields.values()))))
+        for name, batch in fields.items():
+            values.setdefault(name, []).append(batch)
+
+    def flush(self) -> None:
+        for path, (archetype, frames, lengths, values) in self.rows.items():
+            indexes = self.indexes([f for f, _ in frames], [t for _, t in frames])
+            columns = archetype.columns(**{k: _concatenated(v) for k, v in values.items()})
+            self.out.send_columns(path, indexes, columns.partition(lengths))
+        self.rows.clear()
+        self.frames = 0
+        self.sent_at = time.monotonic()
+
+
+def _concatenated(batches: list) -> list | np.ndarray:
+    """One field's instance batches, row after row: lists (labels, texts) as a list, arrays
+    as an array."""
+    if all(isinstance(b, list) for b in batches):
+        return [x for b in batches for x in b]
+    return np.concatenate([np.asarray(b) for b in batches])
+
+
 class _Tee:
     """Logging calls made on the file's stream and, when there is one, the live viewer's."""
 
@@ -725,6 +810,10 @@ class _Tee:
     def log(self, path: str, entity: rr.AsComponents, static: bool = False) -> None:
         for stream in self.streams:
             stream.log(path, entity, static=static)
+
+    def send_columns(self, path: str, indexes: list, columns: object) -> None:
+        for stream in self.streams:
+            rr.send_columns(path, indexes=indexes, columns=columns, recording=stream)
 
     def set_time(self, timeline: str, **time: float | int) -> None:
         for stream in self.streams:

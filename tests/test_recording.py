@@ -14,7 +14,14 @@ import pytest
 from rerun.chunk import RrdReader
 
 from fusion.pipeline.observers import Recording
-from fusion.recording import LIVE_TIMEOUT_S, MAX_CLOUD_POINTS, RunRecorder, Viewer, class_colour
+from fusion.recording import (
+    COLUMN_ROWS,
+    LIVE_TIMEOUT_S,
+    MAX_CLOUD_POINTS,
+    RunRecorder,
+    Viewer,
+    class_colour,
+)
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import CameraIntrinsics, Detection
 
@@ -268,6 +275,32 @@ def test_chunks_are_batched(tmp_path: Path) -> None:
     assert chunks == dict.fromkeys(
         ("world/camera", "world/fused", "world/camera/uncertainty", "events", "metrics/x"), 1
     )
+
+
+def test_per_frame_columns_are_sent_in_blocks_of_frames(tmp_path: Path) -> None:
+    """The entities logged every frame go as columns, COLUMN_ROWS frames a chunk: every row
+    keeps its frame, time and instances across the blocks, and an object set that empties
+    is cleared by an empty row."""
+    path = tmp_path / "long.rrd"
+    n = 2 * COLUMN_ROWS + 7
+    with RunRecorder(path) as rec:
+        for i in range(n):
+            rec.begin_frame(i, 1000.0 + i / 30.0, _pose(i))
+            rec.log_status(f"frame {i}")
+            k = 0 if i == n - 1 else 1 + i % 2
+            rec.log_objects(OBJECTS[:k], np.tile(np.eye(3), (k, 1, 1)), ["chair"] * k, [], True)
+            rec.log_scalars({"x": float(i)})
+    contents = _Contents(path)
+    translations = contents.rows("world/camera", "Transform3D:translation")
+    np.testing.assert_allclose([t for (t,) in translations], [_pose(i)[:3, 3] for i in range(n)])
+    frames = sorted(f for b in contents.temporal["status"] for f in b["frame"].to_pylist())
+    assert frames == list(range(n))
+    assert contents.rows("status", "TextDocument:text")[-1] == [f"frame {n - 1}"]
+    objects = contents.rows("world/camera/objects", "Points3D:positions")
+    assert [len(o) for o in objects] == [1 + i % 2 for i in range(n - 1)] + [0]
+    labels = contents.rows("world/camera/objects", "Points3D:labels")
+    assert labels[1] == ["chair", "chair"]
+    assert [v for (v,) in contents.rows("metrics/x", "Scalars:scalars")] == list(range(n))
 
 
 def test_blueprint_is_in_the_file(sim_run: _Contents) -> None:
