@@ -17,6 +17,7 @@ from fusion.bench.accuracy import (
     window_errors,
 )
 from fusion.bench.live import run_scores
+from fusion.bench.real import split_by_turn_rate, turn_rates
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
@@ -184,3 +185,35 @@ def test_site_table_checks_the_targets():
         "| iSAM2 (online), tracking from 15 cm std | 0.09 | 9.00 | 100 % | 0 (7) | not met |" in md
     )
     assert "ATE at most 20 cm" in md
+
+
+def test_the_committed_results_md_is_what_results_json_renders_to():
+    """bench/results.md is never edited by hand: it is the report of bench/results.json."""
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    results = json.loads((bench / "results.json").read_text(encoding="utf-8"))
+    assert (bench / "results.md").read_text(encoding="utf-8") == markdown(results)
+
+
+def test_turn_rate_splits_cut_the_colour_frames_by_how_fast_the_camera_turns(
+    tum_rpy: Path, tmp_path: Path
+):
+    """The fast split localizes the fastest-turning 40 % of fr1/rpy's colour frames against a
+    map of the rest; the slow one its slowest 40 %: each frame on one side only, the rest of
+    the sensors whole, and the localized side faster (or slower) than every mapped frame."""
+    t, rate = turn_rates(tum_rpy)
+    assert np.isnan(rate[0]) and np.isnan(rate[-1]) and np.nanmedian(rate) > 10.0
+    for fastest in (True, False):
+        mapping, localize = split_by_turn_rate(tum_rpy, tmp_path / str(fastest), 0.4, fastest, "f")
+        stamps = {}
+        for side in (mapping, localize):
+            rows = [ln for ln in (side / "rgb.txt").read_text().splitlines() if ln.strip()]
+            stamps[side] = {float(ln.split()[0]) for ln in rows}
+            assert (side / "depth.txt").read_text() == (tum_rpy / "depth.txt").read_text()
+        assert not stamps[mapping] & stamps[localize]
+        assert len(stamps[mapping]) + len(stamps[localize]) == len(t)
+        known = np.isfinite(rate)
+        assert len(stamps[localize]) == round(0.4 * known.sum())
+        rate_of = dict(zip(t, rate, strict=True))
+        loc = np.array([rate_of[s] for s in stamps[localize]])
+        rest = np.array([rate_of[s] for s in stamps[mapping] if np.isfinite(rate_of[s])])
+        assert loc.min() >= rest.max() if fastest else loc.max() <= rest.min()

@@ -13,6 +13,8 @@ from fusion.config import load_config
 from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
+from semantic.geometry import rotation_angle
+from semantic.io import read_tum_trajectory
 from semantic.io.textfile import read_table
 
 CABINET = "tum_fr3_cabinet_kf"
@@ -31,6 +33,17 @@ TARGETS = {
     "fused_rotation_deg_max": 2.0,
     "frames_per_second_min": 30.0,
     "recording_mb_per_10_min_max": 1000.0,
+}
+# The fast-turn splits: localize the fastest-turning TURN_FRACTION of the colour frames against a
+# map of the rest, and the slowest TURN_FRACTION against a map of the rest (the fastest). What
+# the fast-motion issue asks of them (metres, degrees, fractions of fixes).
+TURN_FRACTION = 0.4
+TURN_TARGETS = {
+    "fast_fused_rotation_deg_max": 2.0,
+    "fast_fused_ate_m_max": 0.03,
+    "slow_frontend_wrong_max": 0.01,
+    "slow_fused_rotation_deg_max": 2.0,
+    "slow_fused_ate_m_max": 0.03,
 }
 # Runs of each localization whose frame rates are reported by their median: one 141-frame
 # run lasts 4 s, and other work on the two shared cores moves a single one by a quarter.
@@ -85,6 +98,126 @@ def split_sequence(src: Path, work: Path, fraction: float, prefix: str) -> tuple
             (folder / name).write_text("\n".join(rows) + "\n")
         _link_images(src, folder)
     return folders
+
+
+def turn_rates(src: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) colour frame times of ``src`` and the camera's turn rate at each (deg/s), from the
+    ground truth over the frame before to the frame after (frames without it: NaN)."""
+    t = np.sort(read_table(src / "rgb.txt", 2).floats(slice(0, 1))[:, 0])
+    poses, ok = read_tum_trajectory(src / "groundtruth.txt").interpolate(t, 0.1)
+    R = poses[:, :3, :3]
+    rate = np.full(len(t), np.nan)
+    angle = rotation_angle(np.einsum("nji,njk->nik", R[:-2], R[2:]))  # R_prev^T R_next
+    rate[1:-1] = np.degrees(angle) / (t[2:] - t[:-2])
+    rate[1:-1][~(ok[:-2] & ok[2:])] = np.nan
+    return t, rate
+
+
+def split_by_turn_rate(
+    src: Path, work: Path, fraction: float, fastest: bool, prefix: str
+) -> tuple[Path, Path]:
+    """Two TUM folders of ``src``'s colour frames: the map's and the localized ones, the
+    ``fraction`` that turn fastest (``fastest``) or slowest, by :func:`turn_rates`. Only
+    rgb.txt (and detections.txt) are cut; depth, IMU and ground truth are kept whole, so each
+    colour frame pairs with its nearest depth image as in the full sequence."""
+    t, rate = turn_rates(src)
+    known = np.flatnonzero(np.isfinite(rate))
+    order = known[np.argsort(rate[known])]  # slowest first
+    n = int(round(fraction * len(known)))
+    chosen = order[-n:] if fastest else order[:n]
+    localized = {f"{ti:.6f}" for ti in t[chosen]}
+    folders = (work / f"{prefix}_map", work / f"{prefix}_localize")
+    for folder, keep_localized in zip(folders, (False, True), strict=True):
+        folder.mkdir(parents=True, exist_ok=True)
+        for name in ("rgb.txt", "detections.txt"):
+            if (src / name).is_file():
+                rows = [
+                    ln
+                    for ln in _data_lines(src / name)
+                    if (f"{float(ln.split()[0]):.6f}" in localized) == keep_localized
+                ]
+                (folder / name).write_text("\n".join(rows) + "\n")
+        for name in ("depth.txt", "groundtruth.txt", "accelerometer.txt"):
+            if (src / name).is_file() and not (folder / name).exists():
+                (folder / name).symlink_to((src / name).resolve())
+        _link_images(src, folder)
+    return folders
+
+
+def turn_split(src: Path, work: Path, fastest: bool) -> dict:
+    """One fast-turn split, mapped at ground-truth poses and localized by the front-end and
+    both estimators (FastestDet on every frame, recording off): errors, wrong fixes, the
+    share of frames with a pose, and the turn rates of both sides."""
+    kind = "fast" if fastest else "slow"
+    mapping, localize = split_by_turn_rate(
+        src, work / f"turns_{kind}", TURN_FRACTION, fastest, "freiburg1_rpy"
+    )
+    cfg = load_config(None, ["output.record=false"])
+    smap = map_sequence(mapping, work / f"turns_{kind}.npz", cfg, progress=False)
+    results = work / f"turns_{kind}_results"
+    out: dict = {"landmarks": len(smap)}
+    for name, mode, estimator in (
+        ("frontend", "semantic", "isam2"),
+        ("isam2", "fused", "isam2"),
+        ("ekf", "fused", "ekf"),
+    ):
+        run_cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}"])
+        summary = run_sequence(localize, work / f"turns_{kind}.npz", run_cfg, mode, results, False)
+        figures = _frontend_figures if mode == "semantic" else _fused_figures
+        out[name] = figures([summary.metrics])
+    out["frontend"]["wrong_of_fixes"] = _wrong_of_fixes(out["frontend"])
+    for side, folder in (("map", mapping), ("localized", localize)):
+        times = {round(float(ln.split()[0]), 6) for ln in _data_lines(folder / "rgb.txt")}
+        t, rate = turn_rates(src)
+        mine = rate[[round(float(ti), 6) in times for ti in t]]
+        out[f"{side}_turn_deg_s"] = {
+            "median": float(np.nanmedian(mine)),
+            "p90": float(np.nanpercentile(mine, 90)),
+        }
+    return out
+
+
+def _wrong_of_fixes(fe: dict) -> float | None:
+    """Wrong fixes as a share of the fixes (the front-end's figure is of all frames)."""
+    if fe["wrong"] is None or not fe["localized"]:
+        return None
+    return fe["wrong"] / fe["localized"]
+
+
+def turn_splits(shared_data: Path, work: Path) -> dict:
+    """fr1/rpy's fastest-turning 40 % localized against a map of the rest, and its slowest 40 %
+    against a map of the fastest 60 %."""
+    src = shared_data / RPY
+    if not (src / "groundtruth.txt").is_file():
+        return {"skipped": f"{src} not found"}
+    return {
+        "fast": turn_split(src, work, fastest=True),
+        "slow": turn_split(src, work, fastest=False),
+        "fraction": TURN_FRACTION,
+        "targets": TURN_TARGETS,
+    }
+
+
+def turn_targets_met(turns: dict) -> dict[str, bool]:
+    t, fast, slow = turns["targets"], turns["fast"], turns["slow"]
+
+    def fused_ok(split: dict, kind: str) -> bool:
+        f = split["isam2"]
+        return (
+            f["rotation_deg"] <= t[f"{kind}_fused_rotation_deg_max"]
+            and f["ate_m"] <= t[f"{kind}_fused_ate_m_max"]
+        )
+
+    wrong = slow["frontend"]["wrong_of_fixes"]
+    return {
+        "fast turns localized: iSAM2 rotation and position": fused_ok(fast, "fast"),
+        "map of fast views: front-end wrong fixes": wrong is not None
+        and wrong <= t["slow_frontend_wrong_max"],
+        "map of fast views: iSAM2 rotation and position": fused_ok(slow, "slow"),
+        "a pose for every frame after initialisation": all(
+            split[e]["estimate_after_init"] for split in (fast, slow) for e in ("isam2", "ekf")
+        ),
+    }
 
 
 def cabinet(shared_data: Path, work: Path) -> dict:
@@ -228,5 +361,6 @@ def real_section(shared_data: Path | None, work: Path, quick: bool = False) -> d
         return {"skipped": "no ../shared/data beside the repository"}
     return {
         "rpy": rpy_split(shared_data, work, 1 if quick else REPEATS),
+        "turns": turn_splits(shared_data, work),
         "cabinet": cabinet(shared_data, work),
     }

@@ -433,6 +433,45 @@ def rpy_markdown(rpy: dict) -> list[str]:
     return md + [""]
 
 
+def turns_markdown(turns: dict) -> list[str]:
+    """The fast-turn splits of fr1/rpy: one table, a row per split and localization."""
+    from fusion.bench.real import turn_targets_met
+
+    pct = round(100 * turns["fraction"])
+    md = [
+        f"### TUM fr1/rpy by turn rate: its fastest {pct} % localized against a map of the "
+        f"rest (fast), its slowest {pct} % against a map of the fastest {100 - pct} % (slow)",
+        "",
+        "Maps at ground-truth poses, FastestDet on every frame, default config (recording "
+        "off). Turn rate from the ground truth over the neighbouring frames; wrong fix: more "
+        "than 25 cm or 10 deg off, as a share of the fixes.",
+        "",
+        "| split | turn rate, map / localized (median, p90 deg/s) | landmarks | localization "
+        "| localized / estimate | wrong | median (cm / deg) | RMSE (cm / deg) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for kind in ("fast", "slow"):
+        split = turns[kind]
+        m, loc = split["map_turn_deg_s"], split["localized_turn_deg_s"]
+        rates = f"{m['median']:.0f}, {m['p90']:.0f} / {loc['median']:.0f}, {loc['p90']:.0f}"
+        fe = split["frontend"]
+        md.append(
+            f"| {kind} | {rates} | {split['landmarks']} | front-end | {_pct(fe['localized'])} "
+            f"| {_pct(fe['wrong_of_fixes'])} | {_pair(fe['median_m'], fe['median_deg'])} "
+            f"| {_pair(fe['rmse_m'], fe['rmse_deg'])} |"
+        )
+        for label, name in (("iSAM2 (online)", "isam2"), ("EKF", "ekf")):
+            f = split[name]
+            md.append(
+                f"| | | | {label} | {_pct(f['coverage'])} | - "
+                f"| {_pair(f['median_m'], f['rotation_median_deg'])} "
+                f"| {_pair(f['ate_m'], f['rotation_deg'])} |"
+            )
+    md += ["", "| target | met |", "|---|---|"]
+    md += [f"| {k} | {'yes' if ok else '**no**'} |" for k, ok in turn_targets_met(turns).items()]
+    return md + [""]
+
+
 def real_markdown(real: dict) -> list[str]:
     md = ["## Real data", ""]
     if "skipped" in real:
@@ -442,6 +481,9 @@ def real_markdown(real: dict) -> list[str]:
         md += [f"TUM fr1/rpy: skipped ({rpy['skipped']})", ""]
     else:
         md += rpy_markdown(rpy)
+    turns = real.get("turns")  # results before the fast-turn splits have none
+    if turns is not None and "skipped" not in turns:
+        md += turns_markdown(turns)
     cab = real["cabinet"]
     if "skipped" in cab:
         md.append(f"- TUM fr3/cabinet: skipped ({cab['skipped']})")
