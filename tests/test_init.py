@@ -196,3 +196,24 @@ def test_consistent_fixes_agree_through_false_ones_between_them():
     picks = [init.add(_moved(_frame(0.033 * k, 0.02), dx).fix) for k, dx in enumerate(offsets)]
     assert picks[:4] == [None] * 4
     assert picks[4] is not None and picks[4].T_world_camera[0, 3] == 0.0
+
+
+def test_a_waiting_fix_is_not_carried_across_a_gap_nothing_measured():
+    """A lone precise fix, then the next frame 1.3 s later with neither odometry from it nor
+    a gyroscope: the motion model cannot carry the fix so far, so it starts nothing (on
+    fr1/rpy's slowest frames such a start was 60 deg off). Odometry across the gap, or frames
+    close together, carry it."""
+    cfg = InitConfig(confirm_wait=0.3, max_carry_gap=0.2)
+    init = FixInitializer(cfg)
+    assert init.offer(_frame(0.0, 0.02)) is None
+    assert init.offer(_frame(1.3, None)) is None  # not started: dropped, not waiting
+    assert init.offer(_frame(1.333, None)) is None
+    init = FixInitializer(cfg)
+    assert init.offer(_frame(0.0, 0.02)) is None
+    started = init.offer(_still(_frame(1.3, None), 1.3))
+    assert started is not None and started[0].timestamp == 0.0 and len(started) == 2
+    init = FixInitializer(cfg)
+    assert init.offer(_frame(0.0, 0.02)) is None
+    assert init.offer(_frame(0.15, None)) is None
+    started = init.offer(_frame(0.3, None))
+    assert started is not None and started[0].timestamp == 0.0 and len(started) == 3

@@ -71,6 +71,16 @@ class InitConfig(StrictModel):
         "one no longer starts the estimate, where they are sparse the start comes this much "
         "later (0: start from the first precise fix at once) (s)",
     )
+    max_carry_gap: float = Field(
+        0.2,
+        gt=0,
+        description="a fix some frames back starts the estimate (caught up to now) only if no "
+        "frame since it came longer than this after the one before without accepted odometry "
+        "or gyroscope samples between them: the motion model alone cannot carry a start "
+        "across a gap (fr1/rpy's slowest-turning frames, no gyroscope: a fix carried over a "
+        "1.26 s gap started 60 deg off, and the fixes the front-end then made from that "
+        "prediction agreed with it) (s)",
+    )
     unconfirmed_window: float = Field(
         0.3,
         gt=0,

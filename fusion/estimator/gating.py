@@ -8,6 +8,7 @@ from collections import deque
 from collections.abc import Hashable
 from dataclasses import dataclass
 from functools import lru_cache
+from itertools import pairwise
 
 import gtsam
 import numpy as np
@@ -225,14 +226,32 @@ class FixInitializer:
 
     def _start_back(self, fix: PoseFix) -> list[FrameInput] | None:
         """The frames from ``fix``'s on, to start from it and catch up; None, and ``fix``
-        no longer waited on, once its frame has left the window (a gap in the frames)."""
+        no longer waited on, once its frame has left the window or a gap nothing measured
+        the motion over parts it from now (see ``InitConfig.max_carry_gap``)."""
         frames = [f for f in self._frames if f.timestamp >= fix.timestamp]
-        if frames and frames[0].fix is fix:
+        if frames and frames[0].fix is fix and self._carried(frames):
             self.reset()
             return frames
         self._single = None if self._single is fix else self._single
         self._held = None if self._held is fix else self._held
         return None
+
+    def _carried(self, frames: list[FrameInput]) -> bool:
+        """Each of ``frames`` follows the one before closely, or with accepted odometry from
+        it or gyroscope samples since it."""
+        for before, frame in pairwise(frames):
+            step = frame.odometry
+            if (
+                frame.timestamp - before.timestamp > self.cfg.max_carry_gap
+                and not (frame.imu is not None and len(frame.imu))
+                and not (
+                    step is not None
+                    and step.accepted
+                    and abs(step.t_previous - before.timestamp) <= 1e-6
+                )
+            ):
+                return False
+        return True
 
     def _patient(self, t: float) -> bool:
         """The wait for precise fixes is over."""
