@@ -17,7 +17,7 @@ from semantic.sim.config import DepthSim, DetectorSim, SimulationConfig
 from semantic.sim.detections import simulate_detections, visible_boxes
 from semantic.sim.renderer import Renderer
 from semantic.sim.sensors import NoiseBank, depth_image
-from semantic.sim.simulate import build_trajectory, calibration_for, simulate
+from semantic.sim.simulate import FrameSimulator, build_trajectory, calibration_for, simulate
 from semantic.sim.world import WorldSpec, build_world, load_world
 from semantic.types import CameraIntrinsics
 
@@ -253,3 +253,32 @@ def test_calibration_describes_the_rig():
     assert np.allclose(R @ [0, 0, 1], [np.cos(np.deg2rad(15)), 0, -np.sin(np.deg2rad(15))])
     assert np.isclose(np.linalg.det(R), 1.0)
     assert np.allclose(calib.rangefinder.T_body_rangefinder[:3, 2], [0, 0, -1])
+
+
+def test_depth_images_taken_after_the_colour_images_are_rendered_and_stamped_then(
+    tmp_path: Path,
+):
+    """depth.time_offset 15 ms: each depth image is the view from the pose 15 ms after its
+    colour image's, stamped so, and the readers pair it with that colour image; colour,
+    detections and ground truth are as with synchronised streams."""
+    offset = 0.015
+    cfg = small_config(depth={"time_offset": offset})
+    simulate("office", tmp_path / "late", "flight", 1.0, seed=5, cfg=cfg, progress=False)
+    simulate("office", tmp_path / "sync", "flight", 1.0, seed=5, cfg=small_config(), progress=False)
+    late, sync = list(open_sequence(tmp_path / "late")), list(open_sequence(tmp_path / "sync"))
+    assert len(late) == len(sync) == 11
+    for a, b in zip(late, sync, strict=True):
+        assert a.depth_timestamp == pytest.approx(a.timestamp + offset, abs=2e-6)
+        assert (a.color == b.color).all()
+        assert [(d.class_name, tuple(d.box)) for d in a.detections] == [
+            (d.class_name, tuple(d.box)) for d in b.detections
+        ]
+        np.testing.assert_array_equal(a.groundtruth, b.groundtruth)
+    assert any((a.depth != b.depth).any() for a, b in zip(late, sync, strict=True))
+    # the depth file is the view from the pose at the depth time, with the frame's own noise
+    world = load_world("office")
+    traj = build_trajectory(world, "flight", 1.0, cfg)
+    T_depth = traj.pose(np.array([0.5 + offset]))[0] @ calibration_for(cfg).T_body_camera
+    images, _ = FrameSimulator(world, cfg, 5)((5, late[5].groundtruth, T_depth))
+    stamp = f"{late[5].depth_timestamp:.6f}"
+    assert (tmp_path / "late" / "depth" / f"{stamp}.png").read_bytes() == images.depth

@@ -139,13 +139,16 @@ class SequenceWriter:
         images: EncodedFrame,
         detections: list[Detection] | None = None,
         T_world_camera: np.ndarray | None = None,
+        t_depth: float | None = None,
     ) -> None:
-        """As :meth:`add_frame`, with images already encoded by a matching FrameEncoder.
+        """As :meth:`add_frame`, with images already encoded by a matching FrameEncoder; the
+        depth image stamped ``t_depth`` when its stream is not the colour's (None: ``t``).
 
         Frame times are written to 1 us (the image files are named by them); the ground-truth
         line carries that same rounded time, so a reader's frame and its pose meet exactly.
         """
         stamp = f"{t:.6f}"
+        depth_stamp = stamp if t_depth is None else f"{t_depth:.6f}"
         t_written = float(stamp)
         if not t_written > self._last_stamp:  # same stamp would overwrite the images
             raise ValueError(f"frame time {stamp} is not after the previous frame's")
@@ -153,14 +156,14 @@ class SequenceWriter:
             if not d.class_name or any(c.isspace() for c in d.class_name):
                 raise ValueError(f"class name {d.class_name!r} is empty or has white space")
         rgb_name = f"rgb/{stamp}.{self.encoder.color_format}"
-        depth_name = f"depth/{stamp}.png"
+        depth_name = f"depth/{depth_stamp}.png"
         for name, data in ((rgb_name, images.color), (depth_name, images.depth)):
             try:
                 (self.folder / name).write_bytes(data)
             except OSError as exc:
                 raise InputError(self.folder / name, f"cannot write image ({exc})") from None
         self._file("rgb.txt").write(f"{stamp} {rgb_name}\n")
-        self._file("depth.txt").write(f"{stamp} {depth_name}\n")
+        self._file("depth.txt").write(f"{depth_stamp} {depth_name}\n")
         if detections is not None:
             lines = self._file("detections.txt")
             for d in detections:

@@ -40,6 +40,15 @@ class DepthSim(StrictModel):
         0.004, ge=0, le=0.5, description="fraction of pixels with a random depth (salt and pepper)"
     )
     dropout: float = Field(0.0, ge=0, le=0.5, description="fraction of pixels lost at random (-)")
+    time_offset: float = Field(
+        0.0,
+        ge=-0.02,
+        le=0.02,
+        description="depth image time minus colour image time: each depth image is rendered "
+        "at the camera's pose then and stamped so, as an unsynchronised RGB-D camera's are "
+        "(a Kinect's 10-20 ms; 0: synchronised streams; at most the readers' 20 ms pairing "
+        "window) (s)",
+    )
     flying_pixels: float = Field(
         0.0,
         ge=0,

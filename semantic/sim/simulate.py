@@ -137,15 +137,20 @@ class FrameSimulator:
             cfg.depth.depth_scale, cfg.camera.color_format, cfg.camera.jpeg_quality
         )
 
-    def __call__(self, job: tuple[int, np.ndarray]) -> tuple[EncodedFrame, list[Detection]]:
-        index, T_world_camera = job
+    def __call__(
+        self, job: tuple[int, np.ndarray, np.ndarray | None]
+    ) -> tuple[EncodedFrame, list[Detection]]:
+        """Frame ``index`` seen from T_world_camera (4, 4); its depth image from the second
+        pose when given (streams not synchronised), else from the same view."""
+        index, T_world_camera, T_depth = job
 
         def rng(stream: int) -> np.random.Generator:
             return np.random.default_rng([self.seed, stream, index])
 
         view = self.renderer.render(T_world_camera)
+        depth_view = view if T_depth is None else self.renderer.render(T_depth)
         color = camera_image(view, self.cfg.camera, rng(_STREAM_IMAGE), self.noise)
-        depth = depth_image(view, self.cfg.depth, rng(_STREAM_DEPTH), self.noise)
+        depth = depth_image(depth_view, self.cfg.depth, rng(_STREAM_DEPTH), self.noise)
         detections = simulate_detections(
             view.instance,
             self.world,
@@ -190,6 +195,10 @@ def simulate(
     n_frames = int(np.floor(duration * cfg.camera.fps + 1e-9)) + 1
     t_frames = np.arange(n_frames) / cfg.camera.fps
     T_world_camera = traj.pose(t_frames) @ calib.T_body_camera
+    offset = cfg.depth.time_offset
+    t_depth = t_frames + offset
+    # the depth at its own time; the first (or last) one no earlier (later) than the run
+    T_depth = traj.pose(np.clip(t_depth, 0.0, duration)) @ calib.T_body_camera if offset else None
     t_imu = np.arange(int(np.floor(duration * cfg.imu.rate_hz + 1e-9)) + 1) / cfg.imu.rate_hz
     gyro, accel, _, _ = imu_measurements(
         traj, t_imu, cfg.imu, np.random.default_rng([seed, _STREAM_IMU])
@@ -208,7 +217,7 @@ def simulate(
     def stamp(t: np.ndarray) -> np.ndarray:  # whole microseconds, as written
         return np.round(cfg.start_time + t, 6)
 
-    jobs = list(enumerate(T_world_camera))
+    jobs = [(k, T, None if T_depth is None else T_depth[k]) for k, T in enumerate(T_world_camera)]
     encoder = FrameEncoder(cfg.depth.depth_scale, cfg.camera.color_format, cfg.camera.jpeg_quality)
     with SequenceWriter(folder, calib, encoder) as writer:  # claims the folder first
         _write_metadata(folder, world_source, kind, duration, seed, cfg)
@@ -226,14 +235,16 @@ def simulate(
                 disable=bar_disabled(progress),
             )
             try:
-                for (index, T), (images, detections) in zip(jobs, bar, strict=True):
+                for (index, T, _), (images, detections) in zip(jobs, bar, strict=True):
                     t = t_frames[index]
                     j_imu = np.searchsorted(t_imu, t, side="right")
                     writer.add_imu(stamp(t_imu[i_imu:j_imu]), gyro[i_imu:j_imu], accel[i_imu:j_imu])
                     j_range = np.searchsorted(t_range, t, side="right")
                     writer.add_ranges(stamp(t_range[i_range:j_range]), ranges[i_range:j_range])
                     i_imu, i_range = j_imu, j_range
-                    writer.add_encoded(float(stamp(np.array(t))), images, detections, T)
+                    t_color = float(stamp(np.array(t)))
+                    depth_at = float(stamp(np.array(t_depth[index]))) if offset else None
+                    writer.add_encoded(t_color, images, detections, T, depth_at)
             except BaseException:
                 # Every frame was queued at once: an interrupt or error must not wait for
                 # the ones behind it (on a loaded machine Ctrl-C took over a minute).
