@@ -96,6 +96,9 @@ class Calibration:
     # (3, 3) f_camera = R @ f_accelerometer: the accelerometer's axes in the optical frame
     R_camera_accelerometer: np.ndarray = field(default_factory=lambda: np.eye(3))
     depth_noise: DepthNoise = DepthNoise()
+    # The depth stamps are not capture times and each depth image was taken with its colour
+    # image (TUM's Kinect recordings); False: at its own stamp.
+    depth_with_color: bool = False
 
 
 @dataclass(frozen=True)
@@ -167,7 +170,7 @@ class Frame:
     timestamp: float  # s, colour image time
     color: np.ndarray  # (H, W, 3) uint8, BGR (OpenCV order)
     depth: np.ndarray  # (H, W) float32 metres, 0 where there is no measurement
-    depth_timestamp: float
+    depth_timestamp: float  # s, when the depth image was taken (see Calibration.depth_with_color)
     detections: list[Detection] | None = None
     imu: ImuSamples | None = None
     accel: AccelSamples | None = None

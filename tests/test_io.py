@@ -384,7 +384,9 @@ def test_desk_calibration_association_and_images(tum_desk: Path) -> None:
     assert expected == reference_associate([a for a, _ in rgb], [b for b, _ in depth], 0.02)
     frames = list(seq)
     for f, (i, j) in zip(frames, expected, strict=True):
-        assert f.timestamp == rgb[i][0] and f.depth_timestamp == depth[j][0]
+        # paired by the depth stamps, but TUM's Kinect depth counts as taken with its colour
+        assert f.timestamp == rgb[i][0] and f.depth_timestamp == rgb[i][0]
+        assert seq.calibration.depth_with_color and abs(depth[j][0] - rgb[i][0]) > 0
         assert f.color.shape == (480, 640, 3) and f.color.dtype == np.uint8
         raw = cv2.imread(str(tum_desk / depth[j][1]), cv2.IMREAD_UNCHANGED)
         np.testing.assert_array_equal(f.depth, raw.astype(np.float32) / np.float32(5000))
@@ -789,3 +791,17 @@ def test_numbers_that_are_not_name_their_line(tmp_path: Path, text: str, error: 
     path.write_text(text)
     with pytest.raises(InputError, match=error):
         read_numbers(path, 2).floats(slice(0, 2))
+
+
+def test_depth_taken_with_its_colour_is_a_calibration_setting(tmp_path: Path) -> None:
+    """``depth_with_color`` survives calibration.yaml (written only when set), and a
+    sequence without it times each depth image by its own stamp."""
+    from semantic.io.calibration import load_calibration, save_calibration
+
+    camera = CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+    for flag in (True, False):
+        path = tmp_path / str(flag) / "calibration.yaml"
+        path.parent.mkdir()
+        save_calibration(path, Calibration(camera, depth_with_color=flag))
+        assert ("depth_with_color" in path.read_text()) == flag
+        assert load_calibration(path.parent).depth_with_color == flag

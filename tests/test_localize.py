@@ -225,3 +225,28 @@ def test_class_overlap_counts_the_detectors_classes_after_renaming():
 def _with_class(line: str, name: str) -> str:
     t, _, *rest = line.split()
     return " ".join([t, name, *rest])
+
+
+def test_a_depth_stream_late_on_the_colour_one_is_placed_at_its_own_time(
+    office, tmp_path: Path, monkeypatch
+):
+    """Depth images 15 ms after their colour images, through the flight's aggressive turn
+    (about 400 deg/s): ICP measures the camera at the depth time, and the front-end moves
+    each fix to the colour time before the estimator takes it. Without that (the fix taken
+    as the colour time's), the fused rotation is several times worse."""
+    from conftest import HALF
+
+    from semantic.frontend import step as frontend_step
+    from semantic.sim.simulate import simulate
+
+    late = ["simulation.camera.fps=10", "simulation.depth.time_offset=0.015"]
+    cfg = load_config(None, [*HALF, *late])
+    flight = tmp_path / "late_depth"
+    simulate("office", flight, "flight", 8.0, 2, cfg.simulation, progress=False)
+    run_cfg = load_config(None, ["output.record=false"])
+    timed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "timed", False)
+    monkeypatch.setattr(frontend_step, "at_color_time", lambda fix, *args: fix)
+    untimed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "untimed", False)
+    with_times, without = timed.metrics.evaluation.ate, untimed.metrics.evaluation.ate
+    assert with_times.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_times, without)
+    assert with_times.position_m.rmse < 0.05

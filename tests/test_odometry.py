@@ -616,3 +616,37 @@ def test_a_step_whose_depth_pairs_a_minority_takes_the_corners_when_asked():
     assert joint.accepted and joint.corners >= 12, joint
     err_depth, err_joint = (pose_error(s.T_previous_current, M)[0] for s in (depth_only, joint))
     assert err_joint < 0.004 and err_joint < 0.5 * err_depth, (err_depth, err_joint)
+
+
+def test_a_fix_at_the_depth_time_is_moved_to_the_colour_time_at_the_odometrys_velocity():
+    """Constant velocity (a turn and a drift): the fix measured at the depth time, moved by
+    the gap at the last odometry step's rate, is the pose at the colour time; its covariance
+    grows by the step's share; synchronous streams and a missing step leave it alone."""
+    import gtsam
+
+    from semantic.frontend.measurement import PoseFix
+    from semantic.frontend.odometry import OdometryStep
+    from semantic.frontend.step import at_color_time
+
+    twist = np.array([0.0, 0.0, np.deg2rad(90.0), 0.3, 0.0, 0.1])  # per second
+    pose = lambda t: gtsam.Pose3.Expmap(t * twist).matrix()  # noqa: E731
+    span, t_depth, t_color = 1 / 30, 1.0, 1.0 - 0.015
+    step = OdometryStep(
+        t_depth - span,
+        t_depth,
+        np.linalg.inv(pose(t_depth - span)) @ pose(t_depth),
+        np.eye(6) * 1e-6,
+        0.9,
+        0.002,
+        4,
+        0,
+        True,
+        "",
+    )
+    cov = np.eye(6) * 1e-4
+    fix = PoseFix(t_color, pose(t_depth), cov, 4, 4, np.zeros((0, 2), int), np.eye(4), 0.9, 0.01)
+    moved = at_color_time(fix, t_color - t_depth, step, span)
+    np.testing.assert_allclose(moved.T_world_camera, pose(t_color), atol=1e-9)
+    assert np.trace(moved.covariance) > np.trace(cov) - 1e-12
+    assert at_color_time(fix, 0.0, step, span) is fix
+    assert at_color_time(fix, -0.015, None, span) is fix

@@ -4,19 +4,25 @@ Detection needs only the colour image, so it is a step of its own (:meth:`FrontE
 that a runner can do ahead, on the thread that reads frames. Between fixes the last fix,
 carried forward by the odometry, is the prior that gates the matcher and seeds ICP, so
 tracking does not depend on an estimator running.
+
+Times: ICP measures the camera where the depth image was taken (``Frame.depth_timestamp``),
+and a frame's output is for its colour image's time; where the two streams are not
+synchronised, the fix is moved over the gap at the odometry's last velocity
+(:func:`at_color_time`).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import gtsam
 import numpy as np
 
 from semantic.detect import Detector
 from semantic.frontend.config import FrontendConfig
 from semantic.frontend.localizer import LiftedObjects, SemanticLocalizer
-from semantic.frontend.measurement import FrameResult
+from semantic.frontend.measurement import FrameResult, PoseFix
 from semantic.frontend.odometry import DepthOdometry, OdometryStep
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
@@ -63,6 +69,7 @@ class FrontEnd:
             else None
         )
         self._tracked: np.ndarray | None = None  # (4, 4) the last fix moved on by odometry
+        self._depth_time: float | None = None  # the previous frame's depth image time (s)
 
     def detect(self, frame: Frame) -> Detected:
         """The frame's boxes; independent of every other frame, so it may run ahead."""
@@ -94,7 +101,32 @@ class FrontEnd:
         # The odometry's step adds little to the estimate's own uncertainty over one frame.
         cov = previous_covariance if prior is not None and previous is not None else None
         result = self.localizer.localize(frame, detections, prior, cov)
+        if result.localized:
+            span = None if self._depth_time is None else frame.depth_timestamp - self._depth_time
+            result = at_color_time(result, frame.timestamp - frame.depth_timestamp, odometry, span)
+        self._depth_time = frame.depth_timestamp
         self._tracked = result.T_world_camera if result.localized else prior
         factor = self.localizer.residual_factor
         lifted = self.localizer.lifted
         return FrontendOutput(detections, result, odometry, detected.seconds, factor, lifted)
+
+
+def at_color_time(
+    fix: PoseFix, gap: float, step: OdometryStep | None, span: float | None
+) -> PoseFix:
+    """``fix``, measured at its frame's depth image time, moved ``gap`` s (colour time minus
+    depth time) to the colour image's, at the velocity of the odometry ``step`` that spanned
+    ``span`` s of depth images before it: T Exp(gap / span Log(T_previous_current)), the
+    covariance carried over by the adjoint, plus the step's own share. Unchanged when the
+    streams are synchronous or no accepted step gives the velocity."""
+    if gap == 0.0 or step is None or not step.accepted or span is None or span <= 0.0:
+        return fix
+    f = gap / span
+    motion = gtsam.Pose3.Expmap(f * gtsam.Pose3.Logmap(gtsam.Pose3(step.T_previous_current)))
+    Ad = motion.inverse().AdjointMap()  # a right perturbation before the motion, after it
+    covariance = Ad @ fix.covariance @ Ad.T + f**2 * step.covariance
+    return replace(
+        fix,
+        T_world_camera=fix.T_world_camera @ motion.matrix(),
+        covariance=0.5 * (covariance + covariance.T),
+    )

@@ -22,7 +22,11 @@ from semantic.types import Calibration, CameraIntrinsics, DepthNoise, ImuNoise, 
 _KINECT_HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 
 # Fallback calibrations: TUM RGB-D's published colour intrinsics (vision.in.tum.de, "File
-# Formats"; freiburg3 frames are already undistorted) and the accelerometer rotation.
+# Formats"; freiburg3 frames are already undistorted) and the accelerometer rotation. Their
+# depth is taken as captured with its colour image: the Kinect's stamps are the driver's, 10-20
+# ms apart and jittering, and on fr1/rpy semantic fixes (ICP on the depth) agree with the
+# ground truth at the colour stamps better than at the depth stamps (1.51 against 2.01 deg on
+# its last 40 %, 2.56 against 2.93 on its fastest-turning 40 %).
 TUM_CALIBRATIONS: dict[str, Calibration] = {
     "freiburg1": Calibration(
         CameraIntrinsics(
@@ -34,16 +38,19 @@ TUM_CALIBRATIONS: dict[str, Calibration] = {
         R_camera_accelerometer=Rotation.from_matrix(
             [[-0.9984, 0.0257, -0.0494], [-0.028, -0.9985, 0.0469], [-0.0481, 0.0482, 0.9977]]
         ).as_matrix(),
+        depth_with_color=True,
     ),
     "freiburg2": Calibration(
         CameraIntrinsics(
             640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)
         ),
         R_camera_accelerometer=_KINECT_HALF_TURN,
+        depth_with_color=True,
     ),
     "freiburg3": Calibration(
         CameraIntrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
         R_camera_accelerometer=_KINECT_HALF_TURN,
+        depth_with_color=True,
     ),
 }
 TUM_CAMERAS: dict[str, CameraIntrinsics] = {k: c.camera for k, c in TUM_CALIBRATIONS.items()}
@@ -145,6 +152,11 @@ class CalibrationModel(StrictModel):
     rangefinder: RangefinderModel | None = None
     imu: ImuModel | None = None
     gravity: float = Field(default=9.81, gt=0, description="gravity magnitude (m/s^2)")
+    depth_with_color: bool | None = Field(
+        None,
+        description="true: the depth stamps are not capture times, each depth image was "
+        "taken with its colour image (TUM's Kinect recordings); absent or false: at its stamp",
+    )
 
     _rigid = field_validator("T_body_camera")(_check_rigid)
     _rotation = field_validator("R_camera_accelerometer")(_check_rotation)
@@ -211,6 +223,7 @@ def to_calibration(m: CalibrationModel) -> Calibration:
         m.gravity,
         np.array(m.R_camera_accelerometer),
         DepthNoise(**m.depth_noise.model_dump()),
+        bool(m.depth_with_color),
     )
 
 
@@ -231,6 +244,7 @@ def save_calibration(path: Path, calib: Calibration) -> None:
         },
         "imu": None if calib.imu is None else asdict(calib.imu),
         "gravity": calib.gravity,
+        "depth_with_color": True if calib.depth_with_color else None,
     }
     model = validate(CalibrationModel, data, path)
     text = yaml.safe_dump(model.model_dump(mode="json", exclude_none=True), sort_keys=False)

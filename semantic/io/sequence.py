@@ -150,7 +150,9 @@ class FrameSequence(ABC, Generic[Source]):
             timestamp=t,
             color=color,
             depth=depth,
-            depth_timestamp=float(self._depth_timestamps[index]),
+            depth_timestamp=t
+            if self.calibration.depth_with_color
+            else float(self._depth_timestamps[index]),
             detections=None if self.detections is None else self.detections.get(t, []),
             imu=None if self.imu is None else slice_samples(self.imu, since, t),
             accel=None if self.accel is None else slice_samples(self.accel, since, t),
