@@ -17,6 +17,7 @@ from fusion.evaluation import pose_errors
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.frontend.odometry import OdometryStep
 from semantic.sim.synthetic import synthetic_run
+from semantic.types import ImuSamples
 
 
 def _frame(t: float, sigma: float | None) -> FrameInput:
@@ -42,10 +43,10 @@ def test_a_precise_fix_starts_once_a_second_agrees():
 
 
 def test_a_precise_fix_alone_starts_after_the_wait_with_the_frames_since():
-    init = FixInitializer(InitConfig(confirm_wait=0.3))
+    init = FixInitializer(InitConfig(confirm_wait=0.3))  # odometry links the frames
     assert init.offer(_frame(0.1, 0.02)) is None
-    assert all(init.offer(_frame(0.1 + 0.05 * k, None)) is None for k in range(1, 6))
-    started = init.offer(_frame(0.4, None))
+    assert all(init.offer(_still(_frame(0.1 + 0.05 * k, None), 0.05)) is None for k in range(1, 6))
+    started = init.offer(_still(_frame(0.4, None), 0.05))
     assert started is not None and started[0].timestamp == 0.1 and started[0].fix is not None
     assert started[-1].timestamp == 0.4  # caught up to now
     # without the wait, at once
@@ -69,8 +70,8 @@ def test_a_lone_fix_that_another_contradicts_does_not_start_after_the_wait():
     init = FixInitializer(InitConfig(confirm_wait=0.3))
     assert init.offer(_moved(_frame(0.0, 0.02), 2.0)) is None  # false
     assert init.offer(_frame(0.1, 0.02)) is None  # contradicts it
-    assert all(init.offer(_frame(0.1 + 0.05 * k, None)) is None for k in range(1, 6))
-    started = init.offer(_frame(0.4, None))  # 0.3 s after the second, 0.4 after the first
+    assert all(init.offer(_still(_frame(0.1 + 0.05 * k, None), 0.05)) is None for k in range(1, 6))
+    started = init.offer(_still(_frame(0.4, None), 0.05))  # 0.3 s after the second
     assert started is not None and started[0].timestamp == 0.1
     assert started[0].fix.T_world_camera[0, 3] == 0.0
 
@@ -113,8 +114,8 @@ def test_a_gap_longer_than_the_window_after_a_waiting_fix_is_no_error():
 def test_a_coarse_fix_waits_for_a_precise_one_then_serves_with_the_frames_since():
     init = FixInitializer(InitConfig(patience=1.5))
     assert init.offer(_frame(0.0, 0.2)) is None  # 20 cm: wait for a precise one
-    assert all(init.offer(_frame(0.1 * k, None)) is None for k in range(1, 15))
-    started = init.offer(_frame(1.5, None))
+    assert all(init.offer(_still(_frame(0.1 * k, None), 0.1)) is None for k in range(1, 15))
+    started = init.offer(_still(_frame(1.5, None), 0.1))
     assert started is not None and started[0].fix is not None and started[0].timestamp == 0.0
     assert [f.timestamp for f in started[1:]][-1] == 1.5  # caught up to now
     # a precise fix within the patience starts at once instead
@@ -201,19 +202,30 @@ def test_consistent_fixes_agree_through_false_ones_between_them():
 def test_a_waiting_fix_is_not_carried_across_a_gap_nothing_measured():
     """A lone precise fix, then the next frame 1.3 s later with neither odometry from it nor
     a gyroscope: the motion model cannot carry the fix so far, so it starts nothing (on
-    fr1/rpy's slowest frames such a start was 60 deg off). Odometry across the gap, or frames
-    close together, carry it."""
+    fr1/rpy's slowest frames such a start was 60 deg off), and it confirms no later fix.
+    Odometry across the gap, or gyroscope samples, carry it; short unmeasured steps count
+    together."""
     cfg = InitConfig(confirm_wait=0.3, max_carry_gap=0.2)
     init = FixInitializer(cfg)
     assert init.offer(_frame(0.0, 0.02)) is None
     assert init.offer(_frame(1.3, None)) is None  # not started: dropped, not waiting
-    assert init.offer(_frame(1.333, None)) is None
+    assert init.offer(_frame(1.4, 0.02)) is None  # the dropped fix does not confirm it
     init = FixInitializer(cfg)
     assert init.offer(_frame(0.0, 0.02)) is None
     started = init.offer(_still(_frame(1.3, None), 1.3))
     assert started is not None and started[0].timestamp == 0.0 and len(started) == 2
     init = FixInitializer(cfg)
     assert init.offer(_frame(0.0, 0.02)) is None
-    assert init.offer(_frame(0.15, None)) is None
-    started = init.offer(_frame(0.3, None))
-    assert started is not None and started[0].timestamp == 0.0 and len(started) == 3
+    gyro = ImuSamples(np.linspace(0.005, 1.3, 260), np.zeros((260, 3)), np.zeros((260, 3)))
+    started = init.offer(replace(_frame(1.3, None), imu=gyro))
+    assert started is not None and started[0].timestamp == 0.0
+    # 0.1 s steps: each short, but three unmeasured ones add up to more than the limit
+    init = FixInitializer(cfg)
+    assert init.offer(_frame(0.0, 0.02)) is None
+    assert [init.offer(_frame(0.1 * k, None)) for k in (1, 2, 3)] == [None] * 3
+    init = FixInitializer(cfg)
+    assert init.offer(_frame(0.0, 0.02)) is None
+    assert init.offer(_frame(0.1, None)) is None  # unmeasured, within the limit
+    assert init.offer(_still(_frame(0.2, None), 0.1)) is None
+    started = init.offer(_still(_frame(0.3, None), 0.1))
+    assert started is not None and started[0].timestamp == 0.0 and len(started) == 4

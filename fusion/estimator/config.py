@@ -74,12 +74,12 @@ class InitConfig(StrictModel):
     max_carry_gap: float = Field(
         0.2,
         gt=0,
-        description="a fix some frames back starts the estimate (caught up to now) only if no "
-        "frame since it came longer than this after the one before without accepted odometry "
-        "or gyroscope samples between them: the motion model alone cannot carry a start "
-        "across a gap (fr1/rpy's slowest-turning frames, no gyroscope: a fix carried over a "
-        "1.26 s gap started 60 deg off, and the fixes the front-end then made from that "
-        "prediction agreed with it) (s)",
+        description="a fix some frames back starts the estimate (caught up to now) only if "
+        "the frames since it spent no longer than this in all between frames that neither "
+        "accepted odometry nor gyroscope samples link: the motion model alone cannot carry a "
+        "start (it turns 1 rad/sqrt(s) freely; fr1/rpy's slowest-turning frames, no "
+        "gyroscope: a fix carried over a 1.26 s gap started 60 deg off, and the fixes the "
+        "front-end then made from that prediction agreed with it) (s)",
     )
     unconfirmed_window: float = Field(
         0.3,

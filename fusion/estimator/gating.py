@@ -19,6 +19,7 @@ from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert, rotation_angle
 
 _MAX_CORRELATION_INFLATION = 1e3  # two fixes at one time: the second adds next to nothing
+_IMU_GAP_S = 0.1  # gyroscope samples further apart than this do not measure the motion between
 
 
 def pose_residual(T_pred: np.ndarray, T_meas: np.ndarray) -> np.ndarray:
@@ -234,24 +235,17 @@ class FixInitializer:
             return frames
         self._single = None if self._single is fix else self._single
         self._held = None if self._held is fix else self._held
+        kept = [(f, m) for f, m in zip(self._fixes, self._moved, strict=True) if f is not fix]
+        self._fixes, self._moved = deque(f for f, _ in kept), deque(m for _, m in kept)
         return None
 
     def _carried(self, frames: list[FrameInput]) -> bool:
-        """Each of ``frames`` follows the one before closely, or with accepted odometry from
-        it or gyroscope samples since it."""
-        for before, frame in pairwise(frames):
-            step = frame.odometry
-            if (
-                frame.timestamp - before.timestamp > self.cfg.max_carry_gap
-                and not (frame.imu is not None and len(frame.imu))
-                and not (
-                    step is not None
-                    and step.accepted
-                    and abs(step.t_previous - before.timestamp) <= 1e-6
-                )
-            ):
-                return False
-        return True
+        """``frames`` spent at most ``max_carry_gap`` in all between frames that neither
+        odometry nor a gyroscope links (:func:`_linked`)."""
+        unmeasured = sum(
+            b.timestamp - a.timestamp for a, b in pairwise(frames) if not _linked(a, b)
+        )
+        return unmeasured <= self.cfg.max_carry_gap
 
     def _patient(self, t: float) -> bool:
         """The wait for precise fixes is over."""
@@ -263,17 +257,12 @@ class FixInitializer:
     def _follow(self, frame: FrameInput) -> None:
         """Carry the odometry chain on to ``frame``; a frame without accepted odometry from
         the one before starts a new chain."""
-        step, last = frame.odometry, self._frames[-2] if len(self._frames) > 1 else None
-        if (
-            self._chain is None
-            or step is None
-            or last is None
-            or abs(step.t_previous - last.timestamp) > 1e-6
-        ):
+        last = self._frames[-2] if len(self._frames) > 1 else None
+        if self._chain is None or last is None or not _by_odometry(last, frame):
             self._chains += 1
             self._chain = (self._chains, np.eye(4))
         else:
-            self._chain = (self._chain[0], self._chain[1] @ step.T_previous_current)
+            self._chain = (self._chain[0], self._chain[1] @ frame.odometry.T_previous_current)
 
     def _moved_at(self, fix: PoseFix) -> tuple[int, np.ndarray] | None:
         """The odometry chain at ``fix``; None once it has left the window (a gap in the
@@ -288,6 +277,25 @@ class FixInitializer:
         self._first = None
         self._held = None
         self._single = None
+
+
+def _by_odometry(before: FrameInput, frame: FrameInput) -> bool:
+    """``frame`` carries the odometry's motion from ``before`` (a FrameInput holds accepted
+    steps only)."""
+    step = frame.odometry
+    return step is not None and abs(step.t_previous - before.timestamp) <= 1e-6
+
+
+def _linked(before: FrameInput, frame: FrameInput) -> bool:
+    """The motion from ``before`` to ``frame`` was measured: by odometry, or by gyroscope
+    samples that leave no gap longer than a tenth of a second."""
+    if _by_odometry(before, frame):
+        return True
+    imu = frame.imu
+    if imu is None or not len(imu):
+        return False
+    edges = np.concatenate([[before.timestamp], imu.t, [frame.timestamp]])
+    return bool(np.max(np.diff(edges)) <= _IMU_GAP_S)
 
 
 def _largest_variance(fix: PoseFix, start: int) -> float:
