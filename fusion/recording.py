@@ -282,7 +282,8 @@ class RunRecorder:
 
     @property
     def stream(self) -> rr.RecordingStream:
-        """The recording stream (to show inline: ``recorder.stream.notebook_show()``)."""
+        """The recording stream (to show inline: ``recorder.stream.notebook_show()``); the
+        per-frame columns reach it every ``COLUMN_ROWS`` frames and at :meth:`close`."""
         return self._stream
 
     def close(self) -> None:
@@ -291,7 +292,12 @@ class RunRecorder:
         if self._closed:
             return
         self._closed = True
-        self._columns.flush()
+        try:
+            self._columns.flush()
+        finally:
+            self._finish()
+
+    def _finish(self) -> None:
         if self._live_stream is not None:
             self._close_live(self._live_stream)
         if self.path is not None:
@@ -442,6 +448,7 @@ class RunRecorder:
         camera stays where it was; nothing is placed by it)."""
         if self._epoch_time is None:
             self._epoch_time = t >= EPOCH_THRESHOLD_S
+        self._columns.frame_done()  # the frame before, if end_frame() did not say so
         self._frame = (index, t)
         self._timed_on = None
         self._pose = None if T_world_camera is None else np.asarray(T_world_camera, np.float64)
@@ -453,6 +460,11 @@ class RunRecorder:
                 translation=self._pose[None, :3, 3],
                 mat3x3=self._pose[None, :3, :3],
             )
+
+    def end_frame(self) -> None:
+        """The frame is logged: a live viewer gets what waits if it is due (see
+        ``LIVE_COLUMN_S``), so it need not wait for the next frame."""
+        self._columns.frame_done()
 
     def log_estimate(
         self, T_world_camera: np.ndarray, status: str, covariance: np.ndarray | None
@@ -769,28 +781,43 @@ class _Columns:
         self.sent_at = time.monotonic()
 
     def add(self, path: str, archetype: type, frame: tuple[int, float], **fields: object) -> None:
+        """A row of ``path`` at ``frame`` (index, time); the fields' batches are copied (they
+        wait for up to ``COLUMN_ROWS`` frames). A row whose batches differ in length, or
+        whose fields are not the path's earlier rows', is an error: rerun would drop the
+        whole block with a warning."""
         if frame[0] != self.last_frame:
             self.last_frame = frame[0]
             self.frames += 1
-            if self.frames > COLUMN_ROWS or (
-                self.live and time.monotonic() - self.sent_at >= LIVE_COLUMN_S
-            ):
+            if self.frames > COLUMN_ROWS:
                 self.flush()
                 self.frames = 1
+        batches = {k: list(v) if isinstance(v, list) else np.array(v) for k, v in fields.items()}
+        counts = {len(b) for b in batches.values()}
+        if len(counts) != 1:
+            raise ValueError(f"{path}: fields of one row differ in length ({counts})")
         _, frames, lengths, values = self.rows.setdefault(path, (archetype, [], [], {}))
+        if values and set(values) != set(batches):
+            raise ValueError(f"{path}: fields {sorted(batches)} after {sorted(values)}")
         frames.append(frame)
-        lengths.append(len(next(iter(fields.values()))))
-        for name, batch in fields.items():
+        lengths.append(counts.pop())
+        for name, batch in batches.items():
             values.setdefault(name, []).append(batch)
 
+    def frame_done(self) -> None:
+        """The current frame is complete: with a live viewer, send what waits once
+        ``LIVE_COLUMN_S`` has passed since the last send (the newest frame included)."""
+        if self.live and time.monotonic() - self.sent_at >= LIVE_COLUMN_S:
+            self.flush()
+
     def flush(self) -> None:
-        for path, (archetype, frames, lengths, values) in self.rows.items():
+        """Send every path's rows; what a failed send leaves is not sent again."""
+        rows, self.rows = self.rows, {}
+        self.frames = 0
+        self.sent_at = time.monotonic()
+        for path, (archetype, frames, lengths, values) in rows.items():
             indexes = self.indexes([f for f, _ in frames], [t for _, t in frames])
             columns = archetype.columns(**{k: _concatenated(v) for k, v in values.items()})
             self.out.send_columns(path, indexes, columns.partition(lengths))
-        self.rows.clear()
-        self.frames = 0
-        self.sent_at = time.monotonic()
 
 
 def _concatenated(batches: list) -> list | np.ndarray:

@@ -612,3 +612,37 @@ def test_the_writer_thread_keeps_order_and_hands_its_failure_to_the_run(tmp_path
         recording.close()
     recording.close()
     assert seen == [0, 1, 2] and (tmp_path / "a.rrd").stat().st_size > 0
+
+
+def test_columns_refuse_ragged_rows_and_a_live_viewer_gets_the_newest_frame():
+    """A row whose fields differ in length (rerun would drop its whole block) is an error;
+    with a live viewer, the frame just logged is sent once half a second has passed, not
+    when the next frame comes."""
+    import rerun as rr
+
+    from fusion.recording import LIVE_COLUMN_S, _Columns
+
+    class Out:
+        def __init__(self) -> None:
+            self.sent: list[str] = []
+
+        def send_columns(self, path: str, indexes: list, columns: object) -> None:
+            self.sent.append(path)
+
+    def indexes(frames: list[int], times: list[float]) -> list:
+        return [rr.TimeColumn("frame", sequence=frames)]
+
+    columns = _Columns(Out(), indexes, live=True)
+    with pytest.raises(ValueError, match="differ in length"):
+        columns.add("a", rr.Points3D, (0, 0.0), positions=np.zeros((2, 3)), labels=["x"])
+    with pytest.raises(ValueError, match="fields"):
+        columns.add("b", rr.Points3D, (0, 0.0), positions=np.zeros((1, 3)))
+        columns.add("b", rr.Points3D, (1, 0.1), positions=np.zeros((1, 3)), labels=["x"])
+    out = Out()
+    columns = _Columns(out, indexes, live=True)
+    columns.add("c", rr.Scalars, (0, 0.0), scalars=[1.0])
+    columns.frame_done()
+    assert out.sent == []  # sent just now (at creation): not due yet
+    columns.sent_at -= LIVE_COLUMN_S
+    columns.frame_done()
+    assert out.sent == ["c"] and not columns.rows

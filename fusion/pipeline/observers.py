@@ -135,6 +135,7 @@ class Recording:
             truth = self.truth[0][step.index]
             values["position_error_m"] = float(np.linalg.norm(T[:3, 3] - truth[:3, 3]))
         rec.log_scalars(values)
+        rec.end_frame()
 
     def close(self) -> None:
         """Write what is queued, then close the recorder (idempotent); a step the writer
