@@ -165,6 +165,8 @@ def turn_split(src: Path, work: Path, fastest: bool) -> dict:
         summary = run_sequence(localize, work / f"turns_{kind}.npz", run_cfg, mode, results, False)
         figures = _frontend_figures if mode == "semantic" else _fused_figures
         out[name] = figures([summary.metrics])
+        if mode == "fused":
+            out[name]["color_frames_with_pose"] = _color_coverage(localize, summary.folder)
     out["frontend"]["wrong_of_fixes"] = _wrong_of_fixes(out["frontend"])
     for side, folder in (("map", mapping), ("localized", localize)):
         times = {round(float(ln.split()[0]), 6) for ln in _data_lines(folder / "rgb.txt")}
@@ -175,6 +177,17 @@ def turn_split(src: Path, work: Path, fastest: bool) -> dict:
             "p90": float(np.nanpercentile(mine, 90)),
         }
     return out
+
+
+def _color_coverage(sequence: Path, results: Path) -> float:
+    """The share of the sequence's colour frames from the first output pose on that have a
+    pose in trajectory.txt (those whose depth went to a neighbour in the pairing have none)."""
+    t_color = np.array([float(ln.split()[0]) for ln in _data_lines(sequence / "rgb.txt")])
+    posed = np.array([float(ln.split()[0]) for ln in _data_lines(results / "trajectory.txt")])
+    if not len(posed):
+        return 0.0
+    after = t_color[t_color >= posed.min() - 1e-6]
+    return float(np.isin(np.round(after, 6), np.round(posed, 6)).mean())
 
 
 def _wrong_of_fixes(fe: dict) -> float | None:
@@ -214,8 +227,13 @@ def turn_targets_met(turns: dict) -> dict[str, bool]:
         "map of fast views: front-end wrong fixes": wrong is not None
         and wrong <= t["slow_frontend_wrong_max"],
         "map of fast views: iSAM2 rotation and position": fused_ok(slow, "slow"),
-        "a pose for every frame after initialisation": all(
+        "a pose for every paired frame after initialisation": all(
             split[e]["estimate_after_init"] for split in (fast, slow) for e in ("isam2", "ekf")
+        ),
+        "a pose for every colour frame after initialisation": all(
+            split[e].get("color_frames_with_pose", 0.0) >= 1.0
+            for split in (fast, slow)
+            for e in ("isam2", "ekf")
         ),
     }
 

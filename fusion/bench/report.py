@@ -467,7 +467,19 @@ def turns_markdown(turns: dict) -> list[str]:
                 f"| {_pair(f['median_m'], f['rotation_median_deg'])} "
                 f"| {_pair(f['ate_m'], f['rotation_deg'])} |"
             )
-    md += ["", "| target | met |", "|---|---|"]
+    covered = ", ".join(
+        f"{kind} {label} {_pct(turns[kind][name].get('color_frames_with_pose'))}"
+        for kind in ("fast", "slow")
+        for label, name in (("iSAM2", "isam2"), ("EKF", "ekf"))
+    )
+    md += [
+        "",
+        f"Colour frames with a pose from the first on: {covered} (a colour frame whose depth "
+        "image went to a neighbour in the pairing gets none).",
+        "",
+        "| target | met |",
+        "|---|---|",
+    ]
     md += [f"| {k} | {'yes' if ok else '**no**'} |" for k, ok in turn_targets_met(turns).items()]
     return md + [""]
 
