@@ -472,14 +472,13 @@ def turns_markdown(turns: dict) -> list[str]:
         for kind in ("fast", "slow")
         for label, name in (("iSAM2", "isam2"), ("EKF", "ekf"))
     )
-    md += [
-        "",
-        f"Colour frames with a pose from the first on: {covered} (a colour frame whose depth "
-        "image went to a neighbour in the pairing gets none).",
-        "",
-        "| target | met |",
-        "|---|---|",
-    ]
+    if "color_frames_with_pose" in turns["fast"]["isam2"]:  # results before it have none
+        md += [
+            "",
+            f"Colour frames with a pose from the first on: {covered} (a colour frame whose "
+            "depth image went to a neighbour in the pairing gets none).",
+        ]
+    md += ["", "| target | met |", "|---|---|"]
     md += [f"| {k} | {'yes' if ok else '**no**'} |" for k, ok in turn_targets_met(turns).items()]
     return md + [""]
 
