@@ -825,7 +825,7 @@ def _concatenated(batches: list) -> list | np.ndarray:
     as an array."""
     if all(isinstance(b, list) for b in batches):
         return [x for b in batches for x in b]
-    return np.concatenate([np.asarray(b) for b in batches])
+    return np.concatenate(batches)
 
 
 class _Tee:

@@ -31,6 +31,7 @@ from fusion.evaluation import (
     time_offset_warning,
     transform_trajectory,
 )
+from fusion.evo_interface import POSE_RELATIONS
 from semantic.errors import InputError
 from semantic.geometry import invert, make_pose
 from semantic.io.trajectory import Trajectory, read_tum_trajectory, write_tum_trajectory
@@ -498,7 +499,7 @@ def test_a_clock_offset_beyond_a_frame_period_is_found(tmp_path: Path, shift: fl
 
 # --- evo's interface: relations, units, all pairs, time options, result zips -----------------
 
-RELATIONS = ("full", "trans_part", "rot_part", "angle_deg", "angle_rad", "point_distance")
+RELATIONS = tuple(POSE_RELATIONS)
 EVO_RELATION = {
     "full": "full_transformation",
     "trans_part": "translation_part",

@@ -168,9 +168,9 @@ def turn_split(src: Path, work: Path, fastest: bool) -> dict:
         if mode == "fused":
             out[name]["color_frames_with_pose"] = _color_coverage(localize, summary.folder)
     out["frontend"]["wrong_of_fixes"] = _wrong_of_fixes(out["frontend"])
+    t, rate = turn_rates(src)
     for side, folder in (("map", mapping), ("localized", localize)):
         times = {round(float(ln.split()[0]), 6) for ln in _data_lines(folder / "rgb.txt")}
-        t, rate = turn_rates(src)
         mine = rate[[round(float(ti), 6) in times for ti in t]]
         out[f"{side}_turn_deg_s"] = {
             "median": float(np.nanmedian(mine)),
