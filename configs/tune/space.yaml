@@ -8,7 +8,7 @@
 parameters:
   # Front-end fixes: ICP's covariances are optimistic; the scale and the floors set their weight.
   fusion.prior_scale: {type: float, low: 0.5, high: 20.0, log: true}  # default 3 (-)
-  fusion.fix_floor_pos: {type: float, low: 0.0, high: 0.02}  # default 0 m
+  fusion.fix_floor_pos: {type: float, low: 0.0, high: 0.02}  # default 0.008 m
   fusion.fix_floor_rot_deg: {type: float, low: 0.0, high: 0.5}  # default 0 deg
   # Outlier handling of the fixes: the robust loss, its scale and the Mahalanobis gate.
   fusion.robust_loss: {type: categorical, choices: [none, huber, cauchy, tukey, geman_mcclure]}

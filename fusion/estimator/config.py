@@ -231,14 +231,10 @@ class FusionConfig(StrictModel):
         "the camera sees, the landmark averages several views (m)",
     )
     fix_floor_pos: float = Field(
-        0.0125,
+        0.008,
         ge=0,
         description="std added to fix positions: the map's own error, which successive fixes "
-        "share and no number of them averages away. It trades the office's tails against the "
-        "living room's accuracy (replayed, seeds 2-4, iSAM2): 0.015 gives ATE 0.93 / 0.65 cm "
-        "with 94.5-96 % of the office inside 3 sigma, 0.0125 0.92 / 0.61 cm with 93-94.5 %, "
-        "0.01 0.91 / 0.58 cm with 91.5-92 %; real fr1/rpy (replayed) keeps 2.36-2.37 cm at "
-        "NEES 1.8-2.4 (m)",
+        "share and no number of them averages away (m)",
     )
     fix_floor_rot_deg: float = Field(0.0, ge=0, description="std added to fix rotations (deg)")
     fix_correlation_s: float = Field(
