@@ -177,3 +177,6 @@ class Frame:
     ranges: RangeSamples | None = None
     # (4, 4) the true T_world_camera at the frame time, if known (estimates are not kept here)
     groundtruth: np.ndarray | None = None
+    # s, colour images after the previous frame's and before this one that no depth image was
+    # paired with (pairing is one to one): they get the estimator's prediction, no measurement
+    unpaired_before: tuple[float, ...] = ()

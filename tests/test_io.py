@@ -805,3 +805,26 @@ def test_depth_taken_with_its_colour_is_a_calibration_setting(tmp_path: Path) ->
         save_calibration(path, Calibration(camera, depth_with_color=flag))
         assert ("depth_with_color" in path.read_text()) == flag
         assert load_calibration(path.parent).depth_with_color == flag
+
+
+def test_a_colour_image_without_depth_goes_to_the_next_frame(desk_copy: Path) -> None:
+    seq = open_sequence(desk_copy)
+    t_rgb = [float(f[0]) for _, f in raw_rows(desk_copy / "rgb.txt")]
+    # every colour image without a depth partner, and only those, goes to the frame after it
+    assert sorted(seq.unpaired_timestamps.tolist() + seq.timestamps.tolist()) == t_rgb
+    depth_txt = desk_copy / "depth.txt"
+    j_third = int(seq._pairs[2, 1])  # the third frame's depth image: gone
+    data = [ln for ln in depth_txt.read_text().splitlines() if ln and not ln.startswith("#")]
+    depth_txt.write_text("\n".join(ln for k, ln in enumerate(data) if k != j_third) + "\n")
+    t_third = float(seq.timestamps[2])
+    seq = open_sequence(desk_copy)
+    assert t_third in seq.unpaired_timestamps.tolist() and t_third not in seq.timestamps
+    assert sorted(seq.unpaired_timestamps.tolist() + seq.timestamps.tolist()) == t_rgb
+    frames = list(seq)
+    prev = -np.inf
+    for k, f in enumerate(frames):
+        u = seq.unpaired_timestamps
+        assert f.unpaired_before == tuple(u[(u > prev) & (u < f.timestamp)].tolist())
+        assert seq.frame(k).unpaired_before == f.unpaired_before
+        prev = f.timestamp
+    assert any(t_third in f.unpaired_before for f in frames)

@@ -14,12 +14,14 @@ from typer.testing import CliRunner
 from fusion.cli import app
 from fusion.config import load_config
 from fusion.estimator.config import FalseFixes
+from fusion.evaluation import pose_errors
 from fusion.pipeline.detectors import class_overlap_warning
 from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import frontend_pass, replay
 from fusion.pipeline.results import read_result
+from semantic.io.trajectory import read_tum_trajectory
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.sim.evaluate import map_quality
 from semantic.sim.world import load_world
@@ -250,3 +252,51 @@ def test_a_depth_stream_late_on_the_colour_one_is_placed_at_its_own_time(
     with_times, without = timed.metrics.evaluation.ate, untimed.metrics.evaluation.ate
     assert with_times.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_times, without)
     assert with_times.position_m.rmse < 0.05
+
+
+def _without(flight: Path, folder: Path, drop: list[float], lists: tuple[str, ...]) -> Path:
+    """A copy of ``flight`` whose ``lists`` (rgb.txt, depth.txt) lack the frames at ``drop``."""
+    shutil.copytree(flight, folder)
+    for name in lists:
+        path = folder / name
+        keep = [
+            ln
+            for ln in path.read_text().splitlines()
+            if ln.startswith("#") or min(abs(float(ln.split()[0]) - t) for t in drop) > 1e-6
+        ]
+        path.write_text("\n".join(keep) + "\n")
+    return folder
+
+
+@pytest.mark.parametrize("estimator", ["isam2", "ekf"])
+def test_a_colour_frame_without_depth_gets_the_prediction(office, tmp_path: Path, estimator: str):
+    """Two colour frames whose depth images are missing get the estimator's prediction
+    (estimates.txt: "predicted"), near the truth; the other frames' estimates are those of the
+    same flight without the two colour frames at all (the prediction changes no state)."""
+    t_rgb = [
+        float(ln.split()[0])
+        for ln in (office.flight / "rgb.txt").read_text().splitlines()
+        if not ln.startswith("#")
+    ]
+    drop = t_rgb[40:42]
+    cfg = load_config(None, [f"fusion.estimator={estimator}", "output.record=false"])
+    no_depth = _without(office.flight, tmp_path / "no_depth", drop, ("depth.txt",))
+    neither = _without(
+        office.flight, tmp_path / "neither", drop, ("depth.txt", "rgb.txt", "detections.txt")
+    )
+    predicting = run_sequence(no_depth, office.map, cfg, "fused", tmp_path / "a", progress=False)
+    without = run_sequence(neither, office.map, cfg, "fused", tmp_path / "b", progress=False)
+
+    a, b = read_result(predicting.folder), read_result(without.folder)
+    predicted = a.fused.status == "predicted"
+    np.testing.assert_allclose(a.fused.t[predicted], drop, atol=1e-6)
+    np.testing.assert_allclose(a.fused.poses[~predicted], b.fused.poses, atol=1e-9)
+    np.testing.assert_allclose(a.fused.covariance[~predicted], b.fused.covariance, atol=1e-12)
+    assert np.isfinite(a.fused.covariance[predicted]).all()
+    np.testing.assert_allclose(a.trajectory.t, a.fused.t)  # the output has them too
+    T_true, ok = read_tum_trajectory(office.flight / "groundtruth.txt").interpolate(
+        np.array(drop), 0.05
+    )
+    pos, rot = pose_errors(a.fused.poses[predicted], T_true)
+    assert ok.all() and (pos < 0.03).all() and (rot < 1.0).all(), (pos, rot)
+    assert predicting.metrics.fused.status["predicted"] == 2

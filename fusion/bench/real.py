@@ -181,7 +181,8 @@ def turn_split(src: Path, work: Path, fastest: bool) -> dict:
 
 def _color_coverage(sequence: Path, results: Path) -> float:
     """The share of the sequence's colour frames from the first output pose on that have a
-    pose in trajectory.txt (those whose depth went to a neighbour in the pairing have none)."""
+    pose in trajectory.txt (those whose depth went to a neighbour in the pairing: the
+    prediction)."""
     t_color = np.array([float(ln.split()[0]) for ln in _data_lines(sequence / "rgb.txt")])
     posed = np.array([float(ln.split()[0]) for ln in _data_lines(results / "trajectory.txt")])
     if not len(posed):

@@ -10,13 +10,15 @@ from typing import Protocol
 import numpy as np
 
 from semantic.frontend.measurement import FrameInput
-from semantic.types import Calibration
+from semantic.types import Calibration, ImuSamples
 
 
 class Status(StrEnum):
     FUSED = "fused"  # a semantic fix was accepted at or shortly before this frame
     DEAD_RECKONING = "imu_range_only"  # propagating on IMU and rangefinder since the last fix
     NOT_INITIALISED = "not_initialised"  # no trustworthy fix yet: no pose output
+    # a colour frame without a depth image: the prediction from the frame before, no measurement
+    PREDICTED = "predicted"
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,11 @@ class Estimator(Protocol):
     def __init__(self, calibration: Calibration, config: object) -> None: ...
 
     def process(self, frame: FrameInput) -> Estimate: ...
+
+    def predict(self, t: float, imu: ImuSamples | None) -> Estimate:
+        """The pose at ``t`` (after the last frame processed) from the IMU samples ``imu``
+        since it, the state left unchanged: status PREDICTED, or NOT_INITIALISED."""
+        ...
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Times (N,) and camera poses (N, 4, 4) of every estimated frame as revised by later

@@ -239,6 +239,21 @@ class EkfEstimator:
             self._clone_pose()
         return self._estimate(frame.timestamp, accepted, d2, start, events)
 
+    def predict(self, t: float, imu: ImuSamples | None) -> Estimate:
+        """The pose at ``t`` after the last frame: the IMU samples ``imu`` since it propagated
+        (no range, tilt or other update), then the state put back as it was."""
+        start = time.perf_counter()
+        if self._state is None:
+            return Estimate(t, Status.NOT_INITIALISED, None, None, None, None, 0.0)
+        kept = self._state, self._t, self._imu_last, self._kf.x.copy(), self._kf.P.copy()
+        try:
+            self._propagate(FrameInput(t, imu, None, None, None))
+            T = body_to_camera_pose(self._state.T_world_body, self._T_bc)
+            cov = self._camera_covariance()
+        finally:
+            self._state, self._t, self._imu_last, self._kf.x, self._kf.P = kept
+        return Estimate(t, Status.PREDICTED, T, cov, None, None, time.perf_counter() - start)
+
     # ---- initialisation and resets -----------------------------------------------------------
 
     def _initialise(self, fix: PoseFix, t: float, keep_biases: bool) -> None:

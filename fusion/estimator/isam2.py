@@ -15,6 +15,7 @@ frames as revised by the later data of their window.
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -52,7 +53,7 @@ from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objec
 from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
-from semantic.types import Calibration
+from semantic.types import Calibration, ImuSamples
 
 
 @dataclass
@@ -208,6 +209,22 @@ class Isam2Estimator:
                 self._last_accepted = frame.timestamp
         return self._estimate(frame.timestamp, accepted, d2, started, event)
 
+    def predict(self, t: float, imu: ImuSamples | None) -> Estimate:
+        """The pose at ``t`` after the last frame, the IMU samples ``imu`` since it (up to
+        ``t``) integrated on a copy: the state is left as it was."""
+        started = time.perf_counter()
+        if self._kf is None:
+            return Estimate(t, Status.NOT_INITIALISED, None, None, None, None, 0.0)
+        kept = self._pim, self._t_imu, self._held
+        try:
+            if self._pim is not None:
+                self._pim = copy.copy(self._pim)
+            self._integrate_to(imu, t)
+            T, cov = self._predict_camera(t)
+        finally:
+            self._pim, self._t_imu, self._held = kept
+        return Estimate(t, Status.PREDICTED, T, cov, None, None, time.perf_counter() - started)
+
     def _guarded(self, step: Callable[[], None]) -> str:
         """Run a graph update; a numerical failure restarts around the last good keyframe
         and is reported as the frame's event instead of ending the run."""
@@ -229,23 +246,23 @@ class Isam2Estimator:
     # -- IMU ------------------------------------------------------------------------------
 
     def _integrate(self, frame: FrameInput) -> None:
-        """Preintegrate up to the frame time exactly: between samples with their mean (second
-        order: at 400 deg/s a held sample drifts by a degree a second), the last one held to the
-        frame time (IMU and camera rates need not divide)."""
-        if self._pim is None or frame.imu is None:
+        self._integrate_to(frame.imu, frame.timestamp)
+
+    def _integrate_to(self, imu: ImuSamples | None, t_end: float) -> None:
+        """Preintegrate up to ``t_end`` exactly: between samples with their mean (second
+        order: at 400 deg/s a held sample drifts by a degree a second), the last one held to
+        ``t_end`` (IMU and camera rates need not divide)."""
+        if self._pim is None or imu is None:
             return
-        imu = frame.imu
         for t, w, a in zip(imu.t, imu.gyro, imu.accel, strict=True):
             if self._t_imu is not None and self._held is not None and t > self._t_imu:
                 a_mid = 0.5 * (self._held[0] + a)
                 w_mid = 0.5 * (self._held[1] + w)
                 self._pim.integrateMeasurement(a_mid, w_mid, t - self._t_imu)
             self._t_imu, self._held = float(t), (a, w)
-        if self._held is not None and self._t_imu is not None and frame.timestamp > self._t_imu:
-            self._pim.integrateMeasurement(
-                self._held[0], self._held[1], frame.timestamp - self._t_imu
-            )
-            self._t_imu = frame.timestamp
+        if self._held is not None and self._t_imu is not None and t_end > self._t_imu:
+            self._pim.integrateMeasurement(self._held[0], self._held[1], t_end - self._t_imu)
+            self._t_imu = t_end
 
     # -- odometry -------------------------------------------------------------------------
 

@@ -165,8 +165,11 @@ def trajectory(rows: Sequence[tuple[float, np.ndarray]]) -> Trajectory:
 
 
 def output_trajectory(steps: Sequence[FrameStep]) -> Trajectory:
-    """The run's output: every estimated frame (fused), or every fix (semantic)."""
-    return trajectory([(s.timestamp, s.pose) for s in steps if s.pose is not None])
+    """The run's output: every estimated frame, colour frames without depth included (fused),
+    or every fix (semantic)."""
+    predicted = [(p.timestamp, p.T_world_camera) for s in steps for p in s.predictions]
+    poses = [(s.timestamp, s.pose) for s in steps] + predicted
+    return trajectory(sorted(((t, T) for t, T in poses if T is not None), key=lambda r: r[0]))
 
 
 def trajectory_evaluation(est: Trajectory, groundtruth: Trajectory | None) -> Evaluation | None:
@@ -237,6 +240,7 @@ def _fused_quality(
 ) -> FusedQuality:
     estimates = [s.estimate for s in steps if s.estimate is not None]
     status = [e.status.value for e in estimates]
+    status += [p.status.value for s in steps for p in s.predictions]
     accepted = [e.fix_accepted for e in estimates if e.fix_accepted is not None]
     figures: dict[str, Any] = {
         "frames": len(estimates),

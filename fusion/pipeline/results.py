@@ -170,7 +170,12 @@ class ResultWriter:
 
     def on_step(self, step: FrameStep) -> None:
         """A step as observer: its estimate and odom pose, its fix (as the estimator judged
-        it: an injected false one in place of the front-end's) and the run's output pose."""
+        it: an injected false one in place of the front-end's) and the run's output pose, after
+        the predictions at the colour frames without depth before it."""
+        for prediction in step.predictions:
+            if prediction.T_world_camera is not None:
+                self.estimate(prediction)
+                self.pose(prediction.timestamp, prediction.T_world_camera)
         if step.estimate is not None:
             self.estimate(step.estimate)
             e = step.estimate

@@ -21,6 +21,7 @@ from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, FrameResult, PoseFix
 from semantic.frontend.odometry import OdometryStep
 from semantic.frontend.step import Detected, FrontEnd, FrontendOutput
+from semantic.io.sequence import slice_samples
 from semantic.types import Frame
 
 
@@ -39,6 +40,8 @@ class FrameStep:
     sensors: FrameInput
     fed: FrameInput
     estimate: Estimate | None  # None without an estimator (a semantic-only run)
+    # the predictions at the colour frames without depth before this one (fed.unpaired_before)
+    predictions: tuple[Estimate, ...] = ()
 
     @property
     def timestamp(self) -> float:
@@ -83,7 +86,15 @@ def sensor_input(frame: Frame, output: FrontendOutput) -> FrameInput:
     objects = None if result.localized else result.objects
     odometry = accepted_odometry(output.odometry)
     return FrameInput(
-        frame.timestamp, frame.imu, frame.accel, frame.ranges, fix, False, odometry, objects
+        frame.timestamp,
+        frame.imu,
+        frame.accel,
+        frame.ranges,
+        fix,
+        False,
+        odometry,
+        objects,
+        frame.unpaired_before,
     )
 
 
@@ -142,15 +153,24 @@ class Fusion:
             FalseFixInjector(cfg.false_fixes) if estimator and cfg.false_fixes.rate else None
         )
 
-    def __call__(self, index: int, fed: FrameInput) -> tuple[FrameInput, Estimate | None]:
+    def __call__(
+        self, index: int, fed: FrameInput
+    ) -> tuple[FrameInput, Estimate | None, tuple[Estimate, ...]]:
+        """What the estimator was given, its answer, and its predictions at the colour frames
+        without depth since the frame before (made first, from what preceded them)."""
         if self.estimator is None:
-            return fed, None
+            return fed, None, ()
+        imu = fed.imu
+        predictions = tuple(
+            self.estimator.predict(t, None if imu is None else slice_samples(imu, -np.inf, t))
+            for t in fed.unpaired_before
+        )
         if self.start is not None and index == self.start[0]:
             fed = replace(fed, fix=known_start(fed.timestamp, self.start[1], self.cfg.init))
             fed = replace(fed, start=True)
         elif fed.fix is not None and self.injector is not None:
             fed = replace(fed, fix=self.injector(fed.fix))
-        return fed, self.estimator.process(fed)
+        return fed, self.estimator.process(fed), predictions
 
 
 def track(
@@ -166,10 +186,10 @@ def track(
     for index, item in enumerate(prepared):
         output = frontend.process(item, previous, previous_covariance)
         sensors = sensor_input(item.frame, output)
-        fed, estimate = fusion(index, sensors)
+        fed, estimate, predictions = fusion(index, sensors)
         if estimate is not None:
             previous, previous_covariance = estimate.T_world_camera, estimate.covariance
-        step = FrameStep(index, item.frame, output, sensors, fed, estimate)
+        step = FrameStep(index, item.frame, output, sensors, fed, estimate, predictions)
         for observer in observers:
             observer.on_step(step)
         yield replace(step, frame=None)
@@ -184,8 +204,8 @@ def replay(
     """An estimator over a front-end pass already made: the same step, without images."""
     steps = []
     for index, (sensors, output) in enumerate(zip(inputs, outputs, strict=True)):
-        fed, estimate = fusion(index, sensors)
-        step = FrameStep(index, None, output, sensors, fed, estimate)
+        fed, estimate, predictions = fusion(index, sensors)
+        step = FrameStep(index, None, output, sensors, fed, estimate, predictions)
         for observer in observers:
             observer.on_step(step)
         steps.append(step)

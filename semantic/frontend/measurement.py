@@ -88,3 +88,5 @@ class FrameInput:
     start: bool = False  # the fix is a known start pose (a surveyed pad): initialise from it
     odometry: OdometryStep | None = None  # accepted camera motion since the previous frame
     objects: ObjectMatches | None = None  # landmark observations of a frame without a fix
+    # s, colour images since the previous frame without a depth image (Frame.unpaired_before)
+    unpaired_before: tuple[float, ...] = ()

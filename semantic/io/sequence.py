@@ -72,6 +72,8 @@ class FrameSequence(ABC, Generic[Source]):
         self._pairs = associate(t_color, t_depth, max_dt)  # (K, 2) colour, depth indices
         self.timestamps: np.ndarray = t_color[self._pairs[:, 0]]  # (K,) s
         self._depth_timestamps = t_depth[self._pairs[:, 1]]  # (K,) s
+        # (N - K,) s: colour images without a depth partner, given to the next frame
+        self.unpaired_timestamps: np.ndarray = np.delete(t_color, self._pairs[:, 0])
 
     def _set_groundtruth(self, groundtruth: Trajectory | None, max_gap: float) -> None:
         """The trajectory, interpolated once at the frame times (``max_gap`` s at most)."""
@@ -145,6 +147,8 @@ class FrameSequence(ABC, Generic[Source]):
         gt = None
         if self._gt_poses is not None and self._gt_valid[index]:
             gt = self._gt_poses[index]
+        unpaired = self.unpaired_timestamps
+        between = unpaired[(unpaired > since) & (unpaired < t)]
         return Frame(
             index=index,
             timestamp=t,
@@ -158,4 +162,5 @@ class FrameSequence(ABC, Generic[Source]):
             accel=None if self.accel is None else slice_samples(self.accel, since, t),
             ranges=None if self.ranges is None else slice_samples(self.ranges, since, t),
             groundtruth=gt,
+            unpaired_before=tuple(float(u) for u in between),
         )
