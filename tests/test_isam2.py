@@ -404,3 +404,31 @@ def test_range_factors_on_close_keyframes_count_as_correlated(calm: SyntheticRun
     assert sigmas[0.0] == pytest.approx([base, base])
     rho = np.exp(-1.0 / 3.0)
     assert sigmas[0.1] == pytest.approx([base, base * np.sqrt((1 + rho) / (1 - rho))])
+
+
+def test_the_first_fix_after_a_gap_is_reached_at_its_own_frame(calm: SyntheticRun):
+    """No gyroscope, and no fix or odometry while the camera turns 22 deg in 0.6 s: the motion
+    model keeps the attitude, so the fix after the gap lies beyond the robust kernel's scale.
+    The estimate must be at that fix in its own frame (one iSAM2 step, linearised at the
+    prediction, would weigh it next to nothing and take several frames to get there)."""
+    t = np.array([f.timestamp for f in calm.inputs])
+    gap = (t >= t[0] + 1.4) & (t < t[0] + 2.0)
+    after = int(np.flatnonzero(gap)[-1]) + 1
+    inputs = known_start(calm, odometry=True, fixes=False)
+    precise = np.diag([np.deg2rad(0.3)] * 3 + [0.01] * 3) ** 2
+    for k in range(1, after + 1):
+        if gap[k]:
+            inputs[k] = replace(inputs[k], odometry=None)
+        else:
+            T = calm.truth[k]
+            fix = PoseFix(t[k], T, precise, 5, 5, np.zeros((0, 2), int), T, None, None)
+            odometry = None if gap[k - 1] else inputs[k].odometry
+            inputs[k] = replace(inputs[k], fix=fix, odometry=odometry)
+    frames, calibration = without_gyro(inputs[: after + 1], calm.calibration)
+    est = Isam2Estimator(calibration, FusionConfig())
+    out = [est.process(f) for f in frames]
+    assert out[after].fix_accepted
+    before = int(np.flatnonzero(gap)[0]) - 1
+    turned = pose_errors(calm.truth[before][None], calm.truth[after][None])[1][0]
+    pos, rot = pose_errors(out[after].T_world_camera[None], calm.truth[after][None])
+    assert turned > 10.0 and rot[0] < 0.3 and pos[0] < 0.02, (turned, pos, rot)

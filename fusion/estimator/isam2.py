@@ -84,6 +84,10 @@ class _Chain:
 
 
 _NO_MOTION = _Chain(np.eye(4), np.zeros((6, 6)))
+# A far fix's keyframe: up to this many more iSAM2 steps, until its pose moves less than this
+# (rad, m) in one.
+_MAX_CONVERGE_STEPS = 5
+_CONVERGED = 1e-4
 
 
 @dataclass(frozen=True)
@@ -526,6 +530,7 @@ class Isam2Estimator:
                 )
             )
         self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
+        far = False
         if fix is not None:
             T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
             cov = self._fix_correlation.covariance(fix, self.cfg)
@@ -535,6 +540,8 @@ class Isam2Estimator:
                     X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold
                 )
             )
+            r = pose_residual(predicted.pose().matrix(), T_wb)
+            far = float(r @ np.linalg.solve(cov_b, r)) > self.cfg.robust_threshold**2
         for obj in objects:
             noise = gtsam.noiseModel.Gaussian.Covariance(obj.covariance)
             graph.add(
@@ -543,11 +550,26 @@ class Isam2Estimator:
                 )
             )
         self._isam.update(graph, values)
+        if far:
+            self._converge(X(j))
         self._kf = self._read_keyframe(j, t, kf)
         self._odometry = _NO_MOTION
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(self._kf.bias)
         self._marginalise_if_due()
+
+    def _converge(self, key: int) -> None:
+        """More iSAM2 steps while the pose ``key`` still moves. One step linearises a fix's
+        robust prior at the prediction, where a fix beyond the kernel's scale (the first after
+        a gap, a fast turn the motion model missed) weighs next to nothing: the estimate would
+        reach the fix over several frames, not at it."""
+        before = self._isam.calculateEstimatePose3(key)
+        for _ in range(_MAX_CONVERGE_STEPS):
+            self._isam.update()
+            after = self._isam.calculateEstimatePose3(key)
+            if np.abs(gtsam.Pose3.Logmap(before.between(after))).max() < _CONVERGED:
+                return
+            before = after
 
     def _read_keyframe(self, j: int, t: float, previous: _Keyframe) -> _Keyframe:
         estimate = self._isam.calculateEstimate()
