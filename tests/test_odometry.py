@@ -19,7 +19,7 @@ from semantic.detect.replay import ReplayDetector
 from semantic.frontend.config import FrontendConfig
 from semantic.frontend.features import track_corners
 from semantic.frontend.icp import depth_to_cloud, vertex_map
-from semantic.frontend.localizer import SemanticLocalizer
+from semantic.frontend.localizer import SemanticLocalizer, StageTimer
 from semantic.frontend.measurement import NotLocalized, PoseFix
 from semantic.frontend.odometry import (
     DepthOdometry,
@@ -650,3 +650,37 @@ def test_a_fix_at_the_depth_time_is_moved_to_the_colour_time_at_the_odometrys_ve
     assert np.trace(moved.covariance) > np.trace(cov) - 1e-12
     assert at_color_time(fix, 0.0, step, span) is fix
     assert at_color_time(fix, -0.015, None, span) is fix
+
+
+@pytest.mark.parametrize(
+    ("reason", "gated", "retried"),
+    [
+        ("ICP rejected: fitness 0.2 < 0.45", True, True),
+        ("pose rejected: 2 inliers < min_inliers 3", True, True),
+        ("ICP rejected: fitness 0.2 < 0.45", False, False),  # matched globally already
+        ("no consistent set (1 of 4 candidates)", True, False),  # its own fallback ran
+    ],
+)
+def test_a_pose_from_prior_gated_matches_that_fails_is_sought_against_the_whole_map(
+    reason: str, gated: bool, retried: bool
+):
+    """A stale prior gates the matcher onto the wrong landmarks, whose pose ICP rejects: the
+    objects are matched once more without it, and that fix is the frame's when it holds."""
+    calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
+    localizer = SemanticLocalizer(empty_map(), calibration, FrontendConfig())
+    blank = np.zeros((480, 640), np.float32)
+    frame = Frame(0, 10.0, np.zeros((480, 640, 3), np.uint8), blank, 10.0)
+    T = make_pose(np.eye(3), np.array([1.0, 2.0, 1.5]))
+    fix = PoseFix(10.0, T, np.eye(6) * 1e-4, 4, 4, np.zeros((0, 2), int), T, None, None)
+    calls = []
+
+    def from_objects(frame, graph, prior, prior_covariance, age, timer):
+        calls.append(prior)
+        if prior is not None:
+            return NotLocalized(frame.timestamp, reason, 4), gated
+        return fix, False
+
+    localizer._from_objects = from_objects
+    result = localizer._localize_graph(frame, None, T, np.eye(6), StageTimer())
+    assert [c is None for c in calls] == ([False, True] if retried else [False])
+    assert (result is fix) == retried

@@ -476,7 +476,7 @@ def turns_markdown(turns: dict) -> list[str]:
         md += [
             "",
             f"Colour frames with a pose from the first on: {covered} (a colour frame whose "
-            "depth image went to a neighbour in the pairing gets none).",
+            "depth image went to a neighbour in the pairing gets the estimator's prediction).",
         ]
     md += ["", "| target | met |", "|---|---|"]
     md += [f"| {k} | {'yes' if ok else '**no**'} |" for k, ok in turn_targets_met(turns).items()]

@@ -41,6 +41,8 @@ from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
 _FREE_SPACE_POINTS = 20_000  # map points the free-space check projects at most
+# A pose from prior-gated matches that fails these is sought once more against the whole map.
+_RETRIED = ("ICP rejected", "pose rejected")
 # An ICP result agrees with the semantic pose it started from within this squared
 # Mahalanobis distance under the pose's covariance (the 0.999 quantile, 6 dof).
 _AGREEMENT_CHI2 = float(chi2.ppf(0.999, 6))
@@ -331,21 +333,44 @@ class SemanticLocalizer:
         prior_covariance: np.ndarray | None,
         timer: StageTimer,
     ) -> FrameResult:
-        t, n = frame.timestamp, len(graph)
+        """The fix from the frame's objects, matched around the prior (or a recent fix); where
+        the pose that matching gives fails ICP or the checks after it, matched once more
+        against the whole map: a prior gone stale (a gap, a turn the prediction missed) gates
+        the matcher onto the wrong landmarks, and the right ones lie outside its gate."""
+        age = 0.0
+        if prior is None:
+            prior, age = self._recent_prior(frame.timestamp)
+            prior_covariance = None
+        result, gated = self._from_objects(frame, graph, prior, prior_covariance, age, timer)
+        if not gated or result.localized or not result.reason.startswith(_RETRIED):
+            return result
+        again, _ = self._from_objects(frame, graph, None, None, 0.0, timer)
+        return again if again.localized else result
 
-        def fail(reason: str) -> NotLocalized:
-            return NotLocalized(t, reason, n, dict(timer.times))
+    def _from_objects(
+        self,
+        frame: Frame,
+        graph: ObjectGraph,
+        prior: np.ndarray | None,
+        prior_covariance: np.ndarray | None,
+        age: float,
+        timer: StageTimer,
+    ) -> tuple[FrameResult, bool]:
+        """The fix from objects matched around ``prior`` (None: the whole map), and whether
+        the matches it was made from were gated by the prior."""
+        t, n = frame.timestamp, len(graph)
+        gated = prior is not None
+
+        def fail(reason: str) -> tuple[NotLocalized, bool]:
+            return NotLocalized(t, reason, n, dict(timer.times)), gated
 
         pairs = self.cfg.two_object_poses and graph.gravity is not None
         if n < (2 if pairs else self.cfg.min_objects):
             return fail(f"too few objects ({n} < {2 if pairs else self.cfg.min_objects})")
-        age = 0.0
-        if prior is None:
-            prior, age = self._recent_prior(t)
-            prior_covariance = None
         graph, cands, chosen = self._match(frame, graph, prior, age, timer)
         if len(chosen) < 3 and prior is not None:  # lost track: match against the whole map
             graph, cands, chosen = self._match(frame, graph, None, 0.0, timer)
+            gated = False
         if len(chosen) < (2 if pairs else 3):
             return fail(f"no consistent set ({len(chosen)} of {len(cands)} candidates)")
         with timer("pose"):
@@ -389,7 +414,7 @@ class SemanticLocalizer:
                 f"{graph.height:.2f} m"
             )
         inl = hyp.inliers
-        return PoseFix(
+        fix = PoseFix(
             timestamp=t,
             T_world_camera=T,
             covariance=cov,
@@ -402,6 +427,7 @@ class SemanticLocalizer:
             timings=dict(timer.times),
             free_directions=free,
         )
+        return fix, gated
 
     def _sees_through(self, frame: Frame, T: np.ndarray, timer: StageTimer) -> str:
         """Why the pose ``T`` (4, 4) puts the map's surfaces where the frame's depth saw free
