@@ -16,6 +16,7 @@ from fusion.bench.anchors import open3d_mapping
 from fusion.bench.data import MAPPING_FPS, MAPPING_SECONDS, flight, world_map
 from fusion.bench.real import MAP_FRACTION, RPY, split_sequence
 from fusion.config import load_config
+from fusion.estimator.base import Status
 from fusion.evaluation import align_poses, pose_errors
 from fusion.pipeline.localize import run_sequence
 from fusion.pipeline.mapping import build_map
@@ -75,13 +76,15 @@ def map_without_truth(mapping: Path, out: Path, anchors: bool = True) -> dict:
 
 
 def localized(flight_folder: Path, map_path: Path, results: Path) -> dict:
-    """A live iSAM2 run of the flight against the map: its error after one rigid alignment."""
+    """A live iSAM2 run of the flight against the map: its error after one rigid alignment,
+    and the share of its frames with an estimate (colour frames without depth, which get a
+    predicted pose too, not counted)."""
     cfg = load_config(None, ["output.record=false"])
     summary = run_sequence(flight_folder, map_path, cfg, "fused", results, progress=False)
     track = read_estimates(summary.folder / "estimates.txt")
     truth = read_tum_trajectory(flight_folder / "groundtruth.txt")
     return aligned_error(Trajectory(track.t, track.poses), truth) | {
-        "with_estimate": len(track.t) / max(summary.frames, 1)
+        "with_estimate": int(np.sum(track.status != Status.PREDICTED)) / max(summary.frames, 1)
     }
 
 
