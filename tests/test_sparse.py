@@ -111,10 +111,10 @@ def test_sparse_world_covariance_is_not_pessimistic(flown: Flown, sparse: Sparse
         request.applymarker(
             pytest.mark.xfail(
                 strict=True,
-                reason="known (issue 22): fixes' std devs widened 3x by fusion.prior_scale (set "
-                "on real fr1, where ICP's were optimistic) on top of a residual model that is "
-                "honest here: mean NEES 0.39 iSAM2 / 0.33 EKF at ATE 3.4 cm; with prior_scale 2, "
-                "0.63 at 1.6 cm (to be weighed against the office and fr1)",
+                reason="known, outside the generated worlds' study (where 22 of 24 are within "
+                "0.5-6): fixes' std devs widened 3x by fusion.prior_scale (set on real fr1, where "
+                "ICP's were optimistic) on top of a residual model that is honest here: mean NEES "
+                "0.40 iSAM2 / 0.34 EKF",
             )
         )
     track, ok = flown.track, flown.ok
