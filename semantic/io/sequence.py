@@ -147,8 +147,10 @@ class FrameSequence(ABC, Generic[Source]):
         gt = None
         if self._gt_poses is not None and self._gt_valid[index]:
             gt = self._gt_poses[index]
-        unpaired = self.unpaired_timestamps
-        between = unpaired[(unpaired > since) & (unpaired < t)]
+        unpaired = self.unpaired_timestamps  # sorted: a slice, not a scan of them all
+        between = unpaired[
+            np.searchsorted(unpaired, since, side="right") : np.searchsorted(unpaired, t)
+        ]
         return Frame(
             index=index,
             timestamp=t,
