@@ -24,7 +24,7 @@ import gtsam
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from fusion.estimator.base import Estimate, Status
+from fusion.estimator.base import Estimate, Estimator, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.factors import (
     body_to_camera_covariance,
@@ -36,13 +36,8 @@ from fusion.estimator.factors import (
     tilt_cos,
 )
 from fusion.estimator.gating import (
-    FixCorrelation,
-    FixGate,
-    FixInitializer,
-    LostRecovery,
     fix_covariance,
     pose_residual,
-    started_back,
     widening_since,
 )
 from fusion.estimator.imu_noise import NO_IMU_NOISE, imu_densities
@@ -158,18 +153,13 @@ def imu_step_jacobian(R: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: f
     return F
 
 
-class EkfEstimator:
+class EkfEstimator(Estimator):
     """Error-state EKF over IMU (or accelerometer only), rangefinder and semantic pose fixes."""
 
     def __init__(self, calibration: Calibration, config: FusionConfig) -> None:
-        self.calibration = calibration
-        self.config = config
-        self._T_bc = np.asarray(calibration.T_body_camera, dtype=float)
+        super().__init__(calibration, config)
         self._gravity = np.array([0.0, 0.0, -calibration.gravity])
         self._noise = imu_densities(calibration.imu, config.imu)
-        self._gate = FixGate(config.gate)
-        self._initializer = FixInitializer(config.init)
-        self._lost = LostRecovery(config)
         self._kf = KalmanFilter(dim_x=DIM_CLONED, dim_z=6)
         self._state: NominalState | None = None
         self._clone: NominalState | None = None  # the previous frame's nominal pose (R, p)
@@ -177,11 +167,6 @@ class EkfEstimator:
         self._P0 = np.eye(DIM_CLONED)  # covariance of the last (re-)initialisation, for resets
         self._t = 0.0  # time of the nominal state (s)
         self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
-        self._last_accepted: float | None = None
-        self._fix_correlation = FixCorrelation()
-        self._range_fused: dict[str, float] = {}  # when the last range reading was fused
-        self._object_seen: dict[int, float] = {}  # landmark: when last fused
-        self.odometry_rejected = 0  # odometry updates beyond the gate
 
     @property
     def state(self) -> NominalState | None:
@@ -193,51 +178,52 @@ class EkfEstimator:
         """(15, 15) error-state covariance (a view: the clone's rows are left out)."""
         return self._kf.P[:DIM, :DIM]
 
-    # ---- the Estimator interface -------------------------------------------------------------
+    # ---- the skeleton's steps -----------------------------------------------------------------
 
-    def process(self, frame: FrameInput) -> Estimate:
-        """Propagate to the frame (fusing range readings on the way), then gate and fuse its fix.
+    @property
+    def initialised(self) -> bool:
+        return self._state is not None
 
-        A fix that triggers a re-localization counts as accepted: the state is now built on it.
-        """
-        start = time.perf_counter()
-        events: list[str] = []
-        accepted: bool | None = None if frame.fix is None else False
-        d2: float | None = None
-        if self._state is None:
-            self._hold_last_imu(frame.imu)
-            frames = self._initializer.offer(frame)
-            if frames is not None:
-                first = frames[0]
-                self._hold_last_imu(first.imu)
-                self._initialise(first.fix, first.timestamp, keep_biases=False)
-                self._last_accepted = first.timestamp
-                if len(frames) > 1:  # started from a fix some frames back: catch up
-                    for later in frames[1:]:
-                        estimate = self.process(later)
-                    return replace(estimate, event=started_back(first, frame))
-                accepted = True
-                events.append("initialised")
-        else:
-            try:
-                self._propagate(frame)
-                self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
-                if frame.odometry is not None:
-                    self._odometry_update(frame.odometry)
-                if frame.fix is not None:
-                    accepted, d2, event = self._fix_update(frame.fix, frame.timestamp)
-                    if event:
-                        events.append(event)
-                if not accepted and frame.objects is not None and self.config.use_objects:
-                    self._object_update(frame.objects, frame.timestamp)
-            except np.linalg.LinAlgError:
-                self._kf.P[:] = np.nan  # handled as any other numerical failure below
-            if not self._healthy():
-                self._reset(frame.timestamp)
-                events.append("reset after numerical failure")
-            self._good = self._state
-            self._clone_pose()
-        return self._estimate(frame.timestamp, accepted, d2, start, events)
+    def _receive(self, frame: FrameInput) -> None:
+        if frame.imu is not None and self._noise is None:
+            raise ConfigError("calibration", "imu", NO_IMU_NOISE)
+
+    def _wait(self, frame: FrameInput) -> None:
+        self._hold_last_imu(frame.imu)
+
+    def _propagate(self, frame: FrameInput) -> None:
+        """To the frame (fusing range readings on the way), then its odometry."""
+        try:
+            self._advance(frame)
+            self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
+            if frame.odometry is not None:
+                self._odometry_update(frame.odometry)
+        except np.linalg.LinAlgError:
+            self._kf.P[:] = np.nan  # reset in _update, as any other numerical failure
+
+    def _predicted_camera(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        assert self._state is not None
+        return body_to_camera_pose(self._state.T_world_body, self.T_body_camera), (
+            self._camera_covariance()
+        )
+
+    def _update(self, frame: FrameInput, fix: PoseFix | None) -> str:
+        """The accepted fix, else the frame's gated objects; a state gone non-finite goes back
+        to the last good one."""
+        try:
+            if fix is not None:
+                self._fix_update(fix, frame.timestamp)
+            elif frame.objects is not None and self.cfg.use_objects:
+                self._object_update(frame.objects, frame.timestamp)
+        except np.linalg.LinAlgError:
+            self._kf.P[:] = np.nan
+        event = ""
+        if not self._healthy():
+            self._reset(frame.timestamp)
+            event = "reset after numerical failure"
+        self._good = self._state
+        self._clone_pose()
+        return event
 
     def predict(self, t: float, imu: ImuSamples | None) -> Estimate:
         """The pose at ``t`` after the last frame: the IMU samples ``imu`` since it propagated
@@ -247,8 +233,8 @@ class EkfEstimator:
             return Estimate(t, Status.NOT_INITIALISED, None, None, None, None, 0.0)
         kept = self._state, self._t, self._imu_last, self._kf.x.copy(), self._kf.P.copy()
         try:
-            self._propagate(FrameInput(t, imu, None, None, None))
-            T = body_to_camera_pose(self._state.T_world_body, self._T_bc)
+            self._advance(FrameInput(t, imu, None, None, None))
+            T = body_to_camera_pose(self._state.T_world_body, self.T_body_camera)
             cov = self._camera_covariance()
         finally:
             self._state, self._t, self._imu_last, self._kf.x, self._kf.P = kept
@@ -256,9 +242,13 @@ class EkfEstimator:
 
     # ---- initialisation and resets -----------------------------------------------------------
 
-    def _initialise(self, fix: PoseFix, t: float, keep_biases: bool) -> None:
+    def _initialise(
+        self, fix: PoseFix, frame: FrameInput, relocalized_from: np.ndarray | None = None
+    ) -> None:
         """State and covariance from a fix: v = 0, biases 0 (or kept, on re-localization)."""
-        T_wb = camera_to_body_pose(fix.T_world_camera, self._T_bc)
+        self._hold_last_imu(frame.imu)
+        t = frame.timestamp
+        T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
         R = T_wb[:3, :3]
         cov_body = self._fix_covariance_body(fix)
         # Body right-perturbation [dtheta, R^T dp] -> error state [dtheta, dp].
@@ -266,11 +256,11 @@ class EkfEstimator:
         J_inv[3:6, 3:6] = R
         P0 = np.zeros((DIM_CLONED, DIM_CLONED))
         P0[0:6, 0:6] = J_inv @ cov_body @ J_inv.T
-        P0[VEL, VEL] = self.config.initial_velocity_sigma**2 * np.eye(3)
-        P0[BG, BG] = self.config.initial_gyro_bias_sigma**2 * np.eye(3)
-        P0[BA, BA] = self.config.initial_accel_bias_sigma**2 * np.eye(3)
+        P0[VEL, VEL] = self.cfg.initial_velocity_sigma**2 * np.eye(3)
+        P0[BG, BG] = self.cfg.initial_gyro_bias_sigma**2 * np.eye(3)
+        P0[BA, BA] = self.cfg.initial_accel_bias_sigma**2 * np.eye(3)
         zero = np.zeros(3)
-        if keep_biases and self._state is not None:
+        if relocalized_from is not None and self._state is not None:
             # The IMU did not change because the pose estimate was wrong: keep what it learnt.
             bg, ba = self._state.bg, self._state.ba
             biases = slice(BG.start, BA.stop)
@@ -283,10 +273,8 @@ class EkfEstimator:
         self._t = t
         self._good = self._state
         self._clone_pose()
-        self._lost.started(t)
         self._P0 = self._kf.P.copy()
-        self._gate.reset()
-        self._fix_correlation.fused(fix)
+        self._started(fix, t)
 
     def _healthy(self) -> bool:
         return bool(
@@ -308,13 +296,11 @@ class EkfEstimator:
         if imu is not None and len(imu):
             self._imu_last = (float(imu.t[-1]), imu.gyro[-1], imu.accel[-1])
 
-    def _propagate(self, frame: FrameInput) -> None:
+    def _advance(self, frame: FrameInput) -> None:
         """To the frame time, applying each range reading at its own time on the way."""
-        use = self.calibration.rangefinder is not None and self.config.use_rangefinder
+        use = self.calibration.rangefinder is not None and self.cfg.use_rangefinder
         ranges = frame.ranges if use else None
         if frame.imu is not None:
-            if self._noise is None:
-                raise ConfigError("calibration", "imu", NO_IMU_NOISE)
             self._propagate_imu(frame.imu, ranges, frame.timestamp)
         else:
             for t, r in self._range_items(ranges):
@@ -388,11 +374,11 @@ class EkfEstimator:
         F = np.eye(DIM)
         F[POS, VEL] = dt * np.eye(3)
         Q = np.zeros((DIM, DIM))
-        qa = self.config.motion.ekf_accel_density**2
+        qa = self.cfg.motion.ekf_accel_density**2
         Q[POS, POS] = qa * dt**3 / 3.0 * np.eye(3)
         Q[POS, VEL] = Q[VEL, POS] = qa * dt**2 / 2.0 * np.eye(3)
         Q[VEL, VEL] = qa * dt * np.eye(3)
-        Q[ROT, ROT] = self.config.motion.ekf_rotation_walk**2 * dt * np.eye(3)
+        Q[ROT, ROT] = self.cfg.motion.ekf_rotation_walk**2 * dt * np.eye(3)
         self._predict(F, Q)
         self._state = NominalState(s.R, s.p + s.v * dt, s.v, s.bg, s.ba)
         self._t = t
@@ -443,15 +429,16 @@ class EkfEstimator:
         s, c = self._state, self._clone
         assert s is not None and c is not None
         # The camera's pose in the previous body frame, T_bc C, turned into the body's.
-        B = camera_to_body_pose(self._T_bc @ step.T_previous_current, self._T_bc)
-        cov = camera_to_body_covariance(self.config.odometry_scale**2 * step.covariance, self._T_bc)
+        T_bc = self.T_body_camera
+        B = camera_to_body_pose(T_bc @ step.T_previous_current, T_bc)
+        cov = camera_to_body_covariance(self.cfg.odometry_scale**2 * step.covariance, T_bc)
         B_pred = invert(c.T_world_body) @ s.T_world_body
         y = pose_residual(B_pred, B)
         H = np.zeros((6, DIM_CLONED))
         H[:, :DIM] = body_pose_jacobian(s.R)
         H[:, DIM:] = -gtsam.Pose3(invert(B_pred)).AdjointMap() @ body_pose_jacobian(c.R)[:, :6]
         S = H @ self._kf.P @ H.T + cov
-        if float(y @ np.linalg.solve(S, y)) > self.config.odometry_gate:
+        if float(y @ np.linalg.solve(S, y)) > self.cfg.odometry_gate:
             self.odometry_rejected += 1
             return
         self._correct(y, H, 0.5 * (cov + cov.T))
@@ -466,11 +453,11 @@ class EkfEstimator:
             objects,
             s.T_world_body,
             J @ self.P @ J.T,
-            self._T_bc,
-            self.config.object_gate,
-            self.config.object_floor,
+            self.T_body_camera,
+            self.cfg.object_gate,
+            self.cfg.object_floor,
         )
-        gated = decorrelated(gated, t, self._object_seen, self.config.object_correlation_s)
+        gated = decorrelated(gated, t, self._object_seen, self.cfg.object_correlation_s)
         for obj in gated:
             predicted, H = predicted_in_body(self._state.T_world_body, obj.world)
             self._correct(
@@ -483,13 +470,13 @@ class EkfEstimator:
         spec = self.calibration.rangefinder
         assert spec is not None and self._state is not None
         h, tilt, H = range_prediction(self._state.R, self._state.p, spec.T_body_rangefinder)
-        if tilt > np.deg2rad(self.config.range_max_tilt_deg):
+        if tilt > np.deg2rad(self.cfg.range_max_tilt_deg):
             return
         y = r - h
-        if abs(y) > self.config.range_gate:  # the beam hit an object, or a spurious echo
+        if abs(y) > self.cfg.range_gate:  # the beam hit an object, or a spurious echo
             return
-        variance = self.config.range_std(r) ** 2 * widening_since(
-            self._range_fused, "range", t, self.config.range_correlation_s
+        variance = self.cfg.range_std(r) ** 2 * widening_since(
+            self._range_fused, "range", t, self.cfg.range_correlation_s
         )
         self._correct(np.array([y]), H.reshape(1, DIM), np.array([[variance]]))
 
@@ -499,13 +486,13 @@ class EkfEstimator:
             return
         f = np.mean(accel.accel, axis=0)
         norm = float(np.linalg.norm(f))
-        attitude = self.config.attitude
+        attitude = self.cfg.attitude
         if abs(norm - self.calibration.gravity) > attitude.ekf_norm_tolerance:
             return
         s = self._state
         assert s is not None
         up_body = s.R.T @ _E_Z
-        R_cb = self._T_bc[:3, :3].T
+        R_cb = self.T_body_camera[:3, :3].T
         h = R_cb @ up_body  # at rest the specific force points up
         H = np.zeros((3, DIM))
         # R^T -> (I - [dtheta]x) R^T, so h -> h + R_cb [up_body]x dtheta.
@@ -519,38 +506,17 @@ class EkfEstimator:
 
     def _fix_covariance_body(self, fix: PoseFix) -> np.ndarray:
         """(6, 6) scaled fix covariance for the body pose (``camera_to_body_covariance``)."""
-        return camera_to_body_covariance(fix_covariance(fix, self.config), self._T_bc)
+        return camera_to_body_covariance(fix_covariance(fix, self.cfg), self.T_body_camera)
 
-    def _fix_update(self, fix: PoseFix, t: float) -> tuple[bool, float, str]:
-        """Gate the fix, then fuse it or start over from it. Returns accepted, d2 and the event:
-        "re-localized" when the gate says so (biases kept), "re-initialised" when the filter is
-        lost: fixes rejected for ``relocalize_window`` and the initializer finds consistent ones
-        among them (biases reset: they were learnt on a wrong trajectory)."""
+    def _fix_update(self, fix: PoseFix, t: float) -> None:
+        """Fuse an accepted fix, its covariance widened for what it shares with the last."""
         s = self._state
         assert s is not None
-        T_wb = s.T_world_body
-        decision = self._gate.test(
-            fix,
-            body_to_camera_pose(T_wb, self._T_bc),
-            self._camera_covariance(),
-            fix_covariance(fix, self.config),
-        )
-        if decision.relocalize:
-            self._initialise(fix, t, keep_biases=True)
-            self._last_accepted = t
-            return True, decision.d2, "re-localized"
-        if not decision.accepted:
-            chosen = self._lost.restart_from(fix, t, self._last_accepted)
-            if chosen is not None:
-                self._initialise(chosen, t, keep_biases=False)
-                self._last_accepted = t
-                return True, decision.d2, "re-initialised"
-            return False, decision.d2, ""
-        y = pose_residual(T_wb, camera_to_body_pose(fix.T_world_camera, self._T_bc))
-        cov = self._fix_correlation.covariance(fix, self.config)
-        self._correct(y, body_pose_jacobian(s.R), camera_to_body_covariance(cov, self._T_bc))
+        T_bc = self.T_body_camera
+        y = pose_residual(s.T_world_body, camera_to_body_pose(fix.T_world_camera, T_bc))
+        cov = self._fix_correlation.covariance(fix, self.cfg)
+        self._correct(y, body_pose_jacobian(s.R), camera_to_body_covariance(cov, T_bc))
         self._last_accepted = t
-        return True, decision.d2, ""
 
     # ---- output ------------------------------------------------------------------------------
 
@@ -558,7 +524,7 @@ class EkfEstimator:
         """(6, 6) marginal of T_world_camera, [rotation, translation], right perturbation."""
         assert self._state is not None
         J = body_pose_jacobian(self._state.R)
-        cov = body_to_camera_covariance(J @ self.P @ J.T, self._T_bc)
+        cov = body_to_camera_covariance(J @ self.P @ J.T, self.T_body_camera)
         return 0.5 * (cov + cov.T)
 
     def smoothed_trajectory(self) -> None:
@@ -571,16 +537,13 @@ class EkfEstimator:
         accepted: bool | None,
         d2: float | None,
         start: float,
-        events: list[str],
+        event: str,
     ) -> Estimate:
-        if self._state is None:
-            status, T, cov = Status.NOT_INITIALISED, None, None
-        else:
-            window = self.config.fused_window
-            recent = self._last_accepted is not None and t - self._last_accepted <= window
-            status = Status.FUSED if recent else Status.DEAD_RECKONING
-            T = body_to_camera_pose(self._state.T_world_body, self._T_bc)
-            cov = self._camera_covariance()
+        assert self._state is not None and self._last_accepted is not None
+        recent = t - self._last_accepted <= self.cfg.fused_window
+        status = Status.FUSED if recent else Status.DEAD_RECKONING
+        T = body_to_camera_pose(self._state.T_world_body, self.T_body_camera)
+        cov = self._camera_covariance()
         return Estimate(
             timestamp=t,
             status=status,
@@ -589,5 +552,5 @@ class EkfEstimator:
             fix_accepted=accepted,
             innovation=d2,
             update_seconds=time.perf_counter() - start,
-            event="; ".join(events),
+            event=event,
         )

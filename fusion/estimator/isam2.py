@@ -24,7 +24,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
-from fusion.estimator.base import Estimate, Status
+from fusion.estimator.base import Estimate, Estimator, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.factors import (
     attitude_factor,
@@ -38,16 +38,7 @@ from fusion.estimator.factors import (
     robust,
     tilt_cos,
 )
-from fusion.estimator.gating import (
-    FixCorrelation,
-    FixGate,
-    FixInitializer,
-    LostRecovery,
-    fix_covariance,
-    pose_residual,
-    started_back,
-    widening_since,
-)
+from fusion.estimator.gating import fix_covariance, pose_residual, widening_since
 from fusion.estimator.imu_noise import NO_IMU_NOISE, imu_densities
 from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objects
 from semantic.errors import ConfigError
@@ -100,16 +91,11 @@ class _FrameLink:
     T_world_body: np.ndarray  # (4, 4) online estimate
 
 
-class Isam2Estimator:
+class Isam2Estimator(Estimator):
     """Fuses IMU (or accelerometer-only attitude), rangefinder and semantic fixes."""
 
     def __init__(self, calibration: Calibration, config: FusionConfig) -> None:
-        self.calibration = calibration
-        self.cfg = config
-        self.T_body_camera = np.asarray(calibration.T_body_camera, float)
-        self.gate = FixGate(config.gate)
-        self.initializer = FixInitializer(config.init)
-        self._lost = LostRecovery(config)
+        super().__init__(calibration, config)
         self._params = self._imu_params(np.array([0.0, 0.0, -calibration.gravity]))
         self._kf: _Keyframe | None = None
         self._pim: gtsam.PreintegratedCombinedMeasurements | None = None
@@ -118,11 +104,6 @@ class Isam2Estimator:
         self._pending_ranges: list[tuple[float, float]] = []
         self._pending_accel: list[np.ndarray] = []
         self._odometry: _Chain | None = None  # None: broken since the keyframe, unusable
-        self.odometry_rejected = 0  # keyframes whose odometry disagreed with the motion model
-        self._last_accepted = -np.inf
-        self._fix_correlation = FixCorrelation()
-        self._object_seen: dict[int, float] = {}  # landmark: when last fused
-        self._range_fused: dict[str, float] = {}  # the keyframe a range factor was last on
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
@@ -150,68 +131,42 @@ class Isam2Estimator:
         p.setIntegrationCovariance(np.eye(3) * 1e-8)
         return p
 
-    # -- the per-frame entry point ------------------------------------------------------
+    # -- the skeleton's steps -------------------------------------------------------------
 
-    def process(self, frame: FrameInput) -> Estimate:
-        started = time.perf_counter()
-        event = ""
+    @property
+    def initialised(self) -> bool:
+        return self._kf is not None
+
+    def _receive(self, frame: FrameInput) -> None:
         if frame.imu is not None and self._params is None:
             raise ConfigError("calibration", "imu", NO_IMU_NOISE)
         if frame.ranges is not None and self.cfg.use_rangefinder:
             self._pending_ranges += list(zip(frame.ranges.t, frame.ranges.range, strict=True))
         if frame.accel is not None and len(frame.accel):
             self._pending_accel.append(frame.accel.accel.mean(axis=0))
-        if self._kf is None:
-            frames = self.initializer.offer(frame)
-            if frames is None:
-                self._discard_sensors(frame)
-                return Estimate(
-                    frame.timestamp,
-                    Status.NOT_INITIALISED,
-                    None,
-                    None,
-                    None if frame.fix is None else False,
-                    None,
-                    time.perf_counter() - started,
-                )
-            first = frames[0]
-            self._initialise(first.fix, first)
-            if len(frames) > 1:  # started from a fix some frames back: catch up
-                for later in frames[1:]:
-                    estimate = self.process(later)
-                return replace(estimate, event=started_back(first, frame))
-            return self._estimate(frame.timestamp, True, None, started, "initialised")
-        self._integrate(frame)
+
+    def _wait(self, frame: FrameInput) -> None:
+        self._pending_ranges.clear()
+        self._pending_accel.clear()
+        if frame.imu is not None and len(frame.imu):
+            self._t_imu = float(frame.imu.t[-1])
+            self._held = (frame.imu.accel[-1], frame.imu.gyro[-1])
+
+    def _propagate(self, frame: FrameInput) -> None:
+        self._integrate_to(frame.imu, frame.timestamp)
         self._chain(frame)
-        accepted, d2 = None, None
-        if frame.fix is not None:
-            T_pred, cov_pred = self._predict_camera(frame.timestamp)
-            decision = self.gate.test(frame.fix, T_pred, cov_pred, self._fix_covariance(frame.fix))
-            d2 = decision.d2
-            accepted = decision.accepted
-            if decision.relocalize:
-                # The estimate jumped (a kidnap) or was wrong; the IMU's velocity still holds,
-                # turned by the same correction.
-                T_pred_wb = camera_to_body_pose(T_pred, self.T_body_camera)
-                T_fix_wb = camera_to_body_pose(frame.fix.T_world_camera, self.T_body_camera)
-                D = T_fix_wb @ invert(T_pred_wb)
-                velocity = D[:3, :3] @ self._predicted_state(frame.timestamp).velocity()
-                self._initialise(frame.fix, frame, velocity, keep_bias=True)
-                self.initializer.reset()
-                return self._estimate(frame.timestamp, True, d2, started, "re-localized")
-            if not accepted:
-                chosen = self._lost.restart_from(frame.fix, frame.timestamp, self._last_accepted)
-                if chosen is not None:  # biases reset: learnt on a wrong trajectory
-                    self._initialise(chosen, frame)
-                    return self._estimate(frame.timestamp, True, d2, started, "re-initialised")
-        objects = [] if accepted else self._gated_objects(frame)
+
+    def _update(self, frame: FrameInput, fix: PoseFix | None) -> str:
+        """A keyframe for an accepted fix, gated objects, or when one is due (always without
+        an IMU: the motion model lives between keyframes)."""
+        objects = [] if fix is not None else self._gated_objects(frame)
         due = frame.timestamp - self._kf.t >= self.cfg.keyframe_interval - 1e-6
-        if accepted or objects or due or self._params is None:
-            fix = frame.fix if accepted else None
-            event = self._guarded(lambda: self._add_keyframe(frame.timestamp, fix, objects))
-            if accepted or objects:
-                self._last_accepted = frame.timestamp
-        return self._estimate(frame.timestamp, accepted, d2, started, event)
+        if not (fix is not None or objects or due or self._params is None):
+            return ""
+        event = self._guarded(lambda: self._add_keyframe(frame.timestamp, fix, objects))
+        if fix is not None or objects:
+            self._last_accepted = frame.timestamp
+        return event
 
     def predict(self, t: float, imu: ImuSamples | None) -> Estimate:
         """The pose at ``t`` after the last frame, the IMU samples ``imu`` since it (up to
@@ -224,7 +179,7 @@ class Isam2Estimator:
             if self._pim is not None:
                 self._pim = copy.copy(self._pim)
             self._integrate_to(imu, t)
-            T, cov = self._predict_camera(t)
+            T, cov = self._predicted_camera(t)
         finally:
             self._pim, self._t_imu, self._held = kept
         return Estimate(t, Status.PREDICTED, T, cov, None, None, time.perf_counter() - started)
@@ -240,17 +195,7 @@ class Isam2Estimator:
             return f"reset after numerical failure ({(lines or ['?'])[0][:80]})"
         return ""
 
-    def _discard_sensors(self, frame: FrameInput) -> None:
-        self._pending_ranges.clear()
-        self._pending_accel.clear()
-        if frame.imu is not None and len(frame.imu):
-            self._t_imu = float(frame.imu.t[-1])
-            self._held = (frame.imu.accel[-1], frame.imu.gyro[-1])
-
     # -- IMU ------------------------------------------------------------------------------
-
-    def _integrate(self, frame: FrameInput) -> None:
-        self._integrate_to(frame.imu, frame.timestamp)
 
     def _integrate_to(self, imu: ImuSamples | None, t_end: float) -> None:
         """Preintegrate up to ``t_end`` exactly: between samples with their mean (second
@@ -370,16 +315,13 @@ class Isam2Estimator:
         cov[3:, 3:] = R_now.T @ pos_world @ R_now
         return cov
 
-    def _predict_camera(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def _predicted_camera(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         T_wb = self._predicted_state(t).pose().matrix()
         cov_b = self._predicted_body_covariance(t)
         return (
             body_to_camera_pose(T_wb, self.T_body_camera),
             body_to_camera_covariance(cov_b, self.T_body_camera),
         )
-
-    def _fix_covariance(self, fix: PoseFix) -> np.ndarray:
-        return fix_covariance(fix, self.cfg)
 
     def _gated_objects(self, frame: FrameInput) -> list[ObjectObservation]:
         """The frame's single objects that pass their gate around the prediction, widened
@@ -401,25 +343,23 @@ class Isam2Estimator:
     # -- graph ----------------------------------------------------------------------------
 
     def _initialise(
-        self,
-        fix: PoseFix,
-        frame: FrameInput,
-        velocity: np.ndarray | None = None,
-        keep_bias: bool = False,
+        self, fix: PoseFix, frame: FrameInput, relocalized_from: np.ndarray | None = None
     ) -> None:
-        """A fresh graph anchored at a trusted fix; velocity given, else zero with the initial
-        sigma (differencing two fixes a frame apart would turn centimetres of fix noise into
-        metres per second). ``keep_bias``: the IMU biases learnt so far stay (a
-        re-localization: the pose was wrong, not the IMU)."""
+        """A fresh graph anchored at a trusted fix; velocity zero with the initial sigma
+        (differencing two fixes a frame apart would turn centimetres of fix noise into metres
+        per second), except after a jump from ``relocalized_from``: the IMU's velocity still
+        holds, turned by the same correction, and so do its biases."""
         T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
+        velocity = np.zeros(3)
+        if relocalized_from is not None:
+            D = T_wb @ invert(camera_to_body_pose(relocalized_from, self.T_body_camera))
+            velocity = D[:3, :3] @ self._predicted_state(frame.timestamp).velocity()
         if self.cfg.gravity_from == "accelerometer" and frame.imu is not None and len(frame.imu):
             # Hovering at start-up, the specific force points up: gravity in the map frame.
             up = T_wb[:3, :3] @ frame.imu.accel.mean(axis=0)
             self._params = self._imu_params(-self.calibration.gravity * up / np.linalg.norm(up))
         vel_sigma = self.cfg.initial_velocity_sigma
-        if velocity is None:
-            velocity = np.zeros(3)
-        pose_cov = camera_to_body_covariance(self._fix_covariance(fix), self.T_body_camera)
+        pose_cov = camera_to_body_covariance(fix_covariance(fix, self.cfg), self.T_body_camera)
         bias, bias_cov = (
             gtsam.imuBias.ConstantBias(),
             np.diag(
@@ -427,7 +367,7 @@ class Isam2Estimator:
                 + [self.cfg.initial_gyro_bias_sigma**2] * 3
             ),
         )
-        if keep_bias and self._kf is not None:
+        if relocalized_from is not None and self._kf is not None:
             bias, bias_cov = self._kf.bias, self._kf.bias_cov
         kf = _Keyframe(
             0,
@@ -438,10 +378,7 @@ class Isam2Estimator:
             np.eye(3) * vel_sigma**2,
             bias_cov,
         )
-        self.gate.reset()
-        self._last_accepted = fix.timestamp
-        self._lost.started(fix.timestamp)
-        self._fix_correlation.fused(fix)
+        self._started(fix, fix.timestamp)
         self._epoch += 1
         self._restart(kf)
         self._odometry = _NO_MOTION
