@@ -22,9 +22,9 @@ from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
 from fusion.estimator.config import FalseFixes
+from fusion.pipeline.frame_step import FrameStep
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import Replay, frontend_pass
-from fusion.pipeline.step import FrameStep
 from semantic.detect import NoisyDetector
 from semantic.frontend.measurement import FrameInput, NotLocalized
 from semantic.frontend.step import FrontendOutput

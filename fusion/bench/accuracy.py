@@ -16,10 +16,15 @@ from fusion.config import Config, load_config
 from fusion.consistency import position_consistency
 from fusion.estimator.config import FalseFixes, FusionConfig
 from fusion.evaluation import pose_errors
-from fusion.pipeline.localize import make_estimator
-from fusion.pipeline.metrics import Evaluation, trajectory, trajectory_evaluation
+from fusion.pipeline.metrics import (
+    Evaluation,
+    output_trajectory,
+    trajectory,
+    trajectory_evaluation,
+)
+from fusion.pipeline.pipeline import Pipeline, make_estimator
 from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
-from fusion.pipeline.step import FalseFixInjector
+from fusion.pipeline.switches import FalseFixInjector
 from semantic.detect import NoisyDetector
 from semantic.io import Trajectory
 from semantic.sim.synthetic import synthetic_run
@@ -54,7 +59,7 @@ def semantic_scores(fp: FrontendPass, false_fixes: FalseFixes | None = None) -> 
     results = fp.results
     if false_fixes is not None and false_fixes.rate:
         inject = FalseFixInjector(false_fixes)
-        results = [inject(r) if r.localized else r for r in results]
+        results = [inject.falsified(r) if r.localized else r for r in results]
     sem = fp.semantic_metrics.semantic
     fixes = trajectory([(r.timestamp, r.T_world_camera) for r in results if r.full])
     out = _scores(trajectory_evaluation(fixes, fp.groundtruth))
@@ -182,10 +187,7 @@ def long_run(duration: float, seed: int = 7) -> dict:
     truth = Trajectory(np.array([f.timestamp for f in data.inputs]), data.truth)
     for name in ("isam2", "ekf"):
         est = make_estimator(Config(fusion=FusionConfig(estimator=name)), data.calibration)
-        estimates = [est.process(frame) for frame in data.inputs]
-        traj = trajectory(
-            [(e.timestamp, e.T_world_camera) for e in estimates if e.T_world_camera is not None]
-        )
+        traj = output_trajectory(list(Pipeline(None, est).replay(data.inputs)))
         ev = trajectory_evaluation(traj, truth)
         if ev is None or ev.ate is None:
             out[name] = {"error": ev.error if ev is not None else "too few poses"}

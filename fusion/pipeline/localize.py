@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
 from fusion.config import Config
-from fusion.estimator.base import Estimator
-from fusion.pipeline.detectors import class_overlap_warning, detector_for
+from fusion.pipeline.frame_step import FrameStep
 from fusion.pipeline.metrics import FrameLoop, RunMetrics, run_metrics, smoothed_output
 from fusion.pipeline.observers import NoRecording, Recording
+from fusion.pipeline.pipeline import (
+    Pipeline,
+    configured_wrappers,
+    make_estimator,
+    make_frontend,
+)
 from fusion.pipeline.results import (
     COMPLETE,
     ResultWriter,
@@ -21,15 +25,10 @@ from fusion.pipeline.results import (
     make_result_folder,
     mark_latest,
 )
-from fusion.pipeline.step import FrameStep, Fusion, track
 from fusion.recording import Viewer
-from semantic.errors import ConfigError, InputError, Interrupted
-from semantic.frontend.step import FrontEnd
+from semantic.errors import ConfigError, Interrupted
 from semantic.io import write_tum_trajectory
-from semantic.io.prefetch import prefetched
-from semantic.mapping.semantic_map import SemanticMap
 from semantic.progress import bar_disabled
-from semantic.types import Calibration
 
 
 @dataclass(frozen=True)
@@ -39,16 +38,6 @@ class RunSummary:
     localized: int
     metrics: RunMetrics
     class_overlap: str | None = None  # the detector reports (nearly) none of the map's classes
-
-
-def make_estimator(cfg: Config, calibration: Calibration) -> Estimator:
-    if cfg.fusion.estimator == "ekf":
-        from fusion.estimator.ekf import EkfEstimator
-
-        return EkfEstimator(calibration, cfg.fusion)
-    from fusion.estimator.isam2 import Isam2Estimator
-
-    return Isam2Estimator(calibration, cfg.fusion)
 
 
 def run_sequence(
@@ -72,20 +61,10 @@ def run_sequence(
     if mode not in ("semantic", "fused"):
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
     sequence = cfg.reader.open(sequence_path)
-    smap = SemanticMap.load(map_path, cfg.frontend.descriptors.kind)
-    detector = detector_for(sequence, cfg.frontend.detector)
-    overlap = class_overlap_warning(
-        detector.class_names, cfg.frontend.detector.class_map, list(smap.classes)
-    )
-    if overlap is not None:
-        warnings.warn(f"{map_path}: {overlap}", stacklevel=2)
-    try:
-        frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
-    except ValueError as exc:  # the one a map can cause: clouds too small for an ICP target
-        raise InputError(map_path, f"cannot localize against its clouds ({exc})") from None
+    frontend, smap, overlap = make_frontend(sequence, map_path, cfg)
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None
     gt = sequence.groundtruth_at_frames
-    fusion = Fusion(estimator, cfg.fusion, gt)
+    wrappers = configured_wrappers(cfg, gt) if estimator is not None else []
     folder = make_result_folder(results_root, sequence.name)
     recording = (
         Recording(
@@ -105,12 +84,11 @@ def run_sequence(
     steps: list[FrameStep] = []
     status = COMPLETE
     with ResultWriter(folder, cfg) as out, recording:
+        pipeline = Pipeline(frontend, estimator, wrappers, (out, recording))
         started = time.perf_counter()
         try:
-            # Frames are read and their boxes detected ahead, on the reading thread.
-            frames = prefetched(map(frontend.detect, sequence))
             for step in tqdm(
-                track(frames, frontend, fusion, (out, recording)),
+                pipeline.run(sequence),
                 total=len(sequence),
                 desc=f"localize ({mode})",
                 unit="frame",
@@ -132,7 +110,7 @@ def run_sequence(
             smoothed, smoothed_eval = smoothed_output(estimator, sequence.groundtruth)
             if smoothed is not None:
                 write_tum_trajectory(folder / "smoothed.txt", smoothed)
-            injected = fusion.injector.injected if fusion.injector is not None else None
+            injected = pipeline.injected
             metrics = run_metrics(
                 steps,
                 sequence.groundtruth,

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict
 
 from fusion.estimator.base import Estimator
 from fusion.evaluation import EvaluationError, evaluate, fix_metrics, pose_errors
-from fusion.pipeline.step import FrameStep
+from fusion.pipeline.frame_step import FrameStep
 from semantic.io import Trajectory
 
 

@@ -15,7 +15,7 @@ from typing import Self
 import numpy as np
 import rerun as rr
 
-from fusion.pipeline.step import FrameStep
+from fusion.pipeline.frame_step import FrameStep
 from fusion.recording import RunRecorder, Viewer
 from semantic.io import Trajectory
 from semantic.mapping.semantic_map import SemanticMap

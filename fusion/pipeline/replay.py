@@ -4,8 +4,8 @@ The fusion settings do not change what the front-end sees, so a sequence's fixes
 once (:func:`frontend_pass`) and every estimator configuration is replayed over them
 (:func:`replay`) in a fraction of the time of a full run. The front-end runs without the
 estimator's predicted pose, as in ``semfuse run --mode semantic``; a live fused run may match a
-few more frames because the prediction narrows the candidates. Both are the per-frame step of
-:mod:`fusion.pipeline.step`.
+few more frames because the prediction narrows the candidates. Both are a
+:class:`fusion.pipeline.pipeline.Pipeline`.
 """
 
 from __future__ import annotations
@@ -21,17 +21,14 @@ from tqdm import tqdm
 from fusion.config import Config
 from fusion.estimator.base import Estimate
 from fusion.estimator.config import FusionConfig
-from fusion.pipeline import step as per_frame
-from fusion.pipeline.detectors import detector_for
-from fusion.pipeline.localize import make_estimator
+from fusion.pipeline.frame_step import FrameStep, Observer
 from fusion.pipeline.metrics import RunMetrics, output_trajectory, run_metrics, smoothed_output
 from fusion.pipeline.observers import Recording
-from fusion.pipeline.step import FrameStep, Fusion
+from fusion.pipeline.pipeline import Pipeline, configured_wrappers, make_estimator, make_frontend
 from semantic.detect import Detector
 from semantic.frontend.measurement import FrameInput, FrameResult
-from semantic.frontend.step import FrontEnd, FrontendOutput
+from semantic.frontend.step import FrontendOutput
 from semantic.io import SequenceReader, Trajectory
-from semantic.io.prefetch import prefetched
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.progress import bar_disabled
 from semantic.types import Calibration
@@ -92,18 +89,10 @@ def frontend_pass(
     ``wrap_detector`` may replace the sequence's detector (e.g. by a :class:`NoisyDetector`
     around it)."""
     sequence = cfg.reader.open(sequence_path)
-    detector = detector_for(sequence, cfg.frontend.detector)
-    if wrap_detector is not None:
-        detector = wrap_detector(detector, sequence)
-    smap = SemanticMap.load(map_path, cfg.frontend.descriptors.kind)
-    frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
+    frontend, _, _ = make_frontend(sequence, map_path, cfg, wrap_detector)
     steps = list(
         tqdm(
-            per_frame.track(
-                prefetched(map(frontend.detect, sequence)),
-                frontend,
-                Fusion(None, cfg.fusion, None),
-            ),
+            Pipeline(frontend, None).run(sequence),
             total=len(sequence),
             desc="front-end",
             unit="frame",
@@ -120,24 +109,25 @@ def frontend_pass(
     )
 
 
-def replay(
-    run: FrontendPass, fusion: FusionConfig, observers: Sequence[per_frame.Observer] = ()
-) -> Replay:
+def replay(run: FrontendPass, fusion: FusionConfig, observers: Sequence[Observer] = ()) -> Replay:
     """Run the configured estimator over the pass's inputs (false fixes injected if set)."""
-    estimator = make_estimator(Config(fusion=fusion), run.calibration)
-    step = Fusion(estimator, fusion, run.groundtruth_at_frames)
-    steps = per_frame.replay(run.inputs, run.outputs, step, observers)
+    cfg = Config(fusion=fusion)
+    estimator = make_estimator(cfg, run.calibration)
+    pipeline = Pipeline(
+        None, estimator, configured_wrappers(cfg, run.groundtruth_at_frames), observers
+    )
+    steps = list(pipeline.replay(run.inputs, run.outputs))
     smoothed, smoothed_eval = smoothed_output(estimator, run.groundtruth)
-    injected = step.injector.injected if step.injector is not None else []
+    injected = pipeline.injected
     metrics = run_metrics(
         steps,
         run.groundtruth,
         run.groundtruth_at_frames,
         estimator,
         smoothed_eval,
-        len(injected) if step.injector is not None else None,
+        None if injected is None else len(injected),
     )
-    return Replay(steps, metrics, injected, smoothed)
+    return Replay(steps, metrics, injected or [], smoothed)
 
 
 def record_replay(

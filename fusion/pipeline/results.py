@@ -16,9 +16,9 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from fusion.estimator.base import Estimate
+from fusion.pipeline.frame_step import FrameStep
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.odom import OdomChain, OdomPose
-from fusion.pipeline.step import FrameStep
 from semantic.config import dump_yaml, read_yaml
 from semantic.errors import InputError
 from semantic.frontend.measurement import FrameResult

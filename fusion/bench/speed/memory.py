@@ -11,6 +11,7 @@ import tracemalloc
 from fusion.bench.speed.common import MB
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.isam2 import Isam2Estimator
+from fusion.pipeline.pipeline import Pipeline
 from semantic.sim.synthetic import synthetic_run
 
 
@@ -38,15 +39,12 @@ def memory_run(duration_s: float, seed: int = 11) -> dict:
     after_import = _peak_rss_mb()
     run = synthetic_run(duration_s, seed=seed, aggressive=False)
     before = _peak_rss_mb()
-    estimator = Isam2Estimator(run.calibration, FusionConfig())
-    for frame in run.inputs:
-        estimator.process(frame)  # estimates are dropped, as a run writes them out
+    for _ in Pipeline(None, Isam2Estimator(run.calibration, FusionConfig())).replay(run.inputs):
+        pass  # the steps are dropped, as a run writes them out
     peak, ru_maxrss = _peak_rss_mb(), _ru_maxrss_mb()
-    del estimator
     tracemalloc.start()
-    estimator = Isam2Estimator(run.calibration, FusionConfig())
-    for frame in run.inputs:
-        estimator.process(frame)
+    for _ in Pipeline(None, Isam2Estimator(run.calibration, FusionConfig())).replay(run.inputs):
+        pass
     current, traced_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return {

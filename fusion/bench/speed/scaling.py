@@ -11,18 +11,21 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from fusion.bench.speed.common import summary_ms
+from fusion.estimator.base import Estimator
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
 from fusion.estimator.factors import pose_prior_factor
 from fusion.estimator.isam2 import Isam2Estimator
+from fusion.pipeline.pipeline import Pipeline
 from semantic.frontend.measurement import FrameInput
 from semantic.sim.synthetic import SyntheticRun, synthetic_run
 from semantic.types import Calibration
 
 
-def _online_times(estimator, run: SyntheticRun) -> np.ndarray:
+def _online_times(estimator: Estimator, run: SyntheticRun) -> np.ndarray:
     """(N,) ``Estimate.update_seconds`` of each frame."""
-    return np.array([estimator.process(frame).update_seconds for frame in run.inputs])
+    steps = Pipeline(None, estimator).replay(run.inputs)
+    return np.array([step.estimate.update_seconds for step in steps])
 
 
 def _window(t: np.ndarray, keyframes: int, interval: float) -> np.ndarray:

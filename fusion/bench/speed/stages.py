@@ -12,14 +12,12 @@ import cv2
 from fusion.bench.speed.common import DESK, MB, shared_paths, summary_ms
 from fusion.config import Config, load_config
 from fusion.estimator.config import FusionConfig
-from fusion.pipeline.detectors import detector_for
-from fusion.pipeline.localize import make_estimator
+from fusion.pipeline.frame_step import FrameStep, Observer
 from fusion.pipeline.observers import Recording
+from fusion.pipeline.pipeline import Pipeline, configured_wrappers, make_estimator, make_frontend
 from fusion.pipeline.replay import FrontendPass, replay
-from fusion.pipeline.step import FrameStep, Fusion, Observer, track
 from semantic.detect import create_detector
 from semantic.frontend.step import Detected, FrontEnd
-from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Frame
 
 FRONTEND_STAGES = ("lift", "describe", "graph", "match", "pose", "icp")  # StageTimer names
@@ -123,11 +121,9 @@ def _instrumented_pass(
     prediction gating the matcher), in one thread, timing reading, detection, the front-end's
     stages and the recording."""
     sequence = cfg.reader.open(flight)
-    smap = SemanticMap.load(map_path)
-    detector = detector_for(sequence, cfg.frontend.detector)
-    frontend = FrontEnd(smap, sequence.calibration, cfg.frontend, detector)
+    frontend, smap, _ = make_frontend(sequence, map_path, cfg)
     gt = sequence.groundtruth_at_frames
-    fusion = Fusion(make_estimator(cfg, sequence.calibration), cfg.fusion, gt)
+    estimator = make_estimator(cfg, sequence.calibration)
     setup = time.perf_counter()
     recording = Recording(
         rrd,
@@ -141,8 +137,9 @@ def _instrumented_pass(
     )
     extra = {"logging_setup_ms": 1e3 * (time.perf_counter() - setup)}
     observers = (_StageLog(log), _Timed(recording, log, "logging"))
+    pipeline = Pipeline(frontend, estimator, configured_wrappers(cfg, gt), observers)
     loop_start = time.perf_counter()
-    steps = list(track(_timed_frames(iter(sequence), frontend, log), frontend, fusion, observers))
+    steps = list(pipeline.track(_timed_frames(iter(sequence), frontend, log)))
     t4 = time.perf_counter()
     extra["loop_s"] = t4 - loop_start  # every frame's work, without set-up and metrics
     recording.close()
