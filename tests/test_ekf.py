@@ -26,7 +26,6 @@ from fusion.estimator.ekf import (
     imu_step,
     imu_step_jacobian,
     range_prediction,
-    so3_exp,
 )
 from fusion.estimator.gating import pose_residual
 from semantic.frontend.measurement import FrameInput, PoseFix
@@ -85,7 +84,7 @@ def outlier(T: np.ndarray, rng: np.random.Generator, kind: int) -> np.ndarray:
     if kind in (1, 2):
         axis = rng.normal(size=3)
         angle = np.deg2rad(rng.uniform(20.0, 90.0))
-        T[:3, :3] = T[:3, :3] @ so3_exp(angle * axis / np.linalg.norm(axis))
+        T[:3, :3] = T[:3, :3] @ gtsam.Rot3.Expmap(angle * axis / np.linalg.norm(axis)).matrix()
     return T
 
 
@@ -244,7 +243,7 @@ def test_a_wrong_start_is_recovered(office):
     from them: the IMU drives the state away from every later fix too fast for the
     gate's agreement test, so the lost filter re-initialises from later consistent fixes."""
     run = sensor_run(flight(office, 10.0), 10.0, seed=9)
-    wrong = make_pose(so3_exp(np.deg2rad([20.0, 20.0, 10.0])), np.zeros(3))
+    wrong = make_pose(gtsam.Rot3.Expmap(np.deg2rad([20.0, 20.0, 10.0])).matrix(), np.zeros(3))
     for i in range(0, 3 * FIX_EVERY, FIX_EVERY):
         fix = run.frames[i].fix
         bad = replace(fix, T_world_camera=fix.T_world_camera @ wrong)
@@ -291,8 +290,12 @@ def test_accelerometer_levels_a_wrong_roll_and_ignores_a_flipped_one(sign: float
     """A still camera initialised 4 deg rolled: the specific force (up) levels it; readings of
     the opposite sign convention (down) fail the tilt gate instead of turning it over."""
     calib = Calibration(camera=CALIB.camera, gravity=SIM.gravity)
-    T_true = make_pose(so3_exp(np.array([-np.pi / 2, 0.0, 0.0])), np.array([1.0, 2.0, 1.5]))
-    rolled = T_true @ make_pose(so3_exp(np.deg2rad([0.0, 0.0, 4.0])), np.zeros(3))
+    T_true = make_pose(
+        gtsam.Rot3.Expmap(np.array([-np.pi / 2, 0.0, 0.0])).matrix(), np.array([1.0, 2.0, 1.5])
+    )
+    rolled = T_true @ make_pose(
+        gtsam.Rot3.Expmap(np.deg2rad([0.0, 0.0, 4.0])).matrix(), np.zeros(3)
+    )
     up_camera = T_true[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     rng = np.random.default_rng(7)
     ekf = EkfEstimator(calib, CONFIG)
@@ -338,7 +341,10 @@ def test_frames_without_fix_before_initialisation_say_nothing():
 
 def random_state(rng: np.random.Generator) -> NominalState:
     """A level-ish pose 1.2 m above the floor with random yaw, and random motion and biases."""
-    R = so3_exp(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])) @ so3_exp(rng.normal(0.0, 0.2, 3))
+    R = (
+        gtsam.Rot3.Expmap(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])).matrix()
+        @ gtsam.Rot3.Expmap(rng.normal(0.0, 0.2, 3)).matrix()
+    )
     p = np.array([rng.uniform(0, 5), rng.uniform(0, 5), 1.2])
     return NominalState(R, p, rng.normal(size=3), rng.normal(0, 0.01, 3), rng.normal(0, 0.1, 3))
 
@@ -382,7 +388,7 @@ def test_range_jacobian_matches_finite_differences():
 
 
 def test_range_prediction_is_the_distance_to_the_floor():
-    R = so3_exp(np.array([0.3, 0.0, 0.0]))  # body rolled by 0.3 rad
+    R = gtsam.Rot3.Expmap(np.array([0.3, 0.0, 0.0])).matrix()  # body rolled by 0.3 rad
     down = make_pose(np.diag([1.0, -1.0, -1.0]), np.zeros(3))  # sensor +z along body -z
     r, tilt, _ = range_prediction(R, np.array([0.0, 0.0, 1.0]), down)
     assert tilt == pytest.approx(0.3)
@@ -467,7 +473,7 @@ def random_spd(rng: np.random.Generator, scale: float) -> np.ndarray:
 
 def clone_inject(c: NominalState, dx: np.ndarray) -> NominalState:
     """The clone corrected as _correct does: rotation right-multiplied, position added."""
-    return replace(c, R=c.R @ so3_exp(dx[CLONE_ROT]), p=c.p + dx[CLONE_POS])
+    return replace(c, R=c.R @ gtsam.Rot3.Expmap(dx[CLONE_ROT]).matrix(), p=c.p + dx[CLONE_POS])
 
 
 def numeric_jacobian_cloned(f: Callable[[np.ndarray], np.ndarray], eps: float = 1e-6):

@@ -78,7 +78,7 @@ class NominalState:
     def inject(self, dx: np.ndarray) -> NominalState:
         """The state corrected by an error estimate ``dx`` (15,)."""
         return NominalState(
-            self.R @ so3_exp(dx[ROT]),
+            self.R @ gtsam.Rot3.Expmap(dx[ROT]).matrix(),
             self.p + dx[POS],
             self.v + dx[VEL],
             self.bg + dx[BG],
@@ -87,15 +87,6 @@ class NominalState:
 
     def is_finite(self) -> bool:
         return all(np.all(np.isfinite(a)) for a in (self.R, self.p, self.v, self.bg, self.ba))
-
-
-def so3_exp(phi: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation of the rotation vector ``phi`` (3,) (Rodrigues)."""
-    angle = float(np.linalg.norm(phi))
-    K = skew(phi)
-    if angle < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(angle) / angle * K + (1.0 - np.cos(angle)) / angle**2 * K @ K
 
 
 def body_pose_jacobian(R: np.ndarray) -> np.ndarray:
@@ -132,7 +123,7 @@ def imu_step(
     """One Euler step of the nominal state with raw ``gyro``, ``accel`` (3,) and gravity (3,)."""
     acc_world = s.R @ (accel - s.ba) + gravity
     return NominalState(
-        s.R @ so3_exp((gyro - s.bg) * dt),
+        s.R @ gtsam.Rot3.Expmap((gyro - s.bg) * dt).matrix(),
         s.p + s.v * dt + 0.5 * acc_world * dt**2,
         s.v + acc_world * dt,
         s.bg,
@@ -148,7 +139,7 @@ def imu_step_jacobian(R: np.ndarray, omega: np.ndarray, accel: np.ndarray, dt: f
     """
     F = np.eye(DIM)
     Ra = R @ skew(accel)
-    F[ROT, ROT] = so3_exp(omega * dt).T
+    F[ROT, ROT] = gtsam.Rot3.Expmap(omega * dt).matrix().T
     F[ROT, BG] = -dt * np.eye(3)
     F[POS, ROT] = -0.5 * dt**2 * Ra
     F[POS, VEL] = dt * np.eye(3)
@@ -428,7 +419,9 @@ class EkfEstimator:
         assert self._state is not None and self._clone is not None
         self._state = self._state.inject(dx[:DIM])
         c = self._clone
-        self._clone = replace(c, R=c.R @ so3_exp(dx[CLONE_ROT]), p=c.p + dx[CLONE_POS])
+        self._clone = replace(
+            c, R=c.R @ gtsam.Rot3.Expmap(dx[CLONE_ROT]).matrix(), p=c.p + dx[CLONE_POS]
+        )
         G = np.eye(DIM_CLONED)
         G[ROT, ROT] -= 0.5 * skew(dx[ROT])
         G[CLONE_ROT, CLONE_ROT] -= 0.5 * skew(dx[CLONE_ROT])
