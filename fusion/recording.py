@@ -50,11 +50,11 @@ import time
 import warnings
 import zlib
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
-from types import TracebackType
-from typing import Literal, Self
+from typing import Literal
 from urllib.parse import urlsplit
 
 import cv2
@@ -188,7 +188,7 @@ def _blueprint(camera_view: bool = True) -> rrb.Blueprint:
     )
 
 
-class RunRecorder:
+class RunRecorder(AbstractContextManager["RunRecorder"]):
     """Writes one run to an ``.rrd`` file, a live viewer or memory; use as a context manager
     or call :meth:`close`.
 
@@ -269,15 +269,7 @@ class RunRecorder:
         self._metric_paths: dict[str, str] = {}
         self._closed = False
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
     @property

@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import queue
 import threading
+from contextlib import AbstractContextManager
 from pathlib import Path
-from types import TracebackType
-from typing import Self
 
 import numpy as np
 import rerun as rr
@@ -42,7 +41,7 @@ def status_text(step: FrameStep) -> str:
     return "\n".join(lines)
 
 
-class Recording:
+class Recording(AbstractContextManager["Recording"]):
     """Records every step: the camera pose, the estimate with its status and uncertainty, the
     status in words, the fix accepted or rejected, and, when the step has images, the colour
     and depth images with the boxes (every ``image_every``-th frame), the lifted objects and
@@ -148,19 +147,11 @@ class Recording:
         finally:
             self.recorder.close()
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
 
-class NoRecording:
+class NoRecording(AbstractContextManager["NoRecording"]):
     """The stand-in when recording is off: takes every step, does nothing."""
 
     def on_step(self, step: FrameStep) -> None:
@@ -169,13 +160,5 @@ class NoRecording:
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         pass

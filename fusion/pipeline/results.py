@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import json
 import os
+from contextlib import AbstractContextManager, ExitStack
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from types import TracebackType
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
@@ -107,20 +107,26 @@ ODOM_HEADER = (
 )
 
 
-class ResultWriter:
+class ResultWriter(AbstractContextManager["ResultWriter"]):
     """Streams trajectory.txt, measurements.txt, estimates.txt and odom.txt (fused runs);
     writes config.yaml and metrics.json."""
 
     def __init__(self, folder: Path, config: BaseModel) -> None:
         self.folder = folder
         write_text_atomic(folder / "config.yaml", dump_yaml(config))
-        self._trajectory = LineFile(
-            folder / "trajectory.txt", "camera poses (TUM)\ntimestamp tx ty tz qx qy qz qw"
+        self._files = ExitStack()  # the line files opened so far, closed together
+        self._trajectory = self._open(
+            "trajectory.txt", "camera poses (TUM)\ntimestamp tx ty tz qx qy qz qw"
         )
-        self._measurements = LineFile(folder / "measurements.txt", MEASUREMENT_HEADER)
+        self._measurements = self._open("measurements.txt", MEASUREMENT_HEADER)
         self._estimates: LineFile | None = None
         self._odom: LineFile | None = None
         self._odom_chain = OdomChain()
+
+    def _open(self, name: str, header: str) -> LineFile:
+        f = LineFile(self.folder / name, header)
+        self._files.callback(f.close)
+        return f
 
     def pose(self, t: float, T_world_camera: np.ndarray) -> None:
         row = " ".join(f"{v:.9f}" for v in poses_to_tum(T_world_camera)[0])
@@ -152,7 +158,7 @@ class ResultWriter:
         if estimate.T_world_camera is None:
             return
         if self._estimates is None:
-            self._estimates = LineFile(self.folder / "estimates.txt", ESTIMATE_HEADER)
+            self._estimates = self._open("estimates.txt", ESTIMATE_HEADER)
         pose = " ".join(f"{v:.9f}" for v in poses_to_tum(estimate.T_world_camera)[0])
         cov = estimate.covariance if estimate.covariance is not None else np.full((6, 6), np.nan)
         cov_text = " ".join(f"{v:.6e}" for v in np.asarray(cov).ravel())
@@ -162,7 +168,7 @@ class ResultWriter:
 
     def odom(self, pose: OdomPose) -> None:
         if self._odom is None:
-            self._odom = LineFile(self.folder / "odom.txt", ODOM_HEADER)
+            self._odom = self._open("odom.txt", ODOM_HEADER)
         row = " ".join(f"{v:.9f}" for v in poses_to_tum(pose.T_odom_camera)[0])
         cov = pose.step_covariance if pose.step_covariance is not None else np.full(36, np.nan)
         cov_text = " ".join(f"{v:.6e}" for v in np.asarray(cov).ravel())
@@ -196,21 +202,9 @@ class ResultWriter:
         write_text_atomic(path, text)
 
     def close(self) -> None:
-        self._trajectory.close()
-        self._measurements.close()
-        for optional in (self._estimates, self._odom):
-            if optional is not None:
-                optional.close()
+        self._files.close()
 
-    def __enter__(self) -> ResultWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
 

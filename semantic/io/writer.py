@@ -6,6 +6,7 @@ A run that dies late leaves a valid, shorter sequence (lists only name images al
 from __future__ import annotations
 
 import os
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -81,7 +82,7 @@ class FrameEncoder:
         return EncodedFrame(color_bytes.tobytes(), depth_bytes.tobytes())
 
 
-class SequenceWriter:
+class SequenceWriter(AbstractContextManager["SequenceWriter"]):
     """Writes one sequence folder; use as a context manager. The folder is claimed by an
     ``.incomplete`` marker (:data:`~semantic.io.sequence.INCOMPLETE`) until the context ends
     without an error: a second writer into it is refused, and a folder left by an interrupted
@@ -217,9 +218,6 @@ class SequenceWriter:
         for f in self._files.values():
             f.close()
         self._files.clear()
-
-    def __enter__(self) -> SequenceWriter:
-        return self
 
     def __exit__(
         self,
