@@ -1,6 +1,9 @@
 """Chunk checksums for the .mcap files rosbags writes: it leaves each chunk's CRC at 0 ("not
 computed"), so a flipped byte in a raw image would read back as a changed pixel. With the
-CRC in place rosbags' reader (like every MCAP reader) refuses the damaged chunk."""
+CRC in place rosbags' reader (like every MCAP reader) refuses the damaged chunk.
+
+Kept over the ``mcap`` package: rosbags (0.11.9) writes CRC 0 with no option, and rewriting a bag
+through mcap's writer copies every byte (1.4 s vs 0.1 s in place for 277 MB, measured)."""
 
 from __future__ import annotations
 
