@@ -234,11 +234,6 @@ slam:
   segment_min_keyframes: 2  # a segment the closures cannot join is left out (-)
 fusion:
   estimator: isam2  # factor graph or EKF
-  false_fixes:
-    rate: 0.0  # fraction of fixes replaced (-)
-    offset: [0.5, 3.0]  # position offset range (m)
-    angle: [10.0, 90.0]  # rotation offset range (deg)
-    seed: 0  # seed of the injection
   gravity_from: map  # world gravity: the map's -z (the format's convention), or the mean specific force at initialisation, for maps whose z is not up
   imu:
     gyro_noise_density: null  # rad/s/sqrt(Hz)
@@ -278,9 +273,6 @@ fusion:
     tolerance: 0.15  # position slack on top of the motion (m)
     precise_sigma: 0.05  # fixes whose position std is above this (objects alone, ICP holding only some directions) initialise only after the patience below (m)
     patience: 1.5  # how long after the first fix coarse ones may initialise: the wait for a precise fix, whose error would otherwise take seconds to leave the estimate (s)
-    start_from_groundtruth: false  # start at the ground truth's first pose (a surveyed take-off pad) instead of waiting for consistent fixes
-    start_sigma_pos: 0.02  # std of that start position (m)
-    start_sigma_rot_deg: 1.0  # std of its rotation (deg)
   use_rangefinder: true  # fuse the rangefinder (off: for comparison)
   range_sigma: 0.01  # rangefinder noise std at zero range (m)
   range_sigma_relative: 0.01  # and its growth per metre of range, a time-of-flight ranger's (VL53L1X class): a tilted drone's beam reads 3.5 m at 2.3 m height, 4.5 cm noisy (-)

@@ -21,10 +21,10 @@ from fusion.bench.real import split_by_turn_rate, turn_rates
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
-from fusion.estimator.config import FalseFixes
 from fusion.pipeline.frame_step import FrameStep
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import Replay, frontend_pass
+from fusion.pipeline.switches import FalseFixes
 from semantic.detect import NoisyDetector
 from semantic.frontend.measurement import FrameInput, NotLocalized
 from semantic.frontend.step import FrontendOutput

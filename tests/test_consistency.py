@@ -18,10 +18,10 @@ from fusion.estimator.gating import (
     correlation_inflation,
     fix_covariance,
     held_threshold,
-    known_start,
 )
 from fusion.estimator.isam2 import Isam2Estimator
 from fusion.estimator.objects import ObjectObservation, decorrelated
+from fusion.pipeline.switches import known_start
 from semantic.geometry import make_pose
 from semantic.sim.synthetic import synthetic_run
 
@@ -117,7 +117,7 @@ def test_map_tracking_fixes_decorrelate_over_their_own_time_and_apart():
             "map_fix_correlation_s": 2.0,
         }
     )
-    semantic = replace(known_start(10.0, np.eye(4), cfg.init), source="objects")
+    semantic = replace(known_start(10.0, np.eye(4)), source="objects")
     plain = np.diag(fix_covariance(semantic, cfg))
     clock = FixCorrelation()
 
@@ -145,7 +145,7 @@ def test_a_partial_fix_is_gated_on_the_directions_it_holds():
     cov_pred = np.eye(6) * 0.01**2
     fix_cov = np.eye(6) * 0.01**2
     error = make_pose(np.eye(3), [5.9 * np.sqrt(2) * 0.01, 0.0, 0.0])
-    full = replace(known_start(1.0, error, FusionConfig().init), source="objects")
+    full = replace(known_start(1.0, error), source="objects")
     assert FixGate(cfg).test(full, np.eye(4), cov_pred, fix_cov).accepted
     free = fix_cov.copy()
     free[[0, 1, 2], [0, 1, 2]] = 100.0  # rotation left to the prediction
@@ -171,14 +171,14 @@ def test_object_observations_are_widened_per_landmark():
     assert seen == {3: 10.1, 5: 10.0}  # landmark 5 unseen since: untouched
 
 
-def test_a_known_start_enters_with_its_configured_sigmas():
+def test_a_known_start_enters_with_its_given_sigmas():
     """A surveyed start is not a front-end fix: prior_scale and the fix floors, which widen
-    ICP's optimistic covariances, leave it as configured."""
+    ICP's optimistic covariances, leave it as given."""
     cfg = FusionConfig.model_validate({"prior_scale": 3.0, "fix_floor_pos": 0.05})
-    start = known_start(5.0, np.eye(4), cfg.init)
+    start = known_start(5.0, np.eye(4), sigma_pos=0.02, sigma_rot_deg=1.5)
     assert start.source == "start"
     sigmas = np.sqrt(np.diag(fix_covariance(start, cfg)))
-    assert sigmas[3:] == pytest.approx([cfg.init.start_sigma_pos] * 3)
-    assert np.rad2deg(sigmas[:3]) == pytest.approx([cfg.init.start_sigma_rot_deg] * 3)
+    assert sigmas[3:] == pytest.approx([0.02] * 3)
+    assert np.rad2deg(sigmas[:3]) == pytest.approx([1.5] * 3)
     fix = replace(start, source="objects")  # the same covariance from the front-end: widened
-    assert np.sqrt(fix_covariance(fix, cfg)[3, 3]) > 3.0 * cfg.init.start_sigma_pos
+    assert np.sqrt(fix_covariance(fix, cfg)[3, 3]) > 3.0 * 0.02

@@ -13,7 +13,6 @@ from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.config import load_config
-from fusion.estimator.config import FalseFixes
 from fusion.evaluation import pose_errors
 from fusion.pipeline.detectors import class_overlap_warning
 from fusion.pipeline.localize import run_semantic, run_sequence
@@ -21,6 +20,7 @@ from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.replay import frontend_pass, replay
 from fusion.pipeline.results import read_result
+from fusion.pipeline.switches import FalseFixes, FalseFixInjector, KnownStart
 from semantic.io.trajectory import read_tum_trajectory
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.sim.evaluate import map_quality
@@ -162,7 +162,7 @@ def test_replay_matches_a_semantic_run(office, tmp_path: Path):
     clean = replay(fp, cfg.fusion)
     assert clean.metrics.evaluation.ate.position_m.rmse < 0.05
     assert len(clean.trajectory) == clean.metrics.fused.frames_with_estimate
-    noisy = replay(fp, cfg.fusion.model_copy(update={"false_fixes": FalseFixes(rate=0.5, seed=3)}))
+    noisy = replay(fp, cfg.fusion, wrappers=[FalseFixInjector(FalseFixes(rate=0.5, seed=3))])
     assert 0.3 * live.localized < len(noisy.injected) < 0.7 * live.localized
 
 
@@ -174,12 +174,10 @@ def test_construction_site_from_a_known_start_says_imu_range_only(tmp_path: Path
     flight = simulated(tmp_path, "construction_site", "flight", 6.0, 10.0, seed=4)
     smap_path = tmp_path / "site.npz"
     map_sequence(mapping, smap_path, load_config(None, SPARSE_MAPPING), progress=False)
-    cfg = load_config(
-        None, ["fusion.init.start_from_groundtruth=true", f"fusion.estimator={estimator}"]
-    )
+    cfg = load_config(None, [f"fusion.estimator={estimator}"])
     fp = frontend_pass(flight, smap_path, cfg)
     assert not any(r.localized for r in fp.results)
-    run = replay(fp, cfg.fusion)
+    run = replay(fp, cfg.fusion, wrappers=[KnownStart(fp.groundtruth_at_frames)])
     gt, ok = fp.groundtruth_at_frames
     t0 = run.estimates[0].timestamp
     later = [k for k, e in enumerate(run.estimates) if e.timestamp - t0 > 0.6 and ok[k]]

@@ -17,6 +17,7 @@ from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import run_sequence
 from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.results import FusedTrack, read_estimates
+from fusion.pipeline.switches import KnownStart
 from semantic.io import read_tum_trajectory
 from semantic.sim.simulate import simulate
 from tests.conftest import HALF
@@ -145,7 +146,6 @@ def test_construction_site_live_covariance_covers_the_error(
         [
             "output.record=false",
             f"fusion.estimator={estimator}",
-            "fusion.init.start_from_groundtruth=true",
             *(
                 [
                     f"frontend.map_tracking_max_sigma={tracking_sigma}",
@@ -156,7 +156,15 @@ def test_construction_site_live_covariance_covers_the_error(
             ),
         ],
     )
-    run = run_sequence(tmp_path / "flight", tmp_path / "map.npz", cfg, "fused", tmp_path, False)
+    run = run_sequence(
+        tmp_path / "flight",
+        tmp_path / "map.npz",
+        cfg,
+        "fused",
+        tmp_path,
+        False,
+        wrap_input=lambda sequence: [KnownStart(sequence.groundtruth_at_frames)],
+    )
     fixes = run.localized + run.metrics.partial
     print(f"site {estimator}, tracking from {tracking_sigma}: {fixes} front-end fixes")
     if tracking_sigma:

@@ -14,7 +14,7 @@ import numpy as np
 from fusion.bench.data import flight, world_map
 from fusion.config import Config, load_config
 from fusion.consistency import position_consistency
-from fusion.estimator.config import FalseFixes, FusionConfig
+from fusion.estimator.config import FusionConfig
 from fusion.evaluation import pose_errors
 from fusion.pipeline.metrics import (
     Evaluation,
@@ -24,7 +24,7 @@ from fusion.pipeline.metrics import (
 )
 from fusion.pipeline.pipeline import Pipeline, make_estimator
 from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
-from fusion.pipeline.switches import FalseFixInjector
+from fusion.pipeline.switches import FalseFixes, FalseFixInjector
 from semantic.detect import NoisyDetector
 from semantic.io import Trajectory
 from semantic.sim.synthetic import synthetic_run
@@ -93,9 +93,13 @@ def consistency_scores(run: Replay, fp: FrontendPass) -> dict:
     return out
 
 
-def fused_scores(fp: FrontendPass, fusion: FusionConfig) -> dict[str, dict]:
-    """iSAM2 online and smoothed (or the EKF) over the pass, keyed by estimator name."""
-    run = replay(fp, fusion)
+def fused_scores(
+    fp: FrontendPass, fusion: FusionConfig, false_fixes: FalseFixes | None = None
+) -> dict[str, dict]:
+    """iSAM2 online and smoothed (or the EKF) over the pass, keyed by estimator name, false
+    fixes injected if given."""
+    inject = false_fixes is not None and false_fixes.rate > 0
+    run = replay(fp, fusion, wrappers=[FalseFixInjector(false_fixes)] if inject else [])
     fused = run.metrics.fused
     assert fused is not None  # a replay always runs an estimator
     online = _scores(run.metrics.evaluation) | consistency_scores(run, fp)
@@ -108,10 +112,12 @@ def fused_scores(fp: FrontendPass, fusion: FusionConfig) -> dict[str, dict]:
     return {"isam2": online, "isam2_smoothed": smoothed}
 
 
-def all_estimators(fp: FrontendPass, fusion: FusionConfig) -> dict[str, dict]:
-    out = {"semantic": semantic_scores(fp, fusion.false_fixes)}
-    out.update(fused_scores(fp, fusion.model_copy(update={"estimator": "ekf"})))
-    out.update(fused_scores(fp, fusion.model_copy(update={"estimator": "isam2"})))
+def all_estimators(
+    fp: FrontendPass, fusion: FusionConfig, false_fixes: FalseFixes | None = None
+) -> dict[str, dict]:
+    out = {"semantic": semantic_scores(fp, false_fixes)}
+    for name in ("ekf", "isam2"):
+        out.update(fused_scores(fp, fusion.model_copy(update={"estimator": name}), false_fixes))
     return out
 
 
@@ -245,10 +251,7 @@ def accuracy_section(work: Path, quick: bool) -> dict:
     for rate in FALSE_RATES:
         runs = []
         for k, fp in enumerate(office_passes):
-            fusion = base.fusion.model_copy(
-                update={"false_fixes": FalseFixes(rate=rate, seed=k + 1)}
-            )
-            runs.append(all_estimators(fp, fusion))
+            runs.append(all_estimators(fp, base.fusion, FalseFixes(rate=rate, seed=k + 1)))
         sweep[f"{rate:g}"] = summarise(runs)
     out["false_fix_sweep"] = sweep
 

@@ -17,6 +17,7 @@ from fusion.consistency import position_consistency, world_position_covariance
 from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import run_sequence
 from fusion.pipeline.results import read_estimates
+from fusion.pipeline.switches import KnownStart
 from semantic.io import read_tum_trajectory
 from semantic.io.textfile import read_table
 
@@ -68,11 +69,20 @@ def run_scores(flight_folder: Path, results: Path) -> dict:
 
 
 def live_run(
-    flight_folder: Path, map_path: Path, estimator: str, results: Path, *overrides: str
+    flight_folder: Path,
+    map_path: Path,
+    estimator: str,
+    results: Path,
+    *overrides: str,
+    known_start: bool = False,
 ) -> dict:
-    """``semfuse run`` of one flight with one estimator (no recording), and its scores."""
+    """``semfuse run`` of one flight with one estimator (no recording), and its scores;
+    ``known_start``: from the ground truth's first pose (:class:`KnownStart`)."""
     cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}", *overrides])
-    summary = run_sequence(flight_folder, map_path, cfg, "fused", results, progress=False)
+    start = (lambda seq: [KnownStart(seq.groundtruth_at_frames)]) if known_start else None
+    summary = run_sequence(
+        flight_folder, map_path, cfg, "fused", results, progress=False, wrap_input=start
+    )
     return run_scores(flight_folder, summary.folder) | {
         "localized": summary.localized,
         "partial": summary.metrics.partial,
@@ -120,15 +130,17 @@ def site_live(work: Path, quick: bool) -> dict:
     if data.map is None:
         return {"map_error": data.map_error}
     folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
-    start = "fusion.init.start_from_groundtruth=true"
     tracking = (
         f"frontend.map_tracking_max_sigma={SITE_TRACKING_SIGMA}",
         f"fusion.map_fix_correlation_s={SITE_TRACKING_CORRELATION_S}",
     )
     results = work / "live_results"
-    runs = {name: live_run(folder, data.map, name, results, start) for name in LIVE_ESTIMATORS}
+    runs = {
+        name: live_run(folder, data.map, name, results, known_start=True)
+        for name in LIVE_ESTIMATORS
+    }
     runs |= {
-        f"{name}_tracking": live_run(folder, data.map, name, results, start, *tracking)
+        f"{name}_tracking": live_run(folder, data.map, name, results, *tracking, known_start=True)
         for name in LIVE_ESTIMATORS
     }
     return runs | {

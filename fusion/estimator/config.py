@@ -106,22 +106,6 @@ class InitConfig(StrictModel):
         description="how long after the first fix coarse ones may initialise: the wait for a "
         "precise fix, whose error would otherwise take seconds to leave the estimate (s)",
     )
-    start_from_groundtruth: bool = Field(
-        False,
-        description="start at the ground truth's first pose (a surveyed take-off pad) "
-        "instead of waiting for consistent fixes",
-    )
-    start_sigma_pos: float = Field(0.02, gt=0, description="std of that start position (m)")
-    start_sigma_rot_deg: float = Field(1.0, gt=0, description="std of its rotation (deg)")
-
-
-class FalseFixes(StrictModel):
-    """Test switch: replace a share of the front-end's fixes by false ones before fusion."""
-
-    rate: float = Field(0.0, ge=0, le=1, description="fraction of fixes replaced (-)")
-    offset: tuple[float, float] = Field((0.5, 3.0), description="position offset range (m)")
-    angle: tuple[float, float] = Field((10.0, 90.0), description="rotation offset range (deg)")
-    seed: int = Field(0, ge=0, description="seed of the injection")
 
 
 class MotionModelConfig(StrictModel):
@@ -185,7 +169,6 @@ class AttitudeConfig(StrictModel):
 
 class FusionConfig(StrictModel):
     estimator: Literal["isam2", "ekf"] = Field("isam2", description="factor graph or EKF")
-    false_fixes: FalseFixes = FalseFixes()
     gravity_from: Literal["map", "accelerometer"] = Field(
         "map",
         description="world gravity: the map's -z (the format's convention), or the mean "

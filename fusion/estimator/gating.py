@@ -396,12 +396,3 @@ class FixCorrelation:
     def fused(self, fix: PoseFix) -> None:
         """Record ``fix`` as fused (an initialisation from it, say)."""
         self._last[fix.source == "map"] = fix.timestamp
-
-
-def known_start(t: float, T_world_camera: np.ndarray, cfg: InitConfig) -> PoseFix:
-    """A start pose given from outside the front-end, as a fix with the configured sigmas."""
-    sigmas = np.array([np.deg2rad(cfg.start_sigma_rot_deg)] * 3 + [cfg.start_sigma_pos] * 3)
-    T = np.asarray(T_world_camera, dtype=float)
-    return PoseFix(
-        t, T, np.diag(sigmas**2), 0, 0, np.zeros((0, 2), int), T, None, None, source="start"
-    )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,12 +13,7 @@ from fusion.config import Config
 from fusion.pipeline.frame_step import FrameStep
 from fusion.pipeline.metrics import FrameLoop, RunMetrics, run_metrics, smoothed_output
 from fusion.pipeline.observers import NoRecording, Recording
-from fusion.pipeline.pipeline import (
-    Pipeline,
-    configured_wrappers,
-    make_estimator,
-    make_frontend,
-)
+from fusion.pipeline.pipeline import InputWrapper, Pipeline, make_estimator, make_frontend
 from fusion.pipeline.results import (
     COMPLETE,
     ResultWriter,
@@ -27,7 +23,7 @@ from fusion.pipeline.results import (
 )
 from fusion.recording import Viewer
 from semantic.errors import ConfigError, Interrupted
-from semantic.io import write_tum_trajectory
+from semantic.io import SequenceReader, write_tum_trajectory
 from semantic.progress import bar_disabled
 
 
@@ -48,6 +44,7 @@ def run_sequence(
     results_root: Path = Path("results"),
     progress: bool = True,
     viewer: Viewer | None = None,
+    wrap_input: Callable[[SequenceReader], Sequence[InputWrapper]] | None = None,
 ) -> RunSummary:
     """Localize every frame of a sequence against a map and write a result folder.
 
@@ -56,7 +53,8 @@ def run_sequence(
     (trajectory.txt holds every frame after initialisation). measurements.txt lists every
     frame's fix and whether it was accepted. Lines are flushed as they are made, and the
     metrics of the frames done so far are written even if the run fails. When recording, run.rrd
-    goes into the folder and, with ``viewer``, to a live viewer as well.
+    goes into the folder and, with ``viewer``, to a live viewer as well. ``wrap_input``: a
+    harness's wrappers of the estimator's input for the sequence (:mod:`.switches`).
     """
     if mode not in ("semantic", "fused"):
         raise ConfigError("--mode", "mode", f"{mode!r} is not 'semantic' or 'fused'")
@@ -64,7 +62,7 @@ def run_sequence(
     frontend, smap, overlap = make_frontend(sequence, map_path, cfg)
     estimator = make_estimator(cfg, sequence.calibration) if mode == "fused" else None
     gt = sequence.groundtruth_at_frames
-    wrappers = configured_wrappers(cfg, gt) if estimator is not None else []
+    wrappers = wrap_input(sequence) if wrap_input is not None and estimator is not None else ()
     folder = make_result_folder(results_root, sequence.name)
     recording = (
         Recording(

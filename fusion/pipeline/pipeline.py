@@ -20,7 +20,7 @@ from fusion.config import Config
 from fusion.estimator.base import Estimate, Estimator
 from fusion.pipeline.detectors import class_overlap_warning, detector_for
 from fusion.pipeline.frame_step import FrameStep, Observer, sensor_input
-from fusion.pipeline.switches import FalseFixInjector, KnownStart
+from fusion.pipeline.switches import FalseFixInjector
 from semantic.detect import Detector
 from semantic.errors import InputError
 from semantic.frontend.measurement import FrameInput
@@ -67,19 +67,6 @@ def make_frontend(
     except ValueError as exc:  # the one a map can cause: clouds too small for an ICP target
         raise InputError(map_path, f"cannot localize against its clouds ({exc})") from None
     return frontend, smap, overlap
-
-
-def configured_wrappers(
-    cfg: Config, groundtruth_at_frames: tuple[np.ndarray, np.ndarray] | None
-) -> list[InputWrapper]:
-    """The wrappers the configuration's test switches ask for: the known start pose, then the
-    false fixes."""
-    wrappers: list[InputWrapper] = []
-    if cfg.fusion.init.start_from_groundtruth:
-        wrappers.append(KnownStart(cfg.fusion.init, groundtruth_at_frames))
-    if cfg.fusion.false_fixes.rate:
-        wrappers.append(FalseFixInjector(cfg.fusion.false_fixes))
-    return wrappers
 
 
 @dataclass

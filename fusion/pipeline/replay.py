@@ -24,7 +24,7 @@ from fusion.estimator.config import FusionConfig
 from fusion.pipeline.frame_step import FrameStep, Observer
 from fusion.pipeline.metrics import RunMetrics, output_trajectory, run_metrics, smoothed_output
 from fusion.pipeline.observers import Recording
-from fusion.pipeline.pipeline import Pipeline, configured_wrappers, make_estimator, make_frontend
+from fusion.pipeline.pipeline import InputWrapper, Pipeline, make_estimator, make_frontend
 from semantic.detect import Detector
 from semantic.frontend.measurement import FrameInput, FrameResult
 from semantic.frontend.step import FrontendOutput
@@ -109,13 +109,16 @@ def frontend_pass(
     )
 
 
-def replay(run: FrontendPass, fusion: FusionConfig, observers: Sequence[Observer] = ()) -> Replay:
-    """Run the configured estimator over the pass's inputs (false fixes injected if set)."""
-    cfg = Config(fusion=fusion)
-    estimator = make_estimator(cfg, run.calibration)
-    pipeline = Pipeline(
-        None, estimator, configured_wrappers(cfg, run.groundtruth_at_frames), observers
-    )
+def replay(
+    run: FrontendPass,
+    fusion: FusionConfig,
+    observers: Sequence[Observer] = (),
+    wrappers: Sequence[InputWrapper] = (),
+) -> Replay:
+    """Run the configured estimator over the pass's inputs, through a harness's ``wrappers``
+    of them (:mod:`fusion.pipeline.switches`)."""
+    estimator = make_estimator(Config(fusion=fusion), run.calibration)
+    pipeline = Pipeline(None, estimator, wrappers, observers)
     steps = list(pipeline.replay(run.inputs, run.outputs))
     smoothed, smoothed_eval = smoothed_output(estimator, run.groundtruth)
     injected = pipeline.injected

@@ -14,7 +14,7 @@ from fusion.config import Config, load_config
 from fusion.estimator.config import FusionConfig
 from fusion.pipeline.frame_step import FrameStep, Observer
 from fusion.pipeline.observers import Recording
-from fusion.pipeline.pipeline import Pipeline, configured_wrappers, make_estimator, make_frontend
+from fusion.pipeline.pipeline import Pipeline, make_estimator, make_frontend
 from fusion.pipeline.replay import FrontendPass, replay
 from semantic.detect import create_detector
 from semantic.frontend.step import Detected, FrontEnd
@@ -137,7 +137,7 @@ def _instrumented_pass(
     )
     extra = {"logging_setup_ms": 1e3 * (time.perf_counter() - setup)}
     observers = (_StageLog(log), _Timed(recording, log, "logging"))
-    pipeline = Pipeline(frontend, estimator, configured_wrappers(cfg, gt), observers)
+    pipeline = Pipeline(frontend, estimator, observers=observers)
     loop_start = time.perf_counter()
     steps = list(pipeline.track(_timed_frames(iter(sequence), frontend, log)))
     t4 = time.perf_counter()
