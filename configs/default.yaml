@@ -83,7 +83,7 @@ frontend:
     conf_threshold: 0.35  # box score threshold (-)
     iou_threshold: 0.45  # NMS overlap threshold (-)
     max_detections: 100  # boxes kept per frame
-    threads: 1  # onnxruntime intra-op threads: the detector runs on the reading thread beside the front-end, and a second compute thread of its own slowed a 2-core run (fr1/rpy, fused: 39 against 31-35 frames/s)
+    threads: 1  # onnxruntime intra-op threads: the detector runs on the reading thread beside the front-end, so a second compute thread of its own competes with it
     class_map: {}  # rename detector classes to map classes
   lift:
     method: median  # robust statistic of the disc's depths (-)
@@ -105,14 +105,14 @@ frontend:
     min_box_side: 16.0  # boxes with a shorter side get no descriptors (px)
     box_shrink: 0.05  # fraction of each box side cut from every edge (-)
     min_keypoint_size: 0.03  # smallest keypoint diameter / shorter box side (-)
-    image_scale: 0.35  # keypoints are found on the image resized by this; OpenCV doubles it first (0.35: 10 ms for a whole 640x480 frame against 23 ms at 0.5 on 2 cores; fr1/rpy and the office localize as well) (-)
+    image_scale: 0.35  # keypoints are found on the image resized by this; OpenCV doubles it first (-)
     contrast_threshold: 0.01  # SIFT: smallest difference-of-Gaussian contrast (-)
     fast_threshold: 20  # ORB: FAST corner threshold (8-bit intensity)
     orb_features: 1500  # ORB: keypoints detected per frame at most (-)
   matching:
     use_descriptors: true  # rank and gate candidates by descriptors
     min_similarity: 0.04  # descriptor similarity below which a pair is no candidate
-    min_described: 16  # in a pool ranked landmark by landmark, one with fewer stored descriptors than this stays a candidate whatever its similarity: a vote against landmarks of hundreds cannot judge it (a lamp with 4 was never matched) (-)
+    min_described: 16  # in a pool ranked landmark by landmark, one with fewer stored descriptors than this stays a candidate whatever its similarity: a vote against landmarks of hundreds cannot judge it (-)
     max_candidates: 4  # candidate landmarks per object
     track_radius: 0.6  # with a predicted pose: gate around each object's prediction (m)
     track_growth: 3.0  # growth of that gate with the prediction's age (m/s)
@@ -172,10 +172,10 @@ frontend:
     convergence: 0.5  # a stage ends at a step shorter than this many std devs (-)
     min_fitness: 0.5  # fraction of source vertices paired at the end, to accept
     degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is free (-)
-    degenerate_sigma: 1.0  # std reported along free directions (m; rotation: m at range): a step of 1/30 s moves millimetres, so 1 m already says nothing, while 10 m beside a corner-measured 0.1 mrad made a covariance whose inverse iSAM2 could not take without inventing information along the free directions (sparse lab: NEES 30)
+    degenerate_sigma: 1.0  # std reported along free directions (m; rotation: m at range): large enough to say nothing about one step, small enough for iSAM2 to invert beside well-measured directions
     corners: true  # also track image corners between the colour images and fit their reprojection errors with the depth's: a bare floor's texture holds what its flat depth cannot
-    corner_min_free: 3  # corners join a step whose depth fails or leaves at least this many directions free (a bare floor or wall leaves three): on fr1/rpy's cluttered desk the depth leaves one or two weakly free in most steps, and blurred corners measured those worse than leaving them to the prediction (3.8 against 3.3 mm a step) (-)
-    corner_min_fitness: 0.0  # corners also join a step whose depth pairs less than this fraction of its blocks: such a step rests on a minority of the view and its covariance does not know it (a simulated lab's wall and desk at 10 Hz: 58 %, steps 2 cm off at a 4 mm std; 0: never) (-)
+    corner_min_free: 3  # corners join a step whose depth fails or leaves at least this many directions free (a bare floor or wall leaves three) (-)
+    corner_min_fitness: 0.0  # corners also join a step whose depth pairs less than this fraction of its blocks: such a step rests on a minority of the view and its covariance does not know it (-; 0: never)
     max_corners: 150  # corners tracked (-)
     corner_spacing: 20  # least distance between corners (px)
     corner_round_trip: 0.5  # a corner tracked forward and back must land this close (px)
@@ -189,7 +189,7 @@ frontend:
   map_tracking_max_sigma_deg: 3.0  # and whose rotation std (largest axis) is at most this (deg)
   two_object_poses: true  # with gravity from an IMU, two matched objects give a pose (roll and pitch from gravity, heading from the pair), refined by ICP like any other
   min_objects: 3  # frames with fewer lifted objects are skipped
-  max_see_through: 0.15  # a fix is rejected when the frame's depth reads clearly beyond more than this share of the map's surface points in view (farther by 3 std of the depth noise, 5 cm and 3 % of the range): the pose puts surfaces where the camera saw free space (right poses: a few percent, at edges and holes of the map) (-)
+  max_see_through: 0.15  # a fix is rejected when the frame's depth reads clearly beyond more than this share of the map's surface points in view (farther by 3 std of the depth noise, 5 cm and 3 % of the range): the pose puts surfaces where the camera saw free space (-)
   range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)
   border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
   tracking_timeout: 1.0  # a fix this recent gates candidates spatially (s)
@@ -217,8 +217,8 @@ slam:
   odometry_scale: 10.0  # multiplies the frame-to-frame odometry's std devs: its information counts neighbouring residuals as independent, and successive steps' errors are alike (-)
   closure_scale: 3.0  # multiplies the std devs of ICP against a keyframe (tracking and loop closures), for the same reason (-)
   corner_min_free: 1  # image corners join an odometry step whose depth leaves at least this many directions free: a map needs every direction measured (localization leaves them to its prediction, frontend.odometry.corner_min_free) (-)
-  corner_min_fitness: 0.8  # image corners join an odometry step whose depth pairs less than this fraction of its blocks (frontend.odometry.corner_min_fitness): simulated mapping runs at 10 Hz pair 50-65 % and were 2 cm off a step (mapping error: sparse lab 9.6 -> 1.1 cm, living room 1.7 -> 0.6, office 0.9 -> 0.7); fr1/rpy's real ones pair 75-90 % (3.17 -> 3.14 cm; corners on every step: 3.46) (-)
-  icp_robust_core: 0.0  # the mapping tracker's ICP kernel, as frontend.icp.robust_core (0: a plain Cauchy kernel): localization keeps the Gaussian bulk at full weight (2.5), but frame-to-keyframe ICP maps real fr1/rpy worse so (3.14 -> 3.61 cm, 1.95 -> 2.17 deg; sparse lab 1.11 -> 1.12) (-)
+  corner_min_fitness: 0.8  # image corners join an odometry step whose depth pairs less than this fraction of its blocks, as frontend.odometry.corner_min_fitness (-)
+  icp_robust_core: 0.0  # the mapping tracker's ICP kernel core, as frontend.icp.robust_core (0: a plain Cauchy kernel, unlike localization's full-weight Gaussian bulk) (-)
   icp_robust_width: 3.0  # its width, as frontend.icp.robust_width (0: least squares) (-)
   attitude_sigma_deg: 2.0  # std of the up direction the accelerometer gives a keyframe, mostly unmodelled accelerations (deg)
   attitude_norm_tolerance: 1.0  # a keyframe's mean specific force since the keyframe before is taken for gravity while its norm is within this of gravity's (m/s^2)
@@ -247,16 +247,16 @@ fusion:
     accel_random_walk: null  # m/s^3/sqrt(Hz)
     noise_scale: 1.5  # multiplies all densities: margin for unmodelled effects (-)
   prior_scale: 3.0  # multiplies front-end fix std devs: ICP's are optimistic (-)
-  odometry_scale: 20.0  # multiplies odometry std devs: its information counts a thousand neighbouring residuals as independent, and consecutive frames' errors are alike, so a keyframe's chain of them is off more than their independent sum says; on Kinect frames single steps are off about ten times the std they report (-)
+  odometry_scale: 20.0  # multiplies odometry std devs: its information counts neighbouring residuals as independent, and consecutive frames' errors are alike (-)
   odometry_gate: 22.46  # accept a keyframe's odometry below this squared Mahalanobis distance to the motion predicted without it (6 dof, 0.999) (-)
   use_objects: true  # a frame without an accepted fix contributes its objects associated with map landmarks one by one (off: full-pose fixes only)
   object_gate: 11.34  # chi-square gate of one object (3 dof; 11.34: 99 %)
-  object_correlation_s: 0.4  # correlation time of one landmark's observation errors, as fix_correlation_s for fixes: a lifted centre is off by the face in view, which turns away slowly; 0.4 s brings the sparse lab's NEES from 6.6 to 1.6 (seed 2, live) (s)
+  object_correlation_s: 0.4  # correlation time of one landmark's observation errors, as fix_correlation_s for fixes: a lifted centre is off by the face in view, which turns away slowly (s)
   object_floor: 0.08  # std added to each object's position: a lifted centre is on the surface the camera sees, the landmark averages several views (m)
   fix_floor_pos: 0.008  # std added to fix positions: the map's own error, which successive fixes share and no number of them averages away (m)
   fix_floor_rot_deg: 0.0  # std added to fix rotations (deg)
-  fix_correlation_s: 0.05  # correlation time of fix errors: a fix this soon after the one before adds less than an independent one; with prior_scale's widening, 0.05 s brings fr1/rpy's position NEES from 5.7 to 2.5 (99 % within 3 sigma, from 89 %) and the office's 3-sigma share from 90 to 95 %; 0 fuses every fix as independent (s)
-  map_fix_correlation_s: 0.05  # the same for map-tracking fixes (source map) after the map fix before them. Tracking from a wide prediction, where map fixes carry the estimate, needs longer: their error is that of the map's surfaces in view, which a drone leaves slowly (construction site, tracking from 15 cm, live, iSAM2: 2 s gives ATE 12 cm at NEES 1.9, 0.5 s 14 cm at 3.0, 0.05 s 36 cm at 30); where semantic fixes interleave, 2 s holds back the map fixes that keep the prediction within the tracking gate (unseen hall, EKF: 2.8 cm at NEES 0.38, against 1.5 cm at 0.53) (s)
+  fix_correlation_s: 0.05  # correlation time of fix errors: a fix this soon after the one before adds less than an independent one (s; 0: every fix independent)
+  map_fix_correlation_s: 0.05  # the same for map-tracking fixes (source map) after the map fix before them: their error is that of the map's surfaces in view, which a drone leaves slowly (s)
   robust_loss: cauchy  # robust loss of semantic priors
   robust_threshold: 2.5  # robust loss scale (std devs)
   gate:
@@ -270,8 +270,8 @@ fusion:
     fixes: 1  # mutually consistent fixes needed to initialise: one precise fix starts, IMU, rangefinder and odometry carry it, and a start the later fixes contradict is re-localized like a kidnap (-)
     lost_fixes: 3  # mutually consistent fixes that restart the EKF when every fix has been rejected for gate.relocalize_window (-)
     confirm_wait: 0.3  # a precise fix waits this long for a second that agrees with it, and starts alone (the frames since caught up) when none does and none contradicted it (a contradicted one gives way to the newest): where fixes come every frame a false one no longer starts the estimate, where they are sparse the start comes this much later (0: start from the first precise fix at once) (s)
-    max_carry_gap: 0.2  # a fix some frames back starts the estimate (caught up to now) only if the frames since it spent no longer than this in all between frames that neither accepted odometry nor gyroscope samples link: the motion model alone cannot carry a start (it turns 1 rad/sqrt(s) freely; fr1/rpy's slowest-turning frames, no gyroscope: a fix carried over a 1.26 s gap started 60 deg off, and the fixes the front-end then made from that prediction agreed with it) (s)
-    unconfirmed_window: 0.3  # a start that no later fix has confirmed (one fix, a re-localization) gives way to lost_fixes consistent fixes once every fix has been rejected for this long, instead of gate.relocalize_window: from a false first fix the IMU carries the estimate metres away in the 2 s that window takes (office, 10 % false fixes, one of three flights: ATE 62 cm, 4.5 m off) (s)
+    max_carry_gap: 0.2  # a fix some frames back starts the estimate (caught up to now) only if the frames since it spent no longer than this in all between frames that neither accepted odometry nor gyroscope samples link: the motion model alone cannot carry a start across such a gap (s)
+    unconfirmed_window: 0.3  # a start that no later fix has confirmed (one fix, a re-localization) gives way to lost_fixes consistent fixes once every fix has been rejected for this long, instead of gate.relocalize_window: from a false first fix the IMU would carry the estimate far off within that longer window (s)
     window: 1.5  # they must fall within (s)
     max_speed: 3.0  # motion allowed between them (m/s)
     max_rate_deg: 500.0  # rotation allowed between them (deg/s)
@@ -284,7 +284,7 @@ fusion:
   use_rangefinder: true  # fuse the rangefinder (off: for comparison)
   range_sigma: 0.01  # rangefinder noise std at zero range (m)
   range_sigma_relative: 0.01  # and its growth per metre of range, a time-of-flight ranger's (VL53L1X class): a tilted drone's beam reads 3.5 m at 2.3 m height, 4.5 cm noisy (-)
-  range_correlation_s: 0.1  # correlation time of successive readings' errors (the attitude error they all see through a tilted beam): the EKF widens each update, iSAM2 each keyframe's factor (the median of its readings), by the Gauss-Markov factor over the time since the last; keyframes come with every fix, 33 ms apart at 30 Hz (living room, iSAM2: 0.68 -> 0.65 cm) (s; 0: independent)
+  range_correlation_s: 0.1  # correlation time of successive readings' errors (the attitude error they all see through a tilted beam): the EKF widens each update, iSAM2 each keyframe's factor (the median of its readings), by the Gauss-Markov factor over the time since the last (s; 0: independent)
   range_loss_threshold: 2.0  # Huber threshold (std devs)
   range_max_tilt_deg: 35.0  # beam tilt beyond: unused
   range_gate: 0.5  # readings this far from prediction: unused (m)
@@ -310,7 +310,7 @@ fusion:
 output:
   record: true  # write run.rrd (rerun) into the result folder
   image_every: 1  # colour and depth images recorded every n-th frame (long runs: 5-10)
-  image_mb_per_min: 70.0  # images in run.rrd thinned to this many MB per minute of the sequence, depth first (0: every image; 640x480 at 30 Hz holds ~40 kB of colour and ~220 kB of depth a frame): with the rest, a 10-minute flight stays under 1 GB (MB/min)
+  image_mb_per_min: 70.0  # images in run.rrd thinned to this many MB per minute of the sequence, depth first (MB/min; 0: every image)
   frames:  # TF frame names of result bags (REP 105)
     map: map  # fixed world frame the map's poses are in
     odom: odom  # odometry frame (one global estimator: map = odom)

@@ -50,8 +50,7 @@ class OutputConfig(StrictModel):
         70.0,
         ge=0,
         description="images in run.rrd thinned to this many MB per minute of the sequence, "
-        "depth first (0: every image; 640x480 at 30 Hz holds ~40 kB of colour and ~220 kB of "
-        "depth a frame): with the rest, a 10-minute flight stays under 1 GB (MB/min)",
+        "depth first (MB/min; 0: every image)",
     )
     frames: RosFrames = Field(RosFrames(), description="TF frame names of result bags (REP 105)")
 

@@ -77,18 +77,15 @@ class InitConfig(StrictModel):
         description="a fix some frames back starts the estimate (caught up to now) only if "
         "the frames since it spent no longer than this in all between frames that neither "
         "accepted odometry nor gyroscope samples link: the motion model alone cannot carry a "
-        "start (it turns 1 rad/sqrt(s) freely; fr1/rpy's slowest-turning frames, no "
-        "gyroscope: a fix carried over a 1.26 s gap started 60 deg off, and the fixes the "
-        "front-end then made from that prediction agreed with it) (s)",
+        "start across such a gap (s)",
     )
     unconfirmed_window: float = Field(
         0.3,
         gt=0,
         description="a start that no later fix has confirmed (one fix, a re-localization) "
         "gives way to lost_fixes consistent fixes once every fix has been rejected for this "
-        "long, instead of gate.relocalize_window: from a false first fix the IMU carries the "
-        "estimate metres away in the 2 s that window takes (office, 10 % false fixes, one of "
-        "three flights: ATE 62 cm, 4.5 m off) (s)",
+        "long, instead of gate.relocalize_window: from a false first fix the IMU would carry "
+        "the estimate far off within that longer window (s)",
     )
     window: float = Field(1.5, gt=0, description="they must fall within (s)")
     max_speed: float = Field(3.0, gt=0, description="motion allowed between them (m/s)")
@@ -198,10 +195,8 @@ class FusionConfig(StrictModel):
     odometry_scale: float = Field(
         20.0,
         gt=0,
-        description="multiplies odometry std devs: its information counts a thousand "
-        "neighbouring residuals as independent, and consecutive frames' errors are alike, "
-        "so a keyframe's chain of them is off more than their independent sum says; on "
-        "Kinect frames single steps are off about ten times the std they report (-)",
+        description="multiplies odometry std devs: its information counts neighbouring "
+        "residuals as independent, and consecutive frames' errors are alike (-)",
     )
     odometry_gate: float = Field(
         22.46,
@@ -222,7 +217,7 @@ class FusionConfig(StrictModel):
         ge=0,
         description="correlation time of one landmark's observation errors, as "
         "fix_correlation_s for fixes: a lifted centre is off by the face in view, which turns "
-        "away slowly; 0.4 s brings the sparse lab's NEES from 6.6 to 1.6 (seed 2, live) (s)",
+        "away slowly (s)",
     )
     object_floor: float = Field(
         0.08,
@@ -241,20 +236,14 @@ class FusionConfig(StrictModel):
         0.05,
         ge=0,
         description="correlation time of fix errors: a fix this soon after the one before adds "
-        "less than an independent one; with prior_scale's widening, 0.05 s brings fr1/rpy's "
-        "position NEES from 5.7 to 2.5 (99 % within 3 sigma, from 89 %) and the office's "
-        "3-sigma share from 90 to 95 %; 0 fuses every fix as independent (s)",
+        "less than an independent one (s; 0: every fix independent)",
     )
     map_fix_correlation_s: float = Field(
         0.05,
         ge=0,
         description="the same for map-tracking fixes (source map) after the map fix before "
-        "them. Tracking from a wide prediction, where map fixes carry the estimate, needs "
-        "longer: their error is that of the map's surfaces in view, which a drone leaves "
-        "slowly (construction site, tracking from 15 cm, live, iSAM2: 2 s gives ATE 12 cm at "
-        "NEES 1.9, 0.5 s 14 cm at 3.0, 0.05 s 36 cm at 30); where semantic fixes interleave, "
-        "2 s holds back the map fixes that keep the prediction within the tracking gate "
-        "(unseen hall, EKF: 2.8 cm at NEES 0.38, against 1.5 cm at 0.53) (s)",
+        "them: their error is that of the map's surfaces in view, which a drone leaves "
+        "slowly (s)",
     )
     robust_loss: Literal["none", "huber", "cauchy", "tukey", "geman_mcclure"] = Field(
         "cauchy", description="robust loss of semantic priors"
@@ -276,8 +265,7 @@ class FusionConfig(StrictModel):
         description="correlation time of successive readings' errors (the attitude error "
         "they all see through a tilted beam): the EKF widens each update, iSAM2 each "
         "keyframe's factor (the median of its readings), by the Gauss-Markov factor over "
-        "the time since the last; keyframes come with every fix, 33 ms apart at 30 Hz "
-        "(living room, iSAM2: 0.68 -> 0.65 cm) (s; 0: independent)",
+        "the time since the last (s; 0: independent)",
     )
     range_loss_threshold: float = Field(2.0, gt=0, description="Huber threshold (std devs)")
     range_max_tilt_deg: float = Field(35.0, gt=0, le=90, description="beam tilt beyond: unused")

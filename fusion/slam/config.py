@@ -39,18 +39,13 @@ class SlamConfig(StrictModel):
         ge=0,
         le=1,
         description="image corners join an odometry step whose depth pairs less than this "
-        "fraction of its blocks (frontend.odometry.corner_min_fitness): simulated mapping "
-        "runs at 10 Hz pair 50-65 % and were 2 cm off a step (mapping error: sparse lab 9.6 "
-        "-> 1.1 cm, living room 1.7 -> 0.6, office 0.9 -> 0.7); fr1/rpy's real ones pair "
-        "75-90 % (3.17 -> 3.14 cm; corners on every step: 3.46) (-)",
+        "fraction of its blocks, as frontend.odometry.corner_min_fitness (-)",
     )
     icp_robust_core: float = Field(
         0.0,
         ge=0,
-        description="the mapping tracker's ICP kernel, as frontend.icp.robust_core (0: a "
-        "plain Cauchy kernel): localization keeps the Gaussian bulk at full weight (2.5), but "
-        "frame-to-keyframe ICP maps real fr1/rpy worse so (3.14 -> 3.61 cm, 1.95 -> 2.17 "
-        "deg; sparse lab 1.11 -> 1.12) (-)",
+        description="the mapping tracker's ICP kernel core, as frontend.icp.robust_core (0: a "
+        "plain Cauchy kernel, unlike localization's full-weight Gaussian bulk) (-)",
     )
     icp_robust_width: float = Field(
         3.0, ge=0, description="its width, as frontend.icp.robust_width (0: least squares) (-)"

@@ -62,8 +62,7 @@ class DetectorConfig(StrictModel):
         ge=1,
         le=64,
         description="onnxruntime intra-op threads: the detector runs on the reading thread "
-        "beside the front-end, and a second compute thread of its own slowed a 2-core run "
-        "(fr1/rpy, fused: 39 against 31-35 frames/s)",
+        "beside the front-end, so a second compute thread of its own competes with it",
     )
     class_map: dict[str, str] = Field(
         default_factory=dict, description="rename detector classes to map classes"
@@ -111,7 +110,7 @@ class FrontendConfig(StrictModel):
         description="a fix is rejected when the frame's depth reads clearly beyond more than "
         "this share of the map's surface points in view (farther by 3 std of the depth noise, "
         "5 cm and 3 % of the range): the pose puts surfaces where the camera saw free space "
-        "(right poses: a few percent, at edges and holes of the map) (-)",
+        "(-)",
     )
     range_tolerance: float = Field(
         0.15, gt=0, description="a pose this far below the rangefinder's height is rejected (m)"

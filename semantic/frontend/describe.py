@@ -46,9 +46,7 @@ class DescriptorConfig(StrictModel):
         0.35,
         gt=0,
         le=1,
-        description="keypoints are found on the image resized by this; OpenCV doubles it "
-        "first (0.35: 10 ms for a whole 640x480 frame against 23 ms at 0.5 on 2 cores; "
-        "fr1/rpy and the office localize as well) (-)",
+        description="keypoints are found on the image resized by this; OpenCV doubles it first (-)",
     )
     contrast_threshold: float = Field(
         0.01, gt=0, le=1, description="SIFT: smallest difference-of-Gaussian contrast (-)"

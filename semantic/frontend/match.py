@@ -67,7 +67,7 @@ class MatchConfig(StrictModel):
         ge=0,
         description="in a pool ranked landmark by landmark, one with fewer stored "
         "descriptors than this stays a candidate whatever its similarity: a vote against "
-        "landmarks of hundreds cannot judge it (a lamp with 4 was never matched) (-)",
+        "landmarks of hundreds cannot judge it (-)",
     )
     max_candidates: int = Field(4, ge=1, le=50, description="candidate landmarks per object")
     track_radius: float = Field(

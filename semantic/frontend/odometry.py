@@ -78,10 +78,9 @@ class OdometryConfig(StrictModel):
     degenerate_sigma: float = Field(
         1.0,
         gt=0,
-        description="std reported along free directions (m; rotation: m at range): a step "
-        "of 1/30 s moves millimetres, so 1 m already says nothing, while 10 m beside a "
-        "corner-measured 0.1 mrad made a covariance whose inverse iSAM2 could not take "
-        "without inventing information along the free directions (sparse lab: NEES 30)",
+        description="std reported along free directions (m; rotation: m at range): large "
+        "enough to say nothing about one step, small enough for iSAM2 to invert beside "
+        "well-measured directions",
     )
     corners: bool = Field(
         True,
@@ -94,9 +93,7 @@ class OdometryConfig(StrictModel):
         ge=1,
         le=6,
         description="corners join a step whose depth fails or leaves at least this many "
-        "directions free (a bare floor or wall leaves three): on fr1/rpy's cluttered desk the "
-        "depth leaves one or two weakly free in most steps, and blurred corners measured "
-        "those worse than leaving them to the prediction (3.8 against 3.3 mm a step) (-)",
+        "directions free (a bare floor or wall leaves three) (-)",
     )
     corner_min_fitness: float = Field(
         0.0,
@@ -104,8 +101,7 @@ class OdometryConfig(StrictModel):
         le=1,
         description="corners also join a step whose depth pairs less than this fraction of "
         "its blocks: such a step rests on a minority of the view and its covariance does not "
-        "know it (a simulated lab's wall and desk at 10 Hz: 58 %, steps 2 cm off at a 4 mm "
-        "std; 0: never) (-)",
+        "know it (-; 0: never)",
     )
     max_corners: int = Field(150, ge=_MIN_CORNERS, le=2000, description="corners tracked (-)")
     corner_spacing: int = Field(20, ge=1, description="least distance between corners (px)")
