@@ -665,7 +665,7 @@ def bench_command(
         Path, typer.Option("--output", "-o", help="Folder for results.md, results.json, plots.")
     ] = Path("bench"),
     quick: Annotated[
-        bool, typer.Option(help="Fewer seeds and shorter runs: every table in under 5 min.")
+        bool, typer.Option(help="Fewer seeds and shorter runs; every table is still filled.")
     ] = False,
     work: Annotated[
         Path | None,
@@ -696,7 +696,8 @@ def bench_command(
     ] = None,
 ) -> None:
     """Run the benchmark suite: accuracy and robustness tables, real data, generated worlds,
-    speed and scaling.
+    speed and scaling. Prints a line as each section starts and its wall time as it ends,
+    with a progress bar over its parts on a terminal.
 
     Needs no source checkout: results are stamped with the commit of the checkout the current
     directory is in ("not a checkout" otherwise)."""
@@ -718,6 +719,7 @@ def bench_command(
         sections=chosen,
         progress=typer.echo,
         ray_address=ray,
+        bars=True,
     )
     typer.echo(f"wrote {output / 'results.md'} and {output / 'results.json'}")
 

@@ -137,6 +137,18 @@ def test_real_data_section_meets_the_targets(shared_data: Path, tmp_path: Path):
     assert "MB per 10 minutes of sequence" in md
 
 
+def test_each_section_says_when_it_starts_and_how_long_it_took(tmp_path: Path):
+    """A line per section as it starts (which of how many) and one with its measured wall
+    time as it ends; the real section without real data is skipped at once."""
+    lines: list[str] = []
+    results = run_bench(
+        tmp_path / "bench", quick=True, shared_data=None, sections=("real",), progress=lines.append
+    )
+    took = results["seconds"]["real"]
+    assert lines == ["bench: real (1/1) ...", f"bench: real took {took:.0f} s"]
+    assert results["real"] == {"skipped": "no ../shared/data beside the repository"}
+
+
 def test_sweep_plot_and_tables(tmp_path: Path):
     fields = {"ate_m": {"median": 0.01, "min": 0.01, "max": 0.02, "n": 2}}
     sweep = {f"{r:g}": {"ekf": fields, "isam2": fields} for r in (0.0, 0.5)}

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.bench.data import flight, world_map
+from fusion.bench.progress import Parts
 from fusion.config import Config, load_config
 from fusion.consistency import position_consistency
 from fusion.estimator.config import FalseFixes, FusionConfig
@@ -200,24 +201,36 @@ def long_run(duration: float, seed: int = 7) -> dict:
     return out
 
 
-def accuracy_section(work: Path, quick: bool) -> dict:
-    """Every accuracy and robustness table of the suite; figures per world, variant, sweep."""
+# The section's parts, for its progress bar: each world; three office variants; each false-fix
+# rate; each detector-noise level; three scenarios.
+ACCURACY_PARTS = len(WORLDS) + 3 + len(FALSE_RATES) + len(DETECTOR_NOISE) + 3
+
+
+def accuracy_section(work: Path, quick: bool, progress: bool = False) -> dict:
+    """Every accuracy and robustness table of the suite; figures per world, variant, sweep.
+    ``progress``: a bar over the section's parts (on a terminal)."""
+    with Parts("accuracy", ACCURACY_PARTS, progress) as parts:
+        return _accuracy(work, quick, parts)
+
+
+def _accuracy(work: Path, quick: bool, parts: Parts) -> dict:
     seeds = (2,) if quick else (2, 3, 4)
     duration = 10.0 if quick else 30.0
     base = load_config()
     out: dict = {"seeds": list(seeds), "flight_s": duration, "worlds": {}}
     passes: dict[tuple[str, int], FrontendPass] = {}
     for world in WORLDS:
-        data = world_map(work, world)
-        if data.map is None:
-            out["worlds"][world] = {"map_error": data.map_error}
-            continue
-        runs = []
-        for seed in seeds:
-            fp = frontend_pass(flight(work, world, seed, duration), data.map, base)
-            passes[(world, seed)] = fp
-            runs.append(all_estimators(fp, base.fusion))
-        out["worlds"][world] = {"per_seed": runs, "summary": summarise(runs)}
+        with parts.part(world):
+            data = world_map(work, world)
+            if data.map is None:
+                out["worlds"][world] = {"map_error": data.map_error}
+                continue
+            runs = []
+            for seed in seeds:
+                fp = frontend_pass(flight(work, world, seed, duration), data.map, base)
+                passes[(world, seed)] = fp
+                runs.append(all_estimators(fp, base.fusion))
+            out["worlds"][world] = {"per_seed": runs, "summary": summarise(runs)}
     office = world_map(work, "office").map
     office_passes = [passes[("office", s)] for s in seeds]
 
@@ -226,28 +239,33 @@ def accuracy_section(work: Path, quick: bool) -> dict:
         ("no descriptors", ["frontend.matching.use_descriptors=false"]),
         ("no ICP refinement", ["frontend.use_icp=false"]),
     ):
-        cfg = load_config(None, overrides)
-        runs = [
-            all_estimators(
-                frontend_pass(flight(work, "office", s, duration), office, cfg), cfg.fusion
-            )
-            for s in seeds
-        ]
-        variants[label] = summarise(runs)
-    no_range = base.fusion.model_copy(update={"use_rangefinder": False})
-    variants["no rangefinder"] = summarise([all_estimators(fp, no_range) for fp in office_passes])
+        with parts.part(f"office, {label}"):
+            cfg = load_config(None, overrides)
+            runs = [
+                all_estimators(
+                    frontend_pass(flight(work, "office", s, duration), office, cfg), cfg.fusion
+                )
+                for s in seeds
+            ]
+            variants[label] = summarise(runs)
+    with parts.part("office, no rangefinder"):
+        no_range = base.fusion.model_copy(update={"use_rangefinder": False})
+        variants["no rangefinder"] = summarise(
+            [all_estimators(fp, no_range) for fp in office_passes]
+        )
     variants["all on"] = out["worlds"]["office"]["summary"]
     out["office_variants"] = variants
 
     sweep: dict[str, dict] = {}
     for rate in FALSE_RATES:
-        runs = []
-        for k, fp in enumerate(office_passes):
-            fusion = base.fusion.model_copy(
-                update={"false_fixes": FalseFixes(rate=rate, seed=k + 1)}
-            )
-            runs.append(all_estimators(fp, fusion))
-        sweep[f"{rate:g}"] = summarise(runs)
+        with parts.part(f"false fixes {rate:.0%}"):
+            runs = []
+            for k, fp in enumerate(office_passes):
+                fusion = base.fusion.model_copy(
+                    update={"false_fixes": FalseFixes(rate=rate, seed=k + 1)}
+                )
+                runs.append(all_estimators(fp, fusion))
+            sweep[f"{rate:g}"] = summarise(runs)
     out["false_fix_sweep"] = sweep
 
     noise: dict[str, dict] = {}
@@ -257,44 +275,46 @@ def accuracy_section(work: Path, quick: bool) -> dict:
             cam = sequence.calibration.camera
             return NoisyDetector(detector, (cam.width, cam.height), miss, fp_rate, jitter, seed=5)
 
-        runs = [
-            all_estimators(
-                frontend_pass(flight(work, "office", s, duration), office, base, False, wrap),
-                base.fusion,
-            )
-            for s in seeds
-        ]
-        noise[f"miss {miss:g}, false positives {fp_rate:g}/frame, jitter {jitter:g}"] = summarise(
-            runs
-        )
+        label = f"miss {miss:g}, false positives {fp_rate:g}/frame, jitter {jitter:g}"
+        with parts.part(f"detector noise: {label}"):
+            runs = [
+                all_estimators(
+                    frontend_pass(flight(work, "office", s, duration), office, base, False, wrap),
+                    base.fusion,
+                )
+                for s in seeds
+            ]
+            noise[label] = summarise(runs)
     out["detector_noise_sweep"] = noise
 
-    out["scenarios"] = scenarios(work, office, office_passes[0], duration, quick)
+    out["scenarios"] = scenarios(work, office, office_passes[0], duration, quick, parts)
     return out
 
 
-def scenarios(work: Path, office: Path, fp: FrontendPass, duration: float, quick: bool) -> dict:
+def scenarios(
+    work: Path, office: Path, fp: FrontendPass, duration: float, quick: bool, parts: Parts
+) -> dict:
     """Aggressive rotation segment, kidnap recovery, long run."""
     base = load_config()
-    traj = base.simulation.trajectory
-    t0 = fp.inputs[0].timestamp + (traj.aggressive_at or 0.4 * duration)
-    t1 = t0 + traj.aggressive_duration
-    aggressive = {"window_s": [t0 - fp.inputs[0].timestamp, t1 - fp.inputs[0].timestamp]}
-    for name in ("ekf", "isam2"):
-        run = replay(fp, base.fusion.model_copy(update={"estimator": name}))
-        aggressive[name] = window_errors(run, fp.groundtruth, t0, t1)
-    kidnap_at = duration / 2 + 1.0
-    kid_fp = frontend_pass(flight(work, "office", 9, duration, kidnap_at), office, base)
-    kidnap: dict = {"kidnap_at_s": kidnap_at}
-    for name in ("ekf", "isam2"):
-        run = replay(kid_fp, base.fusion.model_copy(update={"estimator": name}))
-        t_kid = kid_fp.inputs[0].timestamp + kidnap_at
-        kidnap[name] = {
-            "recovery_s": kidnap_recovery(run, kid_fp.groundtruth, t_kid),
-            "events": run.metrics.fused.events[:6],
-        }
-    return {
-        "aggressive": aggressive,
-        "kidnap": kidnap,
-        "long_run": long_run(120.0 if quick else 600.0),
-    }
+    with parts.part("aggressive segment"):
+        traj = base.simulation.trajectory
+        t0 = fp.inputs[0].timestamp + (traj.aggressive_at or 0.4 * duration)
+        t1 = t0 + traj.aggressive_duration
+        aggressive = {"window_s": [t0 - fp.inputs[0].timestamp, t1 - fp.inputs[0].timestamp]}
+        for name in ("ekf", "isam2"):
+            run = replay(fp, base.fusion.model_copy(update={"estimator": name}))
+            aggressive[name] = window_errors(run, fp.groundtruth, t0, t1)
+    with parts.part("kidnap"):
+        kidnap_at = duration / 2 + 1.0
+        kid_fp = frontend_pass(flight(work, "office", 9, duration, kidnap_at), office, base)
+        kidnap: dict = {"kidnap_at_s": kidnap_at}
+        for name in ("ekf", "isam2"):
+            run = replay(kid_fp, base.fusion.model_copy(update={"estimator": name}))
+            t_kid = kid_fp.inputs[0].timestamp + kidnap_at
+            kidnap[name] = {
+                "recovery_s": kidnap_recovery(run, kid_fp.groundtruth, t_kid),
+                "events": run.metrics.fused.events[:6],
+            }
+    with parts.part("long run"):
+        long = long_run(120.0 if quick else 600.0)
+    return {"aggressive": aggressive, "kidnap": kidnap, "long_run": long}

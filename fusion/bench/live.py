@@ -12,6 +12,7 @@ import numpy as np
 
 from fusion.bench.accuracy import summarise
 from fusion.bench.data import flight, world_map
+from fusion.bench.progress import Parts
 from fusion.config import load_config
 from fusion.consistency import position_consistency, world_position_covariance
 from fusion.evaluation import pose_errors
@@ -79,27 +80,33 @@ def live_run(
     }
 
 
-def live_section(work: Path, quick: bool) -> dict:
-    """The sparse lab's flights and the construction site, live."""
-    return {"sparse_lab": sparse_live(work, quick), "construction_site": site_live(work, quick)}
-
-
-def sparse_live(work: Path, quick: bool) -> dict:
-    """The sparse lab's seeded flights, live, per estimator: per seed and median over seeds."""
+def live_section(work: Path, quick: bool, progress: bool = False) -> dict:
+    """The sparse lab's flights and the construction site, live. ``progress``: a bar over the
+    section's parts (each world's map, each run), on a terminal."""
     seeds = (2,) if quick else (2, 3, 4)
+    total = 2 + len(LIVE_ESTIMATORS) * (len(seeds) + 2)
+    with Parts("live", total, progress) as parts:
+        return {
+            "sparse_lab": sparse_live(work, quick, seeds, parts),
+            "construction_site": site_live(work, quick, parts),
+        }
+
+
+def sparse_live(work: Path, quick: bool, seeds: tuple[int, ...], parts: Parts) -> dict:
+    """The sparse lab's seeded flights, live, per estimator: per seed and median over seeds."""
     duration = 10.0 if quick else 30.0
-    data = world_map(work, "sparse_lab")
+    with parts.part("sparse_lab map"):
+        data = world_map(work, "sparse_lab")
     if data.map is None:
         return {"map_error": data.map_error}
     runs = []
     for seed in seeds:
-        folder = flight(work, "sparse_lab", seed, duration)
-        runs.append(
-            {
-                name: live_run(folder, data.map, name, work / "live_results")
-                for name in LIVE_ESTIMATORS
-            }
-        )
+        run: dict[str, dict] = {}
+        for name in LIVE_ESTIMATORS:
+            with parts.part(f"sparse_lab seed {seed}, {name}"):
+                folder = flight(work, "sparse_lab", seed, duration)  # simulated once
+                run[name] = live_run(folder, data.map, name, work / "live_results")
+        runs.append(run)
     per_seed = [{n: {k: v for k, v in r[n].items() if k != "samples"} for n in r} for r in runs]
     return {
         "seeds": list(seeds),
@@ -109,28 +116,29 @@ def sparse_live(work: Path, quick: bool) -> dict:
     }
 
 
-def site_live(work: Path, quick: bool) -> dict:
+def site_live(work: Path, quick: bool, parts: Parts) -> dict:
     """The construction site from a surveyed take-off pad (the ground truth's first pose),
     live: no object in view for most of the flight; map-ICP tracking where the map's clouds
     cover the view and the prediction is confident, the IMU, the rangefinder and the RGB-D
     odometry (the floor's corners) elsewhere. Each estimator runs with the default tracking
     gate and again (``<name>_tracking``) with ``SITE_TRACKING_SIGMA`` and
     ``SITE_TRACKING_CORRELATION_S``."""
-    data = world_map(work, "construction_site")
+    with parts.part("construction_site map"):
+        data = world_map(work, "construction_site")
     if data.map is None:
         return {"map_error": data.map_error}
-    folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
     start = "fusion.init.start_from_groundtruth=true"
     tracking = (
         f"frontend.map_tracking_max_sigma={SITE_TRACKING_SIGMA}",
         f"fusion.map_fix_correlation_s={SITE_TRACKING_CORRELATION_S}",
     )
     results = work / "live_results"
-    runs = {name: live_run(folder, data.map, name, results, start) for name in LIVE_ESTIMATORS}
-    runs |= {
-        f"{name}_tracking": live_run(folder, data.map, name, results, start, *tracking)
-        for name in LIVE_ESTIMATORS
-    }
+    runs: dict[str, dict] = {}
+    for suffix, overrides in (("", (start,)), ("_tracking", (start, *tracking))):
+        for name in LIVE_ESTIMATORS:
+            with parts.part(f"construction_site, {name}{suffix}"):
+                folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
+                runs[name + suffix] = live_run(folder, data.map, name, results, *overrides)
     return runs | {
         "tracking_sigma_m": SITE_TRACKING_SIGMA,
         "tracking_correlation_s": SITE_TRACKING_CORRELATION_S,

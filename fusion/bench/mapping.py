@@ -14,6 +14,7 @@ import numpy as np
 
 from fusion.bench.anchors import open3d_mapping
 from fusion.bench.data import MAPPING_FPS, MAPPING_SECONDS, flight, world_map
+from fusion.bench.progress import Parts
 from fusion.bench.real import MAP_FRACTION, RPY, split_sequence
 from fusion.config import load_config
 from fusion.estimator.base import Status
@@ -88,24 +89,27 @@ def localized(flight_folder: Path, map_path: Path, results: Path) -> dict:
     }
 
 
-def simulated(work: Path, quick: bool) -> dict:
+def simulated(work: Path, worlds: tuple[str, ...], quick: bool, parts: Parts) -> dict:
     out = {}
-    for world in WORLDS[:1] if quick else WORLDS:
-        data = world_map(work, world)  # the mapping run and its ground-truth map
-        mapping = work / f"{world}_mapping"
-        estimated = work / f"{world}_estimated.npz"
-        record = map_without_truth(mapping, estimated, anchors=not quick)
-        seq = flight(work, world, FLIGHT_SEED, QUICK_FLIGHT_S if quick else FLIGHT_S)
+    for world in worlds:
+        with parts.part(f"{world}, mapped without ground truth"):
+            data = world_map(work, world)  # the mapping run and its ground-truth map
+            mapping = work / f"{world}_mapping"
+            estimated = work / f"{world}_estimated.npz"
+            record = map_without_truth(mapping, estimated, anchors=not quick)
         results = work / "mapping_results"
-        record["fused_estimated_map"] = localized(seq, estimated, results)
-        record["fused_groundtruth_map"] = localized(seq, data.map, results)
+        with parts.part(f"{world}, flight on the estimated map"):
+            seq = flight(work, world, FLIGHT_SEED, QUICK_FLIGHT_S if quick else FLIGHT_S)
+            record["fused_estimated_map"] = localized(seq, estimated, results)
+        with parts.part(f"{world}, flight on the ground-truth map"):
+            record["fused_groundtruth_map"] = localized(seq, data.map, results)
         record["mapping_s"] = MAPPING_SECONDS[world]
         record["mapping_fps"] = MAPPING_FPS
         out[world] = record
     return out
 
 
-def real(shared_data: Path | None, work: Path, quick: bool) -> dict:
+def real(shared_data: Path | None, work: Path, quick: bool, parts: Parts) -> dict:
     """fr1/rpy's first 60 % mapped without ground truth, the rest localized against that map
     and against the one built at ground-truth poses (FastestDet on every frame)."""
     src = shared_data / RPY if shared_data is not None else None
@@ -113,23 +117,34 @@ def real(shared_data: Path | None, work: Path, quick: bool) -> dict:
         return {"skipped": f"{src} not found"}
     mapping, localize = split_sequence(src, work / "rpy_slam", MAP_FRACTION, "freiburg1_rpy")
     estimated = work / "rpy_estimated.npz"
-    record = map_without_truth(mapping, estimated, anchors=not quick)
+    with parts.part("fr1/rpy, mapped without ground truth"):
+        record = map_without_truth(mapping, estimated, anchors=not quick)
     truth_map = work / "rpy_truth.npz"
-    cfg = load_config(None, ["output.record=false"])
-    built = build_map(cfg.reader.open(mapping), cfg, progress=False)
-    built.map.save(truth_map)
+    with parts.part("fr1/rpy, mapped at ground truth"):
+        cfg = load_config(None, ["output.record=false"])
+        built = build_map(cfg.reader.open(mapping), cfg, progress=False)
+        built.map.save(truth_map)
     results = work / "rpy_slam_results"
-    record["fused_estimated_map"] = localized(localize, estimated, results)
-    record["fused_groundtruth_map"] = localized(localize, truth_map, results)
+    with parts.part("fr1/rpy, flight on the estimated map"):
+        record["fused_estimated_map"] = localized(localize, estimated, results)
+    with parts.part("fr1/rpy, flight on the ground-truth map"):
+        record["fused_groundtruth_map"] = localized(localize, truth_map, results)
     return record
 
 
-def mapping_section(work: Path, quick: bool, shared_data: Path | None) -> dict:
-    return {
-        "targets": TARGETS,
-        "simulated": simulated(work, quick),
-        "real": real(shared_data, work, quick),
-    }
+def mapping_section(
+    work: Path, quick: bool, shared_data: Path | None, progress: bool = False
+) -> dict:
+    """The simulated surveys and fr1/rpy mapped without ground truth, and flights on those
+    maps. ``progress``: a bar over the section's parts (three per world, four for fr1/rpy),
+    on a terminal."""
+    worlds = WORLDS[:1] if quick else WORLDS
+    with Parts("mapping", 3 * len(worlds) + 4, progress) as parts:
+        return {
+            "targets": TARGETS,
+            "simulated": simulated(work, worlds, quick, parts),
+            "real": real(shared_data, work, quick, parts),
+        }
 
 
 def targets_met(section: dict) -> dict[str, bool | None]:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.bench.progress import Parts
 from fusion.config import load_config
 from fusion.pipeline.localize import run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
@@ -198,18 +199,17 @@ def _wrong_of_fixes(fe: dict) -> float | None:
     return fe["wrong"] / fe["localized"]
 
 
-def turn_splits(shared_data: Path, work: Path) -> dict:
+def turn_splits(shared_data: Path, work: Path, parts: Parts) -> dict:
     """fr1/rpy's fastest-turning 40 % localized against a map of the rest, and its slowest 40 %
     against a map of the fastest 60 %."""
     src = shared_data / RPY
     if not (src / "groundtruth.txt").is_file():
         return {"skipped": f"{src} not found"}
-    return {
-        "fast": turn_split(src, work, fastest=True),
-        "slow": turn_split(src, work, fastest=False),
-        "fraction": TURN_FRACTION,
-        "targets": TURN_TARGETS,
-    }
+    with parts.part("fr1/rpy, fastest turns"):
+        fast = turn_split(src, work, fastest=True)
+    with parts.part("fr1/rpy, slowest turns"):
+        slow = turn_split(src, work, fastest=False)
+    return {"fast": fast, "slow": slow, "fraction": TURN_FRACTION, "targets": TURN_TARGETS}
 
 
 def turn_targets_met(turns: dict) -> dict[str, bool]:
@@ -380,11 +380,17 @@ def targets_met(rpy: dict) -> dict[str, bool]:
     }
 
 
-def real_section(shared_data: Path | None, work: Path, quick: bool = False) -> dict:
+def real_section(
+    shared_data: Path | None, work: Path, quick: bool = False, progress: bool = False
+) -> dict:
+    """fr1/rpy's split, its turn splits and fr3/cabinet. ``progress``: a bar over the four
+    parts, on a terminal."""
     if shared_data is None or not shared_data.is_dir():
         return {"skipped": "no ../shared/data beside the repository"}
-    return {
-        "rpy": rpy_split(shared_data, work, 1 if quick else REPEATS),
-        "turns": turn_splits(shared_data, work),
-        "cabinet": cabinet(shared_data, work),
-    }
+    with Parts("real", 4, progress) as parts:
+        with parts.part("fr1/rpy, mapped 60 %, localized 40 %"):
+            rpy = rpy_split(shared_data, work, 1 if quick else REPEATS)
+        turns = turn_splits(shared_data, work, parts)
+        with parts.part("fr3/cabinet"):
+            cabinet_figures = cabinet(shared_data, work)
+    return {"rpy": rpy, "turns": turns, "cabinet": cabinet_figures}

@@ -101,13 +101,16 @@ def run_bench(
     sections: tuple[str, ...] = SECTIONS,
     progress: Callable[[str], None] = print,
     ray_address: str | None = None,
+    bars: bool = False,
 ) -> dict:
     """Run the suite's ``sections`` and write ``out_dir``/results.{json,md} and plots.
 
     ``shared_data``: the folder of the real TUM slices (``../shared/data``; the FastestDet
     model is looked for in ``models/`` beside it); None or absent: the real section and the
     detector timings are skipped with a note. ``ray_address``: run the generated worlds as Ray
-    tasks there (None: one after the other here)."""
+    tasks there (None: one after the other here). ``progress`` gets a line as each section
+    starts and one with its wall time as it ends; ``bars``: a bar over each section's parts
+    as well (on a terminal)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     keep = work is not None
     work = Path(work) if work is not None else Path(tempfile.mkdtemp(prefix="semfuse-bench-"))
@@ -115,35 +118,35 @@ def run_bench(
     results: dict = {"quick": quick, "stamp": report.stamp(), "seconds": {}}
     plots: list[Path] = []
     try:
-        for section in sections:
-            progress(f"bench: {section} ...")
+        for k, section in enumerate(sections, 1):
+            progress(f"bench: {section} ({k}/{len(sections)}) ...")
             started = time.perf_counter()
             if section == "accuracy":
-                results["accuracy"] = accuracy_section(work, quick)
+                results["accuracy"] = accuracy_section(work, quick, bars)
                 plots.append(
                     report.sweep_plot(
                         results["accuracy"]["false_fix_sweep"], out_dir / "false_fix_sweep.png"
                     )
                 )
             elif section == "live":
-                results["live"] = live_section(work, quick)
+                results["live"] = live_section(work, quick, bars)
             elif section == "real":
-                results["real"] = real_section(shared_data, work, quick)
+                results["real"] = real_section(shared_data, work, quick, bars)
             elif section == "mapping":
                 from fusion.bench.mapping import mapping_section
 
-                results["mapping"] = mapping_section(work, quick, shared_data)
+                results["mapping"] = mapping_section(work, quick, shared_data, bars)
             elif section == "worlds":
                 from fusion.bench.worlds import worlds_section
 
-                results["worlds"] = worlds_section(work, quick, ray_address)
+                results["worlds"] = worlds_section(work, quick, ray_address, bars)
             elif section == "speed":
                 from fusion.bench.speed import speed_plots, speed_section
 
                 office = world_map(work, "office").map
                 seq = flight(work, "office", 2, 10.0 if quick else 60.0)
                 results["speed"] = speed_section(
-                    work / "speed", quick, shared_data, flight=(seq, office)
+                    work / "speed", quick, shared_data, bars, flight=(seq, office)
                 )
                 plots += speed_plots(results["speed"], out_dir)
             else:
@@ -152,6 +155,10 @@ def run_bench(
             results["plots"] = [p.name for p in plots]
             _write(out_dir, results)
             (out_dir / "results.md").write_text(markdown(results), encoding="utf-8")
+            progress(f"bench: {section} took {results['seconds'][section]:.0f} s")
+        if len(sections) > 1:
+            total = sum(results["seconds"].values())
+            progress(f"bench: {len(sections)} sections took {total:.0f} s")
     finally:
         if not keep:
             shutil.rmtree(work, ignore_errors=True)

@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 from fusion.bench.live import run_scores
+from fusion.bench.progress import Parts
 from fusion.config import load_config
 from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import run_sequence
@@ -257,12 +258,30 @@ def summarise(records: list[dict]) -> dict:
 CaseRunner = Callable[[WorldCase], dict]
 
 
-def run_cases(todo: list[WorldCase], run: CaseRunner, ray_address: str | None = None) -> list[dict]:
+def run_cases(
+    todo: list[WorldCase],
+    run: CaseRunner,
+    ray_address: str | None = None,
+    progress: bool = False,
+) -> list[dict]:
     """``run`` of every case, in order: here one after the other, or as Ray tasks (one CPU
     each) on the cluster at ``ray_address`` ("auto": the one this machine belongs to,
-    "local": a new one here), whose nodes must reach the same work folder."""
-    if ray_address is None:
-        return [run(case) for case in todo]
+    "local": a new one here), whose nodes must reach the same work folder. ``progress``: a
+    bar over the cases (on a terminal), counting those done in order."""
+    with Parts("worlds", len(todo), progress) as parts:
+        if ray_address is None:
+            records: list[dict] = []
+            for case in todo:
+                with parts.part(case.name):
+                    records.append(run(case))
+            return records
+        return _ray_cases(todo, run, ray_address, parts)
+
+
+def _ray_cases(
+    todo: list[WorldCase], run: CaseRunner, ray_address: str, parts: Parts
+) -> list[dict]:
+    """The cases as Ray tasks at ``ray_address``, their records collected in order."""
     try:
         import ray
     except ImportError:
@@ -276,25 +295,28 @@ def run_cases(todo: list[WorldCase], run: CaseRunner, ray_address: str | None = 
     try:
         task = ray.remote(num_cpus=1)(run)
         refs = [task.remote(case) for case in todo]
-        records = []
+        records: list[dict] = []
         for case, ref in zip(todo, refs, strict=True):
-            try:
-                records.append(ray.get(ref))
-            except Exception as exc:  # a lost worker fails its world, not the study
-                error = f"ray task failed: {str(exc).splitlines()[0]}"
-                records.append({"world": case.name, "noise": case.noise, "error": error})
+            with parts.part(case.name):
+                try:
+                    records.append(ray.get(ref))
+                except Exception as exc:  # a lost worker fails its world, not the study
+                    error = f"ray task failed: {str(exc).splitlines()[0]}"
+                    records.append({"world": case.name, "noise": case.noise, "error": error})
         return records
     finally:
         if started:
             ray.shutdown()
 
 
-def worlds_section(work: Path, quick: bool, ray_address: str | None = None) -> dict:
+def worlds_section(
+    work: Path, quick: bool, ray_address: str | None = None, progress: bool = False
+) -> dict:
     """Every case run (locally, or as Ray tasks at ``ray_address``), one record each, and the
-    distribution."""
+    distribution. ``progress``: a bar over the cases, on a terminal."""
     flight_s = QUICK_FLIGHT_S if quick else FLIGHT_S
     run = partial(run_case, work=work / "worlds", flight_s=flight_s)
-    records = run_cases(cases(quick), run, ray_address)
+    records = run_cases(cases(quick), run, ray_address, progress)
     return {
         "flight_s": flight_s,
         "mapping_fps": MAPPING_FPS,

@@ -8,6 +8,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from fusion.bench.progress import Parts
 from fusion.bench.speed.common import GOAL_MAP_SIZE, GOALS, SpeedSizes
 from fusion.bench.speed.end_to_end import end_to_end
 from fusion.bench.speed.matching import matching_scaling
@@ -96,11 +97,10 @@ def speed_section(
 ) -> dict:
     """The whole "Speed and scaling" section. ``flight`` is (sequence, map) of an office
     flight at 640x480, 30 Hz; simulated under ``work`` when None. ``sizes`` overrides the
-    quick/full amounts (tests)."""
+    quick/full amounts (tests). ``progress``: a bar over the section's parts, on a terminal."""
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     sizes = sizes or SpeedSizes.for_mode(quick)
-    say = print if progress else (lambda _msg: None)
     sequence, map_path = flight if flight is not None else simulate_flight(work, quick)
     seconds: dict[str, float] = {}
     section: dict = {"quick": quick, "sizes": asdict(sizes), "machine": machine_load()}
@@ -117,12 +117,13 @@ def speed_section(
         ("matching", lambda: matching_scaling(sizes)),
         ("update_scaling", lambda: update_scaling(sizes.checkpoints, sizes.batch_budget_s)),
     )
-    for name, step in steps:
-        say(f"speed: {name} ...")
-        start = time.perf_counter()
-        section[name] = step()
-        seconds[name] = time.perf_counter() - start
-        section["machine"]["load_average_after"][name] = os.getloadavg()[0]
+    with Parts("speed", len(steps), progress) as parts:
+        for name, step in steps:
+            with parts.part(name):
+                start = time.perf_counter()
+                section[name] = step()
+                seconds[name] = time.perf_counter() - start
+            section["machine"]["load_average_after"][name] = os.getloadavg()[0]
     section["machine"]["load_average_end_1min"] = os.getloadavg()[0]
     section["goals"] = goals(section)
     section["seconds"] = seconds
