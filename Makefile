@@ -53,7 +53,7 @@ test: dev
 lint: dev
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
 
-# The benchmark suite: bench/results.md, bench/results.json and plots (QUICK=1: under 5 min).
+# The benchmark suite: bench/results.md, bench/results.json and plots (QUICK=1: one seed, short flights).
 bench: setup
 	$(VENV)/bin/semfuse bench -o bench $(if $(QUICK),--quick)
 
