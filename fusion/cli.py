@@ -23,7 +23,7 @@ from typing import Annotated, Any
 
 import typer
 
-from fusion.config import Config, load_config
+from fusion.config import Config, load_config, load_simulation_config
 from semantic import __version__
 from semantic.errors import ConfigError, InputError, Interrupted, SemfuseError
 
@@ -205,10 +205,10 @@ def simulate(
         overrides.append(f"simulation.camera.fps={fps}")
     if kidnap_at is not None:
         overrides.append(f"simulation.trajectory.kidnap_at={kidnap_at}")
-    cfg = _config(config, overrides)
+    sim = load_simulation_config(config, overrides)
     if trajectory not in ("mapping", "flight"):
         raise typer.BadParameter("must be 'mapping' or 'flight'", param_hint="--trajectory")
-    summary = run_simulation(world, output, trajectory, duration, seed, cfg.simulation)  # type: ignore[arg-type]
+    summary = run_simulation(world, output, trajectory, duration, seed, sim)  # type: ignore[arg-type]
     typer.echo(
         f"wrote {summary.frames} frames, {summary.imu_samples} IMU and {summary.range_samples} "
         f"range samples to {summary.folder} in {summary.elapsed:.1f} s "

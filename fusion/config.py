@@ -9,17 +9,18 @@ from pydantic import Field
 
 from fusion.estimator.config import FusionConfig
 from fusion.slam.config import SlamConfig
-from semantic.config import StrictModel, apply_overrides, read_yaml, validate
-from semantic.errors import ConfigError
+from semantic.config import StrictModel, load_model
 from semantic.frontend.config import FrontendConfig, MappingConfig
 from semantic.io import SequenceReader, open_sequence
 from semantic.io.rosbag_config import BagTopics, RosFrames
 from semantic.resources import config_path
-from semantic.sim.config import SimulationConfig
+from semantic.sim.config import SimulationConfig, SimulationFile
 
 # Every setting with its unit, written from the models by fusion/defaults.py; shipped in the
-# package (semantic.configs), in a checkout the repository's configs/default.yaml.
+# package (semantic.configs), in a checkout the repository's configs/ folder: the run's
+# settings, and the simulator's (semfuse simulate).
 DEFAULT_CONFIG = config_path("default.yaml")
+DEFAULT_SIMULATION = config_path("simulation.yaml")
 
 
 class ReaderConfig(StrictModel):
@@ -57,7 +58,6 @@ class OutputConfig(StrictModel):
 
 class Config(StrictModel):
     reader: ReaderConfig = ReaderConfig()
-    simulation: SimulationConfig = SimulationConfig()
     frontend: FrontendConfig = FrontendConfig()
     mapping: MappingConfig = MappingConfig()
     slam: SlamConfig = SlamConfig()
@@ -67,16 +67,12 @@ class Config(StrictModel):
 
 def load_config(path: Path | None = None, overrides: list[str] | None = None) -> Config:
     """Defaults, then the YAML file (if any), then ``section.key=value`` overrides."""
-    data = {}
-    source = "defaults"
-    if path is not None:
-        data = read_yaml(path)
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            raise ConfigError(path, "-", "the top level must be a mapping of sections")
-        source = str(path)
-    if overrides:
-        data = apply_overrides(data, overrides)
-        source += " with --set"
-    return validate(Config, data, source)
+    return load_model(Config, path, overrides)
+
+
+def load_simulation_config(
+    path: Path | None = None, overrides: list[str] | None = None
+) -> SimulationConfig:
+    """The simulator's settings, as :func:`load_config`: a file of one section,
+    ``simulation``, overrides ``simulation.key=value``."""
+    return load_model(SimulationFile, path, overrides).simulation

@@ -156,3 +156,21 @@ def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     return value
+
+
+def load_model(model: type[M], path: Path | None, overrides: list[str] | None) -> M:
+    """Defaults of ``model``, then the YAML file (if any), then ``section.key=value``
+    overrides."""
+    data: Any = {}
+    source = "defaults"
+    if path is not None:
+        data = read_yaml(path)
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ConfigError(path, "-", "the top level must be a mapping of sections")
+        source = str(path)
+    if overrides:
+        data = apply_overrides(data, overrides)
+        source += " with --set"
+    return validate(model, data, source)

@@ -26,12 +26,12 @@ SPARSE_MAPPING = ["mapping.min_observations=4"]
 
 def simulated(tmp: Path, world: str, kind: str, duration: float, fps: float, seed: int) -> Path:
     """A half-size simulated sequence of ``world`` in ``tmp``."""
-    from fusion.config import load_config
+    from fusion.config import load_simulation_config
     from semantic.sim.simulate import simulate
 
-    cfg = load_config(None, [*HALF, f"simulation.camera.fps={fps}"])
+    sim = load_simulation_config(None, [*HALF, f"simulation.camera.fps={fps}"])
     folder = tmp / f"{world}_{kind}_{seed}"
-    simulate(world, folder, kind, duration, seed, cfg.simulation, progress=False)
+    simulate(world, folder, kind, duration, seed, sim, progress=False)
     return folder
 
 

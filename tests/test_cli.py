@@ -10,8 +10,16 @@ import pytest
 from typer.testing import CliRunner
 
 from fusion.cli import app
-from fusion.config import DEFAULT_CONFIG, Config, load_config
-from fusion.defaults import default_config_text
+from fusion.config import (
+    DEFAULT_CONFIG,
+    DEFAULT_SIMULATION,
+    Config,
+    load_config,
+    load_simulation_config,
+)
+from fusion.defaults import default_config_text, simulation_config_text
+from semantic.errors import ConfigError
+from semantic.sim.config import SimulationConfig
 
 runner = CliRunner()
 SMALL = [
@@ -86,10 +94,18 @@ def test_errors_are_one_line(args: list[str], message: str, tmp_path: Path):
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
 
 
-def test_default_config_file_matches_the_models():
+def test_default_config_files_match_the_models():
     assert load_config(DEFAULT_CONFIG) == Config()
+    assert load_simulation_config(DEFAULT_SIMULATION) == SimulationConfig()
     # every setting is listed: regenerate with `python -m fusion.defaults`
     assert DEFAULT_CONFIG.read_text() == default_config_text()
+    assert DEFAULT_SIMULATION.read_text() == simulation_config_text()
+
+
+def test_the_run_config_holds_no_simulator_settings():
+    """The simulator's settings are its own file's: a run config naming them is refused."""
+    with pytest.raises(ConfigError, match="simulation"):
+        load_config(None, ["simulation.camera.fps=10"])
 
 
 def test_ctrl_c_while_the_cli_loads_is_one_line(monkeypatch, capsys) -> None:

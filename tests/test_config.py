@@ -315,8 +315,8 @@ def test_a_config_with_paths_is_written_and_read_back(tmp_path) -> None:
 def test_implausible_simulation_settings_are_refused_by_name(override: str, key: str) -> None:
     """Settings that would simulate for ever (a trillion spurious boxes a frame) or past a
     float's microsecond (times of 1e17 s) are refused before anything runs."""
-    from fusion.config import load_config
+    from fusion.config import load_simulation_config
 
     with pytest.raises(ConfigError) as info:
-        load_config(None, [override])
+        load_simulation_config(None, [override])
     assert info.value.key == key and "less than or equal" in info.value.reason

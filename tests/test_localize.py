@@ -12,7 +12,7 @@ from conftest import SPARSE_MAPPING, simulated
 from typer.testing import CliRunner
 
 from fusion.cli import app
-from fusion.config import load_config
+from fusion.config import load_config, load_simulation_config
 from fusion.evaluation import pose_errors
 from fusion.pipeline.detectors import class_overlap_warning
 from fusion.pipeline.localize import run_semantic, run_sequence
@@ -240,9 +240,9 @@ def test_a_depth_stream_late_on_the_colour_one_is_placed_at_its_own_time(
     from semantic.sim.simulate import simulate
 
     late = ["simulation.camera.fps=10", "simulation.depth.time_offset=0.015"]
-    cfg = load_config(None, [*HALF, *late])
+    sim = load_simulation_config(None, [*HALF, *late])
     flight = tmp_path / "late_depth"
-    simulate("office", flight, "flight", 8.0, 2, cfg.simulation, progress=False)
+    simulate("office", flight, "flight", 8.0, 2, sim, progress=False)
     run_cfg = load_config(None, ["output.record=false"])
     timed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "timed", False)
     monkeypatch.setattr(frontend_step, "at_color_time", lambda fix, *args: fix)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import HALF, SPARSE_MAPPING
 
-from fusion.config import load_config
+from fusion.config import load_config, load_simulation_config
 from fusion.evaluation import align_poses
 from fusion.pipeline.mapping import build_map, map_sequence, trajectory_path
 from semantic.io import read_tum_trajectory
@@ -31,8 +31,8 @@ def survey(tmp_path_factory) -> Path:
     """The office's survey, 30 s at 5 Hz, half-size images, without its ground truth beside
     it (kept as truth.txt for the checks)."""
     tmp = tmp_path_factory.mktemp("survey")
-    cfg = load_config(None, [*HALF, "simulation.camera.fps=5"])
-    simulate("office", tmp / "office", "mapping", 30.0, 1, cfg.simulation, False)
+    sim = load_simulation_config(None, [*HALF, "simulation.camera.fps=5"])
+    simulate("office", tmp / "office", "mapping", 30.0, 1, sim, False)
     (tmp / "office" / "groundtruth.txt").rename(tmp / "truth.txt")
     return tmp / "office"
 

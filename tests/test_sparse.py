@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from fusion.config import load_config
+from fusion.config import load_config, load_simulation_config
 from fusion.consistency import position_consistency
 from fusion.evaluation import pose_errors
 from fusion.pipeline.localize import run_sequence
@@ -57,9 +57,9 @@ def sparse(request, tmp_path_factory) -> Sparse:
     if source == "unseen_hall":
         source = tmp / "unseen_hall.yaml"
         source.write_text(yaml.safe_dump(UNSEEN))
-    mapping_cfg = load_config(None, [*HALF, "simulation.camera.fps=10"])
-    simulate(source, tmp / "mapping", "mapping", 60.0, 1, mapping_cfg.simulation, False)
-    simulate(source, tmp / "flight", "flight", 12.0, 2, load_config(None, HALF).simulation, False)
+    mapping_sim = load_simulation_config(None, [*HALF, "simulation.camera.fps=10"])
+    simulate(source, tmp / "mapping", "mapping", 60.0, 1, mapping_sim, False)
+    simulate(source, tmp / "flight", "flight", 12.0, 2, load_simulation_config(None, HALF), False)
     map_sequence(tmp / "mapping", tmp / "map.npz", load_config(), progress=False)
     return Sparse(tmp / "flight", tmp / "map.npz")
 
@@ -134,11 +134,9 @@ def test_construction_site_live_covariance_covers_the_error(
     the error stays within the 20 cm target, and the reported covariance covers it. With
     tracking from a 15 cm wide prediction (map fixes decorrelated over 2 s), map fixes come
     in and the same holds."""
-    mapping_cfg = load_config(None, [*HALF, "simulation.camera.fps=10"])
-    simulate(
-        "construction_site", tmp_path / "mapping", "mapping", 40.0, 1, mapping_cfg.simulation, False
-    )
-    flight_cfg = load_config(None, HALF).simulation
+    mapping_sim = load_simulation_config(None, [*HALF, "simulation.camera.fps=10"])
+    simulate("construction_site", tmp_path / "mapping", "mapping", 40.0, 1, mapping_sim, False)
+    flight_cfg = load_simulation_config(None, HALF)
     simulate("construction_site", tmp_path / "flight", "flight", 15.0, 2, flight_cfg, False)
     map_sequence(tmp_path / "mapping", tmp_path / "map.npz", load_config(), progress=False)
     cfg = load_config(

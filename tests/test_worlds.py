@@ -14,7 +14,7 @@ from conftest import HALF, SPARSE_MAPPING
 
 from fusion.bench.worlds import DEPTHS, DETECTORS, TARGETS, WorldCase, cases, run_cases, summarise
 from fusion.bench.worlds_report import worlds_markdown
-from fusion.config import load_config
+from fusion.config import load_config, load_simulation_config
 from fusion.pipeline.localize import run_semantic
 from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.results import read_measurements
@@ -41,7 +41,7 @@ def test_a_generated_world_with_white_depth_noise_maps_and_localizes(tmp_path: P
         "mapping",
         40.0,
         1,
-        load_config(None, _white(4)).simulation,
+        load_simulation_config(None, _white(4)),
         False,
     )
     simulate(
@@ -50,7 +50,7 @@ def test_a_generated_world_with_white_depth_noise_maps_and_localizes(tmp_path: P
         "flight",
         6.0,
         2,
-        load_config(None, _white(10)).simulation,
+        load_simulation_config(None, _white(10)),
         False,
     )
     cfg = load_config(None, SPARSE_MAPPING)
@@ -86,7 +86,7 @@ def test_a_flight_noisier_than_its_calibration_rescales_the_model_online(office,
         f"simulation.depth.sigma_quadratic={3 * 0.003}",
     ]
     flight = tmp_path / "noisy_flight"
-    simulate("office", flight, "flight", 8.0, 2, load_config(None, noisy).simulation, False)
+    simulate("office", flight, "flight", 8.0, 2, load_simulation_config(None, noisy), False)
     calibration = yaml.safe_load((flight / "calibration.yaml").read_text())
     calibration["depth_noise"] = {"base": 0.002, "quadratic": 0.003}  # what the map was made with
     (flight / "calibration.yaml").write_text(yaml.safe_dump(calibration))

@@ -13,7 +13,7 @@ import numpy as np
 
 from fusion.bench.data import flight, world_map
 from fusion.bench.progress import Parts
-from fusion.config import Config, load_config
+from fusion.config import Config, load_config, load_simulation_config
 from fusion.consistency import position_consistency
 from fusion.estimator.config import FusionConfig
 from fusion.evaluation import pose_errors
@@ -302,7 +302,7 @@ def scenarios(
     """Aggressive rotation segment, kidnap recovery, long run."""
     base = load_config()
     with parts.part("aggressive segment"):
-        traj = base.simulation.trajectory
+        traj = load_simulation_config().trajectory
         t0 = fp.inputs[0].timestamp + (traj.aggressive_at or 0.4 * duration)
         t1 = t0 + traj.aggressive_duration
         aggressive = {"window_s": [t0 - fp.inputs[0].timestamp, t1 - fp.inputs[0].timestamp]}

@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from fusion.config import load_config
+from fusion.config import load_config, load_simulation_config
 from fusion.pipeline.mapping import map_sequence
 from semantic.errors import SemfuseError
 from semantic.sim.simulate import simulate
@@ -36,7 +36,7 @@ def world_map(work: Path, world: str) -> WorldData:
         return WorldData(world, smap, "")
     mapping = work / f"{world}_mapping"
     if not mapping.is_dir():
-        sim = load_config(None, [f"simulation.camera.fps={MAPPING_FPS}"]).simulation
+        sim = load_simulation_config(None, [f"simulation.camera.fps={MAPPING_FPS}"])
         simulate(world, mapping, "mapping", MAPPING_SECONDS[world], 1, sim, progress=False)
     try:
         map_sequence(mapping, smap, load_config(), progress=False)
@@ -53,6 +53,6 @@ def flight(
     folder = work / name
     if not (folder / "groundtruth.txt").is_file():
         overrides = [f"simulation.trajectory.kidnap_at={kidnap_at}"] if kidnap_at else []
-        sim = load_config(None, overrides).simulation
+        sim = load_simulation_config(None, overrides)
         simulate(world, folder, "flight", duration, seed, sim, progress=False)
     return folder

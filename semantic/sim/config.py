@@ -197,3 +197,9 @@ DETECTOR_MODELS: dict[str, dict[str, float]] = {
         "confusion_rate": 0.05,
     },
 }
+
+
+class SimulationFile(StrictModel):
+    """A simulator config file: its one section (``configs/simulation.yaml``)."""
+
+    simulation: SimulationConfig = SimulationConfig()

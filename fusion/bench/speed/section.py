@@ -15,7 +15,7 @@ from fusion.bench.speed.matching import matching_scaling
 from fusion.bench.speed.memory import peak_memory
 from fusion.bench.speed.scaling import update_scaling
 from fusion.bench.speed.stages import stage_timing
-from fusion.config import load_config
+from fusion.config import load_config, load_simulation_config
 from fusion.pipeline.mapping import map_sequence
 from semantic.sim.simulate import simulate
 
@@ -37,12 +37,12 @@ def simulate_flight(work: Path, quick: bool) -> tuple[Path, Path]:
     smap, flight = work / "office_map.npz", work / "office_flight"
     if not smap.is_file():
         mapping = work / "office_mapping"
-        sim = load_config(None, ["simulation.camera.fps=10"]).simulation
+        sim = load_simulation_config(None, ["simulation.camera.fps=10"])
         simulate("office", mapping, "mapping", 60.0, 1, sim, progress=False)
         map_sequence(mapping, smap, load_config(), progress=False)
     if not (flight / "groundtruth.txt").is_file():
         duration = 10.0 if quick else 60.0
-        simulate("office", flight, "flight", duration, 2, load_config().simulation, progress=False)
+        simulate("office", flight, "flight", duration, 2, load_simulation_config(), progress=False)
     return flight, smap
 
 
