@@ -80,7 +80,7 @@ class SlamConfig(StrictModel):
         "too, ICP between whole views holding the chain) (s)",
     )
     closure_candidates: int = Field(
-        8, ge=1, le=20, description="closures tried per keyframe at most, the nearest first (-)"
+        4, ge=1, le=20, description="closures tried per keyframe at most, the nearest first (-)"
     )
     closure_gate: float = Field(
         22.46,
