@@ -488,7 +488,8 @@ def eval_command(
     if save_results is not None:
         est, gt = read_tum_trajectory(estimate), read_tum_trajectory(groundtruth)
         t, errors = ape_series(est, gt, result, max_dt, options)
-        how = "not aligned" if "alignment" not in result["ate"] else "aligned"
+        assert result.ate is not None
+        how = "not aligned" if result.ate.alignment is None else "aligned"
         names = (groundtruth.name, estimate.name)
         write_result_zip(save_results, "APE", options.pose_relation, how, names, errors, t)
     warning = time_offset_warning(result)
@@ -499,7 +500,7 @@ def eval_command(
         from semantic.io.output import os_error_text
 
         try:
-            json_out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+            json_out.write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
         except OSError as exc:  # a full disk fails at the write, where no file name is kept
             raise InputError(json_out, f"cannot be written ({os_error_text(exc)})") from None
 

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict
 
 from fusion.evo_interface import (
     EVO_REL_TOL,
@@ -58,6 +59,76 @@ REL_TOL = 0.5  # RPE pairs longer than delta * (1 + REL_TOL) straddle a gap and 
 # RPE delta in frames, metres of path, degrees or radians of rotation (evo's), or seconds
 DeltaUnit = Literal["f", "m", "d", "r", "s"]
 DELTA_UNITS: dict[str, str] = {"f": "frames", "m": "m", "d": "deg", "r": "rad", "s": "s"}
+
+
+class _Record(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Stats(_Record):
+    rmse: float
+    mean: float
+    median: float
+    std: float
+    max: float
+
+
+class EvoStats(Stats):
+    """evo's statistics of one pose relation's errors (its own min and sse too)."""
+
+    min: float
+    sse: float
+
+
+class Ate(_Record):
+    poses: int
+    position_m: Stats
+    rotation_deg: Stats
+    alignment: list[list[float]] | None = None  # (4, 4) applied to the estimate first
+    pose_relation: str = "trans_part"  # of ``errors`` (evo's -r)
+    errors: EvoStats | None = None  # results written before evo's relations: none
+
+
+class Rpe(_Record):
+    delta: float
+    delta_unit: str  # f (frames), m (metres of path), d / r (rotation), s (seconds)
+    pairs: int
+    translation_m: Stats
+    rotation_deg: Stats
+    all_pairs: bool = False
+    pose_relation: str = "trans_part"
+    errors: EvoStats | None = None
+
+
+class Recall(_Record):
+    frames: int
+    with_estimate: int
+    thresholds_m: list[float]
+    fractions: list[float]
+
+
+class Evaluation(_Record):
+    """:func:`evaluate`'s figures; ``error`` alone when the trajectories could not be
+    compared. ``time_offset_s``: the clock offset :func:`evaluate_files` found (None: none)."""
+
+    ate: Ate | None = None
+    rpe: Rpe | None = None
+    recall: Recall | None = None
+    matched: int | None = None
+    gt_frames: int | None = None
+    aligned: bool | None = None
+    scale_corrected: bool | None = None
+    time_offset_s: float | None = None
+    error: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON: absent figures left out (an unaligned ATE has no alignment), the RPE
+        and the clock offset null when there is none."""
+        out = self.model_dump(mode="json", exclude_none=True)
+        if self.error is None:
+            out.setdefault("rpe", None)
+            out.setdefault("time_offset_s", None)
+        return out
 
 
 class EvaluationError(SemfuseError):
@@ -188,10 +259,10 @@ def transform_trajectory(traj: Trajectory, T: np.ndarray) -> Trajectory:
     return Trajectory(traj.t, poses)
 
 
-def _stats(x: np.ndarray) -> dict[str, float]:
-    """RMSE, mean, median, std and max of a (N,) error array, as plain floats."""
+def _stats(x: np.ndarray) -> Stats:
+    """RMSE, mean, median, std and max of a (N,) error array."""
     every = evo_stats(x)
-    return {k: every[k] for k in ("rmse", "mean", "median", "std", "max")}
+    return Stats(**{k: every[k] for k in ("rmse", "mean", "median", "std", "max")})
 
 
 def ate(
@@ -205,20 +276,16 @@ def ate(
     n_to_align: int | None = None,
     align_origin: bool = False,
     relation: PoseRelation = "trans_part",
-) -> dict[str, Any]:
-    """Absolute trajectory error of the associated poses.
-
-    Returns ``{"poses": K, "position_m": stats, "rotation_deg": stats, "pose_relation",
-    "errors": evo's stats of ``relation``}`` with stats as ``{"rmse", "mean", "median",
-    "std", "max"}``; with ``align`` or ``with_scale`` (fitted to the first ``n_to_align``
-    poses, None: all) or ``align_origin`` (the first poses made to coincide) also
-    ``"alignment"``, the (4, 4) similarity (nested lists) applied to the estimate first: the
-    SE(3) fit, the Sim(3) fit (both), or the Sim(3) fit's scale alone (``with_scale`` only).
+) -> Ate:
+    """Absolute trajectory error of the associated poses: position and rotation statistics,
+    and evo's of ``relation``; with ``align`` or ``with_scale`` (fitted to the first
+    ``n_to_align`` poses, None: all) or ``align_origin`` (the first poses made to coincide)
+    also the (4, 4) similarity applied to the estimate first: the SE(3) fit, the Sim(3) fit
+    (both), or the Sim(3) fit's scale alone (``with_scale`` only).
     """
     if align_origin and (align or with_scale):
         raise EvaluationError("align to the origin or by a fit, not both")
     t, T_est, T_gt = _matched(est, gt, max_dt, interpolate_gap)
-    out: dict[str, Any] = {"poses": len(t)}
     T = None
     if align or with_scale:
         n = len(t) if n_to_align is None else n_to_align
@@ -231,11 +298,15 @@ def ate(
         T = T_gt[0] @ invert(T_est[0])
     if T is not None:
         T_est = transform_trajectory(Trajectory(t, T_est), T).poses
-        out["alignment"] = T.tolist()
     pos, rot = pose_errors(T_est, T_gt)
-    out.update(position_m=_stats(pos), rotation_deg=_stats(rot))
-    out.update(pose_relation=relation, errors=evo_stats(ape_errors(T_est, T_gt, relation)))
-    return out
+    return Ate(
+        poses=len(t),
+        position_m=_stats(pos),
+        rotation_deg=_stats(rot),
+        alignment=None if T is None else T.tolist(),
+        pose_relation=relation,
+        errors=EvoStats(**evo_stats(ape_errors(T_est, T_gt, relation))),
+    )
 
 
 def rpe_pairs(t: np.ndarray, delta: float, rel_tol: float = REL_TOL) -> np.ndarray:
@@ -303,22 +374,22 @@ def _rpe_of(
     rel_tol: float,
     relation: PoseRelation = "trans_part",
     all_pairs: bool = False,
-) -> dict[str, Any] | None:
+) -> Rpe | None:
     """RPE of associated times (K,) and poses (K, 4, 4); None when no pair is ``delta`` apart."""
     pairs = delta_pairs(t, T_est, delta, unit, rel_tol, all_pairs)
     if len(pairs) == 0:
         return None
     E = rpe_error_poses(T_est, T_gt, pairs)
-    return {
-        "delta": float(delta),
-        "delta_unit": unit,
-        "all_pairs": all_pairs,
-        "pairs": len(pairs),
-        "translation_m": _stats(np.linalg.norm(E[:, :3, 3], axis=1)),
-        "rotation_deg": _stats(np.rad2deg(rotation_angle(E[:, :3, :3]))),
-        "pose_relation": relation,
-        "errors": evo_stats(rpe_errors(T_est, T_gt, pairs, E, relation)),
-    }
+    return Rpe(
+        delta=float(delta),
+        delta_unit=unit,
+        all_pairs=all_pairs,
+        pairs=len(pairs),
+        translation_m=_stats(np.linalg.norm(E[:, :3, 3], axis=1)),
+        rotation_deg=_stats(np.rad2deg(rotation_angle(E[:, :3, :3]))),
+        pose_relation=relation,
+        errors=EvoStats(**evo_stats(rpe_errors(T_est, T_gt, pairs, E, relation))),
+    )
 
 
 def rpe(
@@ -332,13 +403,11 @@ def rpe(
     interpolate_gap: float | None = None,
     relation: PoseRelation = "trans_part",
     all_pairs: bool = False,
-) -> dict[str, Any]:
+) -> Rpe:
     """Relative pose error over ``delta`` (``delta_unit``: frames, metres, degrees, radians
-    or seconds) of the associated poses.
-
-    Returns ``{"delta", "delta_unit", "pairs": K, "translation_m": stats, "rotation_deg":
-    stats}``, the norm of the translation and the angle of the rotation of each error pose
-    ``E``. Unchanged by a rigid motion of the whole estimate, so it needs no alignment.
+    or seconds) of the associated poses: statistics of the norm of the translation and the
+    angle of the rotation of each error pose ``E``. Unchanged by a rigid motion of the whole
+    estimate, so it needs no alignment.
     """
     matched = _matched(est, gt, max_dt, interpolate_gap)
     result = _rpe_of(*matched, delta, delta_unit, rel_tol, relation, all_pairs)
@@ -356,22 +425,21 @@ def recall(
     thresholds: Sequence[float] = THRESHOLDS,
     *,
     max_dt: float = MAX_DT,
-) -> dict[str, Any]:
+) -> Recall:
     """Fraction of all ground-truth frames localized within each position threshold (m).
 
     A frame counts when its nearest estimate within ``max_dt`` seconds is closer than the
-    threshold; frames without such an estimate are misses. Returns ``{"frames": N, "with_estimate":
-    n, "thresholds_m": [...], "fractions": [...]}``.
+    threshold; frames without such an estimate are misses.
     """
     i_gt, i_est, _ = _nearest(gt.t, est.t, max_dt)
     err = np.linalg.norm(est.poses[i_est, :3, 3] - gt.poses[i_gt, :3, 3], axis=1)
     n = len(gt)
-    return {
-        "frames": n,
-        "with_estimate": len(i_gt),
-        "thresholds_m": [float(x) for x in thresholds],
-        "fractions": [float(np.sum(err < x) / n) if n else 0.0 for x in thresholds],
-    }
+    return Recall(
+        frames=n,
+        with_estimate=len(i_gt),
+        thresholds_m=[float(x) for x in thresholds],
+        fractions=[float(np.sum(err < x) / n) if n else 0.0 for x in thresholds],
+    )
 
 
 @dataclass(frozen=True)
@@ -420,14 +488,12 @@ def evaluate(
     interpolate_gap: float | None = None,
     thresholds: Sequence[float] = THRESHOLDS,
     options: EvoOptions | None = None,
-) -> dict[str, Any]:
-    """ATE, RPE and recall in one JSON-ready dict (plain floats, ints, lists and None).
+) -> Evaluation:
+    """ATE, RPE and recall.
 
     ``align``: SE(3) alignment first, Sim(3) with ``correct_scale``; ``correct_scale`` alone
-    corrects the scale only (evo's ``-a``, ``-as``, ``-s``). Keys: ``"ate"`` (see ``ate``),
-    ``"rpe"`` (see ``rpe``; None when no associated poses are ``delta`` apart), ``"recall"``
-    (see ``recall``, of the aligned estimate), ``"matched"`` (associated poses),
-    ``"gt_frames"``, ``"aligned"`` and ``"scale_corrected"``.
+    corrects the scale only (evo's ``-a``, ``-as``, ``-s``). The RPE is None when no
+    associated poses are ``delta`` apart; the recall is of the aligned estimate.
     """
     if not np.isfinite(max_dt) or max_dt < 0:
         raise EvaluationError(f"the association tolerance must be a number >= 0, got {max_dt} s")
@@ -444,21 +510,21 @@ def evaluate(
         align_origin=o.align_origin,
         relation=o.pose_relation,
     )
-    if "alignment" in ate_result:
-        est = transform_trajectory(est, np.array(ate_result["alignment"]))
+    if ate_result.alignment is not None:
+        est = transform_trajectory(est, np.array(ate_result.alignment))
     matched = _matched(est, gt, max_dt, interpolate_gap)
     rpe_result = _rpe_of(
         *matched, delta, delta_unit, REL_TOL, o.rpe_relation or o.pose_relation, o.all_pairs
     )
-    return {
-        "ate": ate_result,
-        "rpe": rpe_result,
-        "recall": recall(est, gt, thresholds, max_dt=max_dt),
-        "matched": ate_result["poses"],
-        "gt_frames": len(gt),
-        "aligned": bool(align),
-        "scale_corrected": bool(correct_scale),
-    }
+    return Evaluation(
+        ate=ate_result,
+        rpe=rpe_result,
+        recall=recall(est, gt, thresholds, max_dt=max_dt),
+        matched=ate_result.poses,
+        gt_frames=len(gt),
+        aligned=bool(align),
+        scale_corrected=bool(correct_scale),
+    )
 
 
 def time_offset(est: Trajectory, gt: Trajectory, max_lag: float = 2.0) -> float | None:
@@ -501,9 +567,9 @@ def time_offset(est: Trajectory, gt: Trajectory, max_lag: float = 2.0) -> float 
     return float(lags[best])
 
 
-def time_offset_warning(result: dict[str, Any]) -> str | None:
-    """The warning an ``evaluate`` result with a clock offset deserves (None: it has none)."""
-    offset = result.get("time_offset_s")
+def time_offset_warning(result: Evaluation) -> str | None:
+    """The warning an evaluation with a clock offset deserves (None: it has none)."""
+    offset = result.time_offset_s
     if offset is None:
         return None
     return (
@@ -524,11 +590,12 @@ def evaluate_files(
     interpolate_gap: float | None = None,
     thresholds: Sequence[float] = THRESHOLDS,
     options: EvoOptions | None = None,
-) -> dict[str, Any]:
-    """``evaluate`` of two TUM trajectory files, the reference first (as evo takes them).
+) -> Evaluation:
+    """``evaluate`` of two TUM trajectory files, the reference first (as evo takes them),
+    with the clock offset it finds (see ``time_offset``).
 
     Raises InputError (naming file and line) for an unreadable file and EvaluationError naming
-    both files when they cannot be compared. Adds ``"time_offset_s"`` (see ``time_offset``).
+    both files when they cannot be compared.
     """
     gt = read_tum_trajectory(Path(gt_path))
     est = read_tum_trajectory(Path(est_path))
@@ -548,71 +615,72 @@ def evaluate_files(
         shifted = (options or EvoOptions()).applied(est, gt)
     except EvaluationError as exc:
         raise EvaluationError(f"{est_path} vs ground truth {gt_path}: {exc}") from exc
-    return {**result, "time_offset_s": time_offset(*shifted)}
+    return result.model_copy(update={"time_offset_s": time_offset(*shifted)})
 
 
 def ape_series(
     est: Trajectory,
     gt: Trajectory,
-    result: dict[str, Any],
+    result: Evaluation,
     max_dt: float = MAX_DT,
     options: EvoOptions | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The (K,) times and APE errors behind an ``evaluate`` result (its relation, after its
+    """The (K,) times and APE errors behind an evaluation (its relation, after its
     alignment): what an evo result zip holds."""
     o = options or EvoOptions()
     est, gt = o.applied(est, gt)
-    if "alignment" in result["ate"]:
-        est = transform_trajectory(est, np.array(result["ate"]["alignment"]))
+    assert result.ate is not None
+    if result.ate.alignment is not None:
+        est = transform_trajectory(est, np.array(result.ate.alignment))
     t, T_est, T_gt = _matched(est, gt, max_dt, None)
     return t, ape_errors(T_est, T_gt, o.pose_relation)
 
 
-def format_report(result: dict[str, Any]) -> str:
-    """A short plain-text table of an ``evaluate`` result."""
+def format_report(result: Evaluation) -> str:
+    """A short plain-text table of an evaluation."""
+    assert result.ate is not None and result.recall is not None
     head = f"{'':22}" + "".join(f"{k:>9}" for k in ("rmse", "mean", "median", "std", "max"))
     lines = [
-        f"matched {result['matched']} poses of {result['gt_frames']} ground-truth frames"
+        f"matched {result.matched} poses of {result.gt_frames} ground-truth frames"
         + ", "
-        + _alignment_text(result["aligned"], result.get("scale_corrected", False)),
+        + _alignment_text(bool(result.aligned), bool(result.scale_corrected)),
         head,
     ]
 
-    def row(label: str, stats: dict[str, float]) -> str:
+    def row(label: str, stats: Stats | None) -> str:
+        assert stats is not None
         return f"{label:22}" + "".join(
-            f"{stats[k]:9.4f}" for k in ("rmse", "mean", "median", "std", "max")
+            f"{getattr(stats, k):9.4f}" for k in ("rmse", "mean", "median", "std", "max")
         )
 
     lines += [
-        row("ATE position [m]", result["ate"]["position_m"]),
-        row("ATE rotation [deg]", result["ate"]["rotation_deg"]),
+        row("ATE position [m]", result.ate.position_m),
+        row("ATE rotation [deg]", result.ate.rotation_deg),
     ]
-    relation = result["ate"].get("pose_relation", "trans_part")
+    relation = result.ate.pose_relation
     if relation != "trans_part":  # trans_part is the position row
         name = f"APE {relation} [{POSE_RELATIONS[relation][1]}]"
-        lines.append(row(name, result["ate"]["errors"]))
-    r = result["rpe"]
+        lines.append(row(name, result.ate.errors))
+    r = result.rpe
     if r is None:
         lines.append("RPE: no associated poses far enough apart for the delta")
     else:
-        unit = DELTA_UNITS[r["delta_unit"]]
+        unit = DELTA_UNITS[r.delta_unit]
         lines += [
-            row(f"RPE {r['delta']:g} {unit} trans [m]", r["translation_m"]),
-            row(f"RPE {r['delta']:g} {unit} rot [deg]", r["rotation_deg"]),
+            row(f"RPE {r.delta:g} {unit} trans [m]", r.translation_m),
+            row(f"RPE {r.delta:g} {unit} rot [deg]", r.rotation_deg),
         ]
-        relation = r.get("pose_relation", "trans_part")
-        if relation != "trans_part":
-            name = f"RPE {r['delta']:g} {unit} {relation} [{POSE_RELATIONS[relation][1]}]"
-            lines.append(row(name, r["errors"]))
-        lines.append(f"RPE pairs: {r['pairs']}" + (" (all pairs)" if r.get("all_pairs") else ""))
-    rec = result["recall"]
+        if r.pose_relation != "trans_part":
+            name = f"RPE {r.delta:g} {unit} {r.pose_relation} "
+            lines.append(row(name + f"[{POSE_RELATIONS[r.pose_relation][1]}]", r.errors))
+        lines.append(f"RPE pairs: {r.pairs}" + (" (all pairs)" if r.all_pairs else ""))
+    rec = result.recall
     lines.append(
         "recall: "
         + ", ".join(
-            f"{f:.1%} within {x:g} m"
-            for x, f in zip(rec["thresholds_m"], rec["fractions"], strict=True)
+            f"{f:.1%} within {x:g} m" for x, f in zip(rec.thresholds_m, rec.fractions, strict=True)
         )
-        + f" (of {rec['frames']} frames, {rec['with_estimate']} with an estimate)"
+        + f" (of {rec.frames} frames, {rec.with_estimate} with an estimate)"
     )
     return "\n".join(lines)
 

@@ -37,7 +37,7 @@ from semantic.io.trajectory import Trajectory, read_tum_trajectory
 from semantic.mapping.semantic_map import SemanticMap
 
 if TYPE_CHECKING:
-    from fusion.pipeline.metrics import Evaluation
+    from fusion.evaluation import Evaluation
     from fusion.pipeline.replay import Replay
 
 DPI = 120

@@ -13,11 +13,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pydantic import BaseModel
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.evaluation import (
+    Evaluation,
     EvaluationError,
     align_se3,
     associate_trajectories,
@@ -79,8 +81,10 @@ def evo_synced(evo: SimpleNamespace) -> tuple[Any, Any]:
     return evo.sync.associate_trajectories(ref, est, max_diff=MAX_DT)
 
 
-def _max_diff(mine: dict[str, float], theirs: dict[str, float]) -> float:
-    return max(abs(mine[k] - theirs[k]) for k in STATS)
+def _max_diff(mine: BaseModel | dict[str, float], theirs: dict[str, float]) -> float:
+    """The largest difference of the statistics (our model, or our JSON's dict) from evo's."""
+    values = mine.model_dump() if isinstance(mine, BaseModel) else mine
+    return max(abs(values[k] - theirs[k]) for k in STATS)
 
 
 def _evo_stats(metric: Any, data: tuple[Any, Any]) -> dict[str, float]:
@@ -132,14 +136,14 @@ def test_ate_matches_evo(
     mine = ate(est, gt, align, with_scale=with_scale, max_dt=MAX_DT)
     if align:
         R, t, s = est_synced.align(ref_synced, correct_scale=with_scale)
-        np.testing.assert_allclose(np.array(mine["alignment"])[:3, :3], s * R, atol=1e-9)
-        np.testing.assert_allclose(np.array(mine["alignment"])[:3, 3], t, atol=1e-9)
+        np.testing.assert_allclose(np.array(mine.alignment)[:3, :3], s * R, atol=1e-9)
+        np.testing.assert_allclose(np.array(mine.alignment)[:3, 3], t, atol=1e-9)
     PR = evo.metrics.PoseRelation
     pos = _evo_stats(evo.metrics.APE(PR.translation_part), (ref_synced, est_synced))
     rot = _evo_stats(evo.metrics.APE(PR.rotation_angle_deg), (ref_synced, est_synced))
-    assert mine["poses"] == est_synced.num_poses
-    assert _max_diff(mine["position_m"], pos) < TOL
-    assert _max_diff(mine["rotation_deg"], rot) < TOL
+    assert mine.poses == est_synced.num_poses
+    assert _max_diff(mine.position_m, pos) < TOL
+    assert _max_diff(mine.rotation_deg, rot) < TOL
 
 
 def test_rpe_pairs_follow_evo_path_rule_with_time(
@@ -177,8 +181,8 @@ def test_rpe_matches_evo(
     ):
         metric = evo.metrics.RPE(relation, 1, evo.Unit.frames, all_pairs=False)
         theirs = _evo_stats(metric, (ref_synced, est_synced))
-        assert _max_diff(mine[key], theirs) < TOL
-    assert mine["pairs"] == len(pairs) == 26
+        assert _max_diff(getattr(mine, key), theirs) < TOL
+    assert mine.pairs == len(pairs) == 26
 
 
 @pytest.mark.parametrize(("delta", "unit"), [(1, "f"), (10, "f"), (0.1, "m"), (0.5, "m")])
@@ -199,9 +203,9 @@ def test_rpe_in_frames_and_metres_matches_evo(
     ):
         metric = evo.metrics.RPE(relation, delta, evo_unit, all_pairs=False)
         theirs = _evo_stats(metric, evo_synced)
-        assert _max_diff(mine[key], theirs) < TOL, key
-    assert mine["pairs"] == len(metric.delta_ids)
-    assert (mine["delta"], mine["delta_unit"]) == (delta, unit)
+        assert _max_diff(getattr(mine, key), theirs) < TOL, key
+    assert mine.pairs == len(metric.delta_ids)
+    assert (mine.delta, mine.delta_unit) == (delta, unit)
 
 
 @pytest.mark.parametrize("flags", [["-a"], ["-a", "-s"], ["-s"]], ids=["se3", "sim3", "scale"])
@@ -251,12 +255,12 @@ def test_interpolated_ground_truth_matches_evo(
     # evo keeps only estimate times within MAX_DT of a ground-truth stamp; compare on those
     keep = np.isin(est.t, est_i.timestamps)
     mine = ate(Trajectory(est.t[keep], est.poses[keep]), gt, interpolate_gap=0.2)
-    assert mine["poses"] == est_i.num_poses
+    assert mine.poses == est_i.num_poses
     PR = evo.metrics.PoseRelation
     pos = _evo_stats(evo.metrics.APE(PR.translation_part), (ref_i, est_i))
     rot = _evo_stats(evo.metrics.APE(PR.rotation_angle_deg), (ref_i, est_i))
-    assert _max_diff(mine["position_m"], pos) < TOL
-    assert _max_diff(mine["rotation_deg"], rot) < TOL
+    assert _max_diff(mine.position_m, pos) < TOL
+    assert _max_diff(mine.rotation_deg, rot) < TOL
 
 
 # --- association ------------------------------------------------------------------------------
@@ -300,12 +304,12 @@ def test_rotation_error_is_angle_of_gt_inverse_times_est() -> None:
     est = Trajectory(gt.t, gt.poses.copy())
     est.poses[:, :3, :3] = gt.poses[:, :3, :3] @ body  # R_gt^T R_est = Rz(5 deg) everywhere
     result = ate(est, gt)
-    assert result["rotation_deg"]["max"] == pytest.approx(5.0, abs=1e-9)
-    assert result["rotation_deg"]["rmse"] == pytest.approx(5.0, abs=1e-9)
-    assert result["position_m"]["max"] == pytest.approx(0.0, abs=1e-12)
+    assert result.rotation_deg.max == pytest.approx(5.0, abs=1e-9)
+    assert result.rotation_deg.rmse == pytest.approx(5.0, abs=1e-9)
+    assert result.position_m.max == pytest.approx(0.0, abs=1e-12)
     # the opposite rotation gives the same (unsigned) angle
     est.poses[:, :3, :3] = gt.poses[:, :3, :3] @ body.T
-    assert ate(est, gt)["rotation_deg"]["mean"] == pytest.approx(5.0, abs=1e-9)
+    assert ate(est, gt).rotation_deg.mean == pytest.approx(5.0, abs=1e-9)
 
 
 def test_rpe_error_is_body_frame_perturbation_of_the_second_pose() -> None:
@@ -323,22 +327,22 @@ def test_rpe_error_is_body_frame_perturbation_of_the_second_pose() -> None:
     est.poses[1] = gt.poses[1] @ D
     est.poses[2] = est.poses[1] @ invert(gt.poses[1]) @ gt.poses[2]  # pair (1, 2): E = I
     result = rpe(est, gt, 1.0)
-    assert result["pairs"] == 2
-    assert result["translation_m"]["max"] == pytest.approx(np.hypot(0.1, 0.2), abs=1e-12)
-    assert result["translation_m"]["mean"] == pytest.approx(np.hypot(0.1, 0.2) / 2, abs=1e-12)
-    assert result["rotation_deg"]["max"] == pytest.approx(3.0, abs=1e-9)
-    assert result["rotation_deg"]["mean"] == pytest.approx(1.5, abs=1e-9)
+    assert result.pairs == 2
+    assert result.translation_m.max == pytest.approx(np.hypot(0.1, 0.2), abs=1e-12)
+    assert result.translation_m.mean == pytest.approx(np.hypot(0.1, 0.2) / 2, abs=1e-12)
+    assert result.rotation_deg.max == pytest.approx(3.0, abs=1e-9)
+    assert result.rotation_deg.mean == pytest.approx(1.5, abs=1e-9)
 
 
 def test_rigid_motion_of_estimate_leaves_rpe_and_aligned_ate() -> None:
     gt = _wiggly()
     W = make_pose(Rotation.from_rotvec([0.2, -0.1, 1.0]).as_matrix(), np.array([3.0, -2.0, 0.5]))
     est = Trajectory(gt.t, W @ gt.poses)
-    assert ate(est, gt)["position_m"]["rmse"] > 1.0
+    assert ate(est, gt).position_m.rmse > 1.0
     aligned = ate(est, gt, align=True)
-    assert aligned["position_m"]["max"] < 1e-9 and aligned["rotation_deg"]["max"] < 1e-6
-    np.testing.assert_allclose(np.array(aligned["alignment"]), invert(W), atol=1e-9)
-    assert rpe(est, gt)["translation_m"]["max"] < 1e-9
+    assert aligned.position_m.max < 1e-9 and aligned.rotation_deg.max < 1e-6
+    np.testing.assert_allclose(np.array(aligned.alignment), invert(W), atol=1e-9)
+    assert rpe(est, gt).translation_m.max < 1e-9
 
 
 def test_align_with_scale_recovers_similarity() -> None:
@@ -372,7 +376,7 @@ def test_rpe_too_short_for_delta() -> None:
         rpe(gt, gt, 1.0)
     with pytest.raises(EvaluationError, match="positive"):
         rpe(gt, gt, 0.0)
-    assert evaluate(gt, gt)["rpe"] is None
+    assert evaluate(gt, gt).rpe is None
     assert "RPE: no associated poses" in format_report(evaluate(gt, gt))
 
 
@@ -384,13 +388,13 @@ def test_recall_counts_every_ground_truth_frame() -> None:
     err = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.5])
     est = _traj(gt.t[:6] + 0.005, np.c_[err, np.zeros((6, 2))])  # frames 6..9 have no estimate
     result = recall(est, gt)
-    assert result["frames"] == 10 and result["with_estimate"] == 6
-    assert result["thresholds_m"] == [0.10, 0.25]
-    assert result["fractions"] == pytest.approx([0.3, 0.5])
-    assert recall(est, gt, (1.0,))["fractions"] == pytest.approx([0.6])
+    assert result.frames == 10 and result.with_estimate == 6
+    assert result.thresholds_m == [0.10, 0.25]
+    assert result.fractions == pytest.approx([0.3, 0.5])
+    assert recall(est, gt, (1.0,)).fractions == pytest.approx([0.6])
     # an estimate further than max_dt in time is no estimate
     late = Trajectory(est.t + 0.03, est.poses)
-    assert recall(late, gt)["with_estimate"] == 0 and recall(late, gt)["fractions"] == [0.0, 0.0]
+    assert recall(late, gt).with_estimate == 0 and recall(late, gt).fractions == [0.0, 0.0]
 
 
 def test_recall_with_denser_ground_truth_uses_nearest_estimate(
@@ -403,9 +407,9 @@ def test_recall_with_denser_ground_truth_uses_nearest_estimate(
     nearest = np.argmin(dt, axis=1)
     has = dt[np.arange(len(gt)), nearest] <= MAX_DT
     err = np.linalg.norm(est.poses[nearest, :3, 3] - gt.poses[:, :3, 3], axis=1)
-    assert result["with_estimate"] == has.sum() == 2626  # of 2650 in its span: dropped frames
+    assert result.with_estimate == has.sum() == 2626  # of 2650 in its span: dropped frames
     expected = [np.sum(has & (err < x)) / len(gt) for x in (0.10, 0.25)]
-    assert result["fractions"] == pytest.approx(expected, abs=1e-15)
+    assert result.fractions == pytest.approx(expected, abs=1e-15)
 
 
 # --- errors and output ------------------------------------------------------------------------
@@ -445,7 +449,8 @@ def test_evaluate_is_json_ready(ours: tuple[Trajectory, Trajectory]) -> None:
     est, gt = ours
     for align in (False, True):
         result = evaluate(est, gt, align=align)
-        assert set(result) == {
+        data = result.to_json()
+        assert set(data) == {
             "ate",
             "rpe",
             "recall",
@@ -453,25 +458,26 @@ def test_evaluate_is_json_ready(ours: tuple[Trajectory, Trajectory]) -> None:
             "gt_frames",
             "aligned",
             "scale_corrected",
+            "time_offset_s",
         }
-        assert json.loads(json.dumps(result)) == result  # plain Python types only
-        assert result["matched"] == 786 and result["gt_frames"] == 3000
-        assert result["aligned"] is align
-        assert ("alignment" in result["ate"]) is align
+        assert json.loads(json.dumps(data)) == data  # plain Python types only
+        assert Evaluation.model_validate(data) == result
+        assert result.matched == 786 and result.gt_frames == 3000
+        assert result.aligned is align
+        assert (result.ate.alignment is not None) is align
+        assert ("alignment" in data["ate"]) is align
         report = format_report(result)
         assert "ATE position [m]" in report and "RPE 1 s trans [m]" in report
         assert "recall:" in report
     plain, aligned = evaluate(est, gt), evaluate(est, gt, align=True)
-    assert aligned["ate"]["position_m"]["rmse"] < plain["ate"]["position_m"]["rmse"]
-    assert aligned["rpe"]["translation_m"]["rmse"] == pytest.approx(
-        plain["rpe"]["translation_m"]["rmse"], abs=1e-12
-    )
+    assert aligned.ate.position_m.rmse < plain.ate.position_m.rmse
+    assert aligned.rpe.translation_m.rmse == pytest.approx(plain.rpe.translation_m.rmse, abs=1e-12)
 
 
 def test_evaluate_files_matches_evaluate(ours: tuple[Trajectory, Trajectory]) -> None:
     est, gt = ours
     result = evaluate_files(GT_FILE, EST_FILE, delta=2.0)
-    assert result.pop("time_offset_s") is None  # evo's sample shares the clock
+    assert result.time_offset_s is None  # evo's sample shares the clock
     assert result == evaluate(est, gt, delta=2.0)
 
 
@@ -491,9 +497,9 @@ def test_a_clock_offset_beyond_a_frame_period_is_found(tmp_path: Path, shift: fl
     )
     result = evaluate_files(tmp_path / "gt.txt", tmp_path / "est.txt")
     if abs(shift) <= 1 / 30:
-        assert result["time_offset_s"] is None and time_offset_warning(result) is None
+        assert result.time_offset_s is None and time_offset_warning(result) is None
     else:
-        assert result["time_offset_s"] == pytest.approx(shift, abs=0.02)
+        assert result.time_offset_s == pytest.approx(shift, abs=0.02)
         assert f"{shift:+.3f} s off" in time_offset_warning(result)
 
 
@@ -563,8 +569,8 @@ def test_rpe_by_angle_and_all_pairs_equals_evos(
         evo.metrics.PoseRelation.translation_part, delta, units[unit], all_pairs=all_pairs
     )
     theirs = _evo_stats(metric, evo_synced)
-    assert mine["pairs"] == len(metric.delta_ids) > 10
-    assert _max_diff(mine["translation_m"], theirs) < TOL
+    assert mine.pairs == len(metric.delta_ids) > 10
+    assert _max_diff(mine.translation_m, theirs) < TOL
 
 
 def test_time_range_offset_and_partial_alignment_equal_evos(

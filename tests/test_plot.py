@@ -16,8 +16,8 @@ from typer.testing import CliRunner
 
 from fusion.cli import app
 from fusion.config import load_config
+from fusion.evaluation import Evaluation
 from fusion.pipeline.localize import run_sequence
-from fusion.pipeline.metrics import Evaluation
 from fusion.pipeline.results import RunResult, read_result
 from fusion.plot import (
     RunTrack,

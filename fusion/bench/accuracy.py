@@ -16,13 +16,8 @@ from fusion.bench.progress import Parts
 from fusion.config import Config, load_config, load_simulation_config
 from fusion.consistency import position_consistency
 from fusion.estimator.config import FusionConfig
-from fusion.evaluation import pose_errors
-from fusion.pipeline.metrics import (
-    Evaluation,
-    output_trajectory,
-    trajectory,
-    trajectory_evaluation,
-)
+from fusion.evaluation import Evaluation, pose_errors
+from fusion.pipeline.metrics import output_trajectory, trajectory, trajectory_evaluation
 from fusion.pipeline.pipeline import Pipeline, make_estimator
 from fusion.pipeline.replay import FrontendPass, Replay, frontend_pass, replay
 from fusion.pipeline.switches import FalseFixes, FalseFixInjector

@@ -13,69 +13,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from fusion.estimator.base import Estimator
-from fusion.evaluation import EvaluationError, evaluate, fix_metrics, pose_errors
+from fusion.evaluation import Evaluation, EvaluationError, evaluate, fix_metrics, pose_errors
 from fusion.pipeline.frame_step import FrameStep
 from semantic.io import Trajectory
 
 
 class _Record(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
-
-
-class Stats(_Record):
-    rmse: float
-    mean: float
-    median: float
-    std: float
-    max: float
-
-
-class EvoStats(Stats):
-    """evo's statistics of one pose relation's errors (its own min and sse too)."""
-
-    min: float
-    sse: float
-
-
-class Ate(_Record):
-    poses: int
-    position_m: Stats
-    rotation_deg: Stats
-    alignment: list[list[float]] | None = None  # (4, 4) applied to the estimate first
-    pose_relation: str = "trans_part"  # of ``errors`` (evo's -r)
-    errors: EvoStats | None = None  # results written before evo's relations: none
-
-
-class Rpe(_Record):
-    delta: float
-    delta_unit: str  # f (frames), m (metres of path), d / r (rotation), s (seconds)
-    pairs: int
-    translation_m: Stats
-    rotation_deg: Stats
-    all_pairs: bool = False
-    pose_relation: str = "trans_part"
-    errors: EvoStats | None = None
-
-
-class Recall(_Record):
-    frames: int
-    with_estimate: int
-    thresholds_m: list[float]
-    fractions: list[float]
-
-
-class Evaluation(_Record):
-    """:func:`fusion.evaluation.evaluate`'s figures; ``error`` alone when the trajectories
-    could not be compared."""
-
-    ate: Ate | None = None
-    rpe: Rpe | None = None
-    recall: Recall | None = None
-    matched: int | None = None
-    gt_frames: int | None = None
-    aligned: bool | None = None
-    scale_corrected: bool | None = None
-    error: str | None = None
 
 
 class FixQuality(_Record):
@@ -177,7 +121,7 @@ def trajectory_evaluation(est: Trajectory, groundtruth: Trajectory | None) -> Ev
     if groundtruth is None or len(est) < 2:
         return None
     try:
-        return Evaluation.model_validate(evaluate(est, groundtruth))
+        return evaluate(est, groundtruth)
     except EvaluationError as exc:
         return Evaluation(error=str(exc))
 
