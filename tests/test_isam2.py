@@ -432,3 +432,28 @@ def test_the_first_fix_after_a_gap_is_reached_at_its_own_frame(calm: SyntheticRu
     turned = pose_errors(calm.truth[before][None], calm.truth[after][None])[1][0]
     pos, rot = pose_errors(out[after].T_world_camera[None], calm.truth[after][None])
     assert turned > 10.0 and rot[0] < 0.3 and pos[0] < 0.02, (turned, pos, rot)
+
+
+def test_without_gyro_or_odometry_the_prediction_turns_on_at_the_last_rate(calm: SyntheticRun):
+    """No gyroscope, and no fix or odometry while the camera turns (as in the first-fix-after-
+    a-gap case): the motion model carries the turn between the last two keyframes on, so the
+    estimate at the end of the gap is off by a fraction of the turn, not by all of it."""
+    t = np.array([f.timestamp for f in calm.inputs])
+    gap = (t >= t[0] + 1.4) & (t < t[0] + 2.0)
+    last = int(np.flatnonzero(gap)[-1])
+    inputs = known_start(calm, odometry=True, fixes=False)
+    precise = np.diag([np.deg2rad(0.3)] * 3 + [0.01] * 3) ** 2
+    for k in range(1, last + 1):
+        if gap[k]:
+            inputs[k] = replace(inputs[k], odometry=None)
+        else:
+            T = calm.truth[k]
+            fix = PoseFix(t[k], T, precise, 5, 5, np.zeros((0, 2), int), T, None, None)
+            inputs[k] = replace(inputs[k], fix=fix)
+    frames, calibration = without_gyro(inputs[: last + 1], calm.calibration)
+    est = Isam2Estimator(calibration, FusionConfig())
+    out = [est.process(f) for f in frames]
+    before = int(np.flatnonzero(gap)[0]) - 1
+    turned = pose_errors(calm.truth[before][None], calm.truth[last][None])[1][0]
+    _, rot = pose_errors(out[last].T_world_camera[None], calm.truth[last][None])
+    assert turned > 10.0 and rot[0] < 0.6 * turned, (turned, rot)  # all of it: 1.0

@@ -79,6 +79,9 @@ _NO_MOTION = _Chain(np.eye(4), np.zeros((6, 6)))
 # (rad, m) in one.
 _MAX_CONVERGE_STEPS = 5
 _CONVERGED = 1e-4
+# s: without a gyroscope, the last measured turn rate is carried on where nothing measures the
+# turn, fading with this time constant (a hand or a drone keeps turning for a moment, not long)
+_TURN_MEMORY_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,9 @@ class Isam2Estimator(Estimator):
         self._pending_ranges: list[tuple[float, float]] = []
         self._pending_accel: list[np.ndarray] = []
         self._odometry: _Chain | None = None  # None: broken since the keyframe, unusable
+        # (3,) rad/s, body frame: the odometry's last turn between keyframes, what the motion
+        # model carries on without a gyroscope where no odometry measures it
+        self._turn_rate = np.zeros(3)
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
@@ -265,10 +271,12 @@ class Isam2Estimator(Estimator):
         return float(r @ np.linalg.solve(cov_pred + cov_b, r)) <= self.cfg.odometry_gate
 
     def _constant_velocity(self, t: float) -> gtsam.Pose3:
-        """The keyframe's pose moved on at its velocity, attitude kept (no gyroscope)."""
+        """The keyframe's pose moved on at its velocity and turned on at the odometry's last
+        rate (no gyroscope)."""
         kf = self._kf
         pose = kf.state.pose()
-        return gtsam.Pose3(pose.rotation(), pose.translation() + kf.state.velocity() * (t - kf.t))
+        turned = pose.rotation().compose(gtsam.Rot3.Expmap(self._turn_rate * (t - kf.t)))
+        return gtsam.Pose3(turned, pose.translation() + kf.state.velocity() * (t - kf.t))
 
     def _predicted_state(self, t: float) -> gtsam.NavState:
         kf = self._kf
@@ -379,6 +387,7 @@ class Isam2Estimator(Estimator):
             bias_cov,
         )
         self._started(fix, fix.timestamp)
+        self._turn_rate = np.zeros(3)
         self._epoch += 1
         self._restart(kf)
         self._odometry = _NO_MOTION
@@ -490,6 +499,10 @@ class Isam2Estimator(Estimator):
         if far:
             self._converge(X(j))
         self._kf = self._read_keyframe(j, t, kf)
+        if self._pim is None and odometry is not None:  # the odometry measured the turn
+            self._turn_rate = gtsam.Rot3.Logmap(gtsam.Rot3(odometry[0][:3, :3])) / dt
+        elif self._pim is None:  # fixes are too noisy a frame apart to give a rate: it fades
+            self._turn_rate *= np.exp(-dt / _TURN_MEMORY_S)
         self._odometry = _NO_MOTION
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(self._kf.bias)
@@ -543,9 +556,10 @@ class Isam2Estimator(Estimator):
         motion = self.cfg.motion
         if turn_freely:
             rot_only = np.array([motion.rotation_walk] * 3 + [1e3] * 3) * np.sqrt(dt)
+            turn = gtsam.Pose3(gtsam.Rot3.Expmap(self._turn_rate * dt), np.zeros(3))
             graph.add(
                 gtsam.BetweenFactorPose3(
-                    X(i), X(j), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(rot_only)
+                    X(i), X(j), turn, gtsam.noiseModel.Diagonal.Sigmas(rot_only)
                 )
             )
         graph.add(_constant_velocity_factor(i, j, dt, motion.position_walk * dt))
