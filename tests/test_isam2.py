@@ -11,8 +11,8 @@ from gtsam.symbol_shorthand import V, X
 
 from fusion.estimator.base import Status
 from fusion.estimator.config import FusionConfig
-from fusion.estimator.factors import predicted_range
-from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain, _constant_velocity_factor
+from fusion.estimator.factors import constant_velocity_factor, predicted_range
+from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain
 from fusion.evaluation import pose_errors
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.frontend.odometry import OdometryStep
@@ -355,7 +355,7 @@ def test_constant_velocity_factor_jacobians_match_central_differences():
     (right perturbations) and V(i) against central differences, GTSAM style."""
     rng = np.random.default_rng(31)
     dt = 0.1
-    factor = _constant_velocity_factor(0, 1, dt, 1.0)  # sigma 1: whitened = unwhitened
+    factor = constant_velocity_factor(0, 1, dt, 1.0)  # sigma 1: whitened = unwhitened
     for _ in range(5):
         Xi = gtsam.Pose3.Expmap(rng.normal(0.0, 1.0, 6))
         Xj = gtsam.Pose3.Expmap(rng.normal(0.0, 1.0, 6))

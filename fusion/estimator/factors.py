@@ -1,5 +1,6 @@
 """Factors of the estimator: downward rangefinder, accelerometer attitude, robust pose priors,
-and the camera/body conversions of poses and their covariances.
+iSAM2's constant-velocity factor (no gyroscope) and the Hessian prior a restart carries, and the
+camera/body conversions of poses and their covariances.
 
 Conventions: world z up, the floor is the plane z = 0, the state is the body (IMU) pose
 T_world_body. Jacobians are 6-column, in GTSAM's Pose3 tangent order [omega, v] for the right
@@ -20,6 +21,7 @@ from typing import Literal
 
 import gtsam
 import numpy as np
+from gtsam.symbol_shorthand import V, X
 
 from semantic.geometry import invert
 
@@ -249,3 +251,43 @@ def body_to_camera_covariance(cov_body: np.ndarray, T_body_camera: np.ndarray) -
     """(6, 6) covariance of T_world_camera from that of T_world_body (right perturbations)."""
     Ad = gtsam.Pose3(invert(T_body_camera)).AdjointMap()
     return Ad @ np.asarray(cov_body) @ Ad.T
+
+
+def hessian_prior(keys: list[int], information: np.ndarray) -> gtsam.HessianFactor:
+    """A zero-mean Gaussian on the tangent deltas of ``keys`` with the given joint information
+    (blocks in key order: pose 6, velocity 3, bias 6)."""
+    sizes = [6, 3, 6][: len(keys)]
+    edges = np.cumsum([0, *sizes])
+    G = [
+        [information[edges[a] : edges[a + 1], edges[b] : edges[b + 1]] for b in range(len(keys))]
+        for a in range(len(keys))
+    ]
+    g = [np.zeros((n, 1)) for n in sizes]
+    if len(keys) == 2:
+        return gtsam.HessianFactor(*keys, G[0][0], G[0][1], g[0], G[1][1], g[1], 0.0)
+    return gtsam.HessianFactor(
+        *keys, G[0][0], G[0][1], G[0][2], g[0], G[1][1], G[1][2], g[1], G[2][2], g[2], 0.0
+    )
+
+
+def constant_velocity_factor(i: int, j: int, dt: float, sigma: float) -> gtsam.CustomFactor:
+    """3-D error t_j - t_i - v_i dt (world frame) between poses X(i), X(j) and velocity V(i).
+
+    Jacobians for right perturbations: d t = R dv_body, so -R_i and R_j on the translation
+    columns, and -dt I on the velocity.
+    """
+
+    def error(
+        _: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None
+    ) -> np.ndarray:
+        Xi, Xj = values.atPose3(X(i)), values.atPose3(X(j))
+        v = values.atVector(V(i))
+        if jacobians is not None:
+            zeros = np.zeros((3, 3))
+            jacobians[0] = np.hstack([zeros, -Xi.rotation().matrix()])
+            jacobians[1] = np.hstack([zeros, Xj.rotation().matrix()])
+            jacobians[2] = -dt * np.eye(3)
+        return Xj.translation() - Xi.translation() - v * dt
+
+    model = gtsam.noiseModel.Isotropic.Sigma(3, max(sigma, 1e-4))
+    return gtsam.CustomFactor(model, [X(i), X(j), V(i)], error)

@@ -32,6 +32,8 @@ from fusion.estimator.factors import (
     body_to_camera_pose,
     camera_to_body_covariance,
     camera_to_body_pose,
+    constant_velocity_factor,
+    hessian_prior,
     pose_prior_factor,
     predicted_range,
     range_factor,
@@ -41,6 +43,7 @@ from fusion.estimator.factors import (
 from fusion.estimator.gating import fix_covariance, pose_residual, widening_since
 from fusion.estimator.imu_noise import NO_IMU_NOISE, imu_densities
 from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objects
+from fusion.estimator.smoothing import SmoothedTrack
 from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
@@ -84,16 +87,6 @@ _CONVERGED = 1e-4
 _TURN_MEMORY_S = 0.5
 
 
-@dataclass(frozen=True)
-class _FrameLink:
-    """A frame's online body pose and where it hangs off its keyframe, for smoothing."""
-
-    t: float
-    key: tuple[int, int]  # (epoch, keyframe index)
-    T_kf_body: np.ndarray  # (4, 4) the frame's body pose in the keyframe's body frame
-    T_world_body: np.ndarray  # (4, 4) online estimate
-
-
 class Isam2Estimator(Estimator):
     """Fuses IMU (or accelerometer-only attitude), rangefinder and semantic fixes."""
 
@@ -117,8 +110,7 @@ class Isam2Estimator(Estimator):
         self._restart_t = -np.inf
         self._epoch = 0
         self._isam_epoch = 0
-        self._smoothed: dict[tuple[int, int], np.ndarray] = {}
-        self._links: list[_FrameLink] = []
+        self._track = SmoothedTrack()
 
     # -- set-up -------------------------------------------------------------------------
 
@@ -419,7 +411,7 @@ class Isam2Estimator(Estimator):
             # The window's information on this state, correlations kept (a marginal per
             # variable would forget that pose, velocity and bias errors move together).
             graph.add(
-                gtsam.LinearContainerFactor(_hessian_prior(keys, kf.joint_information), values)
+                gtsam.LinearContainerFactor(hessian_prior(keys, kf.joint_information), values)
             )
         else:
             graph.add(
@@ -562,7 +554,7 @@ class Isam2Estimator(Estimator):
                     X(i), X(j), turn, gtsam.noiseModel.Diagonal.Sigmas(rot_only)
                 )
             )
-        graph.add(_constant_velocity_factor(i, j, dt, motion.position_walk * dt))
+        graph.add(constant_velocity_factor(i, j, dt, motion.position_walk * dt))
         graph.add(
             gtsam.BetweenFactorVector(
                 V(i),
@@ -642,9 +634,7 @@ class Isam2Estimator(Estimator):
             values = self._isam.calculateEstimate()
         except RuntimeError:  # a failed window: its frames keep their online poses
             return
-        for k in range(self._restart_index, self._kf.index + 1):
-            if values.exists(X(k)):
-                self._smoothed[(self._isam_epoch, k)] = values.atPose3(X(k)).matrix()
+        self._track.keep(self._isam_epoch, values, self._restart_index, self._kf.index)
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """Times (N,) and camera poses (N, 4, 4) of every frame with an estimate, smoothed:
@@ -652,13 +642,7 @@ class Isam2Estimator(Estimator):
         (up to ``restart_interval`` s of later data), so past poses gain from later fixes, as
         a filter's cannot. Frames whose window failed keep their online pose."""
         self._harvest()
-        t = np.array([link.t for link in self._links])
-        poses = np.empty((len(self._links), 4, 4))
-        for n, link in enumerate(self._links):
-            T_kf = self._smoothed.get(link.key)
-            T_wb = link.T_world_body if T_kf is None else T_kf @ link.T_kf_body
-            poses[n] = body_to_camera_pose(T_wb, self.T_body_camera)
-        return t, poses
+        return self._track.trajectory(self.T_body_camera)
 
     def _estimate(
         self, t: float, accepted: bool | None, d2: float | None, started: float, event: str
@@ -666,7 +650,7 @@ class Isam2Estimator(Estimator):
         T_wb = self._predicted_state(t).pose().matrix()
         cov_b = self._predicted_body_covariance(t)
         T_kf = self._kf.state.pose().matrix()
-        self._links.append(_FrameLink(t, (self._epoch, self._kf.index), invert(T_kf) @ T_wb, T_wb))
+        self._track.link(t, (self._epoch, self._kf.index), invert(T_kf) @ T_wb, T_wb)
         fused = t - self._last_accepted <= self.cfg.fused_window
         status = Status.FUSED if fused else Status.DEAD_RECKONING
         return Estimate(
@@ -679,43 +663,3 @@ class Isam2Estimator(Estimator):
             time.perf_counter() - started,
             event,
         )
-
-
-def _hessian_prior(keys: list[int], information: np.ndarray) -> gtsam.HessianFactor:
-    """A zero-mean Gaussian on the tangent deltas of ``keys`` with the given joint information
-    (blocks in key order: pose 6, velocity 3, bias 6)."""
-    sizes = [6, 3, 6][: len(keys)]
-    edges = np.cumsum([0, *sizes])
-    G = [
-        [information[edges[a] : edges[a + 1], edges[b] : edges[b + 1]] for b in range(len(keys))]
-        for a in range(len(keys))
-    ]
-    g = [np.zeros((n, 1)) for n in sizes]
-    if len(keys) == 2:
-        return gtsam.HessianFactor(*keys, G[0][0], G[0][1], g[0], G[1][1], g[1], 0.0)
-    return gtsam.HessianFactor(
-        *keys, G[0][0], G[0][1], G[0][2], g[0], G[1][1], G[1][2], g[1], G[2][2], g[2], 0.0
-    )
-
-
-def _constant_velocity_factor(i: int, j: int, dt: float, sigma: float) -> gtsam.CustomFactor:
-    """3-D error t_j - t_i - v_i dt (world frame) between poses X(i), X(j) and velocity V(i).
-
-    Jacobians for right perturbations: d t = R dv_body, so -R_i and R_j on the translation
-    columns, and -dt I on the velocity.
-    """
-
-    def error(
-        _: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None
-    ) -> np.ndarray:
-        Xi, Xj = values.atPose3(X(i)), values.atPose3(X(j))
-        v = values.atVector(V(i))
-        if jacobians is not None:
-            zeros = np.zeros((3, 3))
-            jacobians[0] = np.hstack([zeros, -Xi.rotation().matrix()])
-            jacobians[1] = np.hstack([zeros, Xj.rotation().matrix()])
-            jacobians[2] = -dt * np.eye(3)
-        return Xj.translation() - Xi.translation() - v * dt
-
-    model = gtsam.noiseModel.Isotropic.Sigma(3, max(sigma, 1e-4))
-    return gtsam.CustomFactor(model, [X(i), X(j), V(i)], error)
