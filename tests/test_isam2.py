@@ -406,17 +406,15 @@ def test_range_factors_on_close_keyframes_count_as_correlated(calm: SyntheticRun
     assert sigmas[0.1] == pytest.approx([base, base * np.sqrt((1 + rho) / (1 - rho))])
 
 
-def test_the_first_fix_after_a_gap_is_reached_at_its_own_frame(calm: SyntheticRun):
-    """No gyroscope, and no fix or odometry while the camera turns 22 deg in 0.6 s: the motion
-    model keeps the attitude, so the fix after the gap lies beyond the robust kernel's scale.
-    The estimate must be at that fix in its own frame (one iSAM2 step, linearised at the
-    prediction, would weigh it next to nothing and take several frames to get there)."""
+def _turn_in_a_gap(calm: SyntheticRun, last: int) -> tuple[list[FrameInput], Calibration]:
+    """Frames up to ``last`` without a gyroscope: precise fixes and the odometry, except
+    between 1.4 and 2.0 s, where neither comes while the camera turns (the first frame after
+    the gap has its fix, and no odometry: its previous frame had no depth match)."""
     t = np.array([f.timestamp for f in calm.inputs])
-    gap = (t >= t[0] + 1.4) & (t < t[0] + 2.0)
-    after = int(np.flatnonzero(gap)[-1]) + 1
+    gap = _gap_frames(t)
     inputs = known_start(calm, odometry=True, fixes=False)
     precise = np.diag([np.deg2rad(0.3)] * 3 + [0.01] * 3) ** 2
-    for k in range(1, after + 1):
+    for k in range(1, last + 1):
         if gap[k]:
             inputs[k] = replace(inputs[k], odometry=None)
         else:
@@ -424,7 +422,23 @@ def test_the_first_fix_after_a_gap_is_reached_at_its_own_frame(calm: SyntheticRu
             fix = PoseFix(t[k], T, precise, 5, 5, np.zeros((0, 2), int), T, None, None)
             odometry = None if gap[k - 1] else inputs[k].odometry
             inputs[k] = replace(inputs[k], fix=fix, odometry=odometry)
-    frames, calibration = without_gyro(inputs[: after + 1], calm.calibration)
+    return without_gyro(inputs[: last + 1], calm.calibration)
+
+
+def _gap_frames(t: np.ndarray) -> np.ndarray:
+    """(N,) bool: the frames of frame times ``t`` (N,) in the gap, 1.4 to 2.0 s in."""
+    return (t >= t[0] + 1.4) & (t < t[0] + 2.0)
+
+
+def test_the_first_fix_after_a_gap_is_reached_at_its_own_frame(calm: SyntheticRun):
+    """No gyroscope, and no fix or odometry while the camera turns 22 deg in 0.6 s: the motion
+    model follows only part of the turn, so the fix after the gap lies beyond the robust
+    kernel's scale.
+    The estimate must be at that fix in its own frame (one iSAM2 step, linearised at the
+    prediction, would weigh it next to nothing and take several frames to get there)."""
+    gap = _gap_frames(np.array([f.timestamp for f in calm.inputs]))
+    after = int(np.flatnonzero(gap)[-1]) + 1
+    frames, calibration = _turn_in_a_gap(calm, after)
     est = Isam2Estimator(calibration, FusionConfig())
     out = [est.process(f) for f in frames]
     assert out[after].fix_accepted
@@ -436,21 +450,11 @@ def test_the_first_fix_after_a_gap_is_reached_at_its_own_frame(calm: SyntheticRu
 
 def test_without_gyro_or_odometry_the_prediction_turns_on_at_the_last_rate(calm: SyntheticRun):
     """No gyroscope, and no fix or odometry while the camera turns (as in the first-fix-after-
-    a-gap case): the motion model carries the turn between the last two keyframes on, so the
-    estimate at the end of the gap is off by a fraction of the turn, not by all of it."""
-    t = np.array([f.timestamp for f in calm.inputs])
-    gap = (t >= t[0] + 1.4) & (t < t[0] + 2.0)
+    a-gap case): the motion model carries the odometry's last turn rate on, so the estimate at
+    the end of the gap is off by a fraction of the turn, not by all of it."""
+    gap = _gap_frames(np.array([f.timestamp for f in calm.inputs]))
     last = int(np.flatnonzero(gap)[-1])
-    inputs = known_start(calm, odometry=True, fixes=False)
-    precise = np.diag([np.deg2rad(0.3)] * 3 + [0.01] * 3) ** 2
-    for k in range(1, last + 1):
-        if gap[k]:
-            inputs[k] = replace(inputs[k], odometry=None)
-        else:
-            T = calm.truth[k]
-            fix = PoseFix(t[k], T, precise, 5, 5, np.zeros((0, 2), int), T, None, None)
-            inputs[k] = replace(inputs[k], fix=fix)
-    frames, calibration = without_gyro(inputs[: last + 1], calm.calibration)
+    frames, calibration = _turn_in_a_gap(calm, last)
     est = Isam2Estimator(calibration, FusionConfig())
     out = [est.process(f) for f in frames]
     before = int(np.flatnonzero(gap)[0]) - 1

@@ -544,7 +544,8 @@ class Isam2Estimator(Estimator):
     ) -> None:
         """Without a gyroscope: constant velocity between keyframes (t_j = t_i + v_i dt, a
         random walk on velocity and, with ``turn_freely``, when no odometry measured the turn,
-        on rotation), and an attitude factor from the accelerometer's gravity direction."""
+        on rotation about the odometry's last turn rate), and an attitude factor from the
+        accelerometer's gravity direction."""
         motion = self.cfg.motion
         if turn_freely:
             rot_only = np.array([motion.rotation_walk] * 3 + [1e3] * 3) * np.sqrt(dt)
