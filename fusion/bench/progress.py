@@ -7,7 +7,7 @@ on a terminal, so a log of the suite holds the suite's own lines and no redraws.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from types import TracebackType
 
 from tqdm import tqdm
@@ -15,7 +15,7 @@ from tqdm import tqdm
 from semantic.progress import bar_disabled
 
 
-class Parts:
+class Parts(AbstractContextManager):
     """A tqdm bar over a section's ``total`` parts; each runs inside :meth:`part`."""
 
     def __init__(self, section: str, total: int, progress: bool = False) -> None:
@@ -29,9 +29,6 @@ class Parts:
         self._bar.set_postfix_str(name)
         yield
         self._bar.update()
-
-    def __enter__(self) -> Parts:
-        return self
 
     def __exit__(
         self,
