@@ -13,11 +13,11 @@ from fusion.bench import report
 from fusion.bench.accuracy import (
     kidnap_recovery,
     semantic_scores,
-    summarise,
     window_errors,
 )
 from fusion.bench.live import run_scores
 from fusion.bench.real import split_by_turn_rate, turn_rates
+from fusion.bench.scores import RunScores, Spread, summarise
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
@@ -47,13 +47,14 @@ def _replay_at(t: np.ndarray, x: np.ndarray) -> Replay:
 
 def test_summary_is_median_and_range_over_seeds():
     runs = [
-        {"ekf": {"ate_m": a, "recall": {"0.1": r}, "with_estimate": 1.0}}
+        {"ekf": RunScores(ate_m=a, recall={"0.1": r}, with_estimate=1.0)}
         for a, r in ((0.01, 0.9), (0.03, 0.7), (0.02, 0.8))
     ]
     s = summarise(runs)["ekf"]
-    assert s["ate_m"] == {"median": 0.02, "min": 0.01, "max": 0.03, "n": 3}
-    assert s["recall_0.1"]["median"] == pytest.approx(0.8)
-    assert "rpe_m" not in s  # absent figures are left out, not zero
+    assert s.ate_m == Spread(median=0.02, min=0.01, max=0.03, n=3)
+    assert s.recall_10cm is not None and s.recall_10cm.median == pytest.approx(0.8)
+    assert s.rpe_m is None and "rpe_m" not in s.dump()  # absent figures left out, not zero
+    assert s.dump()["recall_0.1"]["n"] == 3  # results.json keeps its keys
 
 
 def test_kidnap_recovery_is_the_time_the_error_stays_low():
@@ -174,14 +175,14 @@ def test_live_run_scores_read_a_result_folder(tmp_path: Path):
     ]
     (run / "estimates.txt").write_text("# t status pose cov\n" + "\n".join(lines) + "\n")
     s = run_scores(flight, run)
-    assert s["init_s"] == pytest.approx(0.5)
-    assert s["with_estimate"] == 1.0
+    assert s.init_s == pytest.approx(0.5)
+    assert s.with_estimate == 1.0
     off = 22 / 45  # 10 cm, one sigma, on every other of the 45 estimates
-    assert s["ate_m"] == pytest.approx(0.1 * np.sqrt(off), rel=1e-3)
-    assert s["nees"] == pytest.approx(off, rel=1e-3)
-    assert s["within_3sigma"] == 1.0
-    assert [round(x[0], 3) for x in s["samples"]] == [0.5, 1.5]  # once a second
-    assert s["samples"][0][1] == "fused" and s["samples"][0][3] == pytest.approx(np.sqrt(0.03))
+    assert s.ate_m == pytest.approx(0.1 * np.sqrt(off), rel=1e-3)
+    assert s.nees == pytest.approx(off, rel=1e-3)
+    assert s.within_3sigma == 1.0
+    assert [round(x[0], 3) for x in s.samples] == [0.5, 1.5]  # once a second
+    assert s.samples[0][1] == "fused" and s.samples[0][3] == pytest.approx(np.sqrt(0.03))
 
 
 def test_site_table_checks_the_targets():

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.bench.accuracy import summarise
 from fusion.bench.data import flight, world_map
 from fusion.bench.progress import Parts
+from fusion.bench.scores import LiveScores, summarise
 from fusion.config import load_config
 from fusion.consistency import position_consistency, world_position_covariance
 from fusion.evaluation import pose_errors
@@ -32,7 +32,7 @@ SITE_TRACKING_CORRELATION_S = 2.0
 _GT_GAP = 0.05  # s: ground truth interpolated to an estimate only this close to a sample
 
 
-def run_scores(flight_folder: Path, results: Path) -> dict:
+def run_scores(flight_folder: Path, results: Path) -> LiveScores:
     """A live run's figures against the flight's ground truth, from its estimates.txt: ATE
     (RMSE of position and rotation), the first estimate's delay after the first frame, mean
     position NEES and the share of frames inside 3 sigma, and the error and 1-sigma (norm of
@@ -41,11 +41,12 @@ def run_scores(flight_folder: Path, results: Path) -> dict:
     frames = read_table(flight_folder / "rgb.txt", 2).floats(slice(0, 1))[:, 0]
     truth = read_tum_trajectory(flight_folder / "groundtruth.txt")
     T_true, ok = truth.interpolate(track.t, _GT_GAP)
-    out: dict = {"init_s": None, "with_estimate": 0.0, "ate_m": None, "ate_deg": None}
     if not len(track.t):
-        return out
-    out["init_s"] = float(track.t[0] - frames[0])
-    out["with_estimate"] = len(track.t) / max(int(np.sum(frames >= track.t[0])), 1)
+        return LiveScores(with_estimate=0.0)
+    out = LiveScores(
+        init_s=float(track.t[0] - frames[0]),
+        with_estimate=len(track.t) / max(int(np.sum(frames >= track.t[0])), 1),
+    )
     if not ok.any():
         return out
     poses, cov, T_true, t = track.poses[ok], track.covariance[ok], T_true[ok], track.t[ok]
@@ -60,13 +61,15 @@ def run_scores(flight_folder: Path, results: Path) -> dict:
                 (float(t[k] - frames[0]), str(status[k]), float(pos[k]), float(sigma[k]))
             )
             next_t += SAMPLE_EVERY_S
-    return out | {
-        "ate_m": float(np.sqrt(np.mean(pos**2))),
-        "ate_deg": float(np.sqrt(np.mean(rot**2))),
-        "nees": c.mean_nees,
-        "within_3sigma": c.within_3sigma_fraction,
-        "samples": samples,
-    }
+    return out.model_copy(
+        update={
+            "ate_m": float(np.sqrt(np.mean(pos**2))),
+            "ate_deg": float(np.sqrt(np.mean(rot**2))),
+            "nees": c.mean_nees,
+            "within_3sigma": c.within_3sigma_fraction,
+            "samples": samples,
+        }
+    )
 
 
 def live_run(
@@ -76,7 +79,7 @@ def live_run(
     results: Path,
     *overrides: str,
     known_start: bool = False,
-) -> dict:
+) -> LiveScores:
     """``semfuse run`` of one flight with one estimator (no recording), and its scores;
     ``known_start``: from the ground truth's first pose (:class:`KnownStart`)."""
     cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}", *overrides])
@@ -84,10 +87,9 @@ def live_run(
     summary = run_sequence(
         flight_folder, map_path, cfg, "fused", results, progress=False, wrap_input=start
     )
-    return run_scores(flight_folder, summary.folder) | {
-        "localized": summary.localized,
-        "partial": summary.metrics.partial,
-    }
+    return run_scores(flight_folder, summary.folder).model_copy(
+        update={"localized": summary.localized, "partial": summary.metrics.partial}
+    )
 
 
 def live_section(work: Path, quick: bool, progress: bool = False) -> dict:
@@ -111,18 +113,18 @@ def sparse_live(work: Path, quick: bool, seeds: tuple[int, ...], parts: Parts) -
         return {"map_error": data.map_error}
     runs = []
     for seed in seeds:
-        run: dict[str, dict] = {}
+        run: dict[str, LiveScores] = {}
         for name in LIVE_ESTIMATORS:
             with parts.part(f"sparse_lab seed {seed}, {name}"):
                 folder = flight(work, "sparse_lab", seed, duration)  # simulated once
                 run[name] = live_run(folder, data.map, name, work / "live_results")
         runs.append(run)
-    per_seed = [{n: {k: v for k, v in r[n].items() if k != "samples"} for n in r} for r in runs]
+    per_seed = [{n: r[n].model_copy(update={"samples": None}) for n in r} for r in runs]
     return {
         "seeds": list(seeds),
         "flight_s": duration,
-        "per_seed": per_seed,
-        "summary": summarise(per_seed),
+        "per_seed": [{n: r[n].dump() for n in r} for r in per_seed],
+        "summary": {n: s.dump() for n, s in summarise(per_seed).items()},
     }
 
 
@@ -149,7 +151,7 @@ def site_live(work: Path, quick: bool, parts: Parts) -> dict:
                 folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
                 runs[name + suffix] = live_run(
                     folder, data.map, name, results, *overrides, known_start=True
-                )
+                ).dump()
     return runs | {
         "tracking_sigma_m": SITE_TRACKING_SIGMA,
         "tracking_correlation_s": SITE_TRACKING_CORRELATION_S,
