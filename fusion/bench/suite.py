@@ -77,7 +77,9 @@ def markdown(results: dict) -> str:
     if "live" in results:
         md += report.live_markdown(results["live"])
     if "real" in results:
-        md += report.real_markdown(results["real"])
+        from fusion.bench.real_report import real_markdown
+
+        md += real_markdown(results["real"])
     if "mapping" in results:
         from fusion.bench.mapping_report import mapping_markdown
 
