@@ -27,21 +27,22 @@ from gtsam.symbol_shorthand import B, V, X
 from fusion.estimator.base import Estimate, Estimator, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.factors import (
-    attitude_factor,
     body_to_camera_covariance,
     body_to_camera_pose,
     camera_to_body_covariance,
     camera_to_body_pose,
-    constant_velocity_factor,
     hessian_prior,
     pose_prior_factor,
-    predicted_range,
     range_factor,
     robust,
-    tilt_cos,
 )
 from fusion.estimator.gating import fix_covariance, pose_residual, widening_since
 from fusion.estimator.imu_noise import NO_IMU_NOISE, imu_densities
+from fusion.estimator.keyframe_factors import (
+    gravity_attitude_factor,
+    motion_model_factors,
+    range_at_keyframe,
+)
 from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objects
 from fusion.estimator.smoothing import SmoothedTrack
 from semantic.errors import ConfigError
@@ -542,41 +543,21 @@ class Isam2Estimator(Estimator):
     def _add_motion_model(
         self, graph: gtsam.NonlinearFactorGraph, i: int, j: int, dt: float, turn_freely: bool
     ) -> None:
-        """Without a gyroscope: constant velocity between keyframes (t_j = t_i + v_i dt, a
-        random walk on velocity and, with ``turn_freely``, when no odometry measured the turn,
-        on rotation about the odometry's last turn rate), and an attitude factor from the
-        accelerometer's gravity direction."""
-        motion = self.cfg.motion
-        if turn_freely:
-            rot_only = np.array([motion.rotation_walk] * 3 + [1e3] * 3) * np.sqrt(dt)
-            turn = gtsam.Pose3(gtsam.Rot3.Expmap(self._turn_rate * dt), np.zeros(3))
-            graph.add(
-                gtsam.BetweenFactorPose3(
-                    X(i), X(j), turn, gtsam.noiseModel.Diagonal.Sigmas(rot_only)
-                )
-            )
-        graph.add(constant_velocity_factor(i, j, dt, motion.position_walk * dt))
-        graph.add(
-            gtsam.BetweenFactorVector(
-                V(i),
-                V(j),
-                np.zeros(3),
-                gtsam.noiseModel.Isotropic.Sigma(3, motion.accel_density * np.sqrt(dt)),
-            )
+        """Without a gyroscope: constant velocity between keyframes (turning on at the
+        odometry's last rate, with ``turn_freely``, when no odometry measured the turn), and an
+        attitude factor from the accelerometer's gravity direction."""
+        turn_rate = self._turn_rate if turn_freely else None
+        for factor in motion_model_factors(i, j, dt, self.cfg.motion, turn_rate):
+            graph.add(factor)
+        attitude = gravity_attitude_factor(
+            j,
+            self._pending_accel,
+            self.calibration.gravity,
+            self.cfg.attitude,
+            self.T_body_camera,
         )
-        if self._pending_accel:
-            mean = np.mean(self._pending_accel, axis=0)
-            norm = np.linalg.norm(mean)
-            attitude = self.cfg.attitude
-            if abs(norm - self.calibration.gravity) < attitude.norm_tolerance:  # not accelerating
-                graph.add(
-                    attitude_factor(
-                        X(j),
-                        mean / norm,
-                        np.deg2rad(attitude.sigma_deg),
-                        T_body_sensor=self.T_body_camera,
-                    )
-                )
+        if attitude is not None:
+            graph.add(attitude)
         self._pending_accel.clear()
 
     def _add_ranges(
@@ -587,41 +568,28 @@ class Isam2Estimator(Estimator):
         T_wb: np.ndarray,
         velocity: np.ndarray,
     ) -> None:
-        """Readings since the last keyframe, moved to its time by the predicted climb rate, as
-        one factor, widened for the time since the keyframe the last range factor went on
-        (:func:`widening_since`)."""
+        """Readings since the last keyframe as one factor (:func:`range_at_keyframe`), widened
+        for the time since the keyframe the last range factor went on (:func:`widening_since`)
+        and for the uncertain climb rate that moved them to the keyframe's time."""
         rf = self.calibration.rangefinder
         readings, self._pending_ranges = self._pending_ranges, []
         if rf is None:
             return
-        cos_limit = np.cos(np.deg2rad(self.cfg.range_max_tilt_deg))
-        cos = tilt_cos(T_wb, rf.T_body_rangefinder)
-        if cos < cos_limit:
+        cfg = self.cfg
+        reading = range_at_keyframe(
+            readings, t, T_wb, velocity, rf, cfg.range_max_tilt_deg, cfg.range_gate
+        )
+        if reading is None:
             return
-        expected = predicted_range(T_wb, rf.T_body_rangefinder)
-        readings = [(t_r, r) for t_r, r in readings if rf.min_range <= r <= rf.max_range]
-        moved = np.array([r + velocity[2] * (t - t_r) / cos for t_r, r in readings])
-        ages = np.array([t - t_r for t_r, _ in readings])
-        near = np.abs(moved - expected) <= self.cfg.range_gate
-        if not near.any():
-            return  # every beam hit an object, or no reading
-        # One factor per keyframe from the median: readings a few ms apart share their error
-        # (the same object or floor patch), so n factors would count it n times. Moving them
-        # to the keyframe's time by an uncertain climb rate adds to their noise.
+        inflation = widening_since(self._range_fused, "range", t, cfg.range_correlation_s)
         sd_climb = np.sqrt(self._kf.vel_cov[2, 2])
-        measured = float(np.median(moved[near]))
-        inflation = widening_since(self._range_fused, "range", t, self.cfg.range_correlation_s)
         sigma = np.hypot(
-            self.cfg.range_std(measured) * np.sqrt(inflation),
-            sd_climb * float(np.median(ages[near])) / cos,
+            cfg.range_std(reading.range_m) * np.sqrt(inflation),
+            sd_climb * reading.age_s / reading.cos_tilt,
         )
         graph.add(
             range_factor(
-                X(j),
-                measured,
-                rf.T_body_rangefinder,
-                sigma,
-                self.cfg.range_loss_threshold,
+                X(j), reading.range_m, rf.T_body_rangefinder, sigma, cfg.range_loss_threshold
             )
         )
 

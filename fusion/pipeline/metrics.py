@@ -49,6 +49,11 @@ class FrameLoop(_Record):
     seconds: float
     frames_per_second: float | None
 
+    @classmethod
+    def of(cls, frames: int, seconds: float) -> FrameLoop:
+        """``frames`` done in ``seconds`` of wall time."""
+        return cls(seconds=seconds, frames_per_second=frames / seconds if seconds > 0 else None)
+
 
 class FusedQuality(_Record):
     """The estimator's output: status counts, events, update time, errors against truth."""
