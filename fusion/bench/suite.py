@@ -25,6 +25,7 @@ from fusion.bench.accuracy import accuracy_section
 from fusion.bench.data import flight, world_map
 from fusion.bench.live import live_section
 from fusion.bench.real import real_section
+from fusion.bench.record import Record
 
 SECTIONS = ("accuracy", "live", "real", "mapping", "worlds", "speed")
 
@@ -49,7 +50,13 @@ def default_shared_data(cwd: Path | None = None) -> Path:
 
 
 def _write(out_dir: Path, results: dict) -> None:
-    (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    (out_dir / "results.json").write_text(
+        json.dumps(
+            {k: v.dump() if isinstance(v, Record) else v for k, v in results.items()}, indent=2
+        )
+        + "\n",
+        encoding="utf-8",
+    )
 
 
 def markdown(results: dict) -> str:
@@ -89,9 +96,9 @@ def markdown(results: dict) -> str:
 
         md += worlds_markdown(results["worlds"])
     if "speed" in results:
-        from fusion.bench.speed import speed_markdown
+        from fusion.bench.speed import SpeedSection, speed_markdown
 
-        md.append(speed_markdown(results["speed"]))
+        md.append(speed_markdown(SpeedSection.model_validate(results["speed"])))
     return "\n".join(md) + "\n"
 
 

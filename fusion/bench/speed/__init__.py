@@ -16,12 +16,13 @@ from fusion.bench.speed.matching import frame_case, match_once, synthetic_buildi
 from fusion.bench.speed.memory import memory_run
 from fusion.bench.speed.report import speed_markdown, speed_plots
 from fusion.bench.speed.scaling import batch_series
-from fusion.bench.speed.section import speed_section
+from fusion.bench.speed.section import SpeedSection, speed_section
 from fusion.bench.speed.stages import STAGES
 
 __all__ = [
     "GOALS",
     "STAGES",
+    "SpeedSection",
     "SpeedSizes",
     "batch_series",
     "frame_case",

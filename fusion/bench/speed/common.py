@@ -1,13 +1,17 @@
 """Shared by the speed section's parts: the goals, the sizes of each sub-measurement, the
-per-frame time summary and where the real TUM frames and the FastestDet model are."""
+per-frame time summary, a skipped measurement and where the real TUM frames and the
+FastestDet model are."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from pydantic import ConfigDict
+
+from fusion.bench.record import Record
 
 GOALS = {
     "fps_detector_run": 30.0,  # frames/s, end to end with FastestDet run, 640x480, 2 cores
@@ -19,9 +23,10 @@ DESK = "tum_fr1_desk_9"
 MB = 1024.0 * 1024.0
 
 
-@dataclass(frozen=True)
-class SpeedSizes:
+class SpeedSizes(Record):
     """How much each sub-measurement does; tests pass tiny ones."""
+
+    model_config = ConfigDict(frozen=True)
 
     map_sizes: tuple[int, ...] = (100, 1_000, 10_000, 100_000)  # landmarks
     match_frames: int = 100  # frame graphs timed per map size and case
@@ -40,19 +45,40 @@ class SpeedSizes:
         return cls(match_frames=50, checkpoints=(100, 1_000), memory_minutes=2.0)
 
 
-def summary_ms(seconds: Sequence[float]) -> dict:
-    """Median, 95th percentile, mean and max (ms) of per-frame times (s), and their count.
+class FrameTimes(Record):
+    """Median, 95th percentile, mean and max (ms) of ``n`` per-frame times (None: no frames).
     The mean is what sets a frame rate; the median is the typical frame."""
-    ms = 1e3 * np.asarray(seconds, dtype=float)
-    if len(ms) == 0:
-        return {"n": 0, "median_ms": None, "p95_ms": None, "mean_ms": None, "max_ms": None}
-    return {
-        "n": int(len(ms)),
-        "median_ms": float(np.median(ms)),
-        "p95_ms": float(np.percentile(ms, 95)),
-        "mean_ms": float(ms.mean()),
-        "max_ms": float(ms.max()),
-    }
+
+    n: int
+    median_ms: float | None = None
+    p95_ms: float | None = None
+    mean_ms: float | None = None
+    max_ms: float | None = None
+
+    @classmethod
+    def of(cls, seconds: Sequence[float], **figures: Any) -> FrameTimes:
+        """The summary of per-frame times (s); ``figures``: a subclass's own fields."""
+        ms = 1e3 * np.asarray(seconds, dtype=float)
+        if len(ms) == 0:
+            return cls(n=0, **figures)
+        return cls(
+            n=int(len(ms)),
+            median_ms=float(np.median(ms)),
+            p95_ms=float(np.percentile(ms, 95)),
+            mean_ms=float(ms.mean()),
+            max_ms=float(ms.max()),
+            **figures,
+        )
+
+
+class Skipped(Record):
+    """A measurement not made, and why (e.g. the FastestDet model not found)."""
+
+    skipped: str
+
+    @property
+    def why(self) -> str:
+        return f"skipped: {self.skipped}"
 
 
 def shared_paths(shared: Path | None) -> tuple[Path | None, Path | None]:

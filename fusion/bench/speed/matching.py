@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 
 import gtsam
 import numpy as np
 
-from fusion.bench.speed.common import SpeedSizes, summary_ms
+from fusion.bench.record import Record
+from fusion.bench.speed.common import FrameTimes, SpeedSizes
 from semantic.frontend.graph import ObjectGraph
 from semantic.frontend.match import (
     MatchConfig,
@@ -160,6 +162,66 @@ def _perturbed(T: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 MATCH_CASES = ("no_prior", "with_prior")
 
 
+class MatchTimes(FrameTimes):
+    """One case's matching time per frame, and the share of frames matched right (at least 3
+    true correspondences and nothing else)."""
+
+    correct_fraction: float
+
+
+class MatchEntry(Record):
+    """One map size: its landmarks, rooms and descriptors, the building's and its indexes'
+    one-off build (s), and the matching time without and with a pose prior."""
+
+    landmarks: int
+    rooms: int
+    descriptors: int
+    map_build_s: float
+    index_build_s: float
+    no_prior: MatchTimes
+    with_prior: MatchTimes
+
+
+class Growth(Record):
+    """Time ratio largest / smallest map against their size ratio (linear growth), and the
+    log-log slope (1: linear, 0: constant; None: one size)."""
+
+    time_ratio: float
+    size_ratio: float
+    loglog_slope: float | None = None
+
+    @classmethod
+    def of(cls, landmarks: Sequence[int], median_ms: Sequence[float]) -> Growth:
+        n, ms = np.array(landmarks, float), np.array(median_ms, float)
+        slope = float(np.polyfit(np.log(n), np.log(ms), 1)[0]) if len(n) > 1 else None
+        return cls(
+            time_ratio=float(ms[-1] / ms[0]), size_ratio=float(n[-1] / n[0]), loglog_slope=slope
+        )
+
+
+class MatchGrowth(Record):
+    """How the median matching time grows with map size, without and with a pose prior."""
+
+    no_prior: Growth
+    with_prior: Growth
+
+
+class MatchingScaling(Record):
+    """Matching time against map size: the sizes (landmarks), frames timed per size, the
+    frame graphs' objects and descriptors, the room repeated, the interleaved rounds, one
+    entry per size and the growth."""
+
+    sizes: list[int]
+    frames: int
+    objects_per_frame: int
+    descriptors_per_landmark: int
+    descriptors_per_object: int
+    room: str
+    rounds: int
+    entries: list[MatchEntry]
+    growth: MatchGrowth
+
+
 @dataclass
 class MatchBench:
     """One map size's building, frame cases and the timings gathered so far."""
@@ -200,35 +262,25 @@ def time_cases(bench: MatchBench, which: range, cfg: MatchConfig) -> None:
             bench.correct[kind] += int(right)
 
 
-def match_entry(bench: MatchBench) -> dict:
+def match_entry(bench: MatchBench) -> MatchEntry:
     smap = bench.building.map
-    out = {
-        "landmarks": len(smap),
-        "rooms": len(bench.building.room_origins),
-        "descriptors": len(smap.descriptors),
-        "map_build_s": bench.build_s,
-        "index_build_s": bench.index_s,
+    times = {
+        kind: MatchTimes.of(
+            bench.seconds[kind], correct_fraction=bench.correct[kind] / len(bench.seconds[kind])
+        )
+        for kind in MATCH_CASES
     }
-    for kind in MATCH_CASES:
-        n = len(bench.seconds[kind])
-        out[kind] = {**summary_ms(bench.seconds[kind]), "correct_fraction": bench.correct[kind] / n}
-    return out
+    return MatchEntry(
+        landmarks=len(smap),
+        rooms=len(bench.building.room_origins),
+        descriptors=len(smap.descriptors),
+        map_build_s=bench.build_s,
+        index_build_s=bench.index_s,
+        **times,
+    )
 
 
-def _growth(entries: list[dict], case: str) -> dict:
-    """Time ratio largest / smallest map, against the size ratio (linear growth), and the
-    log-log slope (1: linear, 0: constant)."""
-    n = np.array([e["landmarks"] for e in entries], float)
-    ms = np.array([e[case]["median_ms"] for e in entries], float)
-    slope = float(np.polyfit(np.log(n), np.log(ms), 1)[0]) if len(n) > 1 else None
-    return {
-        "time_ratio": float(ms[-1] / ms[0]),
-        "size_ratio": float(n[-1] / n[0]),
-        "loglog_slope": slope,
-    }
-
-
-def matching_scaling(sizes: SpeedSizes, seed: int = 0, rounds: int = 5) -> dict:
+def matching_scaling(sizes: SpeedSizes, seed: int = 0, rounds: int = 5) -> MatchingScaling:
     """Matching time per frame against map size (synthetic buildings of ``sizes.map_sizes``
     landmarks), median over ``match_frames`` frame graphs of one room each. The sizes are
     timed in interleaved rounds, so a burst of other load on the shared cores falls on all
@@ -240,14 +292,18 @@ def matching_scaling(sizes: SpeedSizes, seed: int = 0, rounds: int = 5) -> dict:
         for bench in benches:
             time_cases(bench, range(r, sizes.match_frames, rounds), cfg)
     entries = [match_entry(b) for b in benches]
-    return {
-        "sizes": [e["landmarks"] for e in entries],
-        "frames": sizes.match_frames,
-        "objects_per_frame": sizes.objects_per_frame,
-        "descriptors_per_landmark": sizes.descriptors_per_landmark,
-        "descriptors_per_object": sizes.descriptors_per_object,
-        "room": "office (8 x 6 m, 30 objects, 14 classes), jittered per room",
-        "rounds": rounds,
-        "entries": entries,
-        "growth": {case: _growth(entries, case) for case in MATCH_CASES},
-    }
+    landmarks = [e.landmarks for e in entries]
+    return MatchingScaling(
+        sizes=landmarks,
+        frames=sizes.match_frames,
+        objects_per_frame=sizes.objects_per_frame,
+        descriptors_per_landmark=sizes.descriptors_per_landmark,
+        descriptors_per_object=sizes.descriptors_per_object,
+        room="office (8 x 6 m, 30 objects, 14 classes), jittered per room",
+        rounds=rounds,
+        entries=entries,
+        growth=MatchGrowth(
+            no_prior=Growth.of(landmarks, [e.no_prior.median_ms for e in entries]),
+            with_prior=Growth.of(landmarks, [e.with_prior.median_ms for e in entries]),
+        ),
+    )

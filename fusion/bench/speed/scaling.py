@@ -10,7 +10,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
-from fusion.bench.speed.common import summary_ms
+from fusion.bench.record import Record
+from fusion.bench.speed.common import FrameTimes, Skipped
 from fusion.estimator.base import Estimator
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
@@ -20,6 +21,50 @@ from fusion.pipeline.pipeline import Pipeline
 from semantic.frontend.measurement import FrameInput
 from semantic.sim.synthetic import SyntheticRun, synthetic_run
 from semantic.types import Calibration
+
+
+class CheckpointTimes(FrameTimes):
+    """An estimator's update time per frame in the window before a checkpoint of
+    ``keyframes``, and at its frames with a fix alone (iSAM2 adds a keyframe, the EKF makes
+    its update)."""
+
+    keyframes: int
+    at_keyframes: FrameTimes
+
+
+class BatchSolve(Record):
+    """One Levenberg-Marquardt solve of the graph of ``keyframes``: solve and build time (s),
+    iterations, factors and the final error."""
+
+    keyframes: int
+    solve_s: float
+    build_s: float
+    iterations: int
+    factors: int
+    final_error: float
+
+
+class SkippedSolve(Skipped):
+    """A batch size not solved: its solve was predicted to exceed the budget."""
+
+    keyframes: int
+
+
+class UpdateScaling(Record):
+    """Estimator update time against run length over one synthetic run (``run_s`` seconds,
+    ``frames`` at 30 Hz, a keyframe every ``keyframe_interval_s``): iSAM2 and the EKF at each
+    checkpoint (keyframes), and a batch LM re-solve at each within ``batch_budget_s`` (s)."""
+
+    checkpoints: list[int]
+    keyframe_interval_s: float
+    run_s: float
+    frames: int
+    seed: int
+    window: str
+    isam2: list[CheckpointTimes]
+    ekf: list[CheckpointTimes]
+    batch_lm: list[BatchSolve | SkippedSolve]
+    batch_budget_s: float
 
 
 def _online_times(estimator: Estimator, run: SyntheticRun) -> np.ndarray:
@@ -32,6 +77,26 @@ def _window(t: np.ndarray, keyframes: int, interval: float) -> np.ndarray:
     """(N,) bool: frames within the last tenth (at least 20 keyframes) before a checkpoint."""
     width = max(20, keyframes // 10)
     return (t > (keyframes - width) * interval) & (t <= keyframes * interval + 1e-9)
+
+
+def _checkpoint_times(
+    estimator: Estimator, run: SyntheticRun, checkpoints: Sequence[int], interval: float
+) -> list[CheckpointTimes]:
+    """The estimator's update times over the run, in the window before each checkpoint
+    (keyframes ``interval`` s apart)."""
+    times = _online_times(estimator, run)
+    t = np.array([f.timestamp for f in run.inputs])
+    fixed = np.array([f.fix is not None for f in run.inputs])
+    out = []
+    for c in checkpoints:
+        window = _window(t, c, interval)
+        out.append(
+            # frames with a fix: iSAM2 adds a keyframe, the EKF makes its update
+            CheckpointTimes.of(
+                times[window], keyframes=c, at_keyframes=FrameTimes.of(times[window & fixed])
+            )
+        )
+    return out
 
 
 def _imu_params(calibration: Calibration, cfg: FusionConfig) -> gtsam.PreintegrationCombinedParams:
@@ -114,7 +179,7 @@ def batch_problem(
     return graph, values
 
 
-def batch_solve(run: SyntheticRun, n_keyframes: int, cfg: FusionConfig) -> dict:
+def batch_solve(run: SyntheticRun, n_keyframes: int, cfg: FusionConfig) -> BatchSolve:
     """Seconds of one Levenberg-Marquardt solve of the batch graph of ``n_keyframes``."""
     t0 = time.perf_counter()
     graph, values = batch_problem(run, n_keyframes, cfg)
@@ -122,26 +187,29 @@ def batch_solve(run: SyntheticRun, n_keyframes: int, cfg: FusionConfig) -> dict:
     optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams())
     start = time.perf_counter()
     optimizer.optimize()
-    return {
-        "keyframes": n_keyframes,
-        "solve_s": time.perf_counter() - start,
-        "build_s": built,
-        "iterations": int(optimizer.iterations()),
-        "factors": int(graph.size()),
-        "final_error": float(optimizer.error()),
-    }
+    return BatchSolve(
+        keyframes=n_keyframes,
+        solve_s=time.perf_counter() - start,
+        build_s=built,
+        iterations=int(optimizer.iterations()),
+        factors=int(graph.size()),
+        final_error=float(optimizer.error()),
+    )
 
 
 def batch_series(
     run: SyntheticRun, checkpoints: Sequence[int], cfg: FusionConfig, budget_s: float
-) -> list[dict]:
+) -> list[BatchSolve | SkippedSolve]:
     """Batch solves at increasing sizes; a size whose solve is predicted (linear growth from
     the last one measured, the best case) to exceed ``budget_s`` is skipped, with the rest."""
-    out, last = [], None
+    out: list[BatchSolve | SkippedSolve] = []
+    last: BatchSolve | None = None
     for n in checkpoints:
-        if last is not None and last["solve_s"] * n / last["keyframes"] > budget_s:
-            predicted = last["solve_s"] * n / last["keyframes"]
-            out.append({"keyframes": n, "skipped": f"predicted {predicted:.0f} s > {budget_s:g} s"})
+        if last is not None and last.solve_s * n / last.keyframes > budget_s:
+            predicted = last.solve_s * n / last.keyframes
+            out.append(
+                SkippedSolve(keyframes=n, skipped=f"predicted {predicted:.0f} s > {budget_s:g} s")
+            )
             continue
         last = batch_solve(run, n, cfg)
         out.append(last)
@@ -150,7 +218,7 @@ def batch_series(
 
 def update_scaling(
     checkpoints: Sequence[int] = (100, 1_000, 10_000), budget_s: float = 20.0, seed: int = 7
-) -> dict:
+) -> UpdateScaling:
     """Per-frame update time of iSAM2 and the EKF at keyframe checkpoints of one synthetic run
     (30 Hz frames, a fix every 3rd, a keyframe every 0.1 s), and a batch LM re-solve of the
     same kind of graph holding every keyframe up to each checkpoint."""
@@ -158,29 +226,18 @@ def update_scaling(
     checkpoints = sorted(checkpoints)
     duration = checkpoints[-1] * cfg.keyframe_interval + 0.05  # the last checkpoint included
     run = synthetic_run(duration, seed=seed, aggressive=False)
-    t = np.array([f.timestamp for f in run.inputs])
-    out: dict = {
-        "checkpoints": checkpoints,
-        "keyframe_interval_s": cfg.keyframe_interval,
-        "run_s": duration,
-        "frames": len(run.inputs),
-        "seed": seed,
-        "window": "frames of the last tenth (at least 20 keyframes) before each checkpoint",
-    }
-    fixed = np.array([f.fix is not None for f in run.inputs])
-    for name, cls in (("isam2", Isam2Estimator), ("ekf", EkfEstimator)):
-        times = _online_times(cls(run.calibration, cfg), run)
-        out[name] = []
-        for c in checkpoints:
-            window = _window(t, c, cfg.keyframe_interval)
-            out[name].append(
-                {
-                    "keyframes": c,
-                    **summary_ms(times[window]),
-                    # frames with a fix: iSAM2 adds a keyframe, the EKF makes its update
-                    "at_keyframes": summary_ms(times[window & fixed]),
-                }
-            )
-    out["batch_lm"] = batch_series(run, checkpoints, cfg, budget_s)
-    out["batch_budget_s"] = budget_s
-    return out
+    interval = cfg.keyframe_interval
+    isam2 = _checkpoint_times(Isam2Estimator(run.calibration, cfg), run, checkpoints, interval)
+    ekf = _checkpoint_times(EkfEstimator(run.calibration, cfg), run, checkpoints, interval)
+    return UpdateScaling(
+        checkpoints=checkpoints,
+        keyframe_interval_s=interval,
+        run_s=duration,
+        frames=len(run.inputs),
+        seed=seed,
+        window="frames of the last tenth (at least 20 keyframes) before each checkpoint",
+        isam2=isam2,
+        ekf=ekf,
+        batch_lm=batch_series(run, checkpoints, cfg, budget_s),
+        batch_budget_s=budget_s,
+    )

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import cv2
 
-from fusion.bench.speed.common import DESK, MB, shared_paths, summary_ms
+from fusion.bench.record import Record
+from fusion.bench.speed.common import DESK, MB, FrameTimes, Skipped, shared_paths
 from fusion.config import Config, load_config
 from fusion.estimator.config import FusionConfig
 from fusion.pipeline.frame_step import FrameStep, Observer
@@ -48,12 +49,43 @@ STAGE_LABELS = {
 }
 
 
-def fastestdet_timing(shared: Path | None, repeats: int = 5) -> dict:
+class DetectorTimes(FrameTimes):
+    """FastestDet's time per call over ``images`` real images, each run ``repeats`` times;
+    sizes (width, height) of the images and of the network's input."""
+
+    images: int
+    repeats: int
+    image_size: tuple[int, int]
+    input_size: tuple[int, int]
+
+
+class StageTiming(Record):
+    """Every stage's time per frame over one pass of the flight, frame by frame in one thread:
+    the pass's frames (and how many localized), image size (width, height) and formats (colour,
+    depth), the recording's one-off set-up and closing (ms) and file size (MB), the frame
+    loop's wall time (s), and what the decode, logging and estimator figures time."""
+
+    logging_setup_ms: float
+    loop_s: float
+    logging_close_ms: float
+    rrd_mb: float
+    flight: str
+    frames: int
+    localized: int
+    image_size: tuple[int, int]
+    image_formats: tuple[str, str]
+    stages: dict[str, DetectorTimes | FrameTimes | Skipped]  # by stage, STAGES first
+    decode_what: str
+    logging_method: str
+    estimator_method: str
+
+
+def fastestdet_timing(shared: Path | None, repeats: int = 5) -> DetectorTimes | Skipped:
     """FastestDet (352x352 input) on the real TUM fr1/desk frames (640x480): per call,
     resize and normalisation, the network and box decoding with NMS; one warm-up call."""
     rgb, model = shared_paths(shared)
     if rgb is None or model is None:
-        return {"skipped": f"FastestDet model or {DESK} not found under {shared}"}
+        return Skipped(skipped=f"FastestDet model or {DESK} not found under {shared}")
     images = [cv2.imread(str(p)) for p in sorted(rgb.glob("*.png"))]
     detector = create_detector("fastestdet", model, None, 0.35, 0.45, 100, 2)
     detector.detect(images[0], 0.0)  # onnxruntime allocates on the first run
@@ -64,13 +96,13 @@ def fastestdet_timing(shared: Path | None, repeats: int = 5) -> dict:
             detector.detect(image, 0.0)
             seconds.append(time.perf_counter() - start)
     h, w = images[0].shape[:2]
-    return {
-        "images": len(images),
-        "repeats": repeats,
-        "image_size": [w, h],
-        "input_size": list(getattr(detector, "input_hw", (352, 352)))[::-1],
-        **summary_ms(seconds),
-    }
+    return DetectorTimes.of(
+        seconds,
+        images=len(images),
+        repeats=repeats,
+        image_size=(w, h),
+        input_size=tuple(getattr(detector, "input_hw", (352, 352)))[::-1],
+    )
 
 
 class _StageLog:
@@ -119,7 +151,8 @@ def _instrumented_pass(
 ) -> tuple[FrontendPass, dict]:
     """Run the flight frame by frame as ``run_sequence`` does (the per-frame step, iSAM2's
     prediction gating the matcher), in one thread, timing reading, detection, the front-end's
-    stages and the recording."""
+    stages and the recording. Returns the pass and its figures (of :class:`StageTiming`, but
+    the stages' times and the logging and estimator methods)."""
     sequence = cfg.reader.open(flight)
     frontend, smap, _ = make_frontend(sequence, map_path, cfg)
     gt = sequence.groundtruth_at_frames
@@ -135,23 +168,29 @@ def _instrumented_pass(
         cfg.output.image_every,
         image_mb_per_min=cfg.output.image_mb_per_min,
     )
-    extra = {"logging_setup_ms": 1e3 * (time.perf_counter() - setup)}
+    setup_ms = 1e3 * (time.perf_counter() - setup)
     observers = (_StageLog(log), _Timed(recording, log, "logging"))
     pipeline = Pipeline(frontend, estimator, observers=observers)
     loop_start = time.perf_counter()
     steps = list(pipeline.track(_timed_frames(iter(sequence), frontend, log)))
     t4 = time.perf_counter()
-    extra["loop_s"] = t4 - loop_start  # every frame's work, without set-up and metrics
+    loop_s = t4 - loop_start  # every frame's work, without set-up and metrics
     recording.close()
-    extra["logging_close_ms"] = 1e3 * (time.perf_counter() - t4)
-    extra["rrd_mb"] = rrd.stat().st_size / MB
+    close_ms = 1e3 * (time.perf_counter() - t4)
     cam = sequence.calibration.camera
-    extra.update(
+    formats = (_image_format(flight / "rgb"), _image_format(flight / "depth"))
+    figures = dict(
+        logging_setup_ms=setup_ms,
+        loop_s=loop_s,
+        logging_close_ms=close_ms,
+        rrd_mb=rrd.stat().st_size / MB,
         flight=sequence.name,
         frames=len(steps),
         localized=int(sum(s.result.full for s in steps)),
-        image_size=[cam.width, cam.height],
-        image_formats=[_image_format(flight / "rgb"), _image_format(flight / "depth")],
+        image_size=(cam.width, cam.height),
+        image_formats=formats,
+        decode_what="reading the next frame from the sequence (colour {} + depth {} "
+        "decoded, IMU and rangefinder slices)".format(*formats),
     )
     fp = FrontendPass(
         sequence.name,
@@ -161,7 +200,7 @@ def _instrumented_pass(
         sequence.groundtruth,
         gt,
     )
-    return fp, extra
+    return fp, figures
 
 
 def _image_format(folder: Path) -> str:
@@ -181,25 +220,25 @@ def estimator_updates(fp: FrontendPass, fusion: FusionConfig) -> dict[str, list[
 
 def stage_timing(
     flight: Path, map_path: Path, work: Path, shared: Path | None, detector_repeats: int = 5
-) -> dict:
+) -> StageTiming:
     """Median and p95 (ms) per frame of every stage over the flight, plus FastestDet on real
     images. Front-end stages count the frames they ran in (ICP only after a consistent set)."""
     work.mkdir(parents=True, exist_ok=True)
     cfg = load_config()
     log: dict[str, list[float]] = {stage: [] for stage in STAGES}
-    fp, extra = _instrumented_pass(flight, map_path, cfg, work / "stages.rrd", log)
+    fp, figures = _instrumented_pass(flight, map_path, cfg, work / "stages.rrd", log)
     log.update(estimator_updates(fp, cfg.fusion))
-    stages = {stage: summary_ms(seconds) for stage, seconds in log.items() if stage != "detector"}
+    stages: dict[str, DetectorTimes | FrameTimes | Skipped] = {
+        stage: FrameTimes.of(seconds) for stage, seconds in log.items() if stage != "detector"
+    }
     stages["detector"] = fastestdet_timing(shared, detector_repeats)
     order = [*STAGES, *sorted(set(stages) - set(STAGES))]  # a stage added later goes last
-    return {
-        **extra,
-        "stages": {stage: stages[stage] for stage in order},
-        "decode_what": "reading the next frame from the sequence (colour {} + depth {} "
-        "decoded, IMU and rangefinder slices)".format(*extra["image_formats"]),
-        "logging_method": "the recording of each step (fusion.pipeline.observers.Recording) timed "
+    return StageTiming(
+        **figures,
+        stages={stage: stages[stage] for stage in order},
+        logging_method="the recording of each step (fusion.pipeline.observers.Recording) timed "
         "directly per frame (main-thread cost: it queues the step; the recording's writer "
         "thread encodes and logs it, which the end-to-end run with recording includes)",
-        "estimator_method": "Estimate.update_seconds, iSAM2 and EKF replayed over the same "
+        estimator_method="Estimate.update_seconds, iSAM2 and EKF replayed over the same "
         "front-end fixes (fusion.pipeline.replay)",
-    }
+    )
