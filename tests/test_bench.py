@@ -17,6 +17,8 @@ from fusion.bench.accuracy import (
 )
 from fusion.bench.live import run_scores
 from fusion.bench.real import split_by_turn_rate, turn_rates
+from fusion.bench.real_figures import Cabinet, RealSection, RpySplit, TurnSplits
+from fusion.bench.real_report import real_markdown
 from fusion.bench.scores import RunScores, Spread, summarise
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
@@ -112,29 +114,35 @@ def test_real_data_section_meets_the_targets(shared_data: Path, tmp_path: Path):
         out, quick=True, shared_data=shared_data, sections=("real",), progress=lambda s: None
     )
     saved = json.loads((out / "results.json").read_text())
-    assert saved["real"]["cabinet"]["frames"] == results["real"]["cabinet"]["frames"] > 0
+    real = RealSection.model_validate(saved["real"])
+    assert real == results["real"]  # results.json is the section's dump, read back the same
+    assert isinstance(real.cabinet, Cabinet) and real.cabinet.frames > 0
     assert saved["stamp"]["versions"]["gtsam"] and saved["stamp"]["commit"]
     md = (out / "results.md").read_text()
     assert "## Real data" in md and "fr1/rpy" in md and "fr3/cabinet" in md
     assert saved["stamp"]["machine"] in md and md == markdown(saved)
 
-    rpy = saved["real"]["rpy"]
-    fe, isam2, ekf = rpy["frontend"], rpy["isam2"], rpy["ekf"]
-    assert fe["frames"] > 100 and rpy["landmarks"] >= 10
-    assert fe["localized"] >= 0.7 and fe["wrong"] <= 0.02
-    assert fe["median_m"] <= 0.035 and fe["median_deg"] <= 2.5
+    rpy = real.rpy
+    assert isinstance(rpy, RpySplit)
+    fe, isam2, ekf = rpy.frontend, rpy.isam2, rpy.ekf
+    assert fe.frames > 100 and rpy.landmarks >= 10
+    assert fe.localized >= 0.7 and fe.wrong is not None and fe.wrong <= 0.02
+    assert fe.median_m is not None and fe.median_m <= 0.035
+    assert fe.median_deg is not None and fe.median_deg <= 2.5
     for fused in (isam2, ekf):
-        assert fused["estimate_after_init"] and fused["coverage"] >= 0.9
-        assert fused["ate_m"] <= 0.06 and fused["rotation_deg"] <= 2.5
-    assert isam2["ate_m"] < fe["rmse_m"]  # fusion removes the front-end's outliers
-    assert isam2["smoothed_ate_m"] < fe["rmse_m"]
-    assert all(r["frames_per_second"] > 0 for r in (fe, isam2, ekf))
+        assert fused.estimate_after_init and fused.coverage >= 0.9
+        assert fused.within(0.06, 2.5)
+    assert fe.rmse_m is not None and isam2.ate_m is not None
+    assert isam2.ate_m < fe.rmse_m  # fusion removes the front-end's outliers
+    assert isam2.smoothed_ate_m is not None and isam2.smoothed_ate_m < fe.rmse_m
+    assert all((r.frames_per_second or 0.0) > 0 for r in (fe, isam2, ekf))
     # --quick runs each once; the full bench reports the median of REPEATS runs in turn.
-    assert all(r["frames_per_second_runs"] == [r["frames_per_second"]] for r in (fe, isam2, ekf))
+    assert all(r.frames_per_second_runs == [r.frames_per_second] for r in (fe, isam2, ekf))
     assert "the median over 1 runs" in md
     # the runs are the default ones, recording on, and the recording's size is reported
-    sizes = rpy["recording_mb_per_10_min"]
-    assert set(sizes) == {"frontend", "isam2", "ekf"} and all(0 < v < 1000 for v in sizes.values())
+    sizes = rpy.recording_mb_per_10_min
+    assert sizes is not None and set(sizes) == {"frontend", "isam2", "ekf"}
+    assert all(0 < v < 1000 for v in sizes.values())
     assert "MB per 10 minutes of sequence" in md
 
 
@@ -147,7 +155,9 @@ def test_each_section_says_when_it_starts_and_how_long_it_took(tmp_path: Path):
     )
     took = results["seconds"]["real"]
     assert lines == ["bench: real (1/1) ...", f"bench: real took {took:.0f} s"]
-    assert results["real"] == {"skipped": "no ../shared/data beside the repository"}
+    assert results["real"] == RealSection(skipped="no ../shared/data beside the repository")
+    saved = json.loads((tmp_path / "bench" / "results.json").read_text())
+    assert saved["real"] == {"skipped": "no ../shared/data beside the repository"}
 
 
 def test_sweep_plot_and_tables(tmp_path: Path):

@@ -10,8 +10,21 @@ from pathlib import Path
 import numpy as np
 
 from fusion.bench.progress import Parts
+from fusion.bench.real_figures import (
+    TARGETS,
+    TURN_TARGETS,
+    Cabinet,
+    FrontendFigures,
+    FusedFigures,
+    RealSection,
+    RpySplit,
+    Skipped,
+    TurnRate,
+    TurnSplit,
+    TurnSplits,
+)
 from fusion.config import load_config
-from fusion.pipeline.localize import run_semantic, run_sequence
+from fusion.pipeline.localize import RunSummary, run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
 from semantic.geometry import rotation_angle
@@ -24,28 +37,9 @@ MAP_FRACTION = 0.6
 # Text files cut at the split, and how far each side reaches across it (s): ground truth is
 # interpolated to frame times, and a first frame takes the sensor samples up to it.
 SPLIT_FILES = {"rgb.txt": 0.0, "depth.txt": 0.0, "groundtruth.txt": 0.1, "accelerometer.txt": 0.1}
-# The issue's targets on this split (frames, metres, degrees, frames per second).
-TARGETS = {
-    "frontend_localized_min": 0.75,
-    "frontend_wrong_max": 0.01,
-    "frontend_median_m_max": 0.03,
-    "frontend_median_deg_max": 2.0,
-    "fused_ate_m_max": 0.05,
-    "fused_rotation_deg_max": 2.0,
-    "frames_per_second_min": 30.0,
-    "recording_mb_per_10_min_max": 1000.0,
-}
 # The fast-turn splits: localize the fastest-turning TURN_FRACTION of the colour frames against a
-# map of the rest, and the slowest TURN_FRACTION against a map of the rest (the fastest). What
-# the fast-motion issue asks of them (metres, degrees, fractions of fixes).
+# map of the rest, and the slowest TURN_FRACTION against a map of the rest (the fastest).
 TURN_FRACTION = 0.4
-TURN_TARGETS = {
-    "fast_fused_rotation_deg_max": 2.0,
-    "fast_fused_ate_m_max": 0.03,
-    "slow_frontend_wrong_max": 0.01,
-    "slow_fused_rotation_deg_max": 2.0,
-    "slow_fused_ate_m_max": 0.03,
-}
 # Runs of each localization whose frame rates are reported by their median: one 141-frame
 # run lasts 4 s, and other work on the two shared cores moves a single one by a quarter.
 REPEATS = 3
@@ -145,7 +139,7 @@ def split_by_turn_rate(
     return folders
 
 
-def turn_split(src: Path, work: Path, fastest: bool) -> dict:
+def turn_split(src: Path, work: Path, fastest: bool) -> TurnSplit:
     """One fast-turn split, mapped at ground-truth poses and localized by the front-end and
     both estimators (FastestDet on every frame, recording off): errors, wrong fixes, the
     share of frames with a pose, and the turn rates of both sides."""
@@ -156,28 +150,33 @@ def turn_split(src: Path, work: Path, fastest: bool) -> dict:
     cfg = load_config(None, ["output.record=false"])
     smap = map_sequence(mapping, work / f"turns_{kind}.npz", cfg, progress=False)
     results = work / f"turns_{kind}_results"
-    out: dict = {"landmarks": len(smap)}
-    for name, mode, estimator in (
-        ("frontend", "semantic", "isam2"),
-        ("isam2", "fused", "isam2"),
-        ("ekf", "fused", "ekf"),
-    ):
+
+    def localized(mode: str, estimator: str) -> RunSummary:
         run_cfg = load_config(None, ["output.record=false", f"fusion.estimator={estimator}"])
-        summary = run_sequence(localize, work / f"turns_{kind}.npz", run_cfg, mode, results, False)
-        figures = _frontend_figures if mode == "semantic" else _fused_figures
-        out[name] = figures([summary.metrics])
-        if mode == "fused":
-            out[name]["color_frames_with_pose"] = _color_coverage(localize, summary.folder)
-    out["frontend"]["wrong_of_fixes"] = _wrong_of_fixes(out["frontend"])
+        return run_sequence(localize, work / f"turns_{kind}.npz", run_cfg, mode, results, False)
+
+    frontend = FrontendFigures.of([localized("semantic", "isam2").metrics])
+    frontend.wrong_of_fixes = _wrong_of_fixes(frontend)
+    fused: dict[str, FusedFigures] = {}
+    for estimator in ("isam2", "ekf"):
+        summary = localized("fused", estimator)
+        fused[estimator] = FusedFigures.of([summary.metrics])
+        fused[estimator].color_frames_with_pose = _color_coverage(localize, summary.folder)
     t, rate = turn_rates(src)
-    for side, folder in (("map", mapping), ("localized", localize)):
+
+    def turn_rate(folder: Path) -> TurnRate:
         times = {round(float(ln.split()[0]), 6) for ln in _data_lines(folder / "rgb.txt")}
         mine = rate[[round(float(ti), 6) in times for ti in t]]
-        out[f"{side}_turn_deg_s"] = {
-            "median": float(np.nanmedian(mine)),
-            "p90": float(np.nanpercentile(mine, 90)),
-        }
-    return out
+        return TurnRate(median=float(np.nanmedian(mine)), p90=float(np.nanpercentile(mine, 90)))
+
+    return TurnSplit(
+        landmarks=len(smap),
+        frontend=frontend,
+        isam2=fused["isam2"],
+        ekf=fused["ekf"],
+        map_turn_deg_s=turn_rate(mapping),
+        localized_turn_deg_s=turn_rate(localize),
+    )
 
 
 def _color_coverage(sequence: Path, results: Path) -> float:
@@ -192,127 +191,45 @@ def _color_coverage(sequence: Path, results: Path) -> float:
     return float(np.isin(np.round(after, 6), np.round(posed, 6)).mean())
 
 
-def _wrong_of_fixes(fe: dict) -> float | None:
+def _wrong_of_fixes(fe: FrontendFigures) -> float | None:
     """Wrong fixes as a share of the fixes (the front-end's figure is of all frames)."""
-    if fe["wrong"] is None or not fe["localized"]:
+    if fe.wrong is None or not fe.localized:
         return None
-    return fe["wrong"] / fe["localized"]
+    return fe.wrong / fe.localized
 
 
-def turn_splits(shared_data: Path, work: Path, parts: Parts) -> dict:
+def turn_splits(shared_data: Path, work: Path, parts: Parts) -> TurnSplits | Skipped:
     """fr1/rpy's fastest-turning 40 % localized against a map of the rest, and its slowest 40 %
     against a map of the fastest 60 %."""
     src = shared_data / RPY
     if not (src / "groundtruth.txt").is_file():
-        return {"skipped": f"{src} not found"}
+        return Skipped(skipped=f"{src} not found")
     with parts.part("fr1/rpy, fastest turns"):
         fast = turn_split(src, work, fastest=True)
     with parts.part("fr1/rpy, slowest turns"):
         slow = turn_split(src, work, fastest=False)
-    return {"fast": fast, "slow": slow, "fraction": TURN_FRACTION, "targets": TURN_TARGETS}
+    return TurnSplits(fast=fast, slow=slow, fraction=TURN_FRACTION, targets=TURN_TARGETS)
 
 
-def turn_targets_met(turns: dict) -> dict[str, bool]:
-    t, fast, slow = turns["targets"], turns["fast"], turns["slow"]
-
-    def fused_ok(split: dict, kind: str) -> bool:
-        f = split["isam2"]
-        return (
-            f["rotation_deg"] <= t[f"{kind}_fused_rotation_deg_max"]
-            and f["ate_m"] <= t[f"{kind}_fused_ate_m_max"]
-        )
-
-    wrong = slow["frontend"]["wrong_of_fixes"]
-    return {
-        "fast turns localized: iSAM2 rotation and position": fused_ok(fast, "fast"),
-        "map of fast views: front-end wrong fixes": wrong is not None
-        and wrong <= t["slow_frontend_wrong_max"],
-        "map of fast views: iSAM2 rotation and position": fused_ok(slow, "slow"),
-        "a pose for every paired frame after initialisation": all(
-            split[e]["estimate_after_init"] for split in (fast, slow) for e in ("isam2", "ekf")
-        ),
-    } | (
-        {
-            "a pose for every colour frame after initialisation": all(
-                split[e]["color_frames_with_pose"] >= 1.0
-                for split in (fast, slow)
-                for e in ("isam2", "ekf")
-            )
-        }
-        if "color_frames_with_pose" in fast["isam2"]  # results before it have none
-        else {}
-    )
-
-
-def cabinet(shared_data: Path, work: Path) -> dict:
+def cabinet(shared_data: Path, work: Path) -> Cabinet | Skipped:
+    """fr3/cabinet's keyframes: a map from the even ones, the odd ones localized on it."""
     src = shared_data / CABINET
     if not (src / "rgb.txt").is_file():
-        return {"skipped": f"{src} not found"}
+        return Skipped(skipped=f"{src} not found")
     even, odd = split_keyframes(src, work / "cabinet")
     cfg = load_config(None, ["mapping.min_observations=3", "output.record=false"])
     smap = map_sequence(even, work / "cabinet.npz", cfg, progress=False)
     summary = run_semantic(odd, work / "cabinet.npz", cfg, work / "cabinet_results", progress=False)
-    return {
-        "landmarks": smap.classes.tolist(),
-        "frames": summary.frames,
-        "localized": summary.localized,
-        "not_localized_reasons": summary.metrics.not_localized_reasons,
-        "note": "the slice shows one object per frame; the method needs three",
-    }
+    return Cabinet(
+        landmarks=smap.classes.tolist(),
+        frames=summary.frames,
+        localized=summary.localized,
+        not_localized_reasons=summary.metrics.not_localized_reasons,
+        note="the slice shows one object per frame; the method needs three",
+    )
 
 
-def _frame_rates(runs: list[RunMetrics]) -> dict:
-    """The median all-in frame rate over repeated runs, and each run's."""
-    loops = [m.frame_loop for m in runs if m.frame_loop is not None]
-    rates = [loop.frames_per_second for loop in loops if loop.frames_per_second is not None]
-    return {
-        "frames_per_second": float(np.median(rates)) if rates else None,
-        "frames_per_second_runs": rates,
-    }
-
-
-def _frontend_figures(runs: list[RunMetrics]) -> dict:
-    metrics = runs[0]
-    sem = metrics.semantic
-    return {
-        "frames": metrics.frames,
-        "localized": sem.localized_fraction if sem is not None else 0.0,
-        "wrong": sem.wrong_fix_fraction_of_frames if sem is not None else None,
-        "median_m": sem.position_median_m if sem is not None else None,
-        "median_deg": sem.rotation_median_deg if sem is not None else None,
-        "rmse_m": sem.position_rmse_m if sem is not None else None,
-        "rmse_deg": sem.rotation_rmse_deg if sem is not None else None,
-        "not_localized_reasons": metrics.not_localized_reasons,
-        "stages_ms": {k: v.median for k, v in metrics.timing_ms.items()},
-    } | _frame_rates(runs)
-
-
-def _fused_figures(runs: list[RunMetrics]) -> dict:
-    metrics = runs[0]
-    fused = metrics.fused
-    assert fused is not None  # a fused run's
-    ate = metrics.evaluation.ate if metrics.evaluation is not None else None
-    after_init = fused.frames - fused.status.get("not_initialised", 0)
-    out = {
-        "coverage": (fused.frames_with_estimate or 0) / max(fused.frames, 1),
-        "estimate_after_init": fused.frames_with_estimate == after_init,
-        "ate_m": ate.position_m.rmse if ate is not None else None,
-        "median_m": ate.position_m.median if ate is not None else None,
-        "rotation_deg": ate.rotation_deg.rmse if ate is not None else None,
-        "rotation_median_deg": ate.rotation_deg.median if ate is not None else None,
-        "status": fused.status,
-        "fixes_rejected": fused.fixes_rejected,
-        "update_ms": fused.update_ms.median if fused.update_ms is not None else None,
-    } | _frame_rates(runs)
-    smoothed = metrics.smoothed_evaluation.ate if metrics.smoothed_evaluation else None
-    if smoothed is not None:
-        out["smoothed_ate_m"] = smoothed.position_m.rmse
-        out["smoothed_median_m"] = smoothed.position_m.median
-        out["smoothed_rotation_deg"] = smoothed.rotation_deg.rmse
-    return out
-
-
-def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> dict:
+def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> RpySplit | Skipped:
     """Map fr1/rpy's first 60 % with ground-truth poses, localize the rest: the front-end on
     its own, then fused by iSAM2 and by the EKF, FastestDet run on every frame, each with the
     default config (its recording on: the size per 10 minutes is reported). Each runs
@@ -320,7 +237,7 @@ def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> dict:
     rates the median of all."""
     src = shared_data / RPY
     if not (src / "rgb.txt").is_file():
-        return {"skipped": f"{src} not found"}
+        return Skipped(skipped=f"{src} not found")
     mapping, localize = split_sequence(src, work / "rpy", MAP_FRACTION, "freiburg1_rpy")
     smap = map_sequence(
         mapping, work / "rpy.npz", load_config(None, ["output.record=false"]), progress=False
@@ -341,56 +258,32 @@ def rpy_split(shared_data: Path, work: Path, repeats: int = REPEATS) -> dict:
             recorded[name].append((summary.folder / "run.rrd").stat().st_size)
     t = [float(line.split()[0]) for line in _data_lines(localize / "rgb.txt")]
     per_10_min = 600.0 / (t[-1] - t[0]) / 1e6
-    return {
-        "mapping_frames": int(len(_data_lines(mapping / "rgb.txt"))),
-        "landmarks": len(smap),
-        "landmark_classes": sorted({str(c) for c in smap.classes}),
-        "residual_model": [smap.residual_scale, smap.residual_floor, smap.residual_shared],
-        "frontend": _frontend_figures(runs["frontend"]),
-        "isam2": _fused_figures(runs["isam2"]),
-        "ekf": _fused_figures(runs["ekf"]),
-        "recording_mb_per_10_min": {
+    return RpySplit(
+        mapping_frames=len(_data_lines(mapping / "rgb.txt")),
+        landmarks=len(smap),
+        landmark_classes=sorted({str(c) for c in smap.classes}),
+        residual_model=[smap.residual_scale, smap.residual_floor, smap.residual_shared],
+        frontend=FrontendFigures.of(runs["frontend"]),
+        isam2=FusedFigures.of(runs["isam2"]),
+        ekf=FusedFigures.of(runs["ekf"]),
+        recording_mb_per_10_min={
             name: per_10_min * float(np.median(sizes)) for name, sizes in recorded.items()
         },
-        "targets": TARGETS,
-    }
-
-
-def targets_met(rpy: dict) -> dict[str, bool]:
-    """Each target of the split, met or not."""
-    fe, isam2, ekf = rpy["frontend"], rpy["isam2"], rpy["ekf"]
-    t = rpy["targets"]
-    rate = min(r["frames_per_second"] for r in (fe, isam2, ekf))
-    return {
-        "front-end localized": fe["localized"] >= t["frontend_localized_min"],
-        "front-end wrong fixes": fe["wrong"] <= t["frontend_wrong_max"],
-        "front-end median": fe["median_m"] <= t["frontend_median_m_max"]
-        and fe["median_deg"] <= t["frontend_median_deg_max"],
-        "iSAM2 estimate every frame after initialisation": isam2["estimate_after_init"],
-        "iSAM2 ATE and rotation": isam2["ate_m"] <= t["fused_ate_m_max"]
-        and isam2["rotation_deg"] <= t["fused_rotation_deg_max"],
-        "iSAM2 better than the front-end (RMSE and median)": isam2["ate_m"] < fe["rmse_m"]
-        and isam2["median_m"] < fe["median_m"],
-        "iSAM2 better than the EKF": isam2["ate_m"] < ekf["ate_m"],
-        "all-in frame rate (default run, recording on)": rate >= t["frames_per_second_min"],
-        "recording under 1 GB per 10 minutes": max(
-            rpy.get("recording_mb_per_10_min", {"-": float("inf")}).values()
-        )
-        <= t.get("recording_mb_per_10_min_max", 1000.0),
-    }
+        targets=TARGETS,
+    )
 
 
 def real_section(
     shared_data: Path | None, work: Path, quick: bool = False, progress: bool = False
-) -> dict:
+) -> RealSection:
     """fr1/rpy's split, its turn splits and fr3/cabinet. ``progress``: a bar over the four
     parts, on a terminal."""
     if shared_data is None or not shared_data.is_dir():
-        return {"skipped": "no ../shared/data beside the repository"}
+        return RealSection(skipped="no ../shared/data beside the repository")
     with Parts("real", 4, progress) as parts:
         with parts.part("fr1/rpy, mapped 60 %, localized 40 %"):
             rpy = rpy_split(shared_data, work, 1 if quick else REPEATS)
         turns = turn_splits(shared_data, work, parts)
         with parts.part("fr3/cabinet"):
             cabinet_figures = cabinet(shared_data, work)
-    return {"rpy": rpy, "turns": turns, "cabinet": cabinet_figures}
+    return RealSection(rpy=rpy, turns=turns, cabinet=cabinet_figures)

@@ -25,6 +25,7 @@ from fusion.bench.accuracy import accuracy_section
 from fusion.bench.data import flight, world_map
 from fusion.bench.live import live_section
 from fusion.bench.real import real_section
+from fusion.bench.record import Record
 
 SECTIONS = ("accuracy", "live", "real", "mapping", "worlds", "speed")
 
@@ -49,7 +50,10 @@ def default_shared_data(cwd: Path | None = None) -> Path:
 
 
 def _write(out_dir: Path, results: dict) -> None:
-    (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    text = json.dumps(
+        {k: v.dump() if isinstance(v, Record) else v for k, v in results.items()}, indent=2
+    )
+    (out_dir / "results.json").write_text(text + "\n", encoding="utf-8")
 
 
 def markdown(results: dict) -> str:
@@ -77,9 +81,10 @@ def markdown(results: dict) -> str:
     if "live" in results:
         md += report.live_markdown(results["live"])
     if "real" in results:
+        from fusion.bench.real_figures import RealSection
         from fusion.bench.real_report import real_markdown
 
-        md += real_markdown(results["real"])
+        md += real_markdown(RealSection.model_validate(results["real"]))
     if "mapping" in results:
         from fusion.bench.mapping_report import mapping_markdown
 
