@@ -217,6 +217,34 @@ def test_the_committed_results_md_is_what_results_json_renders_to():
     assert (bench / "results.md").read_text(encoding="utf-8") == markdown(results)
 
 
+def test_the_real_section_reads_back_from_results_json_old_and_new():
+    """results.json's real section is a dump of RealSection: the committed one reads back to
+    the same JSON, its targets judged from the figures; an older one (a two-term residual
+    model, no recording sizes, no turn splits) still reads and renders."""
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    saved = json.loads((bench / "results.json").read_text(encoding="utf-8"))["real"]
+    real = RealSection.model_validate(saved)
+    assert real.dump() == saved
+    assert isinstance(real.rpy, RpySplit) and isinstance(real.turns, TurnSplits)
+    assert real.rpy.targets_met["iSAM2 better than the EKF"] == (
+        saved["rpy"]["isam2"]["ate_m"] < saved["rpy"]["ekf"]["ate_m"]
+    )
+    wrong = saved["turns"]["slow"]["frontend"]["wrong_of_fixes"]
+    limit = saved["turns"]["targets"]["slow_frontend_wrong_max"]
+    assert real.turns.targets_met["map of fast views: front-end wrong fixes"] == (wrong <= limit)
+
+    older = json.loads(json.dumps(saved))
+    del older["turns"], older["rpy"]["recording_mb_per_10_min"]
+    older["rpy"]["residual_model"] = older["rpy"]["residual_model"][:2]
+    old_real = RealSection.model_validate(older)
+    assert old_real.dump() == older
+    assert isinstance(old_real.rpy, RpySplit) and old_real.rpy.residual_terms[2] == 0.0
+    assert not old_real.rpy.targets_met["recording under 1 GB per 10 minutes"]
+    md = "\n".join(real_markdown(old_real))
+    assert "0 x it shared per 1 m cube" in md and "by turn rate" not in md
+    assert "MB per 10 minutes" not in md
+
+
 def test_turn_rate_splits_cut_the_colour_frames_by_how_fast_the_camera_turns(
     tum_rpy: Path, tmp_path: Path
 ):
