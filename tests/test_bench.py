@@ -11,13 +11,14 @@ import pytest
 
 from fusion.bench import report
 from fusion.bench.accuracy import (
+    AccuracySection,
     kidnap_recovery,
     semantic_scores,
     window_errors,
 )
 from fusion.bench.live import run_scores
 from fusion.bench.real import split_by_turn_rate, turn_rates
-from fusion.bench.scores import RunScores, Spread, summarise
+from fusion.bench.scores import EstimatorSummary, RunScores, Spread, summarise
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
@@ -65,7 +66,7 @@ def test_kidnap_recovery_is_the_time_the_error_stays_low():
     never = np.where(t >= 5.0, 2.0, 0.0)
     assert kidnap_recovery(_replay_at(t, never), truth, 5.0) is None
     inside = window_errors(_replay_at(t, np.where(t < 3, 0.1, 0.0)), truth, 0.0, 2.95)
-    assert inside["ate_m"] == pytest.approx(0.1)
+    assert inside.ate_m == pytest.approx(0.1)
 
 
 def test_noisy_detector_rates():
@@ -96,9 +97,10 @@ def test_semantic_scores_with_false_fixes(office):
     fp = frontend_pass(office.flight, office.map, load_config())
     clean = semantic_scores(fp)
     dirty = semantic_scores(fp, FalseFixes(rate=0.5, seed=2))
-    assert clean["ate_m"] < 0.05
-    assert dirty["ate_m"] > 5 * clean["ate_m"]  # injected offsets are 0.5 to 3 m
-    assert dirty["localized"] == clean["localized"]  # same frames, only poses replaced
+    assert clean.ate_m is not None and dirty.ate_m is not None
+    assert clean.ate_m < 0.05
+    assert dirty.ate_m > 5 * clean.ate_m  # injected offsets are 0.5 to 3 m
+    assert dirty.localized == clean.localized  # same frames, only poses replaced
 
 
 @pytest.mark.slow
@@ -151,7 +153,7 @@ def test_each_section_says_when_it_starts_and_how_long_it_took(tmp_path: Path):
 
 
 def test_sweep_plot_and_tables(tmp_path: Path):
-    fields = {"ate_m": {"median": 0.01, "min": 0.01, "max": 0.02, "n": 2}}
+    fields = EstimatorSummary(ate_m=Spread(median=0.01, min=0.01, max=0.02, n=2))
     sweep = {f"{r:g}": {"ekf": fields, "isam2": fields} for r in (0.0, 0.5)}
     png = report.sweep_plot(sweep, tmp_path / "sweep.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -198,6 +200,21 @@ def test_site_table_checks_the_targets():
         "| iSAM2 (online), tracking from 15 cm std | 0.09 | 9.00 | 100 % | 0 (7) | not met |" in md
     )
     assert "ATE at most 20 cm" in md
+
+
+def _without_nulls(x):
+    if isinstance(x, dict):
+        return {k: _without_nulls(v) for k, v in x.items() if v is not None}
+    return [_without_nulls(v) for v in x] if isinstance(x, list) else x
+
+
+def test_the_committed_results_json_reads_back_as_the_sections_models():
+    """results.json is a dump of the models: read and dumped again, the committed one is the
+    same but for the figures it wrote as null (absent ones are left out now)."""
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    results = json.loads((bench / "results.json").read_text(encoding="utf-8"))
+    acc = results["accuracy"]
+    assert AccuracySection.model_validate(acc).dump() == _without_nulls(acc)
 
 
 def test_the_committed_results_md_is_what_results_json_renders_to():

@@ -14,6 +14,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from fusion.bench.accuracy import (  # noqa: E402
+    AccuracySection,
+    Scenarios,
+    Summary,
+    Unmapped,
+    WorldRuns,
+)
+from fusion.bench.scores import cell  # noqa: E402
 from semantic import __version__  # noqa: E402
 
 PACKAGES = ("gtsam", "open3d", "onnxruntime", "numpy", "rerun-sdk", "opencv-python-headless")
@@ -79,7 +87,13 @@ def _cell(fields: dict, key: str, scale: float = 1.0, digits: int = 2) -> str:
     return f"{med:.{digits}f} [{lo:.{digits}f}-{hi:.{digits}f}]"
 
 
-def estimator_table(summary: dict, paper: str | None = None) -> list[str]:
+def _ate(summary: Summary, name: str) -> float | None:
+    """An estimator's median ATE (m) in a summary (None: not run, or never measured)."""
+    f = summary.get(name)
+    return f.ate_m.median if f is not None and f.ate_m is not None else None
+
+
+def estimator_table(summary: Summary, paper: str | None = None) -> list[str]:
     head = (
         "| estimator | ATE (cm) | ATE (deg) | RPE 1 s (cm) | RPE 1 s (deg) | recall 10 cm "
         "| recall 25 cm | localized / with estimate | wrong fixes |"
@@ -91,13 +105,12 @@ def estimator_table(summary: dict, paper: str | None = None) -> list[str]:
         if name not in summary:
             continue
         f = summary[name]
-        share = f.get("localized") or f.get("with_estimate")
-        share_text = "-" if not share else f"{100 * share['median']:.0f} %"
+        share_text = "-" if f.share is None else f"{100 * f.share.median:.0f} %"
         row = (
-            f"| {label} | {_cell(f, 'ate_m', 100)} | {_cell(f, 'ate_deg')} | "
-            f"{_cell(f, 'rpe_m', 100)} | {_cell(f, 'rpe_deg')} | "
-            f"{_cell(f, 'recall_0.1', 100, 0)} % | {_cell(f, 'recall_0.25', 100, 0)} % | "
-            f"{share_text} | {_cell(f, 'wrong_fix_rate', 100, 1)} % |"
+            f"| {label} | {cell(f.ate_m, 100)} | {cell(f.ate_deg)} | "
+            f"{cell(f.rpe_m, 100)} | {cell(f.rpe_deg)} | "
+            f"{cell(f.recall_10cm, 100, 0)} % | {cell(f.recall_25cm, 100, 0)} % | "
+            f"{share_text} | {cell(f.wrong_fix_rate, 100, 1)} % |"
         )
         if paper is not None:
             row += f" {paper if name == 'isam2' else ''} |"
@@ -105,28 +118,28 @@ def estimator_table(summary: dict, paper: str | None = None) -> list[str]:
     return lines
 
 
-def accuracy_markdown(acc: dict) -> list[str]:
-    seeds = ", ".join(map(str, acc["seeds"]))
+def accuracy_markdown(acc: AccuracySection) -> list[str]:
+    seeds = ", ".join(map(str, acc.seeds))
     md = [
         "## Accuracy and robustness",
         "",
-        f"Simulated flights of {acc['flight_s']:g} s at 30 Hz, 640x480, seeds {seeds}; "
+        f"Simulated flights of {acc.flight_s:g} s at 30 Hz, 640x480, seeds {seeds}; "
         "median [min-max] over seeds. Every estimator runs on the same front-end fixes. "
         "iSAM2 (online) is the pose at each frame as it is output; iSAM2 (smoothed) the same "
         "poses revised by later data within the smoother's window (`smoothed.txt`). The seed "
         "paper's figures were measured on its own data, not these sequences.",
         "",
     ]
-    for world, data in acc["worlds"].items():
+    for world, data in acc.worlds.items():
         md.append(f"### {world}")
         md.append("")
-        if "map_error" in data:
-            md += [f"Not mapped: {data['map_error']}", ""]
+        if isinstance(data, Unmapped):
+            md += [f"Not mapped: {data.map_error}", ""]
             continue
-        md += estimator_table(data["summary"], PAPER.get(world)) + [""]
-        md += consistency_table(data["summary"]) + [""]
+        md += estimator_table(data.summary, PAPER.get(world)) + [""]
+        md += consistency_table(data.summary) + [""]
     md += ["### Office: with and without each part", ""]
-    for label, summary in acc["office_variants"].items():
+    for label, summary in acc.office_variants.items():
         md += [f"**{label}**", ""] + estimator_table(summary) + [""]
     md += [
         "### False-fix sweep (office)",
@@ -134,71 +147,71 @@ def accuracy_markdown(acc: dict) -> list[str]:
         "Fixes replaced by the same pose moved 0.5-3 m and 10-90 deg.",
         "",
     ]
-    md += sweep_table(acc["false_fix_sweep"], "false fixes") + [""]
+    md += sweep_table(acc.false_fix_sweep, "false fixes") + [""]
     md += [
         "### Detector-noise sweep (office)",
         "",
         "Extra detector errors on top of the simulated detector's own.",
         "",
     ]
-    md += sweep_table(acc["detector_noise_sweep"], "detector noise", localized=True) + [""]
-    sc = acc["scenarios"]
-    md += ["### Scenarios", ""]
-    agg = sc["aggressive"]
+    md += sweep_table(acc.detector_noise_sweep, "detector noise", localized=True) + [""]
+    return md + scenarios_markdown(acc.scenarios) + [""]
+
+
+def scenarios_markdown(sc: Scenarios) -> list[str]:
+    """One line per scenario: the aggressive segment's errors, the kidnap's recovery times
+    and the long run's ATE."""
+    agg, kid, lr = sc.aggressive, sc.kidnap, sc.long_run
+    md = ["### Scenarios", ""]
     md.append(
-        f"- Aggressive rotation segment ({agg['window_s'][0]:.1f}-{agg['window_s'][1]:.1f} s): "
+        f"- Aggressive rotation segment ({agg.window_s[0]:.1f}-{agg.window_s[1]:.1f} s): "
         + ", ".join(
-            f"{ESTIMATOR_LABELS[e]} ATE {_cm(agg[e].get('ate_m'))} cm / "
-            f"{agg[e].get('ate_deg', float('nan')):.2f} deg"
-            for e in ("ekf", "isam2")
-            if agg.get(e)
+            f"{ESTIMATOR_LABELS[e]} ATE {_cm(w.ate_m)} cm / {w.ate_deg:.2f} deg"
+            for e, w in (("ekf", agg.ekf), ("isam2", agg.isam2))
+            if w.ate_deg is not None
         )
     )
-    kid = sc["kidnap"]
     md.append(
-        f"- Kidnap at {kid['kidnap_at_s']:g} s: back under 25 cm after "
+        f"- Kidnap at {kid.kidnap_at_s:g} s: back under 25 cm after "
         + ", ".join(
             f"{ESTIMATOR_LABELS[e]} "
-            + ("never" if kid[e]["recovery_s"] is None else f"{kid[e]['recovery_s']:.2f} s")
-            for e in ("ekf", "isam2")
+            + ("never" if r.recovery_s is None else f"{r.recovery_s:.2f} s")
+            for e, r in (("ekf", kid.ekf), ("isam2", kid.isam2))
         )
     )
-    lr = sc["long_run"]
     md.append(
-        f"- Long run ({lr['duration_s'] / 60:g} min, {lr['kind']}): "
+        f"- Long run ({lr.duration_s / 60:g} min, {lr.kind}): "
         + ", ".join(
-            f"{ESTIMATOR_LABELS[e]} ATE {_cm(lr[e].get('ate_m'))} cm (first minute "
-            f"{_cm(lr[e].get('first_minute_rmse_m'))}, last {_cm(lr[e].get('last_minute_rmse_m'))})"
-            for e in ("isam2", "ekf")
-            if "ate_m" in lr.get(e, {})
+            f"{ESTIMATOR_LABELS[e]} ATE {_cm(r.ate_m)} cm (first minute "
+            f"{_cm(r.first_minute_rmse_m)}, last {_cm(r.last_minute_rmse_m)})"
+            for e, r in (("isam2", lr.isam2), ("ekf", lr.ekf))
+            if r.first_minute_rmse_m is not None  # scored
         )
     )
-    return md + [""]
+    return md
 
 
-def sweep_table(sweep: dict, label: str, localized: bool = False) -> list[str]:
+def sweep_table(sweep: dict[str, Summary], label: str, localized: bool = False) -> list[str]:
     names = [n for n in ESTIMATOR_LABELS if n in next(iter(sweep.values()))]
     head = f"| {label} | " + " | ".join(f"{ESTIMATOR_LABELS[n]} ATE (cm)" for n in names)
     head += " | localized | wrong fixes |" if localized else " |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for level, summary in sweep.items():
-        row = f"| {level} | " + " | ".join(_cell(summary[n], "ate_m", 100) for n in names)
+        row = f"| {level} | " + " | ".join(cell(summary[n].ate_m, 100) for n in names)
         if localized:
             sem = summary["semantic"]
-            row += (
-                f" | {_cell(sem, 'localized', 100, 0)} % | {_cell(sem, 'wrong_fix_rate', 100, 1)} %"
-            )
+            row += f" | {cell(sem.localized, 100, 0)} % | {cell(sem.wrong_fix_rate, 100, 1)} %"
         lines.append(row + " |")
     return lines
 
 
-def goals_markdown(acc: dict) -> list[str]:
-    office = acc["worlds"].get("office", {}).get("summary", {})
-    fifty = acc["false_fix_sweep"].get("0.5", {})
+def goals_markdown(acc: AccuracySection) -> list[str]:
+    office = acc.worlds.get("office")
+    summary = office.summary if isinstance(office, WorldRuns) else {}
+    fifty = acc.false_fix_sweep.get("0.5", {})
     md = ["## Goals", "", "| goal | where it stands |", "|---|---|"]
     for name in ("isam2", "isam2_smoothed", "ekf"):
-        ate = office.get(name, {}).get("ate_m", {}).get("median")
-        ate50 = fifty.get(name, {}).get("ate_m", {}).get("median")
+        ate, ate50 = _ate(summary, name), _ate(fifty, name)
         if ate is None:
             continue
         ok = "met" if ate <= GOALS["office_ate_m"] else "not met"
@@ -213,19 +226,19 @@ def goals_markdown(acc: dict) -> list[str]:
     return md + [""]
 
 
-def consistency_table(summary: dict) -> list[str]:
+def consistency_table(summary: Summary) -> list[str]:
     """Time to the first estimate, and whether each estimator's covariance covers its error."""
     lines = [
         "| estimator | first estimate after (s) | mean position NEES (3 ideal) | within 3 sigma |",
         "|---|---|---|---|",
     ]
     for name in ("ekf", "isam2"):
-        f = summary.get(name, {})
-        if "nees" not in f:
+        f = summary.get(name)
+        if f is None or f.nees is None:
             continue
         lines.append(
-            f"| {ESTIMATOR_LABELS[name]} | {_cell(f, 'init_s')} | {_cell(f, 'nees')} | "
-            f"{_cell(f, 'within_3sigma', 100, 0)} % |"
+            f"| {ESTIMATOR_LABELS[name]} | {cell(f.init_s)} | {cell(f.nees)} | "
+            f"{cell(f.within_3sigma, 100, 0)} % |"
         )
     return lines
 
@@ -361,11 +374,12 @@ def _site_rows(site: dict) -> list[tuple[str, str]]:
     return [(key, label) for key, label in rows if key in site]
 
 
-def sweep_plot(sweep: dict, out: Path) -> Path:
+def sweep_plot(sweep: dict[str, Summary], out: Path) -> Path:
+    """The median ATE of each estimator against the share of false fixes (keys: shares)."""
     rates = [float(r) for r in sweep]
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, label in ESTIMATOR_LABELS.items():
-        ys = [sweep[r].get(name, {}).get("ate_m", {}).get("median") for r in sweep]
+        ys = [_ate(summary, name) for summary in sweep.values()]
         if any(y is not None for y in ys):
             ax.plot(
                 [100 * r for r in rates],

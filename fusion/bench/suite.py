@@ -21,10 +21,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fusion.bench import report
-from fusion.bench.accuracy import accuracy_section
+from fusion.bench.accuracy import AccuracySection, accuracy_section
 from fusion.bench.data import flight, world_map
 from fusion.bench.live import live_section
 from fusion.bench.real import real_section
+from fusion.bench.record import Record
 
 SECTIONS = ("accuracy", "live", "real", "mapping", "worlds", "speed")
 
@@ -49,7 +50,13 @@ def default_shared_data(cwd: Path | None = None) -> Path:
 
 
 def _write(out_dir: Path, results: dict) -> None:
-    (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    (out_dir / "results.json").write_text(
+        json.dumps(
+            {k: v.dump() if isinstance(v, Record) else v for k, v in results.items()}, indent=2
+        )
+        + "\n",
+        encoding="utf-8",
+    )
 
 
 def markdown(results: dict) -> str:
@@ -68,12 +75,13 @@ def markdown(results: dict) -> str:
         "Regenerate with `make bench` (full) or `semfuse bench --quick`.",
         "",
     ]
-    if "accuracy" in results:
-        md += report.goals_markdown(results["accuracy"])
+    acc = AccuracySection.model_validate(results["accuracy"]) if "accuracy" in results else None
+    if acc is not None:
+        md += report.goals_markdown(acc)
     if "live" in results:
         md += report.sparse_goals_markdown(results["live"]["sparse_lab"])
-    if "accuracy" in results:
-        md += report.accuracy_markdown(results["accuracy"])
+    if acc is not None:
+        md += report.accuracy_markdown(acc)
     if "live" in results:
         md += report.live_markdown(results["live"])
     if "real" in results:
@@ -124,11 +132,10 @@ def run_bench(
             progress(f"bench: {section} ({k}/{len(sections)}) ...")
             started = time.perf_counter()
             if section == "accuracy":
-                results["accuracy"] = accuracy_section(work, quick, bars)
+                acc = accuracy_section(work, quick, bars)
+                results["accuracy"] = acc
                 plots.append(
-                    report.sweep_plot(
-                        results["accuracy"]["false_fix_sweep"], out_dir / "false_fix_sweep.png"
-                    )
+                    report.sweep_plot(acc.false_fix_sweep, out_dir / "false_fix_sweep.png")
                 )
             elif section == "live":
                 results["live"] = live_section(work, quick, bars)
