@@ -16,9 +16,9 @@ from fusion.bench.accuracy import (
     semantic_scores,
     window_errors,
 )
-from fusion.bench.live import run_scores
+from fusion.bench.live import LiveSection, SiteLive, run_scores
 from fusion.bench.real import split_by_turn_rate, turn_rates
-from fusion.bench.scores import EstimatorSummary, RunScores, Spread, summarise
+from fusion.bench.scores import EstimatorSummary, LiveScores, RunScores, Spread, summarise
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
@@ -190,10 +190,11 @@ def test_live_run_scores_read_a_result_folder(tmp_path: Path):
 def test_site_table_checks_the_targets():
     """The construction site's table says per estimator, and for the runs with the wider
     map-tracking gate, whether ATE, NEES and the 3-sigma share meet the targets."""
-    good = {"localized": 0, "ate_m": 0.09, "nees": 1.4, "within_3sigma": 1.0, "samples": []}
-    far = good | {"ate_m": 1.56}
-    site = {"isam2": good, "ekf": far, "isam2_tracking": good | {"nees": 9.0, "partial": 7}}
-    md = "\n".join(report.site_markdown(site | {"tracking_sigma_m": 0.15}))
+    good = LiveScores(localized=0, ate_m=0.09, nees=1.4, within_3sigma=1.0, samples=[])
+    far = good.model_copy(update={"ate_m": 1.56})
+    tracking = good.model_copy(update={"nees": 9.0, "partial": 7})
+    site = SiteLive(isam2=good, ekf=far, isam2_tracking=tracking, tracking_sigma_m=0.15)
+    md = "\n".join(report.site_markdown(site))
     assert "| iSAM2 (online) | 0.09 | 1.40 | 100 % | 0 (0) | met |" in md
     assert "| EKF | 1.56 | 1.40 | 100 % | 0 (0) | not met |" in md
     assert (
@@ -213,8 +214,8 @@ def test_the_committed_results_json_reads_back_as_the_sections_models():
     same but for the figures it wrote as null (absent ones are left out now)."""
     bench = Path(__file__).resolve().parents[1] / "bench"
     results = json.loads((bench / "results.json").read_text(encoding="utf-8"))
-    acc = results["accuracy"]
-    assert AccuracySection.model_validate(acc).dump() == _without_nulls(acc)
+    for section, model in (("accuracy", AccuracySection), ("live", LiveSection)):
+        assert model.model_validate(results[section]).dump() == _without_nulls(results[section])
 
 
 def test_the_committed_results_md_is_what_results_json_renders_to():

@@ -10,9 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.bench.accuracy import Unmapped
 from fusion.bench.data import flight, world_map
 from fusion.bench.progress import Parts
-from fusion.bench.scores import LiveScores, summarise
+from fusion.bench.record import Record
+from fusion.bench.scores import EstimatorSummary, LiveScores, summarise
 from fusion.config import load_config
 from fusion.consistency import position_consistency, world_position_covariance
 from fusion.evaluation import pose_errors
@@ -30,6 +32,36 @@ SAMPLE_EVERY_S = 1.0  # the construction site's error and sigma, sampled this of
 SITE_TRACKING_SIGMA = 0.15
 SITE_TRACKING_CORRELATION_S = 2.0
 _GT_GAP = 0.05  # s: ground truth interpolated to an estimate only this close to a sample
+
+
+class SparseLive(Record):
+    """The sparse lab's ``seeds``' flights of ``flight_s``, live: each seed's scores per
+    estimator (without the samples), and their median and range."""
+
+    seeds: list[int]
+    flight_s: float
+    per_seed: list[dict[str, LiveScores]]
+    summary: dict[str, EstimatorSummary]
+
+
+class SiteLive(Record):
+    """The construction site from a known start, live, per estimator with the default
+    map-tracking gate and (``<name>_tracking``) with the wider one of ``tracking_sigma_m``,
+    map fixes decorrelated over ``tracking_correlation_s`` (absent in older benches)."""
+
+    isam2: LiveScores
+    ekf: LiveScores
+    isam2_tracking: LiveScores | None = None
+    ekf_tracking: LiveScores | None = None
+    tracking_sigma_m: float | None = None
+    tracking_correlation_s: float | None = None
+
+
+class LiveSection(Record):
+    """The live runs: the sparse lab's flights and the construction site."""
+
+    sparse_lab: SparseLive | Unmapped
+    construction_site: SiteLive | Unmapped
 
 
 def run_scores(flight_folder: Path, results: Path) -> LiveScores:
@@ -92,25 +124,27 @@ def live_run(
     )
 
 
-def live_section(work: Path, quick: bool, progress: bool = False) -> dict:
+def live_section(work: Path, quick: bool, progress: bool = False) -> LiveSection:
     """The sparse lab's flights and the construction site, live. ``progress``: a bar over the
     section's parts (each world's map, each run), on a terminal."""
     seeds = (2,) if quick else (2, 3, 4)
     total = 2 + len(LIVE_ESTIMATORS) * (len(seeds) + 2)
     with Parts("live", total, progress) as parts:
-        return {
-            "sparse_lab": sparse_live(work, quick, seeds, parts),
-            "construction_site": site_live(work, quick, parts),
-        }
+        return LiveSection(
+            sparse_lab=sparse_live(work, quick, seeds, parts),
+            construction_site=site_live(work, quick, parts),
+        )
 
 
-def sparse_live(work: Path, quick: bool, seeds: tuple[int, ...], parts: Parts) -> dict:
+def sparse_live(
+    work: Path, quick: bool, seeds: tuple[int, ...], parts: Parts
+) -> SparseLive | Unmapped:
     """The sparse lab's seeded flights, live, per estimator: per seed and median over seeds."""
     duration = 10.0 if quick else 30.0
     with parts.part("sparse_lab map"):
         data = world_map(work, "sparse_lab")
     if data.map is None:
-        return {"map_error": data.map_error}
+        return Unmapped(map_error=data.map_error)
     runs = []
     for seed in seeds:
         run: dict[str, LiveScores] = {}
@@ -120,15 +154,12 @@ def sparse_live(work: Path, quick: bool, seeds: tuple[int, ...], parts: Parts) -
                 run[name] = live_run(folder, data.map, name, work / "live_results")
         runs.append(run)
     per_seed = [{n: r[n].model_copy(update={"samples": None}) for n in r} for r in runs]
-    return {
-        "seeds": list(seeds),
-        "flight_s": duration,
-        "per_seed": [{n: r[n].dump() for n in r} for r in per_seed],
-        "summary": {n: s.dump() for n, s in summarise(per_seed).items()},
-    }
+    return SparseLive(
+        seeds=list(seeds), flight_s=duration, per_seed=per_seed, summary=summarise(per_seed)
+    )
 
 
-def site_live(work: Path, quick: bool, parts: Parts) -> dict:
+def site_live(work: Path, quick: bool, parts: Parts) -> SiteLive | Unmapped:
     """The construction site from a surveyed take-off pad (the ground truth's first pose),
     live: no object in view for most of the flight; map-ICP tracking where the map's clouds
     cover the view and the prediction is confident, the IMU, the rangefinder and the RGB-D
@@ -138,21 +169,22 @@ def site_live(work: Path, quick: bool, parts: Parts) -> dict:
     with parts.part("construction_site map"):
         data = world_map(work, "construction_site")
     if data.map is None:
-        return {"map_error": data.map_error}
+        return Unmapped(map_error=data.map_error)
     tracking = (
         f"frontend.map_tracking_max_sigma={SITE_TRACKING_SIGMA}",
         f"fusion.map_fix_correlation_s={SITE_TRACKING_CORRELATION_S}",
     )
     results = work / "live_results"
-    runs: dict[str, dict] = {}
+    runs: dict[str, LiveScores] = {}
     for suffix, overrides in (("", ()), ("_tracking", tracking)):
         for name in LIVE_ESTIMATORS:
             with parts.part(f"construction_site, {name}{suffix}"):
                 folder = flight(work, "construction_site", 2, 10.0 if quick else 30.0)
                 runs[name + suffix] = live_run(
                     folder, data.map, name, results, *overrides, known_start=True
-                ).dump()
-    return runs | {
-        "tracking_sigma_m": SITE_TRACKING_SIGMA,
-        "tracking_correlation_s": SITE_TRACKING_CORRELATION_S,
-    }
+                )
+    return SiteLive(
+        **runs,
+        tracking_sigma_m=SITE_TRACKING_SIGMA,
+        tracking_correlation_s=SITE_TRACKING_CORRELATION_S,
+    )

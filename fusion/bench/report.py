@@ -21,7 +21,8 @@ from fusion.bench.accuracy import (  # noqa: E402
     Unmapped,
     WorldRuns,
 )
-from fusion.bench.scores import cell  # noqa: E402
+from fusion.bench.live import LiveSection, SiteLive, SparseLive  # noqa: E402
+from fusion.bench.scores import LiveScores, cell  # noqa: E402
 from semantic import __version__  # noqa: E402
 
 PACKAGES = ("gtsam", "open3d", "onnxruntime", "numpy", "rerun-sdk", "opencv-python-headless")
@@ -74,17 +75,6 @@ def stamp(cwd: Path | None = None) -> dict:
 
 def _cm(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.2f}"
-
-
-def _cell(fields: dict, key: str, scale: float = 1.0, digits: int = 2) -> str:
-    """'median [min-max]' of a summarised figure, scaled (e.g. 100: m to cm)."""
-    f = fields.get(key)
-    if not f:
-        return "-"
-    med, lo, hi = (scale * f[k] for k in ("median", "min", "max"))
-    if f.get("n", 1) == 1:
-        return f"{med:.{digits}f}"
-    return f"{med:.{digits}f} [{lo:.{digits}f}-{hi:.{digits}f}]"
 
 
 def _ate(summary: Summary, name: str) -> float | None:
@@ -243,38 +233,41 @@ def consistency_table(summary: Summary) -> list[str]:
     return lines
 
 
-def sparse_goals_markdown(sparse: dict) -> list[str]:
+def sparse_goals_markdown(sparse: SparseLive | Unmapped) -> list[str]:
     """The sparse world's targets (issue 12), met or not, from the median over the live
     flights' seeds."""
-    f = sparse.get("summary", {}).get("isam2", {})
-    if not all(k in f for k in ("init_s", "ate_m", "ate_deg", "nees", "within_3sigma")):
+    f = sparse.summary.get("isam2") if isinstance(sparse, SparseLive) else None
+    if f is None:
         return []
-    med = {k: f[k]["median"] for k in ("init_s", "ate_m", "ate_deg", "nees", "within_3sigma")}
+    figures = (f.init_s, f.ate_m, f.ate_deg, f.nees, f.within_3sigma)
+    if any(x is None for x in figures):
+        return []
+    init_s, ate_m, ate_deg, nees, within = (x.median for x in figures if x is not None)
     checks = [
         (
             f"initialised within {SPARSE_GOALS['init_s']:g} s",
-            f"{med['init_s']:.2f} s",
-            med["init_s"] <= SPARSE_GOALS["init_s"],
+            f"{init_s:.2f} s",
+            init_s <= SPARSE_GOALS["init_s"],
         ),
         (
             f"ATE <= {100 * SPARSE_GOALS['ate_m']:g} cm",
-            f"{_cm(med['ate_m'])} cm",
-            med["ate_m"] <= SPARSE_GOALS["ate_m"],
+            f"{_cm(ate_m)} cm",
+            ate_m <= SPARSE_GOALS["ate_m"],
         ),
         (
             f"rotation <= {SPARSE_GOALS['ate_deg']:g} deg",
-            f"{med['ate_deg']:.2f} deg",
-            med["ate_deg"] <= SPARSE_GOALS["ate_deg"],
+            f"{ate_deg:.2f} deg",
+            ate_deg <= SPARSE_GOALS["ate_deg"],
         ),
         (
             f"mean NEES in {NEES_RANGE[0]:g}-{NEES_RANGE[1]:g}",
-            f"{med['nees']:.2f}",
-            NEES_RANGE[0] <= med["nees"] <= NEES_RANGE[1],
+            f"{nees:.2f}",
+            NEES_RANGE[0] <= nees <= NEES_RANGE[1],
         ),
         (
             f"within 3 sigma >= {100 * WITHIN_3SIGMA_MIN:.0f} %",
-            f"{100 * med['within_3sigma']:.0f} %",
-            med["within_3sigma"] >= WITHIN_3SIGMA_MIN,
+            f"{100 * within:.0f} %",
+            within >= WITHIN_3SIGMA_MIN,
         ),
     ]
     md = ["| sparse lab, iSAM2, live | measured | |", "|---|---|---|"]
@@ -282,7 +275,7 @@ def sparse_goals_markdown(sparse: dict) -> list[str]:
     return md + [""]
 
 
-def live_markdown(live: dict) -> list[str]:
+def live_markdown(live: LiveSection) -> list[str]:
     """The live runs: the sparse lab's flights per estimator, then the construction site."""
     md = [
         "## Live runs",
@@ -292,44 +285,43 @@ def live_markdown(live: dict) -> list[str]:
         "replayed passes above are made without it).",
         "",
     ]
-    sparse = live["sparse_lab"]
-    if "map_error" in sparse:
-        md += [f"Sparse lab not mapped: {sparse['map_error']}", ""]
+    sparse = live.sparse_lab
+    if isinstance(sparse, Unmapped):
+        md += [f"Sparse lab not mapped: {sparse.map_error}", ""]
     else:
         md += [
-            f"### sparse_lab, {sparse['flight_s']:g} s flights, seeds "
-            f"{', '.join(map(str, sparse['seeds']))}",
+            f"### sparse_lab, {sparse.flight_s:g} s flights, seeds "
+            f"{', '.join(map(str, sparse.seeds))}",
             "",
             "| estimator | ATE (cm) | ATE (deg) | first estimate after (s) | mean position NEES "
             "(3 ideal) | within 3 sigma |",
             "|---|---|---|---|---|---|",
         ]
         for name in ("isam2", "ekf"):
-            f = sparse["summary"].get(name, {})
-            if "ate_m" not in f:
+            f = sparse.summary.get(name)
+            if f is None or f.ate_m is None:
                 continue
             md.append(
-                f"| {ESTIMATOR_LABELS[name]} | {_cell(f, 'ate_m', 100)} | {_cell(f, 'ate_deg')} "
-                f"| {_cell(f, 'init_s')} | {_cell(f, 'nees')} | "
-                f"{_cell(f, 'within_3sigma', 100, 0)} % |"
+                f"| {ESTIMATOR_LABELS[name]} | {cell(f.ate_m, 100)} | {cell(f.ate_deg)} "
+                f"| {cell(f.init_s)} | {cell(f.nees)} | {cell(f.within_3sigma, 100, 0)} % |"
             )
         md.append("")
-    return md + site_markdown(live["construction_site"])
+    return md + site_markdown(live.construction_site)
 
 
-def site_markdown(site: dict) -> list[str]:
+def site_markdown(site: SiteLive | Unmapped) -> list[str]:
     md = ["### Construction site from a known start", ""]
-    if "map_error" in site:
-        return md + [f"Not mapped: {site['map_error']}", ""]
+    if isinstance(site, Unmapped):
+        return md + [f"Not mapped: {site.map_error}", ""]
     md += [
         "Started at the ground truth's first pose (a surveyed pad); frames localized by the "
-        f"front-end: iSAM2 run {site['isam2']['localized']}, EKF run {site['ekf']['localized']}. "
+        f"front-end: iSAM2 run {site.isam2.localized}, EKF run {site.ekf.localized}. "
         "Position error against the 1-sigma position uncertainty (norm of the three sigmas):",
         "",
         "| t (s) | " + " | ".join(f"{e} status, error, sigma (m)" for e in ("isam2", "ekf")) + " |",
         "|---|---|---|",
     ]
-    for a, b in zip(site["isam2"].get("samples", []), site["ekf"].get("samples", []), strict=False):
+    for a, b in zip(site.isam2.samples or [], site.ekf.samples or [], strict=False):
         md.append(
             f"| {a[0]:.1f} | {a[1]}, {a[2]:.2f}, {a[3]:.2f} | {b[1]}, {b[2]:.2f}, {b[3]:.2f} |"
         )
@@ -343,35 +335,36 @@ def site_markdown(site: dict) -> list[str]:
         "| targets |",
         "|---|---|---|---|---|---|",
     ]
-    for name, label in _site_rows(site):
-        w = site[name]
-        if w.get("ate_m") is None:
+    for w, label in _site_rows(site):
+        if w.ate_m is None or w.nees is None or w.within_3sigma is None:
             continue
         met = (
-            w["ate_m"] <= SITE_ATE_M
-            and NEES_RANGE[0] <= w["nees"] <= NEES_RANGE[1]
-            and w["within_3sigma"] >= WITHIN_3SIGMA_MIN
+            w.ate_m <= SITE_ATE_M
+            and NEES_RANGE[0] <= w.nees <= NEES_RANGE[1]
+            and w.within_3sigma >= WITHIN_3SIGMA_MIN
         )
         md.append(
-            f"| {label} | {w['ate_m']:.2f} | {w['nees']:.2f} | "
-            f"{100 * w['within_3sigma']:.0f} % | {w['localized']} ({w.get('partial', 0)}) | "
+            f"| {label} | {w.ate_m:.2f} | {w.nees:.2f} | "
+            f"{100 * w.within_3sigma:.0f} % | {w.localized} ({w.partial or 0}) | "
             f"{'met' if met else 'not met'} |"
         )
     return md + [""]
 
 
-def _site_rows(site: dict) -> list[tuple[str, str]]:
-    """(key, label) of the site's runs present: each estimator with the default map-tracking
-    gate, then with the bench's wider one."""
-    rows = [(name, ESTIMATOR_LABELS[name]) for name in ("isam2", "ekf")]
-    if "tracking_sigma_m" in site:
-        wide = f"tracking from {100 * site['tracking_sigma_m']:g} cm std"
-        if "tracking_correlation_s" in site:
-            wide += f", map fixes decorrelated over {site['tracking_correlation_s']:g} s"
+def _site_rows(site: SiteLive) -> list[tuple[LiveScores, str]]:
+    """(scores, label) of the site's runs present: each estimator with the default
+    map-tracking gate, then with the bench's wider one."""
+    rows = [(site.isam2, ESTIMATOR_LABELS["isam2"]), (site.ekf, ESTIMATOR_LABELS["ekf"])]
+    if site.tracking_sigma_m is not None:
+        wide = f"tracking from {100 * site.tracking_sigma_m:g} cm std"
+        if site.tracking_correlation_s is not None:
+            wide += f", map fixes decorrelated over {site.tracking_correlation_s:g} s"
         rows += [
-            (f"{name}_tracking", f"{ESTIMATOR_LABELS[name]}, {wide}") for name in ("isam2", "ekf")
+            (w, f"{ESTIMATOR_LABELS[name]}, {wide}")
+            for name, w in (("isam2", site.isam2_tracking), ("ekf", site.ekf_tracking))
+            if w is not None
         ]
-    return [(key, label) for key, label in rows if key in site]
+    return rows
 
 
 def sweep_plot(sweep: dict[str, Summary], out: Path) -> Path:

@@ -23,7 +23,7 @@ from pathlib import Path
 from fusion.bench import report
 from fusion.bench.accuracy import AccuracySection, accuracy_section
 from fusion.bench.data import flight, world_map
-from fusion.bench.live import live_section
+from fusion.bench.live import LiveSection, live_section
 from fusion.bench.real import real_section
 from fusion.bench.record import Record
 
@@ -76,14 +76,15 @@ def markdown(results: dict) -> str:
         "",
     ]
     acc = AccuracySection.model_validate(results["accuracy"]) if "accuracy" in results else None
+    live = LiveSection.model_validate(results["live"]) if "live" in results else None
     if acc is not None:
         md += report.goals_markdown(acc)
-    if "live" in results:
-        md += report.sparse_goals_markdown(results["live"]["sparse_lab"])
+    if live is not None:
+        md += report.sparse_goals_markdown(live.sparse_lab)
     if acc is not None:
         md += report.accuracy_markdown(acc)
-    if "live" in results:
-        md += report.live_markdown(results["live"])
+    if live is not None:
+        md += report.live_markdown(live)
     if "real" in results:
         from fusion.bench.real_report import real_markdown
 
