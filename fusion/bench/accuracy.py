@@ -38,6 +38,9 @@ DETECTOR_NOISE = (  # miss rate, false positives per frame, corner jitter (fract
 RECOVERY_ERROR = 0.25  # m: "recovered" after a kidnap once the error stays below this
 
 
+Summary = dict[str, EstimatorSummary]  # per estimator
+
+
 class Unmapped(Record):
     """A world that could not be mapped (too few objects): why."""
 
@@ -48,7 +51,7 @@ class WorldRuns(Record):
     """A world's flights: each seed's scores per estimator, and their median and range."""
 
     per_seed: list[dict[str, RunScores]]
-    summary: dict[str, EstimatorSummary]
+    summary: Summary
 
 
 class LongRunScores(RunScores):
@@ -101,9 +104,6 @@ class Scenarios(Record):
     aggressive: Aggressive
     kidnap: Kidnap
     long_run: LongRun
-
-
-Summary = dict[str, EstimatorSummary]  # per estimator
 
 
 class AccuracySection(Record):
