@@ -11,15 +11,16 @@ import pytest
 
 from fusion.bench import report
 from fusion.bench.accuracy import (
+    AccuracySection,
     kidnap_recovery,
     semantic_scores,
     window_errors,
 )
-from fusion.bench.live import run_scores
+from fusion.bench.live import LiveSection, SiteLive, run_scores
 from fusion.bench.real import split_by_turn_rate, turn_rates
 from fusion.bench.real_figures import Cabinet, RealSection, RpySplit, TurnSplits
 from fusion.bench.real_report import real_markdown
-from fusion.bench.scores import RunScores, Spread, summarise
+from fusion.bench.scores import EstimatorSummary, LiveScores, RunScores, Spread, summarise
 from fusion.bench.suite import markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
@@ -67,7 +68,7 @@ def test_kidnap_recovery_is_the_time_the_error_stays_low():
     never = np.where(t >= 5.0, 2.0, 0.0)
     assert kidnap_recovery(_replay_at(t, never), truth, 5.0) is None
     inside = window_errors(_replay_at(t, np.where(t < 3, 0.1, 0.0)), truth, 0.0, 2.95)
-    assert inside["ate_m"] == pytest.approx(0.1)
+    assert inside.ate_m == pytest.approx(0.1)
 
 
 def test_noisy_detector_rates():
@@ -98,9 +99,10 @@ def test_semantic_scores_with_false_fixes(office):
     fp = frontend_pass(office.flight, office.map, load_config())
     clean = semantic_scores(fp)
     dirty = semantic_scores(fp, FalseFixes(rate=0.5, seed=2))
-    assert clean["ate_m"] < 0.05
-    assert dirty["ate_m"] > 5 * clean["ate_m"]  # injected offsets are 0.5 to 3 m
-    assert dirty["localized"] == clean["localized"]  # same frames, only poses replaced
+    assert clean.ate_m is not None and dirty.ate_m is not None
+    assert clean.ate_m < 0.05
+    assert dirty.ate_m > 5 * clean.ate_m  # injected offsets are 0.5 to 3 m
+    assert dirty.localized == clean.localized  # same frames, only poses replaced
 
 
 @pytest.mark.slow
@@ -161,7 +163,7 @@ def test_each_section_says_when_it_starts_and_how_long_it_took(tmp_path: Path):
 
 
 def test_sweep_plot_and_tables(tmp_path: Path):
-    fields = {"ate_m": {"median": 0.01, "min": 0.01, "max": 0.02, "n": 2}}
+    fields = EstimatorSummary(ate_m=Spread(median=0.01, min=0.01, max=0.02, n=2))
     sweep = {f"{r:g}": {"ekf": fields, "isam2": fields} for r in (0.0, 0.5)}
     png = report.sweep_plot(sweep, tmp_path / "sweep.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -198,16 +200,32 @@ def test_live_run_scores_read_a_result_folder(tmp_path: Path):
 def test_site_table_checks_the_targets():
     """The construction site's table says per estimator, and for the runs with the wider
     map-tracking gate, whether ATE, NEES and the 3-sigma share meet the targets."""
-    good = {"localized": 0, "ate_m": 0.09, "nees": 1.4, "within_3sigma": 1.0, "samples": []}
-    far = good | {"ate_m": 1.56}
-    site = {"isam2": good, "ekf": far, "isam2_tracking": good | {"nees": 9.0, "partial": 7}}
-    md = "\n".join(report.site_markdown(site | {"tracking_sigma_m": 0.15}))
+    good = LiveScores(localized=0, ate_m=0.09, nees=1.4, within_3sigma=1.0, samples=[])
+    far = good.model_copy(update={"ate_m": 1.56})
+    tracking = good.model_copy(update={"nees": 9.0, "partial": 7})
+    site = SiteLive(isam2=good, ekf=far, isam2_tracking=tracking, tracking_sigma_m=0.15)
+    md = "\n".join(report.site_markdown(site))
     assert "| iSAM2 (online) | 0.09 | 1.40 | 100 % | 0 (0) | met |" in md
     assert "| EKF | 1.56 | 1.40 | 100 % | 0 (0) | not met |" in md
     assert (
         "| iSAM2 (online), tracking from 15 cm std | 0.09 | 9.00 | 100 % | 0 (7) | not met |" in md
     )
     assert "ATE at most 20 cm" in md
+
+
+def _without_nulls(x):
+    if isinstance(x, dict):
+        return {k: _without_nulls(v) for k, v in x.items() if v is not None}
+    return [_without_nulls(v) for v in x] if isinstance(x, list) else x
+
+
+def test_the_committed_results_json_reads_back_as_the_sections_models():
+    """results.json is a dump of the models: read and dumped again, the committed one is the
+    same but for the figures it wrote as null (absent ones are left out now)."""
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    results = json.loads((bench / "results.json").read_text(encoding="utf-8"))
+    for section, model in (("accuracy", AccuracySection), ("live", LiveSection)):
+        assert model.model_validate(results[section]).dump() == _without_nulls(results[section])
 
 
 def test_the_committed_results_md_is_what_results_json_renders_to():

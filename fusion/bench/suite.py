@@ -21,9 +21,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fusion.bench import report
-from fusion.bench.accuracy import accuracy_section
+from fusion.bench.accuracy import AccuracySection, accuracy_section
 from fusion.bench.data import flight, world_map
-from fusion.bench.live import live_section
+from fusion.bench.live import LiveSection, live_section
 from fusion.bench.real import real_section
 from fusion.bench.record import Record
 
@@ -72,14 +72,16 @@ def markdown(results: dict) -> str:
         "Regenerate with `make bench` (full) or `semfuse bench --quick`.",
         "",
     ]
-    if "accuracy" in results:
-        md += report.goals_markdown(results["accuracy"])
-    if "live" in results:
-        md += report.sparse_goals_markdown(results["live"]["sparse_lab"])
-    if "accuracy" in results:
-        md += report.accuracy_markdown(results["accuracy"])
-    if "live" in results:
-        md += report.live_markdown(results["live"])
+    acc = AccuracySection.model_validate(results["accuracy"]) if "accuracy" in results else None
+    live = LiveSection.model_validate(results["live"]) if "live" in results else None
+    if acc is not None:
+        md += report.goals_markdown(acc)
+    if live is not None:
+        md += report.sparse_goals_markdown(live.sparse_lab)
+    if acc is not None:
+        md += report.accuracy_markdown(acc)
+    if live is not None:
+        md += report.live_markdown(live)
     if "real" in results:
         from fusion.bench.real_figures import RealSection
         from fusion.bench.real_report import real_markdown
@@ -129,11 +131,10 @@ def run_bench(
             progress(f"bench: {section} ({k}/{len(sections)}) ...")
             started = time.perf_counter()
             if section == "accuracy":
-                results["accuracy"] = accuracy_section(work, quick, bars)
+                acc = accuracy_section(work, quick, bars)
+                results["accuracy"] = acc
                 plots.append(
-                    report.sweep_plot(
-                        results["accuracy"]["false_fix_sweep"], out_dir / "false_fix_sweep.png"
-                    )
+                    report.sweep_plot(acc.false_fix_sweep, out_dir / "false_fix_sweep.png")
                 )
             elif section == "live":
                 results["live"] = live_section(work, quick, bars)
