@@ -125,6 +125,8 @@ frontend:
   map_tracking: true  # a frame without a semantic fix is aligned to the map's clouds from the predicted pose (ICP); accepted, it is a fix that needs no object, with the directions the geometry leaves free inflated
   map_tracking_max_sigma: 0.05  # map tracking runs only from a prediction whose position std (largest axis) is at most this: three of it must fall inside ICP's capture range, or ICP settles where it started and reports the geometry's confidence there (m)
   map_tracking_max_sigma_deg: 3.0  # and whose rotation std (largest axis) is at most this (deg)
+  association_max_sigma: 0.5  # a frame without a fix has its objects associated with landmarks one by one only from a prediction whose position std (largest axis) is at most this (m)
+  association_max_sigma_deg: 5.0  # and whose rotation std (largest axis) is at most this: turned by more, the nearest landmark of a class is often another (deg)
   two_object_poses: true  # with gravity from an IMU, two matched objects give a pose (roll and pitch from gravity, heading from the pair), refined by ICP like any other
   min_objects: 3  # frames with fewer lifted objects are skipped
   max_see_through: 0.15  # a fix is rejected when the frame's depth reads clearly beyond more than this share of the map's surface points in view (farther by 3 std of the depth noise, 5 cm and 3 % of the range): the pose puts surfaces where the camera saw free space (-)
@@ -234,6 +236,7 @@ fusion:
   attitude:  # without a gyroscope: roll and pitch from the mean accelerometer direction; iSAM2's attitude factor per keyframe and the EKF's gated tilt update per frame keep their own noise and tolerance, set with each
     sigma_deg: 3.0  # iSAM2: std of the up direction, per keyframe (deg)
     norm_tolerance: 1.0  # iSAM2: used while | |mean accel| - g | is below (m/s^2)
+    window_s: 0.1  # both: the accelerometer's samples this long before a frame give its up direction; after a gap between frames, those over the gap would average the turns in it (s)
     ekf_sigma: 0.05  # EKF: std of the up direction, per frame, mostly unmodelled hand accelerations (rad)
     ekf_norm_tolerance: 0.5  # EKF: used while | |mean accel| - g | is at most (m/s^2)
     ekf_gate: 11.34  # EKF: squared Mahalanobis distance beyond which a tilt is skipped, not fused: a wrong sign convention (3 dof, 0.99) (-)

@@ -145,6 +145,13 @@ class AccelSamples:
     def __len__(self) -> int:
         return len(self.t)
 
+    def last(self, seconds: float) -> AccelSamples:
+        """The samples of the final ``seconds`` up to the last one."""
+        if not len(self.t):
+            return self
+        keep = self.t >= self.t[-1] - seconds
+        return AccelSamples(self.t[keep], self.accel[keep])
+
 
 @dataclass(frozen=True)
 class RangeSamples:

@@ -15,7 +15,7 @@ from semantic.errors import ConfigError
 from semantic.geometry import rotation_angle
 from semantic.io import SequenceWriter, open_sequence
 from semantic.io.calibration import TUM_CALIBRATIONS, load_calibration, save_calibration
-from semantic.types import Calibration, CameraIntrinsics
+from semantic.types import AccelSamples, Calibration, CameraIntrinsics
 
 HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 
@@ -167,3 +167,15 @@ def test_writer_round_trip_keeps_camera_frame_and_raw_axes(tum_rpy: Path, tmp_pa
     raw = np.loadtxt(tum_rpy / "accelerometer.txt", comments="#")
     np.testing.assert_allclose(written[:, 1:], raw[:, 1:], rtol=0, atol=1e-8)
     assert "sensor axes" in (folder / "accelerometer.txt").read_text().splitlines()[0]
+
+
+def test_the_last_samples_are_those_of_the_final_window():
+    """A frame after a gap holds the accelerometer's samples of the whole gap; the attitude
+    comes from its final ``seconds`` only (up to the last sample)."""
+    t = np.arange(0.0, 1.0, 0.002)
+    samples = AccelSamples(t, np.column_stack([t, t, t]))
+    last = samples.last(0.1)
+    assert last.t[0] == pytest.approx(t[-1] - 0.1, abs=1e-9) and last.t[-1] == t[-1]
+    assert np.array_equal(last.accel[:, 0], last.t)
+    empty = AccelSamples(np.zeros(0), np.zeros((0, 3)))
+    assert len(empty.last(0.1)) == 0

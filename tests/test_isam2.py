@@ -461,3 +461,26 @@ def test_without_gyro_or_odometry_the_prediction_turns_on_at_the_last_rate(calm:
     turned = pose_errors(calm.truth[before][None], calm.truth[last][None])[1][0]
     _, rot = pose_errors(out[last].T_world_camera[None], calm.truth[last][None])
     assert turned > 10.0 and rot[0] < 0.6 * turned, (turned, rot)  # all of it: 1.0
+
+
+def test_after_a_gap_between_frames_the_estimate_is_at_the_first_fix(calm: SyntheticRun):
+    """No gyroscope, and no frame at all for 0.6 s while the camera turns and tips 25 deg
+    forward and back: the first frame after the gap carries the accelerometer's samples of
+    the whole gap and a precise fix. The estimate must be at the fix, neither held back by
+    the robust prior linearised at the prediction nor tilted by the gravity direction
+    averaged over the gap."""
+    gap = _gap_frames(np.array([f.timestamp for f in calm.inputs]))
+    after = int(np.flatnonzero(gap)[-1]) + 1
+    frames, calibration = _turn_in_a_gap(calm, after)
+    first = int(np.flatnonzero(gap)[0])
+    t = np.concatenate([f.accel.t for f in frames[first : after + 1]])
+    accel = np.concatenate([f.accel.accel for f in frames[first : after + 1]])
+    tipped = t < t[-1] - 0.15  # the camera is level again for the gap's last 0.15 s
+    accel[tipped] = accel[tipped] @ gtsam.Rot3.Rx(np.deg2rad(25.0)).matrix().T
+    merged = AccelSamples(t, accel)
+    frames = frames[:first] + [replace(frames[after], accel=merged)]
+    est = Isam2Estimator(calibration, FusionConfig())
+    out = [est.process(f) for f in frames]
+    assert out[-1].fix_accepted
+    pos, rot = pose_errors(out[-1].T_world_camera[None], calm.truth[after][None])
+    assert rot[0] < 0.3 and pos[0] < 0.02, (pos, rot)

@@ -37,7 +37,7 @@ from semantic.sim.config import CameraSim, DepthSim
 from semantic.sim.renderer import Renderer
 from semantic.sim.sensors import NoiseBank, camera_image, depth_image
 from semantic.sim.world import WorldSpec, build_world, load_world
-from semantic.types import Calibration, CameraIntrinsics, DepthNoise, Frame
+from semantic.types import Calibration, CameraIntrinsics, DepthNoise, Detection, Frame
 
 CAMERA = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
 SIM_NOISE = DepthNoise(DepthSim().sigma_base, DepthSim().sigma_quadratic)
@@ -684,3 +684,36 @@ def test_a_pose_from_prior_gated_matches_that_fails_is_sought_against_the_whole_
     result = localizer._localize_graph(frame, None, T, np.eye(6), StageTimer())
     assert [c is None for c in calls] == ([False, True] if retried else [False])
     assert (result is fix) == retried
+
+
+def test_single_objects_are_associated_only_from_a_prediction_sure_of_its_heading(
+    office: Renderer,
+):
+    """A frame with one object and no fix: its object is associated with the map's landmark
+    of its class from a confident prediction, and not from one whose heading is uncertain by
+    more than ``association_max_sigma_deg`` (turned by that much, the nearest landmark of a
+    class is often another)."""
+    T = look_at(*CORNER)
+    depth = noisy_depth(office, T, 3)
+    box = np.array([280.0, 200.0, 360.0, 280.0])
+    u, v = 320, 240
+    z = float(np.median(depth[v - 10 : v + 10, u - 10 : u + 10]))
+    centre = T @ np.array([(u - CAMERA.cx) * z / CAMERA.fx, (v - CAMERA.cy) * z / CAMERA.fy, z, 1])
+    smap = replace(
+        empty_map(),
+        classes=np.array(["chair"]),
+        positions=centre[None, :3],
+        covariances=np.eye(3)[None] * 0.01**2,
+        observations=np.array([5]),
+    )
+    calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
+    frame = Frame(0, 10.0, np.zeros((480, 640, 3), np.uint8), depth, 10.0)
+    chair = [Detection("chair", 0.9, box)]
+    cfg = FrontendConfig()
+    sure = np.diag([np.deg2rad(1.0) ** 2] * 3 + [0.05**2] * 3)
+    seen = SemanticLocalizer(smap, calibration, cfg).localize(frame, chair, T, sure)
+    assert not seen.localized and seen.objects is not None
+    assert list(seen.objects.landmarks) == [0]
+    turned = np.diag([np.deg2rad(10.0) ** 2] * 3 + [0.05**2] * 3)
+    unsure = SemanticLocalizer(smap, calibration, cfg).localize(frame, chair, T, turned)
+    assert not unsure.localized and unsure.objects is None

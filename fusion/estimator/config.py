@@ -147,6 +147,13 @@ class AttitudeConfig(StrictModel):
     norm_tolerance: float = Field(
         1.0, gt=0, description="iSAM2: used while | |mean accel| - g | is below (m/s^2)"
     )
+    window_s: float = Field(
+        0.1,
+        gt=0,
+        description="both: the accelerometer's samples this long before a frame give its up "
+        "direction; after a gap between frames, those over the gap would average the turns "
+        "in it (s)",
+    )
     ekf_sigma: float = Field(
         0.05,
         gt=0,

@@ -299,7 +299,7 @@ class EkfEstimator(Estimator):
                 self._range_update(t, r)
             self._propagate_cv(frame.timestamp)
             if frame.accel is not None:
-                self._tilt_update(frame.accel)
+                self._tilt_update(frame.accel.last(self.cfg.attitude.window_s))
 
     @staticmethod
     def _range_items(ranges: RangeSamples | None) -> list[tuple[float, float]]:

@@ -97,6 +97,18 @@ class FrontendConfig(StrictModel):
     map_tracking_max_sigma_deg: float = Field(
         3.0, gt=0, description="and whose rotation std (largest axis) is at most this (deg)"
     )
+    association_max_sigma: float = Field(
+        0.5,
+        gt=0,
+        description="a frame without a fix has its objects associated with landmarks one by "
+        "one only from a prediction whose position std (largest axis) is at most this (m)",
+    )
+    association_max_sigma_deg: float = Field(
+        5.0,
+        gt=0,
+        description="and whose rotation std (largest axis) is at most this: turned by more, "
+        "the nearest landmark of a class is often another (deg)",
+    )
     two_object_poses: bool = Field(
         True,
         description="with gravity from an IMU, two matched objects give a pose (roll and "

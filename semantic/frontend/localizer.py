@@ -235,7 +235,8 @@ class SemanticLocalizer:
         if result.localized:
             self._last_fix = result
         elif len(graph):
-            result = replace(result, objects=self._associate(graph, prior, frame.timestamp))
+            objects = self._associate(graph, prior, prior_covariance, frame.timestamp)
+            result = replace(result, objects=objects)
         return result
 
     def _track_map(
@@ -256,7 +257,10 @@ class SemanticLocalizer:
             prior, _ = self._recent_prior(frame.timestamp)
         if prior is None or self._target is None or not self.cfg.map_tracking:
             return failed
-        too_wide = self._too_wide(prior_covariance)
+        cfg = self.cfg
+        too_wide = self._too_wide(
+            prior_covariance, cfg.map_tracking_max_sigma, cfg.map_tracking_max_sigma_deg
+        )
         if too_wide:
             return replace(failed, reason=f"{failed.reason}; map tracking: {too_wide}")
         with timer("icp"):
@@ -283,17 +287,17 @@ class SemanticLocalizer:
             free_directions=icp.weak_directions,
         )
 
-    def _too_wide(self, covariance: np.ndarray | None) -> str:
-        """Why a prior of this (6, 6) covariance is too uncertain to track from ("": it is
-        not, or its covariance is unknown)."""
+    def _too_wide(self, covariance: np.ndarray | None, max_m: float, max_deg: float) -> str:
+        """Why a prior of this (6, 6) covariance is more uncertain than ``max_m`` / ``max_deg``
+        (largest axis std) allow ("": it is not, or its covariance is unknown)."""
         if covariance is None or not np.all(np.isfinite(covariance)):
             return ""
         pos = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[3:, 3:]))))
         rot = float(np.rad2deg(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:3, :3])))))
-        if pos > self.cfg.map_tracking_max_sigma:
-            return f"prediction std {pos:.2f} m > {self.cfg.map_tracking_max_sigma} m"
-        if rot > self.cfg.map_tracking_max_sigma_deg:
-            return f"prediction std {rot:.1f} deg > {self.cfg.map_tracking_max_sigma_deg} deg"
+        if pos > max_m:
+            return f"prediction std {pos:.2f} m > {max_m} m"
+        if rot > max_deg:
+            return f"prediction std {rot:.1f} deg > {max_deg} deg"
         return ""
 
     def _recent_prior(self, t: float) -> tuple[np.ndarray | None, float]:
@@ -307,10 +311,20 @@ class SemanticLocalizer:
         return self._last_fix.T_world_camera, age
 
     def _associate(
-        self, graph: ObjectGraph, prior: np.ndarray | None, t: float
+        self,
+        graph: ObjectGraph,
+        prior: np.ndarray | None,
+        prior_covariance: np.ndarray | None,
+        t: float,
     ) -> ObjectMatches | None:
         """A frame without a fix: its objects associated with landmarks from the prior, for
-        an estimator to use one by one (None: no prior)."""
+        an estimator to use one by one (None: no prior, or one too uncertain to tell a
+        landmark from its neighbours)."""
+        cfg = self.cfg
+        if self._too_wide(
+            prior_covariance, cfg.association_max_sigma, cfg.association_max_sigma_deg
+        ):
+            return None
         age = 0.0
         if prior is None:
             prior, age = self._recent_prior(t)
