@@ -11,17 +11,16 @@ import pytest
 
 from fusion.bench import report
 from fusion.bench.accuracy import (
-    AccuracySection,
     kidnap_recovery,
     semantic_scores,
     window_errors,
 )
-from fusion.bench.live import LiveSection, SiteLive, run_scores
+from fusion.bench.live import SiteLive, run_scores
 from fusion.bench.real import split_by_turn_rate, turn_rates
 from fusion.bench.real_figures import Cabinet, RealSection, RpySplit, TurnSplits
 from fusion.bench.real_report import real_markdown
 from fusion.bench.scores import EstimatorSummary, LiveScores, RunScores, Spread, summarise
-from fusion.bench.suite import markdown, run_bench
+from fusion.bench.suite import BenchResults, markdown, run_bench
 from fusion.config import load_config
 from fusion.estimator.base import Estimate, Status
 from fusion.pipeline.frame_step import FrameStep
@@ -117,12 +116,12 @@ def test_real_data_section_meets_the_targets(shared_data: Path, tmp_path: Path):
     )
     saved = json.loads((out / "results.json").read_text())
     real = RealSection.model_validate(saved["real"])
-    assert real == results["real"]  # results.json is the section's dump, read back the same
+    assert real == results.real  # results.json is the section's dump, read back the same
     assert isinstance(real.cabinet, Cabinet) and real.cabinet.frames > 0
     assert saved["stamp"]["versions"]["gtsam"] and saved["stamp"]["commit"]
     md = (out / "results.md").read_text()
     assert "## Real data" in md and "fr1/rpy" in md and "fr3/cabinet" in md
-    assert saved["stamp"]["machine"] in md and md == markdown(saved)
+    assert saved["stamp"]["machine"] in md and md == markdown(BenchResults.model_validate(saved))
 
     rpy = real.rpy
     assert isinstance(rpy, RpySplit)
@@ -155,9 +154,9 @@ def test_each_section_says_when_it_starts_and_how_long_it_took(tmp_path: Path):
     results = run_bench(
         tmp_path / "bench", quick=True, shared_data=None, sections=("real",), progress=lines.append
     )
-    took = results["seconds"]["real"]
+    took = results.seconds["real"]
     assert lines == ["bench: real (1/1) ...", f"bench: real took {took:.0f} s"]
-    assert results["real"] == RealSection(skipped="no ../shared/data beside the repository")
+    assert results.real == RealSection(skipped="no ../shared/data beside the repository")
     saved = json.loads((tmp_path / "bench" / "results.json").read_text())
     assert saved["real"] == {"skipped": "no ../shared/data beside the repository"}
 
@@ -219,19 +218,22 @@ def _without_nulls(x):
     return [_without_nulls(v) for v in x] if isinstance(x, list) else x
 
 
-def test_the_committed_results_json_reads_back_as_the_sections_models():
-    """results.json is a dump of the models: read and dumped again, the committed one is the
-    same but for the figures it wrote as null (absent ones are left out now)."""
+def test_the_committed_results_json_reads_back_as_the_bench_results_model():
+    """results.json is a dump of BenchResults: read and dumped again, the committed one is
+    the same, and an older one that wrote absent figures as null reads too (they are left
+    out now)."""
     bench = Path(__file__).resolve().parents[1] / "bench"
     results = json.loads((bench / "results.json").read_text(encoding="utf-8"))
-    for section, model in (("accuracy", AccuracySection), ("live", LiveSection)):
-        assert model.model_validate(results[section]).dump() == _without_nulls(results[section])
+    assert BenchResults.model_validate(results).dump() == results
+    older = json.loads(json.dumps(results))
+    older["accuracy"]["worlds"]["office"]["per_seed"][0]["semantic"]["rpe_m"] = None
+    assert BenchResults.model_validate(older).dump() == _without_nulls(older)
 
 
 def test_the_committed_results_md_is_what_results_json_renders_to():
     """bench/results.md is never edited by hand: it is the report of bench/results.json."""
     bench = Path(__file__).resolve().parents[1] / "bench"
-    results = json.loads((bench / "results.json").read_text(encoding="utf-8"))
+    results = BenchResults.model_validate_json((bench / "results.json").read_bytes())
     assert (bench / "results.md").read_text(encoding="utf-8") == markdown(results)
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusion.bench.record import Skipped
 from fusion.bench.speed import (
     GOALS,
     STAGES,
@@ -24,7 +25,7 @@ from fusion.bench.speed import (
     speed_section,
     synthetic_building,
 )
-from fusion.bench.speed.common import FrameTimes, Skipped
+from fusion.bench.speed.common import FrameTimes
 from fusion.bench.speed.end_to_end import TimedRun
 from fusion.bench.speed.scaling import BatchSolve, SkippedSolve
 from fusion.bench.speed.stages import DetectorTimes

@@ -86,16 +86,16 @@ def test_bench_computes_no_path_from_its_own_location():
 def test_stamp_names_the_current_checkouts_commit_and_never_fails(tmp_path: Path, monkeypatch):
     if _in_git_checkout(tmp_path):
         pytest.skip(f"{tmp_path} is inside a git checkout")
-    assert stamp(tmp_path)["commit"] == "not a checkout"
+    assert stamp(tmp_path).commit == "not a checkout"
     monkeypatch.chdir(tmp_path)
-    assert stamp()["commit"] == "not a checkout"
+    assert stamp().commit == "not a checkout"
     if _in_git_checkout(REPO):
         head = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
         ).stdout.strip()
-        assert stamp(REPO)["commit"].removesuffix("+changes") == head
+        assert stamp(REPO).commit.removesuffix("+changes") == head
     monkeypatch.setenv("PATH", str(tmp_path))  # no git at all
-    assert stamp(REPO)["commit"] == "not a checkout"
+    assert stamp(REPO).commit == "not a checkout"
 
 
 def test_default_shared_data_is_beside_the_current_checkout(tmp_path: Path, monkeypatch):
@@ -217,7 +217,7 @@ def test_installed_wheel_runs_outside_the_checkout(wheel: Path, tmp_path: Path):
         "print(semantic.__file__, fusion.__file__, semantic.configs.__file__, DEFAULT_CONFIG,"
         " DEFAULT_SPACE, shipped_model_dir(), sep='\\n')\n"
         "print(any('__editable__' in m for m in sys.modules))\n"
-        "print(stamp()['commit'])\n"
+        "print(stamp().commit)\n"
     )
     lines = _run([python, "-c", probe], tmp_path, env).stdout.splitlines()
     *paths, editable, commit = lines

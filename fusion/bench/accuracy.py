@@ -13,7 +13,7 @@ import numpy as np
 
 from fusion.bench.data import flight, world_map
 from fusion.bench.progress import Parts
-from fusion.bench.record import Record
+from fusion.bench.record import Record, Unmapped
 from fusion.bench.scores import EstimatorSummary, RunScores, summarise
 from fusion.config import Config, load_config, load_simulation_config
 from fusion.consistency import position_consistency
@@ -39,12 +39,6 @@ RECOVERY_ERROR = 0.25  # m: "recovered" after a kidnap once the error stays belo
 
 
 Summary = dict[str, EstimatorSummary]  # per estimator
-
-
-class Unmapped(Record):
-    """A world that could not be mapped (too few objects): why."""
-
-    map_error: str
 
 
 class WorldRuns(Record):

@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.bench.accuracy import Unmapped
 from fusion.bench.data import flight, world_map
 from fusion.bench.progress import Parts
-from fusion.bench.record import Record
+from fusion.bench.record import Record, Unmapped
 from fusion.bench.scores import EstimatorSummary, LiveScores, summarise
 from fusion.config import load_config
 from fusion.consistency import position_consistency, world_position_covariance

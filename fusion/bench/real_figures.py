@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fusion.bench.record import Record
+from fusion.bench.record import Record, Skipped
 from fusion.pipeline.metrics import RunMetrics
 
 
@@ -56,12 +56,6 @@ TURN_TARGETS = TurnTargets(
     slow_fused_rotation_deg_max=2.0,
     slow_fused_ate_m_max=0.03,
 )
-
-
-class Skipped(Record):
-    """A part of the section not run, and why (its data absent)."""
-
-    skipped: str
 
 
 def _frame_rates(runs: list[RunMetrics]) -> tuple[float | None, list[float]]:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from fusion.bench.real_figures import RealSection, RpySplit, Skipped, TurnSplits
+from fusion.bench.real_figures import RealSection, RpySplit, TurnSplits
+from fusion.bench.record import Skipped
 
 PAPER_REAL = "~10 cm mean error in a real room"  # the seed paper, on its own data
 

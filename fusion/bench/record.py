@@ -20,3 +20,19 @@ class Record(BaseModel):
     def dump(self) -> dict[str, Any]:
         """The JSON form written to results.json."""
         return self.model_dump(mode="json", by_alias=True, exclude_none=True)
+
+
+class Skipped(Record):
+    """A part of a section not measured, and why (e.g. its data or model absent)."""
+
+    skipped: str
+
+    @property
+    def why(self) -> str:
+        return f"skipped: {self.skipped}"
+
+
+class Unmapped(Record):
+    """A world that could not be mapped (too few objects): why."""
+
+    map_error: str

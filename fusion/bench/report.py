@@ -22,6 +22,7 @@ from fusion.bench.accuracy import (  # noqa: E402
     WorldRuns,
 )
 from fusion.bench.live import LiveSection, SiteLive, SparseLive  # noqa: E402
+from fusion.bench.record import Record  # noqa: E402
 from fusion.bench.scores import LiveScores, cell  # noqa: E402
 from semantic import __version__  # noqa: E402
 
@@ -46,7 +47,18 @@ WITHIN_3SIGMA_MIN = 0.95
 GOALS = {"office_ate_m": 0.03, "office_ate_50pct_false_m": 0.10}
 
 
-def stamp(cwd: Path | None = None) -> dict:
+class Stamp(Record):
+    """When, where and with what a bench ran: the commit "+changes" when tracked files
+    differed from it, "not a checkout" outside one."""
+
+    date: str
+    commit: str
+    machine: str
+    python: str
+    versions: dict[str, str]
+
+
+def stamp(cwd: Path | None = None) -> Stamp:
     """Date, machine, versions and the commit of the git checkout ``cwd`` (default: the current
     directory) is in, "+changes" when tracked files differ; "not a checkout" outside one (or
     without git). The installed package's own location plays no part."""
@@ -64,13 +76,13 @@ def stamp(cwd: Path | None = None) -> dict:
     if commit:
         dirty = git("status", "--porcelain", "--untracked-files=no")
         commit += "+changes" if dirty else ""
-    return {
-        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit or "not a checkout",
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
-        "python": platform.python_version(),
-        "versions": {"semfuse": __version__} | {p: version(p) for p in PACKAGES},
-    }
+    return Stamp(
+        date=datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        commit=commit or "not a checkout",
+        machine=f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
+        python=platform.python_version(),
+        versions={"semfuse": __version__} | {p: version(p) for p in PACKAGES},
+    )
 
 
 def _cm(x: float | None) -> str:

@@ -19,13 +19,24 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+from pydantic import Field
 
 from fusion.bench import report
 from fusion.bench.accuracy import AccuracySection, accuracy_section
 from fusion.bench.data import flight, world_map
 from fusion.bench.live import LiveSection, live_section
+from fusion.bench.mapping import mapping_section
+from fusion.bench.mapping_report import mapping_markdown
 from fusion.bench.real import real_section
+from fusion.bench.real_figures import RealSection
+from fusion.bench.real_report import real_markdown
 from fusion.bench.record import Record
+from fusion.bench.report import Stamp
+from fusion.bench.speed import SpeedSection, speed_markdown, speed_plots, speed_section
+from fusion.bench.worlds import worlds_section
+from fusion.bench.worlds_report import worlds_markdown
 
 SECTIONS = ("accuracy", "live", "real", "mapping", "worlds", "speed")
 
@@ -49,31 +60,43 @@ def default_shared_data(cwd: Path | None = None) -> Path:
     return cwd / "shared" / "data"
 
 
-def _write(out_dir: Path, results: dict) -> None:
-    text = json.dumps(
-        {k: v.dump() if isinstance(v, Record) else v for k, v in results.items()}, indent=2
-    )
+class BenchResults(Record):
+    """Everything one ``semfuse bench`` measured; results.json is its dump and results.md
+    its report (:func:`markdown`). A section not run is absent."""
+
+    quick: bool
+    stamp: Stamp
+    seconds: dict[str, float] = Field(default_factory=dict)  # each section's wall time
+    accuracy: AccuracySection | None = None
+    live: LiveSection | None = None
+    real: RealSection | None = None
+    mapping: dict[str, Any] | None = None
+    worlds: dict[str, Any] | None = None
+    speed: SpeedSection | None = None
+    plots: list[str] = Field(default_factory=list)  # PNG files beside results.md
+
+
+def _write(out_dir: Path, results: BenchResults) -> None:
+    text = json.dumps(results.dump(), indent=2)
     (out_dir / "results.json").write_text(text + "\n", encoding="utf-8")
+    (out_dir / "results.md").write_text(markdown(results), encoding="utf-8")
 
 
-def markdown(results: dict) -> str:
-    s = results["stamp"]
-    versions = ", ".join(f"{k} {v}" for k, v in s["versions"].items())
+def markdown(results: BenchResults) -> str:
+    s = results.stamp
+    versions = ", ".join(f"{k} {v}" for k, v in s.versions.items())
     md = [
         "# semfuse benchmark results",
         "",
-        f"{'Quick' if results['quick'] else 'Full'} suite, {s['date']}, commit {s['commit']}.  ",
-        f"Machine: {s['machine']}, Python {s['python']}.  ",
+        f"{'Quick' if results.quick else 'Full'} suite, {s.date}, commit {s.commit}.  ",
+        f"Machine: {s.machine}, Python {s.python}.  ",
         f"Versions: {versions}.  ",
-        "Sections took: "
-        + ", ".join(f"{k} {v:.0f} s" for k, v in results.get("seconds", {}).items())
-        + ".",
+        "Sections took: " + ", ".join(f"{k} {v:.0f} s" for k, v in results.seconds.items()) + ".",
         "",
         "Regenerate with `make bench` (full) or `semfuse bench --quick`.",
         "",
     ]
-    acc = AccuracySection.model_validate(results["accuracy"]) if "accuracy" in results else None
-    live = LiveSection.model_validate(results["live"]) if "live" in results else None
+    acc, live = results.accuracy, results.live
     if acc is not None:
         md += report.goals_markdown(acc)
     if live is not None:
@@ -82,23 +105,14 @@ def markdown(results: dict) -> str:
         md += report.accuracy_markdown(acc)
     if live is not None:
         md += report.live_markdown(live)
-    if "real" in results:
-        from fusion.bench.real_figures import RealSection
-        from fusion.bench.real_report import real_markdown
-
-        md += real_markdown(RealSection.model_validate(results["real"]))
-    if "mapping" in results:
-        from fusion.bench.mapping_report import mapping_markdown
-
-        md += mapping_markdown(results["mapping"])
-    if "worlds" in results:
-        from fusion.bench.worlds_report import worlds_markdown
-
-        md += worlds_markdown(results["worlds"])
-    if "speed" in results:
-        from fusion.bench.speed import SpeedSection, speed_markdown
-
-        md.append(speed_markdown(SpeedSection.model_validate(results["speed"])))
+    if results.real is not None:
+        md += real_markdown(results.real)
+    if results.mapping is not None:
+        md += mapping_markdown(results.mapping)
+    if results.worlds is not None:
+        md += worlds_markdown(results.worlds)
+    if results.speed is not None:
+        md.append(speed_markdown(results.speed))
     return "\n".join(md) + "\n"
 
 
@@ -111,7 +125,7 @@ def run_bench(
     progress: Callable[[str], None] = print,
     ray_address: str | None = None,
     bars: bool = False,
-) -> dict:
+) -> BenchResults:
     """Run the suite's ``sections`` and write ``out_dir``/results.{json,md} and plots.
 
     ``shared_data``: the folder of the real TUM slices (``../shared/data``; the FastestDet
@@ -124,48 +138,39 @@ def run_bench(
     keep = work is not None
     work = Path(work) if work is not None else Path(tempfile.mkdtemp(prefix="semfuse-bench-"))
     work.mkdir(parents=True, exist_ok=True)
-    results: dict = {"quick": quick, "stamp": report.stamp(), "seconds": {}}
+    results = BenchResults(quick=quick, stamp=report.stamp())
     plots: list[Path] = []
     try:
         for k, section in enumerate(sections, 1):
             progress(f"bench: {section} ({k}/{len(sections)}) ...")
             started = time.perf_counter()
             if section == "accuracy":
-                acc = accuracy_section(work, quick, bars)
-                results["accuracy"] = acc
-                plots.append(
-                    report.sweep_plot(acc.false_fix_sweep, out_dir / "false_fix_sweep.png")
-                )
+                results.accuracy = accuracy_section(work, quick, bars)
+                sweep = results.accuracy.false_fix_sweep
+                plots.append(report.sweep_plot(sweep, out_dir / "false_fix_sweep.png"))
             elif section == "live":
-                results["live"] = live_section(work, quick, bars)
+                results.live = live_section(work, quick, bars)
             elif section == "real":
-                results["real"] = real_section(shared_data, work, quick, bars)
+                results.real = real_section(shared_data, work, quick, bars)
             elif section == "mapping":
-                from fusion.bench.mapping import mapping_section
-
-                results["mapping"] = mapping_section(work, quick, shared_data, bars)
+                results.mapping = mapping_section(work, quick, shared_data, bars)
             elif section == "worlds":
-                from fusion.bench.worlds import worlds_section
-
-                results["worlds"] = worlds_section(work, quick, ray_address, bars)
+                results.worlds = worlds_section(work, quick, ray_address, bars)
             elif section == "speed":
-                from fusion.bench.speed import speed_plots, speed_section
-
                 office = world_map(work, "office").map
                 seq = flight(work, "office", 2, 10.0 if quick else 60.0)
-                results["speed"] = speed_section(
+                results.speed = speed_section(
                     work / "speed", quick, shared_data, bars, flight=(seq, office)
                 )
-                plots += speed_plots(results["speed"], out_dir)
+                plots += speed_plots(results.speed, out_dir)
             else:
                 raise ValueError(f"unknown section {section!r}")
-            results["seconds"][section] = time.perf_counter() - started
-            results["plots"] = [p.name for p in plots]
+            results.seconds[section] = time.perf_counter() - started
+            results.plots = [p.name for p in plots]
             _write(out_dir, results)
-            (out_dir / "results.md").write_text(markdown(results), encoding="utf-8")
-            progress(f"bench: {section} took {results['seconds'][section]:.0f} s")
+            progress(f"bench: {section} took {results.seconds[section]:.0f} s")
         if len(sections) > 1:
-            total = sum(results["seconds"].values())
+            total = sum(results.seconds.values())
             progress(f"bench: {len(sections)} sections took {total:.0f} s")
     finally:
         if not keep:

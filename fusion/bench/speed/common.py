@@ -71,16 +71,6 @@ class FrameTimes(Record):
         )
 
 
-class Skipped(Record):
-    """A measurement not made, and why (e.g. the FastestDet model not found)."""
-
-    skipped: str
-
-    @property
-    def why(self) -> str:
-        return f"skipped: {self.skipped}"
-
-
 def shared_paths(shared: Path | None) -> tuple[Path | None, Path | None]:
     """The real TUM fr1/desk colour folder and the FastestDet model, each None when absent.
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import yaml
 
-from fusion.bench.record import Record
-from fusion.bench.speed.common import Skipped, shared_paths
+from fusion.bench.record import Record, Skipped
+from fusion.bench.speed.common import shared_paths
 from fusion.config import load_config
 from fusion.pipeline.localize import run_sequence
 from fusion.pipeline.metrics import Timing

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.bench.speed.common import GOALS, Skipped
+from fusion.bench.record import Skipped
+from fusion.bench.speed.common import GOALS
 from fusion.bench.speed.end_to_end import EndToEnd, TimedRun
 from fusion.bench.speed.matching import MatchingScaling
 from fusion.bench.speed.memory import PeakMemory

@@ -10,8 +10,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
-from fusion.bench.record import Record
-from fusion.bench.speed.common import FrameTimes, Skipped
+from fusion.bench.record import Record, Skipped
+from fusion.bench.speed.common import FrameTimes
 from fusion.estimator.base import Estimator
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator

@@ -8,8 +8,8 @@ import time
 from pathlib import Path
 
 from fusion.bench.progress import Parts
-from fusion.bench.record import Record
-from fusion.bench.speed.common import GOAL_MAP_SIZE, GOALS, Skipped, SpeedSizes
+from fusion.bench.record import Record, Skipped
+from fusion.bench.speed.common import GOAL_MAP_SIZE, GOALS, SpeedSizes
 from fusion.bench.speed.end_to_end import EndToEnd, Failed, TimedRun, end_to_end
 from fusion.bench.speed.matching import MatchingScaling, matching_scaling
 from fusion.bench.speed.memory import PeakMemory, peak_memory

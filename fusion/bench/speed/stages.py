@@ -9,8 +9,8 @@ from pathlib import Path
 
 import cv2
 
-from fusion.bench.record import Record
-from fusion.bench.speed.common import DESK, MB, FrameTimes, Skipped, shared_paths
+from fusion.bench.record import Record, Skipped
+from fusion.bench.speed.common import DESK, MB, FrameTimes, shared_paths
 from fusion.config import Config, load_config
 from fusion.estimator.config import FusionConfig
 from fusion.pipeline.frame_step import FrameStep, Observer
