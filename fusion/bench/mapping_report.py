@@ -2,30 +2,29 @@
 
 from __future__ import annotations
 
-from fusion.bench.mapping import targets_met
+from fusion.bench.mapping import MappingRun, MappingSection
+from fusion.bench.scores import RunScores
 
 
-def _cm_deg(e: dict | None) -> str:
-    if not e or e.get("ate_m") is None:
+def _cm_deg(e: RunScores | None) -> str:
+    if e is None or e.ate_m is None:
         return "-"
-    return f"{100 * e['ate_m']:.2f} / {e['ate_deg']:.2f}"
+    return f"{100 * e.ate_m:.2f} / {e.ate_deg:.2f}"
 
 
-def _row(name: str, r: dict) -> str:
-    icp, objects = r["closures"]["icp"], r["closures"]["objects"]
-    closures = (
-        f"{icp['accepted']} / {icp['rejected']}, {objects['accepted']} / {objects['rejected']}"
-    )
+def _row(name: str, r: MappingRun) -> str:
+    icp, objects = r.closures.icp, r.closures.objects
+    closures = f"{icp.accepted} / {icp.rejected}, {objects.accepted} / {objects.rejected}"
     return (
-        f"| {name} | {r['frames']} | {_cm_deg(r['semfuse'])} | "
-        f"{_cm_deg(r.get('open3d_odometry'))} | {_cm_deg(r.get('open3d_pose_graph'))} | "
-        f"{r['frames_per_second']:.1f} | {closures} | "
-        f"{_cm_deg(r['fused_estimated_map'])} | {_cm_deg(r['fused_groundtruth_map'])} |"
+        f"| {name} | {r.frames} | {_cm_deg(r.semfuse)} | "
+        f"{_cm_deg(r.open3d_odometry)} | {_cm_deg(r.open3d_pose_graph)} | "
+        f"{r.frames_per_second:.1f} | {closures} | "
+        f"{_cm_deg(r.fused_estimated_map)} | {_cm_deg(r.fused_groundtruth_map)} |"
     )
 
 
-def mapping_markdown(section: dict) -> list[str]:
-    t = section["targets"]
+def mapping_markdown(section: MappingSection) -> list[str]:
+    t = section.targets
     md = [
         "## Maps without ground truth",
         "",
@@ -44,26 +43,26 @@ def mapping_markdown(section: dict) -> list[str]:
         "ground-truth map |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for world, r in section["simulated"].items():
-        md.append(_row(f"{world} ({r['mapping_s']:g} s at {r['mapping_fps']:g} Hz)", r))
-    real = section["real"]
-    if "skipped" in real:
-        md.append(f"| fr1/rpy first 60 % | skipped: {real['skipped']} | | | | | | | |")
-    else:
+    for world, r in section.simulated.items():
+        md.append(_row(f"{world} ({r.mapping_s:g} s at {r.mapping_fps:g} Hz)", r))
+    real = section.real
+    if isinstance(real, MappingRun):
         md.append(_row("TUM fr1/rpy, first 60 % (FastestDet)", real))
+    else:
+        md.append(f"| fr1/rpy first 60 % | skipped: {real.skipped} | | | | | | | |")
     md += [
         "",
-        f"Targets: fr1/rpy mapping at most {100 * t['real_mapping_m']:g} cm and "
-        f"{t['real_mapping_deg']:g} deg, fused at most {100 * t['real_fused_m']:g} cm and "
-        f"{t['real_fused_deg']:g} deg and {t['real_fused_ratio']:g} x the error with the "
-        f"ground-truth map; simulated mapping at most {100 * t['sim_mapping_m']:g} cm, fused "
-        f"within {t['sim_fused_ratio']:g} x; semfuse's mapping better than both of Open3D's; "
-        f"at least {t['frames_per_second_min']:g} frames/s.",
+        f"Targets: fr1/rpy mapping at most {100 * t.real_mapping_m:g} cm and "
+        f"{t.real_mapping_deg:g} deg, fused at most {100 * t.real_fused_m:g} cm and "
+        f"{t.real_fused_deg:g} deg and {t.real_fused_ratio:g} x the error with the "
+        f"ground-truth map; simulated mapping at most {100 * t.sim_mapping_m:g} cm, fused "
+        f"within {t.sim_fused_ratio:g} x; semfuse's mapping better than both of Open3D's; "
+        f"at least {t.frames_per_second_min:g} frames/s.",
         "",
         "| target | met |",
         "|---|---|",
     ]
-    for name, ok in targets_met(section).items():
-        md.append(f"| {name} | {'-' if ok is None else ('yes' if ok else '**no**')} |")
+    for name, ok in section.targets_met.items():
+        md.append(f"| {name} | {'yes' if ok else '**no**'} |")
     md.append("")
     return md

@@ -25,6 +25,7 @@ from fusion.bench.accuracy import accuracy_section
 from fusion.bench.data import flight, world_map
 from fusion.bench.live import live_section
 from fusion.bench.real import real_section
+from fusion.bench.record import Record
 
 SECTIONS = ("accuracy", "live", "real", "mapping", "worlds", "speed")
 
@@ -49,7 +50,13 @@ def default_shared_data(cwd: Path | None = None) -> Path:
 
 
 def _write(out_dir: Path, results: dict) -> None:
-    (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    (out_dir / "results.json").write_text(
+        json.dumps(
+            {k: v.dump() if isinstance(v, Record) else v for k, v in results.items()}, indent=2
+        )
+        + "\n",
+        encoding="utf-8",
+    )
 
 
 def markdown(results: dict) -> str:
@@ -81,9 +88,10 @@ def markdown(results: dict) -> str:
 
         md += real_markdown(results["real"])
     if "mapping" in results:
+        from fusion.bench.mapping import MappingSection
         from fusion.bench.mapping_report import mapping_markdown
 
-        md += mapping_markdown(results["mapping"])
+        md += mapping_markdown(MappingSection.model_validate(results["mapping"]))
     if "worlds" in results:
         from fusion.bench.worlds_report import worlds_markdown
 
