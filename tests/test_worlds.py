@@ -12,7 +12,18 @@ import pytest
 import yaml
 from conftest import HALF, SPARSE_MAPPING
 
-from fusion.bench.worlds import DEPTHS, DETECTORS, TARGETS, WorldCase, cases, run_cases, summarise
+from fusion.bench.worlds import (
+    DEPTHS,
+    DETECTORS,
+    MAPPING_FPS,
+    TARGETS,
+    WorldCase,
+    WorldRecord,
+    WorldsSection,
+    cases,
+    run_cases,
+    summarise,
+)
 from fusion.bench.worlds_report import worlds_markdown
 from fusion.config import load_config, load_simulation_config
 from fusion.pipeline.localize import run_semantic
@@ -120,7 +131,7 @@ def test_the_study_covers_every_noise_combination_in_four_worlds():
     assert sim.camera.fps == 10.0
 
 
-def _record(name: str, **figures) -> dict:
+def _record(name: str, **figures) -> WorldRecord:
     base = {
         "world": name,
         "noise": "white/default",
@@ -140,39 +151,52 @@ def _record(name: str, **figures) -> dict:
         "residual_rescale": None,
         "wrong_accepted": 0.0,
     }
-    return base | figures
+    return WorldRecord(**(base | figures))
 
 
 def test_the_summary_counts_worlds_against_the_targets():
     records = [_record(f"w{k}") for k in range(8)]
     records += [_record("far", ate_m=0.2), _record("late", first_estimate_s=5.0)]
     s = summarise(records)
-    assert s["good_share"] == pytest.approx(0.9) and s["met"]["coverage and ATE"]
-    assert s["quick_start"] == 9 and not s["met"]["first estimate"]
+    assert s.good_share == pytest.approx(0.9) and s.met.coverage_and_ate
+    assert s.quick_start == 9 and not s.met.first_estimate
     # a late start with nothing in view is no miss
-    records[-1]["objects_at_start"] = 1
-    assert summarise(records)["met"]["first estimate"]
-    records.append({"world": "broken", "noise": "tof/poor", "error": "no landmark"})
+    records[-1].objects_at_start = 1
+    assert summarise(records).met.first_estimate
+    records.append(WorldRecord(world="broken", noise="tof/poor", error="no landmark"))
     s = summarise(records)
-    assert s["failed"] == 1 and not s["met"]["wrong fixes"]
-    assert s["good_share"] == pytest.approx(9 / 11)
-    section = {
-        "flight_s": 20.0,
-        "mapping_fps": 10.0,
-        "targets": {k: list(v) if isinstance(v, tuple) else v for k, v in TARGETS.items()},
-        "worlds": records,
-        "summary": s,
-    }
+    assert s.failed == 1 and not s.met.wrong_fixes
+    assert s.good_share == pytest.approx(9 / 11)
+    section = WorldsSection(
+        flight_s=20.0, mapping_fps=MAPPING_FPS, targets=TARGETS, worlds=records, summary=s
+    )
     md = "\n".join(worlds_markdown(section))
     assert "| far | white/default |" in md and "failed: no landmark" in md
-    assert md.count("**no**") == 2 and np.isfinite(s["ate_q"]).all()
+    assert md.count("**no**") == 2 and np.isfinite(s.ate_q).all()
+    # results.json keeps the targets' names as keys, the NEES range a list
+    saved = section.dump()
+    assert saved["summary"]["met"] == {
+        "coverage and ATE": False,
+        "wrong fixes": False,
+        "first estimate": True,
+        "NEES": True,
+    }
+    assert saved["targets"]["nees_range"] == [0.5, 6.0]
+    assert "error" not in saved["worlds"][0] and "residual_rescale" not in saved["worlds"][0]
+    assert WorldsSection.model_validate(saved) == section
 
 
-def _fake_case(case: WorldCase) -> dict:
+class _Traced(WorldRecord):
+    """A world's record with the process that made it."""
+
+    pid: int
+
+
+def _fake_case(case: WorldCase) -> WorldRecord:
     """A stand-in for a world's run: the bookkeeping of the runner, not the simulation."""
     if case.seed == 3:
         raise RuntimeError("a node went away\nwith details")
-    return {"world": case.name, "noise": case.noise, "pid": os.getpid()}
+    return _Traced(world=case.name, noise=case.noise, pid=os.getpid())
 
 
 @pytest.mark.slow
@@ -181,14 +205,18 @@ def test_worlds_run_here_or_as_ray_tasks_in_order_and_a_failed_task_fails_its_wo
     with pytest.raises(RuntimeError):
         run_cases(todo, _fake_case)  # here, an error is the caller's
     local = run_cases(todo[:2], _fake_case)
-    assert [r["world"] for r in local] == [c.name for c in todo[:2]]
+    assert [r.world for r in local] == [c.name for c in todo[:2]]
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install semfuse[ray])")
-    ray.init(num_cpus=2, include_dashboard=False)
+    # the workers import this module to run its stand-in
+    tests = {"PYTHONPATH": str(Path(__file__).parent)}
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": tests})
     try:
         records = run_cases(todo, _fake_case, ray_address="auto")
         assert ray.is_initialized()  # a connection made by the caller is left open
     finally:
         ray.shutdown()
-    assert [r["world"] for r in records] == [c.name for c in todo]
-    assert records[2]["error"].startswith("ray task failed") and "\n" not in records[2]["error"]
-    assert all(r["pid"] != os.getpid() for r in records if "pid" in r)
+    assert [r.world for r in records] == [c.name for c in todo]
+    error = records[2].error
+    assert error is not None and error.startswith("ray task failed") and "\n" not in error
+    traced = [r for r in records if isinstance(r, _Traced)]
+    assert len(traced) == 3 and all(r.pid != os.getpid() for r in traced)

@@ -93,9 +93,10 @@ def markdown(results: dict) -> str:
 
         md += mapping_markdown(MappingSection.model_validate(results["mapping"]))
     if "worlds" in results:
+        from fusion.bench.worlds import WorldsSection
         from fusion.bench.worlds_report import worlds_markdown
 
-        md += worlds_markdown(results["worlds"])
+        md += worlds_markdown(WorldsSection.model_validate(results["worlds"]))
     if "speed" in results:
         from fusion.bench.speed import speed_markdown
 
