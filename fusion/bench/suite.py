@@ -19,7 +19,6 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from pydantic import Field
 
@@ -27,7 +26,7 @@ from fusion.bench import report
 from fusion.bench.accuracy import AccuracySection, accuracy_section
 from fusion.bench.data import flight, world_map
 from fusion.bench.live import LiveSection, live_section
-from fusion.bench.mapping import mapping_section
+from fusion.bench.mapping import MappingSection, mapping_section
 from fusion.bench.mapping_report import mapping_markdown
 from fusion.bench.real import real_section
 from fusion.bench.real_figures import RealSection
@@ -35,7 +34,7 @@ from fusion.bench.real_report import real_markdown
 from fusion.bench.record import Record
 from fusion.bench.report import Stamp
 from fusion.bench.speed import SpeedSection, speed_markdown, speed_plots, speed_section
-from fusion.bench.worlds import worlds_section
+from fusion.bench.worlds import WorldsSection, worlds_section
 from fusion.bench.worlds_report import worlds_markdown
 
 SECTIONS = ("accuracy", "live", "real", "mapping", "worlds", "speed")
@@ -70,8 +69,8 @@ class BenchResults(Record):
     accuracy: AccuracySection | None = None
     live: LiveSection | None = None
     real: RealSection | None = None
-    mapping: dict[str, Any] | None = None
-    worlds: dict[str, Any] | None = None
+    mapping: MappingSection | None = None
+    worlds: WorldsSection | None = None
     speed: SpeedSection | None = None
     plots: list[str] = Field(default_factory=list)  # PNG files beside results.md
 
