@@ -79,6 +79,10 @@ class _Chain:
 
 
 _NO_MOTION = _Chain(np.eye(4), np.zeros((6, 6)))
+# A far fix's keyframe: up to this many more iSAM2 steps, until its pose moves less than this
+# (rad, m) in one.
+_MAX_CONVERGE_STEPS = 5
+_CONVERGED = 1e-4
 # s: without a gyroscope, the last measured turn rate is carried on where nothing measures the
 # turn, fading with this time constant (a hand or a drone keeps turning for a moment, not long)
 _TURN_MEMORY_S = 0.5
@@ -447,18 +451,7 @@ class Isam2Estimator(Estimator):
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         predicted = self._predicted_state(t)
-        far = False
-        if fix is not None:
-            T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
-            cov_b = camera_to_body_covariance(
-                self._fix_correlation.covariance(fix, self.cfg), self.T_body_camera
-            )
-            r = pose_residual(predicted.pose().matrix(), T_wb)
-            far = float(r @ np.linalg.solve(cov_b, r)) > self.cfg.robust_threshold**2
-        # A fix the gate let through but beyond its kernel's scale (the first after a gap, a
-        # turn the motion model missed) is where the state starts: linearised at the
-        # prediction, its robust prior would weigh next to nothing.
-        values.insert(X(j), gtsam.Pose3(T_wb) if far else predicted.pose())
+        values.insert(X(j), predicted.pose())
         values.insert(V(j), predicted.velocity())
         dt = max(t - kf.t, 1e-3)
         odometry = self._odometry_body()  # gated frame by frame as it grew
@@ -478,12 +471,18 @@ class Isam2Estimator(Estimator):
                 )
             )
         self._add_ranges(graph, j, t, predicted.pose().matrix(), predicted.velocity())
+        far = False
         if fix is not None:
+            T_wb = camera_to_body_pose(fix.T_world_camera, self.T_body_camera)
+            cov = self._fix_correlation.covariance(fix, self.cfg)
+            cov_b = camera_to_body_covariance(cov, self.T_body_camera)
             graph.add(
                 pose_prior_factor(
                     X(j), T_wb, cov_b, self.cfg.robust_loss, self.cfg.robust_threshold
                 )
             )
+            r = pose_residual(predicted.pose().matrix(), T_wb)
+            far = float(r @ np.linalg.solve(cov_b, r)) > self.cfg.robust_threshold**2
         for obj in objects:
             noise = gtsam.noiseModel.Gaussian.Covariance(obj.covariance)
             graph.add(
@@ -492,6 +491,8 @@ class Isam2Estimator(Estimator):
                 )
             )
         self._isam.update(graph, values)
+        if far:
+            self._converge(X(j))
         self._kf = self._read_keyframe(j, t, kf)
         if self._pim is None and odometry is not None:  # the odometry measured the turn
             self._turn_rate = gtsam.Rot3.Logmap(gtsam.Rot3(odometry[0][:3, :3])) / dt
@@ -501,6 +502,19 @@ class Isam2Estimator(Estimator):
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(self._kf.bias)
         self._marginalise_if_due()
+
+    def _converge(self, key: int) -> None:
+        """More iSAM2 steps while the pose ``key`` still moves. One step linearises a fix's
+        robust prior at the prediction, where a fix beyond the kernel's scale (the first after
+        a gap, a fast turn the motion model missed) weighs next to nothing: the estimate would
+        reach the fix over several frames, not at it."""
+        before = self._isam.calculateEstimatePose3(key)
+        for _ in range(_MAX_CONVERGE_STEPS):
+            self._isam.update()
+            after = self._isam.calculateEstimatePose3(key)
+            if np.abs(gtsam.Pose3.Logmap(before.between(after))).max() < _CONVERGED:
+                return
+            before = after
 
     def _read_keyframe(self, j: int, t: float, previous: _Keyframe) -> _Keyframe:
         estimate = self._isam.calculateEstimate()
