@@ -121,11 +121,9 @@ def semantic_scores(fp: FrontendPass, false_fixes: FalseFixes | None = None) -> 
         results = [inject.falsified(r) if r.localized else r for r in results]
     sem = fp.semantic_metrics.semantic
     fixes = trajectory([(r.timestamp, r.T_world_camera) for r in results if r.full])
-    return RunScores.of(trajectory_evaluation(fixes, fp.groundtruth)).model_copy(
-        update={
-            "localized": sem.localized_fraction if sem is not None else None,
-            "wrong_fix_rate": sem.wrong_fix_fraction if sem is not None else None,
-        }
+    return RunScores.of(trajectory_evaluation(fixes, fp.groundtruth)).updated(
+        localized=sem.localized_fraction if sem is not None else None,
+        wrong_fix_rate=sem.wrong_fix_fraction if sem is not None else None,
     )
 
 
@@ -144,15 +142,13 @@ def with_consistency(scores: RunScores, run: Replay, fp: FrontendPass) -> RunSco
     init_s = run.steps[idx[0]].estimate.timestamp - fp.inputs[0].timestamp
     idx = [k for k in idx if ok[k]]
     if not idx:
-        return scores.model_copy(update={"init_s": init_s})
+        return scores.updated(init_s=init_s)
     c = position_consistency(
         np.array([run.steps[k].estimate.T_world_camera for k in idx]),
         np.array([run.steps[k].estimate.covariance for k in idx]),
         gt[idx],
     )
-    return scores.model_copy(
-        update={"init_s": init_s, "nees": c.mean_nees, "within_3sigma": c.within_3sigma_fraction}
-    )
+    return scores.updated(init_s=init_s, nees=c.mean_nees, within_3sigma=c.within_3sigma_fraction)
 
 
 def fused_scores(
@@ -165,14 +161,12 @@ def fused_scores(
     fused = run.metrics.fused
     assert fused is not None  # a replay always runs an estimator
     with_estimate = (fused.frames_with_estimate or 0) / max(fused.frames, 1)
-    online = with_consistency(RunScores.of(run.metrics.evaluation), run, fp).model_copy(
-        update={"with_estimate": with_estimate, "update_ms": fused.update_ms}
+    online = with_consistency(RunScores.of(run.metrics.evaluation), run, fp).updated(
+        with_estimate=with_estimate, update_ms=fused.update_ms
     )
     if fusion.estimator == "ekf":
         return {"ekf": online}
-    smoothed = RunScores.of(run.metrics.smoothed_evaluation).model_copy(
-        update={"with_estimate": with_estimate}
-    )
+    smoothed = RunScores.of(run.metrics.smoothed_evaluation).updated(with_estimate=with_estimate)
     return {"isam2": online, "isam2_smoothed": smoothed}
 
 
@@ -225,11 +219,9 @@ def long_run(duration: float, seed: int = 7) -> LongRun:
         T_gt, _ = truth.interpolate(traj.t, 0.05)
         err = np.linalg.norm(traj.poses[:, :3, 3] - T_gt[:, :3, 3], axis=1)
         first, last = traj.t < traj.t[0] + 60, traj.t > traj.t[-1] - 60
-        runs[name] = LongRunScores.of(ev).model_copy(
-            update={
-                "first_minute_rmse_m": float(np.sqrt(np.mean(err[first] ** 2))),
-                "last_minute_rmse_m": float(np.sqrt(np.mean(err[last] ** 2))),
-            }
+        runs[name] = LongRunScores.of(ev).updated(
+            first_minute_rmse_m=float(np.sqrt(np.mean(err[first] ** 2))),
+            last_minute_rmse_m=float(np.sqrt(np.mean(err[last] ** 2))),
         )
     return LongRun(duration_s=duration, frames=len(data.inputs), kind="synthetic fixes", **runs)
 

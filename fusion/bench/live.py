@@ -92,14 +92,12 @@ def run_scores(flight_folder: Path, results: Path) -> LiveScores:
                 (float(t[k] - frames[0]), str(status[k]), float(pos[k]), float(sigma[k]))
             )
             next_t += SAMPLE_EVERY_S
-    return out.model_copy(
-        update={
-            "ate_m": float(np.sqrt(np.mean(pos**2))),
-            "ate_deg": float(np.sqrt(np.mean(rot**2))),
-            "nees": c.mean_nees,
-            "within_3sigma": c.within_3sigma_fraction,
-            "samples": samples,
-        }
+    return out.updated(
+        ate_m=float(np.sqrt(np.mean(pos**2))),
+        ate_deg=float(np.sqrt(np.mean(rot**2))),
+        nees=c.mean_nees,
+        within_3sigma=c.within_3sigma_fraction,
+        samples=samples,
     )
 
 
@@ -118,8 +116,8 @@ def live_run(
     summary = run_sequence(
         flight_folder, map_path, cfg, "fused", results, progress=False, wrap_input=start
     )
-    return run_scores(flight_folder, summary.folder).model_copy(
-        update={"localized": summary.localized, "partial": summary.metrics.partial}
+    return run_scores(flight_folder, summary.folder).updated(
+        localized=summary.localized, partial=summary.metrics.partial
     )
 
 
@@ -152,7 +150,7 @@ def sparse_live(
                 folder = flight(work, "sparse_lab", seed, duration)  # simulated once
                 run[name] = live_run(folder, data.map, name, work / "live_results")
         runs.append(run)
-    per_seed = [{n: r[n].model_copy(update={"samples": None}) for n in r} for r in runs]
+    per_seed = [{n: r[n].updated(samples=None) for n in r} for r in runs]
     return SparseLive(
         seeds=list(seeds), flight_s=duration, per_seed=per_seed, summary=summarise(per_seed)
     )

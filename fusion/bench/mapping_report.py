@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+from fusion.bench.cells import met_rows, pair
 from fusion.bench.mapping import MappingRun, MappingSection
 from fusion.bench.scores import RunScores
 
 
 def _cm_deg(e: RunScores | None) -> str:
-    if e is None or e.ate_m is None:
-        return "-"
-    return f"{100 * e.ate_m:.2f} / {e.ate_deg:.2f}"
+    return "-" if e is None else pair(e.ate_m, e.ate_deg)
 
 
 def _row(name: str, r: MappingRun) -> str:
@@ -62,7 +61,6 @@ def mapping_markdown(section: MappingSection) -> list[str]:
         "| target | met |",
         "|---|---|",
     ]
-    for name, ok in section.targets_met.items():
-        md.append(f"| {name} | {'yes' if ok else '**no**'} |")
+    md += met_rows(section.targets_met)
     md.append("")
     return md

@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
+from fusion.bench.cells import met_rows, pair, pct
 from fusion.bench.real_figures import RealSection, RpySplit, TurnSplits
 from fusion.bench.record import Skipped
 
 PAPER_REAL = "~10 cm mean error in a real room"  # the seed paper, on its own data
-
-
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.1f} %"
-
-
-def _pair(a: float | None, b: float | None, scale: float = 100.0) -> str:
-    return "-" if a is None or b is None else f"{scale * a:.2f} / {b:.2f}"
-
-
-def _met(targets: dict[str, bool]) -> list[str]:
-    return [f"| {name} | {'yes' if ok else '**no**'} |" for name, ok in targets.items()]
 
 
 def rpy_markdown(rpy: RpySplit) -> list[str]:
@@ -36,21 +25,21 @@ def rpy_markdown(rpy: RpySplit) -> list[str]:
         "| | localized / estimate | wrong | median (cm / deg) | RMSE (cm / deg) "
         "| frames/s, all in |",
         "|---|---|---|---|---|---|",
-        f"| front-end | {_pct(fe.localized)} | {_pct(fe.wrong)} "
-        f"| {_pair(fe.median_m, fe.median_deg)} | {_pair(fe.rmse_m, fe.rmse_deg)} "
+        f"| front-end | {pct(fe.localized)} | {pct(fe.wrong)} "
+        f"| {pair(fe.median_m, fe.median_deg)} | {pair(fe.rmse_m, fe.rmse_deg)} "
         f"| {fe.frames_per_second:.1f} |",
     ]
     for label, f in (("iSAM2 (online)", isam2), ("EKF", ekf)):
         md.append(
-            f"| {label} | {_pct(f.coverage)} | - "
-            f"| {_pair(f.median_m, f.rotation_median_deg)} "
-            f"| {_pair(f.ate_m, f.rotation_deg)} | {f.frames_per_second:.1f} |"
+            f"| {label} | {pct(f.coverage)} | - "
+            f"| {pair(f.median_m, f.rotation_median_deg)} "
+            f"| {pair(f.ate_m, f.rotation_deg)} | {f.frames_per_second:.1f} |"
         )
         if label.startswith("iSAM2") and f.smoothed_ate_m is not None:
             md.append(
-                f"| iSAM2 (smoothed) | {_pct(f.coverage)} | - | "
+                f"| iSAM2 (smoothed) | {pct(f.coverage)} | - | "
                 f"{100 * f.smoothed_median_m:.2f} / - "
-                f"| {_pair(f.smoothed_ate_m, f.smoothed_rotation_deg)} | - |"
+                f"| {pair(f.smoothed_ate_m, f.smoothed_rotation_deg)} | - |"
             )
     stages = ", ".join(f"{k} {v:.1f}" for k, v in fe.stages_ms.items())
     rates = "; ".join(
@@ -77,15 +66,15 @@ def rpy_markdown(rpy: RpySplit) -> list[str]:
         "| target | met |",
         "|---|---|",
     ]
-    return md + _met(rpy.targets_met) + [""]
+    return md + met_rows(rpy.targets_met) + [""]
 
 
 def turns_markdown(turns: TurnSplits) -> list[str]:
     """The fast-turn splits of fr1/rpy: one table, a row per split and localization."""
-    pct = round(100 * turns.fraction)
+    p = round(100 * turns.fraction)
     md = [
-        f"### TUM fr1/rpy by turn rate: its fastest {pct} % localized against a map of the "
-        f"rest (fast), its slowest {pct} % against a map of the fastest {100 - pct} % (slow)",
+        f"### TUM fr1/rpy by turn rate: its fastest {p} % localized against a map of the "
+        f"rest (fast), its slowest {p} % against a map of the fastest {100 - p} % (slow)",
         "",
         "Maps at ground-truth poses, FastestDet on every frame, default config (recording "
         "off). Turn rate from the ground truth over the neighbouring frames; wrong fix: more "
@@ -101,19 +90,19 @@ def turns_markdown(turns: TurnSplits) -> list[str]:
         rates = f"{m.median:.0f}, {m.p90:.0f} / {loc.median:.0f}, {loc.p90:.0f}"
         fe = split.frontend
         md.append(
-            f"| {kind} | {rates} | {split.landmarks} | front-end | {_pct(fe.localized)} "
-            f"| {_pct(fe.wrong_of_fixes)} | {_pair(fe.median_m, fe.median_deg)} "
-            f"| {_pair(fe.rmse_m, fe.rmse_deg)} |"
+            f"| {kind} | {rates} | {split.landmarks} | front-end | {pct(fe.localized)} "
+            f"| {pct(fe.wrong_of_fixes)} | {pair(fe.median_m, fe.median_deg)} "
+            f"| {pair(fe.rmse_m, fe.rmse_deg)} |"
         )
         for label, f in (("iSAM2 (online)", split.isam2), ("EKF", split.ekf)):
             md.append(
-                f"| | | | {label} | {_pct(f.coverage)} | - "
-                f"| {_pair(f.median_m, f.rotation_median_deg)} "
-                f"| {_pair(f.ate_m, f.rotation_deg)} |"
+                f"| | | | {label} | {pct(f.coverage)} | - "
+                f"| {pair(f.median_m, f.rotation_median_deg)} "
+                f"| {pair(f.ate_m, f.rotation_deg)} |"
             )
     if turns.fast.isam2.color_frames_with_pose is not None:  # results before it have none
         covered = ", ".join(
-            f"{kind} {label} {_pct(f.color_frames_with_pose)}"
+            f"{kind} {label} {pct(f.color_frames_with_pose)}"
             for kind, split in splits
             for label, f in (("iSAM2", split.isam2), ("EKF", split.ekf))
         )
@@ -123,7 +112,7 @@ def turns_markdown(turns: TurnSplits) -> list[str]:
             "depth image went to a neighbour in the pairing gets the estimator's prediction).",
         ]
     md += ["", "| target | met |", "|---|---|"]
-    return md + _met(turns.targets_met) + [""]
+    return md + met_rows(turns.targets_met) + [""]
 
 
 def real_markdown(real: RealSection) -> list[str]:

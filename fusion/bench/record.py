@@ -1,12 +1,12 @@
 """The base of every bench result: a pydantic model that results.json is a dump of.
 
-Absent figures are None in the model and left out of results.json (``dump``), so a figure a
-run could not measure is never written as a zero, and an older results.json still reads.
+Absent figures are None in the model and left out of results.json (``dump``), and an older
+results.json that wrote them as null still reads.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Self
 
 from pydantic import BaseModel, ConfigDict
 
@@ -16,6 +16,14 @@ class Record(BaseModel):
     (``recall_0.1``, ``wrong fixes``)."""
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    def updated(self, **changes: Any) -> Self:
+        """A copy with the fields named in ``changes`` replaced. A name that is no field is an
+        error (pydantic's ``model_copy`` would keep it as a stray attribute, never dumped)."""
+        unknown = set(changes) - set(type(self).model_fields)
+        if unknown:
+            raise TypeError(f"{type(self).__name__} has no field {', '.join(sorted(unknown))}")
+        return self.model_copy(update=changes)
 
     def dump(self) -> dict[str, Any]:
         """The JSON form written to results.json."""
@@ -30,6 +38,16 @@ class Skipped(Record):
     @property
     def why(self) -> str:
         return f"skipped: {self.skipped}"
+
+
+class Failed(Record):
+    """A run that failed: its error (a result of the section, not the end of it)."""
+
+    error: str
+
+    @property
+    def why(self) -> str:
+        return f"failed: {self.error}"
 
 
 class Unmapped(Record):

@@ -21,6 +21,7 @@ from fusion.bench.accuracy import (  # noqa: E402
     Unmapped,
     WorldRuns,
 )
+from fusion.bench.cells import num
 from fusion.bench.live import LiveSection, SiteLive, SparseLive  # noqa: E402
 from fusion.bench.record import Record  # noqa: E402
 from fusion.bench.scores import LiveScores, cell  # noqa: E402
@@ -83,10 +84,6 @@ def stamp(cwd: Path | None = None) -> Stamp:
         python=platform.python_version(),
         versions={"semfuse": __version__} | {p: version(p) for p in PACKAGES},
     )
-
-
-def _cm(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.2f}"
 
 
 def _ate(summary: Summary, name: str) -> float | None:
@@ -168,7 +165,7 @@ def scenarios_markdown(sc: Scenarios) -> list[str]:
     md.append(
         f"- Aggressive rotation segment ({agg.window_s[0]:.1f}-{agg.window_s[1]:.1f} s): "
         + ", ".join(
-            f"{ESTIMATOR_LABELS[e]} ATE {_cm(w.ate_m)} cm / {w.ate_deg:.2f} deg"
+            f"{ESTIMATOR_LABELS[e]} ATE {num(w.ate_m, 100)} cm / {w.ate_deg:.2f} deg"
             for e, w in (("ekf", agg.ekf), ("isam2", agg.isam2))
             if w.ate_deg is not None
         )
@@ -184,8 +181,8 @@ def scenarios_markdown(sc: Scenarios) -> list[str]:
     md.append(
         f"- Long run ({lr.duration_s / 60:g} min, {lr.kind}): "
         + ", ".join(
-            f"{ESTIMATOR_LABELS[e]} ATE {_cm(r.ate_m)} cm (first minute "
-            f"{_cm(r.first_minute_rmse_m)}, last {_cm(r.last_minute_rmse_m)})"
+            f"{ESTIMATOR_LABELS[e]} ATE {num(r.ate_m, 100)} cm (first minute "
+            f"{num(r.first_minute_rmse_m, 100)}, last {num(r.last_minute_rmse_m, 100)})"
             for e, r in (("isam2", lr.isam2), ("ekf", lr.ekf))
             if r.first_minute_rmse_m is not None  # scored
         )
@@ -220,10 +217,12 @@ def goals_markdown(acc: AccuracySection) -> list[str]:
         ok50 = (
             "met" if ate50 is not None and ate50 <= GOALS["office_ate_50pct_false_m"] else "not met"
         )
-        md.append(f"| office fused ATE <= 3 cm ({ESTIMATOR_LABELS[name]}) | {_cm(ate)} cm: {ok} |")
+        md.append(
+            f"| office fused ATE <= 3 cm ({ESTIMATOR_LABELS[name]}) | {num(ate, 100)} cm: {ok} |"
+        )
         md.append(
             f"| office ATE <= 10 cm with 50 % false fixes ({ESTIMATOR_LABELS[name]}) "
-            f"| {_cm(ate50)} cm: {ok50} |"
+            f"| {num(ate50, 100)} cm: {ok50} |"
         )
     return md + [""]
 
@@ -263,7 +262,7 @@ def sparse_goals_markdown(sparse: SparseLive | Unmapped) -> list[str]:
         ),
         (
             f"ATE <= {100 * SPARSE_GOALS['ate_m']:g} cm",
-            f"{_cm(ate_m)} cm",
+            f"{num(ate_m, 100)} cm",
             ate_m <= SPARSE_GOALS["ate_m"],
         ),
         (

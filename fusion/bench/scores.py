@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from fusion.bench.record import Record
-from fusion.evaluation import Evaluation
+from fusion.evaluation import THRESHOLDS, Evaluation
 from fusion.pipeline.metrics import Timing
 
 
@@ -132,7 +132,9 @@ _SPREAD_FIGURES = (
     "nees",
     "within_3sigma",
 )
-_RECALLS = {"0.1": "recall_10cm", "0.25": "recall_25cm"}
+# The evaluation's recall thresholds (m) as EstimatorSummary's fields, checked at import.
+_RECALLS = {f"{x:g}": f"recall_{round(100 * x)}cm" for x in THRESHOLDS}
+assert set(_RECALLS.values()) <= set(EstimatorSummary.model_fields), _RECALLS
 
 
 def summarise(runs: Sequence[dict[str, RunScores]]) -> dict[str, EstimatorSummary]:

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
+from fusion.bench.cells import num, yes
 from fusion.bench.worlds import WorldRecord, WorldsSection
 
 
-def _num(x: float | None, scale: float = 1.0, digits: int = 2) -> str:
-    return "-" if x is None else f"{scale * x:.{digits}f}"
-
-
 def _q(q: list[float] | None, scale: float = 1.0, digits: int = 2) -> str:
-    return "-" if q is None else " / ".join(_num(v, scale, digits) for v in q)
+    return "-" if q is None else " / ".join(num(v, scale, digits) for v in q)
 
 
 def worlds_markdown(section: WorldsSection) -> list[str]:
@@ -34,15 +31,15 @@ def worlds_markdown(section: WorldsSection) -> list[str]:
         "|---|---|---|",
         f"| at least {100 * t.good_share:.0f} % of worlds with coverage >= "
         f"{100 * t.coverage_min:.0f} % and ATE <= {100 * t.ate_max_m:.0f} cm | "
-        f"{100 * s.good_share:.0f} % | {_yes(s.met.coverage_and_ate)} |",
+        f"{100 * s.good_share:.0f} % | {yes(s.met.coverage_and_ate)} |",
         f"| no world with more than {100 * t.wrong_max:.0f} % wrong fixes | worst "
-        f"{_num(s.worst_wrong_fixes, 100, 1)} %, {s.failed} failed | "
-        f"{_yes(s.met.wrong_fixes)} |",
+        f"{num(s.worst_wrong_fixes, 100, 1)} %, {s.failed} failed | "
+        f"{yes(s.met.wrong_fixes)} |",
         f"| first estimate within {t.first_estimate_max_s:g} s where two or more objects are "
         f"in view at the start | {s.quick_start} of {s.seen_at_start} | "
-        f"{_yes(s.met.first_estimate)} |",
+        f"{yes(s.met.first_estimate)} |",
         f"| mean NEES in {lo}-{hi} in at least {100 * t.nees_share:.0f} % of worlds | "
-        f"{100 * s.nees_share:.0f} % | {_yes(s.met.nees)} |",
+        f"{100 * s.nees_share:.0f} % | {yes(s.met.nees)} |",
         "",
         "Distribution over worlds (10th / 50th / 90th percentile): coverage "
         f"{_q(s.coverage_q, 100, 0)} %, ATE {_q(s.ate_q, 100, 1)} cm, first estimate "
@@ -58,10 +55,6 @@ def worlds_markdown(section: WorldsSection) -> list[str]:
     return md
 
 
-def _yes(ok: bool) -> str:
-    return "yes" if ok else "**no**"
-
-
 def _world_row(r: WorldRecord) -> str:
     room = "x".join(f"{v:.1f}" for v in r.room_m or []) + (" L" if r.l_shaped else "")
     if r.error is not None:
@@ -70,8 +63,8 @@ def _world_row(r: WorldRecord) -> str:
     return (
         f"| {r.world} | {r.noise} | {room} | {r.objects} ({r.objects_at_start}) | "
         f"{100 * r.coverage:.0f} % | {100 * r.localized:.0f} % | "
-        f"{_num(r.ate_m, 100, 1)} | {_num(r.wrong_fixes, 100, 1)} % "
-        f"({_num(r.wrong_accepted, 100, 1)} %) | "
-        f"{_num(r.first_estimate_s, 1, 1)} / {_num(r.first_correct_fix_s, 1, 1)} | "
-        f"{_num(r.nees)} | {_num(r.residual_rescale)} |"
+        f"{num(r.ate_m, 100, 1)} | {num(r.wrong_fixes, 100, 1)} % "
+        f"({num(r.wrong_accepted, 100, 1)} %) | "
+        f"{num(r.first_estimate_s, 1, 1)} / {num(r.first_correct_fix_s, 1, 1)} | "
+        f"{num(r.nees)} | {num(r.residual_rescale)} |"
     )

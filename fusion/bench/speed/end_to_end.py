@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from fusion.bench.record import Record, Skipped
+from fusion.bench.record import Failed, Record, Skipped
 from fusion.bench.speed.common import shared_paths
 from fusion.config import load_config
 from fusion.pipeline.localize import run_sequence
@@ -32,16 +32,6 @@ class TimedRun(Record):
     record: bool
     not_localized_reasons: dict[str, int]
     timing_ms: dict[str, Timing]
-
-
-class Failed(Record):
-    """A run that failed: its error (a result of the section, not the end of it)."""
-
-    error: str
-
-    @property
-    def why(self) -> str:
-        return f"failed: {self.error}"
 
 
 class EndToEndRuns(Record):

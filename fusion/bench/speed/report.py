@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.bench.cells import num
 from fusion.bench.record import Skipped
 from fusion.bench.speed.common import GOALS
 from fusion.bench.speed.end_to_end import EndToEnd, TimedRun
@@ -15,10 +16,6 @@ from fusion.bench.speed.memory import PeakMemory
 from fusion.bench.speed.scaling import BatchSolve, UpdateScaling
 from fusion.bench.speed.section import SpeedSection
 from fusion.bench.speed.stages import STAGE_LABELS, DetectorTimes, StageTiming
-
-
-def _ms(value: float | None, digits: int = 2) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
 
 
 def _met(met: bool | None) -> str:
@@ -34,7 +31,7 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
 
 
 def _goals_markdown(section: SpeedSection) -> list[str]:
-    rows = [[g.goal, f"{g.target:g}", _ms(g.value, 1), _met(g.met)] for g in section.goals]
+    rows = [[g.goal, f"{g.target:g}", num(g.value, 1, 1), _met(g.met)] for g in section.goals]
     return _table(["goal", "target", "measured", "status"], rows)
 
 
@@ -63,7 +60,7 @@ def _stages_markdown(st: StageTiming) -> list[str]:
         note = ""
         if isinstance(f, DetectorTimes):
             note = f"{f.images} images x {f.repeats}, {f.image_size[0]}x{f.image_size[1]}"
-        cells = [_ms(f.median_ms), _ms(f.p95_ms), _ms(f.mean_ms)]
+        cells = [num(f.median_ms), num(f.p95_ms), num(f.mean_ms)]
         rows.append([label, str(f.n), *cells, note])
     return md + _table(["stage", "frames", "median (ms)", "p95 (ms)", "mean (ms)", "note"], rows)
 
@@ -131,11 +128,11 @@ def _matching_markdown(m: MatchingScaling) -> list[str]:
             [
                 f"{e.landmarks:,}",
                 str(e.rooms),
-                _ms(a.median_ms),
-                _ms(a.p95_ms),
+                num(a.median_ms),
+                num(a.p95_ms),
                 f"{100 * a.correct_fraction:.0f} %",
-                _ms(b.median_ms),
-                _ms(b.p95_ms),
+                num(b.median_ms),
+                num(b.p95_ms),
                 f"{100 * b.correct_fraction:.0f} %",
                 f"{e.index_build_s:.2f}",
             ]
@@ -174,18 +171,18 @@ def _update_markdown(u: UpdateScaling) -> list[str]:
     rows = []
     for iso, ekf, lm in zip(u.isam2, u.ekf, u.batch_lm, strict=True):
         if isinstance(lm, BatchSolve):
-            lm_cells = [_ms(1e3 * lm.solve_s, 1), str(lm.iterations)]
+            lm_cells = [num(1e3 * lm.solve_s, 1, 1), str(lm.iterations)]
         else:
             lm_cells = [f"skipped ({lm.skipped})", "-"]
         rows.append(
             [
                 f"{iso.keyframes:,}",
-                _ms(iso.median_ms),
-                _ms(iso.p95_ms),
-                _ms(iso.at_keyframes.median_ms),
-                _ms(ekf.median_ms),
-                _ms(ekf.p95_ms),
-                _ms(ekf.at_keyframes.median_ms),
+                num(iso.median_ms),
+                num(iso.p95_ms),
+                num(iso.at_keyframes.median_ms),
+                num(ekf.median_ms),
+                num(ekf.p95_ms),
+                num(ekf.at_keyframes.median_ms),
                 *lm_cells,
             ]
         )

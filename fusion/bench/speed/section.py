@@ -8,9 +8,9 @@ import time
 from pathlib import Path
 
 from fusion.bench.progress import Parts
-from fusion.bench.record import Record, Skipped
+from fusion.bench.record import Failed, Record, Skipped
 from fusion.bench.speed.common import GOAL_MAP_SIZE, GOALS, SpeedSizes
-from fusion.bench.speed.end_to_end import EndToEnd, Failed, TimedRun, end_to_end
+from fusion.bench.speed.end_to_end import EndToEnd, TimedRun, end_to_end
 from fusion.bench.speed.matching import MatchingScaling, matching_scaling
 from fusion.bench.speed.memory import PeakMemory, peak_memory
 from fusion.bench.speed.scaling import UpdateScaling, update_scaling
@@ -25,7 +25,7 @@ class MachineLoad(Record):
     load average after each part (by part) and at the end: the cores are shared, and small
     matrix products slow down badly when BLAS threads contend for them."""
 
-    cores: int | None  # None: os.cpu_count() could not tell
+    cores: int | None = None  # None: os.cpu_count() could not tell
     load_average_1min: float
     thread_env: dict[str, str]
     load_average_after: dict[str, float] = {}  # filled in as each part ends
