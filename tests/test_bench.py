@@ -199,9 +199,9 @@ def test_live_run_scores_read_a_result_folder(tmp_path: Path):
 def test_site_table_checks_the_targets():
     """The construction site's table says per estimator, and for the runs with the wider
     map-tracking gate, whether ATE, NEES and the 3-sigma share meet the targets."""
-    good = LiveScores(localized=0, ate_m=0.09, nees=1.4, within_3sigma=1.0, samples=[])
-    far = good.model_copy(update={"ate_m": 1.56})
-    tracking = good.model_copy(update={"nees": 9.0, "partial": 7})
+    good = LiveScores(localized_frames=0, ate_m=0.09, nees=1.4, within_3sigma=1.0, samples=[])
+    far = good.updated(ate_m=1.56)
+    tracking = good.updated(nees=9.0, partial_frames=7)
     site = SiteLive(isam2=good, ekf=far, isam2_tracking=tracking, tracking_sigma_m=0.15)
     md = "\n".join(report.site_markdown(site))
     assert "| iSAM2 (online) | 0.09 | 1.40 | 100 % | 0 (0) | met |" in md

@@ -117,7 +117,7 @@ def live_run(
         flight_folder, map_path, cfg, "fused", results, progress=False, wrap_input=start
     )
     return run_scores(flight_folder, summary.folder).updated(
-        localized=summary.localized, partial=summary.metrics.partial
+        localized_frames=summary.localized, partial_frames=summary.metrics.partial
     )
 
 

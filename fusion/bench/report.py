@@ -326,7 +326,7 @@ def site_markdown(site: SiteLive | Unmapped) -> list[str]:
         return md + [f"Not mapped: {site.map_error}", ""]
     md += [
         "Started at the ground truth's first pose (a surveyed pad); frames localized by the "
-        f"front-end: iSAM2 run {site.isam2.localized}, EKF run {site.ekf.localized}. "
+        f"front-end: iSAM2 run {site.isam2.localized_frames}, EKF run {site.ekf.localized_frames}. "
         "Position error against the 1-sigma position uncertainty (norm of the three sigmas):",
         "",
         "| t (s) | " + " | ".join(f"{e} status, error, sigma (m)" for e in ("isam2", "ekf")) + " |",
@@ -356,7 +356,7 @@ def site_markdown(site: SiteLive | Unmapped) -> list[str]:
         )
         md.append(
             f"| {label} | {w.ate_m:.2f} | {w.nees:.2f} | "
-            f"{100 * w.within_3sigma:.0f} % | {w.localized} ({w.partial or 0}) | "
+            f"{100 * w.within_3sigma:.0f} % | {w.localized_frames} ({w.partial_frames or 0}) | "
             f"{'met' if met else 'not met'} |"
         )
     return md + [""]

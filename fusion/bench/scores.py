@@ -88,13 +88,13 @@ class RunScores(Record):
 
 
 class LiveScores(RunScores):
-    """A live run's figures, read from its result folder: ``localized`` and ``partial``
-    count frames (localized by the front-end, and of them by a partial fix); ``samples``:
-    (seconds since the first frame, status, position error m, position 1-sigma m) about once
-    a second."""
+    """A live run's figures, read from its result folder: ``localized_frames`` and
+    ``partial_frames`` count frames (localized by the front-end, and of them by a partial
+    fix); ``samples``: (seconds since the first frame, status, position error m, position
+    1-sigma m) about once a second."""
 
-    localized: int | None = None  # type: ignore[assignment]  # a count here, not a share
-    partial: int | None = None
+    localized_frames: int | None = None
+    partial_frames: int | None = None
     samples: list[tuple[float, str, float, float]] | None = None
 
 
