@@ -160,7 +160,7 @@ def fused_scores(
     run = replay(fp, fusion, wrappers=[FalseFixInjector(false_fixes)] if inject else [])
     fused = run.metrics.fused
     assert fused is not None  # a replay always runs an estimator
-    with_estimate = (fused.frames_with_estimate or 0) / max(fused.frames, 1)
+    with_estimate = fused.estimated_share
     online = with_consistency(RunScores.of(run.metrics.evaluation), run, fp).updated(
         with_estimate=with_estimate, update_ms=fused.update_ms
     )
@@ -201,7 +201,7 @@ def window_errors(run: Replay, groundtruth: Trajectory, t0: float, t1: float) ->
     if not ok.any():
         return RunScores()
     pos, rot = pose_errors(est.poses[inside][ok], T_gt[ok])
-    return RunScores(ate_m=float(np.sqrt(np.mean(pos**2))), ate_deg=float(np.sqrt(np.mean(rot**2))))
+    return RunScores.of_errors(pos, rot)
 
 
 def long_run(duration: float, seed: int = 7) -> LongRun:

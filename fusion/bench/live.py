@@ -92,9 +92,11 @@ def run_scores(flight_folder: Path, results: Path) -> LiveScores:
                 (float(t[k] - frames[0]), str(status[k]), float(pos[k]), float(sigma[k]))
             )
             next_t += SAMPLE_EVERY_S
-    return out.updated(
-        ate_m=float(np.sqrt(np.mean(pos**2))),
-        ate_deg=float(np.sqrt(np.mean(rot**2))),
+    return LiveScores.of_errors(
+        pos,
+        rot,
+        init_s=out.init_s,
+        with_estimate=out.with_estimate,
         nees=c.mean_nees,
         within_3sigma=c.within_3sigma_fraction,
         samples=samples,

@@ -108,7 +108,7 @@ def aligned_error(trajectory: Trajectory, truth: Trajectory) -> RunScores:
         return RunScores()
     A = align_poses(trajectory.poses[ok], T_true[ok])
     pos, rot = pose_errors(A @ trajectory.poses[ok], T_true[ok])
-    return RunScores(ate_m=float(np.sqrt(np.mean(pos**2))), ate_deg=float(np.sqrt(np.mean(rot**2))))
+    return RunScores.of_errors(pos, rot)
 
 
 def map_without_truth(mapping: Path, out: Path, anchors: bool = True) -> MappedRun:

@@ -141,7 +141,7 @@ class FusedFigures(Record):
         after_init = fused.frames - fused.status.get("not_initialised", 0)
         rate, rates = _frame_rates(runs)
         return cls(
-            coverage=(fused.frames_with_estimate or 0) / max(fused.frames, 1),
+            coverage=fused.estimated_share,
             estimate_after_init=fused.frames_with_estimate == after_init,
             ate_m=ate.position_m.rmse if ate is not None else None,
             median_m=ate.position_m.median if ate is not None else None,

@@ -8,6 +8,7 @@ recall, start delay, covariance consistency), summarised over seeds into an
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Self
 
 import numpy as np
 from pydantic import Field
@@ -69,6 +70,15 @@ class RunScores(Record):
     within_3sigma: float | None = None
     with_estimate: float | None = None
     update_ms: Timing | None = None
+
+    @classmethod
+    def of_errors(cls, pos: np.ndarray, rot: np.ndarray, **figures: object) -> Self:
+        """ATE as the RMSE of per-pose position (N,) m and rotation (N,) deg errors."""
+        return cls(
+            ate_m=float(np.sqrt(np.mean(pos**2))),
+            ate_deg=float(np.sqrt(np.mean(rot**2))),
+            **figures,
+        )
 
     @classmethod
     def of(cls, evaluation: Evaluation | None) -> RunScores:

@@ -72,6 +72,11 @@ class FusedQuality(_Record):
     rotation_rmse_deg: float | None = None
     false_fixes_injected: int | None = None
 
+    @property
+    def estimated_share(self) -> float:
+        """The share of the estimator's frames that have an estimate."""
+        return (self.frames_with_estimate or 0) / max(self.frames, 1)
+
 
 class ResidualRescale(_Record):
     """The map's ICP residual model scaled at run time (the sequence's depth noisier than
