@@ -125,6 +125,7 @@ frontend:
   map_tracking: true  # a frame without a semantic fix is aligned to the map's clouds from the predicted pose (ICP); accepted, it is a fix that needs no object, with the directions the geometry leaves free inflated
   map_tracking_max_sigma: 0.05  # map tracking runs only from a prediction whose position std (largest axis) is at most this: three of it must fall inside ICP's capture range, or ICP settles where it started and reports the geometry's confidence there (m)
   map_tracking_max_sigma_deg: 3.0  # and whose rotation std (largest axis) is at most this (deg)
+  stale_prior: 0.2  # a prior nothing carried for longer than this (the estimate of a frame before a gap the odometry did not bridge, or the last fix) neither seeds map tracking nor has single objects associated from it: the camera may have turned anywhere meanwhile, while its covariance is still that of before (s)
   association_max_sigma: 0.5  # a frame without a fix has its objects associated with landmarks one by one only from a prediction whose position std (largest axis) is at most this (m)
   association_max_sigma_deg: 5.0  # and whose rotation std (largest axis) is at most this: turned by more, the nearest landmark of a class is often another (deg)
   two_object_poses: true  # with gravity from an IMU, two matched objects give a pose (roll and pitch from gravity, heading from the pair), refined by ICP like any other

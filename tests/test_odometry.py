@@ -365,9 +365,11 @@ class FakeLocalizer:
     def __init__(self, truth: dict[int, np.ndarray], fix_at: set[int]) -> None:
         self.truth, self.fix_at = truth, fix_at
         self.priors: dict[int, np.ndarray | None] = {}
+        self.ages: dict[int, float] = {}
 
-    def localize(self, frame: Frame, detections, prior=None, prior_covariance=None):
+    def localize(self, frame: Frame, detections, prior=None, prior_covariance=None, prior_age=0.0):
         self.priors[frame.index] = None if prior is None else prior.copy()
+        self.ages[frame.index] = prior_age
         if frame.index not in self.fix_at:
             return NotLocalized(frame.timestamp, "fake: no fix", 0)
         T = self.truth[frame.index]
@@ -436,11 +438,14 @@ def test_frontend_prior_is_the_last_fix_moved_on_by_odometry(walk):
     broken = Frame(5, frames[5].timestamp, frames[5].color, np.zeros((480, 640), np.float32), 0)
     out_broken = process(frontend, broken)
     assert not out_broken.odometry.accepted and fake.priors[5] is None
-    # ...but the previous frame's estimate unmoved still beats none.
-    later = Frame(6, frames[5].timestamp + DT, frames[5].color, frames[5].depth, 0)
+    # ...but the previous frame's estimate unmoved still beats none, as old as the interval
+    # since the frame before (moved on by the odometry, a prior is of this frame: age 0).
+    assert fake.ages[4] == 0.0
+    later = Frame(6, frames[5].timestamp + 0.5, frames[5].color, frames[5].depth, 0)
     process(frontend, later, given)
     assert fake.priors[6] is not None
     np.testing.assert_allclose(fake.priors[6], given)
+    assert fake.ages[6] == pytest.approx(0.5)
 
 
 def test_map_tracking_runs_only_from_a_confident_prediction(office: Renderer):
@@ -472,6 +477,12 @@ def test_map_tracking_runs_only_from_a_confident_prediction(office: Renderer):
     turned = np.diag([np.deg2rad(10.0) ** 2] * 3 + [0.01**2] * 3)
     lost = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, turned)
     assert "prediction std 10.0 deg > 3.0 deg" in lost.reason
+    # The same confident prior, last moved to a measured pose before a gap longer than
+    # stale_prior: its covariance is that of before the gap, so it seeds no tracking.
+    stale = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, confident, 0.5)
+    assert not stale.localized
+    fresh = SemanticLocalizer(smap, calibration, cfg).localize(frame, [], prior, confident, 0.1)
+    assert isinstance(fresh, PoseFix) and fresh.source == "map"
 
 
 def test_normals_average_out_vertex_noise():
@@ -681,7 +692,7 @@ def test_a_pose_from_prior_gated_matches_that_fails_is_sought_against_the_whole_
         return fix, False
 
     localizer._from_objects = from_objects
-    result = localizer._localize_graph(frame, None, T, np.eye(6), StageTimer())
+    result = localizer._localize_graph(frame, None, T, np.eye(6), 0.0, StageTimer())
     assert [c is None for c in calls] == ([False, True] if retried else [False])
     assert (result is fix) == retried
 
@@ -717,3 +728,12 @@ def test_single_objects_are_associated_only_from_a_prediction_sure_of_its_headin
     turned = np.diag([np.deg2rad(10.0) ** 2] * 3 + [0.05**2] * 3)
     unsure = SemanticLocalizer(smap, calibration, cfg).localize(frame, chair, T, turned)
     assert not unsure.localized and unsure.objects is None
+    # A sure prediction nothing carried across a 0.5 s gap (the camera may have turned
+    # anywhere meanwhile) associates nothing either.
+    stale = SemanticLocalizer(smap, calibration, cfg).localize(frame, chair, T, sure, 0.5)
+    assert not stale.localized and stale.objects is None
+    # Nor does the localizer's own last fix that old.
+    localizer = SemanticLocalizer(smap, calibration, cfg)
+    for t, associated in ((9.5, False), (9.9, True)):
+        localizer._last_fix = PoseFix(t, T, sure, 3, 3, np.zeros((0, 2), int), T, None, None)
+        assert (localizer.localize(frame, chair).objects is not None) == associated

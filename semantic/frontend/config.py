@@ -97,6 +97,14 @@ class FrontendConfig(StrictModel):
     map_tracking_max_sigma_deg: float = Field(
         3.0, gt=0, description="and whose rotation std (largest axis) is at most this (deg)"
     )
+    stale_prior: float = Field(
+        0.2,
+        ge=0,
+        description="a prior nothing carried for longer than this (the estimate of a frame "
+        "before a gap the odometry did not bridge, or the last fix) neither seeds map "
+        "tracking nor has single objects associated from it: the camera may have turned "
+        "anywhere meanwhile, while its covariance is still that of before (s)",
+    )
     association_max_sigma: float = Field(
         0.5,
         gt=0,

@@ -222,20 +222,26 @@ class SemanticLocalizer:
         detections: list[Detection],
         prior: np.ndarray | None = None,
         prior_covariance: np.ndarray | None = None,
+        prior_age: float = 0.0,
     ) -> FrameResult:
         """Fix for ``frame``. ``prior`` (4, 4) is a predicted T_world_camera, with its (6, 6)
-        covariance [rotation, translation] if known; without one, a recent fix of this
+        covariance [rotation, translation] if known, and how long ago (s) it was last moved
+        to a measured pose (0: carried to this frame); without one, a recent fix of this
         localizer serves, and global matching is the fallback."""
         timer = StageTimer()
         graph = self.graphs.build(frame, detections, timer, describe=False)
         self.lifted = LiftedObjects(graph.positions, graph.covariances, tuple(graph.classes))
-        result = self._localize_graph(frame, graph, prior, prior_covariance, timer)
-        if not result.localized:
+        if prior is None:
+            prior, prior_age = self._recent_prior(frame.timestamp)
+            prior_covariance = None
+        result = self._localize_graph(frame, graph, prior, prior_covariance, prior_age, timer)
+        fresh = prior is not None and prior_age <= self.cfg.stale_prior
+        if not result.localized and fresh:
             result = self._track_map(frame, result, prior, prior_covariance, timer)
         if result.localized:
             self._last_fix = result
-        elif len(graph):
-            objects = self._associate(graph, prior, prior_covariance, frame.timestamp)
+        elif len(graph) and fresh:
+            objects = self._associate(graph, prior, prior_covariance, prior_age)
             result = replace(result, objects=objects)
         return result
 
@@ -253,9 +259,7 @@ class SemanticLocalizer:
         ICP's reason added. A prior whose covariance is too wide for ICP's capture range is
         not tracked from: ICP would stay where it started and report the geometry's
         confidence there, a drifting estimate confirmed."""
-        if prior is None:
-            prior, _ = self._recent_prior(frame.timestamp)
-        if prior is None or self._target is None or not self.cfg.map_tracking:
+        if self._target is None or not self.cfg.map_tracking:
             return failed
         cfg = self.cfg
         too_wide = self._too_wide(
@@ -313,22 +317,17 @@ class SemanticLocalizer:
     def _associate(
         self,
         graph: ObjectGraph,
-        prior: np.ndarray | None,
+        prior: np.ndarray,
         prior_covariance: np.ndarray | None,
-        t: float,
+        age: float,
     ) -> ObjectMatches | None:
         """A frame without a fix: its objects associated with landmarks from the prior, for
-        an estimator to use one by one (None: no prior, or one too uncertain to tell a
-        landmark from its neighbours)."""
+        an estimator to use one by one (None: a prior too uncertain to tell a landmark from
+        its neighbours)."""
         cfg = self.cfg
         if self._too_wide(
             prior_covariance, cfg.association_max_sigma, cfg.association_max_sigma_deg
         ):
-            return None
-        age = 0.0
-        if prior is None:
-            prior, age = self._recent_prior(t)
-        if prior is None:
             return None
         nodes, marks = nearest_landmarks(graph, self.map, self.cfg.matching, prior, age)
         return ObjectMatches(
@@ -345,16 +344,14 @@ class SemanticLocalizer:
         graph: ObjectGraph,
         prior: np.ndarray | None,
         prior_covariance: np.ndarray | None,
+        age: float,
         timer: StageTimer,
     ) -> FrameResult:
-        """The fix from the frame's objects, matched around the prior (or a recent fix); where
-        the pose that matching gives fails ICP or the checks after it, matched once more
-        against the whole map: a prior gone stale (a gap, a turn the prediction missed) gates
-        the matcher onto the wrong landmarks, and the right ones lie outside its gate."""
-        age = 0.0
-        if prior is None:
-            prior, age = self._recent_prior(frame.timestamp)
-            prior_covariance = None
+        """The fix from the frame's objects, matched around the prior (its gate grown with
+        the prior's ``age``, s); where the pose that matching gives fails ICP or the checks
+        after it, matched once more against the whole map: a prior gone stale (a gap, a turn
+        the prediction missed) gates the matcher onto the wrong landmarks, and the right ones
+        lie outside its gate."""
         result, gated = self._from_objects(frame, graph, prior, prior_covariance, age, timer)
         if not gated or result.localized or not result.reason.startswith(_RETRIED):
             return result

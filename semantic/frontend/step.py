@@ -70,6 +70,7 @@ class FrontEnd:
         )
         self._tracked: np.ndarray | None = None  # (4, 4) the last fix moved on by odometry
         self._depth_time: float | None = None  # the previous frame's depth image time (s)
+        self._time: float | None = None  # the previous frame's time (s)
 
     def detect(self, frame: Frame) -> Detected:
         """The frame's boxes; independent of every other frame, so it may run ahead."""
@@ -87,20 +88,21 @@ class FrontEnd:
         estimated (by a filter or smoother), with its (6, 6) covariance if known; without
         one the last fix carried forward frame by frame serves. Moved on by this frame's
         odometry, it is the prior that gates the matcher and seeds ICP; a chain the odometry
-        broke is dropped. Frames must come in time order."""
+        broke is dropped, and the estimate unmoved is a prior as old as the frames' interval.
+        Frames must come in time order."""
         frame, detections = detected.frame, detected.detections
         base = previous if previous is not None else self._tracked
         odometry = None
-        prior = previous
+        # the estimate unmoved beats none for gating the matcher
+        prior, age = previous, 0.0 if self._time is None else frame.timestamp - self._time
         if self.odometry is not None:
             odometry = self.odometry.step(frame.timestamp, frame.depth, color=frame.color)
-            moved = odometry is not None and odometry.accepted
-            prior = base @ odometry.T_previous_current if moved and base is not None else None
-            if prior is None and previous is not None:
-                prior = previous  # the estimate unmoved beats none for gating the matcher
+            if odometry is not None and odometry.accepted and base is not None:
+                prior, age = base @ odometry.T_previous_current, 0.0
         # The odometry's step adds little to the estimate's own uncertainty over one frame.
         cov = previous_covariance if prior is not None and previous is not None else None
-        result = self.localizer.localize(frame, detections, prior, cov)
+        result = self.localizer.localize(frame, detections, prior, cov, age)
+        self._time = frame.timestamp
         if result.localized:
             span = None if self._depth_time is None else frame.depth_timestamp - self._depth_time
             result = at_color_time(result, frame.timestamp - frame.depth_timestamp, odometry, span)
