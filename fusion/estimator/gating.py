@@ -51,13 +51,19 @@ class FixGate:
 
     A kidnap or a wrong initialisation shows as rejected fixes that all need the same
     correction ``D = T_fix T_pred^-1``; false fixes need different ones. When
-    ``relocalize_fixes`` rejected fixes within ``relocalize_window`` agree on D, the gate
-    says re-localize instead of rejecting forever.
+    ``relocalize_fixes`` rejected fixes since the last accepted one agree on D over
+    ``relocalize_min_span``, the gate says re-localize instead of rejecting forever. The
+    span keeps a mismatch repeated over a few frames from moving a well-supported estimate;
+    an estimate that a false fix moved (accepted where the prediction was wide, after a gap)
+    stands on that fix and the few accepted since, so the rejected fixes of the window that
+    agree re-localize as soon as they outnumber those.
     """
 
     def __init__(self, cfg: GateConfig) -> None:
         self.cfg = cfg
-        self._rejected: deque[tuple[float, np.ndarray]] = deque()
+        self._rejected: deque[tuple[float, np.ndarray]] = deque()  # since the last accepted
+        self._window_rejected: deque[tuple[float, np.ndarray]] = deque()
+        self._supporting: deque[float] = deque()  # accepted since the estimate last jumped
 
     def test(
         self, fix: PoseFix, T_pred: np.ndarray, cov_pred: np.ndarray, fix_cov: np.ndarray
@@ -66,29 +72,44 @@ class FixGate:
         r = pose_residual(T_pred, fix.T_world_camera)
         S = cov_pred + fix_cov
         d2 = float(r @ np.linalg.solve(S, r))
+        t = fix.timestamp
+        self._forget(t - self.cfg.relocalize_window)
+        D = fix.T_world_camera @ invert(T_pred)
         if d2 <= held_threshold(self.cfg.chi2, 6 - fix.free_directions):
             self._rejected.clear()
+            if not self._same_correction(D, np.eye(4)):  # the estimate jumped to this fix
+                self._supporting.clear()
+            self._supporting.append(t)
             return GateDecision(True, d2, False)
-        t = fix.timestamp
-        self._rejected.append((t, fix.T_world_camera @ invert(T_pred)))
-        while self._rejected and t - self._rejected[0][0] > self.cfg.relocalize_window:
-            self._rejected.popleft()
-        relocalize = self._agree()
+        self._rejected.append((t, D))
+        self._window_rejected.append((t, D))
+        relocalize = self._agree(self._rejected, by_span=True) or self._agree(
+            self._window_rejected, by_span=False
+        )
         if relocalize:
-            self._rejected.clear()
+            self.reset()
         return GateDecision(False, d2, relocalize)
 
-    def _agree(self) -> bool:
-        """Enough rejected fixes in the window need the latest one's correction, over a long
-        enough span."""
-        if len(self._rejected) < self.cfg.relocalize_fixes:
+    def _forget(self, before: float) -> None:
+        """Drop what is older than the window."""
+        for queue in (self._rejected, self._window_rejected):
+            while queue and queue[0][0] < before:
+                queue.popleft()
+        while self._supporting and self._supporting[0] < before:
+            self._supporting.popleft()
+
+    def _agree(self, rejected: deque[tuple[float, np.ndarray]], by_span: bool) -> bool:
+        """Enough of the ``rejected`` fixes need the latest one's correction: over a long
+        enough span (``by_span``), else more of them than the fixes the estimate stands on."""
+        if len(rejected) < self.cfg.relocalize_fixes:
             return False
-        ref = self._rejected[-1][1]
-        times = [t for t, D in self._rejected if self._same_correction(D, ref)]
-        return (
-            len(times) >= self.cfg.relocalize_fixes
-            and times[-1] - times[0] >= self.cfg.relocalize_min_span
-        )
+        ref = rejected[-1][1]
+        times = [t for t, D in rejected if self._same_correction(D, ref)]
+        if len(times) < self.cfg.relocalize_fixes:
+            return False
+        if by_span:
+            return times[-1] - times[0] >= self.cfg.relocalize_min_span
+        return len(times) > len(self._supporting)
 
     def _same_correction(self, D: np.ndarray, ref: np.ndarray) -> bool:
         if np.linalg.norm(D[:3, 3] - ref[:3, 3]) > self.cfg.consistency_position:
@@ -98,6 +119,8 @@ class FixGate:
 
     def reset(self) -> None:
         self._rejected.clear()
+        self._window_rejected.clear()
+        self._supporting.clear()
 
 
 class FixInitializer:
