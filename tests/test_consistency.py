@@ -159,16 +159,18 @@ def test_a_partial_fix_is_gated_on_the_directions_it_holds():
     assert 32.3 < decision.d2 < cfg.chi2 and not decision.accepted
 
 
-def _gate_run(gate: FixGate, t: float, T_fix: np.ndarray, T_pred: np.ndarray, cov_pred: float):
-    fix = replace(known_start(t, T_fix), source="objects")
+def _gate_run(
+    gate: FixGate, t: float, T_fix: np.ndarray, T_pred: np.ndarray, cov_pred: float, free: int = 0
+):
+    fix = replace(known_start(t, T_fix), source="objects", free_directions=free)
     return gate.test(fix, T_pred, np.eye(6) * cov_pred, np.eye(6) * 0.01**2)
 
 
 def test_fixes_that_agree_relocalize_an_estimate_a_false_fix_moved_but_not_a_supported_one():
     """An estimate held by a false fix, accepted where a gap left the prediction wide, gives
     way to the correct fixes it then rejects once relocalize_fixes of them outnumber the fixes
-    it stands on, well before relocalize_min_span; the same rejected fixes against an estimate
-    that twenty fixes in a row confirmed do not move it."""
+    it stands on, well before relocalize_min_span (not so partial ones); the same rejected
+    fixes against an estimate that twenty fixes in a row confirmed do not move it."""
     cfg = GateConfig()
     truth, false = np.eye(4), make_pose(np.eye(3), [0.5, 0.0, 0.0])
     gate = FixGate(cfg)
@@ -180,6 +182,12 @@ def test_fixes_that_agree_relocalize_an_estimate_a_false_fix_moved_but_not_a_sup
     decisions = [_gate_run(gate, 1.06 + 0.03 * k, truth, false, 0.01**2) for k in range(4)]
     assert not any(d.accepted for d in decisions)
     assert [d.relocalize for d in decisions] == [False, False, False, True]
+    # partial fixes (map tracking: their free directions are the prediction's) count only
+    # over the span, as before
+    gate = FixGate(cfg)
+    gate.reset(started=0.0)
+    decisions = [_gate_run(gate, 0.1 + 0.03 * k, truth, false, 0.01**2, 3) for k in range(8)]
+    assert not any(d.accepted or d.relocalize for d in decisions)
     # twenty fixes confirmed the estimate: six that agree on another pose are rejected
     gate = FixGate(cfg)
     for k in range(20):

@@ -124,7 +124,7 @@ class Estimator(ABC):
 
     def _started(self, fix: PoseFix, t: float) -> None:
         """The bookkeeping of every (re)start from ``fix`` at ``t``."""
-        self.gate.reset()
+        self.gate.reset(started=t)
         self._lost.started(t)
         self._fix_correlation.fused(fix)
         self._last_accepted = t

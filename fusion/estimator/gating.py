@@ -55,8 +55,8 @@ class FixGate:
     ``relocalize_min_span``, the gate says re-localize instead of rejecting forever. The
     span keeps a mismatch repeated over a few frames from moving a well-supported estimate;
     an estimate that a false fix moved (accepted where the prediction was wide, after a gap)
-    stands on that fix and the few accepted since, so the rejected fixes of the window that
-    agree re-localize as soon as they outnumber those.
+    stands on that fix and the few accepted since, so the full rejected fixes of the window
+    that agree re-localize as soon as they outnumber those.
     """
 
     def __init__(self, cfg: GateConfig) -> None:
@@ -82,7 +82,8 @@ class FixGate:
             self._supporting.append(t)
             return GateDecision(True, d2, False)
         self._rejected.append((t, D))
-        self._window_rejected.append((t, D))
+        if not fix.free_directions:  # a partial fix's free directions are the prediction's
+            self._window_rejected.append((t, D))
         relocalize = self._agree(self._rejected, by_span=True) or self._agree(
             self._window_rejected, by_span=False
         )
@@ -117,10 +118,14 @@ class FixGate:
         angle = np.rad2deg(rotation_angle(D[:3, :3].T @ ref[:3, :3]))
         return angle <= self.cfg.consistency_angle
 
-    def reset(self) -> None:
+    def reset(self, started: float | None = None) -> None:
+        """Forget every fix; ``started``: the estimate (re)starts at this time from a fix
+        (or a known pose), which supports it."""
         self._rejected.clear()
         self._window_rejected.clear()
         self._supporting.clear()
+        if started is not None:
+            self._supporting.append(started)
 
 
 class FixInitializer:
