@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import V, X
 
-from fusion.estimator.base import Status
+from fusion.estimator.base import Estimator, Status
 from fusion.estimator.config import FusionConfig
+from fusion.estimator.ekf import EkfEstimator
 from fusion.estimator.factors import constant_velocity_factor, predicted_range
 from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain
 from fusion.evaluation import pose_errors
@@ -448,14 +449,17 @@ def test_the_first_fix_after_a_gap_is_reached_at_its_own_frame(calm: SyntheticRu
     assert turned > 10.0 and rot[0] < 0.3 and pos[0] < 0.02, (turned, pos, rot)
 
 
-def test_without_gyro_or_odometry_the_prediction_turns_on_at_the_last_rate(calm: SyntheticRun):
+@pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])
+def test_without_gyro_or_odometry_the_prediction_turns_on_at_the_last_rate(
+    calm: SyntheticRun, estimator: type[Estimator]
+):
     """No gyroscope, and no fix or odometry while the camera turns (as in the first-fix-after-
     a-gap case): the motion model carries the odometry's last turn rate on, so the estimate at
-    the end of the gap is off by a fraction of the turn, not by all of it."""
+    the end of the gap is off by a fraction of the turn, not by all of it. Both back-ends."""
     gap = _gap_frames(np.array([f.timestamp for f in calm.inputs]))
     last = int(np.flatnonzero(gap)[-1])
     frames, calibration = _turn_in_a_gap(calm, last)
-    est = Isam2Estimator(calibration, FusionConfig())
+    est = estimator(calibration, FusionConfig())
     out = [est.process(f) for f in frames]
     before = int(np.flatnonzero(gap)[0]) - 1
     turned = pose_errors(calm.truth[before][None], calm.truth[last][None])[1][0]

@@ -42,6 +42,7 @@ from fusion.estimator.gating import (
 )
 from fusion.estimator.imu_noise import NO_IMU_NOISE, imu_densities
 from fusion.estimator.objects import decorrelated, gate_objects, predicted_in_body
+from fusion.estimator.turning import TurnMemory
 from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, ObjectMatches, PoseFix
 from semantic.frontend.odometry import OdometryStep
@@ -158,6 +159,7 @@ class EkfEstimator(Estimator):
         self._P0 = np.eye(DIM_CLONED)  # covariance of the last (re-)initialisation, for resets
         self._t = 0.0  # time of the nominal state (s)
         self._imu_last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, gyro, accel
+        self._turn = TurnMemory()  # without a gyroscope: turning on where no odometry measures
 
     @property
     def state(self) -> NominalState | None:
@@ -184,11 +186,13 @@ class EkfEstimator(Estimator):
 
     def _propagate(self, frame: FrameInput) -> None:
         """To the frame (fusing range readings on the way), then its odometry."""
+        t_before = self._t
         try:
             self._advance(frame)
             self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
-            if frame.odometry is not None:
-                self._odometry_update(frame.odometry)
+            measured = frame.odometry is not None and self._odometry_update(frame.odometry)
+            if frame.imu is None and not measured:
+                self._turn.fade(frame.timestamp - t_before)
         except np.linalg.LinAlgError:
             self._kf.P[:] = np.nan  # reset in _update, as any other numerical failure
 
@@ -259,6 +263,7 @@ class EkfEstimator(Estimator):
         else:
             bg, ba = zero, zero
         self._state = NominalState(R.copy(), T_wb[:3, 3].copy(), zero, bg, ba)
+        self._turn.forget()
         self._kf.P = P0
         self._kf.x = np.zeros((DIM_CLONED, 1))
         self._t = t
@@ -294,10 +299,12 @@ class EkfEstimator(Estimator):
         if frame.imu is not None:
             self._propagate_imu(frame.imu, ranges, frame.timestamp)
         else:
+            # the odometry measures the frame's turn; without it the last one carries on
+            rate = self._turn.rate if frame.odometry is None else None
             for t, r in self._range_items(ranges):
-                self._propagate_cv(t)
+                self._propagate_cv(t, rate)
                 self._range_update(t, r)
-            self._propagate_cv(frame.timestamp)
+            self._propagate_cv(frame.timestamp, rate)
             if frame.accel is not None:
                 self._tilt_update(frame.accel.last(self.cfg.attitude.window_s))
 
@@ -355,8 +362,9 @@ class EkfEstimator(Estimator):
         self._state = imu_step(s, gyro, accel, dt, self._gravity)
         self._t = t
 
-    def _propagate_cv(self, t: float) -> None:
-        """Constant velocity, attitude random walk; biases are left alone (unobserved here)."""
+    def _propagate_cv(self, t: float, turn_rate: np.ndarray | None = None) -> None:
+        """Constant velocity, attitude random walk (about turning on at ``turn_rate`` (3,)
+        rad/s in the body frame, if given); biases are left alone (unobserved here)."""
         dt = t - self._t
         if dt <= 0.0:
             return
@@ -364,6 +372,11 @@ class EkfEstimator(Estimator):
         assert s is not None
         F = np.eye(DIM)
         F[POS, VEL] = dt * np.eye(3)
+        R = s.R
+        if turn_rate is not None:
+            turn = gtsam.Rot3.Expmap(turn_rate * dt).matrix()
+            F[ROT, ROT] = turn.T
+            R = s.R @ turn
         Q = np.zeros((DIM, DIM))
         qa = self.cfg.motion.ekf_accel_density**2
         Q[POS, POS] = qa * dt**3 / 3.0 * np.eye(3)
@@ -371,7 +384,7 @@ class EkfEstimator(Estimator):
         Q[VEL, VEL] = qa * dt * np.eye(3)
         Q[ROT, ROT] = self.cfg.motion.ekf_rotation_walk**2 * dt * np.eye(3)
         self._predict(F, Q)
-        self._state = NominalState(s.R, s.p + s.v * dt, s.v, s.bg, s.ba)
+        self._state = NominalState(R, s.p + s.v * dt, s.v, s.bg, s.ba)
         self._t = t
 
     def _predict(self, F: np.ndarray, Q: np.ndarray) -> None:
@@ -415,10 +428,10 @@ class EkfEstimator(Estimator):
         self._kf.P = 0.5 * (P + P.T)
         self._kf.x = np.zeros((DIM_CLONED, 1))
 
-    def _odometry_update(self, step: OdometryStep) -> None:
+    def _odometry_update(self, step: OdometryStep) -> bool:
         """The camera's motion since the previous frame, as the body's B = T_bc C T_cb, against
         the nominal B^ = T_clone^-1 T: with body right perturbations xi, Log(B^-1 B) =
-        xi - Ad(B^-1) xi_clone. Skipped beyond the chi-square gate."""
+        xi - Ad(B^-1) xi_clone. Skipped beyond the chi-square gate; whether it was fused."""
         s, c = self._state, self._clone
         assert s is not None and c is not None
         # The camera's pose in the previous body frame, T_bc C, turned into the body's.
@@ -433,8 +446,10 @@ class EkfEstimator(Estimator):
         S = H @ self._kf.P @ H.T + cov
         if float(y @ np.linalg.solve(S, y)) > self.cfg.odometry_gate:
             self.odometry_rejected += 1
-            return
+            return False
         self._correct(y, H, 0.5 * (cov + cov.T))
+        self._turn.measured(B[:3, :3], step.t - step.t_previous)
+        return True
 
     def _object_update(self, objects: ObjectMatches, t: float) -> None:
         """Each object that passes its gate (tested against the state before any of them),

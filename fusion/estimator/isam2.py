@@ -45,6 +45,7 @@ from fusion.estimator.keyframe_factors import (
 )
 from fusion.estimator.objects import ObjectObservation, decorrelated, gate_objects
 from fusion.estimator.smoothing import SmoothedTrack
+from fusion.estimator.turning import TurnMemory
 from semantic.errors import ConfigError
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.geometry import invert
@@ -83,9 +84,6 @@ _NO_MOTION = _Chain(np.eye(4), np.zeros((6, 6)))
 # (rad, m) in one.
 _MAX_CONVERGE_STEPS = 5
 _CONVERGED = 1e-4
-# s: without a gyroscope, the last measured turn rate is carried on where nothing measures the
-# turn, fading with this time constant (a hand or a drone keeps turning for a moment, not long)
-_TURN_MEMORY_S = 0.5
 
 
 class Isam2Estimator(Estimator):
@@ -101,9 +99,9 @@ class Isam2Estimator(Estimator):
         self._pending_ranges: list[tuple[float, float]] = []
         self._pending_accel: list[np.ndarray] = []
         self._odometry: _Chain | None = None  # None: broken since the keyframe, unusable
-        # (3,) rad/s, body frame: the odometry's last turn between keyframes, what the motion
-        # model carries on without a gyroscope where no odometry measures it
-        self._turn_rate = np.zeros(3)
+        # the odometry's last turn between keyframes, what the motion model carries on
+        # without a gyroscope where no odometry measures it
+        self._turn = TurnMemory()
         # Smoothed output: each keyframe's body pose as the last window holding it saw it,
         # keyed by (epoch, index) since indices restart with each initialisation.
         self._isam: gtsam.ISAM2 | None = None
@@ -270,7 +268,7 @@ class Isam2Estimator(Estimator):
         rate (no gyroscope)."""
         kf = self._kf
         pose = kf.state.pose()
-        turned = pose.rotation().compose(gtsam.Rot3.Expmap(self._turn_rate * (t - kf.t)))
+        turned = pose.rotation().compose(gtsam.Rot3.Expmap(self._turn.rate * (t - kf.t)))
         return gtsam.Pose3(turned, pose.translation() + kf.state.velocity() * (t - kf.t))
 
     def _predicted_state(self, t: float) -> gtsam.NavState:
@@ -382,7 +380,7 @@ class Isam2Estimator(Estimator):
             bias_cov,
         )
         self._started(fix, fix.timestamp)
-        self._turn_rate = np.zeros(3)
+        self._turn.forget()
         self._epoch += 1
         self._restart(kf)
         self._odometry = _NO_MOTION
@@ -495,9 +493,9 @@ class Isam2Estimator(Estimator):
             self._converge(X(j))
         self._kf = self._read_keyframe(j, t, kf)
         if self._pim is None and odometry is not None:  # the odometry measured the turn
-            self._turn_rate = gtsam.Rot3.Logmap(gtsam.Rot3(odometry[0][:3, :3])) / dt
+            self._turn.measured(odometry[0][:3, :3], dt)
         elif self._pim is None:  # fixes are too noisy a frame apart to give a rate: it fades
-            self._turn_rate *= np.exp(-dt / _TURN_MEMORY_S)
+            self._turn.fade(dt)
         self._odometry = _NO_MOTION
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(self._kf.bias)
@@ -548,7 +546,7 @@ class Isam2Estimator(Estimator):
         """Without a gyroscope: constant velocity between keyframes (turning on at the
         odometry's last rate, with ``turn_freely``, when no odometry measured the turn), and an
         attitude factor from the accelerometer's gravity direction."""
-        turn_rate = self._turn_rate if turn_freely else None
+        turn_rate = self._turn.rate if turn_freely else None
         for factor in motion_model_factors(i, j, dt, self.cfg.motion, turn_rate):
             graph.add(factor)
         attitude = gravity_attitude_factor(
