@@ -298,3 +298,37 @@ def test_a_colour_frame_without_depth_gets_the_prediction(office, tmp_path: Path
     pos, rot = pose_errors(a.fused.poses[predicted], T_true)
     assert ok.all() and (pos < 0.03).all() and (rot < 1.0).all(), (pos, rot)
     assert predicting.metrics.fused.status["predicted"] == 2
+
+
+def test_a_map_at_given_poses_puts_each_depth_cloud_at_its_own_time(tmp_path: Path, monkeypatch):
+    """A run mapped at its ground truth with depth images 15 ms after their colour images,
+    through the flight's fast turn: each keyframe cloud is placed at the pose of its depth
+    image's time, so the map's surfaces lie nearer a synchronised run's (densely mapped)
+    than when placed at the colour time's pose. Compared where the two runs saw the same
+    surfaces (within 10 cm), as the late run also sees some the other did not."""
+    from conftest import HALF
+    from scipy.spatial import cKDTree
+
+    from fusion.pipeline import mapping
+    from semantic.sim.simulate import simulate
+
+    def mapped(offset: float, *overrides: str) -> np.ndarray:
+        sim = load_simulation_config(
+            None, [*HALF, "simulation.camera.fps=10", f"simulation.depth.time_offset={offset}"]
+        )
+        run = tmp_path / f"depth_{offset}"
+        if not run.exists():
+            simulate("office", run, "flight", 6.0, 3, sim, progress=False)
+        cfg = load_config(None, ["mapping.min_observations=4", *overrides])
+        return mapping.build_map(cfg.reader.open(run), cfg, progress=False).map.cloud_points
+
+    surfaces = cKDTree(mapped(0.0, "frontend.icp.voxel_size=0.01", "mapping.cloud_stride=2"))
+
+    def off(points: np.ndarray) -> float:
+        d = surfaces.query(points)[0]
+        return float(np.median(d[d < 0.1]))
+
+    timed = off(mapped(0.015))
+    monkeypatch.setattr(mapping, "depth_in_color_camera", lambda *args: np.eye(4))
+    untimed = off(mapped(0.015))
+    assert timed < 0.85 * untimed, (timed, untimed)  # 1.8 against 2.3 cm

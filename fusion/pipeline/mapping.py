@@ -29,11 +29,13 @@ from semantic.frontend.describe import DESCRIPTOR_BYTES
 from semantic.frontend.graph import ObjectGraph
 from semantic.frontend.icp import depth_to_cloud, voxel_downsample
 from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
+from semantic.geometry import invert
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory, write_tum_trajectory
 from semantic.io.output import check_output_file
 from semantic.mapping.builder import MapBuilder, keyframe_due
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.progress import bar_disabled
+from semantic.types import Frame
 
 ESTIMATE = "estimate"  # --poses estimate: estimate the poses even with ground truth
 
@@ -140,6 +142,9 @@ def build_map(
             # ICP's accuracy. The views that measure the residual are sources like any other.
             stride = cfg.mapping.cloud_stride if keyframe else front.icp.pixel_stride
             cloud = depth_to_cloud(frame.depth, cam, stride, front.icp.max_depth)
+            if given is not None:
+                D = depth_in_color_camera(given, T, frame, cfg.reader.groundtruth_max_gap)
+                cloud = cloud @ D[:3, :3].T + D[:3, 3]
             if keyframe:
                 collected.keyframes.append((row, cloud))
                 last_keyframe = T
@@ -165,6 +170,20 @@ def build_map(
         ate_m, ate_deg = _aligned_error(trajectory, sequence.groundtruth, cfg)
         smap.info["poses"] |= {"ate_m": ate_m, "ate_deg": ate_deg}
     return MappingResult(smap, trajectory, result, ate_m, ate_deg)
+
+
+def depth_in_color_camera(
+    given: Trajectory, T_color: np.ndarray, frame: Frame, max_gap: float
+) -> np.ndarray:
+    """(4, 4) where the camera was when the frame's depth image was taken, in its frame at
+    the colour image's time ``T_color`` (4, 4), by the ``given`` trajectory: a camera turning
+    at 100 deg/s moves 1.5 deg in fr1's typical 15 ms between the two, which puts a cloud 2 m
+    away 5 cm off. Identity where they were taken together or the trajectory misses the depth
+    image's time."""
+    if frame.depth_timestamp == frame.timestamp:
+        return np.eye(4)
+    T_depth, ok = given.interpolate(np.array([frame.depth_timestamp]), max_gap)
+    return invert(T_color) @ T_depth[0] if ok[0] else np.eye(4)
 
 
 def _assemble(
