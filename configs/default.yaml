@@ -112,7 +112,7 @@ frontend:
     degeneracy_ratio: 0.002  # information eigenvalue / largest below which a direction is free (-)
     degenerate_sigma: 1.0  # std reported along free directions (m; rotation: m at range): large enough to say nothing about one step, small enough for iSAM2 to invert beside well-measured directions
     corners: true  # also track image corners between the colour images and fit their reprojection errors with the depth's: a bare floor's texture holds what its flat depth cannot
-    corner_min_free: 3  # corners join a step whose depth fails or leaves at least this many directions free (a bare floor or wall leaves three) (-)
+    corner_min_free: 1  # corners join a step whose depth fails or leaves at least this many directions free (a bare floor or wall leaves three; a view of one wall and a desk edge, one): without a gyroscope nothing else measures the turn about a free axis (-)
     corner_min_fitness: 0.0  # corners also join a step whose depth pairs less than this fraction of its blocks: such a step rests on a minority of the view and its covariance does not know it (-; 0: never)
     max_corners: 150  # corners tracked (-)
     corner_spacing: 20  # least distance between corners (px)
@@ -157,7 +157,7 @@ slam:
   keyframe_interval: 1.0  # or this long at most (s)
   odometry_scale: 10.0  # multiplies the frame-to-frame odometry's std devs: its information counts neighbouring residuals as independent, and successive steps' errors are alike (-)
   closure_scale: 3.0  # multiplies the std devs of ICP against a keyframe (tracking and loop closures), for the same reason (-)
-  corner_min_free: 1  # image corners join an odometry step whose depth leaves at least this many directions free: a map needs every direction measured (localization leaves them to its prediction, frontend.odometry.corner_min_free) (-)
+  corner_min_free: 1  # image corners join an odometry step whose depth leaves at least this many directions free: a map needs every direction measured, as frontend.odometry.corner_min_free (-)
   corner_min_fitness: 0.8  # image corners join an odometry step whose depth pairs less than this fraction of its blocks, as frontend.odometry.corner_min_fitness (-)
   icp_robust_core: 0.0  # the mapping tracker's ICP kernel core, as frontend.icp.robust_core (0: a plain Cauchy kernel, unlike localization's full-weight Gaussian bulk) (-)
   icp_robust_width: 3.0  # its width, as frontend.icp.robust_width (0: least squares) (-)

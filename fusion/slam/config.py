@@ -31,8 +31,8 @@ class SlamConfig(StrictModel):
         ge=1,
         le=6,
         description="image corners join an odometry step whose depth leaves at least this many "
-        "directions free: a map needs every direction measured (localization leaves them to "
-        "its prediction, frontend.odometry.corner_min_free) (-)",
+        "directions free: a map needs every direction measured, as "
+        "frontend.odometry.corner_min_free (-)",
     )
     corner_min_fitness: float = Field(
         0.8,

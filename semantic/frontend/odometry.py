@@ -89,11 +89,12 @@ class OdometryConfig(StrictModel):
         "depth cannot",
     )
     corner_min_free: int = Field(
-        3,
+        1,
         ge=1,
         le=6,
         description="corners join a step whose depth fails or leaves at least this many "
-        "directions free (a bare floor or wall leaves three) (-)",
+        "directions free (a bare floor or wall leaves three; a view of one wall and a desk "
+        "edge, one): without a gyroscope nothing else measures the turn about a free axis (-)",
     )
     corner_min_fitness: float = Field(
         0.0,
