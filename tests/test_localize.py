@@ -6,6 +6,7 @@ import json
 import shutil
 from pathlib import Path
 
+import gtsam
 import numpy as np
 import pytest
 from conftest import SPARSE_MAPPING, simulated
@@ -332,3 +333,42 @@ def test_a_map_at_given_poses_puts_each_depth_cloud_at_its_own_time(tmp_path: Pa
     monkeypatch.setattr(mapping, "depth_in_color_camera", lambda *args: np.eye(4))
     untimed = off(mapped(0.015))
     assert timed < 0.85 * untimed, (timed, untimed)  # 1.8 against 2.3 cm
+
+
+def test_a_map_measures_where_icp_lands_from_correct_poses_and_fixes_keep_it_as_a_floor(
+    office, tmp_path: Path
+):
+    """The map's fix spread: ICP from its held-out mapping views' known poses lands within
+    a fraction of a degree on a map built at the simulator's true poses, but about as far off
+    as the poses were when the map was built at poses each turned by a random 1 deg per axis
+    (its keyframes disagree). The fixes against that map carry it, and fusion takes it as
+    their floor."""
+    from fusion.estimator.config import FusionConfig
+    from fusion.estimator.gating import fix_covariance
+    from semantic.frontend.localizer import SemanticLocalizer
+    from semantic.io.trajectory import Trajectory, write_tum_trajectory
+
+    clean = SemanticMap.load(office.map)
+    assert 0.0 < clean.fix_spread_deg < 0.3 and 0.0 < clean.fix_spread_m < 0.01, clean
+
+    truth = read_tum_trajectory(office.mapping / "groundtruth.txt")
+    rng = np.random.default_rng(4)
+    turned = truth.poses.copy()
+    for T in turned:
+        T[:3, :3] = T[:3, :3] @ gtsam.Rot3.Expmap(np.deg2rad(rng.normal(0, 1.0, 3))).matrix()
+    poses = tmp_path / "turned.txt"
+    write_tum_trajectory(poses, Trajectory(truth.t, turned))
+    bent = tmp_path / "bent.npz"
+    map_sequence(office.mapping, bent, load_config(None, SPARSE_MAPPING), poses, progress=False)
+    smap = SemanticMap.load(bent)
+    assert 0.5 < smap.fix_spread_deg < 2.0, smap.fix_spread_deg
+
+    cfg = load_config(None, [])
+    sequence = cfg.reader.open(office.flight)
+    localizer = SemanticLocalizer(smap, sequence.calibration, cfg.frontend)
+    fix = next(
+        r for f in sequence if (r := localizer.localize(f, f.detections or [])).localized and r.full
+    )
+    assert np.allclose(fix.map_floor, smap.fix_floor)
+    floor = np.sqrt(np.diag(fix_covariance(fix, FusionConfig(prior_scale=1e-6))))
+    assert np.allclose(floor[:3], np.deg2rad(smap.fix_spread_deg))

@@ -113,15 +113,21 @@ def test_bad_map_files_are_clear_errors(tmp_path: Path):
     np.save(buf, np.zeros((2, 3)))
     with pytest.raises(InputError, match="corrupt map: inconsistent positions"):
         SemanticMap.load(rewrite("cut.npz", {"positions.npy": buf.getvalue()}))
-    # A residual model of 2 numbers is a map from before the shared error: none there.
-    for numbers, ok in (([0.3, 0.002], True), ([0.3, 0.002, 0.1, 1.0], False)):
+    # A residual model of 2 numbers is a map from before the shared error, of 3 from before
+    # the fixes' spread: none there.
+    for numbers, ok in (
+        ([0.3, 0.002], True),
+        ([0.3, 0.002, 0.1], True),
+        ([0.3, 0.0, 0.1, 1.0], False),
+    ):
         buf = io.BytesIO()
         np.save(buf, np.array(numbers))
         path = rewrite("residuals.npz", {"residual_model.npy": buf.getvalue()})
         if ok:
-            assert SemanticMap.load(path).residual_shared == 0.0
+            old = SemanticMap.load(path)
+            assert old.residual_shared == (numbers + [0.0])[2] and not old.fix_floor.any()
         else:
-            with pytest.raises(InputError, match="residual_model must hold 2 or 3 numbers"):
+            with pytest.raises(InputError, match="residual_model must hold 2, 3 or 5 numbers"):
                 SemanticMap.load(path)
 
 

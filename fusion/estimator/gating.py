@@ -368,11 +368,14 @@ def started_back(first: FrameInput, now: FrameInput) -> str:
 def fix_covariance(fix: PoseFix, cfg: FusionConfig) -> np.ndarray:
     """(6, 6) camera-frame covariance a fix enters fusion with, the same in both estimators:
     the front-end's scaled by ``prior_scale`` (ICP's treats neighbouring pixels' errors as
-    independent), plus optional floors for errors it does not model at all; a known start's
-    (source "start") as configured, since no front-end made it."""
+    independent), plus floors for errors it does not model at all: the configured ones, or
+    the map's own where its mapping run measured more (``PoseFix.map_floor``); a known
+    start's (source "start") as configured, since no front-end made it."""
     if fix.source == "start":
         return fix.covariance
     floor = np.array([np.deg2rad(cfg.fix_floor_rot_deg)] * 3 + [cfg.fix_floor_pos] * 3)
+    if fix.map_floor is not None:
+        floor = np.maximum(floor, fix.map_floor)
     return cfg.prior_scale**2 * fix.covariance + np.diag(floor**2)
 
 

@@ -235,6 +235,8 @@ def _assemble(
         residual_scale=fit.model.depth_scale,
         residual_floor=fit.model.target,
         residual_shared=fit.model.shared,
+        fix_spread_deg=record["fix_spread"]["rotation_deg"],
+        fix_spread_m=record["fix_spread"]["position_m"],
     )
 
 

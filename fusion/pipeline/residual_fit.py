@@ -1,14 +1,23 @@
-"""The map's ICP residual model, measured on mapping views held out from the keyframe clouds
-they are tested against (other viewpoints than their own, as in flight)."""
+"""The map's ICP residual model and the spread of ICP's poses from correct ones, measured on
+mapping views held out from the keyframe clouds they are tested against (other viewpoints than
+their own, as in flight)."""
 
 from __future__ import annotations
 
 from itertools import pairwise
 
+import gtsam
 import numpy as np
 
-from semantic.frontend.icp import FitView, IcpConfig, ResidualFit, fit_residual_model, make_target
-from semantic.frontend.residual import SourceSampling
+from semantic.frontend.icp import (
+    FitView,
+    IcpConfig,
+    ResidualFit,
+    fit_residual_model,
+    make_target,
+    refine,
+)
+from semantic.frontend.residual import ResidualModel, SourceSampling
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration
 
@@ -17,6 +26,8 @@ from semantic.types import Calibration
 # at least a quarter block away in time.
 FIT_BLOCKS = 6
 CHECK_VIEWS = 30  # held-out views wanted (half the frames picked for it fall in a middle half)
+# fewer views aligned from their known poses say too little of the spread: none is measured
+SPREAD_MIN_VIEWS = 8
 
 
 def fit_map_residuals(
@@ -36,7 +47,9 @@ def fit_map_residuals(
     if not fit.pairs and held_out:  # the other fold never saw what the views see
         fit_views, held_out = held_out_views(smap, keyframe_times, views, cfg, folds=False)
         fit = fit_residual_model(fit_views, noise, sampling, cfg)
+    spread = fix_spread(fit_views, fit.model, cfg)
     record = {
+        "fix_spread": spread,
         "views": fit.views,
         "pairs": fit.pairs,
         "held_out": held_out,
@@ -46,6 +59,29 @@ def fit_map_residuals(
         "voxel_size": sampling.voxel,
     }
     return fit, record
+
+
+def fix_spread(views: list[FitView], model: ResidualModel, cfg: IcpConfig) -> dict:
+    """Where ICP lands from each view's known pose against its target, with the map's
+    residual ``model``: the per-axis std of the rotation (deg) and position (m) offsets of
+    those it accepts, isotropic (the rms offset over the square root of 3). It is the error
+    a fix from a correct start makes, its own noise and the map's inconsistency with the
+    poses it was built at (misregistered keyframes, a clock offset, a rolling shutter)
+    alike; zero when fewer than ``SPREAD_MIN_VIEWS`` were aligned."""
+    offsets = []
+    for view in views:
+        start = view.T_world_camera
+        icp = refine(np.asarray(view.points, dtype=np.float64), view.target, start, model, cfg)
+        if icp.accepted:
+            offsets.append(gtsam.Pose3.Logmap(gtsam.Pose3(start).between(gtsam.Pose3(icp.T))))
+    if len(offsets) < SPREAD_MIN_VIEWS:
+        return {"views": len(offsets), "rotation_deg": 0.0, "position_m": 0.0}
+    xi = np.array(offsets)
+    return {
+        "views": len(offsets),
+        "rotation_deg": float(np.rad2deg(np.sqrt(np.mean(xi[:, :3] ** 2)))),
+        "position_m": float(np.sqrt(np.mean(xi[:, 3:] ** 2))),
+    }
 
 
 def held_out_views(

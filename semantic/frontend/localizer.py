@@ -208,6 +208,7 @@ class SemanticLocalizer:
             pool_similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio
         )
         self._last_fix: PoseFix | None = None
+        self._map_floor = smap.fix_floor if smap.fix_floor.any() else None
         self._frame_cloud: tuple[Frame, np.ndarray] | None = None
         self._rng = np.random.default_rng(cfg.pose.seed)
 
@@ -289,6 +290,7 @@ class SemanticLocalizer:
             timings=dict(timer.times),
             source="map",
             free_directions=icp.weak_directions,
+            map_floor=self._map_floor,
         )
 
     def _too_wide(self, covariance: np.ndarray | None, max_m: float, max_deg: float) -> str:
@@ -437,6 +439,7 @@ class SemanticLocalizer:
             icp_rmse=rmse,
             timings=dict(timer.times),
             free_directions=free,
+            map_floor=self._map_floor,
         )
         return fix, gated
 

@@ -50,6 +50,10 @@ class PoseFix:
     # Directions ICP's geometry left at its seed, the prediction, with their covariance
     # inflated: a partial fix an estimator can use, not a localization of its own.
     free_directions: int = 0
+    # (6,) std [rotation (rad), position (m)] of the error any fix against this map makes from
+    # a correct start (SemanticMap.fix_floor), which successive fixes share: not in
+    # ``covariance``, an estimator's floor (None: not measured)
+    map_floor: np.ndarray | None = None
 
     localized = True
 

@@ -48,8 +48,8 @@ def _check_members(path: Path, arrays: dict[str, np.ndarray]) -> None:
     if unknown:
         raise InputError(path, f"corrupt map: unknown member {unknown[0]}")
     # Maps made before the shared error was measured hold 2 numbers: it is 0 there.
-    if arrays["residual_model"].shape not in ((2,), (3,)):
-        raise InputError(path, "corrupt map: member residual_model must hold 2 or 3 numbers")
+    if arrays["residual_model"].shape not in ((2,), (3,), (5,)):
+        raise InputError(path, "corrupt map: member residual_model must hold 2, 3 or 5 numbers")
 
 
 def _check_shapes(path: Path, a: dict[str, np.ndarray]) -> None:

@@ -51,6 +51,10 @@ class SemanticMap:
     residual_scale: float = 1.0
     residual_floor: float = 0.0
     residual_shared: float = 0.0
+    # where ICP lands from those frames' known poses: per-axis std of the rotation (deg) and
+    # position (m) offsets (residual_fit.fix_spread), the error fixes share however many
+    fix_spread_deg: float = 0.0
+    fix_spread_m: float = 0.0
     info: dict = field(default_factory=dict)  # descriptor kind, source, settings
     _indexes: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -207,12 +211,20 @@ class SemanticMap:
         def mm(values: np.ndarray) -> str:
             return " / ".join(f"{1000 * v:.1f}" for v in values)
 
-        return [
+        lines = [
             head,
             f"            std at 1 / 2 / 3 m: fitted {mm(model.fitted_sigma(z))} mm, floor "
             f"{mm(model.floor_sigma(z))} mm (a source point's pixels averaged), sensor "
             f"{mm(model.depth.sigma(z))} mm a pixel",
         ]
+        spread = fit.get("fix_spread")
+        if isinstance(spread, dict):
+            lines.append(
+                f"fix spread  {self.fix_spread_deg:.2f} deg, {100 * self.fix_spread_m:.2f} cm per "
+                f"axis: ICP from the known poses of {spread['views']} of those views"
+                + ("" if self.fix_spread_m else " (too few aligned: not measured)")
+            )
+        return lines
 
     def save(self, path: Path) -> None:
         """Write the map through a temporary file beside it, removed on every failure (an
@@ -236,7 +248,13 @@ class SemanticMap:
                 cloud_points=self.cloud_points.astype(np.float32),
                 cloud_offsets=self.cloud_offsets,
                 residual_model=np.array(
-                    [self.residual_scale, self.residual_floor, self.residual_shared]
+                    [
+                        self.residual_scale,
+                        self.residual_floor,
+                        self.residual_shared,
+                        self.fix_spread_deg,
+                        self.fix_spread_m,
+                    ]
                 ),
             )
             tmp.replace(path)
@@ -258,14 +276,25 @@ class SemanticMap:
         check_map(path, arrays, info)
         if descriptor_kind is not None:
             check_descriptor_kind(path, info, arrays["descriptors"], descriptor_kind)
-        scale, floor, shared = (float(x) for x in np.r_[arrays.pop("residual_model"), 0.0][:3])
+        model = np.zeros(5)
+        stored = arrays.pop("residual_model")
+        model[: len(stored)] = stored  # older maps: no shared error, no spread measured
+        scale, floor, shared, spread_deg, spread_m = (float(x) for x in model)
         return cls(
             **arrays,
             residual_scale=scale,
             residual_floor=floor,
             residual_shared=shared,
+            fix_spread_deg=spread_deg,
+            fix_spread_m=spread_m,
             info=info,
         )
+
+    @property
+    def fix_floor(self) -> np.ndarray:
+        """(6,) std [rotation (rad) x 3, position (m) x 3] of the error a fix against this map
+        makes from a correct start, as its mapping run measured it (zero: not measured)."""
+        return np.array([np.deg2rad(self.fix_spread_deg)] * 3 + [self.fix_spread_m] * 3)
 
 
 def _read_members(path: Path) -> dict[str, np.ndarray]:
