@@ -1,10 +1,12 @@
-"""Is a reported covariance honest? The position's normalized estimation error squared (NEES)
-and how often the error stays inside its 3-sigma bound, against ground truth."""
+"""Is a reported covariance honest? The normalized estimation error squared (NEES) of the
+position and of the rotation, and how often the position's error stays inside its 3-sigma
+bound, against ground truth."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import gtsam
 import numpy as np
 
 # An error within 3 sigma on every axis: 0.9973 per axis, 0.992 on all three if independent.
@@ -47,3 +49,21 @@ def position_consistency(
     nees = np.einsum("ni,ni->n", error, np.linalg.solve(P, error[..., None])[..., 0])
     sigma = np.sqrt(np.diagonal(P, axis1=1, axis2=2))
     return Consistency(nees, np.all(np.abs(error) <= THREE_SIGMA * sigma, axis=1))
+
+
+def rotation_nees(T_est: np.ndarray, covariance: np.ndarray, T_true: np.ndarray) -> np.ndarray:
+    """(N,) squared Mahalanobis rotation errors of estimated poses (N, 4, 4) with covariances
+    (N, 6, 6) in GTSAM's [rotation, translation] right-perturbation order against true poses
+    (N, 4, 4): the error Log(R_est^T R_true), in the estimate's frame as its covariance is;
+    ideal mean 3 (3 dof)."""
+    if not len(T_est):
+        raise ValueError("no estimates to check")
+    error = np.array(
+        [
+            gtsam.Rot3.Logmap(gtsam.Rot3(E[:3, :3].T @ T[:3, :3]))
+            for E, T in zip(T_est, T_true, strict=True)
+        ]
+    )
+    return np.einsum(
+        "ni,ni->n", error, np.linalg.solve(covariance[:, :3, :3], error[..., None])[..., 0]
+    )

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from fusion.consistency import position_consistency
+from fusion.consistency import position_consistency, rotation_nees
 from fusion.estimator.config import FusionConfig, GateConfig
 from fusion.estimator.ekf import EkfEstimator
 from fusion.estimator.gating import (
@@ -42,6 +42,27 @@ def test_nees_of_errors_drawn_from_the_covariance_is_three():
     # the same errors against a covariance taken in the wrong frame are caught
     wrong = position_consistency(est, cov[:, [0, 1, 2, 5, 4, 3]][:, :, [0, 1, 2, 5, 4, 3]], truth)
     assert wrong.within_3sigma_fraction < 0.9
+
+
+def test_rotation_nees_of_errors_drawn_from_the_covariance_is_three():
+    """Rotation errors drawn in the estimate's frame (a right perturbation, as the covariance
+    is reported) give a mean NEES of 3; the same errors applied on the left of a yawed
+    estimate, read against that covariance, do not."""
+    rng = np.random.default_rng(1)
+    n = 4000
+    yaw = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    cov_rot = np.diag(np.deg2rad([0.5, 1.0, 2.0]) ** 2)
+    xi = rng.multivariate_normal(np.zeros(3), cov_rot, size=n)
+    est = np.repeat(make_pose(yaw, np.zeros(3))[None], n, axis=0)
+    right = np.array(
+        [make_pose(yaw @ Rotation.from_rotvec(x).as_matrix(), np.zeros(3)) for x in xi]
+    )
+    left = np.array([make_pose(Rotation.from_rotvec(x).as_matrix() @ yaw, np.zeros(3)) for x in xi])
+    cov = np.zeros((n, 6, 6))
+    cov[:, :3, :3] = cov_rot
+    cov[:, 3:, 3:] = np.eye(3)
+    assert np.mean(rotation_nees(est, cov, right)) == pytest.approx(3.0, abs=0.15)
+    assert np.mean(rotation_nees(est, cov, left)) > 4.0
 
 
 @pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])

@@ -24,9 +24,11 @@ from fusion.bench.real_figures import (
     TurnSplits,
 )
 from fusion.config import load_config
+from fusion.consistency import rotation_nees
 from fusion.pipeline.localize import RunSummary, run_semantic, run_sequence
 from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
+from fusion.pipeline.results import read_estimates
 from semantic.geometry import rotation_angle
 from semantic.io import read_tum_trajectory
 from semantic.io.textfile import read_table
@@ -162,6 +164,7 @@ def turn_split(src: Path, work: Path, fastest: bool) -> TurnSplit:
         summary = localized("fused", estimator)
         fused[estimator] = FusedFigures.of([summary.metrics])
         fused[estimator].color_frames_with_pose = _color_coverage(localize, summary.folder)
+        fused[estimator].rotation_nees = _rotation_nees(localize, summary.folder)
     t, rate = turn_rates(src)
 
     def turn_rate(folder: Path) -> TurnRate:
@@ -189,6 +192,17 @@ def _color_coverage(sequence: Path, results: Path) -> float:
         return 0.0
     after = t_color[t_color >= posed.min() - 1e-6]
     return float(np.isin(np.round(after, 6), np.round(posed, 6)).mean())
+
+
+def _rotation_nees(sequence: Path, results: Path) -> float | None:
+    """The mean rotation NEES of a fused run's estimates.txt over the frames with ground truth
+    and a covariance (None: none)."""
+    estimates = read_estimates(results / "estimates.txt")
+    truth, ok = read_tum_trajectory(sequence / "groundtruth.txt").interpolate(estimates.t, 0.05)
+    ok &= np.all(np.isfinite(estimates.covariance), axis=(1, 2))
+    if not ok.any():
+        return None
+    return float(np.mean(rotation_nees(estimates.poses[ok], estimates.covariance[ok], truth[ok])))
 
 
 def _wrong_of_fixes(fe: FrontendFigures) -> float | None:

@@ -47,6 +47,9 @@ class TurnTargets(Record):
     slow_frontend_wrong_max: float
     slow_fused_rotation_deg_max: float
     slow_fused_ate_m_max: float
+    # the fused rotation's mean NEES on the fast split within these (3 ideal; absent in
+    # results before it)
+    fast_rotation_nees_range: tuple[float, float] | None = None
 
 
 TURN_TARGETS = TurnTargets(
@@ -55,6 +58,7 @@ TURN_TARGETS = TurnTargets(
     slow_frontend_wrong_max=0.01,
     slow_fused_rotation_deg_max=2.0,
     slow_fused_ate_m_max=0.03,
+    fast_rotation_nees_range=(0.5, 6.0),
 )
 
 
@@ -112,7 +116,8 @@ class FusedFigures(Record):
     m and deg) and medians against ground truth, online and smoothed (iSAM2 only); frame
     status counts; ``update_ms``: the update's median time; all-in frames per second as for
     :class:`FrontendFigures`; ``color_frames_with_pose``: the share of the colour frames with
-    a pose from the first on (turn splits only)."""
+    a pose from the first on, and ``rotation_nees`` the mean NEES of the rotation (3 ideal)
+    over the frames with ground truth (turn splits only)."""
 
     coverage: float
     estimate_after_init: bool
@@ -129,6 +134,7 @@ class FusedFigures(Record):
     smoothed_median_m: float | None = None
     smoothed_rotation_deg: float | None = None
     color_frames_with_pose: float | None = None
+    rotation_nees: float | None = None
 
     @classmethod
     def of(cls, runs: list[RunMetrics]) -> FusedFigures:
@@ -242,28 +248,38 @@ class TurnSplits(Record):
     def targets_met(self) -> dict[str, bool]:
         """Each target of the fast-motion issue, met or not."""
         t, fast, slow = self.targets, self.fast, self.slow
+        lo, hi = t.fast_rotation_nees_range or (0.0, np.inf)
         fused = [f for split in (fast, slow) for f in (split.isam2, split.ekf)]
         wrong = slow.frontend.wrong_of_fixes
-        return {
-            "fast turns localized: iSAM2 rotation and position": fast.isam2.within(
-                t.fast_fused_ate_m_max, t.fast_fused_rotation_deg_max
-            ),
-            "map of fast views: front-end wrong fixes": wrong is not None
-            and wrong <= t.slow_frontend_wrong_max,
-            "map of fast views: iSAM2 rotation and position": slow.isam2.within(
-                t.slow_fused_ate_m_max, t.slow_fused_rotation_deg_max
-            ),
-            "a pose for every paired frame after initialisation": all(
-                f.estimate_after_init for f in fused
-            ),
-        } | (
+        return (
             {
-                "a pose for every colour frame after initialisation": all(
-                    f.color_frames_with_pose >= 1.0 for f in fused
-                )
+                "fast turns localized: iSAM2 rotation and position": fast.isam2.within(
+                    t.fast_fused_ate_m_max, t.fast_fused_rotation_deg_max
+                ),
+                "map of fast views: front-end wrong fixes": wrong is not None
+                and wrong <= t.slow_frontend_wrong_max,
+                "map of fast views: iSAM2 rotation and position": slow.isam2.within(
+                    t.slow_fused_ate_m_max, t.slow_fused_rotation_deg_max
+                ),
+                "a pose for every paired frame after initialisation": all(
+                    f.estimate_after_init for f in fused
+                ),
             }
-            if fast.isam2.color_frames_with_pose is not None  # results before it have none
-            else {}
+            | (
+                {
+                    "a pose for every colour frame after initialisation": all(
+                        f.color_frames_with_pose >= 1.0 for f in fused
+                    )
+                }
+                if fast.isam2.color_frames_with_pose is not None  # results before it have none
+                else {}
+            )
+            | (
+                {f"fast turns localized: iSAM2 rotation NEES in {lo:g}-{hi:g}": lo <= nees <= hi}
+                # results before it have none
+                if (nees := fast.isam2.rotation_nees) is not None and t.fast_rotation_nees_range
+                else {}
+            )
         )
 
 

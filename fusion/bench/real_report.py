@@ -111,6 +111,14 @@ def turns_markdown(turns: TurnSplits) -> list[str]:
             f"Colour frames with a pose from the first on: {covered} (a colour frame whose "
             "depth image went to a neighbour in the pairing gets the estimator's prediction).",
         ]
+    if turns.fast.isam2.rotation_nees is not None:  # results before it have none
+        nees = ", ".join(
+            f"{kind} {label} {f.rotation_nees:.2f}"
+            for kind, split in splits
+            for label, f in (("iSAM2", split.isam2), ("EKF", split.ekf))
+            if f.rotation_nees is not None
+        )
+        md += ["", f"Mean rotation NEES of the fused estimate (3 ideal): {nees}."]
     md += ["", "| target | met |", "|---|---|"]
     return md + met_rows(turns.targets_met) + [""]
 
