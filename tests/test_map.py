@@ -192,3 +192,34 @@ def test_a_map_says_how_its_poses_were_had_and_a_corrupt_record_is_named(tmp_pat
         replace(smap, info={**smap.info, "poses": bad}).save(path)
         with pytest.raises(InputError, match=field):
             SemanticMap.load(path)
+
+
+def test_a_map_says_where_fixes_land_from_known_poses_and_a_corrupt_record_is_named(
+    tmp_path: Path,
+):
+    smap = replace(build(10, np.random.default_rng(3)), fix_spread_deg=1.2, fix_spread_m=0.017)
+    fit = {
+        "views": 30,
+        "pairs": 20000,
+        "held_out": True,
+        "depth_noise": [0.0012, 0.0019],
+        "focal_px": 517.3,
+        "pixel_stride": 4,
+        "voxel_size": 0.05,
+        "fix_spread": {"views": 28, "rotation_deg": 1.2, "position_m": 0.017},
+    }
+    path = tmp_path / "spread.npz"
+    replace(smap, info={**smap.info, "residual_fit": fit}).save(path)
+    loaded = SemanticMap.load(path)
+    assert "fix spread  1.20 deg, 1.70 cm per axis: ICP from the known poses of 28" in (
+        loaded.summary()
+    )
+    assert np.allclose(loaded.fix_floor, [np.deg2rad(1.2)] * 3 + [0.017] * 3)
+    for bad, field in (
+        ({"views": 28, "rotation_deg": -1.0, "position_m": 0.017}, "fix_spread.rotation_deg"),
+        ({"rotation_deg": 1.2, "position_m": 0.017}, "fix_spread.views"),
+        ([1.2, 0.017], "fix_spread in its header is not an object"),
+    ):
+        replace(smap, info={**smap.info, "residual_fit": {**fit, "fix_spread": bad}}).save(path)
+        with pytest.raises(InputError, match=field):
+            SemanticMap.load(path)

@@ -248,39 +248,31 @@ class TurnSplits(Record):
     def targets_met(self) -> dict[str, bool]:
         """Each target of the fast-motion issue, met or not."""
         t, fast, slow = self.targets, self.fast, self.slow
-        lo, hi = t.fast_rotation_nees_range or (0.0, np.inf)
         fused = [f for split in (fast, slow) for f in (split.isam2, split.ekf)]
         wrong = slow.frontend.wrong_of_fixes
-        return (
-            {
-                "fast turns localized: iSAM2 rotation and position": fast.isam2.within(
-                    t.fast_fused_ate_m_max, t.fast_fused_rotation_deg_max
-                ),
-                "map of fast views: front-end wrong fixes": wrong is not None
-                and wrong <= t.slow_frontend_wrong_max,
-                "map of fast views: iSAM2 rotation and position": slow.isam2.within(
-                    t.slow_fused_ate_m_max, t.slow_fused_rotation_deg_max
-                ),
-                "a pose for every paired frame after initialisation": all(
-                    f.estimate_after_init for f in fused
-                ),
-            }
-            | (
-                {
-                    "a pose for every colour frame after initialisation": all(
-                        f.color_frames_with_pose >= 1.0 for f in fused
-                    )
-                }
-                if fast.isam2.color_frames_with_pose is not None  # results before it have none
-                else {}
+        met = {
+            "fast turns localized: iSAM2 rotation and position": fast.isam2.within(
+                t.fast_fused_ate_m_max, t.fast_fused_rotation_deg_max
+            ),
+            "map of fast views: front-end wrong fixes": wrong is not None
+            and wrong <= t.slow_frontend_wrong_max,
+            "map of fast views: iSAM2 rotation and position": slow.isam2.within(
+                t.slow_fused_ate_m_max, t.slow_fused_rotation_deg_max
+            ),
+            "a pose for every paired frame after initialisation": all(
+                f.estimate_after_init for f in fused
+            ),
+        }
+        # results before these were measured have none
+        if fast.isam2.color_frames_with_pose is not None:
+            met["a pose for every colour frame after initialisation"] = all(
+                f.color_frames_with_pose >= 1.0 for f in fused
             )
-            | (
-                {f"fast turns localized: iSAM2 rotation NEES in {lo:g}-{hi:g}": lo <= nees <= hi}
-                # results before it have none
-                if (nees := fast.isam2.rotation_nees) is not None and t.fast_rotation_nees_range
-                else {}
-            )
-        )
+        nees, bounds = fast.isam2.rotation_nees, t.fast_rotation_nees_range
+        if nees is not None and bounds is not None:
+            lo, hi = bounds
+            met[f"fast turns localized: iSAM2 rotation NEES in {lo:g}-{hi:g}"] = lo <= nees <= hi
+        return met
 
 
 class Cabinet(Record):

@@ -61,13 +61,16 @@ def fit_map_residuals(
     return fit, record
 
 
-def fix_spread(views: list[FitView], model: ResidualModel, cfg: IcpConfig) -> dict:
+def fix_spread(
+    views: list[FitView], model: ResidualModel, cfg: IcpConfig
+) -> dict[str, int | float]:
     """Where ICP lands from each view's known pose against its target, with the map's
-    residual ``model``: the per-axis std of the rotation (deg) and position (m) offsets of
-    those it accepts, isotropic (the rms offset over the square root of 3). It is the error
-    a fix from a correct start makes, its own noise and the map's inconsistency with the
-    poses it was built at (misregistered keyframes, a clock offset, a rolling shutter)
-    alike; zero when fewer than ``SPREAD_MIN_VIEWS`` were aligned."""
+    residual ``model``: the per-axis rms about zero (bias included) of the rotation (deg) and
+    position (m) offsets of those it accepts, over all three axes alike. It is the error a
+    fix from a correct start makes, its own noise and the map's inconsistency with the poses
+    it was built at (misregistered keyframes, a clock offset, a rolling shutter) alike; zero
+    when fewer than ``SPREAD_MIN_VIEWS`` were aligned. Views not held out (a run whose
+    folds saw too little) give a smaller spread than flight will."""
     offsets = []
     for view in views:
         start = view.T_world_camera

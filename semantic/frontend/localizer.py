@@ -208,7 +208,10 @@ class SemanticLocalizer:
             pool_similarity, kind=cfg.descriptors.kind, ratio=cfg.descriptors.ratio
         )
         self._last_fix: PoseFix | None = None
-        self._map_floor = smap.fix_floor if smap.fix_floor.any() else None
+        # measured by ICP against the clouds: a fix without ICP errs more in its own ways
+        self._map_floor = (
+            smap.fix_floor if self._target is not None and smap.fix_floor.any() else None
+        )
         self._frame_cloud: tuple[Frame, np.ndarray] | None = None
         self._rng = np.random.default_rng(cfg.pose.seed)
 
