@@ -6,8 +6,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import gtsam
 import numpy as np
+
+from fusion.estimator.gating import pose_residual
 
 # An error within 3 sigma on every axis: 0.9973 per axis, 0.992 on all three if independent.
 THREE_SIGMA = 3.0
@@ -58,12 +59,7 @@ def rotation_nees(T_est: np.ndarray, covariance: np.ndarray, T_true: np.ndarray)
     ideal mean 3 (3 dof)."""
     if not len(T_est):
         raise ValueError("no estimates to check")
-    error = np.array(
-        [
-            gtsam.Rot3.Logmap(gtsam.Rot3(E[:3, :3].T @ T[:3, :3]))
-            for E, T in zip(T_est, T_true, strict=True)
-        ]
-    )
+    error = np.array([pose_residual(E, T)[:3] for E, T in zip(T_est, T_true, strict=True)])
     return np.einsum(
         "ni,ni->n", error, np.linalg.solve(covariance[:, :3, :3], error[..., None])[..., 0]
     )

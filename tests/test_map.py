@@ -206,7 +206,7 @@ def test_a_map_says_where_fixes_land_from_known_poses_and_a_corrupt_record_is_na
         "focal_px": 517.3,
         "pixel_stride": 4,
         "voxel_size": 0.05,
-        "fix_spread": {"views": 28, "rotation_deg": 1.2, "position_m": 0.017},
+        "fix_spread_views": 28,
     }
     path = tmp_path / "spread.npz"
     replace(smap, info={**smap.info, "residual_fit": fit}).save(path)
@@ -215,11 +215,9 @@ def test_a_map_says_where_fixes_land_from_known_poses_and_a_corrupt_record_is_na
         loaded.summary()
     )
     assert np.allclose(loaded.fix_floor, [np.deg2rad(1.2)] * 3 + [0.017] * 3)
-    for bad, field in (
-        ({"views": 28, "rotation_deg": -1.0, "position_m": 0.017}, "fix_spread.rotation_deg"),
-        ({"rotation_deg": 1.2, "position_m": 0.017}, "fix_spread.views"),
-        ([1.2, 0.017], "fix_spread in its header is not an object"),
-    ):
-        replace(smap, info={**smap.info, "residual_fit": {**fit, "fix_spread": bad}}).save(path)
-        with pytest.raises(InputError, match=field):
+    for bad in (-1, 2.5, "28"):
+        replace(smap, info={**smap.info, "residual_fit": {**fit, "fix_spread_views": bad}}).save(
+            path
+        )
+        with pytest.raises(InputError, match="residual_fit.fix_spread_views in its header"):
             SemanticMap.load(path)

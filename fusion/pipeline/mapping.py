@@ -228,15 +228,17 @@ def _assemble(
     smap = builder.finish(info, DESCRIPTOR_BYTES[front.descriptors.kind])
     if len(smap.cloud_points) == 0:
         return smap
-    fit, record = fit_map_residuals(smap, keyframe_times, views, sequence.calibration, front.icp)
+    fit, spread, record = fit_map_residuals(
+        smap, keyframe_times, views, sequence.calibration, front.icp
+    )
     smap.info["residual_fit"] = record
     return replace(
         smap,
         residual_scale=fit.model.depth_scale,
         residual_floor=fit.model.target,
         residual_shared=fit.model.shared,
-        fix_spread_deg=record["fix_spread"]["rotation_deg"],
-        fix_spread_m=record["fix_spread"]["position_m"],
+        fix_spread_deg=spread.rotation_deg,
+        fix_spread_m=spread.position_m,
     )
 
 

@@ -4,11 +4,12 @@ their own, as in flight)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from itertools import pairwise
 
-import gtsam
 import numpy as np
 
+from fusion.estimator.gating import pose_residual
 from semantic.frontend.icp import (
     FitView,
     IcpConfig,
@@ -36,10 +37,11 @@ def fit_map_residuals(
     views: list[tuple[float, np.ndarray, np.ndarray]],
     calibration: Calibration,
     cfg: IcpConfig,
-) -> tuple[ResidualFit, dict]:
+) -> tuple[ResidualFit, FixSpread, dict]:
     """The residual model of ``smap``'s clouds from ``views`` (time, T_world_camera (4, 4),
-    camera points (N, 3)), held out when the run's folds allow, else against all clouds; and
-    the record of how it was measured, for the map's header."""
+    camera points (N, 3)), held out when the run's folds allow, else against all clouds; the
+    fixes' spread on the same views; and the record of how both were measured, for the map's
+    header."""
     sampling = SourceSampling.of(calibration.camera, cfg.pixel_stride, cfg.voxel_size)
     noise = calibration.depth_noise
     fit_views, held_out = held_out_views(smap, keyframe_times, views, cfg)
@@ -49,7 +51,7 @@ def fit_map_residuals(
         fit = fit_residual_model(fit_views, noise, sampling, cfg)
     spread = fix_spread(fit_views, fit.model, cfg)
     record = {
-        "fix_spread": spread,
+        "fix_spread_views": spread.views,
         "views": fit.views,
         "pairs": fit.pairs,
         "held_out": held_out,
@@ -58,12 +60,19 @@ def fit_map_residuals(
         "pixel_stride": sampling.stride,
         "voxel_size": sampling.voxel,
     }
-    return fit, record
+    return fit, spread, record
 
 
-def fix_spread(
-    views: list[FitView], model: ResidualModel, cfg: IcpConfig
-) -> dict[str, int | float]:
+@dataclass(frozen=True)
+class FixSpread:
+    """Per-axis rms offsets of ICP from known poses (zero: too few views to measure)."""
+
+    rotation_deg: float
+    position_m: float
+    views: int  # aligned from their known poses
+
+
+def fix_spread(views: list[FitView], model: ResidualModel, cfg: IcpConfig) -> FixSpread:
     """Where ICP lands from each view's known pose against its target, with the map's
     residual ``model``: the per-axis rms about zero (bias included) of the rotation (deg) and
     position (m) offsets of those it accepts, over all three axes alike. It is the error a
@@ -76,15 +85,15 @@ def fix_spread(
         start = view.T_world_camera
         icp = refine(np.asarray(view.points, dtype=np.float64), view.target, start, model, cfg)
         if icp.accepted:
-            offsets.append(gtsam.Pose3.Logmap(gtsam.Pose3(start).between(gtsam.Pose3(icp.T))))
+            offsets.append(pose_residual(start, icp.T))
     if len(offsets) < SPREAD_MIN_VIEWS:
-        return {"views": len(offsets), "rotation_deg": 0.0, "position_m": 0.0}
+        return FixSpread(0.0, 0.0, len(offsets))
     xi = np.array(offsets)
-    return {
-        "views": len(offsets),
-        "rotation_deg": float(np.rad2deg(np.sqrt(np.mean(xi[:, :3] ** 2)))),
-        "position_m": float(np.sqrt(np.mean(xi[:, 3:] ** 2))),
-    }
+    return FixSpread(
+        float(np.rad2deg(np.sqrt(np.mean(xi[:, :3] ** 2)))),
+        float(np.sqrt(np.mean(xi[:, 3:] ** 2))),
+        len(offsets),
+    )
 
 
 def held_out_views(

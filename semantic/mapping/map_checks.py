@@ -121,7 +121,6 @@ def _check_values(path: Path, a: dict[str, np.ndarray], info: dict) -> None:
 # The header's record of how the residual model was measured: field, (types, test, words).
 _POSITIVE = (lambda v: v > 0, "a positive number")
 _COUNT = (lambda v: v >= 0, "a count")
-_NON_NEGATIVE = (lambda v: v >= 0, "a number >= 0")
 RESIDUAL_FIT_FIELDS = {
     "views": ((int,), *_COUNT),
     "pairs": ((int,), *_COUNT),
@@ -151,31 +150,11 @@ def _check_residual_fit(path: Path, fit: object) -> None:
         raise InputError(
             path, "corrupt map: residual_fit.depth_noise in its header is not 2 numbers >= 0"
         )
-    _check_fix_spread(path, fit.get("fix_spread"))
-
-
-# Its record of the fixes' spread (absent in maps made before it): field, (types, test, words).
-FIX_SPREAD_FIELDS = {
-    "views": ((int,), *_COUNT),
-    "rotation_deg": ((int, float), *_NON_NEGATIVE),
-    "position_m": ((int, float), *_NON_NEGATIVE),
-}
-
-
-def _check_fix_spread(path: Path, spread: object) -> None:
-    """The record's ``fix_spread``: where ICP landed from known poses (``semfuse info``)."""
-    if spread is None:
-        return
-    if not isinstance(spread, dict):
+    spread_views = fit.get("fix_spread_views")  # absent in maps made before it
+    if spread_views is not None and (type(spread_views) is not int or spread_views < 0):
         raise InputError(
-            path, "corrupt map: residual_fit.fix_spread in its header is not an object"
+            path, "corrupt map: residual_fit.fix_spread_views in its header is not a count"
         )
-    for name, (types, ok, words) in FIX_SPREAD_FIELDS.items():
-        value = spread.get(name)
-        if type(value) not in types or not np.isfinite(value) or not ok(value):
-            raise InputError(
-                path, f"corrupt map: residual_fit.fix_spread.{name} in its header is not {words}"
-            )
 
 
 # The header's record of the mapping run's poses when they were estimated: field, types.

@@ -217,12 +217,12 @@ class SemanticMap:
             f"{mm(model.floor_sigma(z))} mm (a source point's pixels averaged), sensor "
             f"{mm(model.depth.sigma(z))} mm a pixel",
         ]
-        spread = fit.get("fix_spread")
-        if isinstance(spread, dict):
+        spread_views = fit.get("fix_spread_views")
+        if spread_views is not None:
             lines.append(
                 f"fix spread  {self.fix_spread_deg:.2f} deg, {100 * self.fix_spread_m:.2f} cm per "
-                f"axis: ICP from the known poses of {spread['views']} of those views"
-                + ("" if self.fix_spread_m else " (too few aligned: not measured)")
+                f"axis: ICP from the known poses of {spread_views} of those views"
+                + ("" if self.fix_floor.any() else " (too few aligned: not measured)")
             )
         return lines
 
