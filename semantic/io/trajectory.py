@@ -26,7 +26,8 @@ class Trajectory:
         """Poses at ``t_query`` (M,) and a (M,) validity mask.
 
         A query is valid when it falls on a sample (within 1 us) or between two samples at most
-        ``max_gap`` seconds apart; invalid entries hold the identity.
+        ``max_gap`` seconds apart (within 1 us: 10 Hz stamps are 0.1 s apart only to rounding);
+        invalid entries hold the identity.
         """
         t_query = np.asarray(t_query, dtype=float)
         out = np.tile(np.eye(4), (len(t_query), 1, 1))
@@ -37,7 +38,7 @@ class Trajectory:
         hi = np.clip(idx, 0, n - 1)
         lo = np.clip(idx - 1, 0, n - 1)
         exact = (np.abs(self.t[hi] - t_query) <= 1e-6) | (np.abs(self.t[lo] - t_query) <= 1e-6)
-        bracketed = (idx > 0) & (idx < n) & (self.t[hi] - self.t[lo] <= max_gap)
+        bracketed = (idx > 0) & (idx < n) & (self.t[hi] - self.t[lo] <= max_gap + 1e-6)
         valid = exact | bracketed
         if n == 1:
             out[valid] = self.poses[0]
