@@ -24,6 +24,7 @@ simulation:
     outlier_fraction: 0.004  # fraction of pixels with a random depth (salt and pepper)
     dropout: 0.0  # fraction of pixels lost at random (-)
     time_offset: 0.0  # depth image time minus colour image time: each depth image is rendered at the camera's pose then and stamped so, as an unsynchronised RGB-D camera's are (a Kinect's 10-20 ms; 0: synchronised streams; at most the readers' 20 ms pairing window) (s)
+    readout: 0.0  # a rolling shutter's time from the depth image's first row to its last: each row is rendered at the camera's pose then, the image stamped at the middle row's (a Kinect's about 33 ms; 0: a global shutter) (s)
     flying_pixels: 0.0  # share of depth-edge pixels that report a depth between the two surfaces instead of dropping out, as a time-of-flight sensor's mixed pixels do (-)
     correlated_fraction: 0.7  # share of the noise variance that is smooth over correlation_px, as a structured-light sensor's matching window makes it: averaging pixels removes little of it (-)
     correlation_px: 8.0  # size of the smooth noise's patches (px)

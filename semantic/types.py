@@ -99,6 +99,8 @@ class Calibration:
     # The depth stamps are not capture times and each depth image was taken with its colour
     # image (TUM's Kinect recordings); False: at its own stamp.
     depth_with_color: bool = False
+    # s from the depth image's first row to its last (a rolling shutter; 0: all at once)
+    depth_readout: float = 0.0
 
 
 @dataclass(frozen=True)

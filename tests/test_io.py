@@ -807,6 +807,25 @@ def test_depth_taken_with_its_colour_is_a_calibration_setting(tmp_path: Path) ->
         assert load_calibration(path.parent).depth_with_color == flag
 
 
+def test_a_rolling_shutters_readout_is_a_calibration_setting(tmp_path: Path) -> None:
+    """``depth_readout`` survives calibration.yaml; the TUM fallbacks set a frame period (the
+    Kinect's infrared camera), and a readout that is negative or longer than 0.1 s is an
+    error naming the file and field."""
+    from semantic.errors import ConfigError
+    from semantic.io.calibration import load_calibration, save_calibration
+
+    camera = CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+    path = tmp_path / "calibration.yaml"
+    save_calibration(path, Calibration(camera, depth_readout=0.02))
+    assert load_calibration(tmp_path).depth_readout == 0.02
+    assert load_calibration(tmp_path, "freiburg1").depth_readout == pytest.approx(1 / 30)
+    for bad in ("-0.01", "0.5"):
+        path.write_text(path.read_text().replace("depth_readout: 0.02", f"depth_readout: {bad}"))
+        with pytest.raises(ConfigError, match="calibration.yaml.*depth_readout"):
+            load_calibration(tmp_path)
+        path.write_text(path.read_text().replace(f"depth_readout: {bad}", "depth_readout: 0.02"))
+
+
 def test_a_colour_image_without_depth_goes_to_the_next_frame(desk_copy: Path) -> None:
     seq = open_sequence(desk_copy)
     t_rgb = [float(f[0]) for _, f in raw_rows(desk_copy / "rgb.txt")]

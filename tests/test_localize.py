@@ -253,6 +253,38 @@ def test_a_depth_stream_late_on_the_colour_one_is_placed_at_its_own_time(
     assert with_times.position_m.rmse < 0.05
 
 
+def test_a_rolling_shutter_depth_cloud_is_deskewed_by_the_odometrys_motion(
+    office, tmp_path: Path, monkeypatch
+):
+    """Depth rows read over 33 ms (a Kinect's rolling shutter), through the flight's
+    aggressive turn: the front-end de-skews each frame's cloud at the odometry's motion
+    before ICP, so the fused rotation is better than with the cloud taken as one instant."""
+    from conftest import HALF
+
+    from semantic.frontend import localizer
+    from semantic.sim.simulate import simulate
+
+    rolling = ["simulation.camera.fps=10", "simulation.depth.readout=0.033"]
+    sim = load_simulation_config(None, [*HALF, *rolling])
+    flight = tmp_path / "rolling"
+    simulate("office", flight, "flight", 8.0, 2, sim, progress=False)
+    assert cfg_readout(flight) == pytest.approx(0.033)
+    run_cfg = load_config(None, ["output.record=false"])
+    deskewed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "deskewed", False)
+    monkeypatch.setattr(localizer, "deskew", lambda points, *args: points)
+    skewed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "skewed", False)
+    with_it, without = deskewed.metrics.evaluation.ate, skewed.metrics.evaluation.ate
+    assert with_it.rotation_deg.rmse < 0.7 * without.rotation_deg.rmse, (with_it, without)
+    assert with_it.position_m.rmse < without.position_m.rmse, (with_it, without)
+
+
+def cfg_readout(sequence: Path) -> float:
+    """The depth readout a simulated sequence's calibration.yaml records."""
+    from semantic.io.calibration import load_calibration
+
+    return load_calibration(sequence).depth_readout
+
+
 def _without(flight: Path, folder: Path, drop: list[float], lists: tuple[str, ...]) -> Path:
     """A copy of ``flight`` whose ``lists`` (rgb.txt, depth.txt) lack the frames at ``drop``."""
     shutil.copytree(flight, folder)
@@ -301,38 +333,52 @@ def test_a_colour_frame_without_depth_gets_the_prediction(office, tmp_path: Path
     assert predicting.metrics.fused.status["predicted"] == 2
 
 
-def test_a_map_at_given_poses_puts_each_depth_cloud_at_its_own_time(tmp_path: Path, monkeypatch):
-    """A run mapped at its ground truth with depth images 15 ms after their colour images,
-    through the flight's fast turn: each keyframe cloud is placed at the pose of its depth
-    image's time, so the map's surfaces lie nearer a synchronised run's (densely mapped)
-    than when placed at the colour time's pose. Compared where the two runs saw the same
-    surfaces (within 10 cm), as the late run also sees some the other did not."""
+@pytest.mark.parametrize(
+    ("depth", "undone", "identity", "ratio"),
+    [
+        # 1.2 against 2.3 cm
+        ("time_offset=0.015", "depth_in_color_camera", lambda *args: np.eye(4), 0.85),
+        # rows read over 33 ms: 1.0 against 1.5 cm
+        ("readout=0.033", "deskew", lambda points, *args: points, 0.8),
+    ],
+)
+def test_a_map_at_given_poses_puts_each_depth_point_at_its_own_time(
+    tmp_path: Path, monkeypatch, depth: str, undone: str, identity, ratio: float
+):
+    """A run mapped at its ground truth through the flight's fast turn, its depth images 15 ms
+    after their colour images, or their rows read one after another (a rolling shutter):
+    each keyframe cloud is placed at the pose of its depth image's time, and each of its rows
+    at its own, so the map's surfaces lie nearer a synchronised global-shutter run's (densely
+    mapped) than when placed at the colour time's pose (``undone``). Compared where the two
+    runs saw the same surfaces (within 10 cm), as the other run also sees some the first did
+    not."""
     from conftest import HALF
     from scipy.spatial import cKDTree
 
     from fusion.pipeline import mapping
     from semantic.sim.simulate import simulate
 
-    def mapped(offset: float, *overrides: str) -> np.ndarray:
+    def mapped(sim_depth: str, *overrides: str) -> np.ndarray:
         sim = load_simulation_config(
-            None, [*HALF, "simulation.camera.fps=10", f"simulation.depth.time_offset={offset}"]
+            None, [*HALF, "simulation.camera.fps=10", f"simulation.depth.{sim_depth}"]
         )
-        run = tmp_path / f"depth_{offset}"
+        run = tmp_path / sim_depth
         if not run.exists():
             simulate("office", run, "flight", 6.0, 3, sim, progress=False)
         cfg = load_config(None, ["mapping.min_observations=4", *overrides])
         return mapping.build_map(cfg.reader.open(run), cfg, progress=False).map.cloud_points
 
-    surfaces = cKDTree(mapped(0.0, "frontend.icp.voxel_size=0.01", "mapping.cloud_stride=2"))
+    reference = mapped("readout=0", "frontend.icp.voxel_size=0.01", "mapping.cloud_stride=2")
+    surfaces = cKDTree(reference)
 
     def off(points: np.ndarray) -> float:
         d = surfaces.query(points)[0]
         return float(np.median(d[d < 0.1]))
 
-    timed = off(mapped(0.015))
-    monkeypatch.setattr(mapping, "depth_in_color_camera", lambda *args: np.eye(4))
-    untimed = off(mapped(0.015))
-    assert timed < 0.85 * untimed, (timed, untimed)  # 1.8 against 2.3 cm
+    timed = off(mapped(depth))
+    monkeypatch.setattr(mapping, undone, identity)
+    untimed = off(mapped(depth))
+    assert timed < ratio * untimed, (timed, untimed)
 
 
 def test_a_map_measures_where_icp_lands_from_correct_poses_and_fixes_keep_it_as_a_floor(

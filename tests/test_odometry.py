@@ -357,7 +357,8 @@ def empty_map() -> SemanticMap:
 
 
 class FakeLocalizer:
-    """Records the prior of each call; a fix (the true pose) on the frames listed."""
+    """Records the prior (and motion) of each call; a fix (the true pose) on the frames
+    listed."""
 
     residual_factor = 1.0
     lifted = None  # no objects lifted
@@ -366,10 +367,14 @@ class FakeLocalizer:
         self.truth, self.fix_at = truth, fix_at
         self.priors: dict[int, np.ndarray | None] = {}
         self.ages: dict[int, float] = {}
+        self.twists: dict[int, np.ndarray | None] = {}
 
-    def localize(self, frame: Frame, detections, prior=None, prior_covariance=None, prior_age=0.0):
+    def localize(
+        self, frame: Frame, detections, prior=None, prior_covariance=None, prior_age=0.0, twist=None
+    ):
         self.priors[frame.index] = None if prior is None else prior.copy()
         self.ages[frame.index] = prior_age
+        self.twists[frame.index] = twist
         if frame.index not in self.fix_at:
             return NotLocalized(frame.timestamp, "fake: no fix", 0)
         T = self.truth[frame.index]
@@ -430,6 +435,11 @@ def test_frontend_prior_is_the_last_fix_moved_on_by_odometry(walk):
         dt, dr = pose_error(fake.priors[k], poses[k])
         assert dt < 0.005 and dr < 0.2, (k, dt, dr)
         assert pose_error(fake.priors[k], poses[1])[0] > 0.008
+        # The odometry's motion into the frame is handed on, to de-skew a rolling shutter.
+        span = frames[k].timestamp - frames[k - 1].timestamp
+        true = gtsam.Pose3.Logmap(gtsam.Pose3(invert(poses[k - 1]) @ poses[k])) / span
+        np.testing.assert_allclose(fake.twists[k], true, atol=0.005 / span)
+    assert fake.twists[0] is None  # no motion measured into the first frame
     # An estimate of the previous frame, when given, is what odometry moves on.
     given = poses[3] @ motion([0.0, 0.0, 5.0], [0.1, 0.0, 0.0])
     moved = process(frontend, frames[4], given).odometry

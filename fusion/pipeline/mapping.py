@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
+import gtsam
 import numpy as np
 from tqdm import tqdm
 
@@ -29,6 +30,7 @@ from semantic.frontend.describe import DESCRIPTOR_BYTES
 from semantic.frontend.graph import ObjectGraph
 from semantic.frontend.icp import depth_to_cloud, voxel_downsample
 from semantic.frontend.localizer import ObjectGraphBuilder, StageTimer
+from semantic.frontend.rolling_shutter import deskew
 from semantic.geometry import invert
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory, write_tum_trajectory
 from semantic.io.output import check_output_file
@@ -38,6 +40,7 @@ from semantic.progress import bar_disabled
 from semantic.types import Frame
 
 ESTIMATE = "estimate"  # --poses estimate: estimate the poses even with ground truth
+_TWIST_HALF_SPAN = 0.01  # s, half the span a given trajectory's motion is measured over
 
 
 @dataclass
@@ -115,8 +118,10 @@ def build_map(
         sequence, total=len(sequence), desc="map", unit="frame", disable=bar_disabled(progress)
     ):
         graph = graphs.build(frame, detector.detect(frame.color, frame.timestamp), timer)
+        twist = None  # the camera's motion over the depth image, for its rolling shutter
         if tracker is not None:
             where = tracker.add(frame, graph)
+            twist = where.twist
             T = None  # the odometry lost it: no pose so far, no cloud kept
             if where.keyframe is not None:
                 T = tracker.graph.pose(where.keyframe) @ where.T_keyframe_frame
@@ -142,8 +147,13 @@ def build_map(
             # ICP's accuracy. The views that measure the residual are sources like any other.
             stride = cfg.mapping.cloud_stride if keyframe else front.icp.pixel_stride
             cloud = depth_to_cloud(frame.depth, cam, stride, front.icp.max_depth)
+            gap = cfg.reader.groundtruth_max_gap
             if given is not None:
-                D = depth_in_color_camera(given, T, frame, cfg.reader.groundtruth_max_gap)
+                twist = given_twist(given, frame, gap)
+            if twist is not None:
+                cloud = deskew(cloud, cam, twist, sequence.calibration.depth_readout)
+            if given is not None:
+                D = depth_in_color_camera(given, T, frame, gap)
                 cloud = cloud @ D[:3, :3].T + D[:3, 3]
             if keyframe:
                 collected.keyframes.append((row, cloud))
@@ -170,6 +180,17 @@ def build_map(
         ate_m, ate_deg = _aligned_error(trajectory, sequence.groundtruth, cfg)
         smap.info["poses"] |= {"ate_m": ate_m, "ate_deg": ate_deg}
     return MappingResult(smap, trajectory, result, ate_m, ate_deg)
+
+
+def given_twist(given: Trajectory, frame: Frame, max_gap: float) -> np.ndarray | None:
+    """(6,) the camera's motion [rad/s, m/s] in its frame when the frame's depth image was
+    taken, by the ``given`` trajectory (a central difference over 20 ms); None where the
+    trajectory misses that time."""
+    t = frame.depth_timestamp + np.array([-_TWIST_HALF_SPAN, _TWIST_HALF_SPAN])
+    T, ok = given.interpolate(t, max_gap)
+    if not ok.all():
+        return None
+    return gtsam.Pose3.Logmap(gtsam.Pose3(invert(T[0]) @ T[1])) / (2 * _TWIST_HALF_SPAN)
 
 
 def depth_in_color_camera(

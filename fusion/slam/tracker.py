@@ -32,6 +32,7 @@ from semantic.frontend.match import (
 from semantic.frontend.odometry import DepthOdometry, OdometryConfig, OdometryStep
 from semantic.frontend.pose import PoseConfig, PoseHypothesis, ransac_rigid
 from semantic.frontend.residual import ResidualModel, SourceSampling
+from semantic.frontend.rolling_shutter import deskew
 from semantic.geometry import invert, rotation_angle
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Frame
@@ -48,6 +49,9 @@ class FramePose:
 
     keyframe: int | None
     T_keyframe_frame: np.ndarray
+    # (6,) the camera's motion [rad/s, m/s] as the odometry measured it into the frame (None:
+    # not measured), which a rolling-shutter depth cloud is de-skewed by
+    twist: np.ndarray | None = None
 
 
 @dataclass
@@ -104,23 +108,30 @@ class SlamTracker:
     def add(self, frame: Frame, objects: ObjectGraph) -> FramePose:
         self._gather(frame)
         step = self.odometry.step(frame.timestamp, frame.depth, color=frame.color)
+        twist = step.twist() if step is not None and step.accepted else None
+        cloud = self._cloud(frame, twist)
         if step is not None and step.accepted and not self._broken:
-            self._track(frame, step)
+            self._track(cloud, step)
         elif step is not None or self.keyframes:
             self._broken = True
-        where = FramePose(None, np.eye(4))
-        if self._broken or self._due(frame.timestamp):
-            cloud = depth_to_cloud(
-                frame.depth, self.calibration.camera, self.icp.pixel_stride, self.icp.max_depth
-            )
-            if len(cloud) >= _MIN_CLOUD:  # a frame with next to no depth is no keyframe
-                self._add_keyframe(frame, objects, cloud)
+        where = FramePose(None, np.eye(4), twist)
+        if (self._broken or self._due(frame.timestamp)) and len(cloud) >= _MIN_CLOUD:
+            self._add_keyframe(frame, objects, cloud)  # next to no depth makes no keyframe
         if not self._broken:
-            where = FramePose(len(self.keyframes) - 1, self._chain.copy())
+            where = FramePose(len(self.keyframes) - 1, self._chain.copy(), twist)
         self.frames.append(where)
         return where
 
-    def _track(self, frame: Frame, step: OdometryStep) -> None:
+    def _cloud(self, frame: Frame, twist: np.ndarray | None) -> np.ndarray:
+        """(N, 3) the frame's depth in its camera frame as ICP's source, de-skewed by
+        ``twist`` (6,) (None: still) where the sensor has a rolling shutter."""
+        camera, icp = self.calibration.camera, self.icp
+        points = depth_to_cloud(frame.depth, camera, icp.pixel_stride, icp.max_depth)
+        if twist is None:
+            return points
+        return deskew(points, camera, twist, self.calibration.depth_readout)
+
+    def _track(self, cloud: np.ndarray, step: OdometryStep) -> None:
         """The frame in the last keyframe's camera frame: ICP of its depth against the
         keyframe's, seeded by the odometry's step (no drift within a keyframe's reach, and
         the keyframe's smoothed planes are steadier than the previous frame's blocks); the
@@ -130,9 +141,6 @@ class SlamTracker:
         seed_cov = Ad @ self._chain_cov @ Ad.T + step.covariance * self.cfg.odometry_scale**2
         target = self._target(len(self.keyframes) - 1)
         if target is not None:
-            cloud = depth_to_cloud(
-                frame.depth, self.calibration.camera, self.icp.pixel_stride, self.icp.max_depth
-            )
             result = refine(cloud, target, seed, self._residual, self.icp)
             if result.accepted:
                 # Both measure the frame: the odometry's chain (image corners included) and

@@ -36,6 +36,7 @@ from semantic.frontend.measurement import FrameResult, NotLocalized, ObjectMatch
 from semantic.frontend.pairs import PairEvidence, PairReading, decide_pair
 from semantic.frontend.pose import PoseFailure, PoseHypothesis, ransac_rigid, two_point_pose
 from semantic.frontend.residual import OnlineScale, ResidualModel, SourceSampling
+from semantic.frontend.rolling_shutter import deskew
 from semantic.geometry import rotation_angle
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
@@ -213,6 +214,7 @@ class SemanticLocalizer:
             smap.fix_floor if self._target is not None and smap.fix_floor.any() else None
         )
         self._frame_cloud: tuple[Frame, np.ndarray] | None = None
+        self._twist: np.ndarray | None = None  # the frame's motion (see localize)
         self._rng = np.random.default_rng(cfg.pose.seed)
 
     @property
@@ -227,12 +229,16 @@ class SemanticLocalizer:
         prior: np.ndarray | None = None,
         prior_covariance: np.ndarray | None = None,
         prior_age: float = 0.0,
+        twist: np.ndarray | None = None,
     ) -> FrameResult:
         """Fix for ``frame``. ``prior`` (4, 4) is a predicted T_world_camera, with its (6, 6)
         covariance [rotation, translation] if known, and how long ago (s) it was last moved
         to a measured pose (0: carried to this frame); without one, a recent fix of this
-        localizer serves, and global matching is the fallback."""
+        localizer serves, and global matching is the fallback. ``twist`` (6,): the camera's
+        motion [rad/s, m/s] in its frame while the depth image was read, to de-skew a
+        rolling-shutter depth cloud (None: taken as still)."""
         timer = StageTimer()
+        self._twist = twist
         graph = self.graphs.build(frame, detections, timer, describe=False)
         self.lifted = LiftedObjects(graph.positions, graph.covariances, tuple(graph.classes))
         if prior is None:
@@ -594,9 +600,10 @@ class SemanticLocalizer:
         semantic pose ICP rejected is then aligned again from the prior)."""
         if self._frame_cloud is None or self._frame_cloud[0] is not frame:
             icp_cfg = self.cfg.icp
-            cloud = depth_to_cloud(
-                frame.depth, self.calibration.camera, icp_cfg.pixel_stride, icp_cfg.max_depth
-            )
+            camera = self.calibration.camera
+            cloud = depth_to_cloud(frame.depth, camera, icp_cfg.pixel_stride, icp_cfg.max_depth)
+            if self._twist is not None:
+                cloud = deskew(cloud, camera, self._twist, self.calibration.depth_readout)
             self._frame_cloud = (frame, cloud)
         return self._frame_cloud[1]
 

@@ -147,6 +147,13 @@ class OdometryStep:
     seconds: float = 0.0  # wall time of the step
     corners: int = 0  # tracked image corners in the final fit
 
+    def twist(self, span: float | None = None) -> np.ndarray:
+        """(6,) the mean motion [rad/s, m/s] in the camera frame over the step, taken as
+        lasting ``span`` s (default: its frames' interval; the depth images' where the
+        stamps passed were the colour images')."""
+        span = self.t - self.t_previous if span is None else span
+        return gtsam.Pose3.Logmap(gtsam.Pose3(self.T_previous_current)) / span
+
 
 @dataclass(frozen=True)
 class _Maps:

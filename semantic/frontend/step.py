@@ -8,7 +8,7 @@ tracking does not depend on an estimator running.
 Times: ICP measures the camera where the depth image was taken (``Frame.depth_timestamp``),
 and a frame's output is for its colour image's time; where the two streams are not
 synchronised, the fix is moved over the gap at the odometry's last velocity
-(:func:`at_color_time`).
+(:func:`at_color_time`). A rolling-shutter depth cloud is de-skewed at that velocity too.
 """
 
 from __future__ import annotations
@@ -101,16 +101,25 @@ class FrontEnd:
                 prior, age = base @ odometry.T_previous_current, 0.0
         # The odometry's step adds little to the estimate's own uncertainty over one frame.
         cov = previous_covariance if prior is not None and previous is not None else None
-        result = self.localizer.localize(frame, detections, prior, cov, age)
+        span = None if self._depth_time is None else frame.depth_timestamp - self._depth_time
+        twist = motion_twist(odometry, span)
+        result = self.localizer.localize(frame, detections, prior, cov, age, twist)
         self._time = frame.timestamp
         if result.localized:
-            span = None if self._depth_time is None else frame.depth_timestamp - self._depth_time
             result = at_color_time(result, frame.timestamp - frame.depth_timestamp, odometry, span)
         self._depth_time = frame.depth_timestamp
         self._tracked = result.T_world_camera if result.localized else prior
         factor = self.localizer.residual_factor
         lifted = self.localizer.lifted
         return FrontendOutput(detections, result, odometry, detected.seconds, factor, lifted)
+
+
+def motion_twist(step: OdometryStep | None, span: float | None) -> np.ndarray | None:
+    """(6,) the camera's mean motion [rad/s, m/s] in its frame over the odometry ``step``
+    that spanned ``span`` s of depth images; None where no accepted step gives it."""
+    if step is None or not step.accepted or span is None or span <= 0.0:
+        return None
+    return step.twist(span)
 
 
 def at_color_time(
@@ -121,10 +130,11 @@ def at_color_time(
     ``span`` s of depth images before it: T Exp(gap / span Log(T_previous_current)), the
     covariance carried over by the adjoint, plus the step's own share. Unchanged when the
     streams are synchronous or no accepted step gives the velocity."""
-    if gap == 0.0 or step is None or not step.accepted or span is None or span <= 0.0:
+    twist = motion_twist(step, span)
+    if gap == 0.0 or twist is None or step is None or span is None:
         return fix
     f = gap / span
-    motion = gtsam.Pose3.Expmap(f * gtsam.Pose3.Logmap(gtsam.Pose3(step.T_previous_current)))
+    motion = gtsam.Pose3.Expmap(gap * twist)
     Ad = motion.inverse().AdjointMap()  # a right perturbation before the motion, after it
     covariance = Ad @ fix.covariance @ Ad.T + f**2 * step.covariance
     return replace(

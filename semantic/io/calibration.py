@@ -27,6 +27,13 @@ _KINECT_HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 # ms apart and jittering, and on fr1/rpy semantic fixes (ICP on the depth) agree with the
 # ground truth at the colour stamps better than at the depth stamps (1.51 against 2.01 deg on
 # its last 40 %, 2.56 against 2.93 on its fastest-turning 40 %).
+#
+# Their depth camera (PrimeSense's infrared sensor) has a rolling shutter read over about its
+# 30 Hz frame period. On fr1/rpy, de-skewing by the ground truth's turn, ICP from the ground
+# truth fits best at a 30 ms readout (against 0 and 60), and a map built at the ground truth
+# agrees with itself twice as well in rotation (keyframes aligned to the rest move a median
+# 1.1 deg, not 2.0).
+_KINECT_READOUT = 1.0 / 30.0
 TUM_CALIBRATIONS: dict[str, Calibration] = {
     "freiburg1": Calibration(
         CameraIntrinsics(
@@ -39,6 +46,7 @@ TUM_CALIBRATIONS: dict[str, Calibration] = {
             [[-0.9984, 0.0257, -0.0494], [-0.028, -0.9985, 0.0469], [-0.0481, 0.0482, 0.9977]]
         ).as_matrix(),
         depth_with_color=True,
+        depth_readout=_KINECT_READOUT,
     ),
     "freiburg2": Calibration(
         CameraIntrinsics(
@@ -46,11 +54,13 @@ TUM_CALIBRATIONS: dict[str, Calibration] = {
         ),
         R_camera_accelerometer=_KINECT_HALF_TURN,
         depth_with_color=True,
+        depth_readout=_KINECT_READOUT,
     ),
     "freiburg3": Calibration(
         CameraIntrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
         R_camera_accelerometer=_KINECT_HALF_TURN,
         depth_with_color=True,
+        depth_readout=_KINECT_READOUT,
     ),
 }
 TUM_CAMERAS: dict[str, CameraIntrinsics] = {k: c.camera for k, c in TUM_CALIBRATIONS.items()}
@@ -157,6 +167,14 @@ class CalibrationModel(StrictModel):
         description="true: the depth stamps are not capture times, each depth image was "
         "taken with its colour image (TUM's Kinect recordings); absent or false: at its stamp",
     )
+    depth_readout: float = Field(
+        0.0,
+        ge=0,
+        le=0.1,
+        description="time from the depth image's first row to its last, for a rolling-shutter "
+        "sensor (about its frame period; 0: every row at once, a global shutter); each depth "
+        "cloud is de-skewed by the camera's motion over it, stamped at the middle row (s)",
+    )
 
     _rigid = field_validator("T_body_camera")(_check_rigid)
     _rotation = field_validator("R_camera_accelerometer")(_check_rotation)
@@ -224,6 +242,7 @@ def to_calibration(m: CalibrationModel) -> Calibration:
         np.array(m.R_camera_accelerometer),
         DepthNoise(**m.depth_noise.model_dump()),
         bool(m.depth_with_color),
+        m.depth_readout,
     )
 
 
@@ -245,6 +264,7 @@ def save_calibration(path: Path, calib: Calibration) -> None:
         "imu": None if calib.imu is None else asdict(calib.imu),
         "gravity": calib.gravity,
         "depth_with_color": True if calib.depth_with_color else None,
+        "depth_readout": calib.depth_readout,
     }
     model = validate(CalibrationModel, data, path)
     text = yaml.safe_dump(model.model_dump(mode="json", exclude_none=True), sort_keys=False)

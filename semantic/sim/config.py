@@ -49,6 +49,14 @@ class DepthSim(StrictModel):
         "(a Kinect's 10-20 ms; 0: synchronised streams; at most the readers' 20 ms pairing "
         "window) (s)",
     )
+    readout: float = Field(
+        0.0,
+        ge=0,
+        le=0.1,
+        description="a rolling shutter's time from the depth image's first row to its last: "
+        "each row is rendered at the camera's pose then, the image stamped at the middle "
+        "row's (a Kinect's about 33 ms; 0: a global shutter) (s)",
+    )
     flying_pixels: float = Field(
         0.0,
         ge=0,

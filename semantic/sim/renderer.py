@@ -91,12 +91,15 @@ class Renderer:
         return self._geometry_to_primitive[ids]
 
     def render(self, T_world_camera: np.ndarray) -> RenderedView:
+        """The view from T_world_camera (4, 4), or, for a rolling shutter, from one pose per
+        image row (H, 4, 4)."""
         cam = self.camera
-        R = T_world_camera[:3, :3].astype(np.float32)
-        t = T_world_camera[:3, 3].astype(np.float32)
+        T_rows = np.broadcast_to(T_world_camera, (cam.height, 4, 4))
+        R = np.ascontiguousarray(T_rows[:, :3, :3], dtype=np.float32)
+        t = np.ascontiguousarray(T_rows[:, :3, 3], dtype=np.float32)
         n = len(self._dirs_camera)
         rays = np.empty((n, 6), np.float32)
-        _make_rays(self._dirs_camera, R, t, rays)
+        _make_rays(self._dirs_camera, R, t, cam.width, rays)
         hit = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.n_threads)
         depth = hit["t_hit"].numpy()
         normals = hit["primitive_normals"].numpy()
@@ -130,13 +133,17 @@ class Renderer:
 
 
 @numba.njit(cache=True)
-def _make_rays(dirs_camera: np.ndarray, R: np.ndarray, t: np.ndarray, rays: np.ndarray) -> None:
-    """rays (N, 6) = origin t (3,), direction R @ d for each camera direction d (N, 3)."""
+def _make_rays(
+    dirs_camera: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, rays: np.ndarray
+) -> None:
+    """rays (N, 6) = origin t[row] (3,), direction R[row] @ d for each camera direction d
+    (N, 3) of a row-major image ``width`` pixels wide; R (H, 3, 3) and t (H, 3) per row."""
     for i in range(len(dirs_camera)):
+        row = i // width
         dx, dy, dz = dirs_camera[i, 0], dirs_camera[i, 1], dirs_camera[i, 2]
-        rays[i, 0], rays[i, 1], rays[i, 2] = t[0], t[1], t[2]
+        rays[i, 0], rays[i, 1], rays[i, 2] = t[row, 0], t[row, 1], t[row, 2]
         for r in range(3):
-            rays[i, 3 + r] = R[r, 0] * dx + R[r, 1] * dy + R[r, 2] * dz
+            rays[i, 3 + r] = R[row, r, 0] * dx + R[row, r, 1] * dy + R[row, r, 2] * dz
 
 
 @numba.njit(cache=True, fastmath=True)

@@ -97,6 +97,7 @@ def calibration_for(cfg: SimulationConfig) -> Calibration:
         ),
         gravity=cfg.gravity,
         depth_noise=DepthNoise(cfg.depth.sigma_base, cfg.depth.sigma_quadratic),
+        depth_readout=cfg.depth.readout,
     )
 
 
@@ -141,7 +142,8 @@ class FrameSimulator:
         self, job: tuple[int, np.ndarray, np.ndarray | None]
     ) -> tuple[EncodedFrame, list[Detection]]:
         """Frame ``index`` seen from T_world_camera (4, 4); its depth image from the second
-        pose when given (streams not synchronised), else from the same view."""
+        pose (4, 4) when given (streams not synchronised) or from one per row (H, 4, 4: a
+        rolling shutter), else from the same view."""
         index, T_world_camera, T_depth = job
 
         def rng(stream: int) -> np.random.Generator:
@@ -195,10 +197,16 @@ def simulate(
     n_frames = int(np.floor(duration * cfg.camera.fps + 1e-9)) + 1
     t_frames = np.arange(n_frames) / cfg.camera.fps
     T_world_camera = traj.pose(t_frames) @ calib.T_body_camera
-    offset = cfg.depth.time_offset
+    offset, readout = cfg.depth.time_offset, cfg.depth.readout
     t_depth = t_frames + offset
-    # the depth at its own time; the first (or last) one no earlier (later) than the run
-    T_depth = traj.pose(np.clip(t_depth, 0.0, duration)) @ calib.T_body_camera if offset else None
+    T_depth = None
+    if offset or readout:
+        # each row of a depth image at its own time (a rolling shutter: the stamp is the
+        # middle row's); the first (or last) one no earlier (later) than the run
+        rows = (np.arange(calib.camera.height) / calib.camera.height - 0.5) * readout
+        t_rows = np.clip(t_depth[:, None] + rows[None, :], 0.0, duration)
+        T_rows = traj.pose(t_rows.ravel()) @ calib.T_body_camera
+        T_depth = T_rows.reshape(n_frames, len(rows), 4, 4)
     t_imu = np.arange(int(np.floor(duration * cfg.imu.rate_hz + 1e-9)) + 1) / cfg.imu.rate_hz
     gyro, accel, _, _ = imu_measurements(
         traj, t_imu, cfg.imu, np.random.default_rng([seed, _STREAM_IMU])
