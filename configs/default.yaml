@@ -132,6 +132,7 @@ frontend:
   min_objects: 3  # frames with fewer lifted objects are skipped
   max_see_through: 0.15  # a fix is rejected when the frame's depth reads clearly beyond more than this share of the map's surface points in view (farther by 3 std of the depth noise, 5 cm and 3 % of the range): the pose puts surfaces where the camera saw free space (-)
   range_tolerance: 0.15  # a pose this far below the rangefinder's height is rejected (m)
+  max_tilt_error: 15.0  # a pose that tilts the camera this far from the measured down direction is rejected: objects at similar heights (a desk's) match as well upside down (fr1/rpy's accelerometer alone: 1.9 deg median error, 11 at most) (deg)
   border_margin: 2.0  # boxes this close to the image edge count as truncated (px)
   tracking_timeout: 1.0  # a fix this recent gates candidates spatially (s)
   ignore_classes: [person, bicycle, car, motorcycle, motorbike, airplane, aeroplane, bus, train, truck, boat, bird, cat, dog, horse, sheep, cow, elephant, bear, zebra, giraffe]  # moving classes, neither mapped nor used to localize (names after class_map)

@@ -418,3 +418,41 @@ def test_a_map_measures_where_icp_lands_from_correct_poses_and_fixes_keep_it_as_
     assert np.allclose(fix.map_floor, smap.fix_floor)
     floor = np.sqrt(np.diag(fix_covariance(fix, FusionConfig(prior_scale=1e-6))))
     assert np.allclose(floor[:3], np.deg2rad(smap.fix_spread_deg))
+
+
+def test_a_fix_that_tilts_the_camera_away_from_the_accelerometers_down_is_rejected(office):
+    """Without an IMU, the accelerometer's last samples give the camera's down direction: a
+    fix that agrees with them stands, and the same fix against samples turned upside down
+    (a half-turned pose, as a desk's objects allow) is rejected; samples older than the
+    window (taken while the camera turned in a gap) do not count."""
+    from dataclasses import replace
+
+    from semantic.frontend.localizer import SemanticLocalizer
+    from semantic.types import AccelSamples
+
+    cfg = load_config(None, [])
+    sequence = cfg.reader.open(office.flight)
+    truth = read_tum_trajectory(office.flight / "groundtruth.txt")
+
+    def with_accel(frame, down_world: np.ndarray, age: float = 0.0):
+        T, _ = truth.interpolate(np.array([frame.timestamp]), 0.05)
+        force = -9.81 * (T[0][:3, :3].T @ down_world)  # specific force: up, camera frame
+        t = frame.timestamp - age - np.array([0.04, 0.02, 0.0])
+        return replace(frame, imu=None, accel=AccelSamples(t, np.tile(force, (3, 1))))
+
+    def localize(frames) -> list:
+        localizer = SemanticLocalizer(
+            SemanticMap.load(office.map), sequence.calibration, cfg.frontend
+        )
+        return [localizer.localize(f, f.detections or []) for f in frames]
+
+    frames = [f for k, f in enumerate(sequence) if k % 8 == 0][:8]
+    down, up = np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0])
+    right = localize([with_accel(f, down) for f in frames])
+    assert sum(r.localized for r in right) >= 3
+    flipped = localize([with_accel(f, up) for f in frames])
+    assert not any(r.localized for r in flipped)
+    first = next(k for k, r in enumerate(right) if r.localized)  # with no prior in both
+    assert "from the measured down direction" in flipped[first].reason, flipped[first].reason
+    stale = localize([with_accel(f, up, age=0.2) for f in frames])
+    assert [r.localized for r in stale] == [r.localized for r in right]

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from semantic.frontend.graph import ObjectGraph, camera_height, gravity_in_camera
+from semantic.frontend.graph import ObjectGraph, camera_height, down_in_camera, gravity_in_camera
 from semantic.frontend.match import (
     Candidates,
     MatchConfig,
@@ -170,6 +170,10 @@ def test_gravity_and_height_from_imu_and_rangefinder():
     assert gravity_in_camera(np.tile([0.0, 0.0, 20.0], (10, 1)), calm, T_body_camera) is None
     spinning = np.tile([0.0, 0.0, 3.0], (10, 1))
     assert gravity_in_camera(accel, spinning, T_body_camera) is None
+    # An accelerometer alone, in the camera frame: its mean when it reads 1 g, else none.
+    noisy = np.tile([0.0, -9.81, 0.0], (10, 1)) + np.random.default_rng(0).normal(0, 0.3, (10, 3))
+    assert np.rad2deg(np.arccos(down_in_camera(noisy) @ [0, 1, 0])) < 3.0
+    assert down_in_camera(2.0 * noisy) is None and down_in_camera(np.zeros((0, 3))) is None
     T_body_rf = np.eye(4)
     T_body_rf[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T_body_rf[:3, 3] = [0, 0, -0.05]  # 5 cm below the camera

@@ -135,6 +135,14 @@ class FrontendConfig(StrictModel):
     range_tolerance: float = Field(
         0.15, gt=0, description="a pose this far below the rangefinder's height is rejected (m)"
     )
+    max_tilt_error: float = Field(
+        15.0,
+        gt=0,
+        le=180,
+        description="a pose that tilts the camera this far from the measured down direction "
+        "is rejected: objects at similar heights (a desk's) match as well upside down "
+        "(fr1/rpy's accelerometer alone: 1.9 deg median error, 11 at most) (deg)",
+    )
     border_margin: float = Field(
         2.0, ge=0, description="boxes this close to the image edge count as truncated (px)"
     )

@@ -63,15 +63,22 @@ def gravity_in_camera(
     A manoeuvring one does not: turning (centripetal acceleration) or a specific force far
     from 1 g gives no direction (a 30 deg error was seen in a 400 deg/s spin).
     """
-    if len(accel_body) == 0:
+    if len(gyro_body) and np.linalg.norm(gyro_body, axis=1).max() > 0.5:  # rad/s: turning
         return None
-    mean = accel_body.mean(axis=0)
+    return down_in_camera(accel_body @ T_body_camera[:3, :3])
+
+
+def down_in_camera(accel_camera: np.ndarray) -> np.ndarray | None:
+    """Unit down direction in the camera frame from specific-force samples (N, 3) in it (an
+    accelerometer alone, as TUM's Kinect has), when their mean is 1 g within 1 m/s^2: the
+    camera not accelerating; else, or without samples, None."""
+    if len(accel_camera) == 0:
+        return None
+    mean = accel_camera.mean(axis=0)
     norm = np.linalg.norm(mean)
-    turning = np.linalg.norm(gyro_body, axis=1).max() > 0.5  # rad/s
-    if turning or abs(norm - 9.81) > 1.0:
+    if abs(norm - 9.81) > 1.0:
         return None
-    down_body = -mean / norm
-    return T_body_camera[:3, :3].T @ down_body
+    return -mean / norm
 
 
 def camera_height(

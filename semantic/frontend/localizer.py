@@ -19,7 +19,12 @@ from scipy.stats import chi2
 from semantic.frontend.config import FrontendConfig
 from semantic.frontend.describe import Describer, similarity
 from semantic.frontend.freespace import FreeSpace
-from semantic.frontend.graph import ObjectGraph, camera_height, gravity_in_camera
+from semantic.frontend.graph import (
+    ObjectGraph,
+    camera_height,
+    down_in_camera,
+    gravity_in_camera,
+)
 from semantic.frontend.icp import IcpResult, depth_to_cloud, make_target, refine
 from semantic.frontend.lift import ObjectObservation, lift_detections
 from semantic.frontend.match import (
@@ -41,6 +46,9 @@ from semantic.geometry import rotation_angle
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
+# s of accelerometer samples before a frame its down direction comes from: on fr1/rpy 1.9 deg
+# median error, 4.1 at the 90th percentile (every sample since the frame before: 2.0, 7.5)
+_ACCEL_WINDOW = 0.05
 _FREE_SPACE_POINTS = 20_000  # map points the free-space check projects at most
 # A pose from prior-gated matches that fails these is sought once more against the whole map.
 _RETRIED = ("ICP rejected", "pose rejected")
@@ -72,6 +80,22 @@ class LiftedObjects:
     positions: np.ndarray
     covariances: np.ndarray
     classes: tuple[str, ...]
+
+
+def tilt_error(frame: Frame, graph: ObjectGraph, T_world_camera: np.ndarray) -> float | None:
+    """Degrees between the down direction a pose (4, 4) gives the frame's camera and the one
+    measured: the IMU's (the graph's gravity), else an accelerometer's alone over its last
+    samples, too coarse for the matcher's height checks (fr1/rpy: 1.9 deg median, 11 at
+    most) but not for a pose upside down. None: not measured."""
+    down = graph.gravity
+    if down is None and frame.accel is not None:
+        # the last samples only: after a gap in the frames the camera turned while the rest
+        # were taken (40 deg off on fr1/rpy)
+        down = down_in_camera(frame.accel.accel[frame.accel.t > frame.timestamp - _ACCEL_WINDOW])
+    if down is None:
+        return None
+    posed = T_world_camera[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+    return float(np.rad2deg(np.arccos(np.clip(posed @ down, -1.0, 1.0))))
 
 
 class ObjectGraphBuilder:
@@ -430,6 +454,9 @@ class SemanticLocalizer:
             seen = self._sees_through(frame, T, timer)
             if seen:
                 return fail(f"pose rejected: {seen}")
+        tilt = tilt_error(frame, graph, T)
+        if tilt is not None and tilt > self.cfg.max_tilt_error:
+            return fail(f"pose rejected: {tilt:.0f} deg from the measured down direction")
         if graph.below_rangefinder(T, self.cfg.range_tolerance):
             return fail(
                 f"pose rejected: camera at {T[2, 3]:.2f} m, below the rangefinder's "
