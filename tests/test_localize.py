@@ -262,27 +262,22 @@ def test_a_rolling_shutter_depth_cloud_is_deskewed_by_the_odometrys_motion(
     from conftest import HALF
 
     from semantic.frontend import localizer
+    from semantic.io.calibration import load_calibration
     from semantic.sim.simulate import simulate
 
     rolling = ["simulation.camera.fps=10", "simulation.depth.readout=0.033"]
     sim = load_simulation_config(None, [*HALF, *rolling])
     flight = tmp_path / "rolling"
     simulate("office", flight, "flight", 8.0, 2, sim, progress=False)
-    assert cfg_readout(flight) == pytest.approx(0.033)
+    assert load_calibration(flight).depth_readout == pytest.approx(0.033)
     run_cfg = load_config(None, ["output.record=false"])
     deskewed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "deskewed", False)
     monkeypatch.setattr(localizer, "deskew", lambda points, *args: points)
     skewed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "skewed", False)
     with_it, without = deskewed.metrics.evaluation.ate, skewed.metrics.evaluation.ate
-    assert with_it.rotation_deg.rmse < 0.7 * without.rotation_deg.rmse, (with_it, without)
-    assert with_it.position_m.rmse < without.position_m.rmse, (with_it, without)
-
-
-def cfg_readout(sequence: Path) -> float:
-    """The depth readout a simulated sequence's calibration.yaml records."""
-    from semantic.io.calibration import load_calibration
-
-    return load_calibration(sequence).depth_readout
+    # 0.11 against 0.46 deg, 1.5 against 3.6 cm
+    assert with_it.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_it, without)
+    assert with_it.position_m.rmse < 0.7 * without.position_m.rmse, (with_it, without)
 
 
 def _without(flight: Path, folder: Path, drop: list[float], lists: tuple[str, ...]) -> Path:
