@@ -228,27 +228,46 @@ def _with_class(line: str, name: str) -> str:
     return " ".join([t, name, *rest])
 
 
+def _fused_with_and_without(
+    office, tmp_path: Path, monkeypatch, depth: str, module, name: str, identity
+) -> tuple:
+    """The fused ATE of a 10 Hz office flight through its aggressive turn (about 400 deg/s)
+    with ``simulation.depth.<depth>``, and again with ``module.name`` replaced by
+    ``identity`` (the correction undone)."""
+    from conftest import HALF
+
+    from semantic.sim.simulate import simulate
+
+    sim = load_simulation_config(
+        None, [*HALF, "simulation.camera.fps=10", f"simulation.depth.{depth}"]
+    )
+    flight = tmp_path / "flight"
+    simulate("office", flight, "flight", 8.0, 2, sim, progress=False)
+    run_cfg = load_config(None, ["output.record=false"])
+    corrected = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "with", False)
+    monkeypatch.setattr(module, name, identity)
+    undone = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "without", False)
+    return corrected.metrics.evaluation.ate, undone.metrics.evaluation.ate
+
+
 def test_a_depth_stream_late_on_the_colour_one_is_placed_at_its_own_time(
     office, tmp_path: Path, monkeypatch
 ):
-    """Depth images 15 ms after their colour images, through the flight's aggressive turn
-    (about 400 deg/s): ICP measures the camera at the depth time, and the front-end moves
-    each fix to the colour time before the estimator takes it. Without that (the fix taken
-    as the colour time's), the fused rotation is several times worse."""
-    from conftest import HALF
-
+    """Depth images 15 ms after their colour images, through the flight's aggressive turn:
+    ICP measures the camera at the depth time, and the front-end moves each fix to the
+    colour time before the estimator takes it. Without that (the fix taken as the colour
+    time's), the fused rotation is several times worse."""
     from semantic.frontend import step as frontend_step
-    from semantic.sim.simulate import simulate
 
-    late = ["simulation.camera.fps=10", "simulation.depth.time_offset=0.015"]
-    sim = load_simulation_config(None, [*HALF, *late])
-    flight = tmp_path / "late_depth"
-    simulate("office", flight, "flight", 8.0, 2, sim, progress=False)
-    run_cfg = load_config(None, ["output.record=false"])
-    timed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "timed", False)
-    monkeypatch.setattr(frontend_step, "at_color_time", lambda fix, *args: fix)
-    untimed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "untimed", False)
-    with_times, without = timed.metrics.evaluation.ate, untimed.metrics.evaluation.ate
+    with_times, without = _fused_with_and_without(
+        office,
+        tmp_path,
+        monkeypatch,
+        "time_offset=0.015",
+        frontend_step,
+        "at_color_time",
+        lambda fix, *args: fix,
+    )
     assert with_times.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_times, without)
     assert with_times.position_m.rmse < 0.05
 
@@ -259,22 +278,19 @@ def test_a_rolling_shutter_depth_cloud_is_deskewed_by_the_odometrys_motion(
     """Depth rows read over 33 ms (a Kinect's rolling shutter), through the flight's
     aggressive turn: the front-end de-skews each frame's cloud at the odometry's motion
     before ICP, so the fused rotation is better than with the cloud taken as one instant."""
-    from conftest import HALF
-
     from semantic.frontend import localizer
     from semantic.io.calibration import load_calibration
-    from semantic.sim.simulate import simulate
 
-    rolling = ["simulation.camera.fps=10", "simulation.depth.readout=0.033"]
-    sim = load_simulation_config(None, [*HALF, *rolling])
-    flight = tmp_path / "rolling"
-    simulate("office", flight, "flight", 8.0, 2, sim, progress=False)
-    assert load_calibration(flight).depth_readout == pytest.approx(0.033)
-    run_cfg = load_config(None, ["output.record=false"])
-    deskewed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "deskewed", False)
-    monkeypatch.setattr(localizer, "deskew", lambda points, *args: points)
-    skewed = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "skewed", False)
-    with_it, without = deskewed.metrics.evaluation.ate, skewed.metrics.evaluation.ate
+    with_it, without = _fused_with_and_without(
+        office,
+        tmp_path,
+        monkeypatch,
+        "readout=0.033",
+        localizer,
+        "deskew",
+        lambda points, *args: points,
+    )
+    assert load_calibration(tmp_path / "flight").depth_readout == pytest.approx(0.033)
     # 0.11 against 0.46 deg, 1.5 against 3.6 cm
     assert with_it.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_it, without)
     assert with_it.position_m.rmse < 0.7 * without.position_m.rmse, (with_it, without)

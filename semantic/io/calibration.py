@@ -30,9 +30,9 @@ _KINECT_HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 #
 # Their depth camera (PrimeSense's infrared sensor) has a rolling shutter read over about its
 # 30 Hz frame period. On fr1/rpy, de-skewing by the ground truth's turn, ICP from the ground
-# truth fits best at a 30 ms readout (against 0 and 60), and a map built at the ground truth
-# agrees with itself twice as well in rotation (keyframes aligned to the rest move a median
-# 1.1 deg, not 2.0).
+# truth fits best at a 30 ms readout (against 0 and 60), and maps built at the ground truth
+# agree with themselves better in rotation (keyframes aligned to the rest move a median 1.1
+# deg, not 2.0, on a map of all but its fastest-turning 40 %; 1.9, not 2.2, on its first 60 %).
 _KINECT_READOUT = 1.0 / 30.0
 TUM_CALIBRATIONS: dict[str, Calibration] = {
     "freiburg1": Calibration(
