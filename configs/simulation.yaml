@@ -12,6 +12,7 @@ simulation:
     pixel_noise: 2.0  # image noise std (8-bit intensity units)
     pitch_deg: 15.0  # camera tilt below body x (deg)
     offset: [0.08, 0.0, 0.02]  # camera position in the body frame (m)
+    latency: 0.0  # how long before its stamp each colour and depth image is captured: rendered at the camera's pose then, while the IMU, rangefinder and ground truth are stamped at their true times, as a driver stamping images on arrival does (TUM fr1's about 16 ms; 0: stamped at capture) (s)
   depth:
     min_range: 0.3  # closest measurable depth (m)
     max_range: 8.0  # farthest measurable depth (m)

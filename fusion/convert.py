@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,9 @@ def write_sequence(sequence: SequenceReader, folder: Path) -> Path:
     folder = Path(folder)
     if folder.exists() and any(folder.iterdir()):
         raise InputError(folder, "exists and is not empty")
-    cal = sequence.calibration
+    # the frames' times are capture times already: written with a latency, they would be
+    # shifted again when read
+    cal = replace(sequence.calibration, image_latency=0.0)
     with SequenceWriter(folder, cal, FrameEncoder(cal.camera.depth_scale, "png")) as out:
         for frame in sequence:
             out.add_frame(

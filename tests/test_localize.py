@@ -228,24 +228,19 @@ def _with_class(line: str, name: str) -> str:
     return " ".join([t, name, *rest])
 
 
-def _fused_with_and_without(
-    office, tmp_path: Path, monkeypatch, depth: str, module, name: str, identity
-) -> tuple:
+def _fused_with_and_without(office, tmp_path: Path, setting: str, undo) -> tuple:
     """The fused ATE of a 10 Hz office flight through its aggressive turn (about 400 deg/s)
-    with ``simulation.depth.<depth>``, and again with ``module.name`` replaced by
-    ``identity`` (the correction undone)."""
+    with ``simulation.<setting>``, and again after ``undo(flight)`` takes the correction away."""
     from conftest import HALF
 
     from semantic.sim.simulate import simulate
 
-    sim = load_simulation_config(
-        None, [*HALF, "simulation.camera.fps=10", f"simulation.depth.{depth}"]
-    )
+    sim = load_simulation_config(None, [*HALF, "simulation.camera.fps=10", f"simulation.{setting}"])
     flight = tmp_path / "flight"
     simulate("office", flight, "flight", 8.0, 2, sim, progress=False)
     run_cfg = load_config(None, ["output.record=false"])
     corrected = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "with", False)
-    monkeypatch.setattr(module, name, identity)
+    undo(flight)
     undone = run_sequence(flight, office.map, run_cfg, "fused", tmp_path / "without", False)
     return corrected.metrics.evaluation.ate, undone.metrics.evaluation.ate
 
@@ -262,11 +257,8 @@ def test_a_depth_stream_late_on_the_colour_one_is_placed_at_its_own_time(
     with_times, without = _fused_with_and_without(
         office,
         tmp_path,
-        monkeypatch,
-        "time_offset=0.015",
-        frontend_step,
-        "at_color_time",
-        lambda fix, *args: fix,
+        "depth.time_offset=0.015",
+        lambda _: monkeypatch.setattr(frontend_step, "at_color_time", lambda fix, *args: fix),
     )
     assert with_times.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_times, without)
     assert with_times.position_m.rmse < 0.05
@@ -284,16 +276,33 @@ def test_a_rolling_shutter_depth_cloud_is_deskewed_by_the_odometrys_motion(
     with_it, without = _fused_with_and_without(
         office,
         tmp_path,
-        monkeypatch,
-        "readout=0.033",
-        localizer,
-        "deskew",
-        lambda points, *args: points,
+        "depth.readout=0.033",
+        lambda _: monkeypatch.setattr(localizer, "deskew", lambda points, *args: points),
     )
     assert load_calibration(tmp_path / "flight").depth_readout == pytest.approx(0.033)
     # 0.11 against 0.46 deg, 1.5 against 3.6 cm
     assert with_it.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_it, without)
     assert with_it.position_m.rmse < 0.7 * without.position_m.rmse, (with_it, without)
+
+
+def test_images_stamped_late_are_placed_at_their_capture_times(office, tmp_path: Path):
+    """Images captured 30 ms before their stamps, the IMU and ground truth stamped at their
+    true times, through the flight's aggressive turn: with the latency in calibration.yaml
+    the frames are read at their capture times and the fused estimate is near the truth;
+    with it set to 0 each fix is placed 30 ms late, and the fused rotation is far worse."""
+
+    def forget_latency(flight: Path) -> None:
+        path = flight / "calibration.yaml"
+        text = path.read_text()
+        assert "image_latency: 0.03" in text
+        path.write_text(text.replace("image_latency: 0.03", "image_latency: 0.0"))
+
+    with_it, without = _fused_with_and_without(
+        office, tmp_path, "camera.latency=0.03", forget_latency
+    )
+    assert with_it.rotation_deg.rmse < 0.5 * without.rotation_deg.rmse, (with_it, without)
+    assert with_it.position_m.rmse < 0.7 * without.position_m.rmse, (with_it, without)
+    assert with_it.position_m.rmse < 0.05
 
 
 def _without(flight: Path, folder: Path, drop: list[float], lists: tuple[str, ...]) -> Path:

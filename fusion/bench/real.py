@@ -30,7 +30,7 @@ from fusion.pipeline.mapping import map_sequence
 from fusion.pipeline.metrics import RunMetrics
 from fusion.pipeline.results import read_estimates
 from semantic.geometry import rotation_angle
-from semantic.io import read_tum_trajectory
+from semantic.io import open_sequence, read_tum_trajectory
 from semantic.io.textfile import read_table
 
 CABINET = "tum_fr3_cabinet_kf"
@@ -186,7 +186,8 @@ def _color_coverage(sequence: Path, results: Path) -> float:
     """The share of the sequence's colour frames from the first output pose on that have a
     pose in trajectory.txt (those whose depth went to a neighbour in the pairing: the
     prediction)."""
-    t_color = np.array([float(ln.split()[0]) for ln in _data_lines(sequence / "rgb.txt")])
+    seq = open_sequence(sequence)  # its frame times: capture times, as trajectory.txt's
+    t_color = np.concatenate([seq.timestamps, seq.unpaired_timestamps])
     posed = np.array([float(ln.split()[0]) for ln in _data_lines(results / "trajectory.txt")])
     if not len(posed):
         return 0.0

@@ -126,12 +126,18 @@ def output_trajectory(steps: Sequence[FrameStep]) -> Trajectory:
     return trajectory(sorted(((t, T) for t, T in poses if T is not None), key=lambda r: r[0]))
 
 
+# s: the ground truth is interpolated at the estimate's times between samples at most this far
+# apart (the readers' default gap): frames at capture times, before their stamps (an image
+# latency), fall between the samples of a ground truth taken at the stamps
+GROUNDTRUTH_GAP = 0.1
+
+
 def trajectory_evaluation(est: Trajectory, groundtruth: Trajectory | None) -> Evaluation | None:
     """ATE, RPE(1 s) and recall of an estimated trajectory against the ground truth."""
     if groundtruth is None or len(est) < 2:
         return None
     try:
-        return evaluate(est, groundtruth)
+        return evaluate(est, groundtruth, interpolate_gap=GROUNDTRUTH_GAP)
     except EvaluationError as exc:
         return Evaluation(error=str(exc))
 

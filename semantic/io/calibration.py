@@ -34,6 +34,12 @@ _KINECT_HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 # agree with themselves better in rotation (keyframes aligned to the rest move a median 1.1
 # deg, not 2.0, on a map of all but its fastest-turning 40 %; 1.9, not 2.2, on its first 60 %).
 _KINECT_READOUT = 1.0 / 30.0
+# fr1's images were captured about 16 ms before their stamps (on the ground truth's clock):
+# the fr1/rpy mapping run's poses, estimated without ground truth, turn at the ground truth's
+# rate 16 ms earlier (rotation speeds correlated over its first 60 %); the poses estimated on
+# its last 40 %, not fitted, agree best 14-18 ms earlier (0.56 against 0.89 deg at 16 and 0).
+# No data here measures fr2's or fr3's, recorded with other clocks.
+_FR1_IMAGE_LATENCY = 0.016
 TUM_CALIBRATIONS: dict[str, Calibration] = {
     "freiburg1": Calibration(
         CameraIntrinsics(
@@ -47,6 +53,7 @@ TUM_CALIBRATIONS: dict[str, Calibration] = {
         ).as_matrix(),
         depth_with_color=True,
         depth_readout=_KINECT_READOUT,
+        image_latency=_FR1_IMAGE_LATENCY,
     ),
     "freiburg2": Calibration(
         CameraIntrinsics(
@@ -175,6 +182,14 @@ class CalibrationModel(StrictModel):
         "sensor (about its frame period; 0: every row at once, a global shutter); each depth "
         "cloud is de-skewed by the camera's motion over it, stamped at the middle row (s)",
     )
+    image_latency: float = Field(
+        0.0,
+        ge=0,
+        le=0.2,
+        description="how long before its stamp each colour and depth image was captured, on "
+        "the clock of the IMU, rangefinder and ground truth (a driver that stamps images when "
+        "they arrive); frames and their poses are at the capture times, stamp - latency (s)",
+    )
 
     _rigid = field_validator("T_body_camera")(_check_rigid)
     _rotation = field_validator("R_camera_accelerometer")(_check_rotation)
@@ -243,6 +258,7 @@ def to_calibration(m: CalibrationModel) -> Calibration:
         DepthNoise(**m.depth_noise.model_dump()),
         bool(m.depth_with_color),
         m.depth_readout,
+        m.image_latency,
     )
 
 
@@ -265,6 +281,7 @@ def save_calibration(path: Path, calib: Calibration) -> None:
         "gravity": calib.gravity,
         "depth_with_color": True if calib.depth_with_color else None,
         "depth_readout": calib.depth_readout,
+        "image_latency": calib.image_latency,
     }
     model = validate(CalibrationModel, data, path)
     text = yaml.safe_dump(model.model_dump(mode="json", exclude_none=True), sort_keys=False)

@@ -56,24 +56,36 @@ def color_stamps(t_color: np.ndarray, t: np.ndarray) -> np.ndarray:
 class FrameSequence(ABC, Generic[Source]):
     """A sequence read lazily: a frame's images are read and decoded only when it is yielded.
 
-    The reader's ``__init__`` sets ``calibration`` and the sample attributes below, and calls
-    ``_pair_frames`` and ``_set_groundtruth``.
+    The reader's ``__init__`` sets ``calibration`` first (its image latency shifts the frame
+    times) and the sample attributes below, and calls ``_pair_frames`` and
+    ``_set_groundtruth``.
     """
 
     calibration: Calibration
-    detections: dict[float, list[Detection]] | None  # by colour image time
+    detections: dict[float, list[Detection]] | None  # by colour image (frame) time
     imu: ImuSamples | None  # every sample; frames carry the slice since the previous frame
     accel: AccelSamples | None
     ranges: RangeSamples | None
 
     def _pair_frames(self, t_color: np.ndarray, t_depth: np.ndarray, max_dt: float) -> None:
-        """Frames: each (N,) colour time paired with the nearest (M,) depth time within
-        ``max_dt`` s; the reader says why when none pairs (``len(self) == 0``)."""
+        """Frames: each (N,) colour stamp paired with the nearest (M,) depth stamp within
+        ``max_dt`` s; the reader says why when none pairs (``len(self) == 0``). Frame times
+        are capture times: the stamps less the calibration's ``image_latency``."""
         self._pairs = associate(t_color, t_depth, max_dt)  # (K, 2) colour, depth indices
-        self.timestamps: np.ndarray = t_color[self._pairs[:, 0]]  # (K,) s
-        self._depth_timestamps = t_depth[self._pairs[:, 1]]  # (K,) s
+        latency = self.calibration.image_latency
+        self.timestamps: np.ndarray = t_color[self._pairs[:, 0]] - latency  # (K,) s
+        self._depth_timestamps = t_depth[self._pairs[:, 1]] - latency  # (K,) s
         # (N - K,) s: colour images without a depth partner, given to the next frame
-        self.unpaired_timestamps: np.ndarray = np.delete(t_color, self._pairs[:, 0])
+        self.unpaired_timestamps: np.ndarray = np.delete(t_color, self._pairs[:, 0]) - latency
+
+    def _at_capture_times(
+        self, by_stamp: dict[float, list[Detection]] | None
+    ) -> dict[float, list[Detection]] | None:
+        """Detections keyed by their colour image's stamp, keyed instead by its frame time."""
+        if by_stamp is None:
+            return None
+        latency = self.calibration.image_latency
+        return {t - latency: dets for t, dets in by_stamp.items()}
 
     def _set_groundtruth(self, groundtruth: Trajectory | None, max_gap: float) -> None:
         """The trajectory, interpolated once at the frame times (``max_gap`` s at most)."""

@@ -101,8 +101,8 @@ class TumSequence(FrameSequence[None]):
             lambda p: _read_accel(p, self.calibration.R_camera_accelerometer), "accelerometer.txt"
         )
         self.ranges: RangeSamples | None = self._optional(_read_ranges, "range.txt")
-        self.detections: dict[float, list[Detection]] | None = self._optional(
-            lambda p: _read_detections(p, self._rgb.t), "detections.txt"
+        self.detections: dict[float, list[Detection]] | None = self._at_capture_times(
+            self._optional(lambda p: _read_detections(p, self._rgb.t), "detections.txt")
         )
 
     def _optional(self, read, name: str):

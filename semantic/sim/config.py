@@ -23,6 +23,15 @@ class CameraSim(StrictModel):
     offset: tuple[float, float, float] = Field(
         (0.08, 0.0, 0.02), description="camera position in the body frame (m)"
     )
+    latency: float = Field(
+        0.0,
+        ge=0,
+        le=0.1,
+        description="how long before its stamp each colour and depth image is captured: "
+        "rendered at the camera's pose then, while the IMU, rangefinder and ground truth are "
+        "stamped at their true times, as a driver stamping images on arrival does (TUM fr1's "
+        "about 16 ms; 0: stamped at capture) (s)",
+    )
 
 
 class DepthSim(StrictModel):

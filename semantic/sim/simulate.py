@@ -98,6 +98,7 @@ def calibration_for(cfg: SimulationConfig) -> Calibration:
         gravity=cfg.gravity,
         depth_noise=DepthNoise(cfg.depth.sigma_base, cfg.depth.sigma_quadratic),
         depth_readout=cfg.depth.readout,
+        image_latency=cfg.camera.latency,
     )
 
 
@@ -196,15 +197,18 @@ def simulate(
     calib = calibration_for(cfg)
     n_frames = int(np.floor(duration * cfg.camera.fps + 1e-9)) + 1
     t_frames = np.arange(n_frames) / cfg.camera.fps
-    T_world_camera = traj.pose(t_frames) @ calib.T_body_camera
+    T_world_camera = traj.pose(t_frames) @ calib.T_body_camera  # the ground truth
+    latency = cfg.camera.latency
+    # images are captured ``latency`` before their stamps, none before the run starts
+    T_captured = traj.pose(np.clip(t_frames - latency, 0.0, duration)) @ calib.T_body_camera
     offset, readout = cfg.depth.time_offset, cfg.depth.readout
-    t_depth = t_frames + offset
+    t_depth = t_frames + offset  # stamps
     T_depth = None
     if offset or readout:
         # each row of a depth image at its own time (a rolling shutter: the stamp is the
         # middle row's); the first (or last) one no earlier (later) than the run
         rows = (np.arange(calib.camera.height) / calib.camera.height - 0.5) * readout
-        t_rows = np.clip(t_depth[:, None] + rows[None, :], 0.0, duration)
+        t_rows = np.clip(t_depth[:, None] - latency + rows[None, :], 0.0, duration)
         T_rows = traj.pose(t_rows.ravel()) @ calib.T_body_camera
         T_depth = T_rows.reshape(n_frames, len(rows), 4, 4)
     t_imu = np.arange(int(np.floor(duration * cfg.imu.rate_hz + 1e-9)) + 1) / cfg.imu.rate_hz
@@ -225,7 +229,7 @@ def simulate(
     def stamp(t: np.ndarray) -> np.ndarray:  # whole microseconds, as written
         return np.round(cfg.start_time + t, 6)
 
-    jobs = [(k, T, None if T_depth is None else T_depth[k]) for k, T in enumerate(T_world_camera)]
+    jobs = [(k, T, None if T_depth is None else T_depth[k]) for k, T in enumerate(T_captured)]
     encoder = FrameEncoder(cfg.depth.depth_scale, cfg.camera.color_format, cfg.camera.jpeg_quality)
     with SequenceWriter(folder, calib, encoder) as writer:  # claims the folder first
         _write_metadata(folder, world_source, kind, duration, seed, cfg)
@@ -243,7 +247,7 @@ def simulate(
                 disable=bar_disabled(progress),
             )
             try:
-                for (index, T, _), (images, detections) in zip(jobs, bar, strict=True):
+                for (index, _, _), (images, detections) in zip(jobs, bar, strict=True):
                     t = t_frames[index]
                     j_imu = np.searchsorted(t_imu, t, side="right")
                     writer.add_imu(stamp(t_imu[i_imu:j_imu]), gyro[i_imu:j_imu], accel[i_imu:j_imu])
@@ -252,7 +256,7 @@ def simulate(
                     i_imu, i_range = j_imu, j_range
                     t_color = float(stamp(np.array(t)))
                     depth_at = float(stamp(np.array(t_depth[index]))) if offset else None
-                    writer.add_encoded(t_color, images, detections, T, depth_at)
+                    writer.add_encoded(t_color, images, detections, T_world_camera[index], depth_at)
             except BaseException:
                 # Every frame was queued at once: an interrupt or error must not wait for
                 # the ones behind it (on a loaded machine Ctrl-C took over a minute).

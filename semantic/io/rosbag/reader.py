@@ -72,7 +72,7 @@ class RosbagSequence(FrameSequence[AnyReader]):
         self.imu = imu_samples(scan)
         self.ranges = range_samples(scan)
         self._set_groundtruth(groundtruth_trajectory(scan, self.calibration), groundtruth_max_gap)
-        self.detections = (
+        self.detections = self._at_capture_times(
             detections_by_image(
                 scan.rows.get("detections", []),
                 self._color.t,
