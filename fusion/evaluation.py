@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
+from scipy.spatial.transform import Rotation, Slerp
 
 from fusion.evo_interface import (
     EVO_REL_TOL,
@@ -565,6 +566,46 @@ def time_offset(est: Trajectory, gt: Trajectory, max_lag: float = 2.0) -> float 
     if not scores[best] > 0.5 or scores[best] - at_zero < 0.01 or abs(lags[best]) <= period:
         return None
     return float(lags[best])
+
+
+def _turn_speeds(traj: Trajectory, t: np.ndarray, span: float) -> np.ndarray:
+    """(N,) the angle (rad) ``traj`` turns from each of ``t`` (N,) to ``span`` s later
+    (rotations interpolated by slerp; every time inside the trajectory)."""
+    rotation = Slerp(traj.t, Rotation.from_matrix(traj.poses[:, :3, :3]))
+    return np.linalg.norm((rotation(t).inv() * rotation(t + span)).as_rotvec(), axis=1)
+
+
+def rotation_lag(
+    est: Trajectory, gt: Trajectory, max_lag: float = 0.05, span: float = 0.1
+) -> float | None:
+    """The lag (s, to 1 ms within +-``max_lag``) at which the estimate turns as the ground
+    truth did: ``est.t - lag`` is ground-truth time. A camera whose images are stamped late
+    (an unset ``image_latency``) shows it as a positive lag. The angles turned over ``span``
+    s are correlated, so no alignment is needed; windows across a gap of more than ``span``
+    in either are left out. None when the correlation is weak (r < 0.8: too still or too
+    even a motion to tell) or best at an end of the range."""
+    if len(est) < 3 or len(gt) < 3:
+        return None
+    lags = np.linspace(-max_lag, max_lag, 2 * round(max_lag / 1e-3) + 1)
+    t = est.t[(est.t >= gt.t[0] + max_lag + 1e-6) & (est.t + span <= gt.t[-1] - max_lag - 1e-6)]
+    t = t[t + span <= est.t[-1]]
+
+    def unbroken(traj: Trajectory, t0: np.ndarray, width: float) -> np.ndarray:
+        i, j = np.searchsorted(traj.t, t0, side="right") - 1, np.searchsorted(traj.t, t0 + width)
+        widest = [np.diff(traj.t[a : b + 1]).max(initial=0.0) for a, b in zip(i, j, strict=True)]
+        return np.array(widest) <= span
+
+    t = t[unbroken(est, t, span) & unbroken(gt, t - max_lag, span + 2 * max_lag)]
+    if len(t) < 10:
+        return None
+    turned = _turn_speeds(est, t, span)
+    if turned.std() < 1e-3:  # rad: a turn that hardly varies lines up at every lag
+        return None
+    scores = np.array([np.corrcoef(turned, _turn_speeds(gt, t - lag, span))[0, 1] for lag in lags])
+    best = int(np.nanargmax(scores)) if np.isfinite(scores).any() else 0
+    if not scores[best] >= 0.8 or best in (0, len(lags) - 1):
+        return None
+    return round(float(lags[best]), 3)
 
 
 def time_offset_warning(result: Evaluation) -> str | None:

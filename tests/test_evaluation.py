@@ -28,6 +28,7 @@ from fusion.evaluation import (
     evaluate_files,
     format_report,
     recall,
+    rotation_lag,
     rpe,
     rpe_pairs,
     time_offset_warning,
@@ -623,3 +624,30 @@ def test_save_results_writes_a_zip_evo_res_reads(evo: SimpleNamespace, tmp_path:
         [str(res), str(zip_path), "--no_warnings"], capture_output=True, text=True
     )
     assert shown.returncode == 0 and "rmse" in shown.stdout, shown.stdout + shown.stderr
+
+
+def _rocking(t: np.ndarray, lag: float = 0.0) -> Trajectory:
+    """A camera rocking about all three axes (fr1/rpy's kind of motion), still in place, as
+    it was ``lag`` s before each of ``t``."""
+    u = t - lag
+    angles = np.stack([0.4 * np.sin(3.1 * u), 0.3 * np.sin(4.3 * u + 1), 0.5 * np.sin(2.2 * u)])
+    R = Rotation.from_euler("xyz", angles.T).as_matrix()
+    return Trajectory(t, np.array([make_pose(r, np.zeros(3)) for r in R]))
+
+
+def test_the_rotation_lag_finds_images_stamped_late():
+    """Poses at 30 Hz stamps 16 ms after they were taken, with 0.3 deg noise and a 0.5 s gap,
+    against a 100 Hz ground truth: the lag is found to 2 ms; a camera turning evenly, whose
+    turn looks alike at every lag, gives none."""
+    rng = np.random.default_rng(4)
+    gt = _rocking(np.arange(0.0, 12.0, 0.01))
+    t = np.arange(0.2, 11.8, 1 / 30)
+    t = t[(t < 5.0) | (t > 5.5)]
+    est = _rocking(t, lag=0.016)
+    noise = Rotation.from_rotvec(rng.normal(0.0, np.radians(0.3), (len(t), 3))).as_matrix()
+    est.poses[:, :3, :3] = est.poses[:, :3, :3] @ noise
+    assert rotation_lag(est, gt) == pytest.approx(0.016, abs=0.002)
+    assert rotation_lag(gt, gt) == pytest.approx(0.0, abs=0.001)
+    even = Rotation.from_rotvec(np.outer(np.arange(0.0, 12.0, 0.01), [0, 0, 0.5])).as_matrix()
+    spin = Trajectory(gt.t, np.array([make_pose(r, np.zeros(3)) for r in even]))
+    assert rotation_lag(spin, spin) is None

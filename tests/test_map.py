@@ -170,6 +170,7 @@ ESTIMATED = {
     "landmark_sigma_m": [0.05, 0.08, 0.2],
     "ate_m": 0.011,
     "ate_deg": 0.3,
+    "lag_s": 0.004,
 }
 
 
@@ -180,12 +181,14 @@ def test_a_map_says_how_its_poses_were_had_and_a_corrupt_record_is_named(tmp_pat
     text = SemanticMap.load(path).summary()
     assert "estimated: 38 of 40 keyframes kept (1 of 2 odometry segments)" in text
     assert "icp 12 accepted / 1 rejected" in text and "1.10 cm, 0.30 deg" in text
+    assert "turns as the ground truth did +4 ms before" in text
     replace(smap, info={**smap.info, "poses": {"source": "groundtruth"}}).save(path)
     assert "poses       given (groundtruth)" in SemanticMap.load(path).summary()
     for bad, field in (
         ({**ESTIMATED, "keyframes": -1}, "poses.keyframes"),
         ({**ESTIMATED, "closures": {"icp": {"accepted": "x", "rejected": 0}}}, "poses.closures"),
         ({**ESTIMATED, "ate_m": float("nan")}, "no number"),
+        ({**ESTIMATED, "lag_s": "late"}, "no number"),
         ({**ESTIMATED, "landmark_sigma_m": 3}, "landmark_sigma_m"),
         ("estimated", "not an object"),
     ):

@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from fusion.config import Config
-from fusion.evaluation import align_poses, pose_errors
+from fusion.evaluation import align_poses, pose_errors, rotation_lag
 from fusion.pipeline.detectors import detector_for
 from fusion.pipeline.residual_fit import CHECK_VIEWS, fit_map_residuals
 from fusion.slam.graph import GraphResult
@@ -178,7 +178,8 @@ def build_map(
     ate_m = ate_deg = None
     if sequence.groundtruth is not None:
         ate_m, ate_deg = _aligned_error(trajectory, sequence.groundtruth, cfg)
-        smap.info["poses"] |= {"ate_m": ate_m, "ate_deg": ate_deg}
+        lag = rotation_lag(trajectory, sequence.groundtruth)  # an image latency left uncorrected
+        smap.info["poses"] |= {"ate_m": ate_m, "ate_deg": ate_deg, "lag_s": lag}
     return MappingResult(smap, trajectory, result, ate_m, ate_deg)
 
 

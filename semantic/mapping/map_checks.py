@@ -191,7 +191,7 @@ def _check_poses(path: Path, poses: object) -> None:
     sigma = poses.get("landmark_sigma_m", [])
     if not isinstance(sigma, list):
         raise InputError(path, "corrupt map: poses.landmark_sigma_m in its header is no list")
-    numbers = sigma + [poses[k] for k in ("ate_m", "ate_deg") if poses.get(k) is not None]
+    numbers = sigma + [poses[k] for k in ("ate_m", "ate_deg", "lag_s") if poses.get(k) is not None]
     if not all(type(v) in (int, float) and np.isfinite(v) for v in numbers):
         raise InputError(path, "corrupt map: poses in its header holds a value that is no number")
 

@@ -182,6 +182,11 @@ class SemanticMap:
                 f"            against ground truth, one rigid alignment: {100 * poses['ate_m']:.2f}"
                 f" cm, {poses['ate_deg']:.2f} deg (RMSE)"
             )
+        if poses.get("lag_s") is not None:
+            lines.append(
+                f"            turns as the ground truth did {1000 * poses['lag_s']:+.0f} ms "
+                "before (calibration.yaml's image_latency that much larger would remove it)"
+            )
         return lines
 
     def _residual_lines(self) -> list[str]:
