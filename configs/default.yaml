@@ -151,7 +151,7 @@ mapping:
   fragment_ratio: 0.25  # ...at most this fraction as often, is a fragment of it and merged (-)
   merge_similarity: 0.25  # or within max_distance and this descriptor-similar: merged too (-)
   keyframe_distance: 0.4  # keyframe every this much travel (m)
-  keyframe_angle: 20.0  # or this much rotation (deg)
+  keyframe_angle: 12.0  # or this much rotation (deg): ICP localizes only where keyframes looked
 slam:
   keyframe_distance: 0.15  # a keyframe every this much travel of the odometry (m)
   keyframe_angle: 8.0  # or this much rotation (deg)

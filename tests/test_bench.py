@@ -132,12 +132,12 @@ def test_real_data_section_meets_the_targets(shared_data: Path, tmp_path: Path):
     assert fe.median_deg is not None and fe.median_deg <= 2.5
     for fused in (isam2, ekf):
         assert fused.estimate_after_init and fused.coverage >= 0.9
-        assert fused.within(0.06, 2.5)
+        assert fused.within(0.03, 1.5)  # 1.76 / 0.73 (iSAM2), 1.78 / 0.64 (EKF)
     assert fe.rmse_m is not None and isam2.ate_m is not None
-    # Fusion removes the front-end's outliers. Since the rolling-shutter de-skew the
-    # front-end has none here (no wrong fix; 2.39 -> 2.05 cm), and the online estimate,
-    # which also covers the frames the front-end does not localize, trails it by 4 % (2.13
-    # cm; the bench's target says so); the smoothed one must beat it.
+    # Fusion removes the front-end's outliers. Since the rolling-shutter de-skew and the
+    # image latency the front-end has none here (no wrong fix, 1.78 cm), and the online
+    # estimate, which also covers the frames the front-end does not localize, is about as
+    # good (1.76 cm); the smoothed one must beat it (1.44 cm).
     assert isam2.ate_m < 1.1 * fe.rmse_m
     assert isam2.smoothed_ate_m is not None and isam2.smoothed_ate_m < fe.rmse_m
     assert all((r.frames_per_second or 0.0) > 0 for r in (fe, isam2, ekf))

@@ -66,7 +66,13 @@ class MappingConfig(StrictModel):
         description="or within max_distance and this descriptor-similar: merged too (-)",
     )
     keyframe_distance: float = Field(0.4, gt=0, description="keyframe every this much travel (m)")
-    keyframe_angle: float = Field(20.0, gt=0, description="or this much rotation (deg)")
+    # On fr1/rpy's split 20 deg left 39 of 141 later frames overlapping the keyframe clouds
+    # less than ICP's min_fitness (27 keyframes at 12 deg, not 14, for 110 fixes, not 74).
+    keyframe_angle: float = Field(
+        12.0,
+        gt=0,
+        description="or this much rotation (deg): ICP localizes only where keyframes looked",
+    )
 
 
 @dataclass
