@@ -39,7 +39,7 @@ def write_sequence(sequence: SequenceReader, folder: Path) -> Path:
         raise InputError(folder, "exists and is not empty")
     # the frames' times are capture times already: written with a latency, they would be
     # shifted again when read
-    cal = replace(sequence.calibration, image_latency=0.0)
+    cal = replace(sequence.calibration, color_latency=0.0, depth_latency=0.0)
     with SequenceWriter(folder, cal, FrameEncoder(cal.camera.depth_scale, "png")) as out:
         for frame in sequence:
             out.add_frame(

@@ -580,10 +580,10 @@ def rotation_lag(
 ) -> float | None:
     """The lag (s, to 1 ms within +-``max_lag``) at which the estimate turns as the ground
     truth did: ``est.t - lag`` is ground-truth time. A camera whose images are stamped late
-    (an unset ``image_latency``) shows it as a positive lag. The angles turned over ``span``
-    s are correlated, so no alignment is needed; windows across a gap of more than ``span``
-    in either are left out. None when the correlation is weak (r < 0.8: too still or too
-    even a motion to tell) or best at an end of the range."""
+    (a latency missing from the calibration) shows it as a positive lag. The angles turned
+    over ``span`` s are correlated, so no alignment is needed; windows across a gap of more
+    than ``span`` in either are left out. None when the correlation is weak (r < 0.8: too
+    still or too even a motion to tell) or best at an end of the range."""
     if len(est) < 3 or len(gt) < 3:
         return None
     lags = np.linspace(-max_lag, max_lag, 2 * round(max_lag / 1e-3) + 1)

@@ -101,9 +101,10 @@ class Calibration:
     depth_with_color: bool = False
     # s from the depth image's first row to its last (a rolling shutter; 0: all at once)
     depth_readout: float = 0.0
-    # s the colour and depth images were captured before their stamps, on the clock of the
-    # IMU and the ground truth (a driver that stamps images on arrival); readers subtract it
-    image_latency: float = 0.0
+    # s the colour (depth) images were captured before their stamps, on the clock of the IMU
+    # and the ground truth (a driver that stamps images on arrival); readers subtract them
+    color_latency: float = 0.0
+    depth_latency: float = 0.0
 
 
 @dataclass(frozen=True)

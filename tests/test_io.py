@@ -3,7 +3,7 @@ and colour/depth association."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -386,7 +386,7 @@ def test_desk_calibration_association_and_images(tum_desk: Path) -> None:
     for f, (i, j) in zip(frames, expected, strict=True):
         # paired by the depth stamps, but TUM's Kinect depth counts as taken with its colour,
         # both captured fr1's latency before the colour stamp
-        captured = rgb[i][0] - seq.calibration.image_latency
+        captured = rgb[i][0] - seq.calibration.color_latency
         assert f.timestamp == captured and f.depth_timestamp == captured
         assert seq.calibration.depth_with_color and abs(depth[j][0] - rgb[i][0]) > 0
         assert f.color.shape == (480, 640, 3) and f.color.dtype == np.uint8
@@ -828,19 +828,18 @@ def test_a_rolling_shutters_readout_is_a_calibration_setting(tmp_path: Path) -> 
         path.write_text(path.read_text().replace(f"depth_readout: {bad}", "depth_readout: 0.02"))
 
 
-def test_an_image_latency_puts_frames_at_their_capture_times(
-    desk_copy: Path, tmp_path: Path
-) -> None:
+def test_a_latency_puts_frames_at_their_capture_times(desk_copy: Path, tmp_path: Path) -> None:
     """fr1's fallback calibration has its images captured 16 ms before their stamps: frames,
     their depth and the colour images without depth are at the stamps less that, the ground
     truth is taken there, detections still find their image by its stamp, and a sequence
     written from it holds capture times with no latency, so reading it back shifts nothing
-    twice. A latency outside 0..0.2 s in calibration.yaml is an error naming the field."""
+    twice. A latency outside 0..0.2 s in calibration.yaml is an error naming the field.
+    Without depth_with_color the depth is at its own stamp less its own latency."""
     from fusion.convert import write_sequence
     from semantic.errors import ConfigError
     from semantic.io.calibration import load_calibration, save_calibration
 
-    latency = load_calibration(desk_copy).image_latency
+    latency = load_calibration(desk_copy).color_latency
     assert latency == pytest.approx(0.016)
     stamps = [float(f[0]) for _, f in raw_rows(desk_copy / "rgb.txt")]
     box = "monitor 0.9 10 20 110 220"
@@ -856,24 +855,34 @@ def test_an_image_latency_puts_frames_at_their_capture_times(
     assert valid.all() and np.allclose(seq.groundtruth_at_frames[0], gt)
 
     copy = write_sequence(seq, tmp_path / "written")
-    assert load_calibration(copy).image_latency == 0.0
+    written = load_calibration(copy)
+    assert written.color_latency == 0.0 and written.depth_latency == 0.0
     again = open_sequence(copy)
     assert np.allclose(again.timestamps, seq.timestamps, atol=1e-6)
+
+    own = replace(seq.calibration, depth_with_color=False, color_latency=0.01, depth_latency=0.03)
+    save_calibration(desk_copy / "calibration.yaml", own)
+    seq = open_sequence(desk_copy)
+    depth_stamps = {float(f[0]) for _, f in raw_rows(desk_copy / "depth.txt")}
+    for f in seq:
+        assert any(abs(f.depth_timestamp + 0.03 - d) < 1e-9 for d in depth_stamps)
+        assert any(abs(f.timestamp + 0.01 - c) < 1e-9 for c in stamps)
 
     path = tmp_path / "cal" / "calibration.yaml"
     path.parent.mkdir()
     save_calibration(path, Calibration(CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)))
-    for bad in ("-0.01", "0.5"):
-        path.write_text(path.read_text().replace("image_latency: 0.0", f"image_latency: {bad}"))
-        with pytest.raises(ConfigError, match="calibration.yaml.*image_latency"):
-            load_calibration(path.parent)
-        path.write_text(path.read_text().replace(f"image_latency: {bad}", "image_latency: 0.0"))
+    for field in ("color_latency", "depth_latency"):
+        for bad in ("-0.01", "0.5"):
+            path.write_text(path.read_text().replace(f"{field}: 0.0", f"{field}: {bad}"))
+            with pytest.raises(ConfigError, match=f"calibration.yaml.*{field}"):
+                load_calibration(path.parent)
+            path.write_text(path.read_text().replace(f"{field}: {bad}", f"{field}: 0.0"))
 
 
 def test_a_colour_image_without_depth_goes_to_the_next_frame(desk_copy: Path) -> None:
     seq = open_sequence(desk_copy)
-    # capture times (see test_an_image_latency_puts_frames_at_their_capture_times)
-    latency = seq.calibration.image_latency
+    # capture times (see test_a_latency_puts_frames_at_their_capture_times)
+    latency = seq.calibration.color_latency
     t_rgb = [float(f[0]) - latency for _, f in raw_rows(desk_copy / "rgb.txt")]
     # every colour image without a depth partner, and only those, goes to the frame after it
     assert sorted(seq.unpaired_timestamps.tolist() + seq.timestamps.tolist()) == t_rgb

@@ -294,8 +294,10 @@ def test_images_stamped_late_are_placed_at_their_capture_times(office, tmp_path:
     def forget_latency(flight: Path) -> None:
         path = flight / "calibration.yaml"
         text = path.read_text()
-        assert "image_latency: 0.03" in text
-        path.write_text(text.replace("image_latency: 0.03", "image_latency: 0.0"))
+        for field in ("color_latency", "depth_latency"):
+            assert f"{field}: 0.03" in text
+            text = text.replace(f"{field}: 0.03", f"{field}: 0.0")
+        path.write_text(text)
 
     with_it, without = _fused_with_and_without(
         office, tmp_path, "camera.latency=0.03", forget_latency

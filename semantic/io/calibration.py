@@ -34,12 +34,15 @@ _KINECT_HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 # agree with themselves better in rotation (keyframes aligned to the rest move a median 1.1
 # deg, not 2.0, on a map of all but its fastest-turning 40 %; 1.9, not 2.2, on its first 60 %).
 _KINECT_READOUT = 1.0 / 30.0
-# fr1's images were captured about 16 ms before their stamps (on the ground truth's clock):
-# the fr1/rpy mapping run's poses, estimated without ground truth, turn at the ground truth's
-# rate 16 ms earlier (rotation speeds correlated over its first 60 %); the poses estimated on
+# fr1's images were captured about 16 ms before their colour stamps (on the ground truth's
+# clock): the fr1/rpy mapping run's poses, estimated without ground truth, turn at the ground
+# truth's rate 16 ms earlier (rotation speeds correlated, its first 60 %); those estimated on
 # its last 40 %, not fitted, agree best 14-18 ms earlier (0.56 against 0.89 deg at 16 and 0).
+# Depth-only ICP between frames puts the depth 22 ms before its own stamps (26 over the whole
+# slice), the colour images' homographies theirs 10 ms before; taking each stream at its own
+# time so was no better (fastest-turning 40 % fused 4.40 cm / 1.50 deg against 4.11 / 1.26).
 # No data here measures fr2's or fr3's, recorded with other clocks.
-_FR1_IMAGE_LATENCY = 0.016
+_FR1_LATENCY = 0.016
 TUM_CALIBRATIONS: dict[str, Calibration] = {
     "freiburg1": Calibration(
         CameraIntrinsics(
@@ -53,7 +56,8 @@ TUM_CALIBRATIONS: dict[str, Calibration] = {
         ).as_matrix(),
         depth_with_color=True,
         depth_readout=_KINECT_READOUT,
-        image_latency=_FR1_IMAGE_LATENCY,
+        color_latency=_FR1_LATENCY,
+        depth_latency=_FR1_LATENCY,  # unused: the depth is taken with its colour image
     ),
     "freiburg2": Calibration(
         CameraIntrinsics(
@@ -182,13 +186,19 @@ class CalibrationModel(StrictModel):
         "sensor (about its frame period; 0: every row at once, a global shutter); each depth "
         "cloud is de-skewed by the camera's motion over it, stamped at the middle row (s)",
     )
-    image_latency: float = Field(
+    color_latency: float = Field(
         0.0,
         ge=0,
         le=0.2,
-        description="how long before its stamp each colour and depth image was captured, on "
-        "the clock of the IMU, rangefinder and ground truth (a driver that stamps images when "
-        "they arrive); frames and their poses are at the capture times, stamp - latency (s)",
+        description="how long before its stamp each colour image was captured, on the clock "
+        "of the IMU, rangefinder and ground truth (a driver that stamps images when they "
+        "arrive); frames and their poses are at the capture times, stamp - latency (s)",
+    )
+    depth_latency: float = Field(
+        0.0,
+        ge=0,
+        le=0.2,
+        description="the same for each depth image (unless depth_with_color) (s)",
     )
 
     _rigid = field_validator("T_body_camera")(_check_rigid)
@@ -258,7 +268,8 @@ def to_calibration(m: CalibrationModel) -> Calibration:
         DepthNoise(**m.depth_noise.model_dump()),
         bool(m.depth_with_color),
         m.depth_readout,
-        m.image_latency,
+        m.color_latency,
+        m.depth_latency,
     )
 
 
@@ -281,7 +292,8 @@ def save_calibration(path: Path, calib: Calibration) -> None:
         "gravity": calib.gravity,
         "depth_with_color": True if calib.depth_with_color else None,
         "depth_readout": calib.depth_readout,
-        "image_latency": calib.image_latency,
+        "color_latency": calib.color_latency,
+        "depth_latency": calib.depth_latency,
     }
     model = validate(CalibrationModel, data, path)
     text = yaml.safe_dump(model.model_dump(mode="json", exclude_none=True), sort_keys=False)

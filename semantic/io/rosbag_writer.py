@@ -395,7 +395,7 @@ def write_sequence_bag(
         raise ValueError(f"depth_encoding must be one of {', '.join(_DEPTH_ENCODINGS)}")
     bag = _BagOut(out, storage)
     # the frames' times are capture times already (see write_sequence)
-    cal = replace(sequence.calibration, image_latency=0.0)
+    cal = replace(sequence.calibration, color_latency=0.0, depth_latency=0.0)
     # 16-bit depth is in millimetres whatever the source's PNG units were
     depth_scale = cal.camera.depth_scale if depth_encoding == "32FC1" else DEPTH_MM
     with bag.written():

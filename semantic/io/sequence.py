@@ -56,7 +56,7 @@ def color_stamps(t_color: np.ndarray, t: np.ndarray) -> np.ndarray:
 class FrameSequence(ABC, Generic[Source]):
     """A sequence read lazily: a frame's images are read and decoded only when it is yielded.
 
-    The reader's ``__init__`` sets ``calibration`` first (its image latency shifts the frame
+    The reader's ``__init__`` sets ``calibration`` first (its latencies shift the frame
     times) and the sample attributes below, and calls ``_pair_frames`` and
     ``_set_groundtruth``.
     """
@@ -70,13 +70,13 @@ class FrameSequence(ABC, Generic[Source]):
     def _pair_frames(self, t_color: np.ndarray, t_depth: np.ndarray, max_dt: float) -> None:
         """Frames: each (N,) colour stamp paired with the nearest (M,) depth stamp within
         ``max_dt`` s; the reader says why when none pairs (``len(self) == 0``). Frame times
-        are capture times: the stamps less the calibration's ``image_latency``."""
+        are capture times: the stamps less the calibration's latencies."""
         self._pairs = associate(t_color, t_depth, max_dt)  # (K, 2) colour, depth indices
-        latency = self.calibration.image_latency
-        self.timestamps: np.ndarray = t_color[self._pairs[:, 0]] - latency  # (K,) s
-        self._depth_timestamps = t_depth[self._pairs[:, 1]] - latency  # (K,) s
+        color, depth = self.calibration.color_latency, self.calibration.depth_latency
+        self.timestamps: np.ndarray = t_color[self._pairs[:, 0]] - color  # (K,) s
+        self._depth_timestamps = t_depth[self._pairs[:, 1]] - depth  # (K,) s
         # (N - K,) s: colour images without a depth partner, given to the next frame
-        self.unpaired_timestamps: np.ndarray = np.delete(t_color, self._pairs[:, 0]) - latency
+        self.unpaired_timestamps: np.ndarray = np.delete(t_color, self._pairs[:, 0]) - color
 
     def _at_capture_times(
         self, by_stamp: dict[float, list[Detection]] | None
@@ -84,7 +84,7 @@ class FrameSequence(ABC, Generic[Source]):
         """Detections keyed by their colour image's stamp, keyed instead by its frame time."""
         if by_stamp is None:
             return None
-        latency = self.calibration.image_latency
+        latency = self.calibration.color_latency
         return {t - latency: dets for t, dets in by_stamp.items()}
 
     def _set_groundtruth(self, groundtruth: Trajectory | None, max_gap: float) -> None:

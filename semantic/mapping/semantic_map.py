@@ -185,7 +185,7 @@ class SemanticMap:
         if poses.get("lag_s") is not None:
             lines.append(
                 f"            turns as the ground truth did {1000 * poses['lag_s']:+.0f} ms "
-                "before (calibration.yaml's image_latency that much larger would remove it)"
+                "before (a latency in calibration.yaml that much larger would remove it)"
             )
         return lines
 

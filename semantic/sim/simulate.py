@@ -98,7 +98,8 @@ def calibration_for(cfg: SimulationConfig) -> Calibration:
         gravity=cfg.gravity,
         depth_noise=DepthNoise(cfg.depth.sigma_base, cfg.depth.sigma_quadratic),
         depth_readout=cfg.depth.readout,
-        image_latency=cfg.camera.latency,
+        color_latency=cfg.camera.latency,
+        depth_latency=cfg.camera.latency,
     )
 
 
