@@ -651,3 +651,21 @@ def test_the_rotation_lag_finds_images_stamped_late():
     even = Rotation.from_rotvec(np.outer(np.arange(0.0, 12.0, 0.01), [0, 0, 0.5])).as_matrix()
     spin = Trajectory(gt.t, np.array([make_pose(r, np.zeros(3)) for r in even]))
     assert rotation_lag(spin, spin) is None
+
+
+def test_a_runs_evaluation_interpolates_the_ground_truth_where_it_can():
+    """Estimates 30 ms after a 10 Hz ground truth's samples (frames at capture times before
+    their stamps) are evaluated at their own times, between the samples; against a 1 Hz
+    ground truth, too sparse for that, at the samples within 20 ms of them."""
+    from fusion.pipeline.metrics import trajectory_evaluation
+
+    def moving(t: np.ndarray) -> Trajectory:
+        return Trajectory(t, np.array([make_pose(np.eye(3), np.array([x, 0.0, 0.0])) for x in t]))
+
+    t = np.arange(0.0, 5.0, 0.1)
+    est = moving(t[1:] - 0.03)  # at 1 m/s: nearest association would be 3 cm off
+    result = trajectory_evaluation(est, moving(t))
+    assert result.ate.poses == len(est) and result.ate.position_m.rmse < 1e-9
+    frames = moving(np.arange(0.0, 5.0, 1 / 30) + 0.01)
+    sparse = trajectory_evaluation(frames, moving(np.arange(6.0)))
+    assert sparse.ate.poses == 5 and sparse.ate.position_m.rmse == pytest.approx(0.01)

@@ -13,7 +13,14 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from fusion.estimator.base import Estimator
-from fusion.evaluation import Evaluation, EvaluationError, evaluate, fix_metrics, pose_errors
+from fusion.evaluation import (
+    Evaluation,
+    EvaluationError,
+    associate_trajectories,
+    evaluate,
+    fix_metrics,
+    pose_errors,
+)
 from fusion.pipeline.frame_step import FrameStep
 from semantic.io import Trajectory
 
@@ -127,17 +134,23 @@ def output_trajectory(steps: Sequence[FrameStep]) -> Trajectory:
 
 
 # s: the ground truth is interpolated at the estimate's times between samples at most this far
-# apart (the readers' default gap): frames at capture times, before their stamps (an image
-# latency), fall between the samples of a ground truth taken at the stamps
+# apart (the readers' default gap)
 GROUNDTRUTH_GAP = 0.1
 
 
 def trajectory_evaluation(est: Trajectory, groundtruth: Trajectory | None) -> Evaluation | None:
-    """ATE, RPE(1 s) and recall of an estimated trajectory against the ground truth."""
+    """ATE, RPE(1 s) and recall of an estimated trajectory against the ground truth: taken
+    at the estimate's times where its samples bracket them (frames at capture times, before
+    their stamps, fall between the samples of a ground truth taken at the stamps), else, for
+    a ground truth too sparse to interpolate at more of them, the nearest within 20 ms
+    (evo's association)."""
     if groundtruth is None or len(est) < 2:
         return None
+    _, bracketed = groundtruth.interpolate(est.t, GROUNDTRUTH_GAP)
+    nearest, _ = associate_trajectories(est, groundtruth)
+    gap = GROUNDTRUTH_GAP if bracketed.sum() >= len(nearest) else None
     try:
-        return evaluate(est, groundtruth, interpolate_gap=GROUNDTRUTH_GAP)
+        return evaluate(est, groundtruth, interpolate_gap=gap)
     except EvaluationError as exc:
         return Evaluation(error=str(exc))
 
