@@ -568,10 +568,9 @@ def time_offset(est: Trajectory, gt: Trajectory, max_lag: float = 2.0) -> float 
     return float(lags[best])
 
 
-def _turn_speeds(traj: Trajectory, t: np.ndarray, span: float) -> np.ndarray:
-    """(N,) the angle (rad) ``traj`` turns from each of ``t`` (N,) to ``span`` s later
-    (rotations interpolated by slerp; every time inside the trajectory)."""
-    rotation = Slerp(traj.t, Rotation.from_matrix(traj.poses[:, :3, :3]))
+def _turn_speeds(rotation: Slerp, t: np.ndarray, span: float) -> np.ndarray:
+    """(N,) the angle (rad) a trajectory's ``rotation`` (its slerp) turns from each of ``t``
+    (N,) to ``span`` s later (every time inside the trajectory)."""
     return np.linalg.norm((rotation(t).inv() * rotation(t + span)).as_rotvec(), axis=1)
 
 
@@ -598,10 +597,13 @@ def rotation_lag(
     t = t[unbroken(est, t, span) & unbroken(gt, t - max_lag, span + 2 * max_lag)]
     if len(t) < 10:
         return None
-    turned = _turn_speeds(est, t, span)
+    turned = _turn_speeds(Slerp(est.t, Rotation.from_matrix(est.poses[:, :3, :3])), t, span)
     if turned.std() < 1e-3:  # rad: a turn that hardly varies lines up at every lag
         return None
-    scores = np.array([np.corrcoef(turned, _turn_speeds(gt, t - lag, span))[0, 1] for lag in lags])
+    truth = Slerp(gt.t, Rotation.from_matrix(gt.poses[:, :3, :3]))
+    scores = np.array(
+        [np.corrcoef(turned, _turn_speeds(truth, t - lag, span))[0, 1] for lag in lags]
+    )
     best = int(np.nanargmax(scores)) if np.isfinite(scores).any() else 0
     if not scores[best] >= 0.8 or best in (0, len(lags) - 1):
         return None

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from fusion.config import ReaderConfig
 from fusion.estimator.base import Estimator
 from fusion.evaluation import (
     Evaluation,
@@ -135,7 +136,7 @@ def output_trajectory(steps: Sequence[FrameStep]) -> Trajectory:
 
 # s: the ground truth is interpolated at the estimate's times between samples at most this far
 # apart (the readers' default gap)
-GROUNDTRUTH_GAP = 0.1
+GROUNDTRUTH_GAP: float = ReaderConfig.model_fields["groundtruth_max_gap"].default
 
 
 def trajectory_evaluation(est: Trajectory, groundtruth: Trajectory | None) -> Evaluation | None:

@@ -201,7 +201,9 @@ def simulate(
     T_world_camera = traj.pose(t_frames) @ calib.T_body_camera  # the ground truth
     latency = cfg.camera.latency
     # images are captured ``latency`` before their stamps, none before the run starts
-    T_captured = traj.pose(np.clip(t_frames - latency, 0.0, duration)) @ calib.T_body_camera
+    T_captured = T_world_camera
+    if latency:
+        T_captured = traj.pose(np.clip(t_frames - latency, 0.0, duration)) @ calib.T_body_camera
     offset, readout = cfg.depth.time_offset, cfg.depth.readout
     t_depth = t_frames + offset  # stamps
     T_depth = None
