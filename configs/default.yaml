@@ -167,7 +167,7 @@ slam:
   closure_radius: 1.0  # earlier keyframes this close are tried for a loop closure (m)
   closure_angle: 35.0  # whose view direction differs by at most this (deg)
   closure_gap: 0.0  # and that are at least this much earlier (0: the keyframes just before too, ICP between whole views holding the chain) (s)
-  closure_candidates: 6  # closures tried per keyframe at most, the nearest first: 6, not 4, takes the sparse lab's mapping from 1.10 to 0.86 cm (office 0.68 -> 0.65, living room 0.62 -> 0.60, fr1/rpy 3.47 -> 3.45) for 14 % more mapping time (-)
+  closure_candidates: 4  # closures tried per keyframe at most, the nearest first (-)
   closure_gate: 22.46  # a closure is taken when its squared Mahalanobis distance to the graph's current relative pose, under both covariances, is below this (6 dof, 0.999) (-)
   robust_threshold: 3.0  # Cauchy kernel width of closures and object observations, in std devs: a false one that passes the gate cannot bend the map (-)
   landmark_gate: 11.34  # an object is an earlier landmark within this squared Mahalanobis distance (3 dof, 0.99) (-)

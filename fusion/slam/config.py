@@ -75,12 +75,7 @@ class SlamConfig(StrictModel):
         "too, ICP between whole views holding the chain) (s)",
     )
     closure_candidates: int = Field(
-        6,
-        ge=1,
-        le=20,
-        description="closures tried per keyframe at most, the nearest first: 6, not 4, takes "
-        "the sparse lab's mapping from 1.10 to 0.86 cm (office 0.68 -> 0.65, living room 0.62 "
-        "-> 0.60, fr1/rpy 3.47 -> 3.45) for 14 % more mapping time (-)",
+        4, ge=1, le=20, description="closures tried per keyframe at most, the nearest first (-)"
     )
     closure_gate: float = Field(
         22.46,
