@@ -112,10 +112,10 @@ def test_sparse_world_covariance_is_not_pessimistic(flown: Flown, sparse: Sparse
         request.applymarker(
             pytest.mark.xfail(
                 strict=True,
-                reason="known, outside the generated worlds' study (where 22 of 24 are within "
-                "0.5-6): fixes' std devs widened 3x by fusion.prior_scale (set on real fr1, where "
-                "ICP's were optimistic) on top of a residual model that is honest here: mean NEES "
-                "0.40 iSAM2 / 0.34 EKF",
+                reason="known, outside the generated worlds' study (where 20 of 24 are within "
+                "0.5-6 and four above, docs/method.md): fixes' std devs widened 3x by "
+                "fusion.prior_scale (set on real fr1, where ICP's were optimistic) on top of a "
+                "residual model that is honest here: mean NEES 0.40 iSAM2 / 0.34 EKF",
             )
         )
     track, ok = flown.track, flown.ok
