@@ -8,12 +8,14 @@ import gtsam
 import numpy as np
 import pytest
 from gtsam.symbol_shorthand import V, X
+from scipy.stats import chi2
 
+from fusion.consistency import rotation_nees
 from fusion.estimator.base import Estimator, Status
 from fusion.estimator.config import FusionConfig
 from fusion.estimator.ekf import EkfEstimator
 from fusion.estimator.factors import constant_velocity_factor, predicted_range
-from fusion.estimator.isam2 import _NO_MOTION, Isam2Estimator, _Chain
+from fusion.estimator.isam2 import Isam2Estimator, _Chain, _no_motion
 from fusion.evaluation import pose_errors
 from semantic.frontend.measurement import FrameInput, PoseFix
 from semantic.frontend.odometry import OdometryStep
@@ -305,7 +307,7 @@ def test_odometry_chain_composes_motions_and_covariances(calm: SyntheticRun):
         return A @ A.T + 1e-6 * np.eye(6)
 
     Ta, Tb, cov_a, cov_b = random_pose(), random_pose(), random_cov(), random_cov()
-    chain = _Chain(Ta, cov_a).then(Tb, cov_b)
+    chain = _Chain(Ta, cov_a, 0.0).then(Tb, cov_b, 0.033)
     np.testing.assert_allclose(chain.T_keyframe_camera, Ta @ Tb, atol=1e-12)
     T = Ta @ Tb
 
@@ -338,12 +340,14 @@ def test_odometry_chain_composes_motions_and_covariances(calm: SyntheticRun):
     # (its gate, which needs a keyframe, is tested by the runs above).
     scale = FusionConfig().odometry_scale
     est._odometry_agrees = lambda *_: True
-    est._odometry = _NO_MOTION
+    est._odometry = _no_motion(0.0)
     step = odometry_step(0.0, 0.033, Tb)
     est._chain(FrameInput(0.033, None, None, None, None, odometry=step))
     est._chain(FrameInput(0.066, None, None, None, None, odometry=step))
     np.testing.assert_allclose(est._odometry.T_keyframe_camera, Tb @ Tb, atol=1e-12)
-    twice = _Chain(Tb, scale**2 * step.covariance).then(Tb, scale**2 * step.covariance)
+    twice = _Chain(Tb, scale**2 * step.covariance, 0.033).then(
+        Tb, scale**2 * step.covariance, 0.066
+    )
     np.testing.assert_allclose(est._odometry.covariance, twice.covariance, atol=1e-15)
     est._chain(FrameInput(0.1, None, None, None, None))
     assert est._odometry is None
@@ -465,6 +469,31 @@ def test_without_gyro_or_odometry_the_prediction_turns_on_at_the_last_rate(
     turned = pose_errors(calm.truth[before][None], calm.truth[last][None])[1][0]
     _, rot = pose_errors(out[last].T_world_camera[None], calm.truth[last][None])
     assert turned > 10.0 and rot[0] < 0.6 * turned, (turned, rot)  # all of it: 1.0
+
+
+@pytest.mark.parametrize("estimator", [Isam2Estimator, EkfEstimator])
+def test_a_prediction_past_the_last_frame_grows_with_the_time_beyond_it(
+    calm: SyntheticRun, estimator: type[Estimator]
+):
+    """No gyroscope: the prediction at the first frame after the gap, asked for before that
+    frame is processed (the prior the front-end matches and seeds ICP from), is carried on by
+    the motion model from the last frame, its covariance grown by the motion model's walk over
+    the gap; the turn it missed lies within it (a prediction held at the last frame, with
+    that frame's covariance, would be 10 deg off at a few tenths of a degree's std)."""
+    gap = _gap_frames(np.array([f.timestamp for f in calm.inputs]))
+    before, after = int(np.flatnonzero(gap)[0]) - 1, int(np.flatnonzero(gap)[-1]) + 1
+    frames, calibration = _turn_in_a_gap(calm, before)
+    est = estimator(calibration, FusionConfig())
+    for f in frames:
+        est.process(f)
+    predicted = est.predict(calm.inputs[after].timestamp, None)
+    _, rot = pose_errors(predicted.T_world_camera[None], calm.truth[after][None])
+    turned = pose_errors(calm.truth[before][None], calm.truth[after][None])[1][0]
+    nees = rotation_nees(
+        predicted.T_world_camera[None], predicted.covariance[None], calm.truth[after][None]
+    )
+    assert turned > 10.0 and rot[0] > 2.0, (turned, rot)
+    assert nees[0] < chi2.ppf(0.999, 3), nees
 
 
 def test_after_a_gap_between_frames_the_estimate_is_at_the_first_fix(calm: SyntheticRun):

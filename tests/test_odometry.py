@@ -6,6 +6,7 @@ carries the last fix forward by odometry as the localizer's prior."""
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -367,6 +368,7 @@ class FakeLocalizer:
         self.truth, self.fix_at = truth, fix_at
         self.priors: dict[int, np.ndarray | None] = {}
         self.ages: dict[int, float] = {}
+        self.covariances: dict[int, np.ndarray | None] = {}
         self.twists: dict[int, np.ndarray | None] = {}
 
     def localize(
@@ -374,6 +376,7 @@ class FakeLocalizer:
     ):
         self.priors[frame.index] = None if prior is None else prior.copy()
         self.ages[frame.index] = prior_age
+        self.covariances[frame.index] = prior_covariance
         self.twists[frame.index] = twist
         if frame.index not in self.fix_at:
             return NotLocalized(frame.timestamp, "fake: no fix", 0)
@@ -456,6 +459,34 @@ def test_frontend_prior_is_the_last_fix_moved_on_by_odometry(walk):
     assert fake.priors[6] is not None
     np.testing.assert_allclose(fake.priors[6], given)
     assert fake.ages[6] == pytest.approx(0.5)
+
+
+def test_frontend_prior_across_a_gap_is_the_estimators_prediction(walk):
+    """Where the odometry does not carry the previous estimate (a gap), the prediction the
+    estimator makes for the frame is the prior, with its covariance and as of this frame (age
+    0); where the odometry carries it, the prediction is not asked for."""
+    frames, poses = walk
+    calibration = Calibration(camera=CAMERA, depth_noise=SIM_NOISE)
+    frontend = FrontEnd(empty_map(), calibration, FrontendConfig(), ReplayDetector({}))
+    fake = FakeLocalizer(dict(enumerate(poses)), fix_at=set())
+    frontend.localizer = fake
+    wide = np.diag([np.deg2rad(20.0) ** 2] * 3 + [0.3**2] * 3)
+    asked: list[int] = []
+
+    def predict(k: int):
+        asked.append(k)
+        return poses[k], wide
+
+    small = np.eye(6) * 1e-4
+    for k in range(3):
+        frontend.process(frontend.detect(frames[k]), poses[k - 1], small, partial(predict, k))
+    assert asked == [0]  # the first frame: no odometry yet
+    assert fake.covariances[2] is small and fake.ages[2] == 0.0
+    blank = np.zeros((480, 640), np.float32)
+    gap = Frame(3, frames[3].timestamp + 0.5, frames[3].color, blank, 0)
+    frontend.process(frontend.detect(gap), poses[2], small, partial(predict, 3))
+    assert asked == [0, 3] and fake.ages[3] == 0.0 and fake.covariances[3] is wide
+    np.testing.assert_allclose(fake.priors[3], poses[3])
 
 
 def test_map_tracking_runs_only_from_a_confident_prediction(office: Renderer):

@@ -67,19 +67,25 @@ class _Keyframe:
 @dataclass(frozen=True)
 class _Chain:
     """The odometry since the current keyframe: the camera's motion from it (4, 4) and that
-    motion's covariance (6, 6), camera frame, right perturbation, scaled for fusion."""
+    motion's covariance (6, 6), camera frame, right perturbation, scaled for fusion, up to the
+    frame at ``t`` (s)."""
 
     T_keyframe_camera: np.ndarray
     covariance: np.ndarray
+    t: float
 
-    def then(self, T: np.ndarray, cov: np.ndarray) -> _Chain:
-        """The chain extended by one more motion T (4, 4) with covariance cov (6, 6):
-        T_a Exp(x) T_b Exp(y) = T_a T_b Exp(Ad(T_b^-1) x + y)."""
+    def then(self, T: np.ndarray, cov: np.ndarray, t: float) -> _Chain:
+        """The chain extended by one more motion T (4, 4) with covariance cov (6, 6) to the
+        frame at ``t``: T_a Exp(x) T_b Exp(y) = T_a T_b Exp(Ad(T_b^-1) x + y)."""
         ad = gtsam.Pose3(invert(T)).AdjointMap()
-        return _Chain(self.T_keyframe_camera @ T, ad @ self.covariance @ ad.T + cov)
+        return _Chain(self.T_keyframe_camera @ T, ad @ self.covariance @ ad.T + cov, t)
 
 
-_NO_MOTION = _Chain(np.eye(4), np.zeros((6, 6)))
+def _no_motion(t: float) -> _Chain:
+    """The chain of a keyframe at ``t``, before any odometry."""
+    return _Chain(np.eye(4), np.zeros((6, 6)), t)
+
+
 # A far fix's keyframe: up to this many more iSAM2 steps, until its pose moves less than this
 # (rad, m) in one.
 _MAX_CONVERGE_STEPS = 5
@@ -225,7 +231,7 @@ class Isam2Estimator(Estimator):
             self._odometry = None
             return
         cov = self.cfg.odometry_scale**2 * step.covariance
-        self._odometry = self._odometry.then(step.T_previous_current, cov)
+        self._odometry = self._odometry.then(step.T_previous_current, cov, frame.timestamp)
         if not self._odometry_agrees(frame.timestamp, *self._odometry_body()):
             self.odometry_rejected += 1
             self._odometry = None
@@ -275,11 +281,13 @@ class Isam2Estimator(Estimator):
         kf = self._kf
         if self._pim is None:
             odometry = self._odometry_body()
-            if odometry is not None:
-                pose = kf.state.pose().compose(gtsam.Pose3(odometry[0]))
-            else:
-                pose = self._constant_velocity(t)
-            return gtsam.NavState(pose, kf.state.velocity())
+            if odometry is None:
+                return gtsam.NavState(self._constant_velocity(t), kf.state.velocity())
+            pose = kf.state.pose().compose(gtsam.Pose3(odometry[0]))
+            rest = self._past_odometry(t)  # on from the last frame it reached
+            turned = pose.rotation().compose(gtsam.Rot3.Expmap(self._turn.rate * rest))
+            moved = pose.translation() + kf.state.velocity() * rest
+            return gtsam.NavState(gtsam.Pose3(turned, moved), kf.state.velocity())
         state = self._pim.predict(kf.state, kf.bias)
         # IMU data may stop short of the frame time: extrapolate the remainder at constant
         # velocity (a few ms at most on a live stream).
@@ -295,13 +303,18 @@ class Isam2Estimator(Estimator):
         uncertainty and the preintegration noise (cross terms neglected; used for gating); with
         odometry and no IMU, carried along the odometry and grown by its covariance."""
         kf = self._kf
+        R_now = self._predicted_state(t).pose().rotation().matrix()
         odometry = self._odometry_body() if self._pim is None else None
         if odometry is not None:
             ad = gtsam.Pose3(invert(odometry[0])).AdjointMap()
-            return ad @ kf.pose_cov @ ad.T + odometry[1]
+            cov = ad @ kf.pose_cov @ ad.T + odometry[1]
+            rest = self._past_odometry(t)  # the motion model's from the last frame it reached
+            cov[:3, :3] += np.eye(3) * self.cfg.motion.rotation_walk**2 * rest
+            walk = np.eye(3) * self.cfg.motion.position_walk**2 * rest + rest**2 * kf.vel_cov
+            cov[3:, 3:] += R_now.T @ walk @ R_now
+            return cov
         dt = t - kf.t
         R_kf = kf.state.pose().rotation().matrix()
-        R_now = self._predicted_state(t).pose().rotation().matrix()
         rot = kf.pose_cov[:3, :3].copy()
         pos_world = R_kf @ kf.pose_cov[3:, 3:] @ R_kf.T + dt**2 * kf.vel_cov
         if self._pim is not None and self._pim.deltaTij() > 0:
@@ -315,6 +328,11 @@ class Isam2Estimator(Estimator):
         cov[:3, :3] = rot
         cov[3:, 3:] = R_now.T @ pos_world @ R_now
         return cov
+
+    def _past_odometry(self, t: float) -> float:
+        """How far ``t`` lies beyond the last frame the odometry chain reached (s): a
+        prediction ahead of the frame being processed (the next frame's prior)."""
+        return 0.0 if self._odometry is None else max(0.0, t - self._odometry.t)
 
     def _predicted_camera(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         T_wb = self._predicted_state(t).pose().matrix()
@@ -383,7 +401,7 @@ class Isam2Estimator(Estimator):
         self._turn.forget()
         self._epoch += 1
         self._restart(kf)
-        self._odometry = _NO_MOTION
+        self._odometry = _no_motion(fix.timestamp)
         if frame.imu is not None and len(frame.imu):
             self._held = (frame.imu.accel[-1], frame.imu.gyro[-1])
         self._t_imu = fix.timestamp
@@ -496,7 +514,7 @@ class Isam2Estimator(Estimator):
             self._turn.measured(odometry[0][:3, :3], dt)
         elif self._pim is None:  # fixes are too noisy a frame apart to give a rate: it fades
             self._turn.fade(dt)
-        self._odometry = _NO_MOTION
+        self._odometry = _no_motion(t)
         if self._pim is not None:
             self._pim.resetIntegrationAndSetBias(self._kf.bias)
         self._marginalise_if_due()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -92,7 +93,8 @@ class Pipeline:
         assert self.frontend is not None, "tracking needs a front-end"
         previous = previous_covariance = None
         for index, item in enumerate(frames):
-            output = self.frontend.process(item, previous, previous_covariance)
+            predict = None if self.estimator is None else partial(self._predicted, item.frame)
+            output = self.frontend.process(item, previous, previous_covariance, predict)
             step = self._step(index, item.frame, output, sensor_input(item.frame, output))
             if step.estimate is not None:
                 previous = step.estimate.T_world_camera
@@ -127,6 +129,15 @@ class Pipeline:
         for observer in self.observers:
             observer.on_step(step)
         return step
+
+    def _predicted(self, frame: Frame) -> tuple[np.ndarray, np.ndarray] | None:
+        """The estimator's pose and covariance predicted at ``frame`` from its IMU samples,
+        the state unchanged (None: not initialised)."""
+        assert self.estimator is not None
+        estimate = self.estimator.predict(frame.timestamp, frame.imu)
+        if estimate.T_world_camera is None or estimate.covariance is None:
+            return None
+        return estimate.T_world_camera, estimate.covariance
 
     def _predictions(self, fed: FrameInput) -> tuple[Estimate, ...]:
         """The estimator's predictions at the colour frames without depth since the frame

@@ -97,6 +97,15 @@ class FrontendConfig(StrictModel):
     map_tracking_max_sigma_deg: float = Field(
         3.0, gt=0, description="and whose rotation std (largest axis) is at most this (deg)"
     )
+    prior_search_directions: int = Field(
+        3,
+        ge=0,
+        le=6,
+        description="ICP from a prior wider than map tracking's limits (a prediction carried "
+        "across a gap) starts also from seeds at 1 and 2 std along the prior's widest this "
+        "many directions, and the accepted result of lowest cost wins: from the prior alone "
+        "ICP settles in the nearest basin, often a wrong one (0: from the prior alone) (-)",
+    )
     stale_prior: float = Field(
         0.2,
         ge=0,

@@ -40,6 +40,7 @@ from semantic.frontend.match import (
 from semantic.frontend.measurement import FrameResult, NotLocalized, ObjectMatches, PoseFix
 from semantic.frontend.pairs import PairEvidence, PairReading, decide_pair
 from semantic.frontend.pose import PoseFailure, PoseHypothesis, ransac_rigid, two_point_pose
+from semantic.frontend.prior_search import icp_from_prior
 from semantic.frontend.residual import OnlineScale, ResidualModel, SourceSampling
 from semantic.frontend.rolling_shutter import deskew
 from semantic.geometry import rotation_angle
@@ -447,7 +448,9 @@ class SemanticLocalizer:
         free = 0
         if self._target is not None:
             with timer("icp"):
-                icp, free = self._refine(frame, T, cov, prior, graph.gravity is not None)
+                icp, free = self._refine(
+                    frame, T, cov, prior, prior_covariance, graph.gravity is not None
+                )
             if not icp.accepted:
                 return fail(f"ICP rejected: {icp.reason}")
             T, cov, fitness, rmse = icp.T, icp.covariance, icp.fitness, icp.rmse
@@ -557,6 +560,7 @@ class SemanticLocalizer:
         T_semantic: np.ndarray,
         cov_semantic: np.ndarray,
         prior: np.ndarray | None,
+        prior_covariance: np.ndarray | None,
         gravity_checked: bool,
     ) -> tuple[IcpResult, int]:
         """ICP against the map from the semantic pose and, when there is one, from the prior.
@@ -593,10 +597,28 @@ class SemanticLocalizer:
                 )
         free = 0
         if prior is not None and not (best.accepted and self._near(best.T, prior)):
-            tracked = refine(cloud, self._target, prior, self._residual, icp_cfg)
+            tracked = self._from_prior(cloud, prior, prior_covariance)
             if tracked.accepted and (not best.accepted or tracked.cost < best.cost):
                 best, free = tracked, tracked.weak_directions
         return best, free
+
+    def _from_prior(
+        self, cloud: np.ndarray, prior: np.ndarray, prior_covariance: np.ndarray | None
+    ) -> IcpResult:
+        """ICP of ``cloud`` from the prior, searched around it where its covariance is wider
+        than map tracking's limits (:func:`~semantic.frontend.prior_search.icp_from_prior`)."""
+        cfg = self.cfg
+        return icp_from_prior(
+            cloud,
+            self._target,
+            prior,
+            prior_covariance,
+            self._residual,
+            cfg.icp,
+            cfg.map_tracking_max_sigma,
+            cfg.map_tracking_max_sigma_deg,
+            cfg.prior_search_directions,
+        )
 
     def _model_too_optimistic(
         self, frame: Frame, icp: IcpResult, T_semantic: np.ndarray, cov_semantic: np.ndarray

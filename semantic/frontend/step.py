@@ -14,6 +14,7 @@ synchronised, the fix is moved over the gap at the odometry's last velocity
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import gtsam
@@ -83,24 +84,31 @@ class FrontEnd:
         detected: Detected,
         previous: np.ndarray | None = None,
         previous_covariance: np.ndarray | None = None,
+        predict: Callable[[], tuple[np.ndarray, np.ndarray] | None] | None = None,
     ) -> FrontendOutput:
         """The frame's output. ``previous`` (4, 4): the previous frame's T_world_camera as
         estimated (by a filter or smoother), with its (6, 6) covariance if known; without
         one the last fix carried forward frame by frame serves. Moved on by this frame's
-        odometry, it is the prior that gates the matcher and seeds ICP; a chain the odometry
-        broke is dropped, and the estimate unmoved is a prior as old as the frames' interval.
-        Frames must come in time order."""
+        odometry, it is the prior that gates the matcher and seeds ICP. Where the odometry
+        does not carry it (a gap, a step it could not follow), ``predict`` gives the
+        estimator's prediction at this frame (pose and covariance, None: none), a prior
+        carried by the IMU or motion model; without one the estimate unmoved is a prior as
+        old as the frames' interval. Frames must come in time order."""
         frame, detections = detected.frame, detected.detections
         base = previous if previous is not None else self._tracked
         odometry = None
         # the estimate unmoved beats none for gating the matcher
         prior, age = previous, 0.0 if self._time is None else frame.timestamp - self._time
+        # The odometry's step adds little to the estimate's own uncertainty over one frame.
+        cov = previous_covariance if previous is not None else None
         if self.odometry is not None:
             odometry = self.odometry.step(frame.timestamp, frame.depth, color=frame.color)
-            if odometry is not None and odometry.accepted and base is not None:
-                prior, age = base @ odometry.T_previous_current, 0.0
-        # The odometry's step adds little to the estimate's own uncertainty over one frame.
-        cov = previous_covariance if prior is not None and previous is not None else None
+        if odometry is not None and odometry.accepted and base is not None:
+            prior, age = base @ odometry.T_previous_current, 0.0
+        elif predict is not None and previous is not None:
+            predicted = predict()
+            if predicted is not None:
+                (prior, cov), age = predicted, 0.0
         span = None if self._depth_time is None else frame.depth_timestamp - self._depth_time
         twist = motion_twist(odometry, span)
         result = self.localizer.localize(frame, detections, prior, cov, age, twist)
