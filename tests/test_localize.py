@@ -478,3 +478,31 @@ def test_a_fix_that_tilts_the_camera_away_from_the_accelerometers_down_is_reject
     assert "from the measured down direction" in flipped[first].reason, flipped[first].reason
     stale = localize([with_accel(f, up, age=0.2) for f in frames])
     assert [r.localized for r in stale] == [r.localized for r in right]
+
+
+def test_a_stale_prior_gates_the_matcher_but_seeds_no_icp(office):
+    """A prior nothing carried for longer than ``frontend.stale_prior`` (the last fix before a
+    gap, with no estimator to predict across it) may be anywhere the camera turned since: ICP
+    beside the semantic pose starts from it only while it is fresh."""
+    from semantic.frontend.localizer import SemanticLocalizer
+
+    cfg = load_config(None, [])
+    sequence = cfg.reader.open(office.flight)
+    localizer = SemanticLocalizer(SemanticMap.load(office.map), sequence.calibration, cfg.frontend)
+    seeds: list[np.ndarray | None] = []
+    refine = localizer._refine
+
+    def spy(frame, T, cov, prior, prior_covariance, gravity_checked):
+        seeds.append(prior)
+        return refine(frame, T, cov, prior, prior_covariance, gravity_checked)
+
+    localizer._refine = spy
+    frame = next(f for k, f in enumerate(sequence) if k == 40)
+    truth, _ = read_tum_trajectory(office.flight / "groundtruth.txt").interpolate(
+        np.array([frame.timestamp]), 0.05
+    )
+    for age in (0.0, 2.0 * cfg.frontend.stale_prior):
+        seeds.clear()
+        fix = localizer.localize(frame, frame.detections or [], truth[0], None, age)
+        assert fix.localized, fix.reason
+        assert seeds and all((s is None) == (age > 0.0) for s in seeds), (age, seeds)

@@ -109,10 +109,10 @@ class FrontendConfig(StrictModel):
     stale_prior: float = Field(
         0.2,
         ge=0,
-        description="a prior nothing carried for longer than this (the estimate of a frame "
-        "before a gap the odometry did not bridge, or the last fix) neither seeds map "
-        "tracking nor has single objects associated from it: the camera may have turned "
-        "anywhere meanwhile, while its covariance is still that of before (s)",
+        description="a prior nothing carried for longer than this (without an estimator's "
+        "prediction, the estimate of a frame before a gap the odometry did not bridge, or the "
+        "last fix) seeds no ICP and has no single objects associated from it: the camera may "
+        "have turned anywhere meanwhile, while its covariance is still that of before (s)",
     )
     association_max_sigma: float = Field(
         0.5,

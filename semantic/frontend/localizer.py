@@ -447,9 +447,12 @@ class SemanticLocalizer:
         fitness = rmse = None
         free = 0
         if self._target is not None:
+            # a stale prior gates the matcher, but as an ICP seed it is anywhere the camera
+            # may have turned since, and ICP from there settles in whatever basin is nearest
+            seed = prior if age <= self.cfg.stale_prior else None
             with timer("icp"):
                 icp, free = self._refine(
-                    frame, T, cov, prior, prior_covariance, graph.gravity is not None
+                    frame, T, cov, seed, prior_covariance, graph.gravity is not None
                 )
             if not icp.accepted:
                 return fail(f"ICP rejected: {icp.reason}")
