@@ -702,6 +702,22 @@ def test_a_fix_at_the_depth_time_is_moved_to_the_colour_time_at_the_odometrys_ve
     assert np.trace(moved.covariance) > np.trace(cov) - 1e-12
     assert at_color_time(fix, 0.0, step, span) is fix
     assert at_color_time(fix, -0.015, None, span) is fix
+    # Without a step (a turn the odometry could not follow), at the gyroscope's rate: the
+    # turn is the camera's (the body's rate turned into the camera frame), the shift not.
+    from semantic.frontend.step import gyro_twist
+    from semantic.types import ImuSamples
+
+    T_bc = make_pose(Rotation.from_euler("xyz", [90, 0, 90], degrees=True).as_matrix(), np.zeros(3))
+    body_rate = T_bc[:3, :3] @ twist[:3]
+    t_imu = np.arange(0.9, 1.0, 0.005)
+    imu = ImuSamples(t_imu, np.tile(body_rate, (len(t_imu), 1)), np.zeros((len(t_imu), 3)))
+    frame = Frame(0, t_color, np.zeros((2, 2, 3), np.uint8), np.zeros((2, 2)), t_depth, imu=imu)
+    rate = gyro_twist(frame, T_bc)
+    np.testing.assert_allclose(rate, np.r_[twist[:3], 0.0, 0.0, 0.0], atol=1e-12)
+    turned = at_color_time(fix, t_color - t_depth, None, span, rate)
+    turn_only = pose(t_depth) @ gtsam.Pose3.Expmap((t_color - t_depth) * rate).matrix()
+    np.testing.assert_allclose(turned.T_world_camera, turn_only, atol=1e-12)
+    assert gyro_twist(replace(frame, imu=None), T_bc) is None
 
 
 @pytest.mark.parametrize(

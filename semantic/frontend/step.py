@@ -28,6 +28,8 @@ from semantic.frontend.odometry import DepthOdometry, OdometryStep
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.types import Calibration, Detection, Frame
 
+_GYRO_WINDOW = 0.02  # s: about the colour-depth gap a fix is moved over (13-20 ms on fr1)
+
 
 @dataclass(frozen=True)
 class Detected:
@@ -64,6 +66,7 @@ class FrontEnd:
     ) -> None:
         self.detector = detector
         self.localizer = SemanticLocalizer(smap, calibration, cfg)
+        self._T_body_camera = np.asarray(calibration.T_body_camera, dtype=float)
         self.odometry = (
             DepthOdometry(calibration.camera, calibration.depth_noise, cfg.odometry)
             if cfg.use_odometry
@@ -111,10 +114,13 @@ class FrontEnd:
                 (prior, cov), age = predicted, 0.0
         span = None if self._depth_time is None else frame.depth_timestamp - self._depth_time
         twist = motion_twist(odometry, span)
+        if twist is None:  # a turn the odometry could not follow: the gyroscope's rate
+            twist = gyro_twist(frame, self._T_body_camera)
         result = self.localizer.localize(frame, detections, prior, cov, age, twist)
         self._time = frame.timestamp
         if result.localized:
-            result = at_color_time(result, frame.timestamp - frame.depth_timestamp, odometry, span)
+            gap = frame.timestamp - frame.depth_timestamp
+            result = at_color_time(result, gap, odometry, span, twist)
         self._depth_time = frame.depth_timestamp
         self._tracked = result.T_world_camera if result.localized else prior
         factor = self.localizer.residual_factor
@@ -130,21 +136,40 @@ def motion_twist(step: OdometryStep | None, span: float | None) -> np.ndarray | 
     return step.twist(span)
 
 
+def gyro_twist(frame: Frame, T_body_camera: np.ndarray) -> np.ndarray | None:
+    """(6,) the camera's motion [rad/s, m/s] in its frame from the mean gyroscope rate over
+    the frame's last ``_GYRO_WINDOW`` s of samples (the translation is not measured: zero);
+    None without gyroscope samples."""
+    imu = frame.imu
+    if imu is None or not len(imu):
+        return None
+    recent = imu.t >= imu.t[-1] - _GYRO_WINDOW
+    rate = T_body_camera[:3, :3].T @ imu.gyro[recent].mean(axis=0)
+    return np.r_[rate, np.zeros(3)]
+
+
 def at_color_time(
-    fix: PoseFix, gap: float, step: OdometryStep | None, span: float | None
+    fix: PoseFix,
+    gap: float,
+    step: OdometryStep | None,
+    span: float | None,
+    twist: np.ndarray | None = None,
 ) -> PoseFix:
     """``fix``, measured at its frame's depth image time, moved ``gap`` s (colour time minus
     depth time) to the colour image's, at the velocity of the odometry ``step`` that spanned
     ``span`` s of depth images before it: T Exp(gap / span Log(T_previous_current)), the
-    covariance carried over by the adjoint, plus the step's own share. Unchanged when the
-    streams are synchronous or no accepted step gives the velocity."""
-    twist = motion_twist(step, span)
-    if gap == 0.0 or twist is None or step is None or span is None:
+    covariance carried over by the adjoint, plus the step's own share; without an accepted
+    step, at ``twist`` (6,) (the gyroscope's, :func:`gyro_twist`). Unchanged when the
+    streams are synchronous or neither gives the velocity."""
+    measured = motion_twist(step, span)
+    twist = measured if measured is not None else twist
+    if gap == 0.0 or twist is None:
         return fix
-    f = gap / span
     motion = gtsam.Pose3.Expmap(gap * twist)
     Ad = motion.inverse().AdjointMap()  # a right perturbation before the motion, after it
-    covariance = Ad @ fix.covariance @ Ad.T + f**2 * step.covariance
+    covariance = Ad @ fix.covariance @ Ad.T
+    if measured is not None and step is not None and span is not None:
+        covariance = covariance + (gap / span) ** 2 * step.covariance
     return replace(
         fix,
         T_world_camera=fix.T_world_camera @ motion.matrix(),
