@@ -107,20 +107,10 @@ def test_sparse_world_flight_meets_the_targets(flown: Flown):
 
 
 @pytest.mark.slow
-def test_sparse_world_covariance_is_not_pessimistic(flown: Flown, sparse: Sparse, request):
-    if sparse.flight.parent.name.startswith("unseen_hall"):
-        request.applymarker(
-            pytest.mark.xfail(
-                strict=True,
-                reason="known, outside the generated worlds' study (where 20 of 24 are within "
-                "0.5-6 and four above, docs/method.md): fixes' std devs widened 3x by "
-                "fusion.prior_scale (set on real fr1, where ICP's were optimistic) on top of a "
-                "residual model that is honest here: mean NEES 0.40 iSAM2 / 0.34 EKF",
-            )
-        )
+def test_sparse_world_covariance_is_not_pessimistic(flown: Flown):
     track, ok = flown.track, flown.ok
     c = position_consistency(track.poses[ok], track.covariance[ok], flown.T_true[ok])
-    assert c.mean_nees >= 0.5
+    assert c.mean_nees >= 0.5, c.mean_nees
 
 
 @pytest.mark.slow
