@@ -303,18 +303,20 @@ class Isam2Estimator(Estimator):
         uncertainty and the preintegration noise (cross terms neglected; used for gating); with
         odometry and no IMU, carried along the odometry and grown by its covariance."""
         kf = self._kf
-        R_now = self._predicted_state(t).pose().rotation().matrix()
         odometry = self._odometry_body() if self._pim is None else None
         if odometry is not None:
             ad = gtsam.Pose3(invert(odometry[0])).AdjointMap()
             cov = ad @ kf.pose_cov @ ad.T + odometry[1]
             rest = self._past_odometry(t)  # the motion model's from the last frame it reached
-            cov[:3, :3] += np.eye(3) * self.cfg.motion.rotation_walk**2 * rest
-            walk = np.eye(3) * self.cfg.motion.position_walk**2 * rest + rest**2 * kf.vel_cov
-            cov[3:, 3:] += R_now.T @ walk @ R_now
+            if rest > 0.0:  # only a prediction ahead of the frame being processed
+                R_now = self._predicted_state(t).pose().rotation().matrix()
+                cov[:3, :3] += np.eye(3) * self.cfg.motion.rotation_walk**2 * rest
+                walk = np.eye(3) * self.cfg.motion.position_walk**2 * rest + rest**2 * kf.vel_cov
+                cov[3:, 3:] += R_now.T @ walk @ R_now
             return cov
         dt = t - kf.t
         R_kf = kf.state.pose().rotation().matrix()
+        R_now = self._predicted_state(t).pose().rotation().matrix()
         rot = kf.pose_cov[:3, :3].copy()
         pos_world = R_kf @ kf.pose_cov[3:, 3:] @ R_kf.T + dt**2 * kf.vel_cov
         if self._pim is not None and self._pim.deltaTij() > 0:
