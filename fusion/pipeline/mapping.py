@@ -34,6 +34,7 @@ from semantic.frontend.rolling_shutter import deskew
 from semantic.geometry import invert
 from semantic.io import SequenceReader, Trajectory, read_tum_trajectory, write_tum_trajectory
 from semantic.io.output import check_output_file
+from semantic.io.prefetch import prefetched
 from semantic.mapping.builder import MapBuilder, keyframe_due
 from semantic.mapping.semantic_map import SemanticMap
 from semantic.progress import bar_disabled
@@ -114,10 +115,14 @@ def build_map(
     check_every = max(1, len(sequence) // (2 * CHECK_VIEWS))
     last_keyframe = None
     timer = StageTimer()
-    for frame in tqdm(
-        sequence, total=len(sequence), desc="map", unit="frame", disable=bar_disabled(progress)
+    # Frames are read and detected ahead on the reading thread (both release the GIL).
+    detected = prefetched(
+        (frame, detector.detect(frame.color, frame.timestamp)) for frame in sequence
+    )
+    for frame, detections in tqdm(
+        detected, total=len(sequence), desc="map", unit="frame", disable=bar_disabled(progress)
     ):
-        graph = graphs.build(frame, detector.detect(frame.color, frame.timestamp), timer)
+        graph = graphs.build(frame, detections, timer)
         twist = None  # the camera's motion over the depth image, for its rolling shutter
         if tracker is not None:
             where = tracker.add(frame, graph)

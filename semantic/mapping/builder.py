@@ -89,10 +89,8 @@ class _Track:
     n_descriptors: int = 0
     last_frame: int = -1
     extent: float = 0.0  # largest apparent size of the object (m)
-
-    @property
-    def position(self) -> np.ndarray:
-        return np.linalg.solve(self.info, self.info_vec)
+    # (3,) the information-weighted mean, kept with the sums: every frame gates against it
+    position: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     @property
     def scatter(self) -> np.ndarray:
@@ -100,6 +98,9 @@ class _Track:
         single view's (surface-biased) centre strays, which is what a new view is gated by."""
         mean = self.sum_x / self.count
         return self.sum_xx / self.count - np.outer(mean, mean)
+
+    def refresh_position(self) -> None:
+        self.position = np.linalg.solve(self.info, self.info_vec)
 
     def all_descriptors(self) -> np.ndarray | None:
         return np.concatenate(self.descriptors) if self.descriptors else None
@@ -160,14 +161,16 @@ class MapBuilder:
     def _associate(self, classes, world, world_cov, descriptors):
         """Greedy one-to-one association by gated distance and descriptor similarity."""
         options = []
+        if not self.tracks:
+            return [(k, None) for k in range(len(classes))]
+        names = np.array([tr.class_name for tr in self.tracks])
+        means = np.array([tr.position for tr in self.tracks])
+        open_ = np.array([tr.last_frame != self._frame for tr in self.tracks])
         for k, name in enumerate(classes):
-            for j, tr in enumerate(self.tracks):
-                if tr.class_name != name or tr.last_frame == self._frame:
-                    continue
+            near = np.linalg.norm(means - world[k], axis=1) <= self.cfg.max_distance
+            for j in np.flatnonzero((names == name) & open_ & near):
+                tr = self.tracks[j]
                 diff = world[k] - tr.position
-                dist = float(np.linalg.norm(diff))
-                if dist > self.cfg.max_distance:
-                    continue
                 S = world_cov[k] + tr.scatter + np.eye(3) * self.cfg.position_floor**2
                 m2 = float(diff @ np.linalg.solve(S, diff))
                 if m2 > self.cfg.gate_sigmas**2:
@@ -197,6 +200,7 @@ class MapBuilder:
         tr.sum_x += x
         tr.sum_xx += np.outer(x, x)
         tr.count += 1
+        tr.refresh_position()
         tr.last_frame = self._frame
         if len(desc) == 0 or tr.n_descriptors >= self.cfg.max_descriptors:
             return
@@ -286,6 +290,7 @@ class MapBuilder:
             target.sum_x += tr.sum_x
             target.sum_xx += tr.sum_xx
             target.count += tr.count
+            target.refresh_position()
             target.extent = max(target.extent, tr.extent)
             room = self.cfg.max_descriptors - target.n_descriptors
             for d in tr.descriptors:
