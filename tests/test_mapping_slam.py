@@ -112,3 +112,37 @@ def test_the_mapping_tracker_keeps_a_kernel_of_its_own():
     assert (tracker.icp.robust_core, tracker.icp.robust_width) == (0.0, 4.0)
     assert (f.icp.robust_core, f.icp.robust_width) == (2.5, 1.0)
     assert tracker.icp.max_correspondence_distance == f.icp.max_correspondence_distance
+
+
+def test_a_segments_first_keyframe_is_de_skewed_by_the_first_step_tracked_from_it(tum_rpy: Path):
+    """The first frame has no motion to de-skew its rolling-shutter cloud by; the step to the
+    next frame gives one. On real fr1/rpy frames turning at 90 deg/s the first keyframe's cloud
+    then lies where the ground truth's turn de-skews it, not a readout's turn away."""
+    from fusion.pipeline.mapping import given_twist
+    from fusion.slam.tracker import SlamTracker
+    from semantic.frontend.graph import ObjectGraph
+    from semantic.frontend.icp import depth_to_cloud
+    from semantic.frontend.rolling_shutter import deskew
+
+    cfg = load_config(None, [])
+    f = cfg.frontend
+    sequence = cfg.reader.open(tum_rpy)
+    cal = sequence.calibration
+    tracker = SlamTracker(cal, cfg.slam, f.odometry, f.icp, f.matching, f.pose, f.max_see_through)
+    first, second = sequence.frame(12), sequence.frame(13)
+
+    def nothing(t: float) -> ObjectGraph:
+        none = np.zeros((0, 3))
+        return ObjectGraph(t, np.zeros(0, str), np.zeros(0), none, np.zeros((0, 3, 3)), [], none)
+
+    tracker.add(first, nothing(first.timestamp))
+    raw = depth_to_cloud(first.depth, cal.camera, f.icp.pixel_stride, f.icp.max_depth)
+    assert np.array_equal(tracker.keyframes[0].cloud, raw)  # no motion known yet
+    assert tracker.add(second, nothing(second.timestamp)).keyframe == 0
+    truth = deskew(
+        raw, cal.camera, given_twist(sequence.groundtruth, first, 0.05), cal.depth_readout
+    )
+    moved = np.linalg.norm(truth - raw, axis=1)
+    left = np.linalg.norm(tracker.keyframes[0].cloud - truth, axis=1)
+    assert np.median(moved) > 0.01  # m: a centimetre at the median, 3.6 at the edges
+    assert np.median(left) < np.median(moved) / 3  # the odometry's turn, not the truth's

@@ -115,6 +115,8 @@ def build_map(
     check_every = max(1, len(sequence) // (2 * CHECK_VIEWS))
     last_keyframe = None
     timer = StageTimer()
+    cam, readout = sequence.calibration.camera, sequence.calibration.depth_readout
+    skewed = None  # (list, index) of the last frame's cloud if no motion was known for it
     # Frames are read and detected ahead on the reading thread (both release the GIL).
     detected = prefetched(
         (frame, detector.detect(frame.color, frame.timestamp)) for frame in sequence
@@ -127,6 +129,10 @@ def build_map(
         if tracker is not None:
             where = tracker.add(frame, graph)
             twist = where.twist
+            if skewed is not None and twist is not None:  # by the step from it, as the tracker
+                entries, n = skewed
+                entries[n] = (entries[n][0], deskew(entries[n][1], cam, twist, readout))
+            skewed = None
             T = None  # the odometry lost it: no pose so far, no cloud kept
             if where.keyframe is not None:
                 T = tracker.graph.pose(where.keyframe) @ where.T_keyframe_frame
@@ -135,7 +141,6 @@ def build_map(
         else:
             continue
         row = len(collected.index)
-        cam = sequence.calibration.camera
         sides = np.maximum(
             (graph.boxes[:, 2] - graph.boxes[:, 0]) / cam.fx,
             (graph.boxes[:, 3] - graph.boxes[:, 1]) / cam.fy,
@@ -156,15 +161,16 @@ def build_map(
             if given is not None:
                 twist = given_twist(given, frame, gap)
             if twist is not None:
-                cloud = deskew(cloud, cam, twist, sequence.calibration.depth_readout)
+                cloud = deskew(cloud, cam, twist, readout)
             if given is not None:
                 D = depth_in_color_camera(given, T, frame, gap)
                 cloud = cloud @ D[:3, :3].T + D[:3, 3]
+            entries = collected.keyframes if keyframe else collected.views
+            entries.append((row, cloud))
             if keyframe:
-                collected.keyframes.append((row, cloud))
                 last_keyframe = T
-            else:
-                collected.views.append((row, cloud))
+            if tracker is not None and twist is None:  # a segment's first frame: no motion yet
+                skewed = (entries, len(entries) - 1)
     if tracker is None:
         T_rows = T_given[collected.index]
         kept = np.ones(len(collected.index), dtype=bool)

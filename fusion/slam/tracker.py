@@ -60,6 +60,8 @@ class _Keyframe:
     frame: int
     cloud: np.ndarray  # (N, 3) camera frame, ICP's source
     target: IcpTarget | None = None  # the cloud as an ICP target, made when first needed
+    # taken at a speed not yet known (a segment's first frame): de-skewed by the next step's
+    skewed: bool = False
 
 
 class SlamTracker:
@@ -111,12 +113,13 @@ class SlamTracker:
         twist = step.twist() if step is not None and step.accepted else None
         cloud = self._cloud(frame, twist)
         if step is not None and step.accepted and not self._broken:
+            self._deskew_last(twist)
             self._track(cloud, step)
         elif step is not None or self.keyframes:
             self._broken = True
         where = FramePose(None, np.eye(4), twist)
         if (self._broken or self._due(frame.timestamp)) and len(cloud) >= _MIN_CLOUD:
-            self._add_keyframe(frame, objects, cloud)  # next to no depth makes no keyframe
+            self._add_keyframe(frame, objects, cloud, twist)  # next to no depth makes none
         if not self._broken:
             where = FramePose(len(self.keyframes) - 1, self._chain.copy(), twist)
         self.frames.append(where)
@@ -130,6 +133,16 @@ class SlamTracker:
         if twist is None:
             return points
         return deskew(points, camera, twist, self.calibration.depth_readout)
+
+    def _deskew_last(self, twist: np.ndarray) -> None:
+        """The last keyframe's cloud de-skewed by the first step tracked from it (6,) when no
+        motion was known for it (the first frame of a segment): a turn at 80 deg/s skews a
+        Kinect cloud by 2.7 deg over its readout, and every closure to it would inherit that."""
+        last = self.keyframes[-1]
+        if last.skewed:
+            cal = self.calibration
+            last.cloud = deskew(last.cloud, cal.camera, twist, cal.depth_readout)
+            last.target, last.skewed = None, False
 
     def _track(self, cloud: np.ndarray, step: OdometryStep) -> None:
         """The frame in the last keyframe's camera frame: ICP of its depth against the
@@ -166,7 +179,9 @@ class SlamTracker:
             or waited >= cfg.keyframe_interval
         )
 
-    def _add_keyframe(self, frame: Frame, objects: ObjectGraph, cloud: np.ndarray) -> None:
+    def _add_keyframe(
+        self, frame: Frame, objects: ObjectGraph, cloud: np.ndarray, twist: np.ndarray | None
+    ) -> None:
         graph = self.graph
         up = self._up()
         if self.keyframes:
@@ -176,7 +191,7 @@ class SlamTracker:
             T[2, 3] = self._height(frame, up)
         odometry = None if self._broken else (self._chain, self._chain_cov)
         k = graph.add_keyframe(T, odometry, up)
-        self.keyframes.append(_Keyframe(frame.timestamp, frame.index, cloud))
+        self.keyframes.append(_Keyframe(frame.timestamp, frame.index, cloud, skewed=twist is None))
         self._chain, self._chain_cov, self._broken = np.eye(4), np.zeros((6, 6)), False
         graph.update()
         self._range(k, frame)
