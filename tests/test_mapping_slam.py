@@ -146,3 +146,48 @@ def test_a_segments_first_keyframe_is_de_skewed_by_the_first_step_tracked_from_i
     left = np.linalg.norm(tracker.keyframes[0].cloud - truth, axis=1)
     assert np.median(moved) > 0.01  # m: a centimetre at the median, 3.6 at the edges
     assert np.median(left) < np.median(moved) / 3  # the odometry's turn, not the truth's
+
+
+def test_a_loop_closure_by_icp_is_measured_both_ways(tum_rpy: Path):
+    """ICP of one keyframe's cloud against another's errs in directions that turn over when
+    the roles swap; a closure averages the two. On real fr1/rpy keyframe-like pairs (every 6th
+    frame against the 1st, 2nd and 3rd such after it, clouds placed by the ground truth, ICP
+    from the true relative pose) it lands nearer the ground truth's relative pose than the
+    one way does: median 1.27 -> 1.09 cm."""
+    from fusion.pipeline.mapping import depth_in_color_camera, given_twist
+    from fusion.slam.tracker import SlamTracker, _Keyframe
+    from semantic.frontend.icp import depth_to_cloud, refine
+    from semantic.frontend.rolling_shutter import deskew
+
+    cfg = load_config(None, [])
+    f = cfg.frontend
+    sequence = cfg.reader.open(tum_rpy)
+    cal, truth = sequence.calibration, sequence.groundtruth
+    tracker = SlamTracker(cal, cfg.slam, f.odometry, f.icp, f.matching, f.pose, f.max_see_through)
+    T_truth, _ = truth.interpolate(sequence.timestamps, 0.05)
+
+    def keyframe(n: int) -> _Keyframe:
+        frame = sequence.frame(n)
+        cloud = depth_to_cloud(frame.depth, cal.camera, f.icp.pixel_stride, f.icp.max_depth)
+        cloud = deskew(cloud, cal.camera, given_twist(truth, frame, 0.05), cal.depth_readout)
+        D = depth_in_color_camera(truth, T_truth[n], frame, 0.05)
+        return _Keyframe(frame.timestamp, n, cloud @ D[:3, :3].T + D[:3, 3])
+
+    keyframes = {n: keyframe(n) for n in range(0, len(sequence), 6)}
+    one_way, both_ways = [], []
+    for i in keyframes:
+        for j in (i + 6, i + 12, i + 18):
+            if j not in keyframes:
+                continue
+            tracker.keyframes = [keyframes[i], keyframes[j]]
+            T_true = np.linalg.inv(T_truth[i]) @ T_truth[j]
+            forward = refine(
+                keyframes[j].cloud, tracker._target(0), T_true, tracker._residual, tracker.icp
+            )
+            if not forward.accepted or forward.weak_directions:
+                continue
+            averaged = tracker._both_ways(0, 1, forward.T, forward.covariance)
+            one_way.append(np.linalg.norm(forward.T[:3, 3] - T_true[:3, 3]))
+            both_ways.append(np.linalg.norm(averaged[:3, 3] - T_true[:3, 3]))
+    assert len(one_way) >= 50
+    assert np.median(both_ways) < 0.9 * np.median(one_way)

@@ -392,7 +392,29 @@ class SlamTracker:
             seen = free.see_through(result.T, frame.depth)
             if seen is not None and seen > self.max_see_through:
                 continue
-            self.graph.close("icp", j, k, result.T, result.covariance)
+            T = self._both_ways(j, k, result.T, result.covariance)
+            self.graph.close("icp", j, k, T, result.covariance)
+
+    def _both_ways(self, j: int, k: int, T_j_k: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+        """(4, 4) T_j_k from ICP of keyframe k's cloud against j's, covariance (6, 6), averaged
+        on the manifold with the inverse of ICP the other way (j's cloud against k's, from the
+        inverse): a raw source against a smoothed target, each partly overlapping the other,
+        biases ICP in directions that turn over when the roles swap (keyframe-like pairs of
+        views from their true relative poses: real fr1/rpy median 1.27 -> 1.09 cm, the
+        simulated sparse lab 1.18 -> 1.00 cm). Their errors are mostly shared, so the
+        covariance stays one ICP's. The first alone where the other way fails or lands
+        outside the closure gate of it."""
+        target = self._target(k)
+        if target is None:
+            return T_j_k
+        back = refine(self.keyframes[j].cloud, target, invert(T_j_k), self._residual, self.icp)
+        if not back.accepted or back.weak_directions:
+            return T_j_k
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(T_j_k).between(gtsam.Pose3(invert(back.T))))
+        cov = covariance * self.cfg.closure_scale**2
+        if float(xi @ np.linalg.solve(cov, xi)) > self.cfg.closure_gate:
+            return T_j_k
+        return T_j_k @ gtsam.Pose3.Expmap(0.5 * xi).matrix()
 
     def _target(self, j: int) -> IcpTarget | None:
         kf = self.keyframes[j]
