@@ -401,7 +401,7 @@ class SlamTracker:
         inverse): a raw source against a smoothed target, each partly overlapping the other,
         biases ICP in directions that turn over when the roles swap (keyframe-like pairs of
         views from their true relative poses: real fr1/rpy median 1.27 -> 1.09 cm, the
-        simulated sparse lab 1.18 -> 1.00 cm). Their errors are mostly shared, so the
+        simulated sparse lab 1.01 -> 0.91 cm). Their errors are mostly shared, so the
         covariance stays one ICP's. The first alone where the other way fails or lands
         outside the closure gate of it."""
         target = self._target(k)
