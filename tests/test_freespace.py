@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from semantic.frontend.freespace import FreeSpace, _distorted
+from semantic.frontend.freespace import FreeSpace
 from semantic.frontend.icp import depth_to_cloud
 from semantic.geometry import look_at, make_pose
 from semantic.sim.renderer import Renderer
@@ -38,15 +38,3 @@ def test_the_right_pose_sees_through_nothing_and_a_wrong_one_through_walls(offic
     assert free.see_through(yaw, depth) > 0.15
     # a map with too little in view tells nothing
     assert free.see_through(T @ make_pose(np.eye(3), [0.0, 0.0, -10.0]), depth) is None
-
-
-def test_the_lens_model_is_opencvs():
-    k = (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)  # TUM freiburg1's
-    rng = np.random.default_rng(3)
-    p = np.c_[rng.uniform(-0.6, 0.6, (400, 2)), np.ones(400)]
-    K = np.array([[517.3, 0, 318.6], [0, 516.5, 255.3], [0, 0, 1.0]])
-    uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K, np.array(k))
-    x, y = _distorted(p[:, 0], p[:, 1], k)
-    np.testing.assert_allclose(
-        np.c_[517.3 * x + 318.6, 516.5 * y + 255.3], uv.reshape(-1, 2), atol=1e-9
-    )

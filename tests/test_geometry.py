@@ -1,7 +1,9 @@
-"""Rigid-body helpers: inverse, TUM rows <-> poses, pose interpolation, rotation angle."""
+"""Rigid-body helpers: inverse, TUM rows <-> poses, pose interpolation, rotation angle; the
+camera's lens model."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -16,6 +18,7 @@ from semantic.geometry import (
     rotation_angle,
     skew,
 )
+from semantic.types import CameraIntrinsics
 
 
 def random_poses(n: int, seed: int = 0) -> np.ndarray:
@@ -118,3 +121,16 @@ def test_is_rigid_and_skew() -> None:
     assert not is_rigid(bad)
     v, w = np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.1, -4.0])
     np.testing.assert_allclose(skew(v) @ w, np.cross(v, w))
+
+
+def test_the_camera_projects_through_opencvs_lens_model():
+    camera = CameraIntrinsics(
+        640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)
+    )  # TUM freiburg1's
+    rng = np.random.default_rng(3)
+    p = np.c_[rng.uniform(-0.6, 0.6, (400, 2)), np.ones(400)] * rng.uniform(0.5, 4.0, (400, 1))
+    uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), camera.K, np.array(camera.distortion))
+    np.testing.assert_allclose(np.c_[camera.project(p)], uv.reshape(-1, 2), atol=1e-9)
+    pinhole = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+    u, v = pinhole.project(np.array([[0.2, -0.1, 2.0]]))
+    assert (u[0], v[0]) == pytest.approx((319.5 + 52.5, 239.5 - 26.25))

@@ -17,10 +17,12 @@ from scipy.spatial.transform import Rotation
 from semantic.frontend.icp import (
     FitView,
     IcpConfig,
+    TargetViews,
     associate,
     depth_to_cloud,
     fit_residual_model,
     make_target,
+    pixel_rays,
     refine,
     vertex_map,
     voxel_downsample,
@@ -247,6 +249,48 @@ def test_covariance_matches_cost_curvature(office: Renderer):
     swapped = curvature_error(lambda d: pose.retract(np.r_[d[3:], d[:3]]).matrix())
     assert right < 0.01
     assert left > 0.3 and swapped > 0.3
+
+
+def test_source_points_the_target_never_saw_stay_unpaired():
+    """Two views of the sparse lab 40 cm apart, one turned 15 deg, ICP from the true pose:
+    the part of the source outside the target's view, paired with the edge of what the target
+    saw, drags ICP toward more overlap by centimetres; left out, it does not."""
+    lab = Renderer(load_world("sparse_lab"), CAMERA)
+    TA, TB = look_at([4.0, 5.0, 1.4], [3.2, 7.5, 0.5]), look_at([4.0, 5.4, 1.4], [2.5, 7.5, 0.5])
+    cfg = IcpConfig()
+    errors, fitness = {}, {}
+    for seen in (False, True):
+        views = TargetViews(CAMERA, invert(TB)[None], cfg.max_depth) if seen else None
+        for seed in range(3):
+            target = make_target(world_cloud(noisy_depth(lab, TB, 2 * seed + 1), TB), cfg, views)
+            depth = noisy_depth(lab, TA, 2 * seed + 2)
+            source = depth_to_cloud(depth, CAMERA, cfg.pixel_stride, cfg.max_depth)
+            res = refine(source, target, TA, SIM_RESIDUAL, cfg)
+            assert res.accepted, res.reason
+            errors.setdefault(seen, []).append(pose_error(res.T, TA)[0])
+            fitness.setdefault(seen, []).append(res.fitness)
+    assert np.mean(errors[True]) < 0.02 and np.mean(errors[True]) < 0.4 * np.mean(errors[False])
+    # the fitness is of what the target saw: its edge paired part of the rest before
+    assert np.all(np.array(fitness[True]) > 0.9) and np.all(np.array(fitness[False]) < 0.8)
+
+
+def test_target_views_see_through_the_lens_model():
+    """A point is seen where it projects inside the image through the distortion, within
+    range and in front: the corners of a strong lens (TUM fr1) bend the frustum's edge."""
+    fr1 = CameraIntrinsics(
+        640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)
+    )
+    pixels = np.array([[2.0, 2.0], [637.0, 477.0], [320.0, 240.0], [2.0, 240.0]])
+    rays = np.c_[pixel_rays(pixels, fr1), np.ones(len(pixels))]
+    T_world_camera = make_pose(Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix(), [1, 2, 3])
+    views = TargetViews(fr1, invert(T_world_camera)[None], 4.0)
+
+    def seen(points_camera):
+        return views.seen(points_camera @ T_world_camera[:3, :3].T + T_world_camera[:3, 3])
+
+    assert seen(2.0 * rays).all()
+    assert not seen(2.0 * rays * [1.02, 1.02, 1.0])[:2].any()  # just past the corners
+    assert not seen(5.0 * rays).any() and not seen(-2.0 * rays).any()  # too far, behind
 
 
 def test_poor_overlap_is_rejected(office: Renderer):

@@ -21,7 +21,14 @@ from fusion.slam.config import SlamConfig
 from fusion.slam.graph import GraphResult, MappingGraph
 from semantic.frontend.freespace import FreeSpace
 from semantic.frontend.graph import ObjectGraph, camera_height
-from semantic.frontend.icp import IcpConfig, IcpTarget, depth_to_cloud, make_target, refine
+from semantic.frontend.icp import (
+    IcpConfig,
+    IcpTarget,
+    TargetViews,
+    depth_to_cloud,
+    make_target,
+    refine,
+)
 from semantic.frontend.match import (
     MatchConfig,
     candidate_pools,
@@ -419,8 +426,9 @@ class SlamTracker:
     def _target(self, j: int) -> IcpTarget | None:
         kf = self.keyframes[j]
         if kf.target is None:
+            views = TargetViews(self.calibration.camera, np.eye(4)[None], self.icp.max_depth)
             try:
-                kf.target = make_target(kf.cloud, self.icp)
+                kf.target = make_target(kf.cloud, self.icp, views)
             except ValueError:  # too few points for a target
                 return None
         return kf.target

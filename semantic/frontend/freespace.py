@@ -45,9 +45,8 @@ class FreeSpace:
         z = z[roughly]
         if len(z) < _MIN_POINTS:
             return None
-        x, y = _distorted(x[roughly], y[roughly], cam.distortion)
-        u = np.round(cam.fx * x + cam.cx).astype(np.intp)
-        v = np.round(cam.fy * y + cam.cy).astype(np.intp)
+        u, v = cam.project(p[roughly])
+        u, v = np.round(u).astype(np.intp), np.round(v).astype(np.intp)
         inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
         measured = np.zeros(len(z), dtype=np.float64)
         measured[inside] = depth[v[inside], u[inside]]
@@ -57,20 +56,3 @@ class FreeSpace:
         z, measured = z[read], measured[read]
         margin = 3.0 * self.noise.sigma(z) + _MARGIN_BASE + _MARGIN_RELATIVE * z
         return float(np.mean(measured > z + margin))
-
-
-def _distorted(
-    x: np.ndarray, y: np.ndarray, k: tuple[float, float, float, float, float]
-) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV's five-parameter lens model [k1, k2, p1, p2, k3] on normalised coordinates (N,)
-    each (cv2.projectPoints does the same and its Jacobians, ten times slower)."""
-    k1, k2, p1, p2, k3 = k
-    if not any(k):
-        return x, y
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xy = x * y
-    return (
-        x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x),
-        y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy,
-    )

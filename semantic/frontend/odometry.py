@@ -474,7 +474,7 @@ def _lookup(
     they project onto (NaN where a block has none)."""
     q = src @ T[:3, :3].T + T[:3, 3]
     idx = np.flatnonzero(q[:, 2] > 0.1)
-    u, v = _pixels(q[idx], camera)
+    u, v = camera.project(q[idx])
     h, w = previous.vertices.shape[:2]
     col = np.floor((u + 0.5) / stride).astype(np.intp)
     row = np.floor((v + 0.5) / stride).astype(np.intp)
@@ -514,21 +514,6 @@ def _undecided(
     """How many source points land on a block with a vertex but no normal."""
     _, _, target, normal = _lookup(src, previous, camera, stride, T)
     return int(np.sum(~np.isnan(target[:, 2]) & np.isnan(normal[:, 2])))
-
-
-def _pixels(q: np.ndarray, camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """(K,) u, v of camera-frame points (K, 3) through the lens model (OpenCV's five-term
-    distortion), pixel centres at integers."""
-    x, y = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
-    if camera.is_distorted:
-        k1, k2, p1, p2, k3 = camera.distortion
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        x, y = (
-            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
-        )
-    return camera.fx * x + camera.cx, camera.fy * y + camera.cy
 
 
 def _failed(t0: float, t1: float, T: np.ndarray, reason: str, iterations: int = 0) -> OdometryStep:
