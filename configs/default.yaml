@@ -169,6 +169,8 @@ slam:
   closure_angle: 35.0  # whose view direction differs by at most this (deg)
   closure_gap: 0.0  # and that are at least this much earlier (0: the keyframes just before too, ICP between whole views holding the chain) (s)
   closure_candidates: 4  # closures tried per keyframe at most, the nearest first (-)
+  loop_candidates: 2  # of those, this many the nearest of the keyframes at least loop_gap earlier: the nearest are otherwise the last few, which cannot undo the chain's drift (-)
+  loop_gap: 10.0  # a keyframe this much earlier closes a loop (s)
   closure_gate: 22.46  # a closure is taken when its squared Mahalanobis distance to the graph's current relative pose, under both covariances, is below this (6 dof, 0.999) (-)
   robust_threshold: 3.0  # Cauchy kernel width of closures and object observations, in std devs: a false one that passes the gate cannot bend the map (-)
   landmark_gate: 11.34  # an object is an earlier landmark within this squared Mahalanobis distance (3 dof, 0.99) (-)

@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+import pytest
+from pydantic import ValidationError
 
 from fusion.evaluation import align_poses, pose_errors
 from fusion.slam.config import SlamConfig
 from fusion.slam.graph import MappingGraph
+from fusion.slam.tracker import closure_candidates
 from semantic.geometry import make_pose
 
 ODOMETRY_COV = np.diag([1e-6] * 3 + [1e-4] * 3)  # 0.06 deg, 1 cm a keyframe
@@ -171,3 +174,24 @@ def test_gravity_levels_the_world_even_from_a_tilted_first_guess():
     for T, P in zip(truth, poses, strict=True):
         assert np.degrees(np.arccos(np.clip(P[:3, 2] @ T[:3, 2], -1, 1))) < 0.5
         assert abs(P[:3, :3].T @ world_up @ (T[:3, :3].T @ world_up) - 1.0) < 1e-4
+
+
+def test_closures_are_tried_with_old_keyframes_too_not_only_the_last_few():
+    """Keyframes 1 s apart, the last ten nearest: of four candidates, two are the nearest of
+    those at least loop_gap old (a loop), two the nearest of the rest."""
+    age = np.arange(30.0, 0.0, -1.0)  # keyframe j is 30 - j s old
+    options = [(0.05 * (30 - j) if j > 20 else 0.6 + 0.01 * j, j) for j in range(30)]
+    cfg = SlamConfig(closure_candidates=4, loop_candidates=2, loop_gap=10.0)
+    assert closure_candidates(options, age, cfg) == [0, 1, 29, 28]
+    # without loop candidates, only the last few
+    assert closure_candidates(options, age, cfg.model_copy(update={"loop_candidates": 0})) == [
+        29,
+        28,
+        27,
+        26,
+    ]
+    # too few old ones: the rest by distance; never more than closure_candidates
+    few = [(d, j) for d, j in options if j == 5 or j >= 25]
+    assert closure_candidates(few, age, cfg) == [5, 29, 28, 27]
+    with pytest.raises(ValidationError, match="loop_candidates"):
+        SlamConfig(closure_candidates=4, loop_candidates=5)

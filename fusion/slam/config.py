@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from semantic.config import StrictModel
 
@@ -77,6 +77,17 @@ class SlamConfig(StrictModel):
     closure_candidates: int = Field(
         4, ge=1, le=20, description="closures tried per keyframe at most, the nearest first (-)"
     )
+    loop_candidates: int = Field(
+        2,
+        ge=0,
+        le=20,
+        description="of those, this many the nearest of the keyframes at least loop_gap "
+        "earlier: the nearest are otherwise the last few, which cannot undo the chain's drift "
+        "(-)",
+    )
+    loop_gap: float = Field(
+        10.0, gt=0, description="a keyframe this much earlier closes a loop (s)"
+    )
     closure_gate: float = Field(
         22.46,
         gt=0,
@@ -110,3 +121,9 @@ class SlamConfig(StrictModel):
     segment_min_keyframes: int = Field(
         2, ge=1, description="a segment the closures cannot join is left out (-)"
     )
+
+    @model_validator(mode="after")
+    def _loops_among_the_candidates(self) -> SlamConfig:
+        if self.loop_candidates > self.closure_candidates:
+            raise ValueError("loop_candidates must not exceed closure_candidates")
+        return self

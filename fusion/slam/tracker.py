@@ -372,8 +372,9 @@ class SlamTracker:
 
     def _close_by_icp(self, k: int, frame: Frame) -> None:
         """ICP of the keyframe's depth against earlier keyframes within ``closure_radius`` and
-        ``closure_angle`` of where the graph puts it, at least ``closure_gap`` earlier,
-        nearest first; each accepted, free-space-checked alignment is tried as a closure."""
+        ``closure_angle`` of where the graph puts it, at least ``closure_gap`` earlier
+        (:func:`closure_candidates`); each accepted, free-space-checked alignment is tried as a
+        closure."""
         cfg = self.cfg
         here = self.graph.pose(k)
         now = self.keyframes[k]
@@ -386,7 +387,8 @@ class SlamTracker:
             angle = float(np.rad2deg(np.arccos(np.clip(there[:3, 2] @ here[:3, 2], -1.0, 1.0))))
             if distance <= cfg.closure_radius and angle <= cfg.closure_angle:
                 options.append((distance, j))
-        for _, j in sorted(options)[: cfg.closure_candidates]:
+        times = np.array([kf.t for kf in self.keyframes])
+        for j in closure_candidates(options, now.t - times, cfg):
             target = self._target(j)
             if target is None:
                 continue
@@ -446,6 +448,22 @@ class SlamTracker:
                 poses[n] = result.poses[where.keyframe] @ where.T_keyframe_frame
                 valid[n] = True
         return result, poses, valid
+
+
+def closure_candidates(
+    options: list[tuple[float, int]], age: np.ndarray, cfg: SlamConfig
+) -> list[int]:
+    """The keyframes to try closures with, of ``options`` (distance (m), keyframe) within
+    reach, by each keyframe's ``age`` (K,) (s): ``closure_candidates`` of them, nearest first,
+    ``loop_candidates`` of those the nearest at least ``loop_gap`` old. The nearest are
+    otherwise the last few keyframes, which hold the chain but cannot undo its drift: on the
+    simulated sparse lab the map's error then doubled (0.86 -> 1.92 cm) when the odometry's
+    std devs were scaled 5 % up, and the run's last 15 s drifted 4 cm; with old ones reserved
+    it is 0.86 and 1.00 cm."""
+    ranked = [j for _, j in sorted(options)]
+    old = [j for j in ranked if age[j] >= cfg.loop_gap][: cfg.loop_candidates]
+    recent = [j for j in ranked if j not in old]
+    return old + recent[: cfg.closure_candidates - len(old)]
 
 
 def _level_start(up: np.ndarray | None) -> np.ndarray:
