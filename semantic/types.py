@@ -49,6 +49,23 @@ class CameraIntrinsics:
             )
         return self.fx * x + self.cx, self.fy * y + self.cy
 
+    def in_image(
+        self, points: np.ndarray, max_depth: float = np.inf
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indices (K,) of the camera-frame points (N, 3) in front of the camera, within
+        ``max_depth``, whose projection falls inside the image, and their u, v (K,) each."""
+        z = points[:, 2]
+        # a loose bound on x / z and y / z first: the lens model only for points near the view
+        near = np.flatnonzero(
+            (z > 0)
+            & (z <= max_depth)
+            & (np.abs(points[:, 0]) < self.width / self.fx * z)
+            & (np.abs(points[:, 1]) < self.height / self.fy * z)
+        )
+        u, v = self.project(points[near])
+        inside = (u > -0.5) & (u < self.width - 0.5) & (v > -0.5) & (v < self.height - 0.5)
+        return near[inside], u[inside], v[inside]
+
 
 @dataclass(frozen=True)
 class ImuNoise:

@@ -37,20 +37,11 @@ class FreeSpace:
         z = p[:, 2]
         near = (z > 0.1) & (z <= self.max_depth)
         p, z = p[near], z[near]
-        # a loose frustum cull first: the lens model is cheap only for the points in view
-        cam = self.camera
-        x, y = p[:, 0] / z, p[:, 1] / z
-        half_w, half_h = cam.width / cam.fx, cam.height / cam.fy
-        roughly = (np.abs(x) < half_w) & (np.abs(y) < half_h)
-        z = z[roughly]
-        if len(z) < _MIN_POINTS:
-            return None
-        u, v = cam.project(p[roughly])
+        in_view, u, v = self.camera.in_image(p)
+        z = z[in_view]
         u, v = np.round(u).astype(np.intp), np.round(v).astype(np.intp)
-        inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        measured = np.zeros(len(z), dtype=np.float64)
-        measured[inside] = depth[v[inside], u[inside]]
-        read = inside & (measured > 0) & np.isfinite(measured)
+        measured = depth[v, u].astype(np.float64)
+        read = (measured > 0) & np.isfinite(measured)
         if read.sum() < _MIN_POINTS:
             return None
         z, measured = z[read], measured[read]

@@ -162,22 +162,11 @@ class TargetViews:
 
     def seen(self, points_world: np.ndarray) -> np.ndarray:
         """(N,) whether any of the views saw where each of (N, 3) world points is."""
-        cam = self.camera
         R, t = self.T_camera_world[:, :3, :3], self.T_camera_world[:, :3, 3]
         q = np.matmul(points_world, R.transpose(0, 2, 1)) + t[:, None]  # (V, N, 3), one BLAS
-        z = q[..., 2]
-        # a loose bound on x / z and y / z first: the lens model only for points near a view
-        half_w, half_h = cam.width / cam.fx, cam.height / cam.fy
-        view, point = np.nonzero(
-            (z > 0)
-            & (z <= self.max_depth)
-            & (np.abs(q[..., 0]) < half_w * z)
-            & (np.abs(q[..., 1]) < half_h * z)
-        )
-        u, v = cam.project(q[view, point])
-        inside = (u > -0.5) & (u < cam.width - 0.5) & (v > -0.5) & (v < cam.height - 0.5)
+        in_view, _, _ = self.camera.in_image(q.reshape(-1, 3), self.max_depth)
         seen = np.zeros(len(points_world), dtype=bool)
-        seen[point[inside]] = True
+        seen[in_view % len(points_world)] = True
         return seen
 
 
